@@ -1,0 +1,243 @@
+//! Row-wise building blocks of SPEC §2 on the CPU: RMSNorm, LayerNorm, exact GELU, and the
+//! short-sequence multi-head attention (optionally causal, keys and values possibly shared by
+//! all candidates). Each works on a batch of rows and spreads large batches over the threads.
+
+use rayon::prelude::*;
+
+use crate::model::weights::Norm;
+
+/// RMSNorm epsilon: PyTorch's `nn.RMSNorm(eps=None)` uses the f32 machine epsilon.
+pub const RMS_EPS: f32 = f32::EPSILON;
+/// LayerNorm epsilon (PyTorch default).
+pub const LN_EPS: f32 = 1e-5;
+
+/// Rows per parallel task for the row-wise operations.
+const ROWS_PER_TASK: usize = 256;
+
+/// Exact GELU: `0.5·x·(1 + erf(x/√2))`.
+#[inline]
+pub fn gelu(x: f32) -> f32 {
+    0.5 * x * (1.0 + libm::erff(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+/// Runs `f` on each row (`width` values at the start of every `stride`-long chunk) of `x`,
+/// in parallel for large batches.
+fn rows_mut(x: &mut [f32], stride: usize, width: usize, f: impl Fn(&mut [f32]) + Sync) {
+    let rows = x.len().div_ceil(stride);
+    if rows >= 2 * ROWS_PER_TASK {
+        x.par_chunks_mut(stride * ROWS_PER_TASK)
+            .for_each(|block| block.chunks_mut(stride).for_each(|r| f(&mut r[..width])));
+    } else {
+        x.chunks_mut(stride).for_each(|r| f(&mut r[..width]));
+    }
+}
+
+/// In-place RMSNorm over rows of `norm.weight.len()` values, row starts `stride` apart.
+pub fn rms_norm(x: &mut [f32], stride: usize, norm: &Norm) {
+    let w = &norm.weight;
+    rows_mut(x, stride, w.len(), |row| {
+        let ms = row.iter().map(|v| v * v).sum::<f32>() / row.len() as f32;
+        let inv = 1.0 / (ms + RMS_EPS).sqrt();
+        row.iter_mut().zip(w).for_each(|(v, g)| *v = *v * inv * g);
+    });
+}
+
+/// `out = LayerNorm(x)` for contiguous rows of width `norm.weight.len()`.
+pub fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
+    let d = norm.weight.len();
+    let b = norm.bias.as_deref();
+    out.copy_from_slice(x);
+    rows_mut(out, d, d, |row| {
+        let n = row.len() as f32;
+        let mean = row.iter().sum::<f32>() / n;
+        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+        let inv = 1.0 / (var + LN_EPS).sqrt();
+        for (i, v) in row.iter_mut().enumerate() {
+            *v = (*v - mean) * inv * norm.weight[i] + b.map_or(0.0, |b| b[i]);
+        }
+    });
+}
+
+/// Shapes of one batched attention call.
+#[derive(Debug, Clone, Copy)]
+pub struct AttnShape {
+    /// Query tokens per candidate.
+    pub queries: usize,
+    /// Key/value tokens per candidate.
+    pub keys: usize,
+    /// Model width (all heads).
+    pub d_model: usize,
+    /// Number of heads.
+    pub heads: usize,
+    /// Query `i` sees keys `j ≤ i` only.
+    pub causal: bool,
+}
+
+/// Where queries, keys and values live: row-major rows with a stride, columns from an offset.
+#[derive(Debug, Clone, Copy)]
+pub struct Rows<'a> {
+    /// Backing data.
+    pub data: &'a [f32],
+    /// Distance between row starts.
+    pub stride: usize,
+    /// Column where this operand starts within a row.
+    pub offset: usize,
+    /// Rows per candidate in `data` (0: all candidates share candidate 0's rows).
+    pub rows_per_candidate: usize,
+    /// Row of candidate `b`'s first token relative to `b * rows_per_candidate`.
+    pub first: usize,
+}
+
+impl Rows<'_> {
+    #[inline]
+    fn row(&self, b: usize, t: usize) -> &[f32] {
+        let r = b * self.rows_per_candidate + self.first + t;
+        &self.data[r * self.stride + self.offset..]
+    }
+}
+
+/// Multi-head scaled dot-product attention for `batch` candidates; writes `queries` rows of
+/// width `d_model` per candidate into `out` (contiguous).
+pub fn attention(
+    s: AttnShape,
+    batch: usize,
+    q: Rows<'_>,
+    k: Rows<'_>,
+    v: Rows<'_>,
+    out: &mut [f32],
+) {
+    let (d, hd) = (s.d_model, s.d_model / s.heads);
+    let scale = 1.0 / (hd as f32).sqrt();
+    let per = s.queries * d;
+    let task = |(b, o): (usize, &mut [f32])| {
+        let mut scores = vec![0f32; s.keys];
+        for h in 0..s.heads {
+            let c = h * hd;
+            for i in 0..s.queries {
+                let qi = &q.row(b, i)[c..c + hd];
+                let nk = if s.causal {
+                    (i + 1).min(s.keys)
+                } else {
+                    s.keys
+                };
+                let mut max = f32::NEG_INFINITY;
+                for (j, sc) in scores[..nk].iter_mut().enumerate() {
+                    let kj = &k.row(b, j)[c..c + hd];
+                    *sc = qi.iter().zip(kj).map(|(a, b)| a * b).sum::<f32>() * scale;
+                    max = max.max(*sc);
+                }
+                let mut sum = 0f32;
+                for sc in &mut scores[..nk] {
+                    *sc = (*sc - max).exp();
+                    sum += *sc;
+                }
+                let oi = &mut o[i * d + c..i * d + c + hd];
+                oi.fill(0.0);
+                for (j, sc) in scores[..nk].iter().enumerate() {
+                    let p = sc / sum;
+                    let vj = &v.row(b, j)[c..c + hd];
+                    oi.iter_mut().zip(vj).for_each(|(acc, x)| *acc += p * x);
+                }
+            }
+        }
+    };
+    let chunks = out[..batch * per].chunks_mut(per).enumerate();
+    if batch >= 64 {
+        out[..batch * per]
+            .par_chunks_mut(per)
+            .enumerate()
+            .for_each(task);
+    } else {
+        chunks.for_each(task);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gelu_matches_the_erf_definition_in_f64() {
+        for i in -400..=400 {
+            let x = i as f32 * 0.025;
+            let want = 0.5 * x as f64 * (1.0 + libm::erf(x as f64 / std::f64::consts::SQRT_2));
+            let got = gelu(x) as f64;
+            assert!(
+                (got - want).abs() <= 2e-7 * want.abs().max(1.0),
+                "x={x}: {got} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn rms_norm_and_layer_norm_match_their_formulas() {
+        let x: Vec<f32> = (0..12).map(|i| (i as f32 * 0.37).sin() * 3.0).collect();
+        let norm = Norm {
+            weight: vec![0.5, 1.0, 1.5, 2.0, -1.0, 0.25],
+            bias: Some(vec![0.1, 0.2, 0.3, 0.4, 0.5, 0.6]),
+        };
+        let mut ln = vec![0f32; 12];
+        layer_norm(&x, &norm, &mut ln);
+        let mut rms = x.clone();
+        rms_norm(
+            &mut rms,
+            6,
+            &Norm {
+                weight: norm.weight.clone(),
+                bias: None,
+            },
+        );
+        for r in 0..2 {
+            let row: Vec<f64> = x[r * 6..r * 6 + 6].iter().map(|&v| v as f64).collect();
+            let mean = row.iter().sum::<f64>() / 6.0;
+            let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 6.0;
+            let ms = row.iter().map(|v| v * v).sum::<f64>() / 6.0;
+            for i in 0..6 {
+                let g = norm.weight[i] as f64;
+                let want_ln = (row[i] - mean) / (var + 1e-5).sqrt() * g
+                    + norm.bias.as_ref().unwrap()[i] as f64;
+                let want_rms = row[i] / (ms + f32::EPSILON as f64).sqrt() * g;
+                assert!((ln[r * 6 + i] as f64 - want_ln).abs() < 1e-5);
+                assert!((rms[r * 6 + i] as f64 - want_rms).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn causal_attention_first_query_copies_first_value() {
+        // With a causal mask, query 0 sees key 0 only: its output is value 0 exactly.
+        let (d, heads, n) = (4, 2, 3);
+        let qkv: Vec<f32> = (0..n * 3 * d).map(|i| (i as f32 * 0.7).cos()).collect();
+        let shape = AttnShape {
+            queries: n,
+            keys: n,
+            d_model: d,
+            heads,
+            causal: true,
+        };
+        let rows = |offset| Rows {
+            data: &qkv,
+            stride: 3 * d,
+            offset,
+            rows_per_candidate: n,
+            first: 0,
+        };
+        let mut out = vec![0f32; n * d];
+        attention(shape, 1, rows(0), rows(d), rows(2 * d), &mut out);
+        assert_eq!(&out[..d], &qkv[2 * d..3 * d]);
+        // Query 1 mixes values 0 and 1 only: changing value 2 leaves it unchanged.
+        let mut qkv2 = qkv.clone();
+        qkv2[2 * 3 * d + 2 * d] += 10.0;
+        let rows2 = |offset| Rows {
+            data: &qkv2,
+            stride: 3 * d,
+            offset,
+            rows_per_candidate: n,
+            first: 0,
+        };
+        let mut out2 = vec![0f32; n * d];
+        attention(shape, 1, rows2(0), rows2(d), rows2(2 * d), &mut out2);
+        assert_eq!(&out[..2 * d], &out2[..2 * d]);
+        assert_ne!(out[2 * d], out2[2 * d]);
+    }
+}

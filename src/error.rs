@@ -1,0 +1,133 @@
+//! The crate's one error type: every variant names the file, tensor, shape or field at fault.
+
+use std::path::PathBuf;
+
+/// Result alias used throughout the crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Everything that can go wrong when loading weights, validating inputs or running a backend.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying I/O error.
+        source: std::io::Error,
+    },
+    /// The bytes are not a valid safetensors file (truncated, corrupt or oversized header,
+    /// offsets outside the data).
+    #[error("{what}: not a valid safetensors file: {reason}")]
+    Format {
+        /// Which file or buffer.
+        what: String,
+        /// What the parser found wrong.
+        reason: String,
+    },
+    /// A tensor the model needs is not in the checkpoint or input file.
+    #[error("missing tensor `{name}`")]
+    MissingTensor {
+        /// Reference (`state_dict`) name of the tensor.
+        name: String,
+    },
+    /// A tensor has a shape other than the configuration implies.
+    #[error("tensor `{name}` has shape {found:?}, expected {expected:?}")]
+    Shape {
+        /// Tensor name.
+        name: String,
+        /// The shape the configuration implies.
+        expected: Vec<usize>,
+        /// The shape in the file.
+        found: Vec<usize>,
+    },
+    /// A tensor is stored in a dtype the engine cannot use (integers, f64 weights, ...).
+    #[error("tensor `{name}` has dtype {dtype}, expected a float dtype ({allowed})")]
+    Dtype {
+        /// Tensor name.
+        name: String,
+        /// The dtype in the file.
+        dtype: String,
+        /// The dtypes accepted here.
+        allowed: &'static str,
+    },
+    /// Both names of the tied `patch_encoder.weight` / `patch_decoder.weight` pair are present
+    /// and hold different values.
+    #[error(
+        "tied tensors `{a}` and `{b}` differ (first difference at flat index {index}: {va} vs {vb}); \
+         the reference model shares one tensor between them"
+    )]
+    TiedMismatch {
+        /// First name of the pair.
+        a: String,
+        /// Second name of the pair.
+        b: String,
+        /// First flat index at which they differ.
+        index: usize,
+        /// Value under `a`.
+        va: f32,
+        /// Value under `b`.
+        vb: f32,
+    },
+    /// The model configuration is inconsistent (metadata contradicting shapes, a head count that
+    /// does not divide `d_model`, ...).
+    #[error("configuration field `{field}`: {reason}")]
+    Config {
+        /// The configuration field at fault.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An input tensor holds NaN or an infinity.
+    #[error("input `{name}` holds a non-finite value {value} at index {index:?}")]
+    NonFinite {
+        /// Input tensor name.
+        name: String,
+        /// Multi-index of the first bad element.
+        index: Vec<usize>,
+        /// The bad value.
+        value: f32,
+    },
+    /// Input tensors disagree with each other or with the model (batch, history or horizon sizes).
+    #[error("input `{name}`: {reason}")]
+    Input {
+        /// Input tensor (or argument) name.
+        name: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The requested backend cannot run here (no adapter, device limits too small, ...).
+    #[error("backend {backend}: {reason}")]
+    Backend {
+        /// Which backend.
+        backend: String,
+        /// Why it cannot run.
+        reason: String,
+    },
+}
+
+impl Error {
+    /// Shorthand for [`Error::Input`].
+    pub fn input(name: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Input {
+            name: name.into(),
+            reason: reason.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Config`].
+    pub fn config(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Config {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Format`].
+    pub fn format(what: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Format {
+            what: what.into(),
+            reason: reason.into(),
+        }
+    }
+}

@@ -1,0 +1,12 @@
+//! The model description shared by every backend: configuration, checkpoint loading, input and
+//! output tensors.
+
+pub mod config;
+pub mod io;
+pub mod tensors;
+pub mod weights;
+
+pub use config::{ModelConfig, Preset, Stats};
+pub use io::{Futures, History, InputSet, Prediction, Task};
+pub use tensors::{Tensor, TensorFile};
+pub use weights::{LoadOptions, LoadReport, Weights};

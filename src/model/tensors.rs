@@ -1,0 +1,222 @@
+//! Safetensors files as named f32 tensors: reading (with dtype conversion and clear errors for
+//! truncated or corrupt files) and writing (with `__metadata__`).
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use safetensors::{Dtype, SafeTensors};
+
+use crate::error::{Error, Result};
+
+/// One tensor converted to f32, with its shape.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensor {
+    /// Shape, outermost dimension first.
+    pub shape: Vec<usize>,
+    /// Row-major values.
+    pub data: Vec<f32>,
+}
+
+impl Tensor {
+    /// A tensor from a shape and row-major data (lengths must agree).
+    pub fn new(shape: Vec<usize>, data: Vec<f32>) -> Self {
+        debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+        Tensor { shape, data }
+    }
+}
+
+/// Where a tensor lies in a parsed file.
+#[derive(Debug, Clone)]
+struct Entry {
+    dtype: Dtype,
+    shape: Vec<usize>,
+    range: std::ops::Range<usize>,
+}
+
+/// A whole safetensors file read once into memory and validated.
+#[derive(Debug)]
+pub struct TensorFile {
+    what: String,
+    bytes: Vec<u8>,
+    entries: BTreeMap<String, Entry>,
+    metadata: HashMap<String, String>,
+}
+
+impl TensorFile {
+    /// Reads and validates a file.
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes(bytes, path.display().to_string())
+    }
+
+    /// Validates an in-memory file; `what` names it in errors.
+    pub fn from_bytes(bytes: Vec<u8>, what: impl Into<String>) -> Result<Self> {
+        let what = what.into();
+        let (entries, metadata) = {
+            let st = SafeTensors::deserialize(&bytes)
+                .map_err(|e| Error::format(what.clone(), describe(&e, bytes.len())))?;
+            let mut entries = BTreeMap::new();
+            for (name, view) in st.iter() {
+                let start = view.data().as_ptr() as usize - bytes.as_ptr() as usize;
+                entries.insert(
+                    name.to_string(),
+                    Entry {
+                        dtype: view.dtype(),
+                        shape: view.shape().to_vec(),
+                        range: start..start + view.data().len(),
+                    },
+                );
+            }
+            let (_, meta) = SafeTensors::read_metadata(&bytes)
+                .map_err(|e| Error::format(what.clone(), describe(&e, bytes.len())))?;
+            (entries, meta.metadata().clone().unwrap_or_default())
+        };
+        Ok(TensorFile {
+            what,
+            bytes,
+            entries,
+            metadata,
+        })
+    }
+
+    /// The file's name as used in errors.
+    pub fn what(&self) -> &str {
+        &self.what
+    }
+
+    /// Tensor names in sorted order.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.entries.keys().map(String::as_str)
+    }
+
+    /// Whether a tensor of this name exists.
+    pub fn contains(&self, name: &str) -> bool {
+        self.entries.contains_key(name)
+    }
+
+    /// The `__metadata__` entries (empty when the file has none).
+    pub fn metadata(&self) -> &HashMap<String, String> {
+        &self.metadata
+    }
+
+    /// Shape of a tensor, if present.
+    pub fn shape(&self, name: &str) -> Option<&[usize]> {
+        self.entries.get(name).map(|e| e.shape.as_slice())
+    }
+
+    /// Dtype name of a tensor, if present.
+    pub fn dtype(&self, name: &str) -> Option<String> {
+        self.entries.get(name).map(|e| format!("{:?}", e.dtype))
+    }
+
+    /// A float tensor (f32, f16, bf16 or f64) converted to f32.
+    pub fn f32(&self, name: &str) -> Result<Tensor> {
+        let e = self.entry(name)?;
+        let raw = &self.bytes[e.range.clone()];
+        let data: Vec<f32> = match e.dtype {
+            Dtype::F32 => raw
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            Dtype::F16 => raw
+                .chunks_exact(2)
+                .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+                .collect(),
+            Dtype::BF16 => raw
+                .chunks_exact(2)
+                .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
+                .collect(),
+            Dtype::F64 => self.f64_values(raw).into_iter().map(|v| v as f32).collect(),
+            other => {
+                return Err(Error::Dtype {
+                    name: name.to_string(),
+                    dtype: format!("{other:?}"),
+                    allowed: "F32, F16, BF16 or F64",
+                });
+            }
+        };
+        Ok(Tensor::new(e.shape.clone(), data))
+    }
+
+    /// A float tensor at full precision (f64 kept as is; f32, f16, bf16 widened). Used to
+    /// compare against the reference's float64 goldens.
+    pub fn f64(&self, name: &str) -> Result<(Vec<usize>, Vec<f64>)> {
+        let e = self.entry(name)?;
+        if e.dtype == Dtype::F64 {
+            let raw = &self.bytes[e.range.clone()];
+            return Ok((e.shape.clone(), self.f64_values(raw)));
+        }
+        let t = self.f32(name)?;
+        Ok((t.shape, t.data.into_iter().map(f64::from).collect()))
+    }
+
+    fn f64_values(&self, raw: &[u8]) -> Vec<f64> {
+        raw.chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("chunk of 8")))
+            .collect()
+    }
+
+    fn entry(&self, name: &str) -> Result<&Entry> {
+        self.entries.get(name).ok_or_else(|| Error::MissingTensor {
+            name: name.to_string(),
+        })
+    }
+}
+
+/// A readable reason for a safetensors parse error.
+fn describe(e: &safetensors::SafeTensorError, len: usize) -> String {
+    use safetensors::SafeTensorError as E;
+    match e {
+        E::HeaderTooSmall => format!("file is {len} bytes, too short for the 8-byte header length"),
+        E::HeaderTooLarge => {
+            "header length field is larger than the 100 MB safetensors allows".into()
+        }
+        E::InvalidHeaderLength => {
+            format!("header length field points past the end of the {len}-byte file (truncated?)")
+        }
+        E::MetadataIncompleteBuffer => {
+            format!("tensor data offsets do not match the {len}-byte file (truncated or padded)")
+        }
+        other => other.to_string(),
+    }
+}
+
+/// Serialises f32 tensors with optional `__metadata__` into safetensors bytes.
+pub fn to_bytes(
+    tensors: &[(String, Tensor)],
+    metadata: Option<HashMap<String, String>>,
+) -> Result<Vec<u8>> {
+    let raw: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+        .iter()
+        .map(|(n, t)| (n.clone(), bytemuck_f32(&t.data), t.shape.clone()))
+        .collect();
+    let views = raw
+        .iter()
+        .map(|(n, bytes, shape)| {
+            safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), bytes)
+                .map(|v| (n.clone(), v))
+                .map_err(|e| Error::format(n.clone(), e.to_string()))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    safetensors::serialize(views, metadata).map_err(|e| Error::format("output", e.to_string()))
+}
+
+/// Writes f32 tensors with optional metadata to a file.
+pub fn write(
+    path: &Path,
+    tensors: &[(String, Tensor)],
+    metadata: Option<HashMap<String, String>>,
+) -> Result<()> {
+    let bytes = to_bytes(tensors, metadata)?;
+    std::fs::write(path, bytes).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+fn bytemuck_f32(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}

@@ -1,0 +1,34 @@
+//! Helpers shared by the integration tests: fixture paths and float comparisons.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// A file under `weights/fixtures/`.
+pub fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("weights/fixtures")
+        .join(name)
+}
+
+/// Relative L2 error `‖got − want‖ / ‖want‖` and max abs error.
+pub fn errors(got: &[f32], want: &[f64]) -> (f64, f64) {
+    assert_eq!(got.len(), want.len(), "length mismatch");
+    let (mut num, mut den, mut max) = (0f64, 0f64, 0f64);
+    for (g, w) in got.iter().zip(want) {
+        let e = *g as f64 - w;
+        num += e * e;
+        den += w * w;
+        max = max.max(e.abs());
+    }
+    ((num / den.max(f64::MIN_POSITIVE)).sqrt(), max)
+}
+
+/// Asserts relative L2 ≤ `rel` and max abs ≤ `abs`, printing both.
+pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel: f64, abs: f64) {
+    let (r, m) = errors(got, want);
+    println!("{what}: rel L2 {r:.3e}, max abs {m:.3e}");
+    assert!(
+        r <= rel && m <= abs,
+        "{what}: rel L2 {r:.3e} (≤ {rel:e}), max abs {m:.3e} (≤ {abs:e})"
+    );
+}

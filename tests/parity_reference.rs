@@ -1,0 +1,120 @@
+//! CPU path against the float64 goldens of the reference PyTorch implementation, for all four
+//! tasks and both checkpoint files (all keys, and `save_model`'s with the tied name dropped).
+//!
+//! Tolerances: the goldens are the reference model run in float64; an f32 evaluation differs by
+//! rounding only. The reference's own f32 outputs are within 1.25e-6 absolute of the goldens
+//! (fixture README), so 1e-5 relative L2 and 1e-4 max abs leave an order of magnitude for
+//! summation-order differences while any wrong operation (a missing norm, a wrong mask, a
+//! swapped head order) gives errors of order 1e-1.
+
+mod common;
+
+use std::sync::Arc;
+
+use common::{assert_close, fixture};
+use vertiformer::Task;
+use vertiformer::cpu::CpuModel;
+use vertiformer::model::weights::LoadOptions;
+use vertiformer::model::{Futures, History, TensorFile, Weights};
+
+const REL: f64 = 1e-5;
+const ABS: f64 = 1e-4;
+
+fn check(weights_file: &str) {
+    let (w, report) = Weights::load(&fixture(weights_file), LoadOptions::default()).unwrap();
+    assert!(
+        report.unknown.is_empty(),
+        "unknown tensors: {:?}",
+        report.unknown
+    );
+    assert_eq!(w.config.nhead, 4, "head count from metadata");
+    let model = CpuModel::new(Arc::new(w));
+    let g = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+    let f32_of = |n: &str| g.f32(n).unwrap().data;
+    let f64_of = |n: &str| g.f64(n).unwrap().1;
+    let (patches, actions, poses) = (f32_of("patches"), f32_of("actions"), f32_of("poses"));
+    let (fa, fp) = (f32_of("future_actions"), f32_of("future_poses"));
+    let h = History {
+        batch: 4,
+        patches: &patches,
+        actions: &actions,
+        poses: &poses,
+    };
+    let (d, p, n) = (64, 3, 9);
+    for task in Task::ALL {
+        let f = Futures {
+            actions: task.uses_actions().then_some(&fa[..]),
+            poses: task.uses_poses().then_some(&fp[..]),
+        };
+        let (ctx, pred, trace) = model.forward_traced(&h, &f).unwrap();
+        let t = task.name();
+        let tag = |what: &str| format!("{weights_file} {t} {what}");
+        if task == Task::Fkd {
+            assert_close(
+                &tag("transformer_in"),
+                &trace.transformer_in,
+                &f64_of("encoder.transformer_in"),
+                REL,
+                ABS,
+            );
+            let out = f64_of("encoder.transformer_out");
+            let out_ctx: Vec<f64> = out
+                .chunks(n * d)
+                .flat_map(|s| s[..p * d].to_vec())
+                .collect();
+            assert_close(
+                &tag("transformer_out[:P]"),
+                &trace.transformer_out_ctx,
+                &out_ctx,
+                REL,
+                ABS,
+            );
+            assert_close(
+                &tag("encoder.encode"),
+                ctx.encoded(),
+                &f64_of("encoder.encode"),
+                REL,
+                ABS,
+            );
+            assert_close(&tag("context"), ctx.memory(), &f64_of("context"), REL, ABS);
+        }
+        assert_close(
+            &tag("query"),
+            &trace.query,
+            &f64_of(&format!("{t}.query")),
+            REL,
+            ABS,
+        );
+        assert_close(
+            &tag("decoder_out"),
+            &trace.decoder_out,
+            &f64_of(&format!("{t}.decoder_out")),
+            REL,
+            ABS,
+        );
+        assert_close(
+            &tag("pred_poses"),
+            &pred.poses,
+            &f64_of(&format!("{t}.pred_poses")),
+            REL,
+            ABS,
+        );
+        assert_close(
+            &tag("pred_actions"),
+            &pred.actions,
+            &f64_of(&format!("{t}.pred_actions")),
+            REL,
+            ABS,
+        );
+    }
+}
+
+#[test]
+fn cpu_matches_reference_goldens_all_keys() {
+    check("official_small_weights.safetensors");
+}
+
+#[test]
+fn cpu_matches_reference_goldens_tied_file() {
+    check("official_small_weights_tied.safetensors");
+}
