@@ -199,7 +199,7 @@ impl CpuModel {
             seq[p * d..].copy_from_slice(&tok[bi * t * d..(bi + 1) * t * d]);
         }
         drop((emb, tok));
-        if let Some(tr) = trace.as_deref_mut() {
+        if let Some(tr) = trace.as_mut() {
             tr.transformer_in = x.clone();
         }
 
@@ -300,7 +300,7 @@ impl CpuModel {
                 &l.norm2,
             );
         }
-        if let Some(tr) = trace.as_deref_mut() {
+        if let Some(tr) = trace.as_mut() {
             tr.transformer_out_ctx = xc.clone();
         }
         rms_norm(&mut xc, d, &e.post_norm);
@@ -374,7 +374,7 @@ impl CpuModel {
         }
         let mut x = vec![0f32; rows * d];
         linear(&qcat, rows, &w.patch_encoder, &mut x, d, Epilogue::Store);
-        if let Some(tr) = trace.as_deref_mut() {
+        if let Some(tr) = trace.as_mut() {
             tr.query = x.clone();
         }
 
@@ -453,7 +453,7 @@ impl CpuModel {
                 &l.norm3,
             );
         }
-        if let Some(tr) = trace.as_deref_mut() {
+        if let Some(tr) = trace.as_mut() {
             tr.decoder_out = x.clone();
         }
         rms_norm(&mut x, d, &w.mid_norm);

@@ -89,13 +89,13 @@ impl ModelConfig {
     /// Checks the internal consistency that the forward relies on.
     pub fn validate(&self) -> Result<()> {
         let d = self.d_model;
-        if d == 0 || d % 4 != 0 {
+        if d == 0 || !d.is_multiple_of(4) {
             return Err(Error::config(
                 "d_model",
                 format!("{d} must be a positive multiple of 4"),
             ));
         }
-        if self.nhead == 0 || d % self.nhead != 0 {
+        if self.nhead == 0 || !d.is_multiple_of(self.nhead) {
             return Err(Error::config(
                 "nhead",
                 format!("{} heads do not divide d_model = {d}", self.nhead),

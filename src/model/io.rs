@@ -169,6 +169,9 @@ impl Futures<'_> {
     }
 }
 
+/// Named per-candidate dimensions of an input tensor, for error messages.
+type NamedDims = Vec<(&'static str, usize)>;
+
 /// Input tensors as read from a file for `vertiformer infer` (owned, with shapes).
 #[derive(Debug, Clone)]
 pub struct InputSet {
@@ -211,7 +214,7 @@ impl InputSet {
             .shape
             .first()
             .ok_or_else(|| Error::input("patches", "is a scalar, expected [B, T, S, S]"))?;
-        let mut all: Vec<(&str, &Tensor, Vec<(&str, usize)>)> = vec![
+        let mut all: Vec<(&str, &Tensor, NamedDims)> = vec![
             ("patches", &self.patches, vec![("T", t), ("S", s), ("S", s)]),
             (
                 "actions",

@@ -3,6 +3,7 @@
 
 pub mod config;
 pub mod io;
+pub mod random;
 pub mod tensors;
 pub mod weights;
 

@@ -1,1 +1,157 @@
-fn main() {}
+//! `vertiformer`: run, inspect, create and time VertiFormer checkpoints from the command line.
+
+mod bench;
+mod commands;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use vertiformer::Backend;
+
+/// VertiFormer kinodynamic model inference (CPU and GPU).
+#[derive(Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The `--task` values.
+#[derive(Clone, Copy, ValueEnum)]
+enum TaskArg {
+    Fkd,
+    Ikd,
+    Bc,
+    All,
+}
+
+impl From<TaskArg> for vertiformer::Task {
+    fn from(t: TaskArg) -> Self {
+        match t {
+            TaskArg::Fkd => vertiformer::Task::Fkd,
+            TaskArg::Ikd => vertiformer::Task::Ikd,
+            TaskArg::Bc => vertiformer::Task::Bc,
+            TaskArg::All => vertiformer::Task::All,
+        }
+    }
+}
+
+/// The `--backend` values.
+#[derive(Clone, Copy, ValueEnum)]
+enum BackendArg {
+    Auto,
+    Cpu,
+    Gpu,
+}
+
+impl From<BackendArg> for Backend {
+    fn from(b: BackendArg) -> Self {
+        match b {
+            BackendArg::Auto => Backend::Auto,
+            BackendArg::Cpu => Backend::Cpu,
+            BackendArg::Gpu => Backend::Gpu,
+        }
+    }
+}
+
+/// The `--preset` values.
+#[derive(Clone, Copy, ValueEnum)]
+enum PresetArg {
+    /// The paper's model (D = 512, 6 + 4 layers, ~21 M parameters).
+    Paper,
+    /// The fixtures' model (D = 64, 2 + 2 layers).
+    Small,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the model on input tensors from a safetensors file.
+    Infer {
+        /// Checkpoint (safetensors, reference names). Default: the bundled small checkpoint.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Inputs: `patches [B,T,S,S]`, `actions [B,T,2]`, `poses [B,T,6]`, optionally
+        /// `future_actions [B,P,2]`, `future_poses [B,P,6]` (f32).
+        #[arg(long)]
+        inputs: PathBuf,
+        /// Where to write `pred_poses [B,P,6]` and `pred_actions [B,P,2]`.
+        #[arg(long)]
+        output: PathBuf,
+        /// Task; default: follows from which future tensors are present.
+        #[arg(long, value_enum)]
+        task: Option<TaskArg>,
+        /// Backend.
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendArg,
+        /// Attention heads (overrides the checkpoint's metadata; default 8 without metadata).
+        #[arg(long)]
+        heads: Option<usize>,
+    },
+    /// Print a checkpoint's configuration, parameter count and which tensors were used.
+    Info {
+        /// Checkpoint. Default: the bundled small checkpoint.
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Attention heads override.
+        #[arg(long)]
+        heads: Option<usize>,
+    },
+    /// Write a randomly initialised checkpoint (reference names and metadata; not a trained
+    /// model) for benchmarks and tests.
+    Init {
+        /// Model size.
+        #[arg(long, value_enum, default_value = "paper")]
+        preset: PresetArg,
+        /// Random seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output file.
+        #[arg(long)]
+        output: PathBuf,
+    },
+    /// Time the forward on random inputs after a warm-up.
+    Bench(bench::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Infer {
+            weights,
+            inputs,
+            output,
+            task,
+            backend,
+            heads,
+        } => commands::infer(
+            weights.as_deref(),
+            &inputs,
+            &output,
+            task.map(Into::into),
+            backend.into(),
+            heads,
+        ),
+        Command::Info { weights, heads } => commands::info(weights.as_deref(), heads),
+        Command::Init {
+            preset,
+            seed,
+            output,
+        } => commands::init(
+            match preset {
+                PresetArg::Paper => vertiformer::model::Preset::Paper,
+                PresetArg::Small => vertiformer::model::Preset::Small,
+            },
+            seed,
+            &output,
+        ),
+        Command::Bench(args) => bench::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,118 @@
+//! The `bench` subcommand: time the forward on seeded random inputs so a user can size the
+//! engine on their own robot computer. (The project's own performance numbers come from the
+//! criterion benches in `benches/`.)
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::Args;
+use vertiformer::model::random;
+use vertiformer::{Futures, Result, Task};
+
+use crate::{BackendArg, TaskArg, commands};
+
+/// Arguments of `vertiformer bench`.
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Checkpoint. Default: the bundled small checkpoint.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Candidates per forward.
+    #[arg(long, default_value_t = 1000)]
+    batch: usize,
+    /// Task.
+    #[arg(long, value_enum, default_value = "fkd")]
+    task: TaskArg,
+    /// Backend.
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendArg,
+    /// Timed iterations (after warm-up).
+    #[arg(long, default_value_t = 10)]
+    iters: usize,
+    /// Untimed warm-up iterations.
+    #[arg(long, default_value_t = 2)]
+    warmup: usize,
+    /// Time the decoder only, against one context encoded for batch 1 and shared by all
+    /// candidates (what a planner does in its first chunk).
+    #[arg(long)]
+    shared_context: bool,
+    /// Attention heads override.
+    #[arg(long)]
+    heads: Option<usize>,
+    /// Random seed of the inputs.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs the benchmark.
+pub fn run(a: &BenchArgs) -> Result<()> {
+    let engine = commands::engine(a.weights.as_deref(), a.heads, a.backend.into())?;
+    let cfg = *engine.config();
+    let task: Task = a.task.into();
+    let set = random::inputs(&cfg, a.batch, a.seed);
+    let futures: Futures<'_> = set.futures(task)?;
+    let history = set.history();
+    let shared = if a.shared_context {
+        let one = random::inputs(&cfg, 1, a.seed);
+        Some(engine.encode(&one.history())?)
+    } else {
+        None
+    };
+    let run_once = || -> Result<f64> {
+        let start = Instant::now();
+        match &shared {
+            Some(ctx) => engine.decode(ctx, &futures, a.batch)?,
+            None => engine.forward(&history, &futures)?,
+        };
+        Ok(start.elapsed().as_secs_f64() * 1e3)
+    };
+    for _ in 0..a.warmup {
+        run_once()?;
+    }
+    let mut times = (0..a.iters.max(1))
+        .map(|_| run_once())
+        .collect::<Result<Vec<f64>>>()?;
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+    let (min, max) = (times[0], times[times.len() - 1]);
+    let (enc, dec) = cfg.macs_per_candidate();
+    let macs = if a.shared_context { dec } else { enc + dec };
+    let gflop = 2.0 * macs as f64 * a.batch as f64 / 1e9;
+    let gflops = gflop / (median / 1e3);
+    let what = if a.shared_context {
+        "decode (shared context)"
+    } else {
+        "forward"
+    };
+    if a.json {
+        let obj = serde_json::json!({
+            "backend": engine.backend_name(),
+            "adapter": engine.adapter(),
+            "batch": a.batch,
+            "task": task.name(),
+            "what": what,
+            "iters": times.len(),
+            "median_ms": median,
+            "min_ms": min,
+            "max_ms": max,
+            "gflop_per_forward": gflop,
+            "gflop_per_s": gflops,
+        });
+        println!("{obj}");
+    } else {
+        println!(
+            "{} {what}, batch {}, {} on {} ({}): median {median:.3} ms, min {min:.3} ms, \
+             max {max:.3} ms over {} runs; {gflop:.2} GFLOP per call, {gflops:.1} GFLOP/s",
+            task.name(),
+            a.batch,
+            cfg.d_model,
+            engine.backend_name(),
+            engine.adapter(),
+            times.len()
+        );
+    }
+    Ok(())
+}

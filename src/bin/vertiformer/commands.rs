@@ -1,0 +1,147 @@
+//! The `infer`, `info` and `init` subcommands.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use vertiformer::model::tensors::{self, TensorFile};
+use vertiformer::model::weights::{HeadsSource, LoadOptions, LoadReport};
+use vertiformer::model::{InputSet, Prediction, Preset, random};
+use vertiformer::{Backend, Engine, Result, Task, Weights};
+
+/// The bundled default checkpoint: the small reference model of the fixtures (re-initialised
+/// parameters of the official code, not a trained model).
+const BUNDLED: &[u8] =
+    include_bytes!("../../../weights/fixtures/official_small_weights_tied.safetensors");
+
+/// Loads `path`, or the bundled checkpoint when `None`, saying which on stderr.
+pub fn load_weights(path: Option<&Path>, heads: Option<usize>) -> Result<(Weights, LoadReport)> {
+    let opts = LoadOptions { heads };
+    match path {
+        Some(p) => Weights::load(p, opts),
+        None => {
+            eprintln!(
+                "note: using the bundled small checkpoint (reference architecture, untrained \
+                 re-initialised parameters); pass --weights for a real one"
+            );
+            Weights::from_file(
+                &TensorFile::from_bytes(BUNDLED.to_vec(), "bundled checkpoint")?,
+                opts,
+            )
+        }
+    }
+}
+
+/// Loads the weights and builds an engine, printing load warnings and backend notes.
+pub fn engine(path: Option<&Path>, heads: Option<usize>, backend: Backend) -> Result<Engine> {
+    let (weights, report) = load_weights(path, heads)?;
+    if let Some(w) = report.warning() {
+        eprintln!("warning: {w}");
+    }
+    let engine = Engine::new(Arc::new(weights), backend)?;
+    if let Some(note) = engine.note() {
+        eprintln!("note: {note}");
+    }
+    Ok(engine)
+}
+
+/// `vertiformer infer`.
+pub fn infer(
+    weights: Option<&Path>,
+    inputs: &Path,
+    output: &Path,
+    task: Option<Task>,
+    backend: Backend,
+    heads: Option<usize>,
+) -> Result<()> {
+    let engine = engine(weights, heads, backend)?;
+    let set = InputSet::read(inputs)?;
+    let batch = set.validate(engine.config())?;
+    let task = task.unwrap_or_else(|| set.implied_task());
+    let futures = set.futures(task)?;
+    let start = Instant::now();
+    let pred = engine.forward(&set.history(), &futures)?;
+    let ms = start.elapsed().as_secs_f64() * 1e3;
+    let p = engine.config().pred_len;
+    tensors::write(
+        output,
+        &pred.tensors(p),
+        Some(Prediction::metadata(task, engine.backend_name())),
+    )?;
+    println!(
+        "{}: batch {batch}, {:.2} ms on {} ({}); wrote pred_poses [{batch},{p},6] and \
+         pred_actions [{batch},{p},2] to {}",
+        task.name(),
+        ms,
+        engine.backend_name(),
+        engine.adapter(),
+        output.display()
+    );
+    let show = |name: &str, v: &[f32], w: usize| {
+        let row: Vec<String> = v[..w].iter().map(|x| format!("{x:+.4}")).collect();
+        println!("  candidate 0, step 0 {name}: [{}]", row.join(", "));
+    };
+    show("pred_poses", &pred.poses, 6);
+    show("pred_actions", &pred.actions, 2);
+    Ok(())
+}
+
+/// `vertiformer info`.
+pub fn info(weights: Option<&Path>, heads: Option<usize>) -> Result<()> {
+    let (w, report) = load_weights(weights, heads)?;
+    let c = w.config;
+    let heads_from = match report.heads_source {
+        Some(HeadsSource::Override) => "--heads",
+        Some(HeadsSource::Metadata) => "metadata",
+        _ => "default: no metadata",
+    };
+    println!("configuration (inferred from tensor shapes):");
+    println!("  d_model          {}", c.d_model);
+    println!("  nhead            {} ({heads_from})", c.nhead);
+    println!("  dim_feedforward  {}", c.dim_feedforward);
+    println!("  encoder_layers   {}", c.encoder_layers);
+    println!("  decoder_layers   {}", c.decoder_layers);
+    println!("  history_len      {}", c.history_len);
+    println!("  pred_len         {}", c.pred_len);
+    println!("  patch_size       {}", c.patch_size);
+    println!("parameters used by the forward: {}", w.parameter_count());
+    let (enc, dec) = c.macs_per_candidate();
+    println!(
+        "GFLOP per candidate per forward: {:.4} (encoder {:.4}, decoder {:.4})",
+        2.0 * (enc + dec) as f64 / 1e9,
+        2.0 * enc as f64 / 1e9,
+        2.0 * dec as f64 / 1e9
+    );
+    if w.stats != Default::default() {
+        println!("normalisation statistics: {:?}", w.stats);
+    }
+    let list = |title: &str, names: &[String]| {
+        println!("{title} ({}):", names.len());
+        for n in names {
+            println!("  {n}");
+        }
+    };
+    list("tensors used", &report.used);
+    list("tensors derived", &report.derived);
+    list("tensors ignored (training-only or unused)", &report.ignored);
+    list("unknown tensors (ignored)", &report.unknown);
+    Ok(())
+}
+
+/// `vertiformer init`.
+pub fn init(preset: Preset, seed: u64, output: &Path) -> Result<()> {
+    let cfg = preset.config();
+    let ck = random::checkpoint(&cfg, seed);
+    tensors::write(output, &ck.tensors, Some(ck.metadata))?;
+    let params: usize = ck.tensors.iter().map(|(_, t)| t.data.len()).sum();
+    println!(
+        "wrote {} ({} tensors, {params} values, d_model {}, {} + {} layers), seed {seed}. \
+         These are random numbers for benchmarks and tests, not a trained model.",
+        output.display(),
+        ck.tensors.len(),
+        cfg.d_model,
+        cfg.encoder_layers,
+        cfg.decoder_layers
+    );
+    Ok(())
+}

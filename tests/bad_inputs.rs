@@ -1,0 +1,435 @@
+//! Bad input gets a clear error, never a panic: one test per case. Checkpoints are built by
+//! mutating the fixture's tensors and re-serialising them in memory.
+
+mod common;
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use common::fixture;
+use safetensors::Dtype;
+use vertiformer::Error;
+use vertiformer::cpu::CpuModel;
+use vertiformer::model::weights::LoadOptions;
+use vertiformer::model::{Futures, History, InputSet, TensorFile, Weights};
+
+/// A checkpoint as raw parts that a test can edit.
+struct Raw {
+    tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)>,
+    metadata: HashMap<String, String>,
+}
+
+impl Raw {
+    fn fixture(name: &str) -> Raw {
+        let bytes = std::fs::read(fixture(name)).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        let mut tensors: Vec<_> = st
+            .iter()
+            .map(|(n, v)| {
+                (
+                    n.to_string(),
+                    v.dtype(),
+                    v.shape().to_vec(),
+                    v.data().to_vec(),
+                )
+            })
+            .collect();
+        tensors.sort_by(|a, b| a.0.cmp(&b.0));
+        Raw {
+            tensors,
+            metadata: meta.metadata().clone().unwrap_or_default(),
+        }
+    }
+
+    fn weights() -> Raw {
+        Raw::fixture("official_small_weights.safetensors")
+    }
+
+    fn bytes(&self) -> Vec<u8> {
+        let views = self.tensors.iter().map(|(n, d, s, b)| {
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap(),
+            )
+        });
+        safetensors::serialize(views, Some(self.metadata.clone())).unwrap()
+    }
+
+    fn load(&self) -> vertiformer::Result<Weights> {
+        self.load_with(LoadOptions::default())
+    }
+
+    fn load_with(&self, opts: LoadOptions) -> vertiformer::Result<Weights> {
+        let file = TensorFile::from_bytes(self.bytes(), "test checkpoint")?;
+        Weights::from_file(&file, opts).map(|(w, _)| w)
+    }
+
+    fn remove(&mut self, name: &str) {
+        self.tensors.retain(|t| t.0 != name);
+    }
+
+    fn get_mut(&mut self, name: &str) -> &mut (String, Dtype, Vec<usize>, Vec<u8>) {
+        self.tensors.iter_mut().find(|t| t.0 == name).unwrap()
+    }
+}
+
+fn message(e: &Error) -> String {
+    let m = e.to_string();
+    println!("error message: {m}");
+    m
+}
+
+#[test]
+fn truncated_file_is_a_format_error() {
+    let bytes = std::fs::read(fixture("official_small_weights.safetensors")).unwrap();
+    for cut in [0, 5, 100, bytes.len() / 2, bytes.len() - 1] {
+        let e = TensorFile::from_bytes(bytes[..cut].to_vec(), "cut.safetensors").unwrap_err();
+        assert!(matches!(e, Error::Format { .. }), "cut at {cut}: {e:?}");
+        assert!(message(&e).contains("cut.safetensors"));
+    }
+}
+
+#[test]
+fn corrupt_header_is_a_format_error() {
+    let mut bytes = std::fs::read(fixture("official_small_weights.safetensors")).unwrap();
+    bytes[8..16].copy_from_slice(b"not json");
+    let e = TensorFile::from_bytes(bytes, "corrupt.safetensors").unwrap_err();
+    assert!(matches!(e, Error::Format { .. }), "{e:?}");
+    message(&e);
+}
+
+#[test]
+fn oversized_header_length_is_a_format_error() {
+    let mut bytes = std::fs::read(fixture("official_small_weights.safetensors")).unwrap();
+    bytes[..8].copy_from_slice(&(u64::MAX / 2).to_le_bytes());
+    let e = TensorFile::from_bytes(bytes, "huge.safetensors").unwrap_err();
+    assert!(matches!(e, Error::Format { .. }), "{e:?}");
+    assert!(message(&e).contains("header"));
+}
+
+#[test]
+fn missing_tensor_is_named() {
+    let mut raw = Raw::weights();
+    raw.remove("transformer_decoder.layers.1.norm2.bias");
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::MissingTensor { name } if name == "transformer_decoder.layers.1.norm2.bias"),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn misshaped_tensor_names_expected_and_found_shapes() {
+    let mut raw = Raw::weights();
+    let t = raw.get_mut("encoder.transformer_encoder.layers.0.linear2.weight");
+    t.2 = vec![128, 64]; // stored transposed
+    let e = raw.load().unwrap_err();
+    match &e {
+        Error::Shape {
+            name,
+            expected,
+            found,
+        } => {
+            assert_eq!(name, "encoder.transformer_encoder.layers.0.linear2.weight");
+            assert_eq!(expected, &vec![64, 128]);
+            assert_eq!(found, &vec![128, 64]);
+        }
+        other => panic!("expected a shape error, got {other:?}"),
+    }
+    message(&e);
+}
+
+#[test]
+fn integer_dtype_is_refused() {
+    let mut raw = Raw::weights();
+    let t = raw.get_mut("pre_norm.weight");
+    t.1 = Dtype::I32; // same byte count as F32
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::Dtype { name, dtype, .. } if name == "pre_norm.weight" && dtype == "I32"),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn tied_pair_that_differs_is_an_error() {
+    let mut raw = Raw::weights();
+    let t = raw.get_mut("patch_decoder.weight");
+    t.3[40] ^= 0x01; // flip the lowest mantissa bit of element 10
+    let e = raw.load().unwrap_err();
+    assert!(matches!(&e, Error::TiedMismatch { index: 10, .. }), "{e:?}");
+    assert!(message(&e).contains("patch_encoder.weight"));
+}
+
+#[test]
+fn tied_pair_loads_under_either_name_and_fails_without_both() {
+    for drop in ["patch_encoder.weight", "patch_decoder.weight"] {
+        let mut raw = Raw::weights();
+        raw.remove(drop);
+        raw.load().unwrap_or_else(|e| panic!("without {drop}: {e}"));
+    }
+    let mut raw = Raw::weights();
+    raw.remove("patch_encoder.weight");
+    raw.remove("patch_decoder.weight");
+    let e = raw.load().unwrap_err();
+    assert!(matches!(&e, Error::MissingTensor { name } if name.contains("patch_encoder.weight")));
+    message(&e);
+}
+
+#[test]
+fn head_count_that_does_not_divide_d_model_is_an_error() {
+    let raw = Raw::weights();
+    let e = raw.load_with(LoadOptions { heads: Some(5) }).unwrap_err();
+    assert!(
+        matches!(&e, Error::Config { field, .. } if field == "nhead"),
+        "{e:?}"
+    );
+    assert!(message(&e).contains("64"));
+    let mut raw = Raw::weights();
+    raw.metadata.insert(
+        "vertiformer.config".into(),
+        r#"{"d_model": 64, "nhead": 6}"#.into(),
+    );
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::Config { field, .. } if field == "nhead"),
+        "{e:?}"
+    );
+}
+
+#[test]
+fn metadata_contradicting_shapes_is_an_error() {
+    let mut raw = Raw::weights();
+    raw.metadata.insert(
+        "vertiformer.config".into(),
+        r#"{"dim_feedforward": 512, "nhead": 4}"#.into(),
+    );
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::Config { field, .. } if field == "dim_feedforward"),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn unknown_tensors_and_metadata_are_a_warning_not_an_error() {
+    let mut raw = Raw::weights();
+    raw.tensors
+        .push(("extra.thing".into(), Dtype::F32, vec![2], vec![0; 8]));
+    raw.metadata
+        .insert("patch_encoder.weight".into(), "patch_decoder.weight".into());
+    let file = TensorFile::from_bytes(raw.bytes(), "extra").unwrap();
+    let (_, report) = Weights::from_file(&file, LoadOptions::default()).unwrap();
+    assert_eq!(report.unknown, vec!["extra.thing".to_string()]);
+    assert!(report.warning().unwrap().contains("extra.thing"));
+    assert!(
+        report
+            .ignored
+            .iter()
+            .any(|n| n == "encoder.img_decoder.0.weight")
+    );
+}
+
+#[test]
+fn torch_compile_and_data_parallel_prefixes_are_stripped() {
+    let plain = Raw::weights().load().unwrap();
+    let mut raw = Raw::weights();
+    for (i, t) in raw.tensors.iter_mut().enumerate() {
+        t.0 = match i % 3 {
+            0 => format!("_orig_mod.{}", t.0),
+            1 => format!("module.{}", t.0),
+            _ => format!("module._orig_mod.{}", t.0),
+        };
+    }
+    assert_eq!(raw.load().unwrap(), plain);
+}
+
+#[test]
+fn half_precision_checkpoints_are_converted() {
+    let plain = Raw::weights().load().unwrap();
+    for dtype in [Dtype::F16, Dtype::BF16] {
+        let mut raw = Raw::weights();
+        for t in &mut raw.tensors {
+            let vals: Vec<f32> =
+                t.3.chunks(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                    .collect();
+            t.1 = dtype;
+            t.3 = vals
+                .iter()
+                .flat_map(|&v| match dtype {
+                    Dtype::F16 => half::f16::from_f32(v).to_le_bytes(),
+                    _ => half::bf16::from_f32(v).to_le_bytes(),
+                })
+                .collect();
+        }
+        let w = raw.load().unwrap();
+        // Every value must be the f32 value rounded to the half type, exactly.
+        let round = |v: f32| match dtype {
+            Dtype::F16 => half::f16::from_f32(v).to_f32(),
+            _ => half::bf16::from_f32(v).to_f32(),
+        };
+        let a: Vec<f32> = plain.encoder.layers[1]
+            .linear1
+            .weight
+            .iter()
+            .map(|&v| round(v))
+            .collect();
+        assert_eq!(w.encoder.layers[1].linear1.weight, a, "{dtype:?}");
+        assert_eq!(
+            w.encoder.pos,
+            plain
+                .encoder
+                .pos
+                .iter()
+                .map(|&v| round(v))
+                .collect::<Vec<_>>()
+        );
+    }
+}
+
+#[test]
+fn absent_positional_encoding_is_computed_sinusoidal() {
+    let plain = Raw::weights().load().unwrap();
+    let mut raw = Raw::weights();
+    raw.remove("encoder.pos.pe");
+    let w = raw.load().unwrap();
+    let max = w
+        .encoder
+        .pos
+        .iter()
+        .zip(&plain.encoder.pos)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    // The fixture stores the reference's own sinusoidal table (computed in f32 by PyTorch);
+    // ours is computed in f64 and rounded, so they agree to a few f32 ulps of values ≤ 1.
+    assert!(max < 2e-6, "max difference {max}");
+    // Without the table and without history_len in the metadata, T cannot be known.
+    raw.metadata
+        .insert("vertiformer.config".into(), r#"{"nhead": 4}"#.into());
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::Config { field, .. } if field == "history_len"),
+        "{e:?}"
+    );
+}
+
+fn golden_inputs() -> InputSet {
+    InputSet::read(&fixture("official_small_golden.safetensors")).unwrap()
+}
+
+fn small_model() -> CpuModel {
+    CpuModel::new(Arc::new(Raw::weights().load().unwrap()))
+}
+
+#[test]
+fn inputs_whose_batch_sizes_disagree_are_an_error() {
+    let mut set = golden_inputs();
+    let cfg = small_model().weights().config;
+    let a = set.actions.clone();
+    set.actions.shape[0] = 3;
+    set.actions.data.truncate(3 * 6 * 2);
+    let e = set.validate(&cfg).unwrap_err();
+    assert!(
+        matches!(&e, Error::Input { name, .. } if name == "actions"),
+        "{e:?}"
+    );
+    assert!(message(&e).contains("batch"));
+    // The library's flat API says the same about a slice of the wrong length.
+    set.actions = a;
+    let model = small_model();
+    let h = History {
+        batch: 4,
+        patches: &set.patches.data,
+        actions: &set.actions.data[..3 * 12],
+        poses: &set.poses.data,
+    };
+    let e = model.forward(&h, &Futures::default()).unwrap_err();
+    assert!(
+        matches!(&e, Error::Input { name, .. } if name == "actions"),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn inputs_whose_time_sizes_disagree_are_an_error() {
+    let mut set = golden_inputs();
+    let cfg = small_model().weights().config;
+    set.poses.shape = vec![4, 5, 6];
+    set.poses.data.truncate(4 * 5 * 6);
+    let e = set.validate(&cfg).unwrap_err();
+    assert!(
+        matches!(&e, Error::Input { name, .. } if name == "poses"),
+        "{e:?}"
+    );
+    assert!(message(&e).contains("(T)"));
+    let mut set = golden_inputs();
+    set.future_actions.as_mut().unwrap().shape = vec![4, 2, 3];
+    let e = set.validate(&cfg).unwrap_err();
+    assert!(
+        matches!(&e, Error::Input { name, .. } if name == "future_actions"),
+        "{e:?}"
+    );
+}
+
+#[test]
+fn non_finite_inputs_name_the_tensor_and_first_bad_index() {
+    let cfg = small_model().weights().config;
+    for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+        let mut set = golden_inputs();
+        // patches [4, 6, 16, 16]: flat index of [2, 3, 4, 5].
+        let flat = ((2 * 6 + 3) * 16 + 4) * 16 + 5;
+        set.patches.data[flat] = bad;
+        set.patches.data[flat + 7] = bad;
+        let e = set.validate(&cfg).unwrap_err();
+        assert!(
+            matches!(&e, Error::NonFinite { name, index, .. } if name == "patches" && index == &vec![2, 3, 4, 5]),
+            "{e:?}"
+        );
+        message(&e);
+    }
+    // Through the library API, the futures are checked too.
+    let set = golden_inputs();
+    let mut fa = set.future_actions.clone().unwrap().data;
+    fa[7] = f32::NAN;
+    let f = Futures {
+        actions: Some(&fa),
+        poses: None,
+    };
+    let e = small_model().forward(&set.history(), &f).unwrap_err();
+    assert!(
+        matches!(&e, Error::NonFinite { name, index, .. } if name == "future_actions" && index == &vec![1, 0, 1]),
+        "{e:?}"
+    );
+}
+
+#[test]
+fn integer_input_tensor_is_refused() {
+    let mut raw = Raw::fixture("official_small_golden.safetensors");
+    raw.get_mut("actions").1 = Dtype::I32;
+    let file = TensorFile::from_bytes(raw.bytes(), "inputs").unwrap();
+    let e = InputSet::from_file(&file).unwrap_err();
+    assert!(
+        matches!(&e, Error::Dtype { name, .. } if name == "actions"),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn context_of_another_batch_is_refused() {
+    let set = golden_inputs();
+    let model = small_model();
+    let ctx = model.encode(&set.history()).unwrap();
+    let e = model.decode(&ctx, &Futures::default(), 3).unwrap_err();
+    assert!(
+        matches!(&e, Error::Input { name, .. } if name == "context"),
+        "{e:?}"
+    );
+    message(&e);
+}

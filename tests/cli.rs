@@ -1,0 +1,154 @@
+//! The `vertiformer` binary end to end: `infer` reproduces the reference goldens, `info`,
+//! `init` and `bench` work, and a bad file gives a clear error and a failing exit code.
+
+mod common;
+
+use std::process::Command;
+
+use common::{assert_close, fixture};
+use vertiformer::model::TensorFile;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("vertiformer-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "failed: {stdout}\n{stderr}");
+    stdout
+}
+
+#[test]
+fn infer_reproduces_the_goldens_for_every_task() {
+    let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+    for task in ["fkd", "ikd", "bc", "all"] {
+        let out = tmp(&format!("pred-{task}.safetensors"));
+        run_ok(
+            bin()
+                .args(["infer", "--backend", "cpu", "--task", task])
+                .arg("--weights")
+                .arg(fixture("official_small_weights.safetensors"))
+                .arg("--inputs")
+                .arg(fixture("official_small_golden.safetensors"))
+                .arg("--output")
+                .arg(&out),
+        );
+        let pred = TensorFile::read(&out).unwrap();
+        for name in ["pred_poses", "pred_actions"] {
+            let got = pred.f32(name).unwrap();
+            let (shape, want) = golden.f64(&format!("{task}.{name}")).unwrap();
+            assert_eq!(got.shape, shape);
+            // Same bound and reasoning as tests/parity_reference.rs.
+            assert_close(&format!("cli {task} {name}"), &got.data, &want, 1e-5, 1e-4);
+        }
+    }
+}
+
+#[test]
+fn infer_without_task_follows_the_futures_present() {
+    // The golden file holds both futures: the implied task is `all`.
+    let out = tmp("pred-implied.safetensors");
+    let stdout = run_ok(
+        bin()
+            .args(["infer", "--backend", "cpu", "--inputs"])
+            .arg(fixture("official_small_golden.safetensors"))
+            .arg("--output")
+            .arg(&out),
+    );
+    assert!(stdout.starts_with("all:"), "{stdout}");
+    let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+    let got = TensorFile::read(&out).unwrap().f32("pred_poses").unwrap();
+    assert_close(
+        "bundled all",
+        &got.data,
+        &golden.f64("all.pred_poses").unwrap().1,
+        1e-5,
+        1e-4,
+    );
+}
+
+#[test]
+fn info_reports_configuration_and_tensor_use() {
+    let stdout = run_ok(
+        bin()
+            .arg("info")
+            .arg("--weights")
+            .arg(fixture("official_small_weights_tied.safetensors")),
+    );
+    assert!(stdout.contains("d_model          64"), "{stdout}");
+    assert!(stdout.contains("nhead            4 (metadata)"), "{stdout}");
+    assert!(
+        stdout.contains("patch_encoder.weight (tied: taken from patch_decoder.weight)"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("encoder.img_decoder.0.weight"), "{stdout}");
+}
+
+#[test]
+fn init_writes_a_loadable_checkpoint_and_bench_prints_json() {
+    let w = tmp("small-init.safetensors");
+    let stdout = run_ok(
+        bin()
+            .args(["init", "--preset", "small", "--seed", "3", "--output"])
+            .arg(&w),
+    );
+    assert!(stdout.contains("not a trained model"), "{stdout}");
+    let info = run_ok(bin().arg("info").arg("--weights").arg(&w));
+    assert!(info.contains("unknown tensors (ignored) (0)"), "{info}");
+    let json = run_ok(
+        bin()
+            .args([
+                "bench",
+                "--batch",
+                "5",
+                "--iters",
+                "3",
+                "--backend",
+                "cpu",
+                "--json",
+                "--weights",
+            ])
+            .arg(&w),
+    );
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    for key in [
+        "backend",
+        "adapter",
+        "batch",
+        "task",
+        "median_ms",
+        "min_ms",
+        "max_ms",
+        "gflop_per_s",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key} in {json}");
+    }
+    assert_eq!(v["batch"], 5);
+    assert!(v["median_ms"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn bad_checkpoint_fails_with_a_clear_message() {
+    let bad = tmp("truncated.safetensors");
+    let bytes = std::fs::read(fixture("official_small_weights.safetensors")).unwrap();
+    std::fs::write(&bad, &bytes[..1000]).unwrap();
+    let out = bin()
+        .args(["info", "--weights"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("truncated.safetensors") && stderr.contains("not a valid safetensors"),
+        "{stderr}"
+    );
+}
