@@ -15,6 +15,29 @@
 //!    candidates against the broadcast context.
 //! 4. The CPU backend ([`cpu`]) runs every Linear of all candidates as one GEMM
 //!    ([`cpu::gemm`]) and the short attentions per candidate ([`cpu::ops`]).
+//!
+//! ```
+//! use std::path::Path;
+//! use vertiformer::{Backend, Engine, Futures, History, LoadOptions};
+//!
+//! let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+//!     .join("weights/fixtures/official_small_weights.safetensors");
+//! let engine = Engine::load(&path, LoadOptions::default(), Backend::Cpu)?;
+//! let cfg = *engine.config();
+//! let (t, p, s) = (cfg.history_len, cfg.pred_len, cfg.patch_size);
+//!
+//! // The robot's recent past: T terrain patches, actions and pose deltas (model units) ...
+//! let (patches, actions, poses) = (vec![0.0; t * s * s], vec![0.5; t * 2], vec![0.0; t * 6]);
+//! let history = History { batch: 1, patches: &patches, actions: &actions, poses: &poses };
+//! let ctx = engine.encode(&history)?;
+//!
+//! // ... encoded once, then 1000 candidate action sequences decoded against it (FKD).
+//! let k = 1000;
+//! let candidates: Vec<f32> = (0..k * p * 2).map(|i| (i % 7) as f32 * 0.1).collect();
+//! let pred = engine.decode(&ctx, &Futures { actions: Some(&candidates), poses: None }, k)?;
+//! assert_eq!(pred.poses.len(), k * p * 6); // [K, P, 6] predicted pose deltas
+//! # Ok::<(), vertiformer::Error>(())
+//! ```
 
 pub mod cpu;
 pub mod engine;
@@ -23,4 +46,4 @@ pub mod model;
 
 pub use engine::{Backend, Engine};
 pub use error::{Error, Result};
-pub use model::{Futures, History, ModelConfig, Prediction, Task, Weights};
+pub use model::{Futures, History, LoadOptions, ModelConfig, Prediction, Task, Weights};
