@@ -13,20 +13,24 @@ fn model(preset: Preset) -> CpuModel {
     let ck = random::checkpoint(&preset.config(), 1);
     let bytes = tensors::to_bytes(&ck.tensors, Some(ck.metadata)).unwrap();
     let file = TensorFile::from_bytes(bytes, "bench checkpoint").unwrap();
-    CpuModel::new(Arc::new(Weights::from_file(&file, LoadOptions::default()).unwrap().0))
+    CpuModel::new(Arc::new(
+        Weights::from_file(&file, LoadOptions::default()).unwrap().0,
+    ))
 }
 
 fn bench(c: &mut Criterion) {
     for (name, preset) in [("paper", Preset::Paper), ("small", Preset::Small)] {
         let m = model(preset);
         let cfg = m.weights().config;
-        let (enc, dec) = cfg.macs_per_candidate();
+        let macs = cfg.macs_per_candidate();
         let mut g = c.benchmark_group(format!("cpu_fkd_{name}"));
         g.sample_size(10).warm_up_time(Duration::from_secs(2));
         for batch in [1usize, 1000] {
             let set = random::inputs(&cfg, batch, 7);
             let f = set.futures(vertiformer::Task::Fkd).unwrap();
-            g.throughput(Throughput::Elements(2 * (enc + dec) * batch as u64));
+            g.throughput(Throughput::Elements(
+                2 * (macs.encode + macs.decode) * batch as u64,
+            ));
             g.measurement_time(Duration::from_secs(if batch == 1 { 5 } else { 20 }));
             g.bench_with_input(BenchmarkId::new("forward", batch), &batch, |b, _| {
                 b.iter(|| m.forward(&set.history(), &f).unwrap())
@@ -39,7 +43,7 @@ fn bench(c: &mut Criterion) {
             actions: set.future_actions.as_ref().map(|t| &t.data[..]),
             poses: None,
         };
-        g.throughput(Throughput::Elements(2 * dec * 1000));
+        g.throughput(Throughput::Elements(2 * macs.decode_shared * 1000));
         g.bench_function(BenchmarkId::new("decode_shared_context", 1000), |b| {
             b.iter(|| m.decode(&ctx, &fa, 1000).unwrap())
         });

@@ -6,7 +6,7 @@
 use std::sync::Arc;
 
 use crate::cpu::gemm::{Epilogue, Mat, gemm_nt, linear};
-use crate::cpu::ops::{AttnShape, Rows, attention, layer_norm, rms_norm};
+use crate::cpu::ops::{AttnShape, Layout, Rows, attention, layer_norm, rms_norm};
 use crate::error::{Error, Result};
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::weights::{Attention, Linear, Weights};
@@ -208,12 +208,12 @@ impl CpuModel {
         let mut att = vec![0f32; rows * d];
         let mut ffb = vec![0f32; rows * ff];
         let full = AttnShape {
-            queries: n,
             keys: n,
             d_model: d,
             heads: cfg.nhead,
             causal: false,
         };
+        let seq = Layout::CandidateMajor { per: n };
         let layers = &e.layers;
         let (last, body) = match layers.split_last() {
             Some((last, body)) => (Some(last), body),
@@ -229,14 +229,8 @@ impl CpuModel {
                 3 * d,
                 Epilogue::Store,
             );
-            let r = |offset| Rows {
-                data: &qkv,
-                stride: 3 * d,
-                offset,
-                rows_per_candidate: n,
-                first: 0,
-            };
-            attention(full, b, r(0), r(d), r(2 * d), &mut att);
+            let r = |offset| Rows::candidate_major(&qkv, 3 * d, offset, n);
+            attention(full, seq, 0, r(0), r(d), r(2 * d), &mut att);
             linear(
                 &att,
                 rows,
@@ -267,22 +261,10 @@ impl CpuModel {
             let hq = gather_rows(&hbuf, d, n, 0..p);
             let mut q = vec![0f32; crows * d];
             q_projection(&hq, crows, &l.self_attn, &mut q);
-            let shape = AttnShape { queries: p, ..full };
-            let qr = Rows {
-                data: &q,
-                stride: d,
-                offset: 0,
-                rows_per_candidate: p,
-                first: 0,
-            };
-            let kr = |offset| Rows {
-                data: kv,
-                stride: 2 * d,
-                offset,
-                rows_per_candidate: n,
-                first: 0,
-            };
-            attention(shape, b, qr, kr(0), kr(d), &mut att[..crows * d]);
+            let qr = Rows::candidate_major(&q, d, 0, p);
+            let kr = |offset| Rows::candidate_major(kv, 2 * d, offset, n);
+            let ctx_only = Layout::CandidateMajor { per: p };
+            attention(full, ctx_only, 0, qr, kr(0), kr(d), &mut att[..crows * d]);
             linear(
                 &att,
                 crows,
@@ -340,6 +322,10 @@ impl CpuModel {
         }
     }
 
+    /// The decoder. Rows are **token-major** (row `i·N + b` is token `i` of candidate `b`), so
+    /// the tokens that need work form contiguous row ranges: with causal masks, token 0 attends
+    /// to key 0 alone (its output is value 0 exactly), so neither attention computes queries for
+    /// it, and with a shared context its cross-attention output is one vector for all candidates.
     fn decode_traced(
         &self,
         ctx: &Context,
@@ -351,6 +337,7 @@ impl CpuModel {
         let cfg = w.config;
         let (d, p, ff) = (cfg.d_model, cfg.pred_len, cfg.dim_feedforward);
         let rows = batch * p;
+        let later = batch..rows; // rows of tokens 1..P
 
         // Query halves: [actions | poses], each pre_norm(encoder(future)) or the mask token.
         let mut qcat = vec![0f32; rows * d];
@@ -359,55 +346,61 @@ impl CpuModel {
             (f.poses, &w.pose_encoder, &w.input_mask_poses, d / 2),
         ];
         for (future, enc, mask, col) in halves {
+            let width = enc.in_features;
             match future {
                 Some(values) => {
-                    linear(values, rows, enc, &mut qcat[col..], d, Epilogue::Store);
+                    for i in 0..p {
+                        let x = Mat {
+                            data: &values[i * width..],
+                            rows: batch,
+                            stride: p * width,
+                        };
+                        let y = &mut qcat[i * batch * d + col..];
+                        gemm_nt(x, width, &enc.weight, d / 2, None, y, d, Epilogue::Store);
+                    }
                     rms_norm(&mut qcat[col..], d, &w.pre_norm);
                 }
                 None => {
-                    for (i, row) in qcat.chunks_mut(d).enumerate() {
-                        let m = &mask[(i % p) * d / 2..(i % p + 1) * d / 2];
-                        row[col..col + d / 2].copy_from_slice(m);
+                    for (r, row) in qcat.chunks_mut(d).enumerate() {
+                        let i = r / batch;
+                        row[col..col + d / 2].copy_from_slice(&mask[i * d / 2..(i + 1) * d / 2]);
                     }
                 }
             }
         }
         let mut x = vec![0f32; rows * d];
         linear(&qcat, rows, &w.patch_encoder, &mut x, d, Epilogue::Store);
+        drop(qcat);
         if let Some(tr) = trace.as_mut() {
-            tr.query = x.clone();
+            tr.query = to_candidate_major(&x, batch, p, d);
         }
 
         let mut hbuf = vec![0f32; rows * d];
-        let mut qkv = vec![0f32; rows * 3 * d];
+        let mut kv = vec![0f32; rows * 2 * d];
+        let mut q = vec![0f32; rows * d];
         let mut att = vec![0f32; rows * d];
         let mut ffb = vec![0f32; rows * ff];
         let causal = AttnShape {
-            queries: p,
             keys: p,
             d_model: d,
             heads: cfg.nhead,
             causal: true,
         };
-        let ctx_rows = if ctx.batch == 1 { 0 } else { p };
-        for (l, kv) in w.decoder_layers.iter().zip(&ctx.cross_kv) {
+        let layout = Layout::TokenMajor { batch };
+        let shared = ctx.batch == 1;
+        for (l, mem_kv) in w.decoder_layers.iter().zip(&ctx.cross_kv) {
+            // Causal self-attention; queries for tokens 1.. only.
             layer_norm(&x, &l.norm1, &mut hbuf);
-            linear(
-                &hbuf,
-                rows,
-                &l.self_attn.in_proj,
-                &mut qkv,
-                3 * d,
-                Epilogue::Store,
+            kv_projection(&hbuf, rows, &l.self_attn, &mut kv);
+            q_projection(
+                &hbuf[later.start * d..],
+                later.len(),
+                &l.self_attn,
+                &mut q[later.start * d..],
             );
-            let r = |offset| Rows {
-                data: &qkv,
-                stride: 3 * d,
-                offset,
-                rows_per_candidate: p,
-                first: 0,
-            };
-            attention(causal, batch, r(0), r(d), r(2 * d), &mut att);
+            let qr = Rows::token_major(&q, d, 0, batch);
+            let kr = |offset| Rows::token_major(&kv, 2 * d, offset, batch);
+            attention(causal, layout, 0, qr, kr(0), kr(d), &mut att);
             linear(
                 &att,
                 rows,
@@ -417,32 +410,59 @@ impl CpuModel {
                 Epilogue::Accumulate,
             );
 
+            // Causal cross-attention to the memory (keys and values cached in the context).
             layer_norm(&x, &l.norm2, &mut hbuf);
-            let q = &mut qkv[..rows * d];
-            q_projection(&hbuf, rows, &l.cross_attn, q);
-            let qr = Rows {
-                data: q,
-                stride: d,
-                offset: 0,
-                rows_per_candidate: p,
-                first: 0,
-            };
+            q_projection(
+                &hbuf[later.start * d..],
+                later.len(),
+                &l.cross_attn,
+                &mut q[later.start * d..],
+            );
+            let qr = Rows::token_major(&q, d, 0, batch);
+            let step = if shared { 0 } else { p };
             let kr = |offset| Rows {
-                data: kv,
+                data: mem_kv,
                 stride: 2 * d,
                 offset,
-                rows_per_candidate: ctx_rows,
-                first: 0,
+                cand_step: step,
+                tok_step: 1,
             };
-            attention(causal, batch, qr, kr(0), kr(d), &mut att);
-            linear(
-                &att,
-                rows,
-                &l.cross_attn.out_proj,
-                &mut x,
-                d,
-                Epilogue::Accumulate,
-            );
+            if shared {
+                // Token 0's output is out_proj(value 0 of the one memory): the same row for all.
+                let mut row0 = vec![0f32; d];
+                linear(
+                    &mem_kv[d..2 * d],
+                    1,
+                    &l.cross_attn.out_proj,
+                    &mut row0,
+                    d,
+                    Epilogue::Store,
+                );
+                for xr in x[..batch * d].chunks_mut(d) {
+                    xr.iter_mut().zip(&row0).for_each(|(a, b)| *a += b);
+                }
+                let out = &mut att[later.start * d..];
+                attention(causal, layout, batch, qr, kr(0), kr(d), out);
+                let rest = &mut x[later.start * d..];
+                linear(
+                    &att[later.start * d..],
+                    later.len(),
+                    &l.cross_attn.out_proj,
+                    rest,
+                    d,
+                    Epilogue::Accumulate,
+                );
+            } else {
+                attention(causal, layout, 0, qr, kr(0), kr(d), &mut att);
+                linear(
+                    &att,
+                    rows,
+                    &l.cross_attn.out_proj,
+                    &mut x,
+                    d,
+                    Epilogue::Accumulate,
+                );
+            }
 
             feed_forward(
                 &mut x,
@@ -454,7 +474,7 @@ impl CpuModel {
             );
         }
         if let Some(tr) = trace.as_mut() {
-            tr.decoder_out = x.clone();
+            tr.decoder_out = to_candidate_major(&x, batch, p, d);
         }
         rms_norm(&mut x, d, &w.mid_norm);
         let z = &mut hbuf;
@@ -462,8 +482,28 @@ impl CpuModel {
         rms_norm(z, d, &w.post_norm);
         let mut poses = vec![0f32; rows * 6];
         let mut actions = vec![0f32; rows * 2];
-        linear(z, rows, &w.pose_decoder, &mut poses, 6, Epilogue::Store);
-        linear(z, rows, &w.action_decoder, &mut actions, 2, Epilogue::Store);
+        for i in 0..p {
+            let zi = Mat {
+                data: &z[i * batch * d..],
+                rows: batch,
+                stride: d,
+            };
+            for (head, out, width) in [
+                (&w.pose_decoder, &mut poses, 6),
+                (&w.action_decoder, &mut actions, 2),
+            ] {
+                gemm_nt(
+                    zi,
+                    d,
+                    &head.weight,
+                    width,
+                    None,
+                    &mut out[i * width..],
+                    p * width,
+                    Epilogue::Store,
+                );
+            }
+        }
         Prediction {
             batch,
             poses,
@@ -486,6 +526,17 @@ fn feed_forward(
     layer_norm(&x[..rows * d], norm, h);
     linear(h, rows, l1, ffb, l1.out_features, Epilogue::Gelu);
     linear(ffb, rows, l2, x, d, Epilogue::Accumulate);
+}
+
+/// Token-major `[P, B, D]` rows reordered candidate-major `[B, P, D]`.
+fn to_candidate_major(x: &[f32], batch: usize, p: usize, d: usize) -> Vec<f32> {
+    let mut out = vec![0f32; x.len()];
+    for i in 0..p {
+        for b in 0..batch {
+            out[(b * p + i) * d..][..d].copy_from_slice(&x[(i * batch + b) * d..][..d]);
+        }
+    }
+    out
 }
 
 /// Rows `range` of every `per`-row candidate block of `x` (width `d`), contiguous.

@@ -61,19 +61,20 @@ pub fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
 /// Shapes of one batched attention call.
 #[derive(Debug, Clone, Copy)]
 pub struct AttnShape {
-    /// Query tokens per candidate.
-    pub queries: usize,
     /// Key/value tokens per candidate.
     pub keys: usize,
     /// Model width (all heads).
     pub d_model: usize,
     /// Number of heads.
     pub heads: usize,
-    /// Query `i` sees keys `j ≤ i` only.
+    /// Query `i` sees keys `j ≤ i` only. Query 0 then sees key 0 alone, so its output is value
+    /// 0 exactly and its query row is never read (callers may leave it uncomputed).
     pub causal: bool,
 }
 
-/// Where queries, keys and values live: row-major rows with a stride, columns from an offset.
+/// An operand stored as rows of `stride` floats: token `t` of candidate `b` is row
+/// `b * cand_step + t * tok_step`, starting at column `offset`. `cand_step = 0` shares one
+/// candidate's rows with all candidates (a broadcast context).
 #[derive(Debug, Clone, Copy)]
 pub struct Rows<'a> {
     /// Backing data.
@@ -82,25 +83,74 @@ pub struct Rows<'a> {
     pub stride: usize,
     /// Column where this operand starts within a row.
     pub offset: usize,
-    /// Rows per candidate in `data` (0: all candidates share candidate 0's rows).
-    pub rows_per_candidate: usize,
-    /// Row of candidate `b`'s first token relative to `b * rows_per_candidate`.
-    pub first: usize,
+    /// Row distance between candidates.
+    pub cand_step: usize,
+    /// Row distance between tokens.
+    pub tok_step: usize,
 }
 
-impl Rows<'_> {
+impl<'a> Rows<'a> {
+    /// Candidate-major rows: `per` tokens of each candidate in a row.
+    pub fn candidate_major(data: &'a [f32], stride: usize, offset: usize, per: usize) -> Self {
+        Rows {
+            data,
+            stride,
+            offset,
+            cand_step: per,
+            tok_step: 1,
+        }
+    }
+
+    /// Token-major rows: token `t` of all `batch` candidates in a block.
+    pub fn token_major(data: &'a [f32], stride: usize, offset: usize, batch: usize) -> Self {
+        Rows {
+            data,
+            stride,
+            offset,
+            cand_step: 1,
+            tok_step: batch,
+        }
+    }
+
     #[inline]
-    fn row(&self, b: usize, t: usize) -> &[f32] {
-        let r = b * self.rows_per_candidate + self.first + t;
+    fn get(&self, b: usize, t: usize) -> &'a [f32] {
+        let r = b * self.cand_step + t * self.tok_step;
         &self.data[r * self.stride + self.offset..]
     }
 }
 
-/// Multi-head scaled dot-product attention for `batch` candidates; writes `queries` rows of
-/// width `d_model` per candidate into `out` (contiguous).
+/// How output rows map to (candidate, query token).
+#[derive(Debug, Clone, Copy)]
+pub enum Layout {
+    /// Row `r` is token `r % per` of candidate `r / per`.
+    CandidateMajor {
+        /// Query tokens per candidate.
+        per: usize,
+    },
+    /// Row `r` is token `r / batch` of candidate `r % batch`.
+    TokenMajor {
+        /// Candidates.
+        batch: usize,
+    },
+}
+
+impl Layout {
+    #[inline]
+    fn locate(self, r: usize) -> (usize, usize) {
+        match self {
+            Layout::CandidateMajor { per } => (r / per, r % per),
+            Layout::TokenMajor { batch } => (r % batch, r / batch),
+        }
+    }
+}
+
+/// Multi-head scaled dot-product attention: writes `out.len() / d_model` rows of width
+/// `d_model`; `out` row `r` is the output of the query that `layout` assigns to row
+/// `first_row + r` (so a caller can compute a contiguous subset of the rows).
 pub fn attention(
     s: AttnShape,
-    batch: usize,
+    layout: Layout,
+    first_row: usize,
     q: Rows<'_>,
     k: Rows<'_>,
     v: Rows<'_>,
@@ -108,47 +158,59 @@ pub fn attention(
 ) {
     let (d, hd) = (s.d_model, s.d_model / s.heads);
     let scale = 1.0 / (hd as f32).sqrt();
-    let per = s.queries * d;
-    let task = |(b, o): (usize, &mut [f32])| {
-        let mut scores = vec![0f32; s.keys];
+    let one_row = |r: usize, o: &mut [f32], scores: &mut [f32]| {
+        let (b, i) = layout.locate(r);
+        if s.causal && i == 0 {
+            o.copy_from_slice(&v.get(b, 0)[..d]);
+            return;
+        }
+        let nk = if s.causal {
+            (i + 1).min(s.keys)
+        } else {
+            s.keys
+        };
+        let qi = &q.get(b, i)[..d];
         for h in 0..s.heads {
             let c = h * hd;
-            for i in 0..s.queries {
-                let qi = &q.row(b, i)[c..c + hd];
-                let nk = if s.causal {
-                    (i + 1).min(s.keys)
-                } else {
-                    s.keys
-                };
-                let mut max = f32::NEG_INFINITY;
-                for (j, sc) in scores[..nk].iter_mut().enumerate() {
-                    let kj = &k.row(b, j)[c..c + hd];
-                    *sc = qi.iter().zip(kj).map(|(a, b)| a * b).sum::<f32>() * scale;
-                    max = max.max(*sc);
-                }
-                let mut sum = 0f32;
-                for sc in &mut scores[..nk] {
-                    *sc = (*sc - max).exp();
-                    sum += *sc;
-                }
-                let oi = &mut o[i * d + c..i * d + c + hd];
-                oi.fill(0.0);
-                for (j, sc) in scores[..nk].iter().enumerate() {
-                    let p = sc / sum;
-                    let vj = &v.row(b, j)[c..c + hd];
-                    oi.iter_mut().zip(vj).for_each(|(acc, x)| *acc += p * x);
-                }
+            let mut max = f32::NEG_INFINITY;
+            for (j, sc) in scores[..nk].iter_mut().enumerate() {
+                let kj = &k.get(b, j)[c..c + hd];
+                *sc = qi[c..c + hd]
+                    .iter()
+                    .zip(kj)
+                    .map(|(a, b)| a * b)
+                    .sum::<f32>()
+                    * scale;
+                max = max.max(*sc);
+            }
+            let mut sum = 0f32;
+            for sc in &mut scores[..nk] {
+                *sc = (*sc - max).exp();
+                sum += *sc;
+            }
+            let oh = &mut o[c..c + hd];
+            oh.fill(0.0);
+            for (j, sc) in scores[..nk].iter().enumerate() {
+                let p = sc / sum;
+                let vj = &v.get(b, j)[c..c + hd];
+                oh.iter_mut().zip(vj).for_each(|(acc, x)| *acc += p * x);
             }
         }
     };
-    let chunks = out[..batch * per].chunks_mut(per).enumerate();
-    if batch >= 64 {
-        out[..batch * per]
-            .par_chunks_mut(per)
+    let block = |(n, chunk): (usize, &mut [f32])| {
+        let mut scores = vec![0f32; s.keys];
+        for (r, o) in chunk.chunks_mut(d).enumerate() {
+            one_row(first_row + n * ROWS_PER_TASK + r, o, &mut scores);
+        }
+    };
+    if out.len() >= 2 * ROWS_PER_TASK * d {
+        out.par_chunks_mut(ROWS_PER_TASK * d)
             .enumerate()
-            .for_each(task);
+            .for_each(block);
     } else {
-        chunks.for_each(task);
+        out.chunks_mut(ROWS_PER_TASK * d)
+            .enumerate()
+            .for_each(block);
     }
 }
 
@@ -209,35 +271,79 @@ mod tests {
         let (d, heads, n) = (4, 2, 3);
         let qkv: Vec<f32> = (0..n * 3 * d).map(|i| (i as f32 * 0.7).cos()).collect();
         let shape = AttnShape {
-            queries: n,
             keys: n,
             d_model: d,
             heads,
             causal: true,
         };
-        let rows = |offset| Rows {
-            data: &qkv,
-            stride: 3 * d,
-            offset,
-            rows_per_candidate: n,
-            first: 0,
+        let layout = Layout::CandidateMajor { per: n };
+        let run = |qkv: &[f32]| {
+            let r = |offset| Rows::candidate_major(qkv, 3 * d, offset, n);
+            let mut out = vec![0f32; n * d];
+            attention(shape, layout, 0, r(0), r(d), r(2 * d), &mut out);
+            out
         };
-        let mut out = vec![0f32; n * d];
-        attention(shape, 1, rows(0), rows(d), rows(2 * d), &mut out);
+        let out = run(&qkv);
         assert_eq!(&out[..d], &qkv[2 * d..3 * d]);
         // Query 1 mixes values 0 and 1 only: changing value 2 leaves it unchanged.
         let mut qkv2 = qkv.clone();
         qkv2[2 * 3 * d + 2 * d] += 10.0;
-        let rows2 = |offset| Rows {
-            data: &qkv2,
-            stride: 3 * d,
-            offset,
-            rows_per_candidate: n,
-            first: 0,
-        };
-        let mut out2 = vec![0f32; n * d];
-        attention(shape, 1, rows2(0), rows2(d), rows2(2 * d), &mut out2);
+        let out2 = run(&qkv2);
         assert_eq!(&out[..2 * d], &out2[..2 * d]);
         assert_ne!(out[2 * d], out2[2 * d]);
+    }
+
+    #[test]
+    fn token_major_and_candidate_major_layouts_agree() {
+        // Two candidates, three tokens: the same numbers stored both ways give the same rows.
+        let (d, heads, n, b) = (4, 2, 3, 2);
+        let cm: Vec<f32> = (0..b * n * 3 * d)
+            .map(|i| (i as f32 * 0.31).sin())
+            .collect();
+        let mut tm = vec![0f32; cm.len()];
+        for c in 0..b {
+            for t in 0..n {
+                let (src, dst) = ((c * n + t) * 3 * d, (t * b + c) * 3 * d);
+                tm[dst..dst + 3 * d].copy_from_slice(&cm[src..src + 3 * d]);
+            }
+        }
+        for causal in [false, true] {
+            let shape = AttnShape {
+                keys: n,
+                d_model: d,
+                heads,
+                causal,
+            };
+            let mut out_cm = vec![0f32; b * n * d];
+            let r = |o| Rows::candidate_major(&cm, 3 * d, o, n);
+            attention(
+                shape,
+                Layout::CandidateMajor { per: n },
+                0,
+                r(0),
+                r(d),
+                r(2 * d),
+                &mut out_cm,
+            );
+            let mut out_tm = vec![0f32; b * n * d];
+            let r = |o| Rows::token_major(&tm, 3 * d, o, b);
+            attention(
+                shape,
+                Layout::TokenMajor { batch: b },
+                0,
+                r(0),
+                r(d),
+                r(2 * d),
+                &mut out_tm,
+            );
+            for c in 0..b {
+                for t in 0..n {
+                    assert_eq!(
+                        out_cm[(c * n + t) * d..][..d],
+                        out_tm[(t * b + c) * d..][..d]
+                    );
+                }
+            }
+        }
     }
 }

@@ -114,10 +114,9 @@ impl ModelConfig {
         Ok(())
     }
 
-    /// Multiply-adds of one forward for one candidate: `(encoder, decoder)`, counting the GEMMs
-    /// and attention products the CPU path performs (the last encoder layer only for the `P`
-    /// context tokens; the context tokens' embedding is shared by all candidates and not counted).
-    pub fn macs_per_candidate(&self) -> (u64, u64) {
+    /// Multiply-adds per candidate of what the CPU path computes (GEMMs and attention
+    /// products; norms and activations are not counted). FKD futures.
+    pub fn macs_per_candidate(&self) -> MacCount {
         let (d, f, p, t) = (
             self.d_model as u64,
             self.dim_feedforward as u64,
@@ -126,27 +125,58 @@ impl ModelConfig {
         );
         let n = p + t;
         let s2 = self.patch_len() as u64;
-        let layer_full = |tok: u64| tok * (3 * d * d + d * d + 2 * d * f) + 2 * tok * n * d;
-        let embed = t * (s2 * d / 2 + 2 * d / 4 + 6 * d / 4) + t * d * d;
-        let le = self.encoder_layers as u64;
-        let mut enc = embed + (le.saturating_sub(1)) * layer_full(n);
-        if le > 0 {
-            // last layer: K, V over all tokens; Q, out_proj, FF and attention for P tokens only.
-            enc += n * 2 * d * d + p * (d * d + d * d + 2 * d * f) + 2 * p * n * d;
+        let (le, ld) = (self.encoder_layers as u64, self.decoder_layers as u64);
+        // History tokens only: the context tokens' embedding is the same for every candidate.
+        let embed = t * (s2 * d / 2 + 2 * d / 4 + 6 * d / 4 + d * d);
+        let full_layer = n * (4 * d * d + 2 * d * f) + 2 * n * n * d;
+        // Last layer: keys and values over all tokens, the rest for the P context tokens.
+        let last_layer = n * 2 * d * d + p * (2 * d * d + 2 * d * f) + 2 * p * n * d;
+        let layers = if le == 0 {
+            0
+        } else {
+            (le - 1) * full_layer + last_layer
+        };
+        // patch_decoder, the memory's patch_encoder, and the cross-attention K/V per layer.
+        let context = 2 * p * d * d + ld * p * 2 * d * d;
+        let encode = embed + layers + context;
+        let causal_pairs = p * (p + 1) / 2;
+        let later = p.saturating_sub(1);
+        let common = p * 2 * d / 2 /* future actions */ + p * d * d /* query patch_encoder */
+            + p * d * d /* patch_decoder */ + p * 8 * d /* heads */;
+        let layer = |cross_out_rows: u64| {
+            p * 2 * d * d + later * d * d + p * d * d + 2 * causal_pairs * d /* self-attention */
+                + later * d * d + cross_out_rows * d * d + 2 * causal_pairs * d /* cross */
+                + p * 2 * d * f /* feed-forward */
+        };
+        MacCount {
+            encode,
+            decode: common + ld * layer(p),
+            decode_shared: common + ld * layer(later),
         }
-        enc += p * d * d; // patch_decoder on the context tokens
-        let dec_layer = p * (3 * d * d + d * d)
-            + p * (d * d + d * d)
-            + p * 2 * d * d
-            + p * 2 * d * f
-            + 4 * p * p * d;
-        let dec = p * d * d /* memory patch_encoder */
-            + p * (2 * d / 2 + 6 * d / 2) /* futures */
-            + p * d * d /* query patch_encoder */
-            + self.decoder_layers as u64 * dec_layer
-            + p * d * d /* patch_decoder */
-            + p * d * 8; /* heads */
-        (enc, dec)
+    }
+}
+
+/// Multiply-adds per candidate of each part of the forward ([`ModelConfig::macs_per_candidate`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MacCount {
+    /// Encoder, including the context's memory and cross-attention keys and values.
+    pub encode: u64,
+    /// Decoder against a per-candidate context.
+    pub decode: u64,
+    /// Decoder against one context shared by all candidates (token 0's cross-attention output
+    /// is then the same for every candidate).
+    pub decode_shared: u64,
+}
+
+impl MacCount {
+    /// GFLOP (2 per multiply-add) of a full forward (encode + decode) for `batch` candidates.
+    pub fn forward_gflop(&self, batch: usize) -> f64 {
+        2.0 * (self.encode + self.decode) as f64 * batch as f64 / 1e9
+    }
+
+    /// GFLOP of a decode for `batch` candidates against a shared context.
+    pub fn shared_decode_gflop(&self, batch: usize) -> f64 {
+        2.0 * self.decode_shared as f64 * batch as f64 / 1e9
     }
 }
 

@@ -7,7 +7,7 @@ pub mod random;
 pub mod tensors;
 pub mod weights;
 
-pub use config::{ModelConfig, Preset, Stats};
+pub use config::{MacCount, ModelConfig, Preset, Stats};
 pub use io::{Futures, History, InputSet, Prediction, Task};
 pub use tensors::{Tensor, TensorFile};
 pub use weights::{LoadOptions, LoadReport, Weights};

@@ -78,9 +78,12 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
     let (min, max) = (times[0], times[times.len() - 1]);
-    let (enc, dec) = cfg.macs_per_candidate();
-    let macs = if a.shared_context { dec } else { enc + dec };
-    let gflop = 2.0 * macs as f64 * a.batch as f64 / 1e9;
+    let macs = cfg.macs_per_candidate();
+    let gflop = if a.shared_context {
+        macs.shared_decode_gflop(a.batch)
+    } else {
+        macs.forward_gflop(a.batch)
+    };
     let gflops = gflop / (median / 1e3);
     let what = if a.shared_context {
         "decode (shared context)"

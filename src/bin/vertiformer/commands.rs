@@ -105,12 +105,14 @@ pub fn info(weights: Option<&Path>, heads: Option<usize>) -> Result<()> {
     println!("  pred_len         {}", c.pred_len);
     println!("  patch_size       {}", c.patch_size);
     println!("parameters used by the forward: {}", w.parameter_count());
-    let (enc, dec) = c.macs_per_candidate();
+    let m = c.macs_per_candidate();
     println!(
-        "GFLOP per candidate per forward: {:.4} (encoder {:.4}, decoder {:.4})",
-        2.0 * (enc + dec) as f64 / 1e9,
-        2.0 * enc as f64 / 1e9,
-        2.0 * dec as f64 / 1e9
+        "GFLOP per candidate: forward {:.4} (encode {:.4}, decode {:.4}); decode against a \
+         shared context {:.4}",
+        m.forward_gflop(1),
+        2.0 * m.encode as f64 / 1e9,
+        2.0 * m.decode as f64 / 1e9,
+        m.shared_decode_gflop(1)
     );
     if w.stats != Default::default() {
         println!("normalisation statistics: {:?}", w.stats);
