@@ -55,15 +55,17 @@ fn shared_context_decode_equals_broadcast_history_decode() {
         let shared = model.decode(&model.encode(&h1).unwrap(), &f, 4).unwrap();
         let full = model.forward(&h4, &f).unwrap();
         let wide = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
-        // Same arithmetic on the same numbers; only the GEMM's blocking may differ with the
-        // batch size, so the results agree to f32 rounding.
+        // Same function on the same numbers; the GEMM's blocking (and so its summation order)
+        // differs with the batch size and the shared path computes token 0's cross-attention
+        // output once. Each f32 evaluation is within ~1e-6 relative of the exact value (the
+        // reference parity test measures 5e-7 to 9e-7), so two of them agree to a few 1e-6.
         for (a, b) in [
             (&shared.poses, &full.poses),
             (&shared.actions, &full.actions),
         ] {
             let (rel, max) = errors(a, &wide(b));
             assert!(
-                rel < 1e-6 && max < 1e-5,
+                rel < 5e-6 && max < 1e-5,
                 "{:?}: rel {rel:e} max {max:e}",
                 f.task()
             );

@@ -32,11 +32,40 @@ fn rows_mut(x: &mut [f32], stride: usize, width: usize, f: impl Fn(&mut [f32]) +
     }
 }
 
+/// Independent partial sums in the reductions below: they let the compiler keep the lanes in
+/// vector registers (a plain `iter().sum()` is a serial chain), with a fixed summation order.
+const LANES: usize = 16;
+
+/// `Σ f(a_i, b_i)` with [`LANES`] partial sums.
+#[inline(always)]
+fn reduce2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut acc = [0f32; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| f(*x, *y))
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..LANES {
+            acc[l] += f(x[l], y[l]);
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// Dot product.
+#[inline]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    reduce2(a, b, |x, y| x * y)
+}
+
 /// In-place RMSNorm over rows of `norm.weight.len()` values, row starts `stride` apart.
 pub fn rms_norm(x: &mut [f32], stride: usize, norm: &Norm) {
     let w = &norm.weight;
     rows_mut(x, stride, w.len(), |row| {
-        let ms = row.iter().map(|v| v * v).sum::<f32>() / row.len() as f32;
+        let ms = dot(row, row) / row.len() as f32;
         let inv = 1.0 / (ms + RMS_EPS).sqrt();
         row.iter_mut().zip(w).for_each(|(v, g)| *v = *v * inv * g);
     });
@@ -45,17 +74,39 @@ pub fn rms_norm(x: &mut [f32], stride: usize, norm: &Norm) {
 /// `out = LayerNorm(x)` for contiguous rows of width `norm.weight.len()`.
 pub fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
     let d = norm.weight.len();
-    let b = norm.bias.as_deref();
-    out.copy_from_slice(x);
-    rows_mut(out, d, d, |row| {
-        let n = row.len() as f32;
-        let mean = row.iter().sum::<f32>() / n;
-        let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    let (w, b) = (&norm.weight, norm.bias.as_deref());
+    let row = |xr: &[f32], o: &mut [f32]| {
+        let n = d as f32;
+        let mean = reduce2(xr, xr, |v, _| v) / n;
+        let var = reduce2(xr, xr, |v, _| (v - mean) * (v - mean)) / n;
         let inv = 1.0 / (var + LN_EPS).sqrt();
-        for (i, v) in row.iter_mut().enumerate() {
-            *v = (*v - mean) * inv * norm.weight[i] + b.map_or(0.0, |b| b[i]);
+        match b {
+            Some(b) => {
+                for (((o, v), g), bi) in o.iter_mut().zip(xr).zip(w).zip(b) {
+                    *o = (v - mean) * inv * g + bi;
+                }
+            }
+            None => {
+                for ((o, v), g) in o.iter_mut().zip(xr).zip(w) {
+                    *o = (v - mean) * inv * g;
+                }
+            }
         }
-    });
+    };
+    let out = &mut out[..x.len()];
+    if x.len() >= 2 * ROWS_PER_TASK * d {
+        out.par_chunks_mut(ROWS_PER_TASK * d)
+            .zip(x.par_chunks(ROWS_PER_TASK * d))
+            .for_each(|(o, xb)| {
+                o.chunks_mut(d)
+                    .zip(xb.chunks(d))
+                    .for_each(|(o, xr)| row(xr, o))
+            });
+    } else {
+        out.chunks_mut(d)
+            .zip(x.chunks(d))
+            .for_each(|(o, xr)| row(xr, o));
+    }
 }
 
 /// Shapes of one batched attention call.
