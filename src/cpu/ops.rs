@@ -56,7 +56,7 @@ fn reduce2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
 }
 
 /// Dot product.
-#[inline]
+#[inline(always)]
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
     reduce2(a, b, |x, y| x * y)
 }
@@ -207,13 +207,72 @@ pub fn attention(
     v: Rows<'_>,
     out: &mut [f32],
 ) {
+    let d = s.d_model;
+    let block = |(n, chunk): (usize, &mut [f32])| {
+        attend_rows(s, layout, first_row + n * ROWS_PER_TASK, q, k, v, chunk);
+    };
+    if out.len() >= 2 * ROWS_PER_TASK * d {
+        out.par_chunks_mut(ROWS_PER_TASK * d)
+            .enumerate()
+            .for_each(block);
+    } else {
+        out.chunks_mut(ROWS_PER_TASK * d)
+            .enumerate()
+            .for_each(block);
+    }
+}
+
+/// [`attention`] for one run of rows on this thread, compiled for AVX-512 where the CPU has it
+/// (the dot products and weighted sums are the attention's whole cost).
+fn attend_rows(
+    s: AttnShape,
+    layout: Layout,
+    first_row: usize,
+    q: Rows<'_>,
+    k: Rows<'_>,
+    v: Rows<'_>,
+    out: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F, checked just above.
+        return unsafe { attend_rows_avx512(s, layout, first_row, q, k, v, out) };
+    }
+    attend_rows_generic(s, layout, first_row, q, k, v, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn attend_rows_avx512(
+    s: AttnShape,
+    layout: Layout,
+    first_row: usize,
+    q: Rows<'_>,
+    k: Rows<'_>,
+    v: Rows<'_>,
+    out: &mut [f32],
+) {
+    attend_rows_generic(s, layout, first_row, q, k, v, out)
+}
+
+#[inline(always)]
+fn attend_rows_generic(
+    s: AttnShape,
+    layout: Layout,
+    first_row: usize,
+    q: Rows<'_>,
+    k: Rows<'_>,
+    v: Rows<'_>,
+    out: &mut [f32],
+) {
     let (d, hd) = (s.d_model, s.d_model / s.heads);
     let scale = 1.0 / (hd as f32).sqrt();
-    let one_row = |r: usize, o: &mut [f32], scores: &mut [f32]| {
-        let (b, i) = layout.locate(r);
+    let mut scores = vec![0f32; s.keys];
+    for (r, o) in out.chunks_mut(d).enumerate() {
+        let (b, i) = layout.locate(first_row + r);
         if s.causal && i == 0 {
             o.copy_from_slice(&v.get(b, 0)[..d]);
-            return;
+            continue;
         }
         let nk = if s.causal {
             (i + 1).min(s.keys)
@@ -225,13 +284,7 @@ pub fn attention(
             let c = h * hd;
             let mut max = f32::NEG_INFINITY;
             for (j, sc) in scores[..nk].iter_mut().enumerate() {
-                let kj = &k.get(b, j)[c..c + hd];
-                *sc = qi[c..c + hd]
-                    .iter()
-                    .zip(kj)
-                    .map(|(a, b)| a * b)
-                    .sum::<f32>()
-                    * scale;
+                *sc = dot(&qi[c..c + hd], &k.get(b, j)[c..c + hd]) * scale;
                 max = max.max(*sc);
             }
             let mut sum = 0f32;
@@ -247,21 +300,6 @@ pub fn attention(
                 oh.iter_mut().zip(vj).for_each(|(acc, x)| *acc += p * x);
             }
         }
-    };
-    let block = |(n, chunk): (usize, &mut [f32])| {
-        let mut scores = vec![0f32; s.keys];
-        for (r, o) in chunk.chunks_mut(d).enumerate() {
-            one_row(first_row + n * ROWS_PER_TASK + r, o, &mut scores);
-        }
-    };
-    if out.len() >= 2 * ROWS_PER_TASK * d {
-        out.par_chunks_mut(ROWS_PER_TASK * d)
-            .enumerate()
-            .for_each(block);
-    } else {
-        out.chunks_mut(ROWS_PER_TASK * d)
-            .enumerate()
-            .for_each(block);
     }
 }
 
