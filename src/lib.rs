@@ -19,6 +19,7 @@
 pub mod cpu;
 pub mod engine;
 pub mod error;
+pub mod gpu;
 pub mod model;
 
 pub use engine::{Backend, Engine};

@@ -1,0 +1,95 @@
+// Multi-head scaled dot-product attention for short sequences (encoder: P+T = 9 tokens;
+// decoder: P = 3 queries over 3 keys), fused: scores, optional causal mask, softmax and the
+// weighted sum of values in one pass.
+//
+// One invocation per (candidate b, head h, query i). Operand rows live anywhere in their
+// buffers: token t of candidate b is row `b·rows + t` of its operand, starting at
+// `row·stride + off`; `rows = 0` makes every candidate read candidate 0's rows (a context
+// shared by all candidates, SPEC §7). Head h uses columns `h·head_dim .. (h+1)·head_dim` of
+// each operand row. Invocations are laid out on a 2D grid of workgroups `grid_x` wide.
+
+struct Operand {
+    stride: u32,
+    off: u32,
+    rows: u32,
+    _pad: u32,
+}
+
+struct Params {
+    batch: u32,
+    queries: u32,
+    keys: u32,
+    heads: u32,
+    head_dim: u32,
+    causal: u32,
+    scale: f32,
+    grid_x: u32,
+    q: Operand,
+    k: Operand,
+    v: Operand,
+    o: Operand,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> q: array<f32>;
+@group(0) @binding(2) var<storage, read> k: array<f32>;
+@group(0) @binding(3) var<storage, read> v: array<f32>;
+@group(0) @binding(4) var<storage, read_write> o: array<f32>;
+
+const WG: u32 = 64u;
+// Longest key sequence one invocation holds scores for (the host checks it).
+const MAX_KEYS: u32 = 64u;
+
+fn row_start(op: Operand, b: u32, t: u32, h: u32) -> u32 {
+    return (b * op.rows + t) * op.stride + op.off + h * p.head_dim;
+}
+
+@compute @workgroup_size(64)
+fn attention(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = (wg.y * p.grid_x + wg.x) * WG + lid;
+    if id >= p.batch * p.heads * p.queries {
+        return;
+    }
+    let i = id % p.queries;
+    let h = (id / p.queries) % p.heads;
+    let b = id / (p.queries * p.heads);
+    var nk = p.keys;
+    if p.causal != 0u {
+        nk = min(i + 1u, p.keys);
+    }
+
+    let qi = row_start(p.q, b, i, h);
+    var scores: array<f32, MAX_KEYS>;
+    var top = -3.4028234663852886e38;
+    for (var j = 0u; j < nk; j++) {
+        let kj = row_start(p.k, b, j, h);
+        var s = 0.0;
+        for (var d = 0u; d < p.head_dim; d++) {
+            s += q[qi + d] * k[kj + d];
+        }
+        s *= p.scale;
+        scores[j] = s;
+        top = max(top, s);
+    }
+    var total = 0.0;
+    for (var j = 0u; j < nk; j++) {
+        let e = exp(scores[j] - top);
+        scores[j] = e;
+        total += e;
+    }
+    for (var j = 0u; j < nk; j++) {
+        scores[j] /= total;
+    }
+
+    let oi = row_start(p.o, b, i, h);
+    for (var d = 0u; d < p.head_dim; d++) {
+        var acc = 0.0;
+        for (var j = 0u; j < nk; j++) {
+            acc += scores[j] * v[row_start(p.v, b, j, h) + d];
+        }
+        o[oi + d] = acc;
+    }
+}

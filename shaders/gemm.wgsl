@@ -1,0 +1,211 @@
+// Y = epilogue(X·Wᵀ + b): the one matrix product of the GPU path.
+//
+// X is `m × k` (row `r` starts at vec4 `x_off + r·ldx`), W is PyTorch's `[out, in]` layout,
+// `n × k` (row `c` starts at vec4 `w_off + c·ldw`), so both operands are contiguous along k
+// and are read as vec4. Row strides and offsets are in vec4 units (the host pads rows to a
+// multiple of 4); k itself may be anything: lanes past k are masked to zero. Y is scalar with
+// its own row stride and column offset, so a product can write into a column slice.
+//
+// Epilogues: 0 store, 1 exact-erf GELU, 2 accumulate into Y (residual connection); the bias
+// (optional) is added before the epilogue.
+//
+// Two kernels share this file: `gemm_tiled` stages 64×64 tiles through workgroup memory (for
+// GPUs), `gemm_direct` reads global memory without barriers (for CPU adapters such as lavapipe,
+// where barriers are expensive). Each invocation of either computes a 4×4 block of outputs.
+
+struct Params {
+    m: u32,
+    n: u32,
+    k: u32,
+    ldx: u32,
+    x_off: u32,
+    ldw: u32,
+    w_off: u32,
+    ldy: u32,
+    y_off: u32,
+    b_off: u32,
+    epilogue: u32,
+    has_bias: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> w: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> bias: array<f32>;
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+
+const EPILOGUE_GELU: u32 = 1u;
+const EPILOGUE_ACCUMULATE: u32 = 2u;
+
+// erf(a) for |a| < 1: a + a·Q(a²), Q a near-minimax polynomial of erf(s)/s − 1 in s = a².
+const ERF_SMALL = array<f32, 9>(
+    1.0589380963210715e-06, -1.3909339941164944e-05, 0.00011956562229897827,
+    -0.0008542637806385756, 0.005223783664405346, -0.026866132393479347,
+    0.11283791065216064, -0.37612637877464294, 0.12837916612625122,
+);
+// erfc(a) for 1 ≤ a < 3.92: exp(−a²)·R(v), R a near-minimax polynomial of erfc(a)·exp(a²) in
+// v = (1/a − ERF_C)·ERF_H, which maps 1/a ∈ [1/3.92, 1] onto [−1, 1].
+const ERF_LARGE = array<f32, 10>(
+    3.344772039781674e-06, -2.4245794065791415e-06, -2.6373865694040433e-05,
+    0.00011796150647569448, -0.00033194717252627015, 0.0004360991297289729,
+    0.0022734461817890406, -0.02386753261089325, 0.14205391705036163, 0.3069270849227905,
+);
+const ERF_C: f32 = 0.6275510191917419;
+const ERF_H: f32 = 2.684931516647339;
+// Past this, 1 − erf(a) < 3.4e-8: erf rounds to ±1 within the error budget.
+const ERF_ONE: f32 = 3.92;
+
+// erf with an absolute error below 5e-8 over all f32 (checked against f64 in
+// tests/gpu_kernels.rs), written for f32 with fma-based Horner steps.
+fn erf(v: f32) -> f32 {
+    let a = abs(v);
+    if a < 1.0 {
+        let s = a * a;
+        var q = ERF_SMALL[0];
+        for (var i = 1u; i < 9u; i++) {
+            q = fma(q, s, ERF_SMALL[i]);
+        }
+        return fma(v, q, v);
+    }
+    if a < ERF_ONE {
+        let t = (1.0 / a - ERF_C) * ERF_H;
+        var r = ERF_LARGE[0];
+        for (var i = 1u; i < 10u; i++) {
+            r = fma(r, t, ERF_LARGE[i]);
+        }
+        return sign(v) * (1.0 - r * exp(-a * a));
+    }
+    return sign(v);
+}
+
+// Exact GELU: 0.5·v·(1 + erf(v/√2)), as the CPU path computes it.
+fn gelu(v: f32) -> f32 {
+    return 0.5 * v * (1.0 + erf(v * 0.70710678118654752));
+}
+
+// Applies bias and epilogue to one output and stores it; outputs outside m × n are dropped.
+fn store(row: u32, col: u32, acc: f32) {
+    if row >= p.m || col >= p.n {
+        return;
+    }
+    var v = acc;
+    if p.has_bias != 0u {
+        v += bias[p.b_off + col];
+    }
+    let i = p.y_off + row * p.ldy + col;
+    if p.epilogue == EPILOGUE_GELU {
+        y[i] = gelu(v);
+    } else if p.epilogue == EPILOGUE_ACCUMULATE {
+        y[i] = y[i] + v;
+    } else {
+        y[i] = v;
+    }
+}
+
+// Zeroes the lanes of vec4 number `kv` of a row that lie at or past k.
+fn mask_k(v: vec4<f32>, kv: u32) -> vec4<f32> {
+    let lane = vec4<u32>(kv * 4u) + vec4<u32>(0u, 1u, 2u, 3u);
+    return select(vec4<f32>(0.0), v, lane < vec4<u32>(p.k));
+}
+
+// Row reads are clamped to the last row (the result is dropped by `store`), so the inner loops
+// need no bounds checks; only the k tail is masked.
+fn x_at(row: u32, kv: u32) -> vec4<f32> {
+    return x[p.x_off + min(row, p.m - 1u) * p.ldx + kv];
+}
+
+fn w_at(col: u32, kv: u32) -> vec4<f32> {
+    return w[p.w_off + min(col, p.n - 1u) * p.ldw + kv];
+}
+
+// ---- gemm_tiled: 16×16 invocations, a 64×64 output tile, k staged 16 at a time ----
+
+const TILE: u32 = 64u;
+const TILE_KV: u32 = 4u; // vec4s of k per stage
+
+var<workgroup> xs: array<vec4<f32>, 256>; // TILE rows × TILE_KV
+var<workgroup> ws: array<vec4<f32>, 256>;
+
+@compute @workgroup_size(16, 16)
+fn gemm_tiled(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let row0 = wg.y * TILE;
+    let col0 = wg.x * TILE;
+    let kvecs = (p.k + 3u) / 4u;
+    // The vec4 this invocation stages per operand: tile row li / 4, k vec4 li % 4.
+    let stage_row = li / TILE_KV;
+    let stage_kv = li % TILE_KV;
+    var acc: array<vec4<f32>, 4>;
+    for (var kt = 0u; kt < kvecs; kt += TILE_KV) {
+        let kv = kt + stage_kv;
+        var xv = vec4<f32>(0.0);
+        var wv = vec4<f32>(0.0);
+        if kv < kvecs {
+            xv = mask_k(x_at(row0 + stage_row, kv), kv);
+            wv = mask_k(w_at(col0 + stage_row, kv), kv);
+        }
+        xs[li] = xv;
+        ws[li] = wv;
+        workgroupBarrier();
+        for (var j = 0u; j < TILE_KV; j++) {
+            let w0 = ws[(lid.x) * TILE_KV + j];
+            let w1 = ws[(lid.x + 16u) * TILE_KV + j];
+            let w2 = ws[(lid.x + 32u) * TILE_KV + j];
+            let w3 = ws[(lid.x + 48u) * TILE_KV + j];
+            for (var r = 0u; r < 4u; r++) {
+                let xr = xs[(lid.y + 16u * r) * TILE_KV + j];
+                acc[r] += vec4<f32>(dot(xr, w0), dot(xr, w1), dot(xr, w2), dot(xr, w3));
+            }
+        }
+        workgroupBarrier();
+    }
+    for (var r = 0u; r < 4u; r++) {
+        let row = row0 + lid.y + 16u * r;
+        for (var c = 0u; c < 4u; c++) {
+            store(row, col0 + lid.x + 16u * c, acc[r][c]);
+        }
+    }
+}
+
+// ---- gemm_direct: 8×8 invocations, a 32×32 output tile, operands straight from memory ----
+
+const DIRECT_TILE: u32 = 32u;
+
+@compute @workgroup_size(8, 8)
+fn gemm_direct(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+) {
+    let row0 = wg.y * DIRECT_TILE + lid.y;
+    let col0 = wg.x * DIRECT_TILE + lid.x;
+    let full = p.k / 4u;
+    var acc: array<vec4<f32>, 4>;
+    for (var kv = 0u; kv < full; kv++) {
+        let w0 = w_at(col0, kv);
+        let w1 = w_at(col0 + 8u, kv);
+        let w2 = w_at(col0 + 16u, kv);
+        let w3 = w_at(col0 + 24u, kv);
+        for (var r = 0u; r < 4u; r++) {
+            let xr = x_at(row0 + 8u * r, kv);
+            acc[r] += vec4<f32>(dot(xr, w0), dot(xr, w1), dot(xr, w2), dot(xr, w3));
+        }
+    }
+    if full * 4u < p.k {
+        let w0 = mask_k(w_at(col0, full), full);
+        let w1 = mask_k(w_at(col0 + 8u, full), full);
+        let w2 = mask_k(w_at(col0 + 16u, full), full);
+        let w3 = mask_k(w_at(col0 + 24u, full), full);
+        for (var r = 0u; r < 4u; r++) {
+            let xr = mask_k(x_at(row0 + 8u * r, full), full);
+            acc[r] += vec4<f32>(dot(xr, w0), dot(xr, w1), dot(xr, w2), dot(xr, w3));
+        }
+    }
+    for (var r = 0u; r < 4u; r++) {
+        for (var c = 0u; c < 4u; c++) {
+            store(row0 + 8u * r, col0 + 8u * c, acc[r][c]);
+        }
+    }
+}

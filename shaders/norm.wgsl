@@ -1,0 +1,94 @@
+// Row normalisations of SPEC §2: LayerNorm (mean and biased variance, eps 1e-5, weight and
+// bias) and RMSNorm (mean of squares, eps = f32 epsilon, weight only).
+//
+// One workgroup per row; its invocations stride over the row's `width` values and combine
+// their partial sums with a tree reduction in workgroup memory. Rows are read from `x` at
+// `x_off + row·ldx` and written to `y` at `y_off + row·ldy`, so a norm can read or write a
+// column slice. Workgroups are laid out on a 2D grid `grid_x` wide (a row count past the
+// 65535-per-dimension limit still fits).
+
+struct Params {
+    rows: u32,
+    width: u32,
+    ldx: u32,
+    x_off: u32,
+    ldy: u32,
+    y_off: u32,
+    // 0: LayerNorm, 1: RMSNorm.
+    mode: u32,
+    has_bias: u32,
+    eps: f32,
+    grid_x: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> gamma: array<f32>;
+@group(0) @binding(3) var<storage, read> beta: array<f32>;
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+
+const WG: u32 = 64u;
+const MODE_RMS: u32 = 1u;
+
+var<workgroup> partial: array<f32, WG>;
+
+// Sum of `v` over the workgroup (every invocation gets the total).
+fn workgroup_sum(v: f32, lid: u32) -> f32 {
+    partial[lid] = v;
+    workgroupBarrier();
+    for (var s = WG / 2u; s > 0u; s >>= 1u) {
+        if lid < s {
+            partial[lid] += partial[lid + s];
+        }
+        workgroupBarrier();
+    }
+    let total = partial[0];
+    workgroupBarrier();
+    return total;
+}
+
+@compute @workgroup_size(64)
+fn norm(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let row = wg.y * p.grid_x + wg.x;
+    if row >= p.rows {
+        return;
+    }
+    let src = p.x_off + row * p.ldx;
+    let dst = p.y_off + row * p.ldy;
+    let n = f32(p.width);
+    if p.mode == MODE_RMS {
+        var sq = 0.0;
+        for (var i = lid; i < p.width; i += WG) {
+            let v = x[src + i];
+            sq += v * v;
+        }
+        let inv = 1.0 / sqrt(workgroup_sum(sq, lid) / n + p.eps);
+        for (var i = lid; i < p.width; i += WG) {
+            y[dst + i] = x[src + i] * inv * gamma[i];
+        }
+        return;
+    }
+    var sum = 0.0;
+    for (var i = lid; i < p.width; i += WG) {
+        sum += x[src + i];
+    }
+    let mean = workgroup_sum(sum, lid) / n;
+    var dev = 0.0;
+    for (var i = lid; i < p.width; i += WG) {
+        let d = x[src + i] - mean;
+        dev += d * d;
+    }
+    let inv = 1.0 / sqrt(workgroup_sum(dev, lid) / n + p.eps);
+    for (var i = lid; i < p.width; i += WG) {
+        var v = (x[src + i] - mean) * inv * gamma[i];
+        if p.has_bias != 0u {
+            v += beta[i];
+        }
+        y[dst + i] = v;
+    }
+}

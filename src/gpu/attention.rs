@@ -1,0 +1,170 @@
+//! Short-sequence multi-head attention on the GPU (`shaders/attention.wgsl`): one invocation per
+//! (candidate, head, query), scores, optional causal mask, softmax and weighted values fused.
+//! Operands are located like the CPU's [`crate::cpu::ops::Rows`], so keys and values can come
+//! from a context shared by all candidates (`rows_per_candidate = 0`).
+
+use bytemuck::{Pod, Zeroable};
+
+pub use crate::cpu::ops::AttnShape;
+use crate::error::Result;
+use crate::gpu::context::{Gpu, backend_error};
+use crate::gpu::kernel::{Access, Kernel, Recorder, grid};
+
+/// The WGSL source.
+pub const SOURCE: &str = include_str!("../../shaders/attention.wgsl");
+
+/// Longest key sequence the kernel holds scores for (`MAX_KEYS` in the shader).
+pub const MAX_KEYS: usize = 64;
+
+/// Invocations per workgroup (`WG` in the shader).
+const WG: u32 = 64;
+
+/// Where one operand's rows are: token `t` of candidate `b` is row `b·rows_per_candidate +
+/// first + t`, starting at `row·stride + offset`.
+#[derive(Debug, Clone, Copy)]
+pub struct Place {
+    /// Distance between row starts.
+    pub stride: usize,
+    /// Column where this operand starts within a row.
+    pub offset: usize,
+    /// Rows per candidate (0: every candidate reads candidate 0's rows).
+    pub rows_per_candidate: usize,
+}
+
+/// The buffers of one attention: queries, keys and values may share one buffer.
+#[derive(Debug, Clone, Copy)]
+pub struct AttnOperands<'a> {
+    /// Queries.
+    pub q: &'a wgpu::Buffer,
+    /// Keys.
+    pub k: &'a wgpu::Buffer,
+    /// Values.
+    pub v: &'a wgpu::Buffer,
+    /// Output, `queries` rows of `d_model` per candidate.
+    pub out: &'a wgpu::Buffer,
+}
+
+/// Operand places of one attention.
+#[derive(Debug, Clone, Copy)]
+pub struct AttnPlaces {
+    /// Queries.
+    pub q: Place,
+    /// Keys.
+    pub k: Place,
+    /// Values.
+    pub v: Place,
+    /// Output.
+    pub out: Place,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct Operand {
+    stride: u32,
+    off: u32,
+    rows: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct Params {
+    batch: u32,
+    queries: u32,
+    keys: u32,
+    heads: u32,
+    head_dim: u32,
+    causal: u32,
+    scale: f32,
+    grid_x: u32,
+    q: Operand,
+    k: Operand,
+    v: Operand,
+    o: Operand,
+}
+
+/// The attention pipeline.
+#[derive(Debug)]
+pub struct Attention {
+    kernel: Kernel,
+}
+
+impl Attention {
+    /// Compiles the kernel.
+    pub fn new(gpu: &Gpu) -> Attention {
+        use Access::{Read, ReadWrite};
+        Attention {
+            kernel: Kernel::new(
+                gpu,
+                "attention",
+                SOURCE,
+                "attention",
+                &[Read, Read, Read, ReadWrite],
+                std::mem::size_of::<Params>() as u64,
+            ),
+        }
+    }
+
+    /// Records attention for `batch` candidates after checking the shape and buffer sizes.
+    pub fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        s: AttnShape,
+        batch: usize,
+        ops: AttnOperands<'_>,
+        at: &AttnPlaces,
+    ) -> Result<()> {
+        if batch == 0 || s.queries == 0 {
+            return Ok(());
+        }
+        if s.keys == 0 || s.keys > MAX_KEYS || s.heads == 0 || !s.d_model.is_multiple_of(s.heads) {
+            return Err(backend_error(format!(
+                "attention: unsupported shape {s:?} (1 to {MAX_KEYS} keys, heads dividing the width)"
+            )));
+        }
+        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
+        let fits = |b: &wgpu::Buffer, p: &Place, tokens: usize| {
+            let last_row = (batch - 1) * p.rows_per_candidate + tokens - 1;
+            len(b) >= last_row * p.stride + p.offset + s.d_model
+        };
+        if !fits(ops.q, &at.q, s.queries)
+            || !fits(ops.k, &at.k, s.keys)
+            || !fits(ops.v, &at.v, s.keys)
+            || !fits(ops.out, &at.out, s.queries)
+        {
+            return Err(backend_error(format!(
+                "attention: a buffer is too small for {s:?}, batch {batch}, {at:?}"
+            )));
+        }
+        let op = |p: &Place| Operand {
+            stride: p.stride as u32,
+            off: p.offset as u32,
+            rows: p.rows_per_candidate as u32,
+            _pad: 0,
+        };
+        let invocations = u32::try_from(batch * s.heads * s.queries)
+            .map_err(|_| backend_error("attention: batch too large"))?;
+        let groups = grid(invocations.div_ceil(WG));
+        let hd = s.d_model / s.heads;
+        let params = Params {
+            batch: batch as u32,
+            queries: s.queries as u32,
+            keys: s.keys as u32,
+            heads: s.heads as u32,
+            head_dim: hd as u32,
+            causal: s.causal.into(),
+            scale: 1.0 / (hd as f32).sqrt(),
+            grid_x: groups[0],
+            q: op(&at.q),
+            k: op(&at.k),
+            v: op(&at.v),
+            o: op(&at.out),
+        };
+        rec.dispatch(
+            &self.kernel,
+            bytemuck::bytes_of(&params),
+            &[ops.q, ops.k, ops.v, ops.out],
+            groups,
+        )
+    }
+}

@@ -1,0 +1,165 @@
+//! The input-embedding glue on the GPU (`shaders/embed.wgsl`): one row-moving kernel that
+//! assembles the encoder sequence (history tokens plus positional encoding, context tokens
+//! broadcast to every candidate), substitutes mask tokens for missing futures, and gathers the
+//! context rows of each candidate.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::Result;
+use crate::gpu::context::{Gpu, backend_error};
+use crate::gpu::kernel::{Access, Kernel, Recorder, grid};
+
+/// The WGSL source.
+pub const SOURCE: &str = include_str!("../../shaders/embed.wgsl");
+
+/// Invocations per workgroup (`WG` in the shader).
+const WG: u32 = 64;
+
+/// Rows of one side of a copy: row `i` of group `g` is row `g·group + first + i`, its values
+/// start at `row·stride + offset`.
+#[derive(Debug, Clone, Copy)]
+pub struct RowMap {
+    /// Distance between row starts.
+    pub stride: usize,
+    /// Column of the first value.
+    pub offset: usize,
+    /// Rows between groups (0: every group reads the same rows).
+    pub group: usize,
+    /// Row of position 0 within a group.
+    pub first: usize,
+}
+
+/// One row copy: `rows` rows in groups of `per`, `width` values each.
+#[derive(Debug, Clone, Copy)]
+pub struct CopyShape {
+    /// Rows copied.
+    pub rows: usize,
+    /// Values per row.
+    pub width: usize,
+    /// Rows per group.
+    pub per: usize,
+    /// Source rows.
+    pub src: RowMap,
+    /// Destination rows.
+    pub dst: RowMap,
+    /// With an added table: `(stride, first)`: position `i` adds the `width` values at
+    /// `(first + i)·stride`.
+    pub add: Option<(usize, usize)>,
+}
+
+/// The buffers of one copy.
+#[derive(Debug, Clone, Copy)]
+pub struct CopyOperands<'a> {
+    /// Source.
+    pub src: &'a wgpu::Buffer,
+    /// Added per-position table, if [`CopyShape::add`] is set.
+    pub add: Option<&'a wgpu::Buffer>,
+    /// Destination (a different buffer from the others).
+    pub dst: &'a wgpu::Buffer,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct Rows {
+    stride: u32,
+    off: u32,
+    group: u32,
+    first: u32,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct Params {
+    rows: u32,
+    width: u32,
+    per: u32,
+    has_add: u32,
+    add_stride: u32,
+    add_first: u32,
+    grid_x: u32,
+    _pad: u32,
+    src: Rows,
+    dst: Rows,
+}
+
+/// The row-copy pipeline.
+#[derive(Debug)]
+pub struct Embed {
+    kernel: Kernel,
+}
+
+impl Embed {
+    /// Compiles the kernel.
+    pub fn new(gpu: &Gpu) -> Embed {
+        use Access::{Read, ReadWrite};
+        Embed {
+            kernel: Kernel::new(
+                gpu,
+                "copy_rows",
+                SOURCE,
+                "copy_rows",
+                &[Read, Read, ReadWrite],
+                std::mem::size_of::<Params>() as u64,
+            ),
+        }
+    }
+
+    /// Records one row copy after checking it against the buffers' sizes.
+    pub fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        ops: CopyOperands<'_>,
+        s: &CopyShape,
+    ) -> Result<()> {
+        if s.rows == 0 || s.width == 0 {
+            return Ok(());
+        }
+        if s.per == 0 || s.add.is_some() != ops.add.is_some() {
+            return Err(backend_error(format!("copy_rows: inconsistent {s:?}")));
+        }
+        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
+        let groups = (s.rows - 1) / s.per;
+        let last = (s.rows - 1) % s.per;
+        let end = |m: &RowMap| (groups * m.group + m.first + last) * m.stride + m.offset + s.width;
+        let add_ok = match (s.add, ops.add) {
+            (Some((stride, first)), Some(b)) => {
+                len(b) >= (first + s.per.min(s.rows) - 1) * stride + s.width
+            }
+            _ => true,
+        };
+        if len(ops.src) < end(&s.src) || len(ops.dst) < end(&s.dst) || !add_ok {
+            return Err(backend_error(format!(
+                "copy_rows: a buffer is too small for {s:?}"
+            )));
+        }
+        let values = u32::try_from(s.rows * s.width)
+            .map_err(|_| backend_error("copy_rows: too many values"))?;
+        let wg = grid(values.div_ceil(WG));
+        let map = |m: &RowMap| Rows {
+            stride: m.stride as u32,
+            off: m.offset as u32,
+            group: m.group as u32,
+            first: m.first as u32,
+        };
+        let (add_stride, add_first) = s.add.unwrap_or((0, 0));
+        let params = Params {
+            rows: s.rows as u32,
+            width: s.width as u32,
+            per: s.per as u32,
+            has_add: s.add.is_some().into(),
+            add_stride: add_stride as u32,
+            add_first: add_first as u32,
+            grid_x: wg[0],
+            _pad: 0,
+            src: map(&s.src),
+            dst: map(&s.dst),
+        };
+        let dummy = rec.gpu().dummy().clone();
+        rec.dispatch(
+            &self.kernel,
+            bytemuck::bytes_of(&params),
+            &[ops.src, ops.add.unwrap_or(&dummy), ops.dst],
+            wg,
+        )
+    }
+}

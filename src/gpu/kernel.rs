@@ -1,0 +1,298 @@
+//! What every kernel family shares: a compute pipeline over an explicit bind group layout
+//! (binding 0: the parameters, a uniform with a dynamic offset; then the storage buffers), the
+//! uniform arena that holds every dispatch's parameters for one submission, a cache that creates
+//! each bind group once, and the [`Recorder`] that gathers dispatches into one compute pass.
+
+use std::collections::HashMap;
+
+use crate::error::Result;
+use crate::gpu::context::{Gpu, backend_error};
+
+/// How a kernel accesses one of its storage buffers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Access {
+    /// `var<storage, read>`.
+    Read,
+    /// `var<storage, read_write>`.
+    ReadWrite,
+}
+
+/// A compiled compute pipeline with its bind group layout.
+#[derive(Debug)]
+pub(crate) struct Kernel {
+    /// Names the kernel in labels and the bind group cache.
+    pub name: &'static str,
+    layout: wgpu::BindGroupLayout,
+    pipeline: wgpu::ComputePipeline,
+    params_size: u64,
+}
+
+impl Kernel {
+    /// Compiles `entry` of `source`; the storage bindings are 1, 2, ... in the order of `access`.
+    pub fn new(
+        gpu: &Gpu,
+        name: &'static str,
+        source: &str,
+        entry: &str,
+        access: &[Access],
+        params_size: u64,
+    ) -> Kernel {
+        let device = &gpu.device;
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(name),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
+        });
+        let mut entries = vec![wgpu::BindGroupLayoutEntry {
+            binding: 0,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: true,
+                min_binding_size: wgpu::BufferSize::new(params_size),
+            },
+            count: None,
+        }];
+        entries.extend(
+            access
+                .iter()
+                .zip(1..)
+                .map(|(a, binding)| wgpu::BindGroupLayoutEntry {
+                    binding,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Storage {
+                            read_only: *a == Access::Read,
+                        },
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                }),
+        );
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some(name),
+            entries: &entries,
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(name),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(name),
+            layout: Some(&pipeline_layout),
+            module: &module,
+            entry_point: Some(entry),
+            compilation_options: wgpu::PipelineCompilationOptions::default(),
+            cache: None,
+        });
+        Kernel {
+            name,
+            layout,
+            pipeline,
+            params_size,
+        }
+    }
+}
+
+/// Every dispatch's parameters for one submission, in one uniform buffer at aligned offsets.
+#[derive(Debug)]
+pub struct Uniforms {
+    buffer: wgpu::Buffer,
+    slot: u64,
+    capacity: usize,
+    staged: Vec<u8>,
+}
+
+impl Uniforms {
+    /// Largest parameter block of any kernel, in bytes.
+    const MAX_PARAMS: u64 = 256;
+
+    /// Room for `capacity` dispatches per submission.
+    pub fn new(gpu: &Gpu, capacity: usize) -> Uniforms {
+        let align = u64::from(gpu.limits().min_uniform_buffer_offset_alignment);
+        let slot = Self::MAX_PARAMS.div_ceil(align) * align;
+        let buffer = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("uniforms"),
+            size: slot * capacity.max(1) as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        Uniforms {
+            buffer,
+            slot,
+            capacity,
+            staged: Vec::new(),
+        }
+    }
+
+    /// Stages one parameter block; returns its dynamic offset.
+    fn push(&mut self, params: &[u8]) -> Result<u32> {
+        let used = self.staged.len() as u64 / self.slot;
+        if used as usize >= self.capacity {
+            return Err(backend_error(format!(
+                "more than {} dispatches in one submission",
+                self.capacity
+            )));
+        }
+        let offset = self.staged.len();
+        self.staged.extend_from_slice(params);
+        self.staged.resize(offset + self.slot as usize, 0);
+        Ok(offset as u32)
+    }
+}
+
+/// Bind groups created once per (kernel, buffers) and reused by every later submission.
+#[derive(Debug, Default)]
+pub struct BindCache {
+    groups: HashMap<(&'static str, Vec<wgpu::Buffer>), wgpu::BindGroup>,
+}
+
+impl BindCache {
+    fn get(
+        &mut self,
+        gpu: &Gpu,
+        kernel: &Kernel,
+        uniforms: &Uniforms,
+        buffers: &[&wgpu::Buffer],
+    ) -> wgpu::BindGroup {
+        let key = (kernel.name, buffers.iter().map(|b| (*b).clone()).collect());
+        self.groups
+            .entry(key)
+            .or_insert_with(|| {
+                let mut entries = vec![wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: &uniforms.buffer,
+                        offset: 0,
+                        size: wgpu::BufferSize::new(kernel.params_size),
+                    }),
+                }];
+                entries.extend(
+                    buffers
+                        .iter()
+                        .zip(1..)
+                        .map(|(b, binding)| wgpu::BindGroupEntry {
+                            binding,
+                            resource: b.as_entire_binding(),
+                        }),
+                );
+                gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some(kernel.name),
+                    layout: &kernel.layout,
+                    entries: &entries,
+                })
+            })
+            .clone()
+    }
+}
+
+/// One recorded dispatch.
+#[derive(Debug)]
+struct Dispatch {
+    pipeline: wgpu::ComputePipeline,
+    bind: wgpu::BindGroup,
+    offset: u32,
+    groups: [u32; 3],
+}
+
+/// Gathers dispatches (in order) for one compute pass of one command encoder.
+#[derive(Debug)]
+pub struct Recorder<'a> {
+    gpu: &'a Gpu,
+    cache: &'a mut BindCache,
+    uniforms: &'a mut Uniforms,
+    dispatches: Vec<Dispatch>,
+}
+
+impl<'a> Recorder<'a> {
+    /// A recorder whose parameters go to `uniforms` and bind groups to `cache`; a cache must
+    /// always be used with the same uniform arena.
+    pub fn new(gpu: &'a Gpu, cache: &'a mut BindCache, uniforms: &'a mut Uniforms) -> Self {
+        uniforms.staged.clear();
+        Recorder {
+            gpu,
+            cache,
+            uniforms,
+            dispatches: Vec::new(),
+        }
+    }
+
+    /// The device.
+    pub fn gpu(&self) -> &Gpu {
+        self.gpu
+    }
+
+    /// Records `kernel` over `buffers` (bindings 1, 2, ...) with `params` on `groups`.
+    pub(crate) fn dispatch(
+        &mut self,
+        kernel: &Kernel,
+        params: &[u8],
+        buffers: &[&wgpu::Buffer],
+        groups: [u32; 3],
+    ) -> Result<()> {
+        debug_assert!(params.len() as u64 == kernel.params_size);
+        if groups.contains(&0) {
+            return Ok(());
+        }
+        let max = self.gpu.limits().max_compute_workgroups_per_dimension;
+        if groups.iter().any(|&g| g > max) {
+            return Err(backend_error(format!(
+                "kernel {} needs {groups:?} workgroups, the adapter allows {max} per dimension",
+                kernel.name
+            )));
+        }
+        let offset = self.uniforms.push(params)?;
+        let bind = self.cache.get(self.gpu, kernel, self.uniforms, buffers);
+        self.dispatches.push(Dispatch {
+            pipeline: kernel.pipeline.clone(),
+            bind,
+            offset,
+            groups,
+        });
+        Ok(())
+    }
+
+    /// Uploads the parameters and records every dispatch into one compute pass of `encoder`.
+    pub fn finish(self, encoder: &mut wgpu::CommandEncoder) {
+        self.gpu
+            .queue
+            .write_buffer(&self.uniforms.buffer, 0, &self.uniforms.staged);
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("vertiformer"),
+            timestamp_writes: None,
+        });
+        for d in &self.dispatches {
+            pass.set_pipeline(&d.pipeline);
+            pass.set_bind_group(0, &d.bind, &[d.offset]);
+            pass.dispatch_workgroups(d.groups[0], d.groups[1], d.groups[2]);
+        }
+    }
+
+    /// Records everything into a fresh encoder, submits it and waits for the device.
+    pub fn submit_and_wait(self) -> Result<()> {
+        let gpu = self.gpu;
+        let mut encoder = gpu
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("vertiformer"),
+            });
+        self.finish(&mut encoder);
+        gpu.queue.submit([encoder.finish()]);
+        gpu.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| backend_error(format!("waiting for the device: {e}")))?;
+        Ok(())
+    }
+}
+
+/// Workgroups for `count` one-dimensional groups folded onto a 2D grid (each dimension at most
+/// 65535, the WebGPU default limit): `[x, y, 1]`, with `x` passed to the kernel as `grid_x`.
+pub(crate) fn grid(count: u32) -> [u32; 3] {
+    const MAX: u32 = 65535;
+    if count <= MAX {
+        [count, 1, 1]
+    } else {
+        [MAX, count.div_ceil(MAX), 1]
+    }
+}

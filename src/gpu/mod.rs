@@ -1,0 +1,51 @@
+//! The GPU path: our own WGSL compute kernels (`shaders/`) run through wgpu.
+//!
+//! [`Gpu`] opens the adapter; each kernel family ([`gemm`], [`norm`], [`attention`], [`embed`])
+//! owns its pipeline, bind group layout and dispatch shape and checks every call against its
+//! buffers; a [`Recorder`] gathers the dispatches of one submission into one compute pass, with
+//! their parameters in one uniform buffer and bind groups created once ([`BindCache`]).
+
+pub mod attention;
+pub mod context;
+pub mod embed;
+pub mod gemm;
+mod kernel;
+pub mod norm;
+
+pub use context::{ADAPTER_ENV, Gpu, Needs};
+pub use kernel::{BindCache, Recorder, Uniforms};
+
+/// A shader file and the entry points the kernels use.
+#[derive(Debug, Clone, Copy)]
+pub struct Shader {
+    /// File name under `shaders/`.
+    pub file: &'static str,
+    /// The WGSL source.
+    pub source: &'static str,
+    /// Entry points the Rust side compiles.
+    pub entry_points: &'static [&'static str],
+}
+
+/// Every shader of the crate (validated without a device by `tests/shaders_validate.rs`).
+pub const SHADERS: &[Shader] = &[
+    Shader {
+        file: "gemm.wgsl",
+        source: gemm::SOURCE,
+        entry_points: &["gemm_tiled", "gemm_direct"],
+    },
+    Shader {
+        file: "norm.wgsl",
+        source: norm::SOURCE,
+        entry_points: &["norm"],
+    },
+    Shader {
+        file: "attention.wgsl",
+        source: attention::SOURCE,
+        entry_points: &["attention"],
+    },
+    Shader {
+        file: "embed.wgsl",
+        source: embed::SOURCE,
+        entry_points: &["copy_rows"],
+    },
+];

@@ -1,0 +1,145 @@
+//! LayerNorm and RMSNorm on the GPU (`shaders/norm.wgsl`): one workgroup per row with a tree
+//! reduction, rows read and written with their own strides and column offsets.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::cpu::ops::{LN_EPS, RMS_EPS};
+use crate::error::Result;
+use crate::gpu::context::{Gpu, backend_error};
+use crate::gpu::kernel::{Access, Kernel, Recorder, grid};
+
+/// The WGSL source.
+pub const SOURCE: &str = include_str!("../../shaders/norm.wgsl");
+
+/// Which normalisation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NormKind {
+    /// `(x − mean)/sqrt(var + 1e-5)·weight (+ bias)`.
+    Layer,
+    /// `x/sqrt(mean(x²) + f32::EPSILON)·weight`.
+    Rms,
+}
+
+/// Rows and where they live: row `r` is read at `x_off + r·ldx` and written at `y_off + r·ldy`.
+#[derive(Debug, Clone, Copy)]
+pub struct NormShape {
+    /// Which normalisation.
+    pub kind: NormKind,
+    /// Rows.
+    pub rows: usize,
+    /// Values per row (the length of the weight).
+    pub width: usize,
+    /// Row stride of the input.
+    pub ldx: usize,
+    /// Offset of the input's first value.
+    pub x_off: usize,
+    /// Row stride of the output.
+    pub ldy: usize,
+    /// Offset of the output's first value.
+    pub y_off: usize,
+}
+
+/// The buffers of one normalisation.
+#[derive(Debug, Clone, Copy)]
+pub struct NormOperands<'a> {
+    /// Input rows.
+    pub x: &'a wgpu::Buffer,
+    /// Per-feature scale.
+    pub weight: &'a wgpu::Buffer,
+    /// Per-feature shift (LayerNorm with bias only).
+    pub bias: Option<&'a wgpu::Buffer>,
+    /// Output rows (a different buffer from `x`).
+    pub y: &'a wgpu::Buffer,
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Pod, Zeroable)]
+struct Params {
+    rows: u32,
+    width: u32,
+    ldx: u32,
+    x_off: u32,
+    ldy: u32,
+    y_off: u32,
+    mode: u32,
+    has_bias: u32,
+    eps: f32,
+    grid_x: u32,
+    _pad: [u32; 2],
+}
+
+/// The normalisation pipeline.
+#[derive(Debug)]
+pub struct Norm {
+    kernel: Kernel,
+}
+
+impl Norm {
+    /// Compiles the kernel.
+    pub fn new(gpu: &Gpu) -> Norm {
+        use Access::{Read, ReadWrite};
+        Norm {
+            kernel: Kernel::new(
+                gpu,
+                "norm",
+                SOURCE,
+                "norm",
+                &[Read, Read, Read, ReadWrite],
+                std::mem::size_of::<Params>() as u64,
+            ),
+        }
+    }
+
+    /// Records one normalisation after checking the layout against the buffers' sizes.
+    pub fn record(
+        &self,
+        rec: &mut Recorder<'_>,
+        ops: NormOperands<'_>,
+        s: &NormShape,
+    ) -> Result<()> {
+        if s.rows == 0 {
+            return Ok(());
+        }
+        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
+        let last = s.rows - 1;
+        if len(ops.x) < s.x_off + last * s.ldx + s.width
+            || len(ops.y) < s.y_off + last * s.ldy + s.width
+            || len(ops.weight) < s.width
+            || ops.bias.is_some_and(|b| len(b) < s.width)
+            || s.ldx < s.width
+            || s.ldy < s.width
+        {
+            return Err(backend_error(format!(
+                "norm: buffers too small or rows overlapping for {s:?}"
+            )));
+        }
+        let rows = u32::try_from(s.rows).map_err(|_| backend_error("norm: too many rows"))?;
+        let groups = grid(rows);
+        let params = Params {
+            rows,
+            width: s.width as u32,
+            ldx: s.ldx as u32,
+            x_off: s.x_off as u32,
+            ldy: s.ldy as u32,
+            y_off: s.y_off as u32,
+            mode: match s.kind {
+                NormKind::Layer => 0,
+                NormKind::Rms => 1,
+            },
+            has_bias: ops.bias.is_some().into(),
+            eps: match s.kind {
+                NormKind::Layer => LN_EPS,
+                NormKind::Rms => RMS_EPS,
+            },
+            grid_x: groups[0],
+            _pad: [0; 2],
+        };
+        let dummy = rec.gpu().dummy().clone();
+        rec.dispatch(
+            &self.kernel,
+            bytemuck::bytes_of(&params),
+            &[ops.x, ops.weight, ops.bias.unwrap_or(&dummy), ops.y],
+            groups,
+        )
+    }
+}

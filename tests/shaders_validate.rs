@@ -1,0 +1,49 @@
+//! Every WGSL shader parses and validates with naga (the front end wgpu itself uses), with no
+//! device needed, so a shader error fails on any machine; every `.wgsl` file under `shaders/` is
+//! one the crate compiles, and every entry point the Rust side names exists.
+
+use vertiformer::gpu::SHADERS;
+
+#[test]
+fn every_shader_parses_and_validates() {
+    for shader in SHADERS {
+        let module = naga::front::wgsl::parse_str(shader.source).unwrap_or_else(|e| {
+            panic!(
+                "{}",
+                e.emit_to_string_with_path(shader.source, &format!("shaders/{}", shader.file))
+            )
+        });
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::empty(),
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| {
+            panic!(
+                "{}",
+                e.emit_to_string_with_path(shader.source, &format!("shaders/{}", shader.file))
+            )
+        });
+        for entry in shader.entry_points {
+            assert!(
+                module.entry_points.iter().any(|e| e.name == *entry),
+                "shaders/{}: no entry point `{entry}`",
+                shader.file
+            );
+        }
+    }
+}
+
+#[test]
+fn every_shader_file_is_compiled_by_the_crate() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        if name.ends_with(".wgsl") {
+            assert!(
+                SHADERS.iter().any(|s| s.file == name),
+                "shaders/{name} is not listed in vertiformer::gpu::SHADERS"
+            );
+        }
+    }
+}
