@@ -32,3 +32,22 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel: f64, abs: f64) {
         "{what}: rel L2 {r:.3e} (≤ {rel:e}), max abs {m:.3e} (≤ {abs:e})"
     );
 }
+
+/// The GPU for a test, or `None` when this machine has no adapter: the test then prints that it
+/// skipped and why, and passes. With `CI=true` a missing adapter fails the test instead (CI
+/// installs lavapipe, so the GPU tests must really run there).
+pub fn gpu_or_skip(test: &str) -> Option<vertiformer::gpu::Gpu> {
+    match vertiformer::gpu::Gpu::new() {
+        Ok(gpu) => {
+            println!("{test}: running on {}", gpu.describe());
+            Some(gpu)
+        }
+        Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
+            panic!("{test}: CI=true and no usable GPU adapter (CI installs lavapipe): {e}")
+        }
+        Err(e) => {
+            eprintln!("SKIPPED {test}: no usable GPU adapter here ({e})");
+            None
+        }
+    }
+}
