@@ -1,8 +1,21 @@
 //! The CPU path's one matrix product: `Y = epilogue(X·Wᵀ + b)` with PyTorch's `[out, in]` weight
 //! layout, strided rows, and fused epilogues (store, GELU, accumulate into `Y`).
+//!
+//! Three implementations, picked per call:
+//! - on x86-64 with AVX-512F, [`dot`] for few rows of `X` (batch-1 inference streams each weight
+//!   row once and forms all dot products from it) or few output columns, and [`packed`] (a
+//!   BLIS-style packed product with a 14×32 register tile) for everything else;
+//! - everywhere else, [`fallback`], a wrapper of the `gemm` crate (NEON on aarch64, AVX2, …).
 
-use crate::cpu::ops::gelu;
 use crate::model::weights::Linear;
+
+#[cfg(target_arch = "x86_64")]
+mod dot;
+mod fallback;
+#[cfg(target_arch = "x86_64")]
+mod packed;
+#[cfg(test)]
+mod tests;
 
 /// What happens to `X·Wᵀ + b` before it lands in `Y`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -26,8 +39,45 @@ pub struct Mat<'a> {
     pub stride: usize,
 }
 
+/// `X` with up to this many rows takes the dot-product path.
+/// Measured on Sapphire Rapids (benches/gemm.rs): the packed path only wins once its packing of
+/// `W` is amortised over a few dozen rows.
+#[cfg(target_arch = "x86_64")]
+const SMALL_M: usize = 24;
+/// Output widths up to this take the dot-product path too (a 32-wide register tile would be
+/// mostly padding).
+#[cfg(target_arch = "x86_64")]
+const SMALL_N: usize = 12;
+
+/// Which implementation computes a product; tests force each one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Path {
+    /// Picked from the CPU's features and the shape.
+    Auto,
+    /// The `gemm` crate.
+    Fallback,
+    /// AVX-512 dot products (tests only force it on CPUs that have AVX-512F).
+    #[cfg_attr(not(test), allow(dead_code))]
+    Dot,
+    /// AVX-512 packed product (likewise).
+    #[cfg_attr(not(test), allow(dead_code))]
+    Packed,
+}
+
+/// The product's operands once validated; `y` rows start `ldy` apart.
+#[derive(Clone, Copy)]
+struct Problem<'a> {
+    x: Mat<'a>,
+    k: usize,
+    w: &'a [f32],
+    n: usize,
+    bias: Option<&'a [f32]>,
+    epilogue: Epilogue,
+}
+
 /// `y[r, 0..n] = epilogue(x[r, 0..k] · w[0..n, 0..k]ᵀ + bias)` for `r < x.rows`, where `w` is
 /// row-major `[n, k]` and row `r` of `y` starts at `r * ldy`.
+#[allow(clippy::too_many_arguments)]
 pub fn gemm_nt(
     x: Mat<'_>,
     k: usize,
@@ -37,6 +87,22 @@ pub fn gemm_nt(
     y: &mut [f32],
     ldy: usize,
     epilogue: Epilogue,
+) {
+    gemm_nt_on(x, k, w, n, bias, y, ldy, epilogue, Path::Auto);
+}
+
+/// [`gemm_nt`] on a given implementation.
+#[allow(clippy::too_many_arguments)]
+fn gemm_nt_on(
+    x: Mat<'_>,
+    k: usize,
+    w: &[f32],
+    n: usize,
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    ldy: usize,
+    epilogue: Epilogue,
+    path: Path,
 ) {
     let m = x.rows;
     if m == 0 || n == 0 {
@@ -55,59 +121,37 @@ pub fn gemm_nt(
     if let Some(b) = bias {
         assert!(b.len() >= n, "gemm_nt: bias too short");
     }
-    let read_dst = match (epilogue, bias) {
-        (Epilogue::Accumulate, Some(b)) => {
-            for row in y.chunks_mut(ldy).take(m) {
-                row[..n].iter_mut().zip(b).for_each(|(v, bi)| *v += bi);
-            }
-            true
-        }
-        (Epilogue::Accumulate, None) => true,
-        (_, Some(b)) => {
-            for row in y.chunks_mut(ldy).take(m) {
-                row[..n].copy_from_slice(&b[..n]);
-            }
-            true
-        }
-        (_, None) => false,
+    let p = Problem {
+        x,
+        k,
+        w,
+        n,
+        bias,
+        epilogue,
     };
-    let work = m * n * k;
-    let parallelism = if work >= 1 << 18 && rayon::current_num_threads() > 1 {
-        gemm::Parallelism::Rayon(rayon::current_num_threads())
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: the asserts above bound every index the product touches: dst rows r < m with
-    // stride ldy and n columns, lhs rows r < m with stride x.stride and k columns, rhs
-    // element (kk, nn) at w[nn * k + kk] with nn < n, kk < k.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            y.as_mut_ptr(),
-            1,
-            ldy as isize,
-            read_dst,
-            x.data.as_ptr(),
-            1,
-            x.stride as isize,
-            w.as_ptr(),
-            k as isize,
-            1,
-            1.0f32,
-            1.0f32,
-            false,
-            false,
-            false,
-            parallelism,
-        );
+    match resolve(path, &p) {
+        Path::Fallback => fallback::gemm_nt(&p, y, ldy),
+        #[cfg(target_arch = "x86_64")]
+        Path::Dot => dot::gemm_nt(&p, y, ldy),
+        #[cfg(target_arch = "x86_64")]
+        Path::Packed => packed::gemm_nt(&p, y, ldy),
+        _ => unreachable!("resolve returns an implementation this CPU has"),
     }
-    if epilogue == Epilogue::Gelu {
-        for row in y.chunks_mut(ldy).take(m) {
-            row[..n].iter_mut().for_each(|v| *v = gelu(*v));
-        }
+}
+
+/// The implementation `path` stands for on this CPU and shape.
+fn resolve(path: Path, p: &Problem<'_>) -> Path {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        return match path {
+            Path::Auto if p.x.rows <= SMALL_M || p.n <= SMALL_N || p.k == 0 => Path::Dot,
+            Path::Auto => Path::Packed,
+            Path::Packed if p.k == 0 => Path::Dot,
+            other => other,
+        };
     }
+    let _ = p;
+    Path::Fallback
 }
 
 /// Applies a [`Linear`] layer to the rows of `x` (contiguous, width `in_features`), writing rows
@@ -129,109 +173,15 @@ pub fn linear(x: &[f32], rows: usize, l: &Linear, y: &mut [f32], ldy: usize, epi
     );
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+/// A raw pointer to `y` that parallel tasks share; each writes a disjoint set of elements.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32);
 
-    fn naive(m: usize, n: usize, k: usize, x: &[f32], w: &[f32], b: &[f32]) -> Vec<f64> {
-        let mut y = vec![0f64; m * n];
-        for r in 0..m {
-            for c in 0..n {
-                let mut s = b[c] as f64;
-                for i in 0..k {
-                    s += x[r * k + i] as f64 * w[c * k + i] as f64;
-                }
-                y[r * n + c] = s;
-            }
-        }
-        y
-    }
-
-    fn data(len: usize, seed: u32) -> Vec<f32> {
-        (0..len)
-            .map(|i| {
-                let h = (i as u32)
-                    .wrapping_mul(2654435761)
-                    .wrapping_add(seed.wrapping_mul(40503));
-                (h >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-            })
-            .collect()
-    }
-
-    #[test]
-    fn matches_naive_on_odd_shapes_for_every_epilogue() {
-        for &(m, n, k) in &[
-            (1, 1, 1),
-            (7, 5, 3),
-            (9, 33, 17),
-            (65, 130, 64),
-            (300, 96, 257),
-        ] {
-            let x = data(m * k, 1);
-            let w = data(n * k, 2);
-            let b = data(n, 3);
-            let want = naive(m, n, k, &x, &w, &b);
-            let mat = Mat {
-                data: &x,
-                rows: m,
-                stride: k,
-            };
-            let tol = 1e-5 * (k as f64).sqrt();
-            let mut y = vec![f32::NAN; m * n];
-            gemm_nt(mat, k, &w, n, Some(&b), &mut y, n, Epilogue::Store);
-            for (a, e) in y.iter().zip(&want) {
-                assert!(
-                    (*a as f64 - e).abs() <= tol,
-                    "store {m}x{n}x{k}: {a} vs {e}"
-                );
-            }
-            let mut y = vec![1.0f32; m * n];
-            gemm_nt(mat, k, &w, n, Some(&b), &mut y, n, Epilogue::Accumulate);
-            for (a, e) in y.iter().zip(&want) {
-                assert!(
-                    (*a as f64 - (e + 1.0)).abs() <= tol,
-                    "accumulate {m}x{n}x{k}"
-                );
-            }
-            let mut y = vec![f32::NAN; m * n];
-            gemm_nt(mat, k, &w, n, Some(&b), &mut y, n, Epilogue::Gelu);
-            for (a, e) in y.iter().zip(&want) {
-                let g = 0.5 * e * (1.0 + libm::erf(e / std::f64::consts::SQRT_2));
-                assert!((*a as f64 - g).abs() <= tol, "gelu {m}x{n}x{k}");
-            }
-        }
-    }
-
-    #[test]
-    fn strided_rows_leave_the_gaps_untouched() {
-        let (m, n, k) = (5, 4, 6);
-        let x = data(m * 10, 4);
-        let w = data(n * k, 5);
-        let mut y = vec![-7.0f32; m * 9];
-        gemm_nt(
-            Mat {
-                data: &x,
-                rows: m,
-                stride: 10,
-            },
-            k,
-            &w,
-            n,
-            None,
-            &mut y,
-            9,
-            Epilogue::Store,
-        );
-        for r in 0..m {
-            for c in 0..9 {
-                let v = y[r * 9 + c];
-                if c >= n {
-                    assert_eq!(v, -7.0);
-                } else {
-                    let e: f32 = (0..k).map(|i| x[r * 10 + i] * w[c * k + i]).sum();
-                    assert!((v - e).abs() < 1e-5);
-                }
-            }
-        }
-    }
-}
+// SAFETY: the pointer is only dereferenced by tasks writing pairwise disjoint tiles of `y`,
+// which outlives every task (they are joined before `gemm_nt` returns).
+#[cfg(target_arch = "x86_64")]
+unsafe impl Send for SharedOut {}
+// SAFETY: as above.
+#[cfg(target_arch = "x86_64")]
+unsafe impl Sync for SharedOut {}

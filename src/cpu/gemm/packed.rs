@@ -1,0 +1,356 @@
+//! The packed path for many rows: a BLIS-style product with a 14×32 AVX-512 register tile.
+//!
+//! `W` (the `[k, n]` operand, stored `[n, k]`) is packed once per call into 32-column panels,
+//! `[kk][32]` each; every task packs its block of `MC` rows of `X` into 14-row panels, `[kk][16]`
+//! (a cache line per `kk`, rows 14 and 15 unused), one `KC`-deep slice at a time, and sweeps its
+//! columns of `W` with it. Both packings are 16×16 in-register transposes. The microkernel keeps
+//! 14×2 accumulators in zmm registers, broadcasting one packed `X` value per row against two
+//! 16-float `W` vectors, and applies the epilogue (bias, accumulate, GELU) as it stores the tile
+//! with masked stores, so any M, N, K works without copies of `Y`.
+
+use core::arch::x86_64::*;
+use std::cell::Cell;
+use std::ops::Range;
+
+use rayon::prelude::*;
+
+use super::{Epilogue, Problem, SharedOut};
+use crate::cpu::ops::gelu;
+
+/// Rows of the register tile.
+const MR: usize = 14;
+/// Floats per `kk` in a packed `X` panel (a 64-byte line; rows `MR..MRP` are padding).
+const MRP: usize = 16;
+/// Columns of the register tile (two zmm vectors).
+const NR: usize = 32;
+/// Depth of one pass (K = 512 takes one: no second visit of the tile, epilogue at once). A packed
+/// 14-row panel of `X`, `KC·MRP` floats (32 KiB), stays in L1 while the `W` panels stream past.
+const KC: usize = 512;
+/// Rows per task: the packed `X` block (`MC × KC`, 384 KiB) stays in L2.
+const MC: usize = MR * 12;
+/// `W` panels swept per row panel: their `KC` slices (`NCP·KC·NR` floats, 1 MiB) stay in L2.
+const NCP: usize = 16;
+/// Products below this many multiply-adds run on the calling thread.
+const PARALLEL_WORK: usize = 1 << 20;
+/// Tasks per thread that the split along N aims for when there are few row blocks.
+const TASKS_PER_THREAD: usize = 3;
+
+thread_local! {
+    /// Packed-`W` buffer of the calling thread, kept between calls (taken while in use, so a
+    /// nested call on the same thread allocates its own).
+    static W_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+    /// Packed-`X` buffer of each worker.
+    static X_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+}
+
+/// Runs `f` on a 64-byte aligned slice of `len` floats from the thread-local `buf`.
+fn with_buf<R>(
+    buf: &'static std::thread::LocalKey<Cell<Vec<f32>>>,
+    len: usize,
+    f: impl FnOnce(&mut [f32]) -> R,
+) -> R {
+    let mut v = buf.take();
+    if v.len() < len + MRP {
+        v = vec![0.0; len + MRP];
+    }
+    let off = v.as_ptr().align_offset(64);
+    let r = f(&mut v[off..off + len]);
+    buf.set(v);
+    r
+}
+
+/// `y = epilogue(x·wᵀ + b)` by packed panels; needs AVX-512F and `k > 0`.
+pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
+    let (m, n, k) = (p.x.rows, p.n, p.k);
+    let panels = n.div_ceil(NR);
+    let threads = rayon::current_num_threads();
+    let parallel = threads > 1 && m * n * k >= PARALLEL_WORK;
+    let out = SharedOut(y.as_mut_ptr());
+    with_buf(&W_BUF, panels * k * NR, |pw| {
+        let pack = |(j, panel): (usize, &mut [f32])| {
+            // SAFETY: the caller checked AVX-512F; `gemm_nt_on` checked w holds n·k values;
+            // `panel` holds k·NR floats.
+            unsafe { pack_w_panel(p, j, panel) }
+        };
+        if parallel {
+            pw.par_chunks_mut(k * NR).enumerate().for_each(pack);
+        } else {
+            pw.chunks_mut(k * NR).enumerate().for_each(pack);
+        }
+        let pw = &*pw;
+        // Few row blocks (M of a few hundred): split the columns too, so each thread gets work.
+        let mblocks = m.div_ceil(MC);
+        let nsplit = if parallel {
+            (TASKS_PER_THREAD * threads)
+                .div_ceil(mblocks)
+                .clamp(1, panels.div_ceil(4))
+        } else {
+            1
+        };
+        let per = panels.div_ceil(nsplit);
+        let ntiles = panels.div_ceil(per);
+        let task = |t: usize| {
+            let (mb, nt) = (t / ntiles, t % ntiles);
+            let rows = mb * MC..m.min((mb + 1) * MC);
+            let cols = nt * per..panels.min((nt + 1) * per);
+            // SAFETY: as above; tasks cover disjoint (rows, panels) tiles of y.
+            unsafe { block(p, pw, rows, cols, out, ldy) }
+        };
+        if parallel {
+            (0..mblocks * ntiles).into_par_iter().for_each(task);
+        } else {
+            (0..mblocks * ntiles).for_each(task);
+        }
+    });
+}
+
+/// How one `KC` pass finishes its tiles.
+#[derive(Clone, Copy)]
+struct Finish<'a> {
+    /// Bias of the tile's columns, added by the first pass only.
+    bias: Option<&'a [f32]>,
+    /// Add the value in `y` (later passes, or the `Accumulate` epilogue).
+    load_y: bool,
+    /// Apply GELU (last pass of the `Gelu` epilogue).
+    gelu: bool,
+}
+
+/// Rows `rows` (at most `MC`) by panels `panels` of `y`, all of `k`.
+///
+/// # Safety
+/// AVX-512F present; bounds as checked by `gemm_nt_on`; `pw` holds every packed panel; no other
+/// thread writes this tile of `y`.
+#[target_feature(enable = "avx512f")]
+unsafe fn block(
+    p: &Problem<'_>,
+    pw: &[f32],
+    rows: Range<usize>,
+    panels: Range<usize>,
+    out: SharedOut,
+    ldy: usize,
+) {
+    let (n, k) = (p.n, p.k);
+    let mpanels = rows.len().div_ceil(MR);
+    with_buf(&X_BUF, mpanels * KC * MRP, |px| {
+        for k0 in (0..k).step_by(KC) {
+            let kc = KC.min(k - k0);
+            let fin = Finish {
+                bias: p.bias.filter(|_| k0 == 0),
+                load_y: k0 > 0 || p.epilogue == Epilogue::Accumulate,
+                gelu: k0 + kc == k && p.epilogue == Epilogue::Gelu,
+            };
+            for (ip, dst) in px.chunks_mut(KC * MRP).take(mpanels).enumerate() {
+                let r0 = rows.start + ip * MR;
+                // SAFETY: rows r0..r0+mr of x hold columns k0..k0+kc; dst holds kc·MRP.
+                unsafe { pack_x_panel(p, r0, MR.min(rows.end - r0), k0, kc, dst) };
+            }
+            // Panels of W a few at a time (their KC slices, NCP·KC·NR floats, stay in L2); for
+            // each, one packed row panel of X (in L1) meets every W micro-panel (from L2).
+            for nb in panels.clone().step_by(NCP) {
+                for ip in 0..mpanels {
+                    let r0 = rows.start + ip * MR;
+                    let a = px[ip * KC * MRP..].as_ptr();
+                    for jp in nb..panels.end.min(nb + NCP) {
+                        let b = pw[jp * k * NR + k0 * NR..].as_ptr();
+                        let cols = NR.min(n - jp * NR);
+                        let fin = Finish {
+                            bias: fin.bias.map(|b| &b[jp * NR..]),
+                            ..fin
+                        };
+                        // SAFETY: a and b hold kc packed steps; the tile (r0.., jp·NR..) of
+                        // mr × cols outputs lies in y and belongs to this task.
+                        unsafe {
+                            let c = out.0.add(r0 * ldy + jp * NR);
+                            tile(kc, a, b, c, ldy, MR.min(rows.end - r0), cols, fin);
+                        }
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// One 14×32 tile: `c[i][j] (+)= Σ_kk a[kk][i] · b[kk][j]`, finished by `fin`, for `i < rows`,
+/// `j < cols`.
+///
+/// # Safety
+/// AVX-512F present; `a` holds `kc·MRP` and `b` (64-byte aligned) `kc·NR` floats; `rows × cols`
+/// outputs `ldy` apart from `c` are writable.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    c: *mut f32,
+    ldy: usize,
+    rows: usize,
+    cols: usize,
+    fin: Finish<'_>,
+) {
+    // The tile's lines of y are usually in L3 or further (rows are N floats apart): fetch them
+    // now, for writing, so they arrive while the FMAs run instead of stalling the stores.
+    for i in 0..rows {
+        let d = c.wrapping_add(i * ldy);
+        _mm_prefetch::<_MM_HINT_ET0>(d.cast());
+        _mm_prefetch::<_MM_HINT_ET0>(d.wrapping_add(cols - 1).cast());
+    }
+    let mut acc = [[_mm512_setzero_ps(); 2]; MR];
+    for kk in 0..kc {
+        // SAFETY: kk < kc, within the packed panels by the contract.
+        let (b0, b1) = unsafe {
+            (
+                _mm512_load_ps(b.add(kk * NR)),
+                _mm512_load_ps(b.add(kk * NR + 16)),
+            )
+        };
+        for (i, row) in acc.iter_mut().enumerate() {
+            // SAFETY: as above.
+            let av = _mm512_set1_ps(unsafe { *a.add(kk * MRP + i) });
+            row[0] = _mm512_fmadd_ps(av, b0, row[0]);
+            row[1] = _mm512_fmadd_ps(av, b1, row[1]);
+        }
+    }
+    let masks = [lane_mask(cols), lane_mask(cols.saturating_sub(16))];
+    let mut bias = [_mm512_setzero_ps(); 2];
+    if let Some(b) = fin.bias {
+        assert!(b.len() >= cols, "bias shorter than the tile");
+        for h in 0..2 {
+            // SAFETY: masked to the `cols` entries of b, which has at least that many.
+            bias[h] = unsafe { _mm512_maskz_loadu_ps(masks[h], b.as_ptr().wrapping_add(16 * h)) };
+        }
+    }
+    for (i, row) in acc.iter().enumerate().take(rows) {
+        // SAFETY: row i < rows of the tile, masked to its cols columns.
+        unsafe {
+            let d = c.add(i * ldy);
+            for h in 0..2 {
+                let mut v = _mm512_add_ps(row[h], bias[h]);
+                if fin.load_y {
+                    v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(masks[h], d.wrapping_add(16 * h)));
+                }
+                _mm512_mask_storeu_ps(d.wrapping_add(16 * h), masks[h], v);
+            }
+            if fin.gelu {
+                for j in 0..cols {
+                    *d.add(j) = gelu(*d.add(j));
+                }
+            }
+        }
+    }
+}
+
+/// Mask of the first `min(len, 16)` lanes.
+#[inline]
+fn lane_mask(len: usize) -> __mmask16 {
+    if len >= 16 { !0 } else { (1u16 << len) - 1 }
+}
+
+/// Packs columns `j·NR..` of `W` (rows of `w`, zero past `n`) into `panel`: `[kk][NR]`.
+///
+/// # Safety
+/// AVX-512F present; `w` holds `n·k` values; `panel` holds `k·NR` floats.
+#[target_feature(enable = "avx512f")]
+unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
+    let (n, k) = (p.n, p.k);
+    for half in 0..NR / 16 {
+        let c0 = j * NR + half * 16;
+        let live = n.saturating_sub(c0).min(16);
+        let src = |r: usize| p.w[(c0 + r) * k..].as_ptr();
+        // SAFETY: rows c0 + r < n of w, columns < k; stores within the panel.
+        unsafe { pack16(src, live, k, panel[half * 16..].as_mut_ptr(), NR) };
+    }
+}
+
+/// Packs rows `r0..r0 + mr` (zero up to [`MRP`]), columns `k0..k0 + kc` of `X` into `dst`:
+/// `[kk][MRP]`.
+///
+/// # Safety
+/// AVX-512F present; those rows and columns lie in `x`; `dst` holds `kc·MRP` floats.
+#[target_feature(enable = "avx512f")]
+unsafe fn pack_x_panel(
+    p: &Problem<'_>,
+    r0: usize,
+    mr: usize,
+    k0: usize,
+    kc: usize,
+    dst: &mut [f32],
+) {
+    let x = p.x;
+    let src = |r: usize| x.data[(r0 + r) * x.stride + k0..].as_ptr();
+    // SAFETY: forwarded from the caller.
+    unsafe { pack16(src, mr, kc, dst.as_mut_ptr(), MRP) };
+}
+
+/// Transposes `live` source rows (the rest zero) of `len` values into `len` rows of 16 floats,
+/// `ld` apart from `dst`: `dst[kk·ld + r] = src(r)[kk]`.
+///
+/// # Safety
+/// AVX-512F present; `src(r)` for `r < live` points at `len` readable values; `dst` has
+/// `len·ld` floats (16 per row written).
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn pack16(
+    src: impl Fn(usize) -> *const f32,
+    live: usize,
+    len: usize,
+    dst: *mut f32,
+    ld: usize,
+) {
+    let rows: [*const f32; 16] = std::array::from_fn(|r| if r < live { src(r) } else { dst });
+    for kk0 in (0..len).step_by(16) {
+        let mask = lane_mask(len - kk0);
+        let v: [__m512; 16] = std::array::from_fn(|r| {
+            if r < live {
+                // SAFETY: lanes kk0 + l < len of row r.
+                unsafe { _mm512_maskz_loadu_ps(mask, rows[r].add(kk0)) }
+            } else {
+                _mm512_setzero_ps()
+            }
+        });
+        let t = transpose16(v);
+        for (q, tq) in t.iter().enumerate().take(len - kk0) {
+            // SAFETY: row kk0 + q < len of dst.
+            unsafe { _mm512_storeu_ps(dst.add((kk0 + q) * ld), *tq) };
+        }
+    }
+}
+
+/// The transpose of a 16×16 block held as 16 rows.
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn transpose16(r: [__m512; 16]) -> [__m512; 16] {
+    // Interleave pairs of rows (32-bit), then pairs of pairs (64-bit): u[4q + c] holds rows
+    // 4q..4q+4 of column 4L + c in 128-bit lane L.
+    let t: [__m512; 16] = std::array::from_fn(|i| {
+        let (a, b) = (r[i & !1], r[i | 1]);
+        if i % 2 == 0 {
+            _mm512_unpacklo_ps(a, b)
+        } else {
+            _mm512_unpackhi_ps(a, b)
+        }
+    });
+    let u: [__m512; 16] = std::array::from_fn(|i| {
+        let (q, c) = (i / 4, i % 4);
+        let a = _mm512_castps_pd(t[4 * q + c / 2]);
+        let b = _mm512_castps_pd(t[4 * q + 2 + c / 2]);
+        _mm512_castpd_ps(if c % 2 == 0 {
+            _mm512_unpacklo_pd(a, b)
+        } else {
+            _mm512_unpackhi_pd(a, b)
+        })
+    });
+    // Gather lane L of u[c], u[4 + c], u[8 + c], u[12 + c] into output row 4L + c.
+    let mut o = [_mm512_setzero_ps(); 16];
+    for c in 0..4 {
+        let lo01 = _mm512_shuffle_f32x4::<0x44>(u[c], u[4 + c]);
+        let hi01 = _mm512_shuffle_f32x4::<0xEE>(u[c], u[4 + c]);
+        let lo23 = _mm512_shuffle_f32x4::<0x44>(u[8 + c], u[12 + c]);
+        let hi23 = _mm512_shuffle_f32x4::<0xEE>(u[8 + c], u[12 + c]);
+        o[c] = _mm512_shuffle_f32x4::<0x88>(lo01, lo23);
+        o[4 + c] = _mm512_shuffle_f32x4::<0xDD>(lo01, lo23);
+        o[8 + c] = _mm512_shuffle_f32x4::<0x88>(hi01, hi23);
+        o[12 + c] = _mm512_shuffle_f32x4::<0xDD>(hi01, hi23);
+    }
+    o
+}

@@ -1,0 +1,174 @@
+//! Every implementation against a float64 reference on odd shapes, every epilogue, strided rows.
+//!
+//! Tolerance: an f32 sum of K products rounds at each addition with relative error at most
+//! 2⁻²⁴ ≈ 6e-8 of a partial sum bounded by `scale = Σ|xᵢwᵢ| + |b| + |y₀|`; the errors are random
+//! in sign, so they grow like √K in practice. `1e-6·√(K+1)·scale` leaves a factor ~16 over that
+//! while a wrong index, a missing term or a wrong epilogue gives errors of order `scale/K` or
+//! more. GELU has slope ≤ 1.13 and rounds once more.
+
+use super::*;
+
+fn data(len: usize, seed: u32) -> Vec<f32> {
+    (0..len)
+        .map(|i| {
+            let h = (i as u32)
+                .wrapping_mul(2654435761)
+                .wrapping_add(seed.wrapping_mul(40503))
+                .wrapping_mul(2246822519);
+            (h >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        })
+        .collect()
+}
+
+/// The implementations this CPU has.
+fn paths() -> Vec<Path> {
+    let mut p = vec![Path::Auto, Path::Fallback];
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        p.extend([Path::Dot, Path::Packed]);
+    }
+    p
+}
+
+/// One product on `path` with row strides `k + xpad` and `n + ypad`, checked element by element
+/// (and the padding of `y` left alone).
+#[allow(clippy::too_many_arguments)]
+fn check(path: Path, m: usize, n: usize, k: usize, xpad: usize, ypad: usize, bias: bool) {
+    let (ldx, ldy) = (k + xpad, n + ypad);
+    let x = data(m * ldx, 1);
+    let w = data(n * k, 2);
+    let b = data(n, 3);
+    let b = bias.then_some(&b[..]);
+    let y0 = data(m * ldy, 4);
+    for epi in [Epilogue::Store, Epilogue::Gelu, Epilogue::Accumulate] {
+        let mut y = y0.clone();
+        let mat = Mat {
+            data: &x,
+            rows: m,
+            stride: ldx,
+        };
+        gemm_nt_on(mat, k, &w, n, b, &mut y, ldy, epi, path);
+        for r in 0..m {
+            for c in 0..ldy {
+                let (got, prior) = (y[r * ldy + c], y0[r * ldy + c]);
+                if c >= n {
+                    assert_eq!(
+                        got, prior,
+                        "{path:?} {epi:?} {m}x{n}x{k}: padding ({r}, {c})"
+                    );
+                    continue;
+                }
+                let terms = (0..k).map(|i| x[r * ldx + i] as f64 * w[c * k + i] as f64);
+                let bc = b.map_or(0.0, |b| b[c] as f64);
+                let v = terms.clone().sum::<f64>() + bc;
+                let mut scale = terms.map(f64::abs).sum::<f64>() + bc.abs();
+                let want = match epi {
+                    Epilogue::Store => v,
+                    Epilogue::Gelu => 0.5 * v * (1.0 + libm::erf(v / std::f64::consts::SQRT_2)),
+                    Epilogue::Accumulate => {
+                        scale += (prior as f64).abs();
+                        prior as f64 + v
+                    }
+                };
+                let tol = 1e-6 * ((k + 1) as f64).sqrt() * scale * 1.2 + 1e-7 * want.abs();
+                assert!(
+                    (got as f64 - want).abs() <= tol,
+                    "{path:?} {epi:?} {m}x{n}x{k} ({r}, {c}): {got} vs {want} (tol {tol:e})"
+                );
+            }
+        }
+    }
+}
+
+/// Row counts around the register tiles (9-row dot tiles, 14-row packed tiles, 168-row blocks),
+/// columns around 32-wide panels and 24-wide blocks, depths around 16-lane slices and 256-deep
+/// passes, and the degenerate 1s.
+const SHAPES: &[(usize, usize, usize)] = &[
+    (1, 1, 1),
+    (1, 37, 5),
+    (3, 64, 1),
+    (7, 5, 3),
+    (9, 33, 17),
+    (13, 1, 40),
+    (18, 100, 512),
+    (29, 47, 300),
+    (65, 130, 64),
+    (170, 33, 16),
+    (300, 96, 257),
+    (100, 70, 600),
+    (9001, 35, 19),
+    (5, 7, 0),
+];
+
+#[test]
+fn every_path_matches_naive_on_odd_shapes_for_every_epilogue() {
+    for path in paths() {
+        for &(m, n, k) in SHAPES {
+            check(path, m, n, k, 0, 0, true);
+        }
+    }
+}
+
+#[test]
+fn strided_rows_without_bias() {
+    for path in paths() {
+        for &(m, n, k) in &[(5, 4, 6), (9, 50, 33), (40, 70, 300), (300, 33, 20)] {
+            check(path, m, n, k, 3, 5, false);
+            check(path, m, n, k, 17, 1, true);
+        }
+    }
+}
+
+#[test]
+fn batch_one_and_model_shapes() {
+    for path in paths() {
+        for &(m, n, k) in &[(9, 1536, 512), (3, 256, 256), (6, 2, 512), (600, 6, 512)] {
+            check(path, m, n, k, 0, 0, true);
+        }
+    }
+}
+
+#[test]
+fn calls_nested_in_parallel_tasks_agree_with_sequential_ones() {
+    use rayon::prelude::*;
+    let (m, n, k) = (200, 80, 70);
+    let x = data(m * k, 5);
+    let w = data(n * k, 6);
+    let mat = Mat {
+        data: &x,
+        rows: m,
+        stride: k,
+    };
+    let mut want = vec![0.0; m * n];
+    gemm_nt(mat, k, &w, n, None, &mut want, n, Epilogue::Store);
+    let outs: Vec<Vec<f32>> = (0..8)
+        .into_par_iter()
+        .map(|_| {
+            let mut y = vec![0.0; m * n];
+            gemm_nt(mat, k, &w, n, None, &mut y, n, Epilogue::Store);
+            y
+        })
+        .collect();
+    for y in outs {
+        assert_eq!(y, want);
+    }
+}
+
+#[test]
+fn auto_picks_an_implementation_this_cpu_has() {
+    let x = [0.0f32; 4];
+    let p = Problem {
+        x: Mat {
+            data: &x,
+            rows: 1,
+            stride: 4,
+        },
+        k: 4,
+        w: &x,
+        n: 1,
+        bias: None,
+        epilogue: Epilogue::Store,
+    };
+    assert_ne!(resolve(Path::Auto, &p), Path::Auto);
+    assert_eq!(resolve(Path::Fallback, &p), Path::Fallback);
+}
