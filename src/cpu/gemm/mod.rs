@@ -39,11 +39,11 @@ pub struct Mat<'a> {
     pub stride: usize,
 }
 
-/// `X` with up to this many rows takes the dot-product path.
-/// Measured on Sapphire Rapids (benches/gemm.rs): the packed path only wins once its packing of
-/// `W` is amortised over a few dozen rows.
+/// `X` with up to this many rows takes the dot-product path. Measured on Sapphire Rapids
+/// (benches/gemm.rs, ratios to the gemm crate in the same run): dot products win clearly up to
+/// M = 32 (2.5-3x against 1.5-2x for the packed path), still at 48 and 64, and tie at 96.
 #[cfg(target_arch = "x86_64")]
-const SMALL_M: usize = 24;
+const SMALL_M: usize = 64;
 /// Output widths up to this take the dot-product path too (a 32-wide register tile would be
 /// mostly padding).
 #[cfg(target_arch = "x86_64")]
