@@ -1,0 +1,187 @@
+//! The CPU path's one matrix product: `Y = epilogue(X·Wᵀ + b)` with PyTorch's `[out, in]` weight
+//! layout, strided rows, and fused epilogues (store, GELU, accumulate into `Y`).
+//!
+//! Three implementations, picked per call:
+//! - on x86-64 with AVX-512F, [`dot`] for few rows of `X` (batch-1 inference streams each weight
+//!   row once and forms all dot products from it) or few output columns, and [`packed`] (a
+//!   BLIS-style packed product with a 14×32 register tile) for everything else;
+//! - everywhere else, [`fallback`], a wrapper of the `gemm` crate (NEON on aarch64, AVX2, …).
+
+use crate::model::weights::Linear;
+
+#[cfg(target_arch = "x86_64")]
+mod dot;
+mod fallback;
+#[cfg(target_arch = "x86_64")]
+mod packed;
+#[cfg(test)]
+mod tests;
+
+/// What happens to `X·Wᵀ + b` before it lands in `Y`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Epilogue {
+    /// `Y = X·Wᵀ + b`.
+    Store,
+    /// `Y = GELU(X·Wᵀ + b)` (exact erf form).
+    Gelu,
+    /// `Y += X·Wᵀ + b` (residual connection).
+    Accumulate,
+}
+
+/// A matrix operand: `rows × cols` values, row `r` starting at `r * stride`.
+#[derive(Debug, Clone, Copy)]
+pub struct Mat<'a> {
+    /// Backing slice (at least `(rows - 1) * stride + cols` long).
+    pub data: &'a [f32],
+    /// Number of rows.
+    pub rows: usize,
+    /// Distance between row starts.
+    pub stride: usize,
+}
+
+/// `X` with up to this many rows takes the dot-product path. Measured on Sapphire Rapids
+/// (benches/gemm.rs, ratios to the gemm crate in the same run): dot products win clearly up to
+/// M = 32 (2.5-3x against 1.5-2x for the packed path), still at 48 and 64, and tie at 96.
+#[cfg(target_arch = "x86_64")]
+const SMALL_M: usize = 64;
+/// Output widths up to this take the dot-product path too (a 32-wide register tile would be
+/// mostly padding).
+#[cfg(target_arch = "x86_64")]
+const SMALL_N: usize = 12;
+
+/// Which implementation computes a product; tests force each one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Path {
+    /// Picked from the CPU's features and the shape.
+    Auto,
+    /// The `gemm` crate.
+    Fallback,
+    /// AVX-512 dot products (tests only force it on CPUs that have AVX-512F).
+    #[cfg_attr(not(test), allow(dead_code))]
+    Dot,
+    /// AVX-512 packed product (likewise).
+    #[cfg_attr(not(test), allow(dead_code))]
+    Packed,
+}
+
+/// The product's operands once validated; `y` rows start `ldy` apart.
+#[derive(Clone, Copy)]
+struct Problem<'a> {
+    x: Mat<'a>,
+    k: usize,
+    w: &'a [f32],
+    n: usize,
+    bias: Option<&'a [f32]>,
+    epilogue: Epilogue,
+}
+
+/// `y[r, 0..n] = epilogue(x[r, 0..k] · w[0..n, 0..k]ᵀ + bias)` for `r < x.rows`, where `w` is
+/// row-major `[n, k]` and row `r` of `y` starts at `r * ldy`.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_nt(
+    x: Mat<'_>,
+    k: usize,
+    w: &[f32],
+    n: usize,
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    ldy: usize,
+    epilogue: Epilogue,
+) {
+    gemm_nt_on(x, k, w, n, bias, y, ldy, epilogue, Path::Auto);
+}
+
+/// [`gemm_nt`] on a given implementation.
+#[allow(clippy::too_many_arguments)]
+fn gemm_nt_on(
+    x: Mat<'_>,
+    k: usize,
+    w: &[f32],
+    n: usize,
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    ldy: usize,
+    epilogue: Epilogue,
+    path: Path,
+) {
+    let m = x.rows;
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(
+        x.stride >= k && ldy >= n,
+        "gemm_nt: row strides shorter than rows"
+    );
+    assert!(
+        x.data.len() >= (m - 1) * x.stride + k,
+        "gemm_nt: x too short"
+    );
+    assert!(y.len() >= (m - 1) * ldy + n, "gemm_nt: y too short");
+    assert!(w.len() >= n * k, "gemm_nt: w too short");
+    if let Some(b) = bias {
+        assert!(b.len() >= n, "gemm_nt: bias too short");
+    }
+    let p = Problem {
+        x,
+        k,
+        w,
+        n,
+        bias,
+        epilogue,
+    };
+    match resolve(path, &p) {
+        Path::Fallback => fallback::gemm_nt(&p, y, ldy),
+        #[cfg(target_arch = "x86_64")]
+        Path::Dot => dot::gemm_nt(&p, y, ldy),
+        #[cfg(target_arch = "x86_64")]
+        Path::Packed => packed::gemm_nt(&p, y, ldy),
+        _ => unreachable!("resolve returns an implementation this CPU has"),
+    }
+}
+
+/// The implementation `path` stands for on this CPU and shape.
+fn resolve(path: Path, p: &Problem<'_>) -> Path {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        return match path {
+            Path::Auto if p.x.rows <= SMALL_M || p.n <= SMALL_N || p.k == 0 => Path::Dot,
+            Path::Auto => Path::Packed,
+            Path::Packed if p.k == 0 => Path::Dot,
+            other => other,
+        };
+    }
+    let _ = p;
+    Path::Fallback
+}
+
+/// Applies a [`Linear`] layer to the rows of `x` (contiguous, width `in_features`), writing rows
+/// of width `ldy` in `y`.
+pub fn linear(x: &[f32], rows: usize, l: &Linear, y: &mut [f32], ldy: usize, epilogue: Epilogue) {
+    gemm_nt(
+        Mat {
+            data: x,
+            rows,
+            stride: l.in_features,
+        },
+        l.in_features,
+        &l.weight,
+        l.out_features,
+        l.bias.as_deref(),
+        y,
+        ldy,
+        epilogue,
+    );
+}
+
+/// A raw pointer to `y` that parallel tasks share; each writes a disjoint set of elements.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32);
+
+// SAFETY: the pointer is only dereferenced by tasks writing pairwise disjoint tiles of `y`,
+// which outlives every task (they are joined before `gemm_nt` returns).
+#[cfg(target_arch = "x86_64")]
+unsafe impl Send for SharedOut {}
+// SAFETY: as above.
+#[cfg(target_arch = "x86_64")]
+unsafe impl Sync for SharedOut {}
