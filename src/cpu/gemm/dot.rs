@@ -10,8 +10,7 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::{Epilogue, Problem, SharedOut};
-use crate::cpu::ops::gelu;
+use super::{Epilogue, Problem, SharedOut, gelu_ps};
 
 /// Weight rows swept by every chunk of rows before moving on (the widest tile).
 const N_BLOCK: usize = 16;
@@ -149,14 +148,11 @@ unsafe fn finish_lanes(p: &Problem<'_>, d: __m512, mask: __mmask16, col0: usize,
         // SAFETY: guaranteed by the caller.
         v = _mm512_add_ps(v, unsafe { _mm512_maskz_loadu_ps(mask, dst) });
     }
+    if p.epilogue == Epilogue::Gelu {
+        v = gelu_ps(v);
+    }
     // SAFETY: guaranteed by the caller.
     unsafe { _mm512_mask_storeu_ps(dst, mask, v) };
-    if p.epilogue == Epilogue::Gelu {
-        for l in (0..16).filter(|l| mask & (1 << l) != 0) {
-            // SAFETY: lane l is in mask.
-            unsafe { *dst.add(l) = gelu(*dst.add(l)) };
-        }
-    }
 }
 
 /// Lane `i·NW + j` is `Σ_kk x[i·ldx + kk] · w[j·ldw + kk]` for `i < MB`, `j < NW` (`MB·NW ≤ 16`).

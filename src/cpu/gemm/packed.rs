@@ -14,8 +14,7 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::{Epilogue, Problem, SharedOut};
-use crate::cpu::ops::gelu;
+use super::{Epilogue, Problem, SharedOut, gelu_ps};
 
 /// Rows of the register tile.
 const MR: usize = 14;
@@ -229,12 +228,10 @@ unsafe fn tile(
                 if fin.load_y {
                     v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(masks[h], d.wrapping_add(16 * h)));
                 }
-                _mm512_mask_storeu_ps(d.wrapping_add(16 * h), masks[h], v);
-            }
-            if fin.gelu {
-                for j in 0..cols {
-                    *d.add(j) = gelu(*d.add(j));
+                if fin.gelu {
+                    v = gelu_ps(v);
                 }
+                _mm512_mask_storeu_ps(d.wrapping_add(16 * h), masks[h], v);
             }
         }
     }
