@@ -4,15 +4,18 @@
 //! owns its pipeline, bind group layout and dispatch shape and checks every call against its
 //! buffers; a [`Recorder`] gathers the dispatches of one submission into one compute pass, with
 //! their parameters in one uniform buffer and bind groups created once ([`BindCache`]).
+//! [`GpuModel`] runs the whole forward with them, mirroring [`crate::cpu::CpuModel`].
 
 pub mod attention;
 pub mod context;
 pub mod embed;
+pub mod forward;
 pub mod gemm;
 mod kernel;
 pub mod norm;
 
 pub use context::{ADAPTER_ENV, Gpu, Needs};
+pub use forward::{GpuContext, GpuModel};
 pub use kernel::{BindCache, Recorder, Uniforms};
 
 /// A shader file and the entry points the kernels use.
