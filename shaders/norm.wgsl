@@ -1,11 +1,13 @@
 // Row normalisations of SPEC §2: LayerNorm (mean and biased variance, eps 1e-5, weight and
 // bias) and RMSNorm (mean of squares, eps = f32 epsilon, weight only).
 //
-// One workgroup per row; its invocations stride over the row's `width` values and combine
-// their partial sums with a tree reduction in workgroup memory. Rows are read from `x` at
-// `x_off + row·ldx` and written to `y` at `y_off + row·ldy`, so a norm can read or write a
-// column slice. Workgroups are laid out on a 2D grid `grid_x` wide (a row count past the
-// 65535-per-dimension limit still fits).
+// `norm`: one workgroup per row; its invocations stride over the row's `width` values and
+// combine their partial sums with a tree reduction in workgroup memory (for GPUs).
+// `norm_rows`: one invocation per row, summing sequentially without barriers (for CPU adapters
+// such as lavapipe, where a barrier costs more than the row's arithmetic).
+// Rows are read from `x` at `x_off + row·ldx` and written to `y` at `y_off + row·ldy`, so a
+// norm can read or write a column slice. Workgroups are laid out on a 2D grid `grid_x` wide (a
+// row count past the 65535-per-dimension limit still fits).
 
 struct Params {
     rows: u32,
@@ -91,4 +93,51 @@ fn norm(
         }
         y[dst + i] = v;
     }
+}
+
+// Writes row `row` normalised, given its mean (0 for RMSNorm) and `spread`, the sum of squared
+// deviations from that mean.
+fn write_row(row: u32, mean: f32, spread: f32) {
+    let src = p.x_off + row * p.ldx;
+    let dst = p.y_off + row * p.ldy;
+    let inv = 1.0 / sqrt(spread / f32(p.width) + p.eps);
+    for (var i = 0u; i < p.width; i++) {
+        var v = (x[src + i] - mean) * inv * gamma[i];
+        if p.has_bias != 0u {
+            v += beta[i];
+        }
+        y[dst + i] = v;
+    }
+}
+
+@compute @workgroup_size(64)
+fn norm_rows(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let row = (wg.y * p.grid_x + wg.x) * WG + lid;
+    if row >= p.rows {
+        return;
+    }
+    let src = p.x_off + row * p.ldx;
+    if p.mode == MODE_RMS {
+        var sq = 0.0;
+        for (var i = 0u; i < p.width; i++) {
+            let v = x[src + i];
+            sq += v * v;
+        }
+        write_row(row, 0.0, sq);
+        return;
+    }
+    var sum = 0.0;
+    for (var i = 0u; i < p.width; i++) {
+        sum += x[src + i];
+    }
+    let mean = sum / f32(p.width);
+    var dev = 0.0;
+    for (var i = 0u; i < p.width; i++) {
+        let d = x[src + i] - mean;
+        dev += d * d;
+    }
+    write_row(row, mean, dev);
 }

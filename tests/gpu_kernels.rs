@@ -18,7 +18,7 @@ use vertiformer::cpu::ops::{self, AttnShape, Rows};
 use vertiformer::gpu::attention::{Attention, AttnOperands, AttnPlaces, Place};
 use vertiformer::gpu::embed::{CopyOperands, CopyShape, Embed, RowMap};
 use vertiformer::gpu::gemm::{Gemm, GemmOperands, GemmShape, GemmVariant, pad4};
-use vertiformer::gpu::norm::{Norm, NormKind, NormOperands, NormShape};
+use vertiformer::gpu::norm::{Norm, NormKind, NormOperands, NormShape, NormVariant};
 use vertiformer::gpu::{BindCache, Gpu, Recorder, Uniforms};
 use vertiformer::model::weights;
 
@@ -246,9 +246,12 @@ fn norms_match_cpu_on_strided_rows() {
     let Some(gpu) = common::gpu_or_skip("norms_match_cpu_on_strided_rows") else {
         return;
     };
-    let norm = Norm::new(&gpu);
     let mut rng = ChaCha8Rng::seed_from_u64(11);
-    for &(rows, width) in &[(1, 1), (7, 33), (9001, 64), (30, 512), (5, 130)] {
+    let shapes = [(1, 1), (7, 33), (9001, 64), (30, 512), (5, 130)];
+    let variants = [NormVariant::Workgroup, NormVariant::PerRow];
+    let cases = variants.into_iter().flat_map(|v| shapes.map(|s| (v, s)));
+    for (variant, (rows, width)) in cases {
+        let norm = Norm::with_variant(&gpu, variant);
         for kind in [NormKind::Layer, NormKind::Rms] {
             let (ldx, x_off, ldy, y_off) = (width + 3, 2, width + 5, 1);
             // Values with an offset so LayerNorm's mean matters.
@@ -298,7 +301,10 @@ fn norms_match_cpu_on_strided_rows() {
                 for c in 0..ldy {
                     let g = got[y_off + r * ldy + c];
                     if c >= width {
-                        assert!(g.is_nan(), "{kind:?} {rows}×{width}: gap ({r},{c}) written");
+                        assert!(
+                            g.is_nan(),
+                            "{variant:?} {kind:?} {rows}×{width}: gap ({r},{c}) written"
+                        );
                         continue;
                     }
                     let w = want[r * width + c] as f64;
@@ -306,7 +312,7 @@ fn norms_match_cpu_on_strided_rows() {
                     let err = (g as f64 - w).abs();
                     assert!(
                         err <= tol * (w.abs() + b + 1.0),
-                        "{kind:?} {rows}×{width} ({r},{c}): gpu {g} cpu {w} err {err:e}"
+                        "{variant:?} {kind:?} {rows}×{width} ({r},{c}): gpu {g} cpu {w} err {err:e}"
                     );
                 }
             }

@@ -39,7 +39,7 @@ pub const SHADERS: &[Shader] = &[
     Shader {
         file: "norm.wgsl",
         source: norm::SOURCE,
-        entry_points: &["norm"],
+        entry_points: &["norm", "norm_rows"],
     },
     Shader {
         file: "attention.wgsl",

@@ -1,5 +1,6 @@
 //! LayerNorm and RMSNorm on the GPU (`shaders/norm.wgsl`): one workgroup per row with a tree
-//! reduction, rows read and written with their own strides and column offsets.
+//! reduction (GPUs) or one invocation per row (CPU adapters), rows read and written with their
+//! own strides and column offsets.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -10,6 +11,36 @@ use crate::gpu::kernel::{Access, Kernel, Recorder, grid};
 
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/norm.wgsl");
+
+/// Which normalisation kernel runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NormVariant {
+    /// One workgroup per row, tree reduction in workgroup memory (`norm`): for GPUs.
+    Workgroup,
+    /// One invocation per row, sequential sums, no barriers (`norm_rows`): for CPU adapters.
+    PerRow,
+}
+
+impl NormVariant {
+    /// The variant that suits an adapter class.
+    pub fn for_gpu(gpu: &Gpu) -> NormVariant {
+        if gpu.is_cpu() {
+            NormVariant::PerRow
+        } else {
+            NormVariant::Workgroup
+        }
+    }
+
+    fn entry(self) -> &'static str {
+        match self {
+            NormVariant::Workgroup => "norm",
+            NormVariant::PerRow => "norm_rows",
+        }
+    }
+}
+
+/// Invocations per workgroup of `norm_rows` (`WG` in the shader).
+const ROWS_PER_GROUP: u32 = 64;
 
 /// Which normalisation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,7 +77,7 @@ pub struct NormOperands<'a> {
     pub x: &'a wgpu::Buffer,
     /// Per-feature scale.
     pub weight: &'a wgpu::Buffer,
-    /// Per-feature shift (LayerNorm with bias only).
+    /// Per-feature shift (LayerNorm only; an RMSNorm with a bias is refused).
     pub bias: Option<&'a wgpu::Buffer>,
     /// Output rows (a different buffer from `x`).
     pub y: &'a wgpu::Buffer,
@@ -72,22 +103,34 @@ struct Params {
 #[derive(Debug)]
 pub struct Norm {
     kernel: Kernel,
+    variant: NormVariant,
 }
 
 impl Norm {
-    /// Compiles the kernel.
+    /// The variant that suits the adapter ([`NormVariant::for_gpu`]).
     pub fn new(gpu: &Gpu) -> Norm {
+        Norm::with_variant(gpu, NormVariant::for_gpu(gpu))
+    }
+
+    /// A chosen variant.
+    pub fn with_variant(gpu: &Gpu, variant: NormVariant) -> Norm {
         use Access::{Read, ReadWrite};
         Norm {
             kernel: Kernel::new(
                 gpu,
-                "norm",
+                variant.entry(),
                 SOURCE,
-                "norm",
+                variant.entry(),
                 &[Read, Read, Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
             ),
+            variant,
         }
+    }
+
+    /// The variant in use.
+    pub fn variant(&self) -> NormVariant {
+        self.variant
     }
 
     /// Records one normalisation after checking the layout against the buffers' sizes.
@@ -105,16 +148,21 @@ impl Norm {
         if len(ops.x) < s.x_off + last * s.ldx + s.width
             || len(ops.y) < s.y_off + last * s.ldy + s.width
             || len(ops.weight) < s.width
-            || ops.bias.is_some_and(|b| len(b) < s.width)
+            || ops
+                .bias
+                .is_some_and(|b| len(b) < s.width || s.kind == NormKind::Rms)
             || s.ldx < s.width
             || s.ldy < s.width
         {
             return Err(backend_error(format!(
-                "norm: buffers too small or rows overlapping for {s:?}"
+                "norm: buffers too small, rows overlapping or an RMSNorm bias in {s:?}"
             )));
         }
         let rows = u32::try_from(s.rows).map_err(|_| backend_error("norm: too many rows"))?;
-        let groups = grid(rows);
+        let groups = match self.variant {
+            NormVariant::Workgroup => grid(rows),
+            NormVariant::PerRow => grid(rows.div_ceil(ROWS_PER_GROUP)),
+        };
         let params = Params {
             rows,
             width: s.width as u32,
