@@ -279,3 +279,134 @@ fn batches_larger_than_the_maximum_run_in_slices() {
         "a context of 8 cannot serve 5"
     );
 }
+
+/// Paper-size weights (SPEC §1: D = 512, 8 heads, F = 512, 6 + 4 layers) with PyTorch's default
+/// initialisation scale (uniform in ±1/sqrt(in)) and norms near 1, so activations stay of order 1.
+fn paper_weights(seed: u64) -> Weights {
+    use vertiformer::model::Preset;
+    use vertiformer::model::weights::{
+        Attention, DecoderLayer, EncoderLayer, EncoderWeights, Linear, Norm, sinusoidal_pe,
+    };
+    let c = Preset::Paper.config();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut v = |len: usize, scale: f32, centre: f32| -> Vec<f32> {
+        (0..len)
+            .map(|_| centre + scale * rng.random_range(-1.0f32..1.0))
+            .collect()
+    };
+    let mut lin = |out: usize, inp: usize, bias: bool| {
+        let s = 1.0 / (inp as f32).sqrt();
+        Linear {
+            weight: v(out * inp, s, 0.0),
+            bias: bias.then(|| v(out, s, 0.0)),
+            out_features: out,
+            in_features: inp,
+        }
+    };
+    let (d, f, p, t) = (c.d_model, c.dim_feedforward, c.pred_len, c.history_len);
+    let mut rng2 = ChaCha8Rng::seed_from_u64(seed + 1);
+    let mut norm = |width: usize, bias: bool| Norm {
+        weight: (0..width)
+            .map(|_| 1.0 + 0.1 * rng2.random_range(-1.0f32..1.0))
+            .collect(),
+        bias: bias.then(|| {
+            (0..width)
+                .map(|_| 0.1 * rng2.random_range(-1.0f32..1.0))
+                .collect()
+        }),
+    };
+    let mut attn = |lin: &mut dyn FnMut(usize, usize, bool) -> Linear| Attention {
+        in_proj: lin(3 * d, d, true),
+        out_proj: lin(d, d, true),
+    };
+    let enc_layers = (0..c.encoder_layers)
+        .map(|_| EncoderLayer {
+            self_attn: attn(&mut lin),
+            linear1: lin(f, d, true),
+            linear2: lin(d, f, true),
+            norm1: norm(d, true),
+            norm2: norm(d, true),
+        })
+        .collect();
+    let dec_layers = (0..c.decoder_layers)
+        .map(|_| DecoderLayer {
+            self_attn: attn(&mut lin),
+            cross_attn: attn(&mut lin),
+            linear1: lin(f, d, true),
+            linear2: lin(d, f, true),
+            norm1: norm(d, true),
+            norm2: norm(d, true),
+            norm3: norm(d, true),
+        })
+        .collect();
+    let tied = lin(d, d, true);
+    let mut patch_decoder = lin(d, d, true);
+    patch_decoder.weight = tied.weight.clone();
+    let mut rng3 = ChaCha8Rng::seed_from_u64(seed + 2);
+    let mut tokens =
+        |len: usize| -> Vec<f32> { (0..len).map(|_| rng3.random_range(-1.0f32..1.0)).collect() };
+    Weights {
+        config: c,
+        stats: Default::default(),
+        encoder: EncoderWeights {
+            ctx_token: tokens(p * d),
+            img_encoder: lin(d / 2, c.patch_len(), true),
+            action_encoder: lin(d / 4, 2, false),
+            pose_encoder: lin(d / 4, 6, false),
+            pre_norm: norm(d, false),
+            patch_encoder: lin(d, d, true),
+            pos: sinusoidal_pe(p + t, d),
+            mid_norm: norm(d, false),
+            layers: enc_layers,
+            post_norm: norm(d, false),
+            patch_decoder: lin(d, d, true),
+        },
+        action_encoder: lin(d / 2, 2, false),
+        pose_encoder: lin(d / 2, 6, false),
+        pre_norm: norm(d / 2, false),
+        patch_encoder: tied,
+        patch_decoder,
+        mid_norm: norm(d, false),
+        post_norm: norm(d, false),
+        input_mask_actions: tokens(p * d / 2),
+        input_mask_poses: tokens(p * d / 2),
+        decoder_layers: dec_layers,
+        pose_decoder: lin(6, d, false),
+        action_decoder: lin(2, d, false),
+    }
+}
+
+#[test]
+fn gpu_forward_matches_cpu_at_paper_size() {
+    let Some(gpu) = gpu_or_skip("gpu_forward_matches_cpu_at_paper_size") else {
+        return;
+    };
+    let w = Arc::new(paper_weights(21));
+    let cpu = CpuModel::new(w.clone());
+    let model = GpuModel::new(w.clone(), gpu, 2).unwrap();
+    let inputs = Inputs::random(&w, 2, 22);
+    let h = inputs.history();
+    let ctx = model.encode(&h).unwrap();
+    let cpu_ctx = cpu.encode(&h).unwrap();
+    assert_close(
+        "paper context",
+        &model.read_memory(&ctx).unwrap(),
+        &f64s(cpu_ctx.memory()),
+        REL,
+        f64::INFINITY,
+    );
+    for task in Task::ALL {
+        let f = inputs.futures(task);
+        let t = task.name();
+        same(
+            &format!("paper {t} forward"),
+            &model.forward(&h, &f).unwrap(),
+            &cpu.forward(&h, &f).unwrap(),
+        );
+        same(
+            &format!("paper {t} decode"),
+            &model.decode(&ctx, &f, 2).unwrap(),
+            &cpu.decode(&cpu_ctx, &f, 2).unwrap(),
+        );
+    }
+}
