@@ -315,7 +315,7 @@ fn paper_weights(seed: u64) -> Weights {
                 .collect()
         }),
     };
-    let mut attn = |lin: &mut dyn FnMut(usize, usize, bool) -> Linear| Attention {
+    let attn = |lin: &mut dyn FnMut(usize, usize, bool) -> Linear| Attention {
         in_proj: lin(3 * d, d, true),
         out_proj: lin(d, d, true),
     };
