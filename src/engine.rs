@@ -6,19 +6,26 @@ use std::sync::Arc;
 
 use crate::cpu::{self, CpuModel};
 use crate::error::{Error, Result};
+use crate::gpu::{Gpu, GpuContext, GpuModel};
 use crate::model::ModelConfig;
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::weights::{LoadOptions, LoadReport, Weights};
 
+/// Candidates per GPU submission unless the caller says otherwise (an MPPI cycle's 1000
+/// samples fit in one); larger batches run in slices.
+pub const DEFAULT_MAX_BATCH: usize = 1024;
+
 /// Which implementation runs the forward.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Backend {
-    /// The GPU when an adapter exists, otherwise the CPU (saying why).
+    /// A hardware GPU adapter when one exists, otherwise the CPU path (saying why). A software
+    /// adapter such as lavapipe is not taken: the CPU path is faster than emulated Vulkan.
     #[default]
     Auto,
     /// The CPU path.
     Cpu,
-    /// The WGSL kernels through wgpu.
+    /// The WGSL kernels through wgpu, on the adapter `VERTIFORMER_ADAPTER` names or the most
+    /// capable one (software adapters included).
     Gpu,
 }
 
@@ -37,22 +44,33 @@ impl std::str::FromStr for Backend {
     }
 }
 
-/// Encoder output of a batch of histories, on whichever backend made it.
-#[derive(Debug, Clone)]
+/// Encoder output of a batch of histories, held by the backend that made it (on the device
+/// for the GPU).
+#[derive(Debug)]
 pub struct Context {
-    inner: cpu::Context,
+    inner: ContextInner,
+}
+
+#[derive(Debug)]
+enum ContextInner {
+    Cpu(cpu::Context),
+    Gpu(GpuContext),
 }
 
 impl Context {
     /// Number of candidates the context was encoded for (1 means: broadcast to any batch).
     pub fn batch(&self) -> usize {
-        self.inner.batch()
+        match &self.inner {
+            ContextInner::Cpu(c) => c.batch(),
+            ContextInner::Gpu(c) => c.batch(),
+        }
     }
+}
 
-    /// `[B, P, D]` decoder memory, read back to the host.
-    pub fn memory(&self) -> Vec<f32> {
-        self.inner.memory().to_vec()
-    }
+#[derive(Debug)]
+enum Model {
+    Cpu(CpuModel),
+    Gpu(GpuModel),
 }
 
 /// A loaded model on a chosen backend.
@@ -60,7 +78,7 @@ impl Context {
 pub struct Engine {
     weights: Arc<Weights>,
     report: LoadReport,
-    cpu: CpuModel,
+    model: Model,
     note: Option<String>,
 }
 
@@ -73,24 +91,44 @@ impl Engine {
         Ok(engine)
     }
 
-    /// An engine over already loaded weights.
+    /// An engine over already loaded weights (GPU: [`DEFAULT_MAX_BATCH`] per submission).
     pub fn new(weights: Arc<Weights>, backend: Backend) -> Result<Engine> {
-        let note = match backend {
-            Backend::Cpu => None,
+        Engine::with_max_batch(weights, backend, DEFAULT_MAX_BATCH)
+    }
+
+    /// An engine whose GPU buffers hold `max_batch` candidates per submission.
+    pub fn with_max_batch(
+        weights: Arc<Weights>,
+        backend: Backend,
+        max_batch: usize,
+    ) -> Result<Engine> {
+        let gpu_model = |gpu: Gpu| GpuModel::new(weights.clone(), Arc::new(gpu), max_batch);
+        let (model, note) = match backend {
+            Backend::Cpu => (Model::Cpu(CpuModel::new(weights.clone())), None),
+            Backend::Gpu => (Model::Gpu(gpu_model(Gpu::new()?)?), None),
             Backend::Auto => {
-                Some("auto: this build has no GPU backend yet; using the CPU".to_string())
-            }
-            Backend::Gpu => {
-                return Err(Error::Backend {
-                    backend: "gpu".into(),
-                    reason: "this build has no GPU backend yet; use --backend cpu".into(),
-                });
+                let why = match Gpu::new() {
+                    Ok(gpu) if gpu.is_cpu() => Err(format!(
+                        "the only GPU adapter is {}, a software one; the CPU path is faster \
+                         (--backend gpu uses it anyway)",
+                        gpu.describe()
+                    )),
+                    Ok(gpu) => gpu_model(gpu).map_err(|e| e.to_string()),
+                    Err(e) => Err(e.to_string()),
+                };
+                match why {
+                    Ok(m) => (Model::Gpu(m), None),
+                    Err(why) => (
+                        Model::Cpu(CpuModel::new(weights.clone())),
+                        Some(format!("auto backend uses the CPU: {why}")),
+                    ),
+                }
             }
         };
         Ok(Engine {
-            cpu: CpuModel::new(weights.clone()),
             weights,
             report: LoadReport::default(),
+            model,
             note,
         })
     }
@@ -112,12 +150,18 @@ impl Engine {
 
     /// Name of the backend in use (`cpu` or `gpu`).
     pub fn backend_name(&self) -> &'static str {
-        "cpu"
+        match self.model {
+            Model::Cpu(_) => "cpu",
+            Model::Gpu(_) => "gpu",
+        }
     }
 
     /// The device the forward runs on, in words.
     pub fn adapter(&self) -> String {
-        format!("CPU, {} threads", rayon::current_num_threads())
+        match &self.model {
+            Model::Cpu(_) => format!("CPU, {} threads", rayon::current_num_threads()),
+            Model::Gpu(m) => m.gpu().describe(),
+        }
     }
 
     /// Why the backend differs from the one asked for, if it does.
@@ -127,18 +171,30 @@ impl Engine {
 
     /// Encodes a batch of histories.
     pub fn encode(&self, h: &History<'_>) -> Result<Context> {
-        Ok(Context {
-            inner: self.cpu.encode(h)?,
-        })
+        let inner = match &self.model {
+            Model::Cpu(m) => ContextInner::Cpu(m.encode(h)?),
+            Model::Gpu(m) => ContextInner::Gpu(m.encode(h)?),
+        };
+        Ok(Context { inner })
     }
 
     /// Decodes `batch` candidates against a context of batch 1 (shared) or `batch`.
     pub fn decode(&self, ctx: &Context, f: &Futures<'_>, batch: usize) -> Result<Prediction> {
-        self.cpu.decode(&ctx.inner, f, batch)
+        match (&self.model, &ctx.inner) {
+            (Model::Cpu(m), ContextInner::Cpu(c)) => m.decode(c, f, batch),
+            (Model::Gpu(m), ContextInner::Gpu(c)) => m.decode(c, f, batch),
+            _ => Err(Error::input(
+                "context",
+                "was encoded by an engine on another backend",
+            )),
+        }
     }
 
     /// Encode and decode in one call.
     pub fn forward(&self, h: &History<'_>, f: &Futures<'_>) -> Result<Prediction> {
-        self.cpu.forward(h, f)
+        match &self.model {
+            Model::Cpu(m) => m.forward(h, f),
+            Model::Gpu(m) => m.forward(h, f),
+        }
     }
 }

@@ -53,6 +53,39 @@ fn infer_reproduces_the_goldens_for_every_task() {
 }
 
 #[test]
+fn infer_on_the_gpu_reproduces_the_goldens() {
+    if common::gpu_or_skip("infer_on_the_gpu_reproduces_the_goldens").is_none() {
+        return;
+    }
+    let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+    for task in ["fkd", "ikd", "bc", "all"] {
+        let out = tmp(&format!("gpu-pred-{task}.safetensors"));
+        let stdout = run_ok(
+            bin()
+                .args(["infer", "--backend", "gpu", "--task", task])
+                .arg("--inputs")
+                .arg(fixture("official_small_golden.safetensors"))
+                .arg("--output")
+                .arg(&out),
+        );
+        assert!(stdout.contains(" on gpu ("), "{stdout}");
+        let pred = TensorFile::read(&out).unwrap();
+        for name in ["pred_poses", "pred_actions"] {
+            let got = pred.f32(name).unwrap();
+            let (_, want) = golden.f64(&format!("{task}.{name}")).unwrap();
+            // Same bound and reasoning as tests/parity_reference.rs: f32 against float64.
+            assert_close(
+                &format!("cli gpu {task} {name}"),
+                &got.data,
+                &want,
+                1e-5,
+                1e-4,
+            );
+        }
+    }
+}
+
+#[test]
 fn infer_without_task_follows_the_futures_present() {
     // The golden file holds both futures: the implied task is `all`.
     let out = tmp("pred-implied.safetensors");

@@ -87,8 +87,16 @@ pub fn infer(
 }
 
 /// `vertiformer info`.
-pub fn info(weights: Option<&Path>, heads: Option<usize>) -> Result<()> {
+pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backend>) -> Result<()> {
     let (w, report) = load_weights(weights, heads)?;
+    let w = Arc::new(w);
+    if let Some(b) = backend {
+        let engine = Engine::new(w.clone(), b)?;
+        println!("backend: {} on {}", engine.backend_name(), engine.adapter());
+        if let Some(note) = engine.note() {
+            println!("  ({note})");
+        }
+    }
     let c = w.config;
     let heads_from = match report.heads_source {
         Some(HeadsSource::Override) => "--heads",

@@ -96,6 +96,9 @@ enum Command {
         /// Attention heads override.
         #[arg(long)]
         heads: Option<usize>,
+        /// Also report which device this backend would run on.
+        #[arg(long, value_enum)]
+        backend: Option<BackendArg>,
     },
     /// Write a randomly initialised checkpoint (reference names and metadata; not a trained
     /// model) for benchmarks and tests.
@@ -132,7 +135,11 @@ fn main() -> ExitCode {
             backend.into(),
             heads,
         ),
-        Command::Info { weights, heads } => commands::info(weights.as_deref(), heads),
+        Command::Info {
+            weights,
+            heads,
+            backend,
+        } => commands::info(weights.as_deref(), heads, backend.map(Into::into)),
         Command::Init {
             preset,
             seed,
