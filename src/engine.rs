@@ -70,7 +70,7 @@ impl Context {
 #[derive(Debug)]
 enum Model {
     Cpu(CpuModel),
-    Gpu(GpuModel),
+    Gpu(Box<GpuModel>),
 }
 
 /// A loaded model on a chosen backend.
@@ -105,7 +105,7 @@ impl Engine {
         let gpu_model = |gpu: Gpu| GpuModel::new(weights.clone(), Arc::new(gpu), max_batch);
         let (model, note) = match backend {
             Backend::Cpu => (Model::Cpu(CpuModel::new(weights.clone())), None),
-            Backend::Gpu => (Model::Gpu(gpu_model(Gpu::new()?)?), None),
+            Backend::Gpu => (Model::Gpu(Box::new(gpu_model(Gpu::new()?)?)), None),
             Backend::Auto => {
                 let why = match Gpu::new() {
                     Ok(gpu) if gpu.is_cpu() => Err(format!(
@@ -117,7 +117,7 @@ impl Engine {
                     Err(e) => Err(e.to_string()),
                 };
                 match why {
-                    Ok(m) => (Model::Gpu(m), None),
+                    Ok(m) => (Model::Gpu(Box::new(m)), None),
                     Err(why) => (
                         Model::Cpu(CpuModel::new(weights.clone())),
                         Some(format!("auto backend uses the CPU: {why}")),
