@@ -6,8 +6,7 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use vertiformer::cpu::CpuModel;
-use vertiformer::model::weights::LoadOptions;
-use vertiformer::model::{Futures, Preset, TensorFile, Weights, random, tensors};
+use vertiformer::model::{Futures, Preset, random};
 
 fn model(preset: Preset) -> CpuModel {
     let ck = random::checkpoint(&preset.config(), 1);

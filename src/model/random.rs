@@ -9,8 +9,8 @@ use rand_distr::{Distribution, StandardNormal};
 
 use crate::model::config::{CONFIG_KEY, ConfigMetadata, ModelConfig};
 use crate::model::io::InputSet;
-use crate::model::tensors::Tensor;
-use crate::model::weights::{TIED_PAIR, sinusoidal_pe};
+use crate::model::tensors::{self, Tensor, TensorFile};
+use crate::model::weights::{LoadOptions, TIED_PAIR, Weights, sinusoidal_pe};
 
 /// A checkpoint's tensors under the reference `state_dict` names (inference tensors only; both
 /// names of the tied pair, equal), plus its `__metadata__`.
@@ -160,6 +160,15 @@ pub fn checkpoint(cfg: &ModelConfig, seed: u64) -> Checkpoint {
         ),
     ]);
     Checkpoint { tensors, metadata }
+}
+
+/// The weights of [`checkpoint`]`(cfg, seed)`, read back through the checkpoint loader exactly
+/// as `vertiformer init` followed by `Weights::load` would give them.
+pub fn weights(cfg: &ModelConfig, seed: u64) -> crate::Result<Weights> {
+    let ck = checkpoint(cfg, seed);
+    let bytes = tensors::to_bytes(&ck.tensors, Some(ck.metadata))?;
+    let file = TensorFile::from_bytes(bytes, format!("random checkpoint (seed {seed})"))?;
+    Weights::from_file(&file, LoadOptions::default()).map(|(w, _)| w)
 }
 
 /// Random model inputs for `batch` candidates: N(0, 1) actions, poses and futures, patches in
