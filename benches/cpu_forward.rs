@@ -9,12 +9,7 @@ use vertiformer::cpu::CpuModel;
 use vertiformer::model::{Futures, Preset, random};
 
 fn model(preset: Preset) -> CpuModel {
-    let ck = random::checkpoint(&preset.config(), 1);
-    let bytes = tensors::to_bytes(&ck.tensors, Some(ck.metadata)).unwrap();
-    let file = TensorFile::from_bytes(bytes, "bench checkpoint").unwrap();
-    CpuModel::new(Arc::new(
-        Weights::from_file(&file, LoadOptions::default()).unwrap().0,
-    ))
+    CpuModel::new(Arc::new(random::weights(&preset.config(), 1).unwrap()))
 }
 
 fn bench(c: &mut Criterion) {
