@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use crate::cpu::gemm::{Epilogue, Mat, gemm_nt, linear};
 use crate::cpu::ops::{AttnShape, Layout, Rows, attention, layer_norm, rms_norm};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::weights::{Attention, Linear, Weights};
 
@@ -100,19 +100,7 @@ impl CpuModel {
 
     /// Decodes `batch` candidates against a context of batch 1 (broadcast) or `batch`.
     pub fn decode(&self, ctx: &Context, f: &Futures<'_>, batch: usize) -> Result<Prediction> {
-        if ctx.batch != 1 && ctx.batch != batch {
-            return Err(Error::input(
-                "context",
-                format!(
-                    "encoded for {} candidates, cannot serve a decode of {batch}",
-                    ctx.batch
-                ),
-            ));
-        }
-        if batch == 0 {
-            return Err(Error::input("batch", "must hold at least one candidate"));
-        }
-        f.validate(&self.w.config, batch)?;
+        f.validate_decode(&self.w.config, ctx.batch, batch)?;
         Ok(self.decode_traced(ctx, f, batch, None))
     }
 

@@ -157,6 +157,21 @@ impl History<'_> {
 }
 
 impl Futures<'_> {
+    /// Validates a decode of `batch` candidates against a context encoded for `ctx_batch`
+    /// (1, shared by all, or `batch`), and these futures for it.
+    pub fn validate_decode(&self, cfg: &ModelConfig, ctx_batch: usize, batch: usize) -> Result<()> {
+        if ctx_batch != 1 && ctx_batch != batch {
+            return Err(Error::input(
+                "context",
+                format!("encoded for {ctx_batch} candidates, cannot serve a decode of {batch}"),
+            ));
+        }
+        if batch == 0 {
+            return Err(Error::input("batch", "must hold at least one candidate"));
+        }
+        self.validate(cfg, batch)
+    }
+
     /// Validates sizes against the configuration and values for finiteness.
     pub fn validate(&self, cfg: &ModelConfig, batch: usize) -> Result<()> {
         if let Some(a) = self.actions {
