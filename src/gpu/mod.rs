@@ -13,6 +13,9 @@ pub mod forward;
 pub mod gemm;
 mod kernel;
 pub mod norm;
+mod record;
+mod scratch;
+mod weights;
 
 pub use context::{ADAPTER_ENV, Gpu, Needs};
 pub use forward::{GpuContext, GpuModel};

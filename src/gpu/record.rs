@@ -1,0 +1,458 @@
+//! Recording of the GPU forward's dispatches, layer by layer: the encoder (SPEC §3) and the
+//! decoder (SPEC §4) of [`GpuModel`], each as a sequence of GEMM, norm, attention and row-copy
+//! kernels into one [`Recorder`], over the weights and scratch buffers already on the device.
+
+use crate::error::Result;
+use crate::gpu::attention::{AttnOperands, AttnPlaces, AttnShape, Place};
+use crate::gpu::embed::{CopyOperands, CopyShape, RowMap};
+use crate::gpu::forward::GpuModel;
+use crate::gpu::gemm::{Epilogue, GemmOperands, GemmShape, pad4};
+use crate::gpu::kernel::Recorder;
+use crate::gpu::norm::{NormKind, NormOperands, NormShape};
+use crate::gpu::scratch::{Dims, Scratch};
+use crate::gpu::weights::{GAttn, GLinear, GNorm};
+use crate::model::io::Futures;
+
+impl GpuModel {
+    /// `y[:, y_off..] = epilogue(x·Wᵀ + b)` over `m` rows of `x` (row stride `ldx`).
+    #[allow(clippy::too_many_arguments)]
+    fn linear(
+        &self,
+        rec: &mut Recorder<'_>,
+        x: &wgpu::Buffer,
+        ldx: usize,
+        m: usize,
+        l: &GLinear,
+        y: &wgpu::Buffer,
+        ldy: usize,
+        y_off: usize,
+        epilogue: Epilogue,
+    ) -> Result<()> {
+        let shape = GemmShape {
+            m,
+            n: l.out,
+            k: l.inp,
+            ldx,
+            x_off: 0,
+            ldw: pad4(l.inp),
+            w_off: 0,
+            ldy,
+            y_off,
+            b_off: 0,
+            epilogue,
+        };
+        let ops = GemmOperands {
+            x,
+            w: &l.w,
+            bias: l.b.as_ref(),
+            y,
+        };
+        self.k.gemm.record(rec, ops, &shape)
+    }
+
+    /// Rows `[0, D)` (queries, `part = 0`) or `[D, 3D)` (keys and values, `part = 1`) of an
+    /// attention's input projection over `m` contiguous rows of width `D`.
+    fn projection(
+        &self,
+        rec: &mut Recorder<'_>,
+        x: &wgpu::Buffer,
+        m: usize,
+        a: &GAttn,
+        part: usize,
+        y: &wgpu::Buffer,
+    ) -> Result<()> {
+        let d = self.dims.d;
+        let (n, first) = if part == 0 { (d, 0) } else { (2 * d, d) };
+        let shape = GemmShape {
+            m,
+            n,
+            k: d,
+            ldx: d,
+            x_off: 0,
+            ldw: d,
+            w_off: first * d,
+            ldy: n,
+            y_off: 0,
+            b_off: first,
+            epilogue: Epilogue::Store,
+        };
+        let ops = GemmOperands {
+            x,
+            w: &a.in_proj.w,
+            bias: a.in_proj.b.as_ref(),
+            y,
+        };
+        self.k.gemm.record(rec, ops, &shape)
+    }
+
+    /// A norm over `rows` rows: `x` (stride `ldx`, from `x_off`) into `y` (stride `ldy`).
+    #[allow(clippy::too_many_arguments)]
+    fn norm(
+        &self,
+        rec: &mut Recorder<'_>,
+        kind: NormKind,
+        x: &wgpu::Buffer,
+        (ldx, x_off): (usize, usize),
+        rows: usize,
+        n: &GNorm,
+        y: &wgpu::Buffer,
+        (ldy, y_off): (usize, usize),
+    ) -> Result<()> {
+        let shape = NormShape {
+            kind,
+            rows,
+            width: n.width,
+            ldx,
+            x_off,
+            ldy,
+            y_off,
+        };
+        let ops = NormOperands {
+            x,
+            weight: &n.w,
+            bias: n.b.as_ref(),
+            y,
+        };
+        self.k.norm.record(rec, ops, &shape)
+    }
+
+    /// `out = attention(q, k, v)` for `batch` candidates; every operand row is `stride` wide.
+    #[allow(clippy::too_many_arguments)]
+    fn attention(
+        &self,
+        rec: &mut Recorder<'_>,
+        shape: AttnShape,
+        batch: usize,
+        q: (&wgpu::Buffer, Place),
+        kv: (&wgpu::Buffer, Place, Place),
+        out: &wgpu::Buffer,
+    ) -> Result<()> {
+        let ops = AttnOperands {
+            q: q.0,
+            k: kv.0,
+            v: kv.0,
+            out,
+        };
+        let at = AttnPlaces {
+            q: q.1,
+            k: kv.1,
+            v: kv.2,
+            out: place(self.dims.d, 0, shape.queries),
+        };
+        self.k.attn.record(rec, shape, batch, ops, &at)
+    }
+
+    /// `x += linear2(GELU(linear1(LN(x))))` over `rows` contiguous rows of width `D`.
+    #[allow(clippy::too_many_arguments)]
+    fn feed_forward(
+        &self,
+        rec: &mut Recorder<'_>,
+        sc: &Scratch,
+        x: &wgpu::Buffer,
+        rows: usize,
+        (l1, l2): (&GLinear, &GLinear),
+        norm: &GNorm,
+    ) -> Result<()> {
+        let (d, ld_ff) = (self.dims.d, self.dims.ld_ff);
+        self.norm(rec, NormKind::Layer, x, (d, 0), rows, norm, &sc.h, (d, 0))?;
+        self.linear(rec, &sc.h, d, rows, l1, &sc.ff, ld_ff, 0, Epilogue::Gelu)?;
+        self.linear(rec, &sc.ff, ld_ff, rows, l2, x, d, 0, Epilogue::Accumulate)
+    }
+
+    /// A row copy (see [`crate::gpu::embed`]).
+    fn copy(
+        &self,
+        rec: &mut Recorder<'_>,
+        src: &wgpu::Buffer,
+        add: Option<&wgpu::Buffer>,
+        dst: &wgpu::Buffer,
+        shape: CopyShape,
+    ) -> Result<()> {
+        self.k
+            .embed
+            .record(rec, CopyOperands { src, add, dst }, &shape)
+    }
+
+    /// The encoder for `b` candidates (SPEC §3): scratch inputs → `encoded`, `memory` and the
+    /// cross-attention keys and values, all in the scratch.
+    pub(super) fn record_encode(
+        &self,
+        rec: &mut Recorder<'_>,
+        sc: &Scratch,
+        b: usize,
+    ) -> Result<()> {
+        let g = &self.g;
+        let Dims { d, p, t, n, .. } = self.dims;
+        let (rows_t, rows, crows) = (b * t, b * n, b * p);
+
+        // Token embeddings [pa | aa | po], pre_norm, patch_encoder.
+        let st = Epilogue::Store;
+        self.linear(
+            rec,
+            &sc.patches,
+            self.dims.ld_patch,
+            rows_t,
+            &g.img,
+            &sc.emb,
+            d,
+            0,
+            st,
+        )?;
+        self.linear(
+            rec,
+            &sc.actions,
+            4,
+            rows_t,
+            &g.enc_action,
+            &sc.emb,
+            d,
+            d / 2,
+            st,
+        )?;
+        self.linear(
+            rec,
+            &sc.poses,
+            8,
+            rows_t,
+            &g.enc_pose,
+            &sc.emb,
+            d,
+            3 * d / 4,
+            st,
+        )?;
+        let contiguous = (d, 0);
+        let rms = NormKind::Rms;
+        let emb_n = &sc.emb_n;
+        self.norm(
+            rec,
+            rms,
+            &sc.emb,
+            contiguous,
+            rows_t,
+            &g.enc_pre_norm,
+            emb_n,
+            contiguous,
+        )?;
+        let pe = &g.enc_patch_encoder;
+        self.linear(rec, &sc.emb_n, d, rows_t, pe, &sc.tok, d, 0, st)?;
+
+        // Sequence [context tokens; history tokens + positions], then mid_norm.
+        let history = CopyShape {
+            rows: rows_t,
+            width: d,
+            per: t,
+            src: rows_of(d, 0, t, 0),
+            dst: rows_of(d, 0, n, p),
+            add: Some((d, p)),
+        };
+        self.copy(rec, &sc.tok, Some(&g.pos), &sc.x_pre, history)?;
+        let context = CopyShape {
+            rows: crows,
+            width: d,
+            per: p,
+            src: rows_of(d, 0, 0, 0),
+            dst: rows_of(d, 0, n, 0),
+            add: None,
+        };
+        self.copy(rec, &g.ctx_pre, None, &sc.x_pre, context)?;
+        let mid = &g.enc_mid_norm;
+        self.norm(
+            rec, rms, &sc.x_pre, contiguous, rows, mid, &sc.x, contiguous,
+        )?;
+
+        let full = AttnShape {
+            queries: n,
+            keys: n,
+            d_model: d,
+            heads: self.dims.heads,
+            causal: false,
+        };
+        let layers = &g.enc_layers;
+        let (last, body) = match layers.split_last() {
+            Some((last, body)) => (Some(last), body),
+            None => (None, &layers[..]),
+        };
+        let ln = NormKind::Layer;
+        for l in body {
+            self.norm(rec, ln, &sc.x, contiguous, rows, &l.n1, &sc.h, contiguous)?;
+            let (qkv, op) = (&l.attn.in_proj, &l.attn.out_proj);
+            self.linear(rec, &sc.h, d, rows, qkv, &sc.qkv, 3 * d, 0, st)?;
+            let r = |offset| place(3 * d, offset, n);
+            let kv = (&sc.qkv, r(d), r(2 * d));
+            self.attention(rec, full, b, (&sc.qkv, r(0)), kv, &sc.att)?;
+            let acc = Epilogue::Accumulate;
+            self.linear(rec, &sc.att, d, rows, op, &sc.x, d, 0, acc)?;
+            self.feed_forward(rec, sc, &sc.x, rows, (&l.l1, &l.l2), &l.n2)?;
+        }
+
+        // Context rows only from here on.
+        let gather = CopyShape {
+            rows: crows,
+            width: d,
+            per: p,
+            src: rows_of(d, 0, n, 0),
+            dst: rows_of(d, 0, p, 0),
+            add: None,
+        };
+        self.copy(rec, &sc.x, None, &sc.xc, gather)?;
+        if let Some(l) = last {
+            // Keys and values over all tokens; queries, residual and feed-forward for the P
+            // context tokens only.
+            self.norm(rec, ln, &sc.x, contiguous, rows, &l.n1, &sc.h, contiguous)?;
+            self.projection(rec, &sc.h, rows, &l.attn, 1, &sc.qkv)?;
+            self.copy(rec, &sc.h, None, &sc.hq, gather)?;
+            self.projection(rec, &sc.hq, crows, &l.attn, 0, &sc.q)?;
+            let shape = AttnShape { queries: p, ..full };
+            let kv = (&sc.qkv, place(2 * d, 0, n), place(2 * d, d, n));
+            self.attention(rec, shape, b, (&sc.q, place(d, 0, p)), kv, &sc.att)?;
+            let (op, acc) = (&l.attn.out_proj, Epilogue::Accumulate);
+            self.linear(rec, &sc.att, d, crows, op, &sc.xc, d, 0, acc)?;
+            self.feed_forward(rec, sc, &sc.xc, crows, (&l.l1, &l.l2), &l.n2)?;
+        }
+        let post = &g.enc_post_norm;
+        self.norm(rec, rms, &sc.xc, contiguous, crows, post, &sc.h, contiguous)?;
+        let pd = &g.enc_patch_decoder;
+        self.linear(rec, &sc.h, d, crows, pd, &sc.encoded, d, 0, st)?;
+        let pe = &g.patch_encoder;
+        self.linear(rec, &sc.encoded, d, crows, pe, &sc.memory, d, 0, st)?;
+        for (l, kv) in g.dec_layers.iter().zip(&sc.cross_kv) {
+            self.projection(rec, &sc.memory, crows, &l.cross_attn, 1, kv)?;
+        }
+        Ok(())
+    }
+
+    /// The decoder for `b` candidates (SPEC §4) against the scratch's cross-attention keys and
+    /// values (`shared`: one context row block for all candidates) → `out`.
+    pub(super) fn record_decode(
+        &self,
+        rec: &mut Recorder<'_>,
+        sc: &Scratch,
+        f: &Futures<'_>,
+        b: usize,
+        shared: bool,
+    ) -> Result<()> {
+        let g = &self.g;
+        let Dims { d, p, .. } = self.dims;
+        let rows = b * p;
+        let st = Epilogue::Store;
+        let contiguous = (d, 0);
+
+        // Query halves [actions | poses]: pre_norm(encoder(future)) or the mask token.
+        let halves = [
+            (
+                f.actions.is_some(),
+                &sc.future_actions,
+                4,
+                &g.action_encoder,
+                &g.mask_actions,
+                0,
+            ),
+            (
+                f.poses.is_some(),
+                &sc.future_poses,
+                8,
+                &g.pose_encoder,
+                &g.mask_poses,
+                d / 2,
+            ),
+        ];
+        for (given, future, ld, enc, mask, col) in halves {
+            if given {
+                self.linear(rec, future, ld, rows, enc, &sc.qtmp, d, col, st)?;
+                let (pre, qcat) = (&g.pre_norm, &sc.qcat);
+                self.norm(
+                    rec,
+                    NormKind::Rms,
+                    &sc.qtmp,
+                    (d, col),
+                    rows,
+                    pre,
+                    qcat,
+                    (d, col),
+                )?;
+            } else {
+                let substitute = CopyShape {
+                    rows,
+                    width: d / 2,
+                    per: p,
+                    src: rows_of(d / 2, 0, 0, 0),
+                    dst: rows_of(d, col, p, 0),
+                    add: None,
+                };
+                self.copy(rec, mask, None, &sc.qcat, substitute)?;
+            }
+        }
+        self.linear(rec, &sc.qcat, d, rows, &g.patch_encoder, &sc.xd, d, 0, st)?;
+
+        let causal = AttnShape {
+            queries: p,
+            keys: p,
+            d_model: d,
+            heads: self.dims.heads,
+            causal: true,
+        };
+        let ctx_rows = if shared { 0 } else { p };
+        let (ln, acc) = (NormKind::Layer, Epilogue::Accumulate);
+        for (l, kv) in g.dec_layers.iter().zip(&sc.cross_kv) {
+            self.norm(rec, ln, &sc.xd, contiguous, rows, &l.n1, &sc.h, contiguous)?;
+            let (qkv, op) = (&l.self_attn.in_proj, &l.self_attn.out_proj);
+            self.linear(rec, &sc.h, d, rows, qkv, &sc.qkv, 3 * d, 0, st)?;
+            let r = |offset| place(3 * d, offset, p);
+            let self_kv = (&sc.qkv, r(d), r(2 * d));
+            self.attention(rec, causal, b, (&sc.qkv, r(0)), self_kv, &sc.att)?;
+            self.linear(rec, &sc.att, d, rows, op, &sc.xd, d, 0, acc)?;
+
+            self.norm(rec, ln, &sc.xd, contiguous, rows, &l.n2, &sc.h, contiguous)?;
+            self.projection(rec, &sc.h, rows, &l.cross_attn, 0, &sc.q)?;
+            let cross_kv = (kv, place(2 * d, 0, ctx_rows), place(2 * d, d, ctx_rows));
+            self.attention(rec, causal, b, (&sc.q, place(d, 0, p)), cross_kv, &sc.att)?;
+            let op = &l.cross_attn.out_proj;
+            self.linear(rec, &sc.att, d, rows, op, &sc.xd, d, 0, acc)?;
+
+            self.feed_forward(rec, sc, &sc.xd, rows, (&l.l1, &l.l2), &l.n3)?;
+        }
+        let rms = NormKind::Rms;
+        self.norm(
+            rec,
+            rms,
+            &sc.xd,
+            contiguous,
+            rows,
+            &g.mid_norm,
+            &sc.h,
+            contiguous,
+        )?;
+        self.linear(rec, &sc.h, d, rows, &g.patch_decoder, &sc.att, d, 0, st)?;
+        self.norm(
+            rec,
+            rms,
+            &sc.att,
+            contiguous,
+            rows,
+            &g.post_norm,
+            &sc.qtmp,
+            contiguous,
+        )?;
+        // Poses then actions in one output buffer, so one copy reads both back.
+        let (pd, ad) = (&g.pose_decoder, &g.action_decoder);
+        self.linear(rec, &sc.qtmp, d, rows, pd, &sc.out, 6, 0, st)?;
+        self.linear(rec, &sc.qtmp, d, rows, ad, &sc.out, 2, 6 * rows, st)
+    }
+}
+
+fn place(stride: usize, offset: usize, rows_per_candidate: usize) -> Place {
+    Place {
+        stride,
+        offset,
+        rows_per_candidate,
+    }
+}
+
+fn rows_of(stride: usize, offset: usize, group: usize, first: usize) -> RowMap {
+    RowMap {
+        stride,
+        offset,
+        group,
+        first,
+    }
+}

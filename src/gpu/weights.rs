@@ -1,0 +1,192 @@
+//! The model's weights on the device, uploaded once by [`crate::gpu::GpuModel::new`]: every
+//! Linear layer with its rows padded to a multiple of 4 (the GEMM reads them as vec4), every
+//! norm's scale and shift, the mask tokens, and the candidate-independent context-token input
+//! (computed on the host once).
+
+use crate::cpu::gemm::linear as cpu_linear;
+use crate::cpu::ops::rms_norm as cpu_rms_norm;
+use crate::gpu::context::Gpu;
+use crate::gpu::gemm::{Epilogue, pad4};
+use crate::model::weights::{self, Weights};
+
+/// A Linear layer on the device, rows padded to a multiple of 4 for the vec4 reads.
+#[derive(Debug)]
+pub(super) struct GLinear {
+    pub(super) w: wgpu::Buffer,
+    pub(super) b: Option<wgpu::Buffer>,
+    pub(super) out: usize,
+    pub(super) inp: usize,
+}
+
+impl GLinear {
+    pub(super) fn new(gpu: &Gpu, name: &str, l: &weights::Linear) -> GLinear {
+        let ld = pad4(l.in_features);
+        let mut padded = vec![0f32; l.out_features * ld];
+        for (dst, src) in padded
+            .chunks_mut(ld)
+            .zip(l.weight.chunks(l.in_features.max(1)))
+        {
+            dst[..l.in_features].copy_from_slice(src);
+        }
+        GLinear {
+            w: gpu.upload(name, &padded),
+            b: l.bias.as_ref().map(|b| gpu.upload(name, b)),
+            out: l.out_features,
+            inp: l.in_features,
+        }
+    }
+}
+
+/// A norm's scale (and shift) on the device.
+#[derive(Debug)]
+pub(super) struct GNorm {
+    pub(super) w: wgpu::Buffer,
+    pub(super) b: Option<wgpu::Buffer>,
+    pub(super) width: usize,
+}
+
+impl GNorm {
+    pub(super) fn new(gpu: &Gpu, name: &str, n: &weights::Norm) -> GNorm {
+        GNorm {
+            w: gpu.upload(name, &n.weight),
+            b: n.bias.as_ref().map(|b| gpu.upload(name, b)),
+            width: n.weight.len(),
+        }
+    }
+}
+
+/// An attention block's input and output projections on the device.
+#[derive(Debug)]
+pub(super) struct GAttn {
+    pub(super) in_proj: GLinear,
+    pub(super) out_proj: GLinear,
+}
+
+impl GAttn {
+    pub(super) fn new(gpu: &Gpu, name: &str, a: &weights::Attention) -> GAttn {
+        GAttn {
+            in_proj: GLinear::new(gpu, name, &a.in_proj),
+            out_proj: GLinear::new(gpu, name, &a.out_proj),
+        }
+    }
+}
+
+/// One encoder layer on the device.
+#[derive(Debug)]
+pub(super) struct GEncLayer {
+    pub(super) attn: GAttn,
+    pub(super) l1: GLinear,
+    pub(super) l2: GLinear,
+    pub(super) n1: GNorm,
+    pub(super) n2: GNorm,
+}
+
+/// One decoder layer on the device.
+#[derive(Debug)]
+pub(super) struct GDecLayer {
+    pub(super) self_attn: GAttn,
+    pub(super) cross_attn: GAttn,
+    pub(super) l1: GLinear,
+    pub(super) l2: GLinear,
+    pub(super) n1: GNorm,
+    pub(super) n2: GNorm,
+    pub(super) n3: GNorm,
+}
+
+/// Every weight the forward reads, on the device.
+#[derive(Debug)]
+pub(super) struct GWeights {
+    /// `[P, D]`: `patch_encoder(pre_norm(ctx_token)) + pe[0..P]`, the context tokens' input to
+    /// `mid_norm` (candidate-independent, computed on the host once).
+    pub(super) ctx_pre: wgpu::Buffer,
+    pub(super) pos: wgpu::Buffer,
+    pub(super) img: GLinear,
+    pub(super) enc_action: GLinear,
+    pub(super) enc_pose: GLinear,
+    pub(super) enc_pre_norm: GNorm,
+    pub(super) enc_patch_encoder: GLinear,
+    pub(super) enc_mid_norm: GNorm,
+    pub(super) enc_layers: Vec<GEncLayer>,
+    pub(super) enc_post_norm: GNorm,
+    pub(super) enc_patch_decoder: GLinear,
+    pub(super) action_encoder: GLinear,
+    pub(super) pose_encoder: GLinear,
+    pub(super) pre_norm: GNorm,
+    pub(super) patch_encoder: GLinear,
+    pub(super) patch_decoder: GLinear,
+    pub(super) mid_norm: GNorm,
+    pub(super) post_norm: GNorm,
+    pub(super) mask_actions: wgpu::Buffer,
+    pub(super) mask_poses: wgpu::Buffer,
+    pub(super) dec_layers: Vec<GDecLayer>,
+    pub(super) pose_decoder: GLinear,
+    pub(super) action_decoder: GLinear,
+}
+
+impl GWeights {
+    pub(super) fn new(gpu: &Gpu, w: &Weights) -> GWeights {
+        let (d, p) = (w.config.d_model, w.config.pred_len);
+        let e = &w.encoder;
+        let mut normed = e.ctx_token.clone();
+        cpu_rms_norm(&mut normed, d, &e.pre_norm);
+        let mut ctx_pre = vec![0f32; p * d];
+        cpu_linear(
+            &normed,
+            p,
+            &e.patch_encoder,
+            &mut ctx_pre,
+            d,
+            Epilogue::Store,
+        );
+        ctx_pre.iter_mut().zip(&e.pos).for_each(|(x, pe)| *x += pe);
+        let lin = |name: &str, l| GLinear::new(gpu, name, l);
+        let norm = |name: &str, n| GNorm::new(gpu, name, n);
+        GWeights {
+            ctx_pre: gpu.upload("ctx_pre", &ctx_pre),
+            pos: gpu.upload("encoder.pos", &e.pos),
+            img: lin("encoder.img_encoder", &e.img_encoder),
+            enc_action: lin("encoder.action_encoder", &e.action_encoder),
+            enc_pose: lin("encoder.pose_encoder", &e.pose_encoder),
+            enc_pre_norm: norm("encoder.pre_norm", &e.pre_norm),
+            enc_patch_encoder: lin("encoder.patch_encoder", &e.patch_encoder),
+            enc_mid_norm: norm("encoder.mid_norm", &e.mid_norm),
+            enc_layers: e
+                .layers
+                .iter()
+                .map(|l| GEncLayer {
+                    attn: GAttn::new(gpu, "encoder.self_attn", &l.self_attn),
+                    l1: lin("encoder.linear1", &l.linear1),
+                    l2: lin("encoder.linear2", &l.linear2),
+                    n1: norm("encoder.norm1", &l.norm1),
+                    n2: norm("encoder.norm2", &l.norm2),
+                })
+                .collect(),
+            enc_post_norm: norm("encoder.post_norm", &e.post_norm),
+            enc_patch_decoder: lin("encoder.patch_decoder", &e.patch_decoder),
+            action_encoder: lin("action_encoder", &w.action_encoder),
+            pose_encoder: lin("pose_encoder", &w.pose_encoder),
+            pre_norm: norm("pre_norm", &w.pre_norm),
+            patch_encoder: lin("patch_encoder", &w.patch_encoder),
+            patch_decoder: lin("patch_decoder", &w.patch_decoder),
+            mid_norm: norm("mid_norm", &w.mid_norm),
+            post_norm: norm("post_norm", &w.post_norm),
+            mask_actions: gpu.upload("input_mask_actions", &w.input_mask_actions),
+            mask_poses: gpu.upload("input_mask_poses", &w.input_mask_poses),
+            dec_layers: w
+                .decoder_layers
+                .iter()
+                .map(|l| GDecLayer {
+                    self_attn: GAttn::new(gpu, "decoder.self_attn", &l.self_attn),
+                    cross_attn: GAttn::new(gpu, "decoder.multihead_attn", &l.cross_attn),
+                    l1: lin("decoder.linear1", &l.linear1),
+                    l2: lin("decoder.linear2", &l.linear2),
+                    n1: norm("decoder.norm1", &l.norm1),
+                    n2: norm("decoder.norm2", &l.norm2),
+                    n3: norm("decoder.norm3", &l.norm3),
+                })
+                .collect(),
+            pose_decoder: lin("pose_decoder", &w.pose_decoder),
+            action_decoder: lin("action_decoder", &w.action_decoder),
+        }
+    }
+}
