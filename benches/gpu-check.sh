@@ -21,11 +21,11 @@ weights="$out/paper.safetensors"
 results="$out/bench.jsonl"
 : >"$results"
 
-# step SECONDS COMMAND...: prints the step, runs it under a timeout.
+# step SECONDS COMMAND...: names the step (on stderr, out of the JSON), runs it under a timeout.
 step() {
     local limit=$1
     shift
-    echo "== $* (timeout ${limit}s)"
+    echo "== $* (timeout ${limit}s)" >&2
     timeout "$limit" "$@"
 }
 
@@ -58,9 +58,9 @@ awk '
         gsub(/^"|"$/, "", v)
         return v
     }
-    BEGIN { printf "%-7s  %-44s  %-24s  %5s  %10s  %9s\n", "backend", "adapter", "what", "batch", "median ms", "GFLOP/s" }
-    {
-        printf "%-7s  %-44s  %-24s  %5s  %10.3f  %9.1f\n", field("backend"), field("adapter"),
+    BEGIN { printf "%-7s  %-48s  %-24s  %5s  %10s  %9s\n", "backend", "adapter", "what", "batch", "median ms", "GFLOP/s" }
+    /^\{/ {
+        printf "%-7s  %-48s  %-24s  %5s  %10.3f  %9.1f\n", field("backend"), field("adapter"),
             field("what"), field("batch"), field("median_ms"), field("gflop_per_s")
     }
 ' "$results"
