@@ -13,8 +13,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vertiformer::gpu::gemm::{Epilogue, Gemm, GemmOperands, GemmShape, pad4};
 use vertiformer::gpu::{BindCache, Gpu, Recorder, Uniforms};
-use vertiformer::model::weights::LoadOptions;
-use vertiformer::model::{Preset, TensorFile, Weights, random, tensors};
+use vertiformer::model::{Preset, Weights, random};
 use vertiformer::{Backend, Engine};
 
 /// Set to `1` to skip the paper-size batch-1000 GPU forward (minutes on a software adapter).
@@ -24,10 +23,7 @@ const QUICK_ENV: &str = "VERTIFORMER_BENCH_QUICK";
 const MAX_BATCH: usize = 1000;
 
 fn weights(preset: Preset) -> Arc<Weights> {
-    let ck = random::checkpoint(&preset.config(), 1);
-    let bytes = tensors::to_bytes(&ck.tensors, Some(ck.metadata)).unwrap();
-    let file = TensorFile::from_bytes(bytes, "bench checkpoint").unwrap();
-    Arc::new(Weights::from_file(&file, LoadOptions::default()).unwrap().0)
+    Arc::new(random::weights(&preset.config(), 1).unwrap())
 }
 
 /// The device, or `None` after printing why the GPU groups are skipped.

@@ -196,19 +196,7 @@ impl GpuModel {
 
     /// Decodes `batch` candidates against a context of batch 1 (shared) or `batch`.
     pub fn decode(&self, ctx: &GpuContext, f: &Futures<'_>, batch: usize) -> Result<Prediction> {
-        if ctx.batch != 1 && ctx.batch != batch {
-            return Err(Error::input(
-                "context",
-                format!(
-                    "encoded for {} candidates, cannot serve a decode of {batch}",
-                    ctx.batch
-                ),
-            ));
-        }
-        if batch == 0 {
-            return Err(Error::input("batch", "must hold at least one candidate"));
-        }
-        f.validate(&self.w.config, batch)?;
+        f.validate_decode(&self.w.config, ctx.batch, batch)?;
         let dm = self.dims;
         let shared = ctx.batch == 1;
         let mut pred = empty_prediction(batch, dm.p);
