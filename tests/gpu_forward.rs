@@ -1,5 +1,5 @@
 //! The whole GPU forward against the CPU path (the oracle) and the reference goldens on the
-//! small fixture checkpoint, all four tasks: batch 4 (the goldens' inputs), 7 and 1000 (seeded
+//! small fixture checkpoint, all four tasks: batch 4 (the goldens' inputs), 1, 7 and 1000 (seeded
 //! random inputs), the shared-context decode (a batch-1 context served to every candidate), and
 //! batches split into slices of the model's maximum batch.
 //!
@@ -115,14 +115,14 @@ fn gpu_forward_matches_goldens_and_cpu_for_all_tasks() {
 }
 
 #[test]
-fn gpu_forward_matches_cpu_at_batch_7_and_1000() {
-    let Some(gpu) = gpu_or_skip("gpu_forward_matches_cpu_at_batch_7_and_1000") else {
+fn gpu_forward_matches_cpu_at_batch_1_7_and_1000() {
+    let Some(gpu) = gpu_or_skip("gpu_forward_matches_cpu_at_batch_1_7_and_1000") else {
         return;
     };
     let w = load();
     let cpu = CpuModel::new(w.clone());
     let model = GpuModel::new(w.clone(), gpu, 1000).unwrap();
-    for batch in [7, 1000] {
+    for batch in [1, 7, 1000] {
         let inputs = random::inputs(&w.config, batch, batch as u64);
         let h = inputs.history();
         let start = std::time::Instant::now();
