@@ -2,10 +2,10 @@
 //! layout, strided rows, and fused epilogues (store, GELU, accumulate into `Y`).
 //!
 //! Three implementations, picked per call:
-//! - on x86-64 with AVX-512F, [`dot`] for few rows of `X` (batch-1 inference streams each weight
-//!   row once and forms all dot products from it) or few output columns, and [`packed`] (a
+//! - on x86-64 with AVX-512F, `dot` for few rows of `X` (batch-1 inference streams each weight
+//!   row once and forms all dot products from it) or few output columns, and `packed` (a
 //!   BLIS-style packed product with a 14×32 register tile) for everything else;
-//! - everywhere else, [`fallback`], a wrapper of the `gemm` crate (NEON on aarch64, AVX2, …).
+//! - everywhere else, `fallback`, a wrapper of the `gemm` crate (NEON on aarch64, AVX2, …).
 
 use crate::model::weights::Linear;
 
