@@ -15,10 +15,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vertiformer::cpu::gemm::{Epilogue, Mat, gemm_nt};
 use vertiformer::cpu::ops::{self, Rows};
+use vertiformer::gpu::Style;
 use vertiformer::gpu::attention::{Attention, AttnOperands, AttnPlaces, AttnShape, Place};
 use vertiformer::gpu::embed::{CopyOperands, CopyShape, Embed, RowMap};
-use vertiformer::gpu::gemm::{Gemm, GemmOperands, GemmShape, GemmVariant, pad4};
-use vertiformer::gpu::norm::{Norm, NormKind, NormOperands, NormShape, NormVariant};
+use vertiformer::gpu::gemm::{Gemm, GemmOperands, GemmShape, pad4};
+use vertiformer::gpu::norm::{Norm, NormKind, NormOperands, NormShape};
 use vertiformer::gpu::{BindCache, Gpu, Recorder, Uniforms};
 use vertiformer::model::weights;
 
@@ -159,7 +160,7 @@ fn gemm_matches_cpu_on_odd_shapes_for_every_epilogue() {
         return;
     };
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    for variant in [GemmVariant::Tiled, GemmVariant::Direct] {
+    for variant in [Style::Shared, Style::Direct] {
         let gemm = Gemm::with_variant(&gpu, variant);
         let shapes = [
             (1, 1, 1),
@@ -248,7 +249,7 @@ fn norms_match_cpu_on_strided_rows() {
     };
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let shapes = [(1, 1), (7, 33), (9001, 64), (30, 512), (5, 130)];
-    let variants = [NormVariant::Workgroup, NormVariant::PerRow];
+    let variants = [Style::Shared, Style::Direct];
     let cases = variants.into_iter().flat_map(|v| shapes.map(|s| (v, s)));
     for (variant, (rows, width)) in cases {
         let norm = Norm::with_variant(&gpu, variant);

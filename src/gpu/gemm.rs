@@ -7,43 +7,25 @@ use bytemuck::{Pod, Zeroable};
 pub use crate::cpu::gemm::Epilogue;
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder};
+use crate::gpu::kernel::{Access, Kernel, Recorder, Style};
 
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/gemm.wgsl");
 
-/// Which GEMM kernel runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GemmVariant {
-    /// 64×64 tiles staged through workgroup memory (`gemm_tiled`): for GPUs.
-    Tiled,
-    /// 32×32 tiles read straight from memory, no barriers (`gemm_direct`): for CPU adapters,
-    /// where workgroup barriers are expensive.
-    Direct,
+/// The entry point of a style: `gemm_tiled` stages 64×64 tiles through workgroup memory,
+/// `gemm_direct` reads 32×32 tiles straight from memory without barriers.
+fn entry(style: Style) -> &'static str {
+    match style {
+        Style::Shared => "gemm_tiled",
+        Style::Direct => "gemm_direct",
+    }
 }
 
-impl GemmVariant {
-    /// The variant that suits an adapter class.
-    pub fn for_gpu(gpu: &Gpu) -> GemmVariant {
-        if gpu.is_cpu() {
-            GemmVariant::Direct
-        } else {
-            GemmVariant::Tiled
-        }
-    }
-
-    fn entry(self) -> &'static str {
-        match self {
-            GemmVariant::Tiled => "gemm_tiled",
-            GemmVariant::Direct => "gemm_direct",
-        }
-    }
-
-    fn tile(self) -> u32 {
-        match self {
-            GemmVariant::Tiled => 64,
-            GemmVariant::Direct => 32,
-        }
+/// Output tile side of a style's workgroup.
+fn tile(style: Style) -> u32 {
+    match style {
+        Style::Shared => 64,
+        Style::Direct => 32,
     }
 }
 
@@ -135,23 +117,23 @@ struct Params {
 #[derive(Debug)]
 pub struct Gemm {
     kernel: Kernel,
-    variant: GemmVariant,
+    variant: Style,
 }
 
 impl Gemm {
-    /// The variant that suits the adapter ([`GemmVariant::for_gpu`]).
+    /// The style that suits the adapter ([`Style::for_gpu`]).
     pub fn new(gpu: &Gpu) -> Gemm {
-        Gemm::with_variant(gpu, GemmVariant::for_gpu(gpu))
+        Gemm::with_variant(gpu, Style::for_gpu(gpu))
     }
 
     /// A chosen variant.
-    pub fn with_variant(gpu: &Gpu, variant: GemmVariant) -> Gemm {
+    pub fn with_variant(gpu: &Gpu, variant: Style) -> Gemm {
         use Access::{Read, ReadWrite};
         let kernel = Kernel::new(
             gpu,
-            variant.entry(),
+            entry(variant),
             SOURCE,
-            variant.entry(),
+            entry(variant),
             &[Read, Read, Read, ReadWrite],
             std::mem::size_of::<Params>() as u64,
         );
@@ -159,7 +141,7 @@ impl Gemm {
     }
 
     /// The variant in use.
-    pub fn variant(&self) -> GemmVariant {
+    pub fn variant(&self) -> Style {
         self.variant
     }
 
@@ -223,7 +205,7 @@ impl Gemm {
             },
             has_bias: ops.bias.is_some().into(),
         };
-        let tile = self.variant.tile();
+        let tile = tile(self.variant);
         let groups = [params.n.div_ceil(tile), params.m.div_ceil(tile), 1];
         let dummy = rec.gpu().dummy().clone();
         rec.dispatch(

@@ -8,6 +8,28 @@ use std::collections::HashMap;
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
 
+/// How a kernel family lays out its work for an adapter class; each family has one entry point
+/// per style.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Style {
+    /// Workgroup-memory tiles and tree reductions with barriers: for GPUs.
+    Shared,
+    /// No workgroup memory and no barriers, each invocation on its own: for CPU adapters
+    /// (lavapipe), where barriers are expensive.
+    Direct,
+}
+
+impl Style {
+    /// The style that suits an adapter class.
+    pub fn for_gpu(gpu: &Gpu) -> Style {
+        if gpu.is_cpu() {
+            Style::Direct
+        } else {
+            Style::Shared
+        }
+    }
+}
+
 /// How a kernel accesses one of its storage buffers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Access {

@@ -19,7 +19,7 @@ mod weights;
 
 pub use context::{ADAPTER_ENV, Gpu, Needs};
 pub use forward::{GpuContext, GpuModel};
-pub use kernel::{BindCache, Recorder, Uniforms};
+pub use kernel::{BindCache, Recorder, Style, Uniforms};
 
 /// A shader file and the entry points the kernels use.
 #[derive(Debug, Clone, Copy)]

@@ -7,35 +7,17 @@ use bytemuck::{Pod, Zeroable};
 use crate::cpu::ops::{LN_EPS, RMS_EPS};
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, grid};
+use crate::gpu::kernel::{Access, Kernel, Recorder, Style, grid};
 
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/norm.wgsl");
 
-/// Which normalisation kernel runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NormVariant {
-    /// One workgroup per row, tree reduction in workgroup memory (`norm`): for GPUs.
-    Workgroup,
-    /// One invocation per row, sequential sums, no barriers (`norm_rows`): for CPU adapters.
-    PerRow,
-}
-
-impl NormVariant {
-    /// The variant that suits an adapter class.
-    pub fn for_gpu(gpu: &Gpu) -> NormVariant {
-        if gpu.is_cpu() {
-            NormVariant::PerRow
-        } else {
-            NormVariant::Workgroup
-        }
-    }
-
-    fn entry(self) -> &'static str {
-        match self {
-            NormVariant::Workgroup => "norm",
-            NormVariant::PerRow => "norm_rows",
-        }
+/// The entry point of a style: `norm` runs one workgroup per row with a tree reduction in
+/// workgroup memory, `norm_rows` one invocation per row with sequential sums.
+fn entry(style: Style) -> &'static str {
+    match style {
+        Style::Shared => "norm",
+        Style::Direct => "norm_rows",
     }
 }
 
@@ -103,24 +85,24 @@ struct Params {
 #[derive(Debug)]
 pub struct Norm {
     kernel: Kernel,
-    variant: NormVariant,
+    variant: Style,
 }
 
 impl Norm {
-    /// The variant that suits the adapter ([`NormVariant::for_gpu`]).
+    /// The style that suits the adapter ([`Style::for_gpu`]).
     pub fn new(gpu: &Gpu) -> Norm {
-        Norm::with_variant(gpu, NormVariant::for_gpu(gpu))
+        Norm::with_variant(gpu, Style::for_gpu(gpu))
     }
 
     /// A chosen variant.
-    pub fn with_variant(gpu: &Gpu, variant: NormVariant) -> Norm {
+    pub fn with_variant(gpu: &Gpu, variant: Style) -> Norm {
         use Access::{Read, ReadWrite};
         Norm {
             kernel: Kernel::new(
                 gpu,
-                variant.entry(),
+                entry(variant),
                 SOURCE,
-                variant.entry(),
+                entry(variant),
                 &[Read, Read, Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
             ),
@@ -129,7 +111,7 @@ impl Norm {
     }
 
     /// The variant in use.
-    pub fn variant(&self) -> NormVariant {
+    pub fn variant(&self) -> Style {
         self.variant
     }
 
@@ -160,8 +142,8 @@ impl Norm {
         }
         let rows = u32::try_from(s.rows).map_err(|_| backend_error("norm: too many rows"))?;
         let groups = match self.variant {
-            NormVariant::Workgroup => grid(rows),
-            NormVariant::PerRow => grid(rows.div_ceil(ROWS_PER_GROUP)),
+            Style::Shared => grid(rows),
+            Style::Direct => grid(rows.div_ceil(ROWS_PER_GROUP)),
         };
         let params = Params {
             rows,
