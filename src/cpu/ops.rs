@@ -299,8 +299,9 @@ pub fn attention(
     out: &mut [f32],
 ) {
     let d = s.d_model;
+    let job = Job { s, layout, q, k, v };
     let block = |(n, chunk): (usize, &mut [f32])| {
-        attend_rows(s, layout, first_row + n * ROWS_PER_TASK, q, k, v, chunk);
+        attend_rows(job, first_row + n * ROWS_PER_TASK, chunk);
     };
     if out.len() >= 2 * ROWS_PER_TASK * d {
         out.par_chunks_mut(ROWS_PER_TASK * d)
@@ -313,49 +314,36 @@ pub fn attention(
     }
 }
 
-/// [`attention`] for one run of rows on this thread, compiled for AVX-512 where the CPU has it
-/// (the dot products and weighted sums are the attention's whole cost).
-fn attend_rows(
+/// The operands of one [`attention`] call.
+#[derive(Clone, Copy)]
+struct Job<'a> {
     s: AttnShape,
     layout: Layout,
-    first_row: usize,
-    q: Rows<'_>,
-    k: Rows<'_>,
-    v: Rows<'_>,
-    out: &mut [f32],
-) {
+    q: Rows<'a>,
+    k: Rows<'a>,
+    v: Rows<'a>,
+}
+
+/// [`attention`] for one run of rows on this thread, compiled for AVX-512 where the CPU has it
+/// (the dot products and weighted sums are the attention's whole cost).
+fn attend_rows(job: Job<'_>, first_row: usize, out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU supports AVX-512F, checked just above.
-        return unsafe { attend_rows_avx512(s, layout, first_row, q, k, v, out) };
+        return unsafe { attend_rows_avx512(job, first_row, out) };
     }
-    attend_rows_generic(s, layout, first_row, q, k, v, out)
+    attend_rows_generic(job, first_row, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-fn attend_rows_avx512(
-    s: AttnShape,
-    layout: Layout,
-    first_row: usize,
-    q: Rows<'_>,
-    k: Rows<'_>,
-    v: Rows<'_>,
-    out: &mut [f32],
-) {
-    attend_rows_generic(s, layout, first_row, q, k, v, out)
+fn attend_rows_avx512(job: Job<'_>, first_row: usize, out: &mut [f32]) {
+    attend_rows_generic(job, first_row, out)
 }
 
 #[inline(always)]
-fn attend_rows_generic(
-    s: AttnShape,
-    layout: Layout,
-    first_row: usize,
-    q: Rows<'_>,
-    k: Rows<'_>,
-    v: Rows<'_>,
-    out: &mut [f32],
-) {
+fn attend_rows_generic(job: Job<'_>, first_row: usize, out: &mut [f32]) {
+    let Job { s, layout, q, k, v } = job;
     let (d, hd) = (s.d_model, s.d_model / s.heads);
     let scale = 1.0 / (hd as f32).sqrt();
     let mut scores = vec![0f32; s.keys];
