@@ -47,6 +47,7 @@ pub mod engine;
 pub mod error;
 pub mod gpu;
 pub mod model;
+pub mod planner;
 
 pub use engine::{Backend, Engine};
 pub use error::{Error, Result};

@@ -1,0 +1,5 @@
+//! Terrain: the elevation grid ([`map`]) and where grids come from.
+
+pub mod map;
+
+pub use map::{ElevationMap, Fill};
