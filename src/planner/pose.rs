@@ -55,3 +55,94 @@ impl Pose {
         self.to_array().iter().all(|v| v.is_finite())
     }
 }
+
+/// In which frame the model's predicted `dx, dy` are expressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DeltaFrame {
+    /// In the robot's frame at the start of the step: rotated by its yaw (SPEC §7's default).
+    #[default]
+    Body,
+    /// Already in the world frame.
+    World,
+}
+
+/// Wraps an angle to `(-π, π]`.
+pub fn wrap_angle(a: f32) -> f32 {
+    use std::f32::consts::{PI, TAU};
+    let w = (a + PI).rem_euclid(TAU) - PI;
+    if w <= -PI { w + TAU } else { w }
+}
+
+impl Pose {
+    /// The pose after one step of `delta = (dx, dy, dz, droll, dpitch, dyaw)` (metres and
+    /// radians); `frame` says how `dx, dy` are oriented.
+    #[inline]
+    pub fn integrate(&self, delta: [f32; 6], frame: DeltaFrame) -> Pose {
+        let [dx, dy, dz, dr, dp, dyaw] = delta;
+        let (wx, wy) = match frame {
+            DeltaFrame::Body => {
+                let (s, c) = self.yaw.sin_cos();
+                (c * dx - s * dy, s * dx + c * dy)
+            }
+            DeltaFrame::World => (dx, dy),
+        };
+        Pose {
+            x: self.x + wx,
+            y: self.y + wy,
+            z: self.z + dz,
+            roll: self.roll + dr,
+            pitch: self.pitch + dp,
+            yaw: wrap_angle(self.yaw + dyaw),
+        }
+    }
+
+    /// The delta that [`Pose::integrate`] turns `self` into `next` with (the inverse step).
+    pub fn delta_to(&self, next: &Pose, frame: DeltaFrame) -> [f32; 6] {
+        let (wx, wy) = (next.x - self.x, next.y - self.y);
+        let (dx, dy) = match frame {
+            DeltaFrame::Body => {
+                let (s, c) = self.yaw.sin_cos();
+                (c * wx + s * wy, -s * wx + c * wy)
+            }
+            DeltaFrame::World => (wx, wy),
+        };
+        [
+            dx,
+            dy,
+            next.z - self.z,
+            next.roll - self.roll,
+            next.pitch - self.pitch,
+            wrap_angle(next.yaw - self.yaw),
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn integrate_and_delta_are_inverse() {
+        let p = Pose {
+            x: 1.0,
+            y: -2.0,
+            z: 0.1,
+            roll: 0.05,
+            pitch: -0.1,
+            yaw: 3.0,
+        };
+        let d = [0.2, -0.05, 0.01, 0.02, -0.03, 0.4];
+        for frame in [DeltaFrame::Body, DeltaFrame::World] {
+            let q = p.integrate(d, frame);
+            let back = p.delta_to(&q, frame);
+            for (a, b) in back.iter().zip(d) {
+                assert!((a - b).abs() < 1e-5, "{frame:?}: {back:?} vs {d:?}");
+            }
+        }
+        // Body frame: heading 3.0 rad (almost -x), forward 0.2 m moves x by 0.2·cos(3).
+        let q = p.integrate([0.2, 0.0, 0.0, 0.0, 0.0, 0.0], DeltaFrame::Body);
+        assert!((q.x - (1.0 + 0.2 * 3f32.cos())).abs() < 1e-6);
+        assert!((q.y - (-2.0 + 0.2 * 3f32.sin())).abs() < 1e-6);
+        assert!((wrap_angle(3.0 + 0.4) - (3.4 - std::f32::consts::TAU)).abs() < 1e-6);
+    }
+}

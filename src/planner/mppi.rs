@@ -1,0 +1,394 @@
+//! Model predictive path integral control (SPEC §7): seeded Gaussian sampling around a
+//! warm-started nominal control sequence, rollouts through any [`RolloutModel`], costs,
+//! importance weights with the minimum-cost shift, and the weighted update.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::error::{Error, Result};
+use crate::planner::cost::{Cost, CostContext};
+use crate::planner::pose::Pose;
+use crate::planner::rollout::{RolloutModel, RolloutTiming};
+use crate::planner::state::RobotState;
+use crate::planner::terrain::ElevationMap;
+
+/// MPPI's parameters; the defaults are the paper's cycle (SPEC §7).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MppiParams {
+    /// Candidates per cycle `K`.
+    pub samples: usize,
+    /// Steps per candidate `N` (a multiple of the model's chunk `P`).
+    pub horizon: usize,
+    /// Temperature `λ` of the importance weights (in cost units); 0 takes the best candidate.
+    pub lambda: f32,
+    /// Standard deviation of the sampling noise per control `(linear m/s, angular rad/s)`.
+    pub sigma: [f32; 2],
+    /// Lower control limits.
+    pub u_min: [f32; 2],
+    /// Upper control limits.
+    pub u_max: [f32; 2],
+    /// Seed of the sampling noise; cycle `c` draws from stream `c` of this seed.
+    pub seed: u64,
+    /// Whether [`Plan::trajectories`] is filled (on the GPU this costs a readback).
+    pub keep_trajectories: bool,
+}
+
+impl Default for MppiParams {
+    /// K = 1000, N = 18 (6 s at 3 Hz), λ = 1, σ = (0.3 m/s, 0.6 rad/s), v ∈ [0, 1] m/s,
+    /// ω ∈ [−1, 1] rad/s, seed 0.
+    fn default() -> Self {
+        MppiParams {
+            samples: 1000,
+            horizon: 18,
+            lambda: 1.0,
+            sigma: [0.3, 0.6],
+            u_min: [0.0, -1.0],
+            u_max: [1.0, 1.0],
+            seed: 0,
+            keep_trajectories: false,
+        }
+    }
+}
+
+impl MppiParams {
+    /// Checks every field; `chunk` is the model's steps per call.
+    pub fn validate(&self, chunk: usize) -> Result<()> {
+        if self.samples == 0 {
+            return Err(Error::input("samples", "must be at least 1"));
+        }
+        if self.horizon == 0 || self.horizon % chunk.max(1) != 0 {
+            return Err(Error::input(
+                "horizon",
+                format!(
+                    "{} steps is not a positive multiple of the model's {chunk} steps per call",
+                    self.horizon
+                ),
+            ));
+        }
+        if !(self.lambda.is_finite() && self.lambda >= 0.0) {
+            return Err(Error::input(
+                "lambda",
+                format!("{} is not ≥ 0", self.lambda),
+            ));
+        }
+        for i in 0..2 {
+            if !(self.sigma[i].is_finite() && self.sigma[i] >= 0.0) {
+                return Err(Error::input(
+                    "sigma",
+                    format!("{:?} is not ≥ 0", self.sigma),
+                ));
+            }
+            if !(self.u_min[i].is_finite()
+                && self.u_max[i].is_finite()
+                && self.u_min[i] <= self.u_max[i])
+            {
+                return Err(Error::input(
+                    "u_min/u_max",
+                    format!("{:?}..{:?} is not a range", self.u_min, self.u_max),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// `u` clamped to the limits.
+    pub fn clamp(&self, u: [f32; 2]) -> [f32; 2] {
+        [
+            u[0].clamp(self.u_min[0], self.u_max[0]),
+            u[1].clamp(self.u_min[1], self.u_max[1]),
+        ]
+    }
+}
+
+/// The `[K, N]` noise of cycle `cycle`: standard normals from stream `cycle` of `seed`, scaled
+/// by `sigma`. Candidate 0 of a cycle with `K > 1` is the nominal sequence itself: its noise
+/// is zero (drawn and discarded, so the other candidates' noise does not depend on it).
+pub fn sample_noise(seed: u64, cycle: u64, k: usize, n: usize, sigma: [f32; 2]) -> Vec<[f32; 2]> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(cycle);
+    let mut draw = || -> f32 { StandardNormal.sample(&mut rng) };
+    let mut noise: Vec<[f32; 2]> = (0..k * n)
+        .map(|_| [draw() * sigma[0], draw() * sigma[1]])
+        .collect();
+    if k > 1 {
+        noise[..n].fill([0.0; 2]);
+    }
+    noise
+}
+
+/// Importance weights `w_k = exp(−(S_k − min S)/λ) / Σ`, into `w`; candidates with a NaN or
+/// infinite cost get weight 0, `λ = 0` puts all weight on the best. Returns the best candidate;
+/// an error when no cost is finite.
+pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Result<usize> {
+    let best = costs
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.is_finite())
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(i, _)| i)
+        .ok_or_else(|| {
+            Error::input(
+                "costs",
+                format!(
+                    "all {} candidate costs are NaN or infinite (a bad model output?); \
+                     the nominal sequence is kept",
+                    costs.len()
+                ),
+            )
+        })?;
+    let min = costs[best];
+    w.clear();
+    if lambda == 0.0 {
+        w.resize(costs.len(), 0.0);
+        w[best] = 1.0;
+        return Ok(best);
+    }
+    w.extend(costs.iter().map(|&c| {
+        if c.is_finite() {
+            (-(c - min) / lambda).exp()
+        } else {
+            0.0
+        }
+    }));
+    // The best term is exp(0) = 1, so the sum is at least 1.
+    let sum: f32 = w.iter().sum();
+    w.iter_mut().for_each(|x| *x /= sum);
+    Ok(best)
+}
+
+/// Where one cycle's time went (milliseconds).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CycleTiming {
+    /// Noise and candidate controls.
+    pub sample_ms: f64,
+    /// The rollouts, split by the model.
+    pub rollout: RolloutTiming,
+    /// Costs of all candidates.
+    pub cost_ms: f64,
+    /// Weights and update.
+    pub update_ms: f64,
+    /// The whole cycle.
+    pub total_ms: f64,
+}
+
+/// One cycle's result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The control to execute now (`nominal[0]`).
+    pub control: [f32; 2],
+    /// The updated nominal sequence `[N]` (before the warm-start shift the planner keeps).
+    pub nominal: Vec<[f32; 2]>,
+    /// Cost of every candidate `[K]`.
+    pub costs: Vec<f32>,
+    /// The cheapest candidate.
+    pub best: usize,
+    /// Its cost.
+    pub best_cost: f32,
+    /// Effective sample size `1 / Σ w²` (1: one candidate decided; K: all alike).
+    pub effective_samples: f32,
+    /// The candidates' controls `[K, N]` and poses `[K, N]`, when
+    /// [`MppiParams::keep_trajectories`] is set.
+    pub candidates: Option<(Vec<[f32; 2]>, Vec<Pose>)>,
+    /// Where the time went.
+    pub timing: CycleTiming,
+}
+
+impl Plan {
+    /// Poses of candidate `k` when kept.
+    pub fn trajectory(&self, k: usize, horizon: usize) -> Option<&[Pose]> {
+        let (_, poses) = self.candidates.as_ref()?;
+        poses.get(k * horizon..(k + 1) * horizon)
+    }
+}
+
+/// An MPPI planner over a rollout model, a map, a goal and a cost.
+#[derive(Debug)]
+pub struct Planner<M> {
+    model: M,
+    map: Arc<ElevationMap>,
+    goal: [f32; 2],
+    params: MppiParams,
+    cost: Cost,
+    nominal: Vec<[f32; 2]>,
+    cycle: u64,
+    controls: Vec<[f32; 2]>,
+    poses: Vec<Pose>,
+    costs: Vec<f32>,
+    weights: Vec<f32>,
+}
+
+/// Errors unless `(x, y)` lies on the map, naming `what`.
+fn check_on_map(map: &ElevationMap, what: &str, x: f32, y: f32) -> Result<()> {
+    if x.is_finite() && y.is_finite() && map.contains(x, y) {
+        return Ok(());
+    }
+    let [x0, y0, x1, y1] = map.bounds();
+    Err(Error::input(
+        what,
+        format!("({x}, {y}) is off the elevation map (x {x0}..{x1}, y {y0}..{y1})"),
+    ))
+}
+
+impl<M: RolloutModel> Planner<M> {
+    /// A planner whose nominal sequence starts at rest (the lower linear limit clamped
+    /// to 0, no turning).
+    pub fn new(
+        model: M,
+        map: Arc<ElevationMap>,
+        goal: [f32; 2],
+        params: MppiParams,
+        cost: Cost,
+    ) -> Result<Self> {
+        params.validate(model.chunk())?;
+        check_on_map(&map, "goal", goal[0], goal[1])?;
+        let rest = params.clamp([0.0, 0.0]);
+        Ok(Planner {
+            model,
+            map,
+            goal,
+            nominal: vec![rest; params.horizon],
+            params,
+            cost,
+            cycle: 0,
+            controls: Vec::new(),
+            poses: Vec::new(),
+            costs: Vec::new(),
+            weights: Vec::new(),
+        })
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &MppiParams {
+        &self.params
+    }
+
+    /// The map.
+    pub fn map(&self) -> &Arc<ElevationMap> {
+        &self.map
+    }
+
+    /// The goal.
+    pub fn goal(&self) -> [f32; 2] {
+        self.goal
+    }
+
+    /// Moves the goal (the nominal sequence is kept).
+    pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
+        check_on_map(&self.map, "goal", goal[0], goal[1])?;
+        self.goal = goal;
+        Ok(())
+    }
+
+    /// The warm-started nominal sequence the next cycle samples around.
+    pub fn nominal(&self) -> &[[f32; 2]] {
+        &self.nominal
+    }
+
+    /// The rollout model.
+    pub fn model(&mut self) -> &mut M {
+        &mut self.model
+    }
+
+    /// Rolls one control sequence out (for instance the plan's nominal, to draw it or to
+    /// advance a simulated robot).
+    pub fn predict(&mut self, state: &RobotState, controls: &[[f32; 2]]) -> Result<Vec<Pose>> {
+        self.check_state(state)?;
+        let mut out = Vec::new();
+        self.model
+            .rollout(&self.map, state, controls, 1, controls.len(), &mut out)?;
+        Ok(out)
+    }
+
+    fn check_state(&self, state: &RobotState) -> Result<()> {
+        if !state.pose.is_finite() {
+            return Err(Error::input(
+                "state.pose",
+                format!("{:?} is not finite", state.pose),
+            ));
+        }
+        check_on_map(&self.map, "state.pose", state.pose.x, state.pose.y)?;
+        state.history.validate()
+    }
+
+    /// One MPPI cycle from `state`: sample, roll out, cost, weigh, update. On success the
+    /// planner keeps the new nominal sequence shifted by one step for the next cycle; on an
+    /// error (a bad state, a model failure, no finite cost) the nominal sequence is kept as it
+    /// was.
+    pub fn plan(&mut self, state: &RobotState) -> Result<Plan> {
+        let t0 = Instant::now();
+        self.check_state(state)?;
+        let MppiParams {
+            samples: k,
+            horizon: n,
+            ..
+        } = self.params;
+        let noise = sample_noise(self.params.seed, self.cycle, k, n, self.params.sigma);
+        self.controls.clear();
+        self.controls.extend(noise.iter().enumerate().map(|(i, e)| {
+            let u = self.nominal[i % n];
+            self.params.clamp([u[0] + e[0], u[1] + e[1]])
+        }));
+        let t1 = Instant::now();
+        let rollout =
+            self.model
+                .rollout(&self.map, state, &self.controls, k, n, &mut self.poses)?;
+        if self.poses.len() != k * n {
+            return Err(Error::input(
+                "rollout",
+                format!("returned {} poses, expected {k}×{n}", self.poses.len()),
+            ));
+        }
+        let t2 = Instant::now();
+        self.costs.resize(k, 0.0);
+        let ctx = CostContext {
+            map: &self.map,
+            goal: self.goal,
+            start: state.pose,
+        };
+        self.cost
+            .evaluate(&ctx, &self.poses, &self.controls, n, &mut self.costs);
+        let t3 = Instant::now();
+        let best = importance_weights(&self.costs, self.params.lambda, &mut self.weights)?;
+        let mut nominal = vec![[0.0f32; 2]; n];
+        for (w, seq) in self.weights.iter().zip(self.controls.chunks(n)) {
+            if *w == 0.0 {
+                continue;
+            }
+            for (acc, u) in nominal.iter_mut().zip(seq) {
+                acc[0] += w * u[0];
+                acc[1] += w * u[1];
+            }
+        }
+        let nominal: Vec<[f32; 2]> = nominal.into_iter().map(|u| self.params.clamp(u)).collect();
+        let effective_samples = 1.0 / self.weights.iter().map(|w| w * w).sum::<f32>();
+        self.nominal.copy_from_slice(&nominal);
+        self.nominal.rotate_left(1);
+        self.nominal[n - 1] = nominal[n - 1];
+        self.cycle += 1;
+        let t4 = Instant::now();
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        Ok(Plan {
+            control: nominal[0],
+            best,
+            best_cost: self.costs[best],
+            costs: self.costs.clone(),
+            effective_samples,
+            candidates: self
+                .params
+                .keep_trajectories
+                .then(|| (self.controls.clone(), self.poses.clone())),
+            nominal,
+            timing: CycleTiming {
+                sample_ms: ms(t0, t1),
+                rollout,
+                cost_ms: ms(t2, t3),
+                update_ms: ms(t3, t4),
+                total_ms: ms(t0, t4),
+            },
+        })
+    }
+}
