@@ -60,7 +60,7 @@ impl MppiParams {
         if self.samples == 0 {
             return Err(Error::input("samples", "must be at least 1"));
         }
-        if self.horizon == 0 || self.horizon % chunk.max(1) != 0 {
+        if self.horizon == 0 || !self.horizon.is_multiple_of(chunk.max(1)) {
             return Err(Error::input(
                 "horizon",
                 format!(
