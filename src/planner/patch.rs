@@ -1,0 +1,525 @@
+//! Terrain patches: the `S×S` height samples under a robot that the model reads (SPEC §6–7), cut
+//! on the CPU here and on the GPU by `shaders/patch.wgsl` ([`crate::gpu::patch`]) with the same
+//! f32 formula.
+//!
+//! # Convention
+//!
+//! A patch covers a rectangle centred on the robot and aligned with its heading: `length` metres
+//! along the heading (default 0.8 m) by `width` across (default 0.32 m). Roll and pitch are
+//! ignored (the rectangle is projected vertically). Sample `(i, j)` of an `S×S` patch, stored at
+//! `i·S + j`, lies at
+//!
+//! - forward offset `a = L/2 − (i + 0.5)·L/S`: row 0 is the front edge, row `S−1` the back;
+//! - lateral offset `b = W/2 − (j + 0.5)·W/S`: column 0 is the left edge (+y of the body),
+//!   column `S−1` the right;
+//! - world point `x = px + a·cos(yaw) − b·sin(yaw)`, `y = py + a·sin(yaw) + b·cos(yaw)`.
+//!
+//! Its value is the bilinear height there ([`ElevationMap::height_at`], unknown and off-map
+//! corners taking the map's fill for the robot's `z`), relative to the robot:
+//! `clamp(h − z, −clip, clip) / clip` with `clip` = 0.5 m by default, so always in `[−1, 1]`.
+//!
+//! `cos(yaw)` and `sin(yaw)` come from [`sincos`], a polynomial the WGSL kernel evaluates with
+//! the same operations, so the two backends do not depend on the accuracy of a GPU's own
+//! `sin`/`cos` (which Vulkan allows to be off by 2⁻¹¹).
+
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::planner::{ElevationMap, Pose};
+
+/// Batches from this many poses on are cut in parallel.
+const PARALLEL_FROM: usize = 16;
+
+/// Size and extent of a patch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PatchSpec {
+    /// Samples per side (`S`, the model's `patch_size`).
+    pub size: usize,
+    /// Extent along the heading, metres.
+    pub length: f32,
+    /// Extent across the heading, metres.
+    pub width: f32,
+    /// Height difference (m) that maps to ±1; larger ones are clipped.
+    pub clip: f32,
+}
+
+impl PatchSpec {
+    /// Default extent along the heading (m).
+    pub const LENGTH: f32 = 0.8;
+    /// Default extent across the heading (m).
+    pub const WIDTH: f32 = 0.32;
+    /// Default clip (m).
+    pub const CLIP: f32 = 0.5;
+
+    /// `size × size` samples with the default extent and clip.
+    pub fn new(size: usize) -> PatchSpec {
+        PatchSpec {
+            size,
+            length: Self::LENGTH,
+            width: Self::WIDTH,
+            clip: Self::CLIP,
+        }
+    }
+
+    /// Values per patch (`S²`).
+    pub fn values(&self) -> usize {
+        self.size * self.size
+    }
+
+    /// Checks that the size is at least 1 and the extents and clip positive and finite; the
+    /// error names the field.
+    pub fn validate(&self) -> Result<()> {
+        if self.size == 0 {
+            return Err(Error::input("patch.size", "must be at least 1"));
+        }
+        for (name, v) in [
+            ("patch.length", self.length),
+            ("patch.width", self.width),
+            ("patch.clip", self.clip),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::input(
+                    name,
+                    format!("{v} is not positive and finite"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Forward offset (m) of row `i`: `L/2 − (i + 0.5)·L/S`.
+    pub fn forward_offset(&self, i: usize) -> f32 {
+        let (half, step) = half_and_step(self.length, self.size);
+        offset(half, step, i)
+    }
+
+    /// Lateral offset (m, + to the left) of column `j`: `W/2 − (j + 0.5)·W/S`.
+    pub fn lateral_offset(&self, j: usize) -> f32 {
+        let (half, step) = half_and_step(self.width, self.size);
+        offset(half, step, j)
+    }
+}
+
+/// `(extent/2, extent/S)`: the two numbers both backends build every offset from.
+pub(crate) fn half_and_step(extent: f32, size: usize) -> (f32, f32) {
+    (0.5 * extent, extent / size as f32)
+}
+
+/// `half − (k + 0.5)·step`, in the kernel's order of operations.
+fn offset(half: f32, step: f32, k: usize) -> f32 {
+    half - (k as f32 + 0.5) * step
+}
+
+/// `π/2` in three parts for the argument reduction of [`sincos`]: the first two have 8
+/// significant bits, so `k·part` is exact for `|k| < 2¹⁶` whether or not a compiler fuses it
+/// into a multiply-add.
+const PIO2_HI: f32 = 1.570_312_5;
+const PIO2_MID: f32 = 4.825_592_041_015_625e-4;
+const PIO2_LO: f32 = 1.267_590_8e-6;
+
+/// `(sin θ, cos θ)` in f32, by the operations `sincos` of `shaders/patch.wgsl` performs: `θ`
+/// reduced by the nearest multiple `k` of π/2 to `|r| ≲ π/4`, Taylor polynomials to `r⁹` and
+/// `r¹⁰` (truncation below 2·10⁻⁹), the quadrant from `k mod 4`. Within 3·10⁻⁷ of the exact
+/// values for `|θ| ≤ 1000`; accuracy degrades beyond `|θ| ≈ 10⁵`.
+pub(crate) fn sincos(theta: f32) -> (f32, f32) {
+    let k = (theta * std::f32::consts::FRAC_2_PI + 0.5).floor();
+    let r = theta - k * PIO2_HI - k * PIO2_MID - k * PIO2_LO;
+    let r2 = r * r;
+    let s = r + r
+        * r2
+        * (-1.0 / 6.0 + r2 * (1.0 / 120.0 + r2 * (-1.0 / 5040.0 + r2 * (1.0 / 362_880.0))));
+    let c = 1.0
+        + r2 * (-0.5
+            + r2 * (1.0 / 24.0
+                + r2 * (-1.0 / 720.0 + r2 * (1.0 / 40_320.0 + r2 * (-1.0 / 3_628_800.0)))));
+    match (k as i32) & 3 {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    }
+}
+
+/// Whether `(x, y)` is more than two cells outside the map, where every bilinear corner is off
+/// the map and the sample is the fill (checked before [`ElevationMap::height_at`] so that a
+/// far-away pose never reaches its integer cell arithmetic).
+#[inline]
+fn far_off(map: &ElevationMap, x: f32, y: f32) -> bool {
+    let [ox, oy] = map.origin();
+    let fx = (x - ox) / map.resolution();
+    let fy = (y - oy) / map.resolution();
+    !((-2.0..=map.cols() as f32 + 1.0).contains(&fx)
+        && (-2.0..=map.rows() as f32 + 1.0).contains(&fy))
+}
+
+/// The forward and lateral offsets of every row and column of a patch.
+struct Offsets {
+    forward: Vec<f32>,
+    lateral: Vec<f32>,
+}
+
+impl Offsets {
+    fn of(spec: &PatchSpec) -> Offsets {
+        let axis = |extent| {
+            let (half, step) = half_and_step(extent, spec.size);
+            (0..spec.size).map(|k| offset(half, step, k)).collect()
+        };
+        Offsets {
+            forward: axis(spec.length),
+            lateral: axis(spec.width),
+        }
+    }
+}
+
+/// Cuts one patch into `out` (`S²` values).
+fn cut_one(map: &ElevationMap, pose: &Pose, o: &Offsets, clip: f32, out: &mut [f32]) {
+    let (s, c) = sincos(pose.yaw);
+    let fill = map.fill_value(pose.z);
+    let size = o.lateral.len();
+    for (row, &a) in out.chunks_exact_mut(size).zip(&o.forward) {
+        for (v, &b) in row.iter_mut().zip(&o.lateral) {
+            let x = pose.x + a * c - b * s;
+            let y = pose.y + a * s + b * c;
+            let h = if far_off(map, x, y) {
+                fill
+            } else {
+                map.height_at(x, y, pose.z)
+            };
+            *v = (h - pose.z).clamp(-clip, clip) / clip;
+        }
+    }
+}
+
+/// Checks that every pose is finite; the error names `poses` and `[pose, component]`.
+pub(crate) fn check_poses(poses: &[Pose]) -> Result<()> {
+    for (b, p) in poses.iter().enumerate() {
+        if let Some((k, &v)) = p
+            .to_array()
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !v.is_finite())
+        {
+            return Err(Error::NonFinite {
+                name: "poses".into(),
+                index: vec![b, k],
+                value: v,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Cuts the patch of every pose into `out`, `[B, S, S]` row-major (`B = poses.len()`), in
+/// parallel for larger batches. Errors: an invalid `spec`, an `out` of the wrong length, a
+/// non-finite pose (naming its index).
+pub fn cut_patches(
+    map: &ElevationMap,
+    poses: &[Pose],
+    spec: &PatchSpec,
+    out: &mut [f32],
+) -> Result<()> {
+    spec.validate()?;
+    let n = spec.values();
+    if out.len() != poses.len() * n {
+        return Err(Error::input(
+            "out",
+            format!(
+                "holds {} values, expected {} poses × {n}",
+                out.len(),
+                poses.len()
+            ),
+        ));
+    }
+    check_poses(poses)?;
+    let o = Offsets::of(spec);
+    let clip = spec.clip;
+    if poses.len() >= PARALLEL_FROM {
+        out.par_chunks_exact_mut(n)
+            .zip(poses.par_iter())
+            .for_each(|(patch, pose)| cut_one(map, pose, &o, clip, patch));
+    } else {
+        for (patch, pose) in out.chunks_exact_mut(n).zip(poses) {
+            cut_one(map, pose, &o, clip, patch);
+        }
+    }
+    Ok(())
+}
+
+/// The patch of one pose, `S²` values row-major.
+pub fn cut_patch(map: &ElevationMap, pose: &Pose, spec: &PatchSpec) -> Result<Vec<f32>> {
+    spec.validate()?;
+    let mut out = vec![0.0; spec.values()];
+    cut_patches(map, std::slice::from_ref(pose), spec, &mut out)?;
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planner::Fill;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// `h = α·x + β·y` on a 10 m × 10 m grid at 0.1 m/cell around the origin.
+    fn plane(alpha: f32, beta: f32) -> ElevationMap {
+        let (n, res, o) = (101, 0.1, -5.0);
+        let heights = (0..n)
+            .flat_map(|r| {
+                (0..n).map(move |c| alpha * (o + c as f32 * res) + beta * (o + r as f32 * res))
+            })
+            .collect();
+        ElevationMap::new(res, [o, o], n, n, heights, Fill::RobotHeight).unwrap()
+    }
+
+    fn patch(map: &ElevationMap, pose: Pose, spec: &PatchSpec) -> Vec<f32> {
+        cut_patch(map, &pose, spec).unwrap()
+    }
+
+    #[test]
+    fn sincos_is_within_3e7_of_the_exact_values() {
+        let mut worst = 0f64;
+        for k in -200_000..=200_000 {
+            let t = k as f32 * 0.005;
+            let (s, c) = sincos(t);
+            let t = t as f64;
+            worst = worst
+                .max((s as f64 - t.sin()).abs())
+                .max((c as f64 - t.cos()).abs());
+        }
+        assert!(worst <= 3e-7, "worst error {worst:e}");
+    }
+
+    #[test]
+    fn offsets_follow_the_convention() {
+        let spec = PatchSpec::new(4);
+        // L/S = 0.2: rows at 0.3, 0.1, −0.1, −0.3; W/S = 0.08: columns at 0.12, 0.04, ...
+        for (i, want) in [0.3, 0.1, -0.1, -0.3].into_iter().enumerate() {
+            assert!((spec.forward_offset(i) - want).abs() < 1e-7);
+        }
+        for (j, want) in [0.12, 0.04, -0.04, -0.12].into_iter().enumerate() {
+            assert!((spec.lateral_offset(j) - want).abs() < 1e-7);
+        }
+    }
+
+    #[test]
+    fn a_flat_map_gives_zeros_at_the_robots_height() {
+        let map = ElevationMap::flat(0.05, [0.0, 0.0], 40, 60, 0.3).unwrap();
+        let poses: Vec<Pose> = (0..40)
+            .map(|k| Pose::planar(0.1 * k as f32, 0.05 * k as f32, 0.3, 0.4 * k as f32))
+            .collect();
+        let spec = PatchSpec::new(16);
+        let mut out = vec![f32::NAN; poses.len() * spec.values()];
+        cut_patches(&map, &poses, &spec, &mut out).unwrap();
+        // Bilinear of equal corners is exact, and off the map the fill is the robot's height.
+        assert!(out.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn a_plane_gives_the_analytic_values() {
+        let (alpha, beta) = (0.3f32, -0.2f32);
+        let map = plane(alpha, beta);
+        let spec = PatchSpec::new(16);
+        for (k, &yaw) in [0.0f32, 0.7, 2.5, -1.9, 7.0].iter().enumerate() {
+            let pose = Pose::planar(0.4 * k as f32 - 1.0, 0.9 - 0.3 * k as f32, 0.1, yaw);
+            let got = patch(&map, pose, &spec);
+            let (s, c) = (yaw as f64).sin_cos();
+            for i in 0..16 {
+                let a = 0.4 - (i as f64 + 0.5) * 0.05;
+                for j in 0..16 {
+                    let b = 0.16 - (j as f64 + 0.5) * 0.02;
+                    let x = pose.x as f64 + a * c - b * s;
+                    let y = pose.y as f64 + a * s + b * c;
+                    let want = ((alpha as f64 * x + beta as f64 * y - 0.1) / 0.5).clamp(-1.0, 1.0);
+                    // f32 rounding of positions (≈ 3e-7 m) and heights (≈ 1e-7 m) over 0.5 m.
+                    let e = (got[i * 16 + j] as f64 - want).abs();
+                    assert!(
+                        e < 2e-6,
+                        "yaw {yaw}, ({i}, {j}): {} vs {want}",
+                        got[i * 16 + j]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rows_run_front_to_back_and_columns_left_to_right() {
+        let spec = PatchSpec::new(8);
+        let up_x = plane(0.2, 0.0);
+        let up_y = plane(0.0, 0.2);
+        let at = |yaw| Pose::planar(0.5, -0.5, 0.0, yaw);
+        let increasing = |v: &[f32]| v.windows(2).all(|w| w[0] < w[1]);
+        let decreasing = |v: &[f32]| v.windows(2).all(|w| w[0] > w[1]);
+        let column = |p: &[f32], j: usize| (0..8).map(|i| p[i * 8 + j]).collect::<Vec<_>>();
+        let row = |p: &[f32], i: usize| p[i * 8..(i + 1) * 8].to_vec();
+        // Heading +x: the front (row 0) is up the +x slope, the left (column 0) up the +y one.
+        assert!(decreasing(&column(&patch(&up_x, at(0.0), &spec), 3)));
+        assert!(decreasing(&row(&patch(&up_y, at(0.0), &spec), 3)));
+        // Heading +y (yaw 90°): the front looks up +y, the left down −x.
+        let quarter = std::f32::consts::FRAC_PI_2;
+        assert!(decreasing(&column(&patch(&up_y, at(quarter), &spec), 3)));
+        assert!(increasing(&row(&patch(&up_x, at(quarter), &spec), 3)));
+    }
+
+    #[test]
+    fn a_quarter_turn_of_a_square_patch_transposes_and_flips_it() {
+        // On any map, with L = W sample (i, j) at yaw 90° lies where sample (S−1−j, i) lies at
+        // yaw 0 (forward offsets become lateral ones, left becomes back).
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let heights = (0..60 * 60).map(|_| rng.random_range(-0.2..0.2)).collect();
+        let map = ElevationMap::new(0.05, [-1.5, -1.5], 60, 60, heights, Fill::Min).unwrap();
+        let spec = PatchSpec {
+            width: 0.8,
+            ..PatchSpec::new(12)
+        };
+        let p0 = patch(&map, Pose::planar(0.1, 0.2, 0.05, 0.0), &spec);
+        let q = std::f32::consts::FRAC_PI_2;
+        let p90 = patch(&map, Pose::planar(0.1, 0.2, 0.05, q), &spec);
+        for i in 0..12 {
+            for j in 0..12 {
+                // The points agree to f32 rounding (cos(π/2 in f32) ≈ −4e-8): a few 1e-7 m
+                // times slopes of at most 8 m/m, over 0.5 m.
+                let (a, b) = (p90[i * 12 + j], p0[(11 - j) * 12 + i]);
+                assert!((a - b).abs() < 1e-5, "({i}, {j}): {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn heights_beyond_the_clip_saturate() {
+        let map = ElevationMap::flat(0.1, [0.0, 0.0], 10, 10, 0.0).unwrap();
+        let spec = PatchSpec::new(4);
+        let at = |z| patch(&map, Pose::planar(0.5, 0.5, z, 0.3), &spec);
+        assert!(at(0.2).iter().all(|&v| (v + 0.4).abs() < 1e-7));
+        assert!(at(3.0).iter().all(|&v| v == -1.0));
+        assert!(at(-0.5).iter().all(|&v| v == 1.0));
+        let wide = PatchSpec { clip: 4.0, ..spec };
+        let v = patch(&map, Pose::planar(0.5, 0.5, 3.0, 0.3), &wide);
+        assert!(v.iter().all(|&v| v == -0.75));
+    }
+
+    #[test]
+    fn unknown_and_off_map_samples_follow_the_fill() {
+        // 1.0 everywhere but an unknown 6×6 block in the middle of a 20×20 map.
+        let mut h = vec![1.0f32; 400];
+        for r in 7..13 {
+            for c in 7..13 {
+                h[r * 20 + c] = f32::NAN;
+            }
+        }
+        h[0] = -1.0;
+        h[399] = 2.0;
+        let base = ElevationMap::new(0.1, [0.0, 0.0], 20, 20, h, Fill::Min).unwrap();
+        // A small patch inside the unknown block, one far off the map, one very far off.
+        let spec = PatchSpec {
+            length: 0.2,
+            width: 0.2,
+            ..PatchSpec::new(4)
+        };
+        let poses = [
+            Pose::planar(0.95, 0.95, 0.5, 0.2),
+            Pose::planar(-30.0, 4.0, 0.5, 1.0),
+            Pose::planar(1e30, -1e30, 0.5, 0.0),
+        ];
+        for (fill, h) in [
+            (Fill::Min, -1.0),
+            (Fill::Max, 2.0),
+            (Fill::Value(0.7), 0.7),
+            (Fill::RobotHeight, 0.5),
+        ] {
+            let map = base.clone().with_fill(fill);
+            let mut out = vec![f32::NAN; 3 * 16];
+            cut_patches(&map, &poses, &spec, &mut out).unwrap();
+            let want = ((h - 0.5f32) / 0.5).clamp(-1.0, 1.0);
+            assert!(
+                out.iter().all(|&v| (v - want).abs() < 1e-6),
+                "{fill:?}: {out:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_batch_is_its_poses_cut_one_by_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let heights = (0..30 * 40)
+            .map(|_| {
+                if rng.random_bool(0.1) {
+                    f32::NAN
+                } else {
+                    rng.random_range(0.0..0.4)
+                }
+            })
+            .collect();
+        let map = ElevationMap::new(0.1, [0.0, 0.0], 30, 40, heights, Fill::Max).unwrap();
+        let poses: Vec<Pose> = (0..50)
+            .map(|_| {
+                let x = rng.random_range(-0.5..4.5);
+                let y = rng.random_range(-0.5..3.5);
+                Pose::planar(
+                    x,
+                    y,
+                    rng.random_range(0.0..0.3),
+                    rng.random_range(-4.0..4.0),
+                )
+            })
+            .collect();
+        let spec = PatchSpec::new(6);
+        let mut out = vec![f32::NAN; poses.len() * 36];
+        cut_patches(&map, &poses, &spec, &mut out).unwrap();
+        for (p, chunk) in poses.iter().zip(out.chunks(36)) {
+            assert_eq!(chunk, &patch(&map, *p, &spec)[..]);
+            assert!(chunk.iter().all(|v| (-1.0..=1.0).contains(v)));
+        }
+        // And the shortcut far off the map reads what the bilinear lookup reads.
+        for p in &poses {
+            let (s, c) = sincos(p.yaw);
+            let got = patch(&map, *p, &spec);
+            for i in 0..6 {
+                for j in 0..6 {
+                    let (a, b) = (spec.forward_offset(i), spec.lateral_offset(j));
+                    let (x, y) = (p.x + a * c - b * s, p.y + a * s + b * c);
+                    let h = map.height_at(x, y, p.z);
+                    assert_eq!(got[i * 6 + j], (h - p.z).clamp(-0.5, 0.5) / 0.5);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_errors_naming_the_field() {
+        let map = ElevationMap::flat(0.1, [0.0, 0.0], 10, 10, 0.0).unwrap();
+        let spec = PatchSpec::new(4);
+        let pose = Pose::default();
+        let bad = [
+            (PatchSpec::new(0), "patch.size"),
+            (
+                PatchSpec {
+                    length: f32::NAN,
+                    ..spec
+                },
+                "patch.length",
+            ),
+            (
+                PatchSpec {
+                    width: -1.0,
+                    ..spec
+                },
+                "patch.width",
+            ),
+            (PatchSpec { clip: 0.0, ..spec }, "patch.clip"),
+        ];
+        for (s, name) in bad {
+            let e = cut_patch(&map, &pose, &s).unwrap_err();
+            assert!(e.to_string().contains(name), "{e}");
+        }
+        let e = cut_patches(&map, &[pose; 2], &spec, &mut [0.0; 31]).unwrap_err();
+        assert!(e.to_string().contains("`out`"), "{e}");
+        let mut poses = vec![pose; 5];
+        poses[3].yaw = f32::INFINITY;
+        let e = cut_patches(&map, &poses, &spec, &mut [0.0; 80]).unwrap_err();
+        assert!(
+            matches!(&e, Error::NonFinite { name, index, .. } if name == "poses" && index == &[3, 5]),
+            "{e}"
+        );
+    }
+}
