@@ -1,11 +1,12 @@
-//! The planner around the model (SPEC §6–8): terrain ([`terrain`]), poses and their
-//! integration ([`pose`]), the robot's state and history window ([`state`]), the dynamics
-//! models MPPI rolls out ([`rollout`], the analytic [`kinematic`] one), costs ([`cost`]) and
-//! MPPI itself ([`mppi`]).
+//! The planner around the model (SPEC §6–8): terrain ([`terrain`]) and the patches cut from it
+//! ([`patch`]), poses and their integration ([`pose`]), the robot's state and history window
+//! ([`state`]), the dynamics models MPPI rolls out ([`rollout`]: the analytic [`kinematic`]
+//! ([`mppi`]) and the picture of a plan ([`render`]).
 
 pub mod cost;
 pub mod kinematic;
 pub mod mppi;
+pub mod patch;
 pub mod pose;
 pub mod rollout;
 pub mod state;
@@ -14,6 +15,7 @@ pub mod terrain;
 pub use cost::{Cost, CostContext, CostWeights, TrajectoryCost};
 pub use kinematic::Kinematic;
 pub use mppi::{CycleTiming, MppiParams, Plan, Planner};
+pub use patch::{PatchSpec, cut_patch, cut_patches};
 pub use pose::{DeltaFrame, Pose};
 pub use rollout::{RolloutModel, RolloutTiming};
 pub use state::{HistoryWindow, RobotState};
