@@ -1,9 +1,11 @@
 //! The planner around the model (SPEC §6–8): terrain ([`terrain`]) and the patches cut from it
 //! ([`patch`]), poses and their integration ([`pose`]), the robot's state and history window
 //! ([`state`]), the dynamics models MPPI rolls out ([`rollout`]: the analytic [`kinematic`]
+//! one and VertiFormer through the engine, [`engine_rollout`]), costs ([`cost`]), MPPI itself
 //! ([`mppi`]) and the picture of a plan ([`render`]).
 
 pub mod cost;
+pub mod engine_rollout;
 pub mod kinematic;
 pub mod mppi;
 pub mod patch;
@@ -13,6 +15,7 @@ pub mod state;
 pub mod terrain;
 
 pub use cost::{Cost, CostContext, CostWeights, TrajectoryCost};
+pub use engine_rollout::{DirectStep, EngineRollout, Normaliser};
 pub use kinematic::Kinematic;
 pub use mppi::{CycleTiming, MppiParams, Plan, Planner};
 pub use patch::{PatchSpec, cut_patch, cut_patches};

@@ -1,0 +1,436 @@
+//! VertiFormer as MPPI's dynamics model (SPEC §7's rollout): the model chained `N/P` times per
+//! candidate through the [`Engine`] (either backend), chunk 0 encoded once for all candidates,
+//! predicted pose deltas de-normalised and integrated, terrain patches cut at the new poses,
+//! and the history window slid forward by `P` steps.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::engine::Engine;
+use crate::error::{Error, Result};
+use crate::model::config::Stats;
+use crate::model::io::{Futures, History};
+use crate::planner::patch::{PatchSpec, cut_patches};
+use crate::planner::pose::{DeltaFrame, Pose};
+use crate::planner::rollout::{RolloutModel, RolloutTiming};
+use crate::planner::state::{HistoryWindow, RobotState};
+use crate::planner::terrain::ElevationMap;
+
+/// Physical units ↔ model units (SPEC §6), from the checkpoint's `vertiformer.stats`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Normaliser {
+    /// Pose delta scale (model delta × this = metres and radians).
+    pub pose_scale: [f32; 6],
+    /// Action mean.
+    pub action_mean: [f32; 2],
+    /// Action standard deviation.
+    pub action_std: [f32; 2],
+    /// Patch mean (after the clip to `[-1, 1]`).
+    pub patch_mean: f32,
+    /// Patch standard deviation.
+    pub patch_std: f32,
+}
+
+impl Normaliser {
+    /// From the statistics; absent fields are the identity. Zero or non-finite scales are
+    /// errors naming the field.
+    pub fn new(stats: &Stats) -> Result<Normaliser> {
+        let n = Normaliser {
+            pose_scale: stats.pose_diff_max.unwrap_or([1.0; 6]),
+            action_mean: stats.action_mean.unwrap_or([0.0; 2]),
+            action_std: stats.action_std.unwrap_or([1.0; 2]),
+            patch_mean: stats.patch_mean.unwrap_or(0.0),
+            patch_std: stats.patch_std.unwrap_or(1.0),
+        };
+        let scale_ok = |v: &f32| v.is_finite() && *v != 0.0;
+        let bad = if !n.pose_scale.iter().all(scale_ok) {
+            Some(("pose_diff_max", format!("{:?}", n.pose_scale)))
+        } else if !n.action_std.iter().all(scale_ok) {
+            Some(("action_std", format!("{:?}", n.action_std)))
+        } else if !scale_ok(&n.patch_std) {
+            Some(("patch_std", format!("{}", n.patch_std)))
+        } else if !(n.action_mean.iter().all(|v| v.is_finite()) && n.patch_mean.is_finite()) {
+            Some(("action_mean/patch_mean", "not finite".to_string()))
+        } else {
+            None
+        };
+        match bad {
+            Some((field, v)) => Err(Error::config(
+                format!("vertiformer.stats.{field}"),
+                format!("{v}: scales must be finite and non-zero"),
+            )),
+            None => Ok(n),
+        }
+    }
+
+    fn action(&self, u: [f32; 2]) -> [f32; 2] {
+        [
+            (u[0] - self.action_mean[0]) / self.action_std[0],
+            (u[1] - self.action_mean[1]) / self.action_std[1],
+        ]
+    }
+
+    fn delta_in(&self, d: &[f32; 6], out: &mut [f32]) {
+        for i in 0..6 {
+            out[i] = d[i] / self.pose_scale[i];
+        }
+    }
+
+    fn delta_out(&self, d: &[f32]) -> [f32; 6] {
+        std::array::from_fn(|i| d[i] * self.pose_scale[i])
+    }
+
+    fn patch(&self, p: f32) -> f32 {
+        (p - self.patch_mean) / self.patch_std
+    }
+}
+
+/// The model's inputs for `k` candidates' windows, in model units.
+#[derive(Debug, Default)]
+struct Windows {
+    patches: Vec<f32>,
+    actions: Vec<f32>,
+    deltas: Vec<f32>,
+}
+
+impl Windows {
+    /// The normalised window of one state (batch 1).
+    fn of(w: &HistoryWindow, n: &Normaliser) -> Windows {
+        let mut deltas = vec![0.0; w.len * 6];
+        for (d, out) in w.deltas.iter().zip(deltas.chunks_mut(6)) {
+            n.delta_in(d, out);
+        }
+        Windows {
+            patches: w.patches.iter().map(|&p| n.patch(p)).collect(),
+            actions: w.actions.iter().flat_map(|&u| n.action(u)).collect(),
+            deltas,
+        }
+    }
+
+    fn history(&self, batch: usize) -> History<'_> {
+        History {
+            batch,
+            patches: &self.patches,
+            actions: &self.actions,
+            poses: &self.deltas,
+        }
+    }
+}
+
+/// VertiFormer behind the [`RolloutModel`] trait.
+#[derive(Debug)]
+pub struct EngineRollout {
+    engine: Arc<Engine>,
+    spec: PatchSpec,
+    frame: DeltaFrame,
+    norm: Normaliser,
+}
+
+impl EngineRollout {
+    /// A rollout over `engine`, cutting patches by `spec` (its size must be the model's `S`),
+    /// integrating deltas in `frame`.
+    pub fn new(engine: Arc<Engine>, spec: PatchSpec, frame: DeltaFrame) -> Result<Self> {
+        let s = engine.config().patch_size;
+        if spec.size != s {
+            return Err(Error::input(
+                "patch size",
+                format!("{} samples a side, the model takes {s}", spec.size),
+            ));
+        }
+        let norm = Normaliser::new(&engine.weights().stats)?;
+        Ok(EngineRollout {
+            engine,
+            spec,
+            frame,
+            norm,
+        })
+    }
+
+    /// The engine.
+    pub fn engine(&self) -> &Arc<Engine> {
+        &self.engine
+    }
+
+    /// The patch geometry.
+    pub fn spec(&self) -> &PatchSpec {
+        &self.spec
+    }
+
+    /// A robot standing still at `pose` for the model's whole history (the state a planner
+    /// starts from when nothing earlier is known).
+    pub fn state_at_rest(&self, map: &ElevationMap, pose: Pose) -> Result<RobotState> {
+        let mut patch = vec![0.0; self.spec.size * self.spec.size];
+        cut_patches(map, &[pose], &self.spec, &mut patch)?;
+        Ok(RobotState {
+            pose,
+            history: HistoryWindow::at_rest(self.engine.config().history_len, &patch),
+        })
+    }
+
+    /// The state after executing `action` and arriving at `next` (the patch cut there).
+    pub fn advance(
+        &self,
+        map: &ElevationMap,
+        state: &RobotState,
+        action: [f32; 2],
+        next: Pose,
+    ) -> Result<RobotState> {
+        let mut patch = vec![0.0; self.spec.size * self.spec.size];
+        cut_patches(map, &[next], &self.spec, &mut patch)?;
+        Ok(state.advanced(next, action, &patch, self.frame))
+    }
+}
+
+impl RolloutModel for EngineRollout {
+    fn rollout(
+        &mut self,
+        map: &ElevationMap,
+        state: &RobotState,
+        controls: &[[f32; 2]],
+        k: usize,
+        horizon: usize,
+        out: &mut Vec<Pose>,
+    ) -> Result<RolloutTiming> {
+        let cfg = *self.engine.config();
+        let (t, p, s) = (cfg.history_len, cfg.pred_len, cfg.patch_size);
+        let ss = s * s;
+        if state.history.len != t || state.history.patch_size != s {
+            return Err(Error::input(
+                "state.history",
+                format!(
+                    "{} steps of {}×{} patches, the model takes {t} of {s}×{s}",
+                    state.history.len, state.history.patch_size, state.history.patch_size
+                ),
+            ));
+        }
+        if controls.len() != k * horizon || k == 0 || !horizon.is_multiple_of(p) {
+            return Err(Error::input(
+                "controls",
+                format!(
+                    "{} steps for {k} candidates of {horizon} (a multiple of P = {p})",
+                    controls.len()
+                ),
+            ));
+        }
+        let mut timing = RolloutTiming::default();
+        let mut clock = Instant::now();
+        let mut lap = |slot: &mut f64| {
+            let now = Instant::now();
+            *slot += (now - clock).as_secs_f64() * 1e3;
+            clock = now;
+        };
+        out.clear();
+        out.resize(k * horizon, Pose::default());
+        let mut current = vec![state.pose; k];
+        let mut dead = vec![false; k];
+        let mut windows = Windows::of(&state.history, &self.norm);
+        let mut futures = vec![0.0; k * p * 2];
+        let mut new_poses = vec![Pose::default(); k * p];
+        let mut new_patches = vec![0.0; k * p * ss];
+        lap(&mut timing.other_ms);
+        let mut ctx = self.engine.encode(&windows.history(1))?;
+        lap(&mut timing.encode_ms);
+        for c in 0..horizon / p {
+            for (kk, f) in futures.chunks_mut(p * 2).enumerate() {
+                for j in 0..p {
+                    let u = self.norm.action(controls[kk * horizon + c * p + j]);
+                    f[j * 2..j * 2 + 2].copy_from_slice(&u);
+                }
+            }
+            lap(&mut timing.other_ms);
+            let futs = Futures {
+                actions: Some(&futures),
+                poses: None,
+            };
+            let pred = self.engine.decode(&ctx, &futs, k)?;
+            lap(&mut timing.decode_ms);
+            let last = c + 1 == horizon / p;
+            for kk in 0..k {
+                let mut pose = current[kk];
+                for j in 0..p {
+                    let row = &pred.poses[(kk * p + j) * 6..(kk * p + j + 1) * 6];
+                    let next = pose.integrate(self.norm.delta_out(row), self.frame);
+                    dead[kk] |= !next.is_finite();
+                    pose = if dead[kk] {
+                        Pose::from_array([f32::NAN; 6])
+                    } else {
+                        next
+                    };
+                    out[kk * horizon + c * p + j] = pose;
+                    // A dead candidate (its prediction went non-finite) keeps finite inputs
+                    // for the other candidates' sake; its poses stay NaN, so its cost does.
+                    new_poses[kk * p + j] = if dead[kk] { state.pose } else { pose };
+                }
+                current[kk] = pose;
+            }
+            if last {
+                lap(&mut timing.other_ms);
+                break;
+            }
+            lap(&mut timing.other_ms);
+            cut_patches(map, &new_poses, &self.spec, &mut new_patches)?;
+            lap(&mut timing.patches_ms);
+            new_patches
+                .iter_mut()
+                .for_each(|v| *v = self.norm.patch(*v));
+            windows = self.slide(
+                &windows,
+                k,
+                c == 0,
+                &new_patches,
+                &pred.poses,
+                &futures,
+                &dead,
+            );
+            lap(&mut timing.other_ms);
+            ctx = self.engine.encode(&windows.history(k))?;
+            lap(&mut timing.encode_ms);
+        }
+        Ok(timing)
+    }
+
+    fn chunk(&self) -> usize {
+        self.engine.config().pred_len
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "VertiFormer on {} ({})",
+            self.engine.backend_name(),
+            self.engine.adapter()
+        )
+    }
+}
+
+impl EngineRollout {
+    /// The windows after one chunk: each candidate's last `T − P` steps (or the shared window's
+    /// when `shared`), then the `P` new steps: patch cut at the new pose, the action that led
+    /// there, the predicted delta (all in model units).
+    #[allow(clippy::too_many_arguments)]
+    fn slide(
+        &self,
+        old: &Windows,
+        k: usize,
+        shared: bool,
+        patches: &[f32],
+        deltas: &[f32],
+        actions: &[f32],
+        dead: &[bool],
+    ) -> Windows {
+        let cfg = self.engine.config();
+        let (t, p, s) = (cfg.history_len, cfg.pred_len, cfg.patch_size);
+        let ss = s * s;
+        let keep = t.saturating_sub(p);
+        let fresh = t - keep;
+        let mut w = Windows {
+            patches: vec![0.0; k * t * ss],
+            actions: vec![0.0; k * t * 2],
+            deltas: vec![0.0; k * t * 6],
+        };
+        let src = |kk: usize| if shared { 0 } else { kk };
+        for kk in 0..k {
+            let o = src(kk);
+            let parts: [(&mut [f32], &[f32], &[f32], usize); 3] = [
+                (&mut w.patches, &old.patches, patches, ss),
+                (&mut w.actions, &old.actions, actions, 2),
+                (&mut w.deltas, &old.deltas, deltas, 6),
+            ];
+            for (dst, prev, new, width) in parts {
+                let dst = &mut dst[kk * t * width..(kk + 1) * t * width];
+                let prev = &prev[o * t * width..(o + 1) * t * width];
+                dst[..keep * width].copy_from_slice(&prev[(t - keep) * width..]);
+                let new = &new[kk * p * width..(kk + 1) * p * width];
+                dst[keep * width..].copy_from_slice(&new[(p - fresh) * width..]);
+            }
+            if dead[kk] {
+                w.deltas[kk * t * 6..(kk + 1) * t * 6].fill(0.0);
+            }
+        }
+        w
+    }
+}
+
+/// What the model says when asked directly for actions (IKD, BC) for one robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DirectStep {
+    /// The `P` predicted actions in physical units, clamped by the caller's limits later.
+    pub actions: Vec<[f32; 2]>,
+    /// The `P` poses the model expects: the desired ones for IKD, its own prediction for BC.
+    pub poses: Vec<Pose>,
+}
+
+impl EngineRollout {
+    /// Inverse kinodynamics: the `P` actions that take the robot from `state` through the
+    /// `P` desired poses (absolute, world frame; deltas are formed between consecutive ones).
+    pub fn ikd(&self, state: &RobotState, desired: &[Pose]) -> Result<DirectStep> {
+        let p = self.engine.config().pred_len;
+        if desired.len() != p {
+            return Err(Error::input(
+                "desired poses",
+                format!("{} given, the model takes P = {p}", desired.len()),
+            ));
+        }
+        if let Some(i) = desired.iter().position(|d| !d.is_finite()) {
+            return Err(Error::input(
+                "desired poses",
+                format!("pose {i} is not finite"),
+            ));
+        }
+        let mut deltas = vec![0.0; p * 6];
+        let mut prev = state.pose;
+        for (d, out) in desired.iter().zip(deltas.chunks_mut(6)) {
+            self.norm.delta_in(&prev.delta_to(d, self.frame), out);
+            prev = *d;
+        }
+        let pred = self.direct(state, Some(&deltas))?;
+        Ok(DirectStep {
+            actions: self.actions_out(&pred.actions),
+            poses: desired.to_vec(),
+        })
+    }
+
+    /// Behaviour cloning: the model predicts both the next `P` actions and poses from the
+    /// history alone.
+    pub fn bc(&self, state: &RobotState) -> Result<DirectStep> {
+        let pred = self.direct(state, None)?;
+        let mut pose = state.pose;
+        let poses = pred
+            .poses
+            .chunks(6)
+            .map(|d| {
+                pose = pose.integrate(self.norm.delta_out(d), self.frame);
+                pose
+            })
+            .collect();
+        Ok(DirectStep {
+            actions: self.actions_out(&pred.actions),
+            poses,
+        })
+    }
+
+    fn direct(
+        &self,
+        state: &RobotState,
+        poses: Option<&[f32]>,
+    ) -> Result<crate::model::io::Prediction> {
+        state.history.validate()?;
+        let windows = Windows::of(&state.history, &self.norm);
+        let futures = Futures {
+            actions: None,
+            poses,
+        };
+        self.engine.forward(&windows.history(1), &futures)
+    }
+
+    fn actions_out(&self, a: &[f32]) -> Vec<[f32; 2]> {
+        let n = &self.norm;
+        a.chunks(2)
+            .map(|u| {
+                [
+                    u[0] * n.action_std[0] + n.action_mean[0],
+                    u[1] * n.action_std[1] + n.action_mean[1],
+                ]
+            })
+            .collect()
+    }
+}
