@@ -13,6 +13,7 @@ pub mod forward;
 pub mod gemm;
 mod kernel;
 pub mod norm;
+pub mod patch;
 mod record;
 mod scratch;
 mod weights;
@@ -53,5 +54,10 @@ pub const SHADERS: &[Shader] = &[
         file: "embed.wgsl",
         source: embed::SOURCE,
         entry_points: &["copy_rows"],
+    },
+    Shader {
+        file: "patch.wgsl",
+        source: patch::SOURCE,
+        entry_points: &["cut_patches"],
     },
 ];

@@ -1,0 +1,131 @@
+// Terrain patches for a batch of poses, the twin of `cut_patches` in src/planner/patch.rs (see
+// its module doc for the convention): sample (i, j) of pose b is the bilinear height at
+// x = px + a·cos(yaw) − b·sin(yaw), y = py + a·sin(yaw) + b·cos(yaw) with a = hl − (i + 0.5)·sl,
+// b = hw − (j + 0.5)·sw, stored as clamp(h − z, −clip, clip) / clip.
+//
+// Layouts: pose b is read as six values from `pose_off + b·pose_stride` (x, y, z, roll, pitch,
+// yaw), its patch written as S·S values from `out_off + b·out_stride`, so patches can go straight
+// into slot t of a [B, T, ld] history. The heights are row-major with unknown cells uploaded as
+// UNKNOWN_SENTINEL (no NaN on the device). An unknown or off-map corner reads the fill: the
+// robot's z when `fill_robot` is 1, else `fill`.
+//
+// One invocation per sample, on a 2D grid of workgroups `grid_x` wide.
+
+struct Params {
+    count: u32,
+    size: u32,
+    rows: u32,
+    cols: u32,
+    pose_off: u32,
+    pose_stride: u32,
+    out_off: u32,
+    out_stride: u32,
+    origin_x: f32,
+    origin_y: f32,
+    resolution: f32,
+    fill_robot: u32,
+    fill: f32,
+    half_length: f32,
+    step_length: f32,
+    half_width: f32,
+    step_width: f32,
+    clip: f32,
+    grid_x: u32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> heights: array<f32>;
+@group(0) @binding(2) var<storage, read> poses: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+
+const WG: u32 = 64u;
+
+// Unknown cells are uploaded as -3e38; anything below this threshold is unknown.
+const UNKNOWN_BELOW: f32 = -1e30;
+
+// π/2 in three parts (the first two with 8 significant bits: k·part is exact).
+const PIO2_HI: f32 = 1.5703125;
+const PIO2_MID: f32 = 4.825592041015625e-4;
+const PIO2_LO: f32 = 1.2675908e-6;
+const FRAC_2_PI: f32 = 0.63661975;
+
+// (sin θ, cos θ) by the operations of `sincos` in src/planner/patch.rs.
+fn sincos(theta: f32) -> vec2<f32> {
+    let k = floor(theta * FRAC_2_PI + 0.5);
+    let r = theta - k * PIO2_HI - k * PIO2_MID - k * PIO2_LO;
+    let r2 = r * r;
+    let s = r + r * r2
+        * (-1.0 / 6.0 + r2 * (1.0 / 120.0 + r2 * (-1.0 / 5040.0 + r2 * (1.0 / 362880.0))));
+    let c = 1.0
+        + r2 * (-0.5
+            + r2 * (1.0 / 24.0
+                + r2 * (-1.0 / 720.0 + r2 * (1.0 / 40320.0 + r2 * (-1.0 / 3628800.0)))));
+    switch i32(k) & 3 {
+        case 0: { return vec2<f32>(s, c); }
+        case 1: { return vec2<f32>(c, -s); }
+        case 2: { return vec2<f32>(-s, -c); }
+        default: { return vec2<f32>(-c, s); }
+    }
+}
+
+// Height of cell (r, c), the fill where unknown or off the map.
+fn cell(r: i32, c: i32, fill: f32) -> f32 {
+    if r < 0 || c < 0 || r >= i32(p.rows) || c >= i32(p.cols) {
+        return fill;
+    }
+    let h = heights[u32(r) * p.cols + u32(c)];
+    return select(h, fill, h < UNKNOWN_BELOW);
+}
+
+// Bilinear height at (x, y), as `ElevationMap::height_at`; more than two cells off the map every
+// corner is off it, and the fill is returned before any integer conversion.
+fn height_at(x: f32, y: f32, fill: f32) -> f32 {
+    let fx = (x - p.origin_x) / p.resolution;
+    let fy = (y - p.origin_y) / p.resolution;
+    let near = fx >= -2.0 && fx <= f32(p.cols) + 1.0 && fy >= -2.0 && fy <= f32(p.rows) + 1.0;
+    if !near {
+        return fill;
+    }
+    let c0 = floor(fx);
+    let r0 = floor(fy);
+    let tx = fx - c0;
+    let ty = fy - r0;
+    let c = i32(c0);
+    let r = i32(r0);
+    let h00 = cell(r, c, fill);
+    let h01 = cell(r, c + 1, fill);
+    let h10 = cell(r + 1, c, fill);
+    let h11 = cell(r + 1, c + 1, fill);
+    let bottom = h00 + (h01 - h00) * tx;
+    let top = h10 + (h11 - h10) * tx;
+    return bottom + (top - bottom) * ty;
+}
+
+@compute @workgroup_size(64)
+fn cut_patches(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = (wg.y * p.grid_x + wg.x) * WG + lid;
+    let per = p.size * p.size;
+    if id >= p.count * per {
+        return;
+    }
+    let b = id / per;
+    let k = id % per;
+    let i = k / p.size;
+    let j = k % p.size;
+    let at = p.pose_off + b * p.pose_stride;
+    let px = poses[at];
+    let py = poses[at + 1u];
+    let pz = poses[at + 2u];
+    let sc = sincos(poses[at + 5u]);
+    let a = p.half_length - (f32(i) + 0.5) * p.step_length;
+    let l = p.half_width - (f32(j) + 0.5) * p.step_width;
+    let x = px + a * sc.y - l * sc.x;
+    let y = py + a * sc.x + l * sc.y;
+    let fill = select(p.fill, pz, p.fill_robot != 0u);
+    let h = height_at(x, y, fill);
+    out[p.out_off + b * p.out_stride + k] = clamp(h - pz, -p.clip, p.clip) / p.clip;
+}
