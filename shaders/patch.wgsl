@@ -45,8 +45,8 @@ const WG: u32 = 64u;
 const UNKNOWN_BELOW: f32 = -1e30;
 
 // π/2 in three parts (the first two with 8 significant bits: k·part is exact).
-const PIO2_HI: f32 = 1.5703125;
-const PIO2_MID: f32 = 4.825592041015625e-4;
+const PIO2_HI: f32 = 201.0 / 128.0;
+const PIO2_MID: f32 = 253.0 / 524288.0;
 const PIO2_LO: f32 = 1.2675908e-6;
 const FRAC_2_PI: f32 = 0.63661975;
 

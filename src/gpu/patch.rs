@@ -59,9 +59,13 @@ impl Strided {
         }
     }
 
-    /// One past the last value of `rows` rows of `width` values.
+    /// One past the last value of `rows ≥ 1` rows of `width` values (saturating, so absurd
+    /// layouts fail the size checks instead of overflowing).
     fn end(&self, rows: usize, width: usize) -> usize {
-        self.offset + (rows - 1) * self.stride + width
+        (rows - 1)
+            .saturating_mul(self.stride)
+            .saturating_add(self.offset)
+            .saturating_add(width)
     }
 }
 

@@ -111,17 +111,18 @@ fn offset(half: f32, step: f32, k: usize) -> f32 {
 }
 
 /// `π/2` in three parts for the argument reduction of [`sincos`]: the first two have 8
-/// significant bits, so `k·part` is exact for `|k| < 2¹⁶` whether or not a compiler fuses it
-/// into a multiply-add.
-const PIO2_HI: f32 = 1.570_312_5;
-const PIO2_MID: f32 = 4.825_592_041_015_625e-4;
+/// significant bits (201·2⁻⁷ and 253·2⁻¹⁹), so `k·part` is exact for `|k| < 2¹⁶` whether or
+/// not a compiler fuses it into a multiply-add.
+const PIO2_HI: f32 = 201.0 / 128.0;
+const PIO2_MID: f32 = 253.0 / 524_288.0;
 const PIO2_LO: f32 = 1.267_590_8e-6;
 
 /// `(sin θ, cos θ)` in f32, by the operations `sincos` of `shaders/patch.wgsl` performs: `θ`
 /// reduced by the nearest multiple `k` of π/2 to `|r| ≲ π/4`, Taylor polynomials to `r⁹` and
 /// `r¹⁰` (truncation below 2·10⁻⁹), the quadrant from `k mod 4`. Within 3·10⁻⁷ of the exact
-/// values for `|θ| ≤ 1000`; accuracy degrades beyond `|θ| ≈ 10⁵`.
-pub(crate) fn sincos(theta: f32) -> (f32, f32) {
+/// values for `|θ| ≤ 1000`; accuracy degrades beyond `|θ| ≈ 10⁵`. For any CPU code whose
+/// results must match a WGSL kernel's that rotates by an angle.
+pub fn sincos(theta: f32) -> (f32, f32) {
     let k = (theta * std::f32::consts::FRAC_2_PI + 0.5).floor();
     let r = theta - k * PIO2_HI - k * PIO2_MID - k * PIO2_LO;
     let r2 = r * r;
