@@ -221,6 +221,12 @@ impl ElevationMap {
         let fill = self.fill_value(robot_z);
         let fx = (x - self.origin[0]) / self.resolution;
         let fy = (y - self.origin[1]) / self.resolution;
+        // Beyond one cell off the map every corner is off it too (and far-off or NaN
+        // coordinates must not reach the integer conversion below).
+        let inside = |f: f32, n: usize| f > -1.0 && f < n as f32;
+        if !(inside(fx, self.cols) && inside(fy, self.rows)) {
+            return fill;
+        }
         let (c0, r0) = (fx.floor(), fy.floor());
         let (tx, ty) = (fx - c0, fy - r0);
         let (c0, r0) = (c0 as isize, r0 as isize);
