@@ -288,6 +288,11 @@ impl<M: RolloutModel> Planner<M> {
         &self.nominal
     }
 
+    /// The cost.
+    pub fn cost(&self) -> &Cost {
+        &self.cost
+    }
+
     /// The rollout model.
     pub fn model(&mut self) -> &mut M {
         &mut self.model

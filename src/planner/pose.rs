@@ -81,7 +81,8 @@ impl Pose {
         let [dx, dy, dz, dr, dp, dyaw] = delta;
         let (wx, wy) = match frame {
             DeltaFrame::Body => {
-                let (s, c) = self.yaw.sin_cos();
+                // The portable sin/cos the WGSL kernels repeat, so GPU rollouts match.
+                let (s, c) = crate::planner::patch::sincos(self.yaw);
                 (c * dx - s * dy, s * dx + c * dy)
             }
             DeltaFrame::World => (dx, dy),
@@ -101,7 +102,7 @@ impl Pose {
         let (wx, wy) = (next.x - self.x, next.y - self.y);
         let (dx, dy) = match frame {
             DeltaFrame::Body => {
-                let (s, c) = self.yaw.sin_cos();
+                let (s, c) = crate::planner::patch::sincos(self.yaw);
                 (c * wx + s * wy, -s * wx + c * wy)
             }
             DeltaFrame::World => (wx, wy),
