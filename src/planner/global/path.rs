@@ -147,14 +147,12 @@ impl GlobalPath {
         let p = [pose.x, pose.y];
         let mut best = (distance(p, self.waypoints[0]), 0.0);
         for (i, w) in self.waypoints.windows(2).enumerate() {
-            let (d, len) = (
-                [w[1][0] - w[0][0], w[1][1] - w[0][1]],
-                self.along[i + 1] - self.along[i],
-            );
+            let ([ax, ay], [bx, by]) = (w[0], w[1]);
+            let len = self.along[i + 1] - self.along[i];
+            // Projection onto the segment, clamped to its ends.
             let t =
-                (((p[0] - w[0][0]) * d[0] + (p[1] - w[0][1]) * d[1]) / (len * len)).clamp(0.0, 1.0);
-            let q = [w[0][0] + t * d[0], w[0][1] + t * d[1]];
-            let e = distance(p, q);
+                (((p[0] - ax) * (bx - ax) + (p[1] - ay) * (by - ay)) / (len * len)).clamp(0.0, 1.0);
+            let e = distance(p, [ax + t * (bx - ax), ay + t * (by - ay)]);
             if e < best.0 {
                 best = (e, self.along[i] + t * len);
             }
