@@ -2,10 +2,11 @@
 //! ([`patch`]), poses and their integration ([`pose`]), the robot's state and history window
 //! ([`state`]), the dynamics models MPPI rolls out ([`rollout`]: the analytic [`kinematic`]
 //! one and VertiFormer through the engine, [`engine_rollout`]), costs ([`cost`]), MPPI itself
-//! ([`mppi`]) and the picture of a plan ([`render`]).
+//! ([`mppi`]), and the global planner of the IKD and BC modes ([`global`]).
 
 pub mod cost;
 pub mod engine_rollout;
+pub mod global;
 pub mod kinematic;
 pub mod mppi;
 pub mod patch;
@@ -16,6 +17,7 @@ pub mod terrain;
 
 pub use cost::{Cost, CostContext, CostWeights, TrajectoryCost};
 pub use engine_rollout::{DirectStep, EngineRollout, Normaliser};
+pub use global::{GlobalPath, Traversability, TraversabilityGrid};
 pub use kinematic::Kinematic;
 pub use mppi::{CycleTiming, MppiParams, Plan, Planner};
 pub use patch::{PatchSpec, cut_patch, cut_patches};
