@@ -2,9 +2,11 @@
 //! ([`patch`]), poses and their integration ([`pose`]), the robot's state and history window
 //! ([`state`]), the dynamics models MPPI rolls out ([`rollout`]: the analytic [`kinematic`]
 //! one and VertiFormer through the engine, [`engine_rollout`]), costs ([`cost`]), MPPI itself
-//! ([`mppi`]), and the global planner of the IKD and BC modes ([`global`]).
+//! ([`mppi`]), the global planner of the IKD and BC modes ([`global`]), and one driver over
+//! the three modes ([`drive`]).
 
 pub mod cost;
+pub mod drive;
 pub mod engine_rollout;
 pub mod global;
 pub mod kinematic;
@@ -16,6 +18,7 @@ pub mod state;
 pub mod terrain;
 
 pub use cost::{Cost, CostContext, CostWeights, TrajectoryCost};
+pub use drive::{Driver, Mode, Step};
 pub use engine_rollout::{DirectStep, EngineRollout, Normaliser};
 pub use global::{GlobalPath, Traversability, TraversabilityGrid};
 pub use kinematic::Kinematic;

@@ -1,0 +1,193 @@
+//! One API over the three ways the model drives (SPEC §7): FKD inside MPPI, IKD towards the
+//! poses a global path asks for, BC from the history alone. A [`Driver`] takes the robot's
+//! state and returns a [`Step`]: the control to execute and the poses the model expects.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::error::{Error, Result};
+use crate::planner::cost::{Cost, CostContext};
+use crate::planner::engine_rollout::EngineRollout;
+use crate::planner::global::{GlobalPath, Traversability};
+use crate::planner::mppi::{MppiParams, Plan, Planner};
+use crate::planner::pose::Pose;
+use crate::planner::rollout::RolloutModel;
+use crate::planner::state::RobotState;
+use crate::planner::terrain::ElevationMap;
+
+/// How the model chooses the control.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Mode {
+    /// Forward kinodynamics inside MPPI: `K` sampled control sequences rolled out and costed.
+    #[default]
+    Fkd,
+    /// Inverse kinodynamics: the actions that reach the next `P` poses of a global path.
+    Ikd,
+    /// Behaviour cloning: actions (and poses) from the history alone, futures masked.
+    Bc,
+}
+
+impl std::str::FromStr for Mode {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Mode> {
+        match s {
+            "fkd" => Ok(Mode::Fkd),
+            "ikd" => Ok(Mode::Ikd),
+            "bc" => Ok(Mode::Bc),
+            _ => Err(Error::input(
+                "mode",
+                format!("`{s}` is not one of fkd, ikd, bc"),
+            )),
+        }
+    }
+}
+
+/// One decision.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// The control to execute now, clamped to the limits.
+    pub control: [f32; 2],
+    /// The poses the model expects from here (FKD: the new nominal sequence rolled out; IKD:
+    /// the model's FKD prediction for the IKD actions; BC: its own pose prediction).
+    pub expected: Vec<Pose>,
+    /// The cost of `expected` under the driver's cost (FKD: the best candidate's cost).
+    pub best_cost: f32,
+    /// The MPPI cycle (FKD only).
+    pub plan: Option<Plan>,
+    /// Wall time of the decision, milliseconds.
+    pub ms: f64,
+}
+
+/// A driver over VertiFormer in one of the three modes.
+#[derive(Debug)]
+pub struct Driver {
+    mode: Mode,
+    planner: Planner<EngineRollout>,
+    global: Option<GlobalPath>,
+    spacing: f32,
+}
+
+impl Driver {
+    /// A driver towards `goal`. IKD and BC plan a global path from `start` first (over the
+    /// `traversability` grid of the map); `spacing` is the arc length between the desired
+    /// poses IKD asks for (the distance per model step, e.g. 0.5 m/s at 3 Hz ≈ 0.17 m).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        mode: Mode,
+        rollout: EngineRollout,
+        map: Arc<ElevationMap>,
+        start: [f32; 2],
+        goal: [f32; 2],
+        params: MppiParams,
+        cost: Cost,
+        traversability: &Traversability,
+        spacing: f32,
+    ) -> Result<Driver> {
+        let global = match mode {
+            Mode::Fkd => None,
+            Mode::Ikd | Mode::Bc => Some(traversability.grid(&map)?.plan(start, goal)?),
+        };
+        if !(spacing.is_finite() && spacing > 0.0) {
+            return Err(Error::input(
+                "spacing",
+                format!("{spacing} m is not positive"),
+            ));
+        }
+        Ok(Driver {
+            mode,
+            planner: Planner::new(rollout, map, goal, params, cost)?,
+            global,
+            spacing,
+        })
+    }
+
+    /// The mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The global path (IKD and BC).
+    pub fn global_path(&self) -> Option<&GlobalPath> {
+        self.global.as_ref()
+    }
+
+    /// The MPPI planner (its parameters, map, goal and rollout model).
+    pub fn planner(&mut self) -> &mut Planner<EngineRollout> {
+        &mut self.planner
+    }
+
+    /// Decides the next control from `state`.
+    pub fn step(&mut self, state: &RobotState) -> Result<Step> {
+        let t0 = Instant::now();
+        let params = *self.planner.params();
+        let (control, expected, plan) = match self.mode {
+            Mode::Fkd => {
+                let plan = self.planner.plan(state)?;
+                let expected = self.planner.predict(state, &plan.nominal)?;
+                (plan.control, expected, Some(plan))
+            }
+            Mode::Ikd => {
+                let p = self.planner.model().chunk();
+                let path = self
+                    .global
+                    .as_ref()
+                    .expect("IKD drivers hold a global path");
+                let desired = path.poses_ahead(self.planner.map(), &state.pose, self.spacing, p)?;
+                let ikd = self.planner.model().ikd(state, &desired)?;
+                let actions: Vec<[f32; 2]> = ikd.actions.iter().map(|&u| params.clamp(u)).collect();
+                let expected = self.planner.predict(state, &actions)?;
+                (actions[0], expected, None)
+            }
+            Mode::Bc => {
+                let bc = self.planner.model().bc(state)?;
+                (params.clamp(bc.actions[0]), bc.poses, None)
+            }
+        };
+        let best_cost = match &plan {
+            Some(p) => p.best_cost,
+            None => self.cost_of(state, &expected),
+        };
+        Ok(Step {
+            control,
+            expected,
+            best_cost,
+            plan,
+            ms: t0.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+
+    fn cost_of(&self, state: &RobotState, poses: &[Pose]) -> f32 {
+        let planner = &self.planner;
+        let ctx = CostContext {
+            map: planner.map(),
+            goal: planner.goal(),
+            start: state.pose,
+        };
+        let mut out = [0.0];
+        let controls = vec![[0.0; 2]; poses.len()];
+        planner
+            .cost()
+            .evaluate(&ctx, poses, &controls, poses.len().max(1), &mut out);
+        out[0]
+    }
+
+    /// The state after executing `step` for one model step: the robot arrives at the first
+    /// expected pose (closing the loop on the model's own prediction, as a simulator would
+    /// otherwise do).
+    pub fn advance(&mut self, state: &RobotState, step: &Step) -> Result<RobotState> {
+        let next = *step
+            .expected
+            .first()
+            .ok_or_else(|| Error::input("step", "expects no pose"))?;
+        if !next.is_finite() {
+            return Err(Error::input(
+                "step",
+                format!("the model's expected next pose {next:?} is not finite"),
+            ));
+        }
+        let map = self.planner.map().clone();
+        self.planner
+            .model()
+            .advance(&map, state, step.control, next)
+    }
+}

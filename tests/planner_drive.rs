@@ -1,0 +1,99 @@
+//! The three driving modes behind one API: FKD inside MPPI, IKD along a global A* path, BC
+//! from the history alone; each decides controls within the limits and closes the loop on the
+//! model's own prediction.
+
+mod common;
+
+use std::sync::Arc;
+
+use vertiformer::planner::{
+    Cost, DeltaFrame, Driver, ElevationMap, EngineRollout, Fill, Mode, MppiParams, PatchSpec, Pose,
+    Traversability,
+};
+use vertiformer::{Backend, Engine, LoadOptions, Result};
+
+/// A 3 m × 2 m map, flat but for a wall across x = 1.5 m with a gap at 1.0 < y < 1.9 m.
+fn walled() -> Arc<ElevationMap> {
+    let (rows, cols, res) = (41, 61, 0.05);
+    let heights = (0..rows * cols)
+        .map(|i| {
+            let (x, y) = ((i % cols) as f32 * res, (i / cols) as f32 * res);
+            if (x - 1.5).abs() < 0.08 && !(1.0..1.9).contains(&y) {
+                0.5
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    Arc::new(ElevationMap::new(res, [0.0, 0.0], rows, cols, heights, Fill::RobotHeight).unwrap())
+}
+
+fn driver(
+    mode: Mode,
+    map: &Arc<ElevationMap>,
+) -> Result<(Driver, vertiformer::planner::RobotState)> {
+    let path = common::fixture("official_small_weights.safetensors");
+    let engine = Arc::new(Engine::load(&path, LoadOptions::default(), Backend::Cpu)?);
+    let rollout = EngineRollout::new(engine, PatchSpec::new(16), DeltaFrame::Body)?;
+    let state = rollout.state_at_rest(map, Pose::planar(0.4, 0.4, 0.0, 0.0))?;
+    let params = MppiParams {
+        samples: 32,
+        seed: 1,
+        ..MppiParams::default()
+    };
+    let d = Driver::new(
+        mode,
+        rollout,
+        map.clone(),
+        [0.4, 0.4],
+        [2.6, 0.4],
+        params,
+        Cost::default(),
+        &Traversability::default(),
+        0.15,
+    )?;
+    Ok((d, state))
+}
+
+#[test]
+fn every_mode_decides_controls_within_the_limits() -> Result<()> {
+    let map = walled();
+    let limits = MppiParams::default();
+    for mode in [Mode::Fkd, Mode::Ikd, Mode::Bc] {
+        let (mut d, state) = driver(mode, &map)?;
+        let step = d.step(&state)?;
+        for i in 0..2 {
+            assert!(
+                (limits.u_min[i]..=limits.u_max[i]).contains(&step.control[i]),
+                "{mode:?}: {:?}",
+                step.control
+            );
+        }
+        let want = if mode == Mode::Fkd { 18 } else { 3 };
+        assert_eq!(step.expected.len(), want, "{mode:?}");
+        assert_eq!(step.plan.is_some(), mode == Mode::Fkd);
+        assert!(step.best_cost.is_finite(), "{mode:?}");
+        // The loop closes on the model's first expected pose.
+        let next = d.advance(&state, &step)?;
+        assert_eq!(next.pose, step.expected[0]);
+        assert_eq!(next.history.actions[5], step.control);
+    }
+    Ok(())
+}
+
+#[test]
+fn ikd_follows_a_global_path_through_the_gap() -> Result<()> {
+    let map = walled();
+    let (d, _) = driver(Mode::Ikd, &map)?;
+    let path = d.global_path().expect("IKD plans a global path");
+    let crossing = path
+        .waypoints()
+        .windows(2)
+        .find(|w| (w[0][0] - 1.5) * (w[1][0] - 1.5) <= 0.0)
+        .expect("the path crosses the wall line");
+    let f = (1.5 - crossing[0][0]) / (crossing[1][0] - crossing[0][0]);
+    let y = crossing[0][1] + f * (crossing[1][1] - crossing[0][1]);
+    assert!((1.0..1.9).contains(&y), "crossed the wall at y = {y}");
+    assert!("ikd".parse::<Mode>()? == Mode::Ikd && "walk".parse::<Mode>().is_err());
+    Ok(())
+}
