@@ -1,10 +1,12 @@
-//! Terrain: the elevation grid ([`map`]) and where grids come from: files ([`load`]) and seeded
-//! rock testbeds ([`rocks`]).
+//! Terrain: the elevation grid ([`map`]) and where grids come from: files ([`load`]), seeded
+//! rock testbeds ([`rocks`]) and Verti-Bench's benchmark worlds ([`verti_bench`]).
 
 pub mod load;
 pub mod map;
 pub mod rocks;
+pub mod verti_bench;
 
 pub use load::{MapOptions, load_map, save_safetensors};
 pub use map::{ElevationMap, Fill};
 pub use rocks::RockTestbed;
+pub use verti_bench::{DEFAULT_SCALE, DEFAULT_WORLD, Difficulty, World};

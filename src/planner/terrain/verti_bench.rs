@@ -1,0 +1,306 @@
+//! Verti-Bench worlds: an 8-bit BMP heightmap `N.bmp` and a `worldN.json` (half-extents, height
+//! range, difficulty, start/goal pairs), scaled by one factor (default 1/32, the paper's testbed
+//! scale). Four worlds from `terrain/verti_bench/` are compiled in ([`BUILTIN_WORLDS`]), so the
+//! CLI finds them from any directory; [`World::load`] reads any other.
+//!
+//! Convention (Verti-Bench's, x forward, y left): a point `(x, y)` of a world with half-extents
+//! `length × width` lies in image column `(x + length)·cols/(2·length)` and image row
+//! `(−y + width)·rows/(2·width)`; image row 0 is the +y edge. The map puts each pixel at its
+//! centre: cell spacing `2·length/cols` (which must equal `2·width/rows`), map row 0 = image row
+//! `rows − 1`, cell `(0, 0)` at `(−length + spacing/2, −width + spacing/2)`, all times the scale.
+
+use std::path::Path;
+
+use image::ImageFormat;
+use serde::Deserialize;
+
+use crate::error::{Error, Result};
+use crate::planner::terrain::load::{MapOptions, build_map, decode_gray};
+use crate::planner::terrain::map::{ElevationMap, Fill};
+
+/// The scale that brings the full-size worlds (129 m across, up to 16 m high) to the paper's
+/// testbed (about 4 m, up to 0.5 m).
+pub const DEFAULT_SCALE: f32 = 1.0 / 32.0;
+
+/// The default terrain of `vertiformer plan`: a mid-difficulty rigid world whose first
+/// start/goal pair (x = +60 m to −60 m along y = 0, before scaling) crosses its roughest band.
+pub const DEFAULT_WORLD: &str = "world7";
+
+/// A world's files as compiled in.
+struct Builtin {
+    name: &'static str,
+    json: &'static [u8],
+    bmp: &'static [u8],
+}
+
+macro_rules! builtin {
+    ($n:literal) => {
+        Builtin {
+            name: concat!("world", $n),
+            json: include_bytes!(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/terrain/verti_bench/world",
+                $n,
+                ".json"
+            )),
+            bmp: include_bytes!(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/terrain/verti_bench/",
+                $n,
+                ".bmp"
+            )),
+        }
+    };
+}
+
+/// The compiled-in worlds, from low to high difficulty.
+const BUILTIN: [Builtin; 4] = [
+    builtin!("13"),
+    builtin!("7"),
+    builtin!("66"),
+    builtin!("44"),
+];
+
+/// Names of the compiled-in worlds (`world13` low, `world7` and `world66` mid, `world44` high).
+pub const BUILTIN_WORLDS: [&str; 4] = [
+    BUILTIN[0].name,
+    BUILTIN[1].name,
+    BUILTIN[2].name,
+    BUILTIN[3].name,
+];
+
+/// Verti-Bench's difficulty class of a world.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Difficulty {
+    /// Heights up to 4.8 m (0.15 m at 1/32).
+    Low,
+    /// Heights up to 9.6 m (0.3 m at 1/32).
+    Mid,
+    /// Heights up to 16 m (0.5 m at 1/32).
+    High,
+}
+
+impl Difficulty {
+    /// Lower-case name as in the JSON files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Difficulty::Low => "low",
+            Difficulty::Mid => "mid",
+            Difficulty::High => "high",
+        }
+    }
+}
+
+/// A Verti-Bench world, scaled.
+#[derive(Debug, Clone, PartialEq)]
+pub struct World {
+    /// `worldN`.
+    pub name: String,
+    /// Difficulty class.
+    pub difficulty: Difficulty,
+    /// Heightmap in metres after scaling (fill policy [`Fill::Min`]).
+    pub map: ElevationMap,
+    /// Start and goal `[x, y, z]` pairs in metres after scaling (ten in Verti-Bench's files).
+    pub pairs: Vec<([f32; 3], [f32; 3])>,
+}
+
+/// The parts of `worldN.json` used here (other fields are ignored).
+#[derive(Deserialize)]
+struct WorldJson {
+    world: Option<u32>,
+    difficulty: Difficulty,
+    terrain: TerrainJson,
+    positions: Vec<PairJson>,
+}
+
+#[derive(Deserialize)]
+struct TerrainJson {
+    length: f64,
+    width: f64,
+    min_height: f64,
+    max_height: f64,
+}
+
+#[derive(Deserialize)]
+struct PairJson {
+    start: [f64; 3],
+    goal: [f64; 3],
+}
+
+impl World {
+    /// Reads `worldN.json` and the `N.bmp` beside it (`N` from the file name `worldN.json`, or
+    /// else the JSON's `world` field) and scales every length and height by `scale`.
+    pub fn load(json_path: &Path, scale: f32) -> Result<World> {
+        let what = json_path.display().to_string();
+        let json = read(json_path)?;
+        let parsed = parse_json(&json, &what)?;
+        let stem = json_path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or_default();
+        let number = stem
+            .strip_prefix("world")
+            .filter(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+            .map(str::to_string)
+            .or(parsed.world.map(|n| n.to_string()))
+            .ok_or_else(|| {
+                Error::input(
+                    &what,
+                    "cannot tell the world's number (no `worldN.json` name, no `world` field) \
+                     to find its N.bmp",
+                )
+            })?;
+        let bmp_path = json_path.with_file_name(format!("{number}.bmp"));
+        let bmp = read(&bmp_path)?;
+        build(
+            stem,
+            parsed,
+            (&bmp, &bmp_path.display().to_string()),
+            &what,
+            scale,
+        )
+    }
+
+    /// A compiled-in world by name (`world7` or `7`; see [`BUILTIN_WORLDS`]), scaled by `scale`.
+    pub fn builtin(name: &str, scale: f32) -> Result<World> {
+        let b = BUILTIN
+            .iter()
+            .find(|b| b.name == name || b.name.strip_prefix("world") == Some(name))
+            .ok_or_else(|| {
+                Error::input(
+                    "world",
+                    format!(
+                        "`{name}` is not a built-in world (built in: {})",
+                        BUILTIN_WORLDS.join(", ")
+                    ),
+                )
+            })?;
+        let json_what = format!("built-in {}.json", b.name);
+        let parsed = parse_json(b.json, &json_what)?;
+        let bmp_what = format!("built-in {}.bmp", b.name);
+        build(b.name, parsed, (b.bmp, &bmp_what), &json_what, scale)
+    }
+}
+
+fn read(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+fn parse_json(bytes: &[u8], what: &str) -> Result<WorldJson> {
+    serde_json::from_slice(bytes)
+        .map_err(|e| Error::input(what, format!("not a Verti-Bench world file: {e}")))
+}
+
+/// The scaled world from its parsed JSON and BMP bytes; errors name the file and field at fault.
+fn build(
+    name: &str,
+    json: WorldJson,
+    (bmp, bmp_what): (&[u8], &str),
+    what: &str,
+    scale: f32,
+) -> Result<World> {
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(Error::input("scale", format!("{scale} is not positive")));
+    }
+    let t = &json.terrain;
+    for (field, v) in [("terrain.length", t.length), ("terrain.width", t.width)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(Error::input(
+                what,
+                format!("`{field}` = {v} is not positive"),
+            ));
+        }
+    }
+    if !(t.min_height.is_finite() && t.max_height.is_finite() && t.min_height <= t.max_height) {
+        return Err(Error::input(
+            what,
+            format!(
+                "`terrain.min_height` = {} and `terrain.max_height` = {} are not a range",
+                t.min_height, t.max_height
+            ),
+        ));
+    }
+    if json.positions.is_empty() {
+        return Err(Error::input(what, "`positions` holds no start/goal pair"));
+    }
+    let ([rows, cols], gray) = decode_gray(bmp, ImageFormat::Bmp, bmp_what)?;
+    let s = f64::from(scale);
+    let (dx, dy) = (2.0 * t.length / cols as f64, 2.0 * t.width / rows as f64);
+    if (dx - dy).abs() > 1e-6 * dx {
+        return Err(Error::input(
+            what,
+            format!(
+                "cells are {dx} m × {dy} m (`terrain.length`, `terrain.width` over the \
+                 {cols}×{rows} {bmp_what}): the map needs square cells"
+            ),
+        ));
+    }
+    let res = dx * s;
+    let opts = MapOptions {
+        resolution: res as f32,
+        origin: [
+            (-t.length * s + res / 2.0) as f32,
+            (-t.width * s + res / 2.0) as f32,
+        ],
+        fill: Fill::Min,
+        height_scale: ((t.max_height - t.min_height) * s) as f32,
+        height_offset: (t.min_height * s) as f32,
+    };
+    let map = build_map(bmp_what, [rows, cols], gray, &opts)?;
+    let scaled = |p: [f64; 3]| p.map(|v| (v * s) as f32);
+    let pairs = json
+        .positions
+        .iter()
+        .map(|p| (scaled(p.start), scaled(p.goal)))
+        .collect();
+    Ok(World {
+        name: name.to_string(),
+        difficulty: json.difficulty,
+        map,
+        pairs,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_builtin_world_loads_at_testbed_scale() {
+        for name in BUILTIN_WORLDS {
+            let w = World::builtin(name, DEFAULT_SCALE).unwrap();
+            assert_eq!((w.map.rows(), w.map.cols()), (129, 129), "{name}");
+            // 129 m across at 1/32: 1/32 m per cell, centres from −2 m to +2 m.
+            assert!((w.map.resolution() - 1.0 / 32.0).abs() < 1e-7);
+            let [x0, y0, x1, y1] = w.map.bounds();
+            for (got, want) in [(x0, -2.0), (y0, -2.0), (x1, 2.0), (y1, 2.0)] {
+                assert!(
+                    (got - want).abs() < 1e-5,
+                    "{name}: bounds {:?}",
+                    w.map.bounds()
+                );
+            }
+            let (_, hi) = w.map.height_range();
+            assert!(hi > 0.0 && hi <= 0.5 + 1e-6, "{name}: top {hi}");
+            assert_eq!(w.pairs.len(), 10, "{name}");
+        }
+        let w = World::builtin("7", DEFAULT_SCALE).unwrap();
+        assert_eq!(
+            (w.name.as_str(), w.difficulty),
+            (DEFAULT_WORLD, Difficulty::Mid)
+        );
+        assert!(BUILTIN_WORLDS.contains(&DEFAULT_WORLD));
+    }
+
+    #[test]
+    fn bad_names_and_scales_are_errors() {
+        let e = World::builtin("world2", DEFAULT_SCALE).unwrap_err();
+        assert!(e.to_string().contains("world7"), "{e}");
+        let e = World::builtin(DEFAULT_WORLD, 0.0).unwrap_err();
+        assert!(e.to_string().contains("scale"), "{e}");
+    }
+}
