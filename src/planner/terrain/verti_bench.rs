@@ -23,7 +23,9 @@ use crate::planner::terrain::map::{ElevationMap, Fill};
 pub const DEFAULT_SCALE: f32 = 1.0 / 32.0;
 
 /// The default terrain of `vertiformer plan`: a mid-difficulty rigid world whose first
-/// start/goal pair (x = +60 m to −60 m along y = 0, before scaling) crosses its roughest band.
+/// start/goal pair (x = +60 m to −60 m along y = 0 before scaling, ±1.875 m at 1/32) crosses
+/// 1.7 m of relief with steps up to 0.56 m per cell (5 cm and 1.8 cm at 1/32), about twice what
+/// the other mid world, `world66`, has on that line.
 pub const DEFAULT_WORLD: &str = "world7";
 
 /// A world's files as compiled in.
