@@ -87,14 +87,14 @@ fn oracle(
                 },
             )
             .unwrap();
-        for j in 0..p {
+        for (j, u) in chunk.iter().enumerate() {
             let d: [f32; 6] = pred.poses[j * 6..j * 6 + 6].try_into().unwrap();
             pose = pose.integrate(d, DeltaFrame::Body);
             out.push(pose);
             patches.drain(..s * s);
             patches.extend(cut_patch(map, &pose, &spec).unwrap());
             actions.drain(..2);
-            actions.extend_from_slice(&chunk[j]);
+            actions.extend_from_slice(u);
             deltas.drain(..6);
             deltas.extend_from_slice(&d);
         }

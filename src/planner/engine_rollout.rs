@@ -146,6 +146,17 @@ impl EngineRollout {
         })
     }
 
+    /// The same rollout with other normalisation statistics than the checkpoint's.
+    pub fn with_normaliser(mut self, norm: Normaliser) -> Self {
+        self.norm = norm;
+        self
+    }
+
+    /// The normalisation in use.
+    pub fn normaliser(&self) -> &Normaliser {
+        &self.norm
+    }
+
     /// The engine.
     pub fn engine(&self) -> &Arc<Engine> {
         &self.engine
@@ -327,22 +338,20 @@ impl EngineRollout {
             actions: vec![0.0; k * t * 2],
             deltas: vec![0.0; k * t * 6],
         };
-        let src = |kk: usize| if shared { 0 } else { kk };
-        for kk in 0..k {
-            let o = src(kk);
-            let parts: [(&mut [f32], &[f32], &[f32], usize); 3] = [
-                (&mut w.patches, &old.patches, patches, ss),
-                (&mut w.actions, &old.actions, actions, 2),
-                (&mut w.deltas, &old.deltas, deltas, 6),
-            ];
-            for (dst, prev, new, width) in parts {
-                let dst = &mut dst[kk * t * width..(kk + 1) * t * width];
-                let prev = &prev[o * t * width..(o + 1) * t * width];
-                dst[..keep * width].copy_from_slice(&prev[(t - keep) * width..]);
-                let new = &new[kk * p * width..(kk + 1) * p * width];
-                dst[keep * width..].copy_from_slice(&new[(p - fresh) * width..]);
-            }
-            if dead[kk] {
+        // One candidate's window of one input: its last `keep` steps, then the fresh ones.
+        let slide = |dst: &mut [f32], prev: &[f32], new: &[f32], kk: usize, width: usize| {
+            let o = if shared { 0 } else { kk };
+            let dst = &mut dst[kk * t * width..(kk + 1) * t * width];
+            let prev = &prev[o * t * width..(o + 1) * t * width];
+            dst[..keep * width].copy_from_slice(&prev[(t - keep) * width..]);
+            let new = &new[kk * p * width..(kk + 1) * p * width];
+            dst[keep * width..].copy_from_slice(&new[(p - fresh) * width..]);
+        };
+        for (kk, &dead) in dead.iter().enumerate().take(k) {
+            slide(&mut w.patches, &old.patches, patches, kk, ss);
+            slide(&mut w.actions, &old.actions, actions, kk, 2);
+            slide(&mut w.deltas, &old.deltas, deltas, kk, 6);
+            if dead {
                 w.deltas[kk * t * 6..(kk + 1) * t * 6].fill(0.0);
             }
         }

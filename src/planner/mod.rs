@@ -3,7 +3,7 @@
 //! ([`state`]), the dynamics models MPPI rolls out ([`rollout`]: the analytic [`kinematic`]
 //! one and VertiFormer through the engine, [`engine_rollout`]), costs ([`cost`]), MPPI itself
 //! ([`mppi`]), the global planner of the IKD and BC modes ([`global`]), and one driver over
-//! the three modes ([`drive`]).
+//! the three modes ([`drive`]), and the picture of a plan ([`render`]).
 
 pub mod cost;
 pub mod drive;
@@ -13,6 +13,7 @@ pub mod kinematic;
 pub mod mppi;
 pub mod patch;
 pub mod pose;
+pub mod render;
 pub mod rollout;
 pub mod state;
 pub mod terrain;

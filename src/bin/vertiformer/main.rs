@@ -2,6 +2,7 @@
 
 mod bench;
 mod commands;
+mod plan;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -115,9 +116,31 @@ enum Command {
     },
     /// Time the forward on random inputs after a warm-up.
     Bench(bench::BenchArgs),
+    /// Plan on a terrain with MPPI (or IKD, BC) in closed loop and draw the plan as a PNG.
+    /// With no arguments: the bundled weights on a built-in Verti-Bench world.
+    Plan(plan::PlanArgs),
+}
+
+/// Mesa's Vulkan drivers print `XDG_RUNTIME_DIR is invalid or not set` on headless machines
+/// (CI, robots over ssh) whenever an adapter is probed; point the variable at a private
+/// directory first when it is unset.
+fn quiet_mesa() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_some() {
+        return;
+    }
+    let user = std::env::var("USER").unwrap_or_else(|_| "user".into());
+    let dir = std::env::temp_dir().join(format!("vertiformer-xdg-{user}"));
+    let mut builder = std::fs::DirBuilder::new();
+    #[cfg(unix)]
+    std::os::unix::fs::DirBuilderExt::mode(&mut builder, 0o700);
+    if builder.create(&dir).is_ok() || dir.is_dir() {
+        // SAFETY: called first thing in `main`, before any other thread exists.
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+    }
 }
 
 fn main() -> ExitCode {
+    quiet_mesa();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Infer {
@@ -153,6 +176,7 @@ fn main() -> ExitCode {
             &output,
         ),
         Command::Bench(args) => bench::run(&args),
+        Command::Plan(args) => plan::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

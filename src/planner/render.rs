@@ -1,0 +1,277 @@
+//! The planner's picture: the elevation map as a shaded colour image, the candidate
+//! trajectories coloured by cost, the chosen and driven paths, a global path, start and goal.
+
+use std::path::Path;
+
+use image::{Rgb, RgbImage};
+
+use crate::error::{Error, Result};
+use crate::planner::pose::Pose;
+use crate::planner::terrain::ElevationMap;
+
+/// What to draw.
+#[derive(Debug, Clone, Copy)]
+pub struct Scene<'a> {
+    /// The terrain.
+    pub map: &'a ElevationMap,
+    /// Candidate trajectories `[K, N]` of one cycle, their horizon `N` and costs `[K]`.
+    pub candidates: Option<(&'a [Pose], usize, &'a [f32])>,
+    /// The path driven so far.
+    pub driven: &'a [Pose],
+    /// The pose the last cycle planned from (where candidates and the chosen path begin).
+    pub from: Pose,
+    /// The chosen (nominal) trajectory of the last cycle.
+    pub chosen: &'a [Pose],
+    /// A global path's waypoints, if one was planned.
+    pub waypoints: &'a [[f32; 2]],
+    /// Where the robot started.
+    pub start: Pose,
+    /// The goal.
+    pub goal: [f32; 2],
+}
+
+/// Colour stops of the elevation ramp, low to high: deep green, green, sand, brown, snow.
+const RAMP: [(f32, [f32; 3]); 5] = [
+    (0.0, [34.0, 70.0, 62.0]),
+    (0.25, [74.0, 128.0, 78.0]),
+    (0.5, [186.0, 170.0, 112.0]),
+    (0.75, [140.0, 98.0, 64.0]),
+    (1.0, [242.0, 240.0, 232.0]),
+];
+
+fn ramp(t: f32) -> [f32; 3] {
+    let t = t.clamp(0.0, 1.0);
+    let i = RAMP
+        .iter()
+        .rposition(|s| s.0 <= t)
+        .unwrap_or(0)
+        .min(RAMP.len() - 2);
+    let (a, b) = (RAMP[i], RAMP[i + 1]);
+    let f = (t - a.0) / (b.0 - a.0);
+    std::array::from_fn(|c| a.1[c] + (b.1[c] - a.1[c]) * f)
+}
+
+/// Green (cheapest) through yellow to red (most expensive) for a rank in `[0, 1]`.
+fn cost_colour(rank: f32) -> [f32; 3] {
+    let r = rank.clamp(0.0, 1.0);
+    if r < 0.5 {
+        [510.0 * r, 200.0, 40.0]
+    } else {
+        [255.0, 200.0 * (2.0 - 2.0 * r), 40.0]
+    }
+}
+
+/// A canvas over the map's extent.
+struct Canvas {
+    img: RgbImage,
+    x0: f32,
+    y1: f32,
+    px_per_m: f32,
+}
+
+impl Canvas {
+    fn pixel(&self, x: f32, y: f32) -> (f32, f32) {
+        ((x - self.x0) * self.px_per_m, (self.y1 - y) * self.px_per_m)
+    }
+
+    fn blend(&mut self, px: i64, py: i64, c: [f32; 3], alpha: f32) {
+        if px < 0 || py < 0 || px >= self.img.width() as i64 || py >= self.img.height() as i64 {
+            return;
+        }
+        let p = self.img.get_pixel_mut(px as u32, py as u32);
+        for (v, c) in p.0.iter_mut().zip(c) {
+            *v = (*v as f32 * (1.0 - alpha) + c * alpha).round() as u8;
+        }
+    }
+
+    fn dot(&mut self, cx: f32, cy: f32, radius: f32, c: [f32; 3], alpha: f32) {
+        let r = radius.ceil() as i64;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                if (dx * dx + dy * dy) as f32 <= radius * radius {
+                    self.blend(cx.round() as i64 + dx, cy.round() as i64 + dy, c, alpha);
+                }
+            }
+        }
+    }
+
+    /// A line between world points, `width` pixels wide.
+    fn line(&mut self, a: (f32, f32), b: (f32, f32), width: f32, c: [f32; 3], alpha: f32) {
+        let (pa, pb) = (self.pixel(a.0, a.1), self.pixel(b.0, b.1));
+        let steps = (pb.0 - pa.0)
+            .abs()
+            .max((pb.1 - pa.1).abs())
+            .ceil()
+            .clamp(1.0, 1e5) as usize;
+        for s in 0..=steps {
+            let f = s as f32 / steps as f32;
+            let (x, y) = (pa.0 + (pb.0 - pa.0) * f, pa.1 + (pb.1 - pa.1) * f);
+            if width <= 1.0 {
+                self.blend(x.round() as i64, y.round() as i64, c, alpha);
+            } else {
+                self.dot(x, y, width / 2.0, c, alpha);
+            }
+        }
+    }
+
+    fn path(&mut self, from: Option<&Pose>, poses: &[Pose], width: f32, c: [f32; 3], alpha: f32) {
+        let mut prev = from.copied();
+        for p in poses.iter().filter(|p| p.x.is_finite() && p.y.is_finite()) {
+            if let Some(q) = prev {
+                self.line((q.x, q.y), (p.x, p.y), width, c, alpha);
+            }
+            prev = Some(*p);
+        }
+    }
+}
+
+/// Grey of the margin drawn around the map (trajectories that leave the map stay visible).
+const MARGIN_GREY: [u8; 3] = [72, 72, 72];
+
+/// The 1st and 99th percentile of the known heights: the colour ramp's ends, so a few spikes
+/// do not wash out the rest.
+fn robust_range(map: &ElevationMap) -> (f32, f32) {
+    let mut h: Vec<f32> = map
+        .heights()
+        .iter()
+        .copied()
+        .filter(|v| !v.is_nan())
+        .collect();
+    h.sort_by(f32::total_cmp);
+    let at = |q: f64| h[((h.len() - 1) as f64 * q).round() as usize];
+    let (lo, hi) = (at(0.01), at(0.99));
+    if hi > lo {
+        (lo, hi)
+    } else {
+        map.height_range()
+    }
+}
+
+/// Renders the scene `width` pixels wide (the height follows the map's aspect ratio), with a
+/// margin of 8 % of the map's larger side around it.
+pub fn render(scene: &Scene<'_>, width: u32) -> RgbImage {
+    let map = scene.map;
+    let [bx0, by0, bx1, by1] = map.bounds();
+    let margin = 0.08 * (bx1 - bx0).max(by1 - by0);
+    let (x0, y0, x1, y1) = (bx0 - margin, by0 - margin, bx1 + margin, by1 + margin);
+    let px_per_m = width.max(16) as f32 / (x1 - x0);
+    let height = ((y1 - y0) * px_per_m).round().max(1.0) as u32;
+    let (lo, hi) = robust_range(map);
+    let span = (hi - lo).max(1e-6);
+    let mut img = RgbImage::new(width.max(16), height);
+    let res = map.resolution();
+    for (px, py, out) in img.enumerate_pixels_mut() {
+        let x = x0 + (px as f32 + 0.5) / px_per_m;
+        let y = y1 - (py as f32 + 0.5) / px_per_m;
+        let h = map.height_at(x, y, f32::NAN);
+        if !map.contains(x, y) || h.is_nan() {
+            *out = Rgb(MARGIN_GREY);
+            continue;
+        }
+        // Hillshade, light from the north-west, half strength so the colours stay readable.
+        let gx = (map.height_at(x + res, y, h) - map.height_at(x - res, y, h)) / (2.0 * res);
+        let gy = (map.height_at(x, y + res, h) - map.height_at(x, y - res, h)) / (2.0 * res);
+        let lambert = (gx * 0.7 - gy * 0.7 + 1.0) / (gx * gx + gy * gy + 1.0).sqrt();
+        let shade = 0.5 + 0.5 * lambert.clamp(0.2, 1.4);
+        let c = ramp((h - lo) / span);
+        *out = Rgb(std::array::from_fn(|i| {
+            (c[i] * shade).clamp(0.0, 255.0) as u8
+        }));
+    }
+    let mut canvas = Canvas {
+        img,
+        x0,
+        y1,
+        px_per_m,
+    };
+    if let Some((poses, n, costs)) = scene.candidates
+        && n > 0
+    {
+        let mut order: Vec<usize> = (0..costs.len()).collect();
+        order.sort_by(|&a, &b| costs[b].total_cmp(&costs[a]));
+        let k = order.len().max(2) as f32;
+        for (rank, &i) in order.iter().enumerate() {
+            let c = cost_colour(1.0 - rank as f32 / (k - 1.0));
+            let traj = &poses[i * n..((i + 1) * n).min(poses.len())];
+            canvas.path(Some(&scene.from), traj, 1.0, c, 0.35);
+        }
+    }
+    for w in scene.waypoints.windows(2) {
+        canvas.line(
+            (w[0][0], w[0][1]),
+            (w[1][0], w[1][1]),
+            2.0,
+            [60.0, 140.0, 255.0],
+            0.9,
+        );
+    }
+    canvas.path(None, scene.driven, 4.0, [20.0, 20.0, 20.0], 1.0);
+    canvas.path(None, scene.driven, 2.0, [0.0, 230.0, 255.0], 1.0);
+    canvas.path(
+        Some(&scene.from),
+        scene.chosen,
+        4.0,
+        [20.0, 20.0, 20.0],
+        1.0,
+    );
+    canvas.path(
+        Some(&scene.from),
+        scene.chosen,
+        2.0,
+        [255.0, 255.0, 255.0],
+        1.0,
+    );
+    let (sx, sy) = canvas.pixel(scene.start.x, scene.start.y);
+    canvas.dot(sx, sy, 7.0, [20.0, 20.0, 20.0], 1.0);
+    canvas.dot(sx, sy, 5.0, [40.0, 220.0, 60.0], 1.0);
+    let (gx, gy) = canvas.pixel(scene.goal[0], scene.goal[1]);
+    canvas.dot(gx, gy, 7.0, [20.0, 20.0, 20.0], 1.0);
+    canvas.dot(gx, gy, 5.0, [235.0, 40.0, 40.0], 1.0);
+    canvas.img
+}
+
+/// Writes the picture as a PNG.
+pub fn save_png(img: &RgbImage, path: &Path) -> Result<()> {
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| Error::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::other(e.to_string()),
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn draws_terrain_paths_start_and_goal_where_they_are() {
+        let map = ElevationMap::flat(0.01, [0.0, 0.0], 101, 201, 0.0).unwrap();
+        let driven: Vec<Pose> = (0..=8)
+            .map(|i| Pose::planar(0.2 + 0.1 * i as f32, 0.5, 0.0, 0.0))
+            .collect();
+        let scene = Scene {
+            map: &map,
+            candidates: None,
+            driven: &driven,
+            from: driven[8],
+            chosen: &[Pose::planar(1.0, 0.9, 0.0, 1.57)],
+            waypoints: &[],
+            start: driven[0],
+            goal: [1.8, 0.5],
+        };
+        let img = render(&scene, 464);
+        // 2 m plus 0.16 m of margin each side at 200 px/m; y = 0.5 m is row 132.
+        assert_eq!((img.width(), img.height()), (464, 264));
+        let px = |x: f32, y: f32| {
+            img.get_pixel(((x + 0.16) * 200.0) as u32, ((1.16 - y) * 200.0) as u32)
+                .0
+        };
+        assert_eq!(px(-0.1, 0.5), MARGIN_GREY, "margin");
+        assert_eq!(px(0.6, 0.5), [0, 230, 255], "driven path");
+        assert_eq!(px(1.0, 0.7), [255, 255, 255], "chosen path");
+        assert_eq!(px(0.2, 0.5), [40, 220, 60], "start");
+        assert_eq!(px(1.8, 0.5), [235, 40, 40], "goal");
+        // Flat ground: the lowest colour of the ramp, unshaded.
+        assert_eq!(px(0.5, 0.2), [34, 70, 62], "terrain");
+    }
+}

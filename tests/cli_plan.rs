@@ -1,0 +1,103 @@
+//! `vertiformer plan` end to end: with no arguments it plans on the bundled weights and the
+//! built-in world and writes a picture; `--json` gives one parseable object per cycle; every
+//! mode runs; bad terrain arguments are clear errors.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
+}
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("vertiformer-plan-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn ok(out: Output) -> (String, String) {
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "failed: {stdout}\n{stderr}");
+    (stdout, stderr)
+}
+
+#[test]
+fn plan_with_no_arguments_writes_a_picture_and_says_the_weights_are_untrained() {
+    let dir = tmp_dir("default");
+    let (stdout, stderr) = ok(bin().arg("plan").current_dir(&dir).output().unwrap());
+    assert!(stdout.contains("cycle   0: control ("), "{stdout}");
+    assert!(stderr.contains("UNTRAINED"), "{stderr}");
+    assert!(stderr.contains("world7"), "{stderr}");
+    let img = image::open(dir.join("plan.png")).unwrap().to_rgb8();
+    assert_eq!(img.width(), 900);
+    // The start marker (green) is drawn somewhere.
+    assert!(
+        img.pixels().any(|p| p.0 == [40, 220, 60]),
+        "no start marker"
+    );
+}
+
+#[test]
+fn json_gives_one_object_per_cycle_in_every_mode() {
+    let dir = tmp_dir("json");
+    for mode in ["fkd", "ikd", "bc"] {
+        let out = dir.join(format!("{mode}.png"));
+        let (stdout, _) = ok(bin()
+            .args([
+                "plan",
+                "--json",
+                "--terrain",
+                "rocks:2",
+                "--samples",
+                "64",
+                "--cycles",
+                "2",
+            ])
+            .args(["--mode", mode, "--backend", "cpu"])
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap());
+        let lines: Vec<serde_json::Value> = stdout
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+            .collect();
+        assert!(!lines.is_empty() && lines.len() <= 2, "{mode}: {stdout}");
+        for (i, v) in lines.iter().enumerate() {
+            assert_eq!(v["cycle"], i, "{mode}");
+            assert_eq!(v["backend"], "cpu");
+            assert_eq!(v["mode"], mode);
+            assert_eq!(v["control"].as_array().unwrap().len(), 2);
+            assert!(v["best_cost"].as_f64().unwrap().is_finite());
+            assert!(v["cycle_ms"].as_f64().unwrap() > 0.0);
+        }
+        assert!(out.exists(), "{mode}: no picture");
+    }
+}
+
+#[test]
+fn bad_terrain_arguments_are_clear_errors() {
+    let dir = tmp_dir("bad");
+    let fail = |args: &[&str]| {
+        let out = bin()
+            .arg("plan")
+            .args(args)
+            .current_dir(&dir)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let e = fail(&["--terrain", "world999"]);
+    assert!(e.contains("world999"), "{e}");
+    let e = fail(&["--terrain", "rocks:x"]);
+    assert!(e.contains("seed"), "{e}");
+    let e = fail(&["--goal", "99,0"]);
+    assert!(
+        e.contains("goal") && e.contains("off the elevation map"),
+        "{e}"
+    );
+    let e = fail(&["--horizon", "17"]);
+    assert!(e.contains("horizon"), "{e}");
+}
