@@ -9,7 +9,8 @@
 // UNKNOWN_SENTINEL (no NaN on the device). An unknown or off-map corner reads the fill: the
 // robot's z when `fill_robot` is 1, else `fill`.
 //
-// One invocation per sample, on a 2D grid of workgroups `grid_x` wide.
+// One invocation per sample, on a 2D grid of workgroups `grid_x` wide. `sincos` comes from
+// shaders/sincos.wgsl, which the Rust side puts in front of this file.
 
 struct Params {
     count: u32,
@@ -43,31 +44,6 @@ const WG: u32 = 64u;
 
 // Unknown cells are uploaded as -3e38; anything below this threshold is unknown.
 const UNKNOWN_BELOW: f32 = -1e30;
-
-// π/2 in three parts (the first two with 8 significant bits: k·part is exact).
-const PIO2_HI: f32 = 201.0 / 128.0;
-const PIO2_MID: f32 = 253.0 / 524288.0;
-const PIO2_LO: f32 = 1.2675908e-6;
-const FRAC_2_PI: f32 = 0.63661975;
-
-// (sin θ, cos θ) by the operations of `sincos` in src/planner/patch.rs.
-fn sincos(theta: f32) -> vec2<f32> {
-    let k = floor(theta * FRAC_2_PI + 0.5);
-    let r = theta - k * PIO2_HI - k * PIO2_MID - k * PIO2_LO;
-    let r2 = r * r;
-    let s = r + r * r2
-        * (-1.0 / 6.0 + r2 * (1.0 / 120.0 + r2 * (-1.0 / 5040.0 + r2 * (1.0 / 362880.0))));
-    let c = 1.0
-        + r2 * (-0.5
-            + r2 * (1.0 / 24.0
-                + r2 * (-1.0 / 720.0 + r2 * (1.0 / 40320.0 + r2 * (-1.0 / 3628800.0)))));
-    switch i32(k) & 3 {
-        case 0: { return vec2<f32>(s, c); }
-        case 1: { return vec2<f32>(c, -s); }
-        case 2: { return vec2<f32>(-s, -c); }
-        default: { return vec2<f32>(-c, s); }
-    }
-}
 
 // Height of cell (r, c), the fill where unknown or off the map.
 fn cell(r: i32, c: i32, fill: f32) -> f32 {

@@ -133,6 +133,15 @@ impl Engine {
         })
     }
 
+    /// The GPU model when this engine runs on the GPU (for the resident planning cycle,
+    /// [`crate::gpu::GpuPlanner`]).
+    pub fn gpu_model(&self) -> Option<&GpuModel> {
+        match &self.model {
+            Model::Gpu(m) => Some(m),
+            Model::Cpu(_) => None,
+        }
+    }
+
     /// The model's configuration.
     pub fn config(&self) -> &ModelConfig {
         &self.weights.config

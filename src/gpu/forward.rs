@@ -25,8 +25,9 @@ use crate::gpu::weights::GWeights;
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::weights::Weights;
 
-/// Dispatches one submission may hold (a forward of the paper model records about 150).
-const MAX_DISPATCHES: usize = 1024;
+/// Dispatches one submission may hold: a forward of the paper model records about 150, the
+/// resident MPPI cycle (`gpu/planner.rs`) six encodes and six decodes plus its own kernels.
+const MAX_DISPATCHES: usize = 4096;
 
 /// The mutable half of the model: scratch, parameter arena and bind groups, one forward at a
 /// time.
@@ -250,6 +251,22 @@ impl GpuModel {
             self.read_prediction(encoder, scratch, s, &mut pred)?;
         }
         Ok(pred)
+    }
+
+    /// Runs `f` over the scratch buffers, the bind-group cache and the uniform arena while
+    /// holding the model's lock: for recorders in `gpu` that chain their own dispatches with
+    /// the forward's in one submission (the resident planner).
+    pub(super) fn with_state<R>(
+        &self,
+        f: impl FnOnce(&Scratch, &mut BindCache, &mut Uniforms) -> Result<R>,
+    ) -> Result<R> {
+        let mut st = self.lock()?;
+        let State {
+            scratch,
+            uniforms,
+            cache,
+        } = &mut *st;
+        f(scratch, cache, uniforms)
     }
 
     /// Reads a context's `[B, P, D]` decoder memory back to the host.

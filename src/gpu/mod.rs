@@ -4,7 +4,9 @@
 //! owns its pipeline, bind group layout and dispatch shape and checks every call against its
 //! buffers; a [`Recorder`] gathers the dispatches of one submission into one compute pass, with
 //! their parameters in one uniform buffer and bind groups created once ([`BindCache`]).
-//! [`GpuModel`] runs the whole forward with them, mirroring [`crate::cpu::CpuModel`].
+//! [`GpuModel`] runs the whole forward with them, mirroring [`crate::cpu::CpuModel`];
+//! [`GpuPlanner`] chains a whole MPPI cycle ([`patch`] cuts, [`mppi`] kernels, the forward's
+//! encodes and decodes) into one submission.
 
 pub mod attention;
 pub mod context;
@@ -12,8 +14,10 @@ pub mod embed;
 pub mod forward;
 pub mod gemm;
 mod kernel;
+pub mod mppi;
 pub mod norm;
 pub mod patch;
+pub mod planner;
 mod record;
 mod scratch;
 mod weights;
@@ -21,6 +25,7 @@ mod weights;
 pub use context::{ADAPTER_ENV, Gpu, Needs};
 pub use forward::{GpuContext, GpuModel};
 pub use kernel::{BindCache, Recorder, Style, Uniforms};
+pub use planner::GpuPlanner;
 
 /// A shader file and the entry points the kernels use.
 #[derive(Debug, Clone, Copy)]
@@ -56,8 +61,18 @@ pub const SHADERS: &[Shader] = &[
         entry_points: &["copy_rows"],
     },
     Shader {
+        file: "sincos.wgsl",
+        source: patch::SINCOS,
+        entry_points: &[],
+    },
+    Shader {
         file: "patch.wgsl",
         source: patch::SOURCE,
         entry_points: &["cut_patches"],
+    },
+    Shader {
+        file: "mppi.wgsl",
+        source: mppi::SOURCE,
+        entry_points: mppi::ENTRY_POINTS,
     },
 ];

@@ -87,15 +87,15 @@ impl Normaliser {
 
 /// The model's inputs for `k` candidates' windows, in model units.
 #[derive(Debug, Default)]
-struct Windows {
-    patches: Vec<f32>,
-    actions: Vec<f32>,
-    deltas: Vec<f32>,
+pub(crate) struct Windows {
+    pub(crate) patches: Vec<f32>,
+    pub(crate) actions: Vec<f32>,
+    pub(crate) deltas: Vec<f32>,
 }
 
 impl Windows {
     /// The normalised window of one state (batch 1).
-    fn of(w: &HistoryWindow, n: &Normaliser) -> Windows {
+    pub(crate) fn of(w: &HistoryWindow, n: &Normaliser) -> Windows {
         let mut deltas = vec![0.0; w.len * 6];
         for (d, out) in w.deltas.iter().zip(deltas.chunks_mut(6)) {
             n.delta_in(d, out);
@@ -167,6 +167,32 @@ impl EngineRollout {
         &self.spec
     }
 
+    /// The frame the predicted deltas are integrated in.
+    pub fn frame(&self) -> DeltaFrame {
+        self.frame
+    }
+
+    /// The checkpoint's normalisation.
+    pub fn normaliser(&self) -> &Normaliser {
+        &self.norm
+    }
+
+    /// Errors unless `state`'s history window has the model's `T` steps of `S×S` patches.
+    pub(crate) fn check_window(&self, state: &RobotState) -> Result<()> {
+        let cfg = self.engine.config();
+        let (t, s) = (cfg.history_len, cfg.patch_size);
+        if state.history.len != t || state.history.patch_size != s {
+            return Err(Error::input(
+                "state.history",
+                format!(
+                    "{} steps of {}×{} patches, the model takes {t} of {s}×{s}",
+                    state.history.len, state.history.patch_size, state.history.patch_size
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// A robot standing still at `pose` for the model's whole history (the state a planner
     /// starts from when nothing earlier is known).
     pub fn state_at_rest(&self, map: &ElevationMap, pose: Pose) -> Result<RobotState> {
@@ -203,17 +229,9 @@ impl RolloutModel for EngineRollout {
         out: &mut Vec<Pose>,
     ) -> Result<RolloutTiming> {
         let cfg = *self.engine.config();
-        let (t, p, s) = (cfg.history_len, cfg.pred_len, cfg.patch_size);
+        let (p, s) = (cfg.pred_len, cfg.patch_size);
         let ss = s * s;
-        if state.history.len != t || state.history.patch_size != s {
-            return Err(Error::input(
-                "state.history",
-                format!(
-                    "{} steps of {}×{} patches, the model takes {t} of {s}×{s}",
-                    state.history.len, state.history.patch_size, state.history.patch_size
-                ),
-            ));
-        }
+        self.check_window(state)?;
         if controls.len() != k * horizon || k == 0 || !horizon.is_multiple_of(p) {
             return Err(Error::input(
                 "controls",

@@ -120,6 +120,17 @@ pub fn sample_noise(seed: u64, cycle: u64, k: usize, n: usize, sigma: [f32; 2]) 
     noise
 }
 
+/// The error of a cycle whose `k` costs are all NaN or infinite.
+pub(crate) fn no_finite_cost(k: usize) -> Error {
+    Error::input(
+        "costs",
+        format!(
+            "all {k} candidate costs are NaN or infinite (a bad model output?); the nominal \
+             sequence is kept"
+        ),
+    )
+}
+
 /// Importance weights `w_k = exp(−(S_k − min S)/λ) / Σ`, into `w`; candidates with a NaN or
 /// infinite cost get weight 0, `λ = 0` puts all weight on the best. Returns the best candidate;
 /// an error when no cost is finite.
@@ -130,16 +141,7 @@ pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Resul
         .filter(|(_, c)| c.is_finite())
         .min_by(|a, b| a.1.total_cmp(b.1))
         .map(|(i, _)| i)
-        .ok_or_else(|| {
-            Error::input(
-                "costs",
-                format!(
-                    "all {} candidate costs are NaN or infinite (a bad model output?); \
-                     the nominal sequence is kept",
-                    costs.len()
-                ),
-            )
-        })?;
+        .ok_or_else(|| no_finite_cost(costs.len()))?;
     let min = costs[best];
     w.clear();
     if lambda == 0.0 {
@@ -222,7 +224,7 @@ pub struct Planner<M> {
 }
 
 /// Errors unless `(x, y)` lies on the map, naming `what`.
-fn check_on_map(map: &ElevationMap, what: &str, x: f32, y: f32) -> Result<()> {
+pub(crate) fn check_on_map(map: &ElevationMap, what: &str, x: f32, y: f32) -> Result<()> {
     if x.is_finite() && y.is_finite() && map.contains(x, y) {
         return Ok(());
     }
@@ -231,6 +233,67 @@ fn check_on_map(map: &ElevationMap, what: &str, x: f32, y: f32) -> Result<()> {
         what,
         format!("({x}, {y}) is off the elevation map (x {x0}..{x1}, y {y0}..{y1})"),
     ))
+}
+
+/// Errors unless `state` has a finite pose on `map` and a valid history window.
+pub(crate) fn check_state(map: &ElevationMap, state: &RobotState) -> Result<()> {
+    if !state.pose.is_finite() {
+        return Err(Error::input(
+            "state.pose",
+            format!("{:?} is not finite", state.pose),
+        ));
+    }
+    check_on_map(map, "state.pose", state.pose.x, state.pose.y)?;
+    state.history.validate()
+}
+
+/// The candidates' controls `u[k, j] = clamp(nominal[j] + noise[k, j])`, `[K, N]`.
+pub(crate) fn candidate_controls(
+    nominal: &[[f32; 2]],
+    noise: &[[f32; 2]],
+    params: &MppiParams,
+    out: &mut Vec<[f32; 2]>,
+) {
+    let n = nominal.len();
+    out.clear();
+    out.extend(noise.iter().enumerate().map(|(i, e)| {
+        let u = nominal[i % n];
+        params.clamp([u[0] + e[0], u[1] + e[1]])
+    }));
+}
+
+/// The weighted update `clamp(Σ_k w_k u_k[j])` of `[K, N]` controls (candidates of weight 0
+/// skipped, the sum in candidate order).
+pub(crate) fn weighted_update(
+    weights: &[f32],
+    controls: &[[f32; 2]],
+    n: usize,
+    params: &MppiParams,
+) -> Vec<[f32; 2]> {
+    let mut nominal = vec![[0.0f32; 2]; n];
+    for (w, seq) in weights.iter().zip(controls.chunks(n)) {
+        if *w == 0.0 {
+            continue;
+        }
+        for (acc, u) in nominal.iter_mut().zip(seq) {
+            acc[0] += w * u[0];
+            acc[1] += w * u[1];
+        }
+    }
+    nominal.into_iter().map(|u| params.clamp(u)).collect()
+}
+
+/// The effective sample size `1 / Σ w²` of normalised weights.
+pub(crate) fn effective_samples(weights: &[f32]) -> f32 {
+    1.0 / weights.iter().map(|w| w * w).sum::<f32>()
+}
+
+/// The warm start: `kept` becomes `new` shifted one step earlier, its last control repeated.
+pub(crate) fn warm_start(kept: &mut [[f32; 2]], new: &[[f32; 2]]) {
+    let n = kept.len();
+    kept.copy_from_slice(new);
+    kept.rotate_left(1);
+    kept[n - 1] = new[n - 1];
 }
 
 impl<M: RolloutModel> Planner<M> {
@@ -309,14 +372,7 @@ impl<M: RolloutModel> Planner<M> {
     }
 
     fn check_state(&self, state: &RobotState) -> Result<()> {
-        if !state.pose.is_finite() {
-            return Err(Error::input(
-                "state.pose",
-                format!("{:?} is not finite", state.pose),
-            ));
-        }
-        check_on_map(&self.map, "state.pose", state.pose.x, state.pose.y)?;
-        state.history.validate()
+        check_state(&self.map, state)
     }
 
     /// One MPPI cycle from `state`: sample, roll out, cost, weigh, update. On success the
@@ -332,11 +388,7 @@ impl<M: RolloutModel> Planner<M> {
             ..
         } = self.params;
         let noise = sample_noise(self.params.seed, self.cycle, k, n, self.params.sigma);
-        self.controls.clear();
-        self.controls.extend(noise.iter().enumerate().map(|(i, e)| {
-            let u = self.nominal[i % n];
-            self.params.clamp([u[0] + e[0], u[1] + e[1]])
-        }));
+        candidate_controls(&self.nominal, &noise, &self.params, &mut self.controls);
         let t1 = Instant::now();
         let rollout =
             self.model
@@ -358,21 +410,9 @@ impl<M: RolloutModel> Planner<M> {
             .evaluate(&ctx, &self.poses, &self.controls, n, &mut self.costs);
         let t3 = Instant::now();
         let best = importance_weights(&self.costs, self.params.lambda, &mut self.weights)?;
-        let mut nominal = vec![[0.0f32; 2]; n];
-        for (w, seq) in self.weights.iter().zip(self.controls.chunks(n)) {
-            if *w == 0.0 {
-                continue;
-            }
-            for (acc, u) in nominal.iter_mut().zip(seq) {
-                acc[0] += w * u[0];
-                acc[1] += w * u[1];
-            }
-        }
-        let nominal: Vec<[f32; 2]> = nominal.into_iter().map(|u| self.params.clamp(u)).collect();
-        let effective_samples = 1.0 / self.weights.iter().map(|w| w * w).sum::<f32>();
-        self.nominal.copy_from_slice(&nominal);
-        self.nominal.rotate_left(1);
-        self.nominal[n - 1] = nominal[n - 1];
+        let nominal = weighted_update(&self.weights, &self.controls, n, &self.params);
+        let effective_samples = effective_samples(&self.weights);
+        warm_start(&mut self.nominal, &nominal);
         self.cycle += 1;
         let t4 = Instant::now();
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;

@@ -1,0 +1,537 @@
+// The MPPI cycle's own kernels around the model's forward (src/gpu/mppi.rs records them,
+// src/gpu/planner.rs chains them with the encoder, decoder and patch dispatches into one
+// submission). Each is the twin of a CPU step of `Planner<EngineRollout>` (src/planner/mppi.rs,
+// src/planner/engine_rollout.rs, src/planner/cost.rs) with the same f32 operations in the same
+// order where the order is not a reduction:
+//
+// - `controls`: u[k, j] = clamp(U[j] + ε[k, j]) (candidate 0 of K > 1 has zero noise already);
+// - `futures`: chunk c's normalised actions (u − mean) / std into the decoder's future rows;
+// - `integrate`: de-normalised deltas integrated into absolute poses as `Pose::integrate` does
+//   (body-frame dx, dy rotated by the portable `sincos`, yaw wrapped to (−π, π]), the poses
+//   written into the [K, N, 6] trajectories, dead candidates (a non-finite pose) NaN from there
+//   on while the poses their patches are cut at stay the start pose;
+// - `slide`: a candidate's history window slid by P in place (or from the shared batch-1 window
+//   with candidate stride 0), the new actions or deltas appended, a dead candidate's deltas
+//   zeroed; one invocation per candidate column, slots in ascending order, so in place is safe;
+// - `normalise`: the freshly cut patches (p − mean) / std;
+// - `cost`: the built-in cost of each candidate (`CostWeights::cost`);
+// - `weights`: importance weights over K in one workgroup: min (ties to the lower index),
+//   exp(−(S − min)/λ), sum, normalise; λ = 0 is one-hot on the best; non-finite costs weigh 0;
+// - `update`: U_new[j] = clamp(Σ_k w_k u_k[j]), summed over k in order.
+//
+// Non-finiteness is tested on the bits (WGSL may assume there is no NaN or infinity), and NaN is
+// written as a bit pattern. `sincos` comes from shaders/sincos.wgsl, which the Rust side puts in
+// front of this file. Bindings are per entry point (variables of different entry points share
+// binding numbers); simple kernels run one invocation per item on a 2D grid `grid_x` wide.
+
+const WG: u32 = 64u;
+const NAN_BITS: u32 = 0x7fc00000u;
+const NONE: u32 = 0xffffffffu;
+// std::f32::consts::PI and TAU, rounded to f32 as Rust rounds them.
+const PI: f32 = 3.1415927;
+const TAU: f32 = 6.2831855;
+
+fn finite(x: f32) -> bool {
+    return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
+}
+
+fn nan() -> f32 {
+    return bitcast<f32>(NAN_BITS);
+}
+
+fn flat_id(wg: vec3<u32>, lid: u32, grid_x: u32) -> u32 {
+    return (wg.y * grid_x + wg.x) * WG + lid;
+}
+
+// ---------------------------------------------------------------------------------------------
+// controls
+
+struct ControlParams {
+    count: u32,
+    n: u32,
+    grid_x: u32,
+    _pad: u32,
+    u_min: vec2<f32>,
+    u_max: vec2<f32>,
+}
+
+@group(0) @binding(0) var<uniform> pc: ControlParams;
+@group(0) @binding(1) var<storage, read> noise: array<f32>;
+@group(0) @binding(2) var<storage, read> nominal: array<f32>;
+@group(0) @binding(3) var<storage, read_write> controls_out: array<f32>;
+
+@compute @workgroup_size(64)
+fn controls(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let id = flat_id(wg, lid, pc.grid_x);
+    if id >= pc.count * 2u {
+        return;
+    }
+    let i = id % 2u;
+    let j = (id / 2u) % pc.n;
+    let u = nominal[j * 2u + i] + noise[id];
+    controls_out[id] = clamp(u, pc.u_min[i], pc.u_max[i]);
+}
+
+// ---------------------------------------------------------------------------------------------
+// futures
+
+struct FutureParams {
+    k: u32,
+    n: u32,
+    p: u32,
+    chunk: u32,
+    grid_x: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+    mean: vec2<f32>,
+    deviation: vec2<f32>,
+}
+
+@group(0) @binding(0) var<uniform> pf: FutureParams;
+@group(0) @binding(1) var<storage, read> controls_in: array<f32>;
+@group(0) @binding(2) var<storage, read_write> future: array<f32>;
+
+@compute @workgroup_size(64)
+fn futures(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let id = flat_id(wg, lid, pf.grid_x);
+    if id >= pf.k * pf.p * 2u {
+        return;
+    }
+    let i = id % 2u;
+    let row = id / 2u;
+    let k = row / pf.p;
+    let j = row % pf.p;
+    let u = controls_in[(k * pf.n + pf.chunk * pf.p + j) * 2u + i];
+    future[row * 4u + i] = (u - pf.mean[i]) / pf.deviation[i];
+}
+
+// ---------------------------------------------------------------------------------------------
+// integrate
+
+struct IntegrateParams {
+    k: u32,
+    n: u32,
+    p: u32,
+    chunk: u32,
+    body: u32,
+    grid_x: u32,
+    _pad0: u32,
+    _pad1: u32,
+    // pose_diff_max: components 0-3, then 4-5.
+    scale_a: vec4<f32>,
+    scale_b: vec4<f32>,
+    // The start pose: x, y, z, roll, then pitch, yaw.
+    start_a: vec4<f32>,
+    start_b: vec4<f32>,
+}
+
+@group(0) @binding(0) var<uniform> pi: IntegrateParams;
+// The decoder's output: [K·P, 6] pose deltas (model units) first.
+@group(0) @binding(1) var<storage, read> predicted: array<f32>;
+// Per candidate 8 values: the current pose (6), dead (1 or 0), unused.
+@group(0) @binding(2) var<storage, read_write> state: array<f32>;
+@group(0) @binding(3) var<storage, read_write> trajectories: array<f32>;
+// [K·P, 6]: the poses the next patches are cut at.
+@group(0) @binding(4) var<storage, read_write> cut_at: array<f32>;
+
+fn scale(i: u32) -> f32 {
+    if i < 4u {
+        return pi.scale_a[i];
+    }
+    return pi.scale_b[i - 4u];
+}
+
+fn start(i: u32) -> f32 {
+    if i < 4u {
+        return pi.start_a[i];
+    }
+    return pi.start_b[i - 4u];
+}
+
+// `wrap_angle` of src/planner/pose.rs: (a + π).rem_euclid(τ) − π, then −π moved to π. The
+// remainder x − τ·trunc(x/τ) is the exact fmod of Rust's rem_euclid for |x| < 2τ, where yaws
+// plus one step's turn lie.
+fn wrap_angle(a: f32) -> f32 {
+    let x = a + PI;
+    var r = x - TAU * trunc(x / TAU);
+    if r < 0.0 {
+        r = r + TAU;
+    }
+    let w = r - PI;
+    return select(w, w + TAU, w <= -PI);
+}
+
+@compute @workgroup_size(64)
+fn integrate(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let k = flat_id(wg, lid, pi.grid_x);
+    if k >= pi.k {
+        return;
+    }
+    var pose: array<f32, 6>;
+    var dead = false;
+    for (var i = 0u; i < 6u; i++) {
+        pose[i] = select(state[k * 8u + i], start(i), pi.chunk == 0u);
+    }
+    if pi.chunk != 0u {
+        dead = state[k * 8u + 6u] != 0.0;
+    }
+    for (var j = 0u; j < pi.p; j++) {
+        let row = (k * pi.p + j) * 6u;
+        var d: array<f32, 6>;
+        for (var i = 0u; i < 6u; i++) {
+            d[i] = predicted[row + i] * scale(i);
+        }
+        var wx = d[0];
+        var wy = d[1];
+        if pi.body != 0u {
+            let sc = sincos(pose[5]);
+            wx = sc.y * d[0] - sc.x * d[1];
+            wy = sc.x * d[0] + sc.y * d[1];
+        }
+        var next: array<f32, 6>;
+        next[0] = pose[0] + wx;
+        next[1] = pose[1] + wy;
+        next[2] = pose[2] + d[2];
+        next[3] = pose[3] + d[3];
+        next[4] = pose[4] + d[4];
+        next[5] = wrap_angle(pose[5] + d[5]);
+        for (var i = 0u; i < 6u; i++) {
+            dead = dead || !finite(next[i]);
+        }
+        let at = (k * pi.n + pi.chunk * pi.p + j) * 6u;
+        for (var i = 0u; i < 6u; i++) {
+            pose[i] = select(next[i], nan(), dead);
+            trajectories[at + i] = pose[i];
+            cut_at[row + i] = select(pose[i], start(i), dead);
+        }
+    }
+    for (var i = 0u; i < 6u; i++) {
+        state[k * 8u + i] = pose[i];
+    }
+    state[k * 8u + 6u] = select(0.0, 1.0, dead);
+}
+
+// ---------------------------------------------------------------------------------------------
+// slide
+
+struct SlideParams {
+    k: u32,
+    // Slots T, kept slots T − P (saturating), chunk P, fresh slots T − keep.
+    t: u32,
+    keep: u32,
+    p: u32,
+    fresh: u32,
+    // Row stride of the window and values used per row.
+    ld: u32,
+    width: u32,
+    // 1: read the old window from `shared_window` at `shared_off` (candidate stride 0).
+    from_shared: u32,
+    shared_off: u32,
+    // 1: append rows of `incoming` ([K·P] rows `incoming_ld` apart); 0: leave the fresh slots.
+    append: u32,
+    incoming_ld: u32,
+    // 1: a dead candidate's whole window is zeroed (the deltas).
+    zero_dead: u32,
+    grid_x: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> ps: SlideParams;
+@group(0) @binding(1) var<storage, read> shared_window: array<f32>;
+@group(0) @binding(2) var<storage, read> incoming: array<f32>;
+@group(0) @binding(3) var<storage, read> state_in: array<f32>;
+@group(0) @binding(4) var<storage, read_write> window: array<f32>;
+
+@compute @workgroup_size(64)
+fn slide(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let id = flat_id(wg, lid, ps.grid_x);
+    if id >= ps.k * ps.width {
+        return;
+    }
+    let k = id / ps.width;
+    let col = id % ps.width;
+    let base = k * ps.t * ps.ld + col;
+    let shift = ps.t - ps.keep;
+    for (var s = 0u; s < ps.keep; s++) {
+        var v: f32;
+        if ps.from_shared != 0u {
+            v = shared_window[ps.shared_off + (s + shift) * ps.ld + col];
+        } else {
+            v = window[base + (s + shift) * ps.ld];
+        }
+        window[base + s * ps.ld] = v;
+    }
+    if ps.append != 0u {
+        for (var s = ps.keep; s < ps.t; s++) {
+            let j = s - ps.keep + (ps.p - ps.fresh);
+            window[base + s * ps.ld] = incoming[(k * ps.p + j) * ps.incoming_ld + col];
+        }
+    }
+    if ps.zero_dead != 0u && state_in[k * 8u + 6u] != 0.0 {
+        for (var s = 0u; s < ps.t; s++) {
+            window[base + s * ps.ld] = 0.0;
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// normalise
+
+struct NormaliseParams {
+    k: u32,
+    // Values per patch S², slots T, first and number of normalised slots, row stride.
+    values: u32,
+    t: u32,
+    first: u32,
+    slots: u32,
+    ld: u32,
+    grid_x: u32,
+    _pad: u32,
+    mean: f32,
+    deviation: f32,
+    _pad1: f32,
+    _pad2: f32,
+}
+
+@group(0) @binding(0) var<uniform> pn: NormaliseParams;
+@group(0) @binding(1) var<storage, read_write> patches: array<f32>;
+
+@compute @workgroup_size(64)
+fn normalise(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let id = flat_id(wg, lid, pn.grid_x);
+    let per = pn.slots * pn.values;
+    if id >= pn.k * per {
+        return;
+    }
+    let k = id / per;
+    let s = pn.first + (id % per) / pn.values;
+    let col = id % pn.values;
+    let at = (k * pn.t + s) * pn.ld + col;
+    patches[at] = (patches[at] - pn.mean) / pn.deviation;
+}
+
+// ---------------------------------------------------------------------------------------------
+// cost
+
+struct CostParams {
+    k: u32,
+    n: u32,
+    // Where cost k goes in `cost_out`.
+    out_off: u32,
+    grid_x: u32,
+    // goal, terminal, roll, pitch weights.
+    w: vec4<f32>,
+    off_map: f32,
+    goal_x: f32,
+    goal_y: f32,
+    _pad: f32,
+    // The map's cell-centre bounds x0, y0, x1, y1.
+    bounds: vec4<f32>,
+}
+
+@group(0) @binding(0) var<uniform> pk: CostParams;
+@group(0) @binding(1) var<storage, read> poses: array<f32>;
+@group(0) @binding(2) var<storage, read_write> cost_out: array<f32>;
+
+fn goal_distance(x: f32, y: f32) -> f32 {
+    let dx = x - pk.goal_x;
+    let dy = y - pk.goal_y;
+    return sqrt(dx * dx + dy * dy);
+}
+
+@compute @workgroup_size(64)
+fn cost(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let k = flat_id(wg, lid, pk.grid_x);
+    if k >= pk.k {
+        return;
+    }
+    var s = 0.0;
+    var ok = true;
+    var last = 0.0;
+    for (var j = 0u; j < pk.n; j++) {
+        let at = (k * pk.n + j) * 6u;
+        let x = poses[at];
+        let y = poses[at + 1u];
+        let roll = poses[at + 3u];
+        let pitch = poses[at + 4u];
+        for (var i = 0u; i < 6u; i++) {
+            ok = ok && finite(poses[at + i]);
+        }
+        last = goal_distance(x, y);
+        s += pk.w.x * last + pk.w.z * abs(roll) + pk.w.w * abs(pitch);
+        let b = pk.bounds;
+        if !(x >= b.x && x <= b.z && y >= b.y && y <= b.w) {
+            s += pk.off_map;
+        }
+    }
+    s = s + pk.w.y * last;
+    cost_out[pk.out_off + k] = select(nan(), s, ok && finite(s));
+}
+
+// ---------------------------------------------------------------------------------------------
+// weights
+
+struct WeightParams {
+    k: u32,
+    // Where the costs start in `summary`; the header (best, its cost, effective samples,
+    // finite count) is summary[0..4].
+    costs_off: u32,
+    lambda: f32,
+    _pad: u32,
+}
+
+const WG_REDUCE: u32 = 256u;
+
+@group(0) @binding(0) var<uniform> pw: WeightParams;
+@group(0) @binding(1) var<storage, read_write> summary: array<f32>;
+@group(0) @binding(2) var<storage, read_write> weights_out: array<f32>;
+
+var<workgroup> red_cost: array<f32, WG_REDUCE>;
+var<workgroup> red_index: array<u32, WG_REDUCE>;
+var<workgroup> red_count: array<u32, WG_REDUCE>;
+var<workgroup> red_sum: array<f32, WG_REDUCE>;
+
+// Whether candidate (cb, ib) beats (ca, ia): a lower cost, or the same at a lower index.
+fn better(ca: f32, ia: u32, cb: f32, ib: u32) -> bool {
+    if ib == NONE {
+        return false;
+    }
+    if ia == NONE {
+        return true;
+    }
+    return cb < ca || (cb == ca && ib < ia);
+}
+
+fn sum_reduce(lid: u32) {
+    for (var half = WG_REDUCE / 2u; half > 0u; half /= 2u) {
+        workgroupBarrier();
+        if lid < half {
+            red_sum[lid] += red_sum[lid + half];
+        }
+    }
+    workgroupBarrier();
+}
+
+@compute @workgroup_size(256)
+fn weights(@builtin(local_invocation_index) lid: u32) {
+    var best_cost = 0.0;
+    var best = NONE;
+    var count = 0u;
+    for (var k = lid; k < pw.k; k += WG_REDUCE) {
+        let c = summary[pw.costs_off + k];
+        if finite(c) {
+            count += 1u;
+            if better(best_cost, best, c, k) {
+                best_cost = c;
+                best = k;
+            }
+        }
+    }
+    red_cost[lid] = best_cost;
+    red_index[lid] = best;
+    red_count[lid] = count;
+    for (var half = WG_REDUCE / 2u; half > 0u; half /= 2u) {
+        workgroupBarrier();
+        if lid < half {
+            let o = lid + half;
+            if better(red_cost[lid], red_index[lid], red_cost[o], red_index[o]) {
+                red_cost[lid] = red_cost[o];
+                red_index[lid] = red_index[o];
+            }
+            red_count[lid] += red_count[o];
+        }
+    }
+    // A uniform load (with its barrier): the early returns below are taken by the whole
+    // workgroup, so the later barriers stay in uniform control flow.
+    let finite_count = workgroupUniformLoad(&red_count[0]);
+    let min_cost = red_cost[0];
+    let best_k = red_index[0];
+    if finite_count == 0u {
+        if lid == 0u {
+            summary[0] = bitcast<f32>(NONE);
+            summary[1] = nan();
+            summary[2] = 0.0;
+            summary[3] = bitcast<f32>(0u);
+        }
+        return;
+    }
+    if pw.lambda == 0.0 {
+        for (var k = lid; k < pw.k; k += WG_REDUCE) {
+            weights_out[k] = select(0.0, 1.0, k == best_k);
+        }
+        if lid == 0u {
+            summary[0] = bitcast<f32>(best_k);
+            summary[1] = min_cost;
+            summary[2] = 1.0;
+            summary[3] = bitcast<f32>(finite_count);
+        }
+        return;
+    }
+    var partial = 0.0;
+    for (var k = lid; k < pw.k; k += WG_REDUCE) {
+        let c = summary[pw.costs_off + k];
+        var w = 0.0;
+        if finite(c) {
+            w = exp(-(c - min_cost) / pw.lambda);
+        }
+        weights_out[k] = w;
+        partial += w;
+    }
+    red_sum[lid] = partial;
+    sum_reduce(lid);
+    // The best term is exp(0) = 1, so the sum is at least 1.
+    let total = red_sum[0];
+    workgroupBarrier();
+    var squares = 0.0;
+    for (var k = lid; k < pw.k; k += WG_REDUCE) {
+        let w = weights_out[k] / total;
+        weights_out[k] = w;
+        squares += w * w;
+    }
+    red_sum[lid] = squares;
+    sum_reduce(lid);
+    if lid == 0u {
+        summary[0] = bitcast<f32>(best_k);
+        summary[1] = min_cost;
+        summary[2] = 1.0 / red_sum[0];
+        summary[3] = bitcast<f32>(finite_count);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// update
+
+struct UpdateParams {
+    k: u32,
+    n: u32,
+    // Where U_new goes in `nominal_out`.
+    out_off: u32,
+    grid_x: u32,
+    u_min: vec2<f32>,
+    u_max: vec2<f32>,
+}
+
+@group(0) @binding(0) var<uniform> pu: UpdateParams;
+@group(0) @binding(1) var<storage, read> candidates: array<f32>;
+@group(0) @binding(2) var<storage, read> weights_in: array<f32>;
+@group(0) @binding(3) var<storage, read_write> nominal_out: array<f32>;
+
+@compute @workgroup_size(64)
+fn update(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let id = flat_id(wg, lid, pu.grid_x);
+    if id >= pu.n * 2u {
+        return;
+    }
+    let i = id % 2u;
+    var acc = 0.0;
+    for (var k = 0u; k < pu.k; k++) {
+        let w = weights_in[k];
+        if w != 0.0 {
+            acc += w * candidates[(k * pu.n) * 2u + id];
+        }
+    }
+    nominal_out[pu.out_off + id] = clamp(acc, pu.u_min[i], pu.u_max[i]);
+}

@@ -1,0 +1,592 @@
+//! The GPU-resident MPPI cycle over VertiFormer: the candidate controls, the six chunks (future
+//! rows, decode, integration, window slide, patch cuts, encode), the built-in cost, the
+//! importance weights and the weighted update recorded as one chain of dispatches in one
+//! submission, with a single readback of the new nominal sequence and the `K` costs (and the
+//! `[K, N]` trajectories only when asked for).
+//!
+//! Per cycle the host uploads only the noise (from [`sample_noise`], so both backends see the
+//! same), the nominal sequence and the robot's normalised batch-1 window; the start pose travels
+//! in the kernels' parameters and the map lives on the device ([`GpuMap`], uploaded once).
+//! The chain runs over the engine's own scratch buffers (its lock is held for the cycle) with
+//! the window in the scratch's padded row layout, as [`EngineRollout`] lays it out on the CPU:
+//! history slot `t` = (patch at pose `t`, action into pose `t`, delta into pose `t`), chunk 0
+//! encoded once at batch 1 and decoded with the shared context, dead candidates kept out of the
+//! others' inputs.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::error::{Error, Result};
+use crate::gpu::context::Gpu;
+use crate::gpu::forward::GpuModel;
+use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
+use crate::gpu::mppi::{CycleDims, MppiKernels, SUMMARY_HEADER, STATE_VALUES, WindowPart};
+use crate::gpu::patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
+use crate::gpu::scratch::Scratch;
+use crate::model::io::Futures;
+use crate::planner::cost::{Cost, CostContext, CostWeights};
+use crate::planner::engine_rollout::{EngineRollout, Windows};
+use crate::planner::mppi::{
+    MppiParams, Plan, candidate_controls, check_on_map, check_state, effective_samples,
+    importance_weights, no_finite_cost, sample_noise, warm_start, weighted_update,
+};
+use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel};
+
+/// What the decoder is given: the future actions (only which futures are given matters to the
+/// recording; the rows are the scratch's, written by the `futures` kernel).
+const ACTIONS_GIVEN: Futures<'static> = Futures {
+    actions: Some(&[]),
+    poses: None,
+};
+
+/// Where a recorded step's time goes in profiling mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Sample,
+    Encode,
+    Decode,
+    Patches,
+    Other,
+    Cost,
+    Update,
+}
+
+/// One recorded step of the chain.
+type Step<'a> = (Phase, Box<dyn Fn(&mut Recorder<'_>) -> Result<()> + 'a>);
+
+/// The planner's own device buffers, sized for its `K` and `N`.
+#[derive(Debug)]
+struct Buffers {
+    /// `[K, N, 2]`, uploaded per cycle.
+    noise: wgpu::Buffer,
+    /// `[N, 2]`, uploaded per cycle.
+    nominal: wgpu::Buffer,
+    /// `[K, N, 2]` candidate controls.
+    controls: wgpu::Buffer,
+    /// The robot's normalised window, batch 1: `[T, ld_patch]` patches, `[T, 4]` actions,
+    /// `[T, 8]` deltas (the scratch's padded rows), uploaded per cycle.
+    window: wgpu::Buffer,
+    /// `[K, 8]`: each candidate's current pose and dead flag.
+    state: wgpu::Buffer,
+    /// `[K·P, 6]`: the poses the next patches are cut at.
+    cut_at: wgpu::Buffer,
+    /// `[K, N, 6]` predicted poses.
+    trajectories: wgpu::Buffer,
+    /// `[K]` importance weights.
+    weights: wgpu::Buffer,
+    /// Header (best, its cost, effective samples, finite count), `[N, 2]` new nominal, `[K]`
+    /// costs: what every cycle reads back.
+    summary: wgpu::Buffer,
+    /// The summary then the trajectories.
+    staging: wgpu::Buffer,
+}
+
+/// An MPPI planner whose whole cycle is resident on the GPU (the counterpart of
+/// [`crate::planner::Planner`]`<EngineRollout>` with the same semantics: warm-start shift, the
+/// nominal sequence kept on an error or when no cost is finite).
+///
+/// The built-in cost ([`Cost::Builtin`]) runs on the device and only the nominal sequence and
+/// the `K` costs come back. A user's [`Cost::Custom`] cost cannot run there: it forces the
+/// trajectories' readback (`K × N × 24` bytes, 432 KB at K = 1000, N = 18) and the cost,
+/// weights and update on the CPU after the device's rollout.
+#[derive(Debug)]
+pub struct GpuPlanner {
+    rollout: EngineRollout,
+    map: Arc<ElevationMap>,
+    gpu_map: GpuMap,
+    patches: Patches,
+    kernels: MppiKernels,
+    goal: [f32; 2],
+    params: MppiParams,
+    cost: Cost,
+    nominal: Vec<[f32; 2]>,
+    cycle: u64,
+    dims: CycleDims,
+    bufs: Buffers,
+    profile: bool,
+}
+
+/// The engine's GPU model, or an error saying the rollout's engine is not on the GPU.
+fn gpu_model(rollout: &EngineRollout) -> Result<&GpuModel> {
+    rollout.engine().gpu_model().ok_or_else(|| {
+        Error::input(
+            "rollout",
+            format!(
+                "its engine runs on the {} backend; the GPU-resident cycle needs Backend::Gpu",
+                rollout.engine().backend_name()
+            ),
+        )
+    })
+}
+
+impl GpuPlanner {
+    /// A planner over `rollout` (whose engine must run on the GPU with a maximum batch of at
+    /// least `params.samples`), the nominal sequence at rest as [`crate::planner::Planner::new`]
+    /// starts it. Uploads the map and allocates the cycle's buffers.
+    pub fn new(
+        rollout: EngineRollout,
+        map: Arc<ElevationMap>,
+        goal: [f32; 2],
+        params: MppiParams,
+        cost: Cost,
+    ) -> Result<GpuPlanner> {
+        params.validate(rollout.chunk())?;
+        check_on_map(&map, "goal", goal[0], goal[1])?;
+        let model = gpu_model(&rollout)?;
+        if params.samples > model.max_batch() {
+            return Err(Error::input(
+                "samples",
+                format!(
+                    "{} candidates exceed the engine's maximum batch of {}; the resident cycle \
+                     runs all of them in one submission (Engine::with_max_batch)",
+                    params.samples,
+                    model.max_batch()
+                ),
+            ));
+        }
+        let gpu = model.gpu().clone();
+        let cfg = rollout.engine().config();
+        let dims = CycleDims {
+            k: params.samples,
+            n: params.horizon,
+            t: cfg.history_len,
+            p: cfg.pred_len,
+        };
+        let bufs = Buffers::new(&gpu, dims, model.dims.ld_patch);
+        Ok(GpuPlanner {
+            gpu_map: GpuMap::new(&gpu, &map)?,
+            patches: Patches::new(&gpu)?,
+            kernels: MppiKernels::new(&gpu),
+            nominal: vec![params.clamp([0.0, 0.0]); params.horizon],
+            rollout,
+            map,
+            goal,
+            params,
+            cost,
+            cycle: 0,
+            dims,
+            bufs,
+            profile: false,
+        })
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &MppiParams {
+        &self.params
+    }
+
+    /// The map.
+    pub fn map(&self) -> &Arc<ElevationMap> {
+        &self.map
+    }
+
+    /// The goal.
+    pub fn goal(&self) -> [f32; 2] {
+        self.goal
+    }
+
+    /// Moves the goal (the nominal sequence is kept).
+    pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
+        check_on_map(&self.map, "goal", goal[0], goal[1])?;
+        self.goal = goal;
+        Ok(())
+    }
+
+    /// The warm-started nominal sequence the next cycle samples around.
+    pub fn nominal(&self) -> &[[f32; 2]] {
+        &self.nominal
+    }
+
+    /// The cost.
+    pub fn cost(&self) -> &Cost {
+        &self.cost
+    }
+
+    /// The rollout model (its engine, patch geometry, frame and normalisation).
+    pub fn rollout(&mut self) -> &mut EngineRollout {
+        &mut self.rollout
+    }
+
+    /// Profiling mode: each step of the chain is submitted and waited for on its own, so
+    /// [`Plan::timing`] splits the device time into encode, decode, patches, the rest of the
+    /// rollout, cost and update (slower: dozens of submissions instead of one). Off by default.
+    pub fn set_profiling(&mut self, on: bool) {
+        self.profile = on;
+    }
+
+    /// Rolls one control sequence out (through the engine, with a host round trip per chunk),
+    /// for instance the plan's nominal, to draw it or to advance a simulated robot.
+    pub fn predict(&mut self, state: &RobotState, controls: &[[f32; 2]]) -> Result<Vec<Pose>> {
+        check_state(&self.map, state)?;
+        let mut out = Vec::new();
+        self.rollout
+            .rollout(&self.map, state, controls, 1, controls.len(), &mut out)?;
+        Ok(out)
+    }
+
+    /// One MPPI cycle from `state` as one submission with one readback. On success the planner
+    /// keeps the new nominal sequence shifted by one step; on an error (a bad state, a device
+    /// failure, no finite cost) the nominal sequence is kept as it was.
+    ///
+    /// Timing: `sample_ms` is the host's part (noise and uploads); without profiling
+    /// ([`GpuPlanner::set_profiling`]) the chain from submission to readback is all in
+    /// `rollout.other_ms`, with profiling it is split by phase.
+    pub fn plan(&mut self, state: &RobotState) -> Result<Plan> {
+        let t0 = Instant::now();
+        check_state(&self.map, state)?;
+        self.rollout.check_window(state)?;
+        let CycleDims { k, n, .. } = self.dims;
+        let noise = sample_noise(self.params.seed, self.cycle, k, n, self.params.sigma);
+        let windows = Windows::of(&state.history, self.rollout.normaliser());
+        let builtin = match &self.cost {
+            Cost::Builtin(w) => Some(*w),
+            Cost::Custom(_) => None,
+        };
+        let read_trajectories = self.params.keep_trajectories || builtin.is_none();
+        let model = gpu_model(&self.rollout)?;
+        self.upload(model.gpu(), &noise, &windows, model.dims.ld_patch);
+        let host_ms = ms_since(t0);
+        let (values, mut timing) = model.with_state(|sc, cache, uniforms| {
+            let steps = self.steps(model, sc, state.pose, builtin)?;
+            let chain = Chain {
+                gpu: model.gpu(),
+                sc,
+                bufs: &self.bufs,
+                ld_patch: model.dims.ld_patch,
+                t: self.dims.t,
+            };
+            chain.run(cache, uniforms, &steps, read_trajectories, self.profile)
+        })?;
+        timing.sample_ms += host_ms;
+        let summary_len = SUMMARY_HEADER + 2 * n + k;
+        let poses: Vec<Pose> = if read_trajectories {
+            bytemuck::cast_slice(&values[summary_len..]).to_vec()
+        } else {
+            Vec::new()
+        };
+        let mut controls = Vec::new();
+        if read_trajectories {
+            candidate_controls(&self.nominal, &noise, &self.params, &mut controls);
+        }
+        let t_host = Instant::now();
+        let (costs, best, nominal, ess) = match builtin {
+            Some(_) => {
+                if values[3].to_bits() == 0 {
+                    return Err(no_finite_cost(k));
+                }
+                let best = values[0].to_bits() as usize;
+                let nominal: Vec<[f32; 2]> = bytemuck::cast_slice(
+                    &values[SUMMARY_HEADER..SUMMARY_HEADER + 2 * n],
+                )
+                .to_vec();
+                let costs = values[SUMMARY_HEADER + 2 * n..summary_len].to_vec();
+                (costs, best, nominal, values[2])
+            }
+            None => {
+                let mut costs = vec![0.0; k];
+                let ctx = CostContext {
+                    map: &self.map,
+                    goal: self.goal,
+                    start: state.pose,
+                };
+                self.cost.evaluate(&ctx, &poses, &controls, n, &mut costs);
+                timing.cost_ms += ms_since(t_host);
+                let t_update = Instant::now();
+                let mut w = Vec::new();
+                let best = importance_weights(&costs, self.params.lambda, &mut w)?;
+                let nominal = weighted_update(&w, &controls, n, &self.params);
+                timing.update_ms += ms_since(t_update);
+                (costs, best, nominal, effective_samples(&w))
+            }
+        };
+        warm_start(&mut self.nominal, &nominal);
+        self.cycle += 1;
+        timing.total_ms = ms_since(t0);
+        Ok(Plan {
+            control: nominal[0],
+            best,
+            best_cost: costs[best],
+            costs,
+            effective_samples: ess,
+            candidates: self
+                .params
+                .keep_trajectories
+                .then_some((controls, poses)),
+            nominal,
+            timing,
+        })
+    }
+
+    /// The per-cycle uploads: noise, nominal, the padded batch-1 window.
+    fn upload(&self, gpu: &Gpu, noise: &[[f32; 2]], w: &Windows, ld_patch: usize) {
+        let t = self.dims.t;
+        let ss = w.patches.len() / t;
+        let mut window = vec![0.0f32; t * (ld_patch + 4 + 8)];
+        let (patches, rest) = window.split_at_mut(t * ld_patch);
+        let (actions, deltas) = rest.split_at_mut(t * 4);
+        let rows = [
+            (patches, &w.patches, ss, ld_patch),
+            (actions, &w.actions, 2, 4),
+            (deltas, &w.deltas, 6, 8),
+        ];
+        for (dst, src, width, ld) in rows {
+            for (d, s) in dst.chunks_mut(ld).zip(src.chunks(width)) {
+                d[..width].copy_from_slice(s);
+            }
+        }
+        let q = &gpu.queue;
+        q.write_buffer(&self.bufs.noise, 0, bytemuck::cast_slice(noise));
+        q.write_buffer(&self.bufs.nominal, 0, bytemuck::cast_slice(&self.nominal));
+        q.write_buffer(&self.bufs.window, 0, bytemuck::cast_slice(&window));
+    }
+
+    /// The chain of one cycle, in order.
+    fn steps<'a>(
+        &'a self,
+        m: &'a GpuModel,
+        sc: &'a Scratch,
+        start: Pose,
+        builtin: Option<CostWeights>,
+    ) -> Result<Vec<Step<'a>>> {
+        let d = self.dims;
+        let (b, kn) = (&self.bufs, &self.kernels);
+        let norm = *self.rollout.normaliser();
+        let (frame, spec) = (self.rollout.frame(), *self.rollout.spec());
+        let ld_patch = m.dims.ld_patch;
+        let (keep, fresh) = (d.keep(), d.fresh());
+        let mut steps: Vec<Step<'a>> = Vec::new();
+        steps.push((
+            Phase::Sample,
+            Box::new(move |rec| kn.controls(rec, d, &self.params, (&b.noise, &b.nominal, &b.controls))),
+        ));
+        steps.push((Phase::Encode, Box::new(move |rec| m.record_encode(rec, sc, 1))));
+        let parts = [
+            WindowPart {
+                window: &sc.patches,
+                ld: ld_patch,
+                width: spec.values(),
+                shared_off: 0,
+                incoming: None,
+                zero_dead: false,
+            },
+            WindowPart {
+                window: &sc.actions,
+                ld: 4,
+                width: 2,
+                shared_off: d.t * ld_patch,
+                incoming: Some((&sc.future_actions, 4)),
+                zero_dead: false,
+            },
+            WindowPart {
+                window: &sc.poses,
+                ld: 8,
+                width: 6,
+                shared_off: d.t * (ld_patch + 4),
+                incoming: Some((&sc.out, 6)),
+                zero_dead: true,
+            },
+        ];
+        let chunks = d.n / d.p;
+        for c in 0..chunks {
+            let action_norm = (norm.action_mean, norm.action_std);
+            steps.push((
+                Phase::Other,
+                Box::new(move |rec| {
+                    kn.futures(rec, d, c, action_norm, (&b.controls, &sc.future_actions))
+                }),
+            ));
+            steps.push((
+                Phase::Decode,
+                Box::new(move |rec| m.record_decode(rec, sc, &ACTIONS_GIVEN, d.k, c == 0)),
+            ));
+            steps.push((
+                Phase::Other,
+                Box::new(move |rec| {
+                    let outs = (&b.state, &b.trajectories, &b.cut_at);
+                    kn.integrate(rec, d, c, (norm.pose_scale, frame, start), &sc.out, outs)
+                }),
+            ));
+            if c + 1 == chunks {
+                break;
+            }
+            steps.push((
+                Phase::Other,
+                Box::new(move |rec| {
+                    parts
+                        .iter()
+                        .try_for_each(|part| kn.slide(rec, d, part, (&b.window, c == 0, &b.state)))
+                }),
+            ));
+            steps.push((
+                Phase::Patches,
+                Box::new(move |rec| {
+                    // Step j of the chunk goes to slot keep + j − (P − fresh) of the window.
+                    (d.p - fresh..d.p).try_for_each(|j| {
+                        let shape = PatchShape {
+                            batch: d.k,
+                            spec,
+                            poses: Strided {
+                                offset: 6 * j,
+                                stride: 6 * d.p,
+                            },
+                            out: Strided::slot(keep + j - (d.p - fresh), d.t, ld_patch),
+                        };
+                        let ops = PatchOperands {
+                            map: &self.gpu_map,
+                            poses: &b.cut_at,
+                            out: &sc.patches,
+                        };
+                        self.patches.record(rec, ops, &shape)
+                    })?;
+                    let stats = (norm.patch_mean, norm.patch_std);
+                    kn.normalise(rec, d, (spec.values(), ld_patch), stats, &sc.patches)
+                }),
+            ));
+            steps.push((Phase::Encode, Box::new(move |rec| m.record_encode(rec, sc, d.k))));
+        }
+        if let Some(w) = builtin {
+            let (goal, bounds) = (self.goal, self.map.bounds());
+            let costs_off = SUMMARY_HEADER + 2 * d.n;
+            steps.push((
+                Phase::Cost,
+                Box::new(move |rec| {
+                    kn.cost(rec, d, (&w, goal, bounds), &b.trajectories, (&b.summary, costs_off))
+                }),
+            ));
+            steps.push((
+                Phase::Update,
+                Box::new(move |rec| {
+                    let lambda = self.params.lambda;
+                    kn.weights(rec, d, lambda, (&b.summary, costs_off), &b.weights)?;
+                    let inputs = (&b.controls, &b.weights);
+                    kn.update(rec, d, &self.params, inputs, (&b.summary, SUMMARY_HEADER))
+                }),
+            ));
+        }
+        Ok(steps)
+    }
+}
+
+/// What a cycle's submission needs beside its steps.
+struct Chain<'a> {
+    gpu: &'a Gpu,
+    sc: &'a Scratch,
+    bufs: &'a Buffers,
+    ld_patch: usize,
+    t: usize,
+}
+
+impl Chain<'_> {
+    /// The batch-1 window into the scratch's first rows, where the chunk-0 encode reads it.
+    fn copy_window(&self, enc: &mut wgpu::CommandEncoder) {
+        let t = self.t as u64;
+        let parts = [
+            (&self.sc.patches, 0, t * self.ld_patch as u64),
+            (&self.sc.actions, t * self.ld_patch as u64, t * 4),
+            (&self.sc.poses, t * (self.ld_patch as u64 + 4), t * 8),
+        ];
+        for (dst, at, values) in parts {
+            enc.copy_buffer_to_buffer(&self.bufs.window, 4 * at, dst, 0, 4 * values);
+        }
+    }
+
+    /// Values read back: the summary, then the trajectories when asked for.
+    fn readback_len(&self, trajectories: bool) -> (u64, u64) {
+        let summary = self.bufs.summary.size();
+        let traj = if trajectories {
+            self.bufs.trajectories.size()
+        } else {
+            0
+        };
+        (summary, traj)
+    }
+
+    fn copy_out(&self, enc: &mut wgpu::CommandEncoder, trajectories: bool) -> usize {
+        let (summary, traj) = self.readback_len(trajectories);
+        let b = self.bufs;
+        enc.copy_buffer_to_buffer(&b.summary, 0, &b.staging, 0, summary);
+        if traj > 0 {
+            enc.copy_buffer_to_buffer(&b.trajectories, 0, &b.staging, summary, traj);
+        }
+        ((summary + traj) / 4) as usize
+    }
+
+    fn encoder(&self) -> wgpu::CommandEncoder {
+        self.gpu
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("mppi cycle"),
+            })
+    }
+
+    /// Records and runs the steps: one submission (or, profiling, one per step, timed) and one
+    /// readback. Returns the values read back and where the time went.
+    fn run(
+        &self,
+        cache: &mut BindCache,
+        uniforms: &mut Uniforms,
+        steps: &[Step<'_>],
+        trajectories: bool,
+        profile: bool,
+    ) -> Result<(Vec<f32>, CycleTiming)> {
+        let t0 = Instant::now();
+        let mut timing = CycleTiming::default();
+        let mut enc = self.encoder();
+        self.copy_window(&mut enc);
+        if profile {
+            self.gpu.queue.submit([enc.finish()]);
+            for (phase, step) in steps {
+                let t = Instant::now();
+                let mut rec = Recorder::new(self.gpu, cache, uniforms);
+                step(&mut rec)?;
+                rec.submit_and_wait()?;
+                let slot = match phase {
+                    Phase::Sample => &mut timing.sample_ms,
+                    Phase::Encode => &mut timing.rollout.encode_ms,
+                    Phase::Decode => &mut timing.rollout.decode_ms,
+                    Phase::Patches => &mut timing.rollout.patches_ms,
+                    Phase::Other => &mut timing.rollout.other_ms,
+                    Phase::Cost => &mut timing.cost_ms,
+                    Phase::Update => &mut timing.update_ms,
+                };
+                *slot += ms_since(t);
+            }
+            enc = self.encoder();
+        } else {
+            let mut rec = Recorder::new(self.gpu, cache, uniforms);
+            for (_, step) in steps {
+                step(&mut rec)?;
+            }
+            rec.finish(&mut enc);
+        }
+        let t_read = Instant::now();
+        let len = self.copy_out(&mut enc, trajectories);
+        self.gpu.queue.submit([enc.finish()]);
+        let values = self.gpu.map_read(&self.bufs.staging, len)?;
+        timing.rollout.other_ms += ms_since(if profile { t_read } else { t0 });
+        Ok((values, timing))
+    }
+}
+
+impl Buffers {
+    fn new(gpu: &Gpu, d: CycleDims, ld_patch: usize) -> Buffers {
+        let z = |name: &str, len: usize| gpu.zeroed(name, len);
+        let summary = SUMMARY_HEADER + 2 * d.n + d.k;
+        Buffers {
+            noise: z("mppi noise", d.k * d.n * 2),
+            nominal: z("mppi nominal", d.n * 2),
+            controls: z("mppi controls", d.k * d.n * 2),
+            window: z("mppi window", d.t * (ld_patch + 4 + 8)),
+            state: z("mppi state", d.k * STATE_VALUES),
+            cut_at: z("mppi cut poses", d.k * d.p * 6),
+            trajectories: z("mppi trajectories", d.k * d.n * 6),
+            weights: z("mppi weights", d.k),
+            summary: z("mppi summary", summary),
+            staging: gpu.staging(summary + d.k * d.n * 6),
+        }
+    }
+}
+
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}

@@ -1,0 +1,301 @@
+//! The GPU-resident MPPI cycle ([`GpuPlanner`]: one submission, one readback) against the CPU
+//! planner (`Planner<EngineRollout>` on the CPU backend) for the same seed: costs, first
+//! control, kept trajectories, λ = 0, K = 1, two cycles in a row (warm start), a custom cost
+//! (CPU-side over read-back trajectories) and the degenerate and refused cases.
+//!
+//! Tolerances: both planners see the same noise and the same f32 formulas; they differ in the
+//! forward's GEMM and reduction order (GPU kernels vs CPU blocking), the compiler's freedom to
+//! fuse multiply-adds in the integration and cost, and the order of the weight sum. The
+//! engine-based GPU planner already meets the bound (costs within 1e-4 relative, first
+//! control within 1e-4) with the same kernels; the resident one is held to the same bound.
+
+mod common;
+
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use vertiformer::gpu::GpuPlanner;
+use vertiformer::planner::{
+    Cost, CostContext, CostWeights, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams,
+    PatchSpec, Plan, Planner, Pose, RobotState,
+};
+use vertiformer::{Backend, Engine, LoadOptions, Result};
+
+const GOAL: [f32; 2] = [2.5, 1.2];
+
+fn engine(backend: Backend) -> Result<Arc<Engine>> {
+    let path = common::fixture("official_small_weights.safetensors");
+    Ok(Arc::new(Engine::load(
+        &path,
+        LoadOptions::default(),
+        backend,
+    )?))
+}
+
+/// A rough 3 m × 2 m map with rocks up to 0.4 m (seeded).
+fn rough_map() -> Arc<ElevationMap> {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (rows, cols) = (41, 61);
+    let bumps: Vec<[f32; 3]> = (0..12)
+        .map(|_| {
+            [
+                rng.random_range(0.0..3.0),
+                rng.random_range(0.0..2.0),
+                rng.random_range(0.05..0.4),
+            ]
+        })
+        .collect();
+    let heights = (0..rows * cols)
+        .map(|i| {
+            let (x, y) = ((i % cols) as f32 * 0.05, (i / cols) as f32 * 0.05);
+            bumps
+                .iter()
+                .map(|b| b[2] * (-((x - b[0]).powi(2) + (y - b[1]).powi(2)) / 0.02).exp())
+                .fold(0.0, f32::max)
+        })
+        .collect();
+    Arc::new(ElevationMap::new(0.05, [0.0, 0.0], rows, cols, heights, Fill::RobotHeight).unwrap())
+}
+
+fn rollout(backend: Backend) -> Result<EngineRollout> {
+    EngineRollout::new(engine(backend)?, PatchSpec::new(16), DeltaFrame::Body)
+}
+
+fn start(map: &ElevationMap, model: &EngineRollout) -> Result<RobotState> {
+    model.state_at_rest(map, Pose::planar(0.5, 1.0, 0.05, 0.2))
+}
+
+/// The CPU and the resident planner over the same map, goal, parameters and cost.
+fn planners(params: MppiParams, cost: Cost) -> Result<(Planner<EngineRollout>, GpuPlanner)> {
+    let map = rough_map();
+    let cpu = Planner::new(rollout(Backend::Cpu)?, map.clone(), GOAL, params, cost.clone())?;
+    let gpu = GpuPlanner::new(rollout(Backend::Gpu)?, map, GOAL, params, cost)?;
+    Ok((cpu, gpu))
+}
+
+fn as_f64(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| x as f64).collect()
+}
+
+/// The bound: costs within 1e-4 relative, the first control within 1e-4; the same best
+/// candidate and the new nominal sequences within 1e-4.
+fn assert_agree(what: &str, gpu: &Plan, cpu: &Plan) {
+    assert_eq!(gpu.costs.len(), cpu.costs.len());
+    common::assert_close(
+        &format!("{what}: costs"),
+        &gpu.costs,
+        &as_f64(&cpu.costs),
+        1e-4,
+        f64::INFINITY,
+    );
+    for (g, c) in gpu.costs.iter().zip(&cpu.costs) {
+        assert!(
+            (g - c).abs() <= 1e-4 * c.abs().max(1.0),
+            "{what}: cost {g} vs {c}"
+        );
+    }
+    for i in 0..2 {
+        assert!(
+            (gpu.control[i] - cpu.control[i]).abs() <= 1e-4,
+            "{what}: control {:?} vs {:?}",
+            gpu.control,
+            cpu.control
+        );
+    }
+    assert_eq!(gpu.best, cpu.best, "{what}: best candidate");
+    let flat = |p: &Plan| p.nominal.iter().flatten().copied().collect::<Vec<f32>>();
+    let (g, c) = (flat(gpu), flat(cpu));
+    for (a, b) in g.iter().zip(&c) {
+        assert!((a - b).abs() <= 1e-4, "{what}: nominal {g:?} vs {c:?}");
+    }
+    assert!(
+        (gpu.effective_samples - cpu.effective_samples).abs()
+            <= 1e-3 * cpu.effective_samples.max(1.0),
+        "{what}: effective samples {} vs {}",
+        gpu.effective_samples,
+        cpu.effective_samples
+    );
+}
+
+fn params(samples: usize) -> MppiParams {
+    MppiParams {
+        samples,
+        seed: 4,
+        ..MppiParams::default()
+    }
+}
+
+#[test]
+fn resident_cycle_matches_the_cpu_planner() -> Result<()> {
+    let Some(_gpu) = common::gpu_or_skip("resident_cycle_matches_the_cpu_planner") else {
+        return Ok(());
+    };
+    let p = MppiParams {
+        keep_trajectories: true,
+        ..params(100)
+    };
+    let (mut cpu, mut gpu) = planners(p, Cost::default())?;
+    let state = start(cpu.map(), gpu.rollout())?;
+    let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
+    assert_agree("K = 100", &g, &c);
+    assert!(c.costs.iter().all(|v| v.is_finite()));
+    // Kept trajectories: the same [K, N] poses and controls.
+    let (cu, cp) = c.candidates.as_ref().unwrap();
+    let (gu, gp) = g.candidates.as_ref().unwrap();
+    assert_eq!(gu, cu, "candidate controls (same noise, same clamp)");
+    let flat = |p: &[Pose]| p.iter().flat_map(|q| q.to_array()).collect::<Vec<f32>>();
+    common::assert_close(
+        "trajectories",
+        &flat(gp),
+        &as_f64(&flat(cp)),
+        1e-4,
+        f64::INFINITY,
+    );
+    // The start pose's neighbourhood: trajectories really move (a wrong integration that kept
+    // every pose at the start would still have matching shapes).
+    let last = gp[p.horizon - 1];
+    assert!((last.x - state.pose.x).hypot(last.y - state.pose.y) > 1e-3);
+    Ok(())
+}
+
+#[test]
+fn two_cycles_in_a_row_agree() -> Result<()> {
+    let Some(_gpu) = common::gpu_or_skip("two_cycles_in_a_row_agree") else {
+        return Ok(());
+    };
+    let (mut cpu, mut gpu) = planners(params(100), Cost::default())?;
+    let state = start(cpu.map(), gpu.rollout())?;
+    let (c1, g1) = (cpu.plan(&state)?, gpu.plan(&state)?);
+    assert_agree("cycle 1", &g1, &c1);
+    for (a, b) in gpu.nominal().iter().zip(cpu.nominal()) {
+        assert!((a[0] - b[0]).abs() <= 1e-4 && (a[1] - b[1]).abs() <= 1e-4);
+    }
+    // The robot advanced along the first plan; cycle 2 samples new noise (stream 1) around the
+    // warm-started nominal sequence.
+    let next = cpu.predict(&state, &c1.nominal[..3])?;
+    let model = gpu.rollout();
+    let advanced = model.advance(cpu.map(), &state, c1.control, next[0])?;
+    let (c2, g2) = (cpu.plan(&advanced)?, gpu.plan(&advanced)?);
+    assert_agree("cycle 2", &g2, &c2);
+    assert_ne!(c1.costs, c2.costs, "cycle 2 draws new noise");
+    Ok(())
+}
+
+#[test]
+fn lambda_zero_and_one_candidate_agree() -> Result<()> {
+    let Some(_gpu) = common::gpu_or_skip("lambda_zero_and_one_candidate_agree") else {
+        return Ok(());
+    };
+    let greedy = MppiParams {
+        lambda: 0.0,
+        ..params(64)
+    };
+    let (mut cpu, mut gpu) = planners(greedy, Cost::default())?;
+    let state = start(cpu.map(), gpu.rollout())?;
+    let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
+    assert_agree("λ = 0", &g, &c);
+    assert_eq!(g.effective_samples, 1.0);
+
+    let (mut cpu, mut gpu) = planners(params(1), Cost::default())?;
+    let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
+    assert_agree("K = 1", &g, &c);
+    assert_eq!(g.costs.len(), 1);
+    Ok(())
+}
+
+#[test]
+fn custom_cost_runs_on_the_cpu_over_read_back_trajectories() -> Result<()> {
+    let Some(_gpu) = common::gpu_or_skip("custom_cost_runs_on_the_cpu_over_read_back_trajectories")
+    else {
+        return Ok(());
+    };
+    // Straight-line progress along +x plus the built-in terms at half weight: a cost the device
+    // does not know.
+    let half = CostWeights {
+        goal: 0.5,
+        terminal: 5.0,
+        roll: 2.5,
+        pitch: 2.5,
+        off_map: 500.0,
+    };
+    let custom = move |ctx: &CostContext<'_>, poses: &[Pose], u: &[[f32; 2]]| -> f32 {
+        use vertiformer::planner::TrajectoryCost;
+        half.cost(ctx, poses, u) - poses.last().map_or(0.0, |p| p.x - ctx.start.x)
+    };
+    let (mut cpu, mut gpu) = planners(params(48), Cost::Custom(Arc::new(custom)))?;
+    let state = start(cpu.map(), gpu.rollout())?;
+    let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
+    assert_agree("custom cost", &g, &c);
+    assert!(g.candidates.is_none(), "trajectories are kept only when asked for");
+    Ok(())
+}
+
+#[test]
+fn no_finite_cost_is_an_error_and_keeps_the_nominal() -> Result<()> {
+    let Some(_gpu) = common::gpu_or_skip("no_finite_cost_is_an_error_and_keeps_the_nominal") else {
+        return Ok(());
+    };
+    // An infinite weight makes every cost infinite (the device writes NaN for it); both
+    // planners refuse the cycle and keep the nominal sequence.
+    let broken = Cost::Builtin(CostWeights {
+        goal: f32::INFINITY,
+        ..CostWeights::default()
+    });
+    let (mut cpu, mut gpu) = planners(params(16), broken)?;
+    let state = start(cpu.map(), gpu.rollout())?;
+    let before = gpu.nominal().to_vec();
+    let e = gpu.plan(&state).unwrap_err().to_string();
+    assert!(e.contains("costs") && e.contains("NaN or infinite"), "{e}");
+    assert_eq!(gpu.nominal(), &before[..]);
+    let ce = cpu.plan(&state).unwrap_err().to_string();
+    assert_eq!(e, ce);
+    Ok(())
+}
+
+#[test]
+fn refuses_a_cpu_engine_and_too_many_samples() -> Result<()> {
+    let map = rough_map();
+    let e = GpuPlanner::new(
+        rollout(Backend::Cpu)?,
+        map.clone(),
+        GOAL,
+        params(8),
+        Cost::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("rollout") && e.contains("Backend::Gpu"), "{e}");
+    let Some(_gpu) = common::gpu_or_skip("refuses_a_cpu_engine_and_too_many_samples") else {
+        return Ok(());
+    };
+    let w = engine(Backend::Cpu)?.weights().clone();
+    let small = Arc::new(Engine::with_max_batch(w, Backend::Gpu, 8)?);
+    let model = EngineRollout::new(small, PatchSpec::new(16), DeltaFrame::Body)?;
+    let e = GpuPlanner::new(model, map, GOAL, params(9), Cost::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("samples") && e.contains("maximum batch of 8"), "{e}");
+    Ok(())
+}
+
+#[test]
+fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
+    let Some(_gpu) = common::gpu_or_skip("profiling_splits_the_cycle_and_gives_the_same_plan")
+    else {
+        return Ok(());
+    };
+    let map = rough_map();
+    let make = || GpuPlanner::new(rollout(Backend::Gpu)?, map.clone(), GOAL, params(32), Cost::default());
+    let (mut one, mut split) = (make()?, make()?);
+    split.set_profiling(true);
+    let state = start(&map, one.rollout())?;
+    let (a, b) = (one.plan(&state)?, split.plan(&state)?);
+    assert_eq!(a.costs, b.costs, "the same dispatches, only submitted apart");
+    assert_eq!(a.nominal, b.nominal);
+    let r = b.timing.rollout;
+    assert!(r.encode_ms > 0.0 && r.decode_ms > 0.0 && r.patches_ms > 0.0);
+    assert!(b.timing.cost_ms > 0.0 && b.timing.update_ms > 0.0);
+    assert!(a.timing.total_ms > 0.0);
+    Ok(())
+}
