@@ -13,8 +13,6 @@ mod common;
 
 use std::sync::Arc;
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use vertiformer::gpu::GpuPlanner;
 use vertiformer::planner::{
     Cost, CostContext, CostWeights, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams,
@@ -33,29 +31,24 @@ fn engine(backend: Backend) -> Result<Arc<Engine>> {
     )?))
 }
 
-/// A rough 3 m × 2 m map with rocks up to 0.4 m (seeded).
+/// A rough 40 m × 40 m map centred on the origin (0.1 m cells): two crossed swells up to
+/// ±0.3 m and a few unknown cells. Large, because the fixture's re-initialised model predicts
+/// metre-sized steps: on a small map nearly every pose would be off it and the off-map
+/// penalty would swamp the terms worth comparing.
 fn rough_map() -> Arc<ElevationMap> {
-    let mut rng = ChaCha8Rng::seed_from_u64(11);
-    let (rows, cols) = (41, 61);
-    let bumps: Vec<[f32; 3]> = (0..12)
-        .map(|_| {
-            [
-                rng.random_range(0.0..3.0),
-                rng.random_range(0.0..2.0),
-                rng.random_range(0.05..0.4),
-            ]
-        })
-        .collect();
+    let (rows, cols) = (401, 401);
     let heights = (0..rows * cols)
         .map(|i| {
-            let (x, y) = ((i % cols) as f32 * 0.05, (i / cols) as f32 * 0.05);
-            bumps
-                .iter()
-                .map(|b| b[2] * (-((x - b[0]).powi(2) + (y - b[1]).powi(2)) / 0.02).exp())
-                .fold(0.0, f32::max)
+            let (r, c) = (i / cols, i % cols);
+            if (r * 7 + c * 3) % 97 == 0 {
+                return f32::NAN;
+            }
+            let (x, y) = (c as f32 * 0.1 - 20.0, r as f32 * 0.1 - 20.0);
+            0.2 * (1.3 * x).sin() * (0.9 * y).cos() + 0.1 * (3.1 * x + 2.0 * y).sin()
         })
         .collect();
-    Arc::new(ElevationMap::new(0.05, [0.0, 0.0], rows, cols, heights, Fill::RobotHeight).unwrap())
+    let map = ElevationMap::new(0.1, [-20.0, -20.0], rows, cols, heights, Fill::RobotHeight);
+    Arc::new(map.unwrap())
 }
 
 fn rollout(backend: Backend) -> Result<EngineRollout> {
@@ -69,7 +62,13 @@ fn start(map: &ElevationMap, model: &EngineRollout) -> Result<RobotState> {
 /// The CPU and the resident planner over the same map, goal, parameters and cost.
 fn planners(params: MppiParams, cost: Cost) -> Result<(Planner<EngineRollout>, GpuPlanner)> {
     let map = rough_map();
-    let cpu = Planner::new(rollout(Backend::Cpu)?, map.clone(), GOAL, params, cost.clone())?;
+    let cpu = Planner::new(
+        rollout(Backend::Cpu)?,
+        map.clone(),
+        GOAL,
+        params,
+        cost.clone(),
+    )?;
     let gpu = GpuPlanner::new(rollout(Backend::Gpu)?, map, GOAL, params, cost)?;
     Ok((cpu, gpu))
 }
@@ -140,6 +139,15 @@ fn resident_cycle_matches_the_cpu_planner() -> Result<()> {
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("K = 100", &g, &c);
     assert!(c.costs.iter().all(|v| v.is_finite()));
+    // The comparison covers the terms that matter: every pose on the map (no off-map penalty
+    // swamping them) and costs that differ between candidates.
+    let (_, cpu_poses) = c.candidates.as_ref().unwrap();
+    assert!(cpu_poses.iter().all(|q| cpu.map().contains(q.x, q.y)));
+    let (lo, hi) = c
+        .costs
+        .iter()
+        .fold((f32::MAX, 0f32), |(l, h), &v| (l.min(v), h.max(v)));
+    assert!(hi > 1.2 * lo, "costs {lo}..{hi}");
     // Kept trajectories: the same [K, N] poses and controls.
     let (cu, cp) = c.candidates.as_ref().unwrap();
     let (gu, gp) = g.candidates.as_ref().unwrap();
@@ -171,11 +179,13 @@ fn two_cycles_in_a_row_agree() -> Result<()> {
     for (a, b) in gpu.nominal().iter().zip(cpu.nominal()) {
         assert!((a[0] - b[0]).abs() <= 1e-4 && (a[1] - b[1]).abs() <= 1e-4);
     }
-    // The robot advanced along the first plan; cycle 2 samples new noise (stream 1) around the
-    // warm-started nominal sequence.
-    let next = cpu.predict(&state, &c1.nominal[..3])?;
+    // The robot executed the first control and arrived nearby (the fixture's re-initialised
+    // model predicts metre-sized steps, so its own prediction would leave the map); cycle 2
+    // samples new noise (stream 1) around the warm-started nominal, from a window that is no
+    // longer at rest.
     let model = gpu.rollout();
-    let advanced = model.advance(cpu.map(), &state, c1.control, next[0])?;
+    let arrived = Pose::planar(0.62, 1.03, 0.06, 0.25);
+    let advanced = model.advance(cpu.map(), &state, c1.control, arrived)?;
     let (c2, g2) = (cpu.plan(&advanced)?, gpu.plan(&advanced)?);
     assert_agree("cycle 2", &g2, &c2);
     assert_ne!(c1.costs, c2.costs, "cycle 2 draws new noise");
@@ -227,7 +237,10 @@ fn custom_cost_runs_on_the_cpu_over_read_back_trajectories() -> Result<()> {
     let state = start(cpu.map(), gpu.rollout())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("custom cost", &g, &c);
-    assert!(g.candidates.is_none(), "trajectories are kept only when asked for");
+    assert!(
+        g.candidates.is_none(),
+        "trajectories are kept only when asked for"
+    );
     Ok(())
 }
 
@@ -275,7 +288,10 @@ fn refuses_a_cpu_engine_and_too_many_samples() -> Result<()> {
     let e = GpuPlanner::new(model, map, GOAL, params(9), Cost::default())
         .unwrap_err()
         .to_string();
-    assert!(e.contains("samples") && e.contains("maximum batch of 8"), "{e}");
+    assert!(
+        e.contains("samples") && e.contains("maximum batch of 8"),
+        "{e}"
+    );
     Ok(())
 }
 
@@ -286,12 +302,23 @@ fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
         return Ok(());
     };
     let map = rough_map();
-    let make = || GpuPlanner::new(rollout(Backend::Gpu)?, map.clone(), GOAL, params(32), Cost::default());
+    let make = || {
+        GpuPlanner::new(
+            rollout(Backend::Gpu)?,
+            map.clone(),
+            GOAL,
+            params(32),
+            Cost::default(),
+        )
+    };
     let (mut one, mut split) = (make()?, make()?);
     split.set_profiling(true);
     let state = start(&map, one.rollout())?;
     let (a, b) = (one.plan(&state)?, split.plan(&state)?);
-    assert_eq!(a.costs, b.costs, "the same dispatches, only submitted apart");
+    assert_eq!(
+        a.costs, b.costs,
+        "the same dispatches, only submitted apart"
+    );
     assert_eq!(a.nominal, b.nominal);
     let r = b.timing.rollout;
     assert!(r.encode_ms > 0.0 && r.decode_ms > 0.0 && r.patches_ms > 0.0);

@@ -258,7 +258,11 @@ impl MppiKernels {
             ),
             normalise: k("normalise", &[ReadWrite], size_of::<NormaliseParams>()),
             cost: k("cost", &[Read, ReadWrite], size_of::<CostParams>()),
-            weights: k("weights", &[ReadWrite, ReadWrite], size_of::<WeightParams>()),
+            weights: k(
+                "weights",
+                &[ReadWrite, ReadWrite],
+                size_of::<WeightParams>(),
+            ),
             update: k(
                 "update",
                 &[Read, Read, ReadWrite],
@@ -278,7 +282,11 @@ impl MppiKernels {
         let count = d.k * d.n;
         check(
             "controls",
-            &[(noise, 2 * count), (nominal, 2 * d.n), (controls, 2 * count)],
+            &[
+                (noise, 2 * count),
+                (nominal, 2 * d.n),
+                (controls, 2 * count),
+            ],
         )?;
         let g = groups_for(2 * count)?;
         let p = ControlParams {
@@ -322,7 +330,12 @@ impl MppiKernels {
             mean,
             deviation,
         };
-        rec.dispatch(&self.futures, bytemuck::bytes_of(&p), &[controls, future], g)
+        rec.dispatch(
+            &self.futures,
+            bytemuck::bytes_of(&p),
+            &[controls, future],
+            g,
+        )
     }
 
     /// Chunk `chunk`'s predicted deltas (`[K·P, 6]` at the start of `predicted`, model units,
@@ -488,12 +501,11 @@ impl MppiKernels {
         (summary, costs_off): (&wgpu::Buffer, usize),
         weights: &wgpu::Buffer,
     ) -> Result<()> {
-        check(
-            "weights",
-            &[(summary, costs_off + d.k), (weights, d.k)],
-        )?;
+        check("weights", &[(summary, costs_off + d.k), (weights, d.k)])?;
         if costs_off < SUMMARY_HEADER {
-            return Err(backend_error("weights: the costs overlap the summary header"));
+            return Err(backend_error(
+                "weights: the costs overlap the summary header",
+            ));
         }
         let p = WeightParams {
             k: u32_of(d.k)?,

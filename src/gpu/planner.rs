@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 use crate::gpu::context::Gpu;
 use crate::gpu::forward::GpuModel;
 use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
-use crate::gpu::mppi::{CycleDims, MppiKernels, SUMMARY_HEADER, STATE_VALUES, WindowPart};
+use crate::gpu::mppi::{CycleDims, MppiKernels, STATE_VALUES, SUMMARY_HEADER, WindowPart};
 use crate::gpu::patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 use crate::gpu::scratch::Scratch;
 use crate::model::io::Futures;
@@ -275,10 +275,8 @@ impl GpuPlanner {
                     return Err(no_finite_cost(k));
                 }
                 let best = values[0].to_bits() as usize;
-                let nominal: Vec<[f32; 2]> = bytemuck::cast_slice(
-                    &values[SUMMARY_HEADER..SUMMARY_HEADER + 2 * n],
-                )
-                .to_vec();
+                let nominal: Vec<[f32; 2]> =
+                    bytemuck::cast_slice(&values[SUMMARY_HEADER..SUMMARY_HEADER + 2 * n]).to_vec();
                 let costs = values[SUMMARY_HEADER + 2 * n..summary_len].to_vec();
                 (costs, best, nominal, values[2])
             }
@@ -308,10 +306,7 @@ impl GpuPlanner {
             best_cost: costs[best],
             costs,
             effective_samples: ess,
-            candidates: self
-                .params
-                .keep_trajectories
-                .then_some((controls, poses)),
+            candidates: self.params.keep_trajectories.then_some((controls, poses)),
             nominal,
             timing,
         })
@@ -357,9 +352,14 @@ impl GpuPlanner {
         let mut steps: Vec<Step<'a>> = Vec::new();
         steps.push((
             Phase::Sample,
-            Box::new(move |rec| kn.controls(rec, d, &self.params, (&b.noise, &b.nominal, &b.controls))),
+            Box::new(move |rec| {
+                kn.controls(rec, d, &self.params, (&b.noise, &b.nominal, &b.controls))
+            }),
         ));
-        steps.push((Phase::Encode, Box::new(move |rec| m.record_encode(rec, sc, 1))));
+        steps.push((
+            Phase::Encode,
+            Box::new(move |rec| m.record_encode(rec, sc, 1)),
+        ));
         let parts = [
             WindowPart {
                 window: &sc.patches,
@@ -442,7 +442,10 @@ impl GpuPlanner {
                     kn.normalise(rec, d, (spec.values(), ld_patch), stats, &sc.patches)
                 }),
             ));
-            steps.push((Phase::Encode, Box::new(move |rec| m.record_encode(rec, sc, d.k))));
+            steps.push((
+                Phase::Encode,
+                Box::new(move |rec| m.record_encode(rec, sc, d.k)),
+            ));
         }
         if let Some(w) = builtin {
             let (goal, bounds) = (self.goal, self.map.bounds());
@@ -450,7 +453,13 @@ impl GpuPlanner {
             steps.push((
                 Phase::Cost,
                 Box::new(move |rec| {
-                    kn.cost(rec, d, (&w, goal, bounds), &b.trajectories, (&b.summary, costs_off))
+                    kn.cost(
+                        rec,
+                        d,
+                        (&w, goal, bounds),
+                        &b.trajectories,
+                        (&b.summary, costs_off),
+                    )
                 }),
             ));
             steps.push((
