@@ -1,24 +1,45 @@
 //! One full MPPI planning cycle (K = 1000, N = 18: six chunks of VertiFormer per candidate,
-//! chunk 0 shared) at small and paper size, CPU and GPU, on a generated rock testbed; before
-//! each group one cycle's breakdown (encode, decode, patches, other, cost, update) is printed.
+//! chunk 0 shared) at small and paper size, side by side: the CPU planner, the engine-based GPU
+//! planner (`Planner<EngineRollout>` on the GPU backend: a host round trip per chunk) and the
+//! GPU-resident cycle (`GpuPlanner`: one submission, one readback). Before each size, one
+//! cycle's breakdown per case is printed (the resident one from a profiling cycle, each step
+//! submitted on its own) with the mean of three plain cycles. The terrain is a generated rock
+//! testbed.
 //!
 //! Without a GPU adapter the GPU cases are skipped (the bench says why). On a software adapter
 //! (lavapipe) the paper-size cycle takes minutes: `VERTIFORMER_BENCH_QUICK=1` skips it.
 
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use vertiformer::gpu::Gpu;
+use vertiformer::gpu::{Gpu, GpuPlanner};
 use vertiformer::model::{Preset, random};
-use vertiformer::planner::terrain::RockTestbed;
 use vertiformer::planner::{
-    Cost, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Planner, Pose, RobotState,
+    Cost, Cycle, CycleTiming, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams, PatchSpec,
+    Planner, Pose,
 };
 use vertiformer::{Backend, Engine};
 
 fn quick() -> bool {
     std::env::var("VERTIFORMER_BENCH_QUICK").as_deref() == Ok("1")
+}
+
+fn breakdown(name: &str, t: &CycleTiming, mean_ms: f64) {
+    let r = t.rollout;
+    println!(
+        "planner {name}: {mean_ms:.1} ms per cycle (mean of 3); one cycle {:.1} ms = encode {:.1} \
+         + decode {:.1} + patches {:.1} + other rollout {:.1} + cost {:.2} + sample/update {:.2} \
+         ms (outside the model: {:.1} %)",
+        t.total_ms,
+        r.encode_ms,
+        r.decode_ms,
+        r.patches_ms,
+        r.other_ms,
+        t.cost_ms,
+        t.sample_ms + t.update_ms,
+        100.0 * (t.total_ms - r.encode_ms - r.decode_ms) / t.total_ms
+    );
 }
 
 fn cycle(c: &mut Criterion) {
@@ -35,44 +56,52 @@ fn cycle(c: &mut Criterion) {
     let bed = RockTestbed::with_seed(1);
     let map = Arc::new(bed.generate().unwrap());
     let (s, g) = bed.start_goal();
-    for (name, preset) in [("small", Preset::Small), ("paper", Preset::Paper)] {
+    let (start, goal) = (Pose::planar(s[0], s[1], s[2], 0.0), [g[0], g[1]]);
+    let params = MppiParams::default();
+    for (size, preset) in [("small", Preset::Small), ("paper", Preset::Paper)] {
         let w = Arc::new(random::weights(&preset.config(), 1).unwrap());
-        let mut backends = vec![("cpu", Backend::Cpu)];
+        let mut cases = vec!["cpu"];
         match gpu {
-            Some(software) if !(software && quick() && name == "paper") => {
-                backends.insert(0, ("gpu", Backend::Gpu))
+            Some(software) if !(software && quick() && size == "paper") => {
+                cases.extend(["gpu", "resident"])
             }
-            Some(_) => println!("planner: {name} GPU cycle skipped (VERTIFORMER_BENCH_QUICK=1)"),
+            Some(_) => println!("planner: {size} GPU cycles skipped (VERTIFORMER_BENCH_QUICK=1)"),
             None => {}
         }
-        for (backend_name, backend) in backends {
+        for name in cases {
+            let backend = if name == "cpu" {
+                Backend::Cpu
+            } else {
+                Backend::Gpu
+            };
             let engine = Arc::new(Engine::with_max_batch(w.clone(), backend, 1000).unwrap());
             let model = EngineRollout::new(engine, PatchSpec::new(16), DeltaFrame::Body).unwrap();
-            let start = Pose::planar(s[0], s[1], s[2], 0.0);
-            let state: RobotState = model.state_at_rest(&map, start).unwrap();
-            let params = MppiParams::default();
-            let mut planner =
-                Planner::new(model, map.clone(), [g[0], g[1]], params, Cost::default()).unwrap();
-            let t = planner.plan(&state).unwrap().timing;
-            let r = t.rollout;
-            println!(
-                "planner {backend_name} {name}: one cycle {:.1} ms = encode {:.1} + decode {:.1} + \
-                 patches {:.1} + other rollout {:.1} + cost {:.2} + sample/update {:.2} ms \
-                 (outside the model: {:.1} %)",
-                t.total_ms,
-                r.encode_ms,
-                r.decode_ms,
-                r.patches_ms,
-                r.other_ms,
-                t.cost_ms,
-                t.sample_ms + t.update_ms,
-                100.0 * (t.total_ms - r.encode_ms - r.decode_ms) / t.total_ms
-            );
-            let mut group = c.benchmark_group(format!("planner_cycle_{name}"));
+            let state = model.state_at_rest(&map, start).unwrap();
+            let m = map.clone();
+            let mut case = if name == "resident" {
+                let mut p = GpuPlanner::new(model, m, goal, params, Cost::default()).unwrap();
+                p.set_profiling(true);
+                let profiled = p.plan(&state).unwrap().timing;
+                p.set_profiling(false);
+                let t = Instant::now();
+                (0..3).for_each(|_| drop(p.plan(&state).unwrap()));
+                let mean = t.elapsed().as_secs_f64() * 1e3 / 3.0;
+                breakdown(&format!("{name} {size} (profiled cycle)"), &profiled, mean);
+                Cycle::Resident(Box::new(p))
+            } else {
+                let mut p = Planner::new(model, m, goal, params, Cost::default()).unwrap();
+                let one = p.plan(&state).unwrap().timing;
+                let t = Instant::now();
+                (0..3).for_each(|_| drop(p.plan(&state).unwrap()));
+                let mean = t.elapsed().as_secs_f64() * 1e3 / 3.0;
+                breakdown(&format!("{name} {size}"), &one, mean);
+                Cycle::Host(Box::new(p))
+            };
+            let mut group = c.benchmark_group(format!("planner_cycle_{size}"));
             group.sample_size(10);
             group.warm_up_time(Duration::from_millis(100));
-            group.measurement_time(Duration::from_secs(if name == "paper" { 30 } else { 5 }));
-            group.bench_function(backend_name, |b| b.iter(|| planner.plan(&state).unwrap()));
+            group.measurement_time(Duration::from_secs(if size == "paper" { 30 } else { 5 }));
+            group.bench_function(name, |b| b.iter(|| case.plan(&state).unwrap()));
             group.finish();
         }
     }

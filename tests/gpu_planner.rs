@@ -326,3 +326,40 @@ fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
     assert!(a.timing.total_ms > 0.0);
     Ok(())
 }
+
+#[test]
+fn cycle_picks_where_it_runs() -> Result<()> {
+    use vertiformer::planner::{Cycle, Residency};
+    let map = rough_map();
+    let make = |backend, residency| -> Result<Cycle> {
+        let p = params(16);
+        Cycle::new(
+            rollout(backend)?,
+            map.clone(),
+            GOAL,
+            p,
+            Cost::default(),
+            residency,
+        )
+    };
+    assert_eq!(make(Backend::Cpu, Residency::Auto)?.kind(), "host");
+    let e = make(Backend::Cpu, Residency::Resident)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("Backend::Gpu"), "{e}");
+    let Some(_gpu) = common::gpu_or_skip("cycle_picks_where_it_runs") else {
+        return Ok(());
+    };
+    let (mut resident, mut host) = (
+        make(Backend::Gpu, Residency::Auto)?,
+        make(Backend::Gpu, Residency::Host)?,
+    );
+    assert_eq!((resident.kind(), host.kind()), ("resident", "host"));
+    let state = start(&map, resident.rollout())?;
+    assert_agree(
+        "resident vs host on the GPU",
+        &resident.plan(&state)?,
+        &host.plan(&state)?,
+    );
+    Ok(())
+}

@@ -2,10 +2,12 @@
 //! ([`patch`]), poses and their integration ([`pose`]), the robot's state and history window
 //! ([`state`]), the dynamics models MPPI rolls out ([`rollout`]: the analytic [`kinematic`]
 //! one and VertiFormer through the engine, [`engine_rollout`]), costs ([`cost`]), MPPI itself
-//! ([`mppi`]), the global planner of the IKD and BC modes ([`global`]), and one driver over
-//! the three modes ([`drive`]), and the picture of a plan ([`render`]).
+//! ([`mppi`]) and where its cycle over VertiFormer runs ([`cycle`]: host or GPU-resident), the
+//! global planner of the IKD and BC modes ([`global`]), and one driver over the three modes
+//! ([`drive`]), and the picture of a plan ([`render`]).
 
 pub mod cost;
+pub mod cycle;
 pub mod drive;
 pub mod engine_rollout;
 pub mod global;
@@ -19,6 +21,7 @@ pub mod state;
 pub mod terrain;
 
 pub use cost::{Cost, CostContext, CostWeights, TrajectoryCost};
+pub use cycle::{Cycle, Residency};
 pub use drive::{Driver, Mode, Step};
 pub use engine_rollout::{DirectStep, EngineRollout, Normaliser};
 pub use global::{GlobalPath, Traversability, TraversabilityGrid};
