@@ -33,7 +33,7 @@ pub struct MppiParams {
     pub u_max: [f32; 2],
     /// Seed of the sampling noise; cycle `c` draws from stream `c` of this seed.
     pub seed: u64,
-    /// Whether [`Plan::trajectories`] is filled (on the GPU this costs a readback).
+    /// Whether [`Plan::candidates`] is filled (on the GPU this costs a readback).
     pub keep_trajectories: bool,
 }
 
