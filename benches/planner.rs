@@ -15,9 +15,9 @@ use std::time::{Duration, Instant};
 use criterion::{Criterion, criterion_group, criterion_main};
 use vertiformer::gpu::{Gpu, GpuPlanner};
 use vertiformer::model::{Preset, random};
+use vertiformer::planner::terrain::RockTestbed;
 use vertiformer::planner::{
-    Cost, Cycle, CycleTiming, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams, PatchSpec,
-    Planner, Pose,
+    Cost, Cycle, CycleTiming, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Planner, Pose,
 };
 use vertiformer::{Backend, Engine};
 

@@ -172,11 +172,6 @@ impl EngineRollout {
         self.frame
     }
 
-    /// The checkpoint's normalisation.
-    pub fn normaliser(&self) -> &Normaliser {
-        &self.norm
-    }
-
     /// Errors unless `state`'s history window has the model's `T` steps of `S×S` patches.
     pub(crate) fn check_window(&self, state: &RobotState) -> Result<()> {
         let cfg = self.engine.config();
