@@ -209,9 +209,9 @@ mod tests {
     fn flat_ground_costs_one_and_limits_are_untraversable() {
         let t = Traversability::default();
         assert_eq!(t.cost(0.0, 0.0), 1.0);
-        assert_eq!(t.cost(0.4, 0.2), 5.0);
-        assert_eq!(t.cost(0.41, 0.0), f32::INFINITY);
-        assert_eq!(t.cost(0.0, 0.21), f32::INFINITY);
+        assert_eq!(t.cost(t.max_slope, t.max_step), 5.0);
+        assert_eq!(t.cost(t.max_slope + 0.01, 0.0), f32::INFINITY);
+        assert_eq!(t.cost(0.0, t.max_step + 0.01), f32::INFINITY);
         assert_eq!(t.cost(f32::NAN, f32::NAN), f32::INFINITY);
         let t = Traversability {
             unknown: Unknown::Cost(3.0),
