@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use vertiformer::planner::{
     Cost, DeltaFrame, Driver, ElevationMap, EngineRollout, Fill, Mode, MppiParams, PatchSpec, Pose,
-    Traversability,
+    Residency, Traversability,
 };
 use vertiformer::{Backend, Engine, LoadOptions, Result};
 
@@ -51,6 +51,7 @@ fn driver(
         Cost::default(),
         &Traversability::default(),
         0.15,
+        Residency::Auto,
     )?;
     Ok((d, state))
 }

@@ -113,6 +113,30 @@ impl Cycle {
         }
     }
 
+    /// The map.
+    pub fn map(&self) -> &Arc<ElevationMap> {
+        match self {
+            Cycle::Host(p) => p.map(),
+            Cycle::Resident(p) => p.map(),
+        }
+    }
+
+    /// The goal.
+    pub fn goal(&self) -> [f32; 2] {
+        match self {
+            Cycle::Host(p) => p.goal(),
+            Cycle::Resident(p) => p.goal(),
+        }
+    }
+
+    /// The cost.
+    pub fn cost(&self) -> &Cost {
+        match self {
+            Cycle::Host(p) => p.cost(),
+            Cycle::Resident(p) => p.cost(),
+        }
+    }
+
     /// The warm-started nominal sequence the next cycle samples around.
     pub fn nominal(&self) -> &[[f32; 2]] {
         match self {

@@ -7,9 +7,10 @@ use std::time::Instant;
 
 use crate::error::{Error, Result};
 use crate::planner::cost::{Cost, CostContext};
+use crate::planner::cycle::{Cycle, Residency};
 use crate::planner::engine_rollout::EngineRollout;
 use crate::planner::global::{GlobalPath, Traversability};
-use crate::planner::mppi::{MppiParams, Plan, Planner};
+use crate::planner::mppi::{MppiParams, Plan};
 use crate::planner::pose::Pose;
 use crate::planner::rollout::RolloutModel;
 use crate::planner::state::RobotState;
@@ -62,7 +63,7 @@ pub struct Step {
 #[derive(Debug)]
 pub struct Driver {
     mode: Mode,
-    planner: Planner<EngineRollout>,
+    planner: Cycle,
     global: Option<GlobalPath>,
     spacing: f32,
 }
@@ -71,6 +72,8 @@ impl Driver {
     /// A driver towards `goal`. IKD and BC plan a global path from `start` first (over the
     /// `traversability` grid of the map); `spacing` is the arc length between the desired
     /// poses IKD asks for (the distance per model step, e.g. 0.5 m/s at 3 Hz ≈ 0.17 m).
+    /// `residency` says where FKD's MPPI cycle runs ([`Residency::Auto`]: resident on the GPU
+    /// when the engine is there).
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         mode: Mode,
@@ -82,6 +85,7 @@ impl Driver {
         cost: Cost,
         traversability: &Traversability,
         spacing: f32,
+        residency: Residency,
     ) -> Result<Driver> {
         let global = match mode {
             Mode::Fkd => None,
@@ -95,7 +99,7 @@ impl Driver {
         }
         Ok(Driver {
             mode,
-            planner: Planner::new(rollout, map, goal, params, cost)?,
+            planner: Cycle::new(rollout, map, goal, params, cost, residency)?,
             global,
             spacing,
         })
@@ -111,8 +115,8 @@ impl Driver {
         self.global.as_ref()
     }
 
-    /// The MPPI planner (its parameters, map, goal and rollout model).
-    pub fn planner(&mut self) -> &mut Planner<EngineRollout> {
+    /// The MPPI cycle (its parameters, map, goal and rollout model).
+    pub fn planner(&mut self) -> &mut Cycle {
         &mut self.planner
     }
 
@@ -127,19 +131,19 @@ impl Driver {
                 (plan.control, expected, Some(plan))
             }
             Mode::Ikd => {
-                let p = self.planner.model().chunk();
+                let p = self.planner.rollout().chunk();
                 let path = self
                     .global
                     .as_ref()
                     .expect("IKD drivers hold a global path");
                 let desired = path.poses_ahead(self.planner.map(), &state.pose, self.spacing, p)?;
-                let ikd = self.planner.model().ikd(state, &desired)?;
+                let ikd = self.planner.rollout().ikd(state, &desired)?;
                 let actions: Vec<[f32; 2]> = ikd.actions.iter().map(|&u| params.clamp(u)).collect();
                 let expected = self.planner.predict(state, &actions)?;
                 (actions[0], expected, None)
             }
             Mode::Bc => {
-                let bc = self.planner.model().bc(state)?;
+                let bc = self.planner.rollout().bc(state)?;
                 (params.clamp(bc.actions[0]), bc.poses, None)
             }
         };
@@ -187,7 +191,7 @@ impl Driver {
         }
         let map = self.planner.map().clone();
         self.planner
-            .model()
+            .rollout()
             .advance(&map, state, step.control, next)
     }
 }

@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use vertiformer::planner::cycle::Residency;
 use vertiformer::planner::drive::{Driver, Mode, Step};
 use vertiformer::planner::global::Traversability;
 use vertiformer::planner::render::{Scene, render, save_png};
@@ -59,6 +60,10 @@ pub struct PlanArgs {
     /// Backend.
     #[arg(long, value_enum, default_value = "auto")]
     backend: BackendArg,
+    /// Where FKD's MPPI cycle runs: `resident` (the whole cycle on the GPU in one submission),
+    /// `host` (a loop around the engine, either backend), `auto` (resident on a GPU backend).
+    #[arg(long, default_value = "auto")]
+    residency: Residency,
     /// MPPI candidates K.
     #[arg(long, default_value_t = 1000)]
     samples: usize,
@@ -280,11 +285,13 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             ..Traversability::default()
         },
         0.5 / 3.0,
+        args.residency,
     )?;
     eprintln!(
-        "planning on {}: {} mode, K = {}, N = {}, {} on {}, from ({:.2}, {:.2}) to ({:.2}, {:.2})",
+        "planning on {}: {} mode ({} cycle), K = {}, N = {}, {} on {}, from ({:.2}, {:.2}) to ({:.2}, {:.2})",
         t.name,
         mode_name,
+        driver.planner().kind(),
         args.samples,
         args.horizon,
         engine.backend_name(),
