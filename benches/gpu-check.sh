@@ -35,7 +35,15 @@ fi
 step 300 cargo build --release --bins
 step 60 "$bin" info --backend gpu
 step 60 "$bin" init --preset paper --seed 1 --output "$weights"
-step 240 cargo test --release --test gpu_forward --test gpu_kernels --test cli
+step 240 cargo test --release --test gpu_forward --test gpu_kernels --test cli --test gpu_patch \
+    --test gpu_planner --test planner_engine
+
+# Closed-loop planning at paper size, K = 1000, N = 18: the GPU-resident cycle, then the CPU.
+scale=0.15,0.05,0.03,0.05,0.05,0.25
+step 150 "$bin" plan --weights "$weights" --pose-scale "$scale" --terrain rocks:1 --backend gpu \
+    --cycles 8 --json --out "$out/plan-gpu.png" | tee "$out/plan.jsonl"
+step 150 "$bin" plan --weights "$weights" --pose-scale "$scale" --terrain rocks:1 --backend cpu \
+    --cycles 2 --json --out "$out/plan-cpu.png" | tee -a "$out/plan.jsonl"
 
 for backend in gpu cpu; do
     for batch in 1 1000; do
@@ -64,6 +72,17 @@ awk '
             field("what"), field("batch"), field("median_ms"), field("gflop_per_s")
     }
 ' "$results"
+echo
+echo "== plan, paper size, K = 1000, N = 18 (mppi_ms: the MPPI cycle; cycle_ms adds the chosen rollout)"
+awk '
+    function field(k) {
+        if (!match($0, "\"" k "\":(\"[^\"]*\"|[^,}]*)")) return "?"
+        v = substr($0, RSTART + length(k) + 3, RLENGTH - length(k) - 3)
+        gsub(/^"|"$/, "", v)
+        return v
+    }
+    /^\{/ { printf "%-4s cycle %2s  mppi %9.1f ms  cycle %9.1f ms\n", field("backend"), field("cycle"), field("mppi_ms"), field("cycle_ms") }
+' "$out/plan.jsonl"
 echo
 echo "== GPU GEMM alone (criterion bench)"
 grep '^gpu_gemm M=' "$out/criterion.log" || echo "(no GEMM lines: the bench found no adapter)"

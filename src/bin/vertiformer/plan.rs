@@ -197,6 +197,9 @@ struct CycleLine<'a> {
     mode: &'a str,
     pose: [f32; 6],
     distance_to_goal: f32,
+    /// The MPPI cycle alone (FKD), without the rollout of the chosen sequence.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    mppi_ms: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     effective_samples: Option<f32>,
 }
@@ -331,6 +334,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             mode: mode_name,
             pose: next.pose.to_array(),
             distance_to_goal: dist,
+            mppi_ms: step.plan.as_ref().map(|p| p.timing.total_ms),
             effective_samples: step.plan.as_ref().map(|p| p.effective_samples),
         };
         if args.json {
