@@ -141,18 +141,6 @@ pub fn sincos(theta: f32) -> (f32, f32) {
     }
 }
 
-/// Whether `(x, y)` is more than two cells outside the map, where every bilinear corner is off
-/// the map and the sample is the fill (checked before [`ElevationMap::height_at`] so that a
-/// far-away pose never reaches its integer cell arithmetic).
-#[inline]
-fn far_off(map: &ElevationMap, x: f32, y: f32) -> bool {
-    let [ox, oy] = map.origin();
-    let fx = (x - ox) / map.resolution();
-    let fy = (y - oy) / map.resolution();
-    !((-2.0..=map.cols() as f32 + 1.0).contains(&fx)
-        && (-2.0..=map.rows() as f32 + 1.0).contains(&fy))
-}
-
 /// The forward and lateral offsets of every row and column of a patch.
 struct Offsets {
     forward: Vec<f32>,
@@ -175,14 +163,31 @@ impl Offsets {
 /// Cuts one patch into `out` (`S²` values).
 fn cut_one(map: &ElevationMap, pose: &Pose, o: &Offsets, clip: f32, out: &mut [f32]) {
     let (s, c) = sincos(pose.yaw);
-    let fill = map.fill_value(pose.z);
     let size = o.lateral.len();
+    let at = |a: f32, b: f32| (pose.x + a * c - b * s, pose.y + a * s + b * c);
+    // The sample points are an affine image of the offsets, so their extremes are at the four
+    // corner samples. When those lie inside the map by a margin far beyond rounding and no
+    // cell is unknown, every sample's four cells exist and are known: the checks can go.
+    let (f0, f1) = (o.forward[0], o.forward[size - 1]);
+    let (l0, l1) = (o.lateral[0], o.lateral[size - 1]);
+    let margin = 1e-3;
+    let inside = !map.has_unknown()
+        && [(f0, l0), (f0, l1), (f1, l0), (f1, l1)]
+            .iter()
+            .all(|&(a, b)| {
+                let (x, y) = at(a, b);
+                let (fx, fy) = map.grid_coords(x, y);
+                fx >= margin
+                    && fy >= margin
+                    && fx < (map.cols() - 1) as f32 - margin
+                    && fy < (map.rows() - 1) as f32 - margin
+            });
     for (row, &a) in out.chunks_exact_mut(size).zip(&o.forward) {
         for (v, &b) in row.iter_mut().zip(&o.lateral) {
-            let x = pose.x + a * c - b * s;
-            let y = pose.y + a * s + b * c;
-            let h = if far_off(map, x, y) {
-                fill
+            let (x, y) = at(a, b);
+            let h = if inside {
+                let (fx, fy) = map.grid_coords(x, y);
+                map.interior_height(fx, fy)
             } else {
                 map.height_at(x, y, pose.z)
             };
@@ -436,6 +441,34 @@ mod tests {
                 out.iter().all(|&v| (v - want).abs() < 1e-6),
                 "{fill:?}: {out:?}"
             );
+        }
+    }
+
+    #[test]
+    fn the_unchecked_interior_path_reads_what_the_bilinear_lookup_reads() {
+        // A fully known map, so patches well inside take the unchecked path and those at the
+        // edges the checked one; both must equal `height_at` sample for sample, bit for bit.
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let heights = (0..30 * 40).map(|_| rng.random_range(0.0..0.4)).collect();
+        let map = ElevationMap::new(0.1, [0.3, -0.2], 30, 40, heights, Fill::Min).unwrap();
+        let spec = PatchSpec::new(16);
+        for _ in 0..200 {
+            let p = Pose::planar(
+                rng.random_range(-0.2..4.6),
+                rng.random_range(-0.6..3.2),
+                rng.random_range(0.0..0.3),
+                rng.random_range(-4.0..4.0),
+            );
+            let got = patch(&map, p, &spec);
+            let (s, c) = sincos(p.yaw);
+            for i in 0..16 {
+                for j in 0..16 {
+                    let (a, b) = (spec.forward_offset(i), spec.lateral_offset(j));
+                    let (x, y) = (p.x + a * c - b * s, p.y + a * s + b * c);
+                    let h = map.height_at(x, y, p.z);
+                    assert_eq!(got[i * 16 + j], (h - p.z).clamp(-0.5, 0.5) / 0.5, "{p:?}");
+                }
+            }
         }
     }
 

@@ -51,6 +51,7 @@ pub struct ElevationMap {
     fill: Fill,
     min: f32,
     max: f32,
+    unknown: bool,
 }
 
 impl ElevationMap {
@@ -105,6 +106,7 @@ impl ElevationMap {
         if min > max {
             return Err(Error::input("heights", "every cell is unknown (NaN)"));
         }
+        let unknown = heights.iter().any(|h| h.is_nan());
         Ok(ElevationMap {
             resolution,
             origin,
@@ -114,6 +116,7 @@ impl ElevationMap {
             fill,
             min,
             max,
+            unknown,
         })
     }
 
@@ -214,13 +217,45 @@ impl ElevationMap {
         if h.is_nan() { fill } else { h }
     }
 
+    /// Whether some cell is unknown (NaN).
+    pub fn has_unknown(&self) -> bool {
+        self.unknown
+    }
+
+    /// Grid coordinates `(column, row)` of world `(x, y)`, as [`ElevationMap::height_at`]
+    /// computes them.
+    #[inline]
+    pub fn grid_coords(&self, x: f32, y: f32) -> (f32, f32) {
+        (
+            (x - self.origin[0]) / self.resolution,
+            (y - self.origin[1]) / self.resolution,
+        )
+    }
+
+    /// Bilinear height at grid coordinates `(fx, fy)` known to lie in `[0, cols − 1) ×
+    /// [0, rows − 1)` on a map without unknown cells: the arithmetic of
+    /// [`ElevationMap::height_at`] without its checks (same result, bit for bit).
+    #[inline]
+    pub fn interior_height(&self, fx: f32, fy: f32) -> f32 {
+        // Truncation is the floor for these non-negative coordinates, and exact (they are far
+        // below 2²⁴), so `fx − c0` is what `height_at` computes; `floor` itself is a libm call
+        // on baseline x86-64.
+        let (c0, r0) = (fx as usize, fy as usize);
+        let (tx, ty) = (fx - c0 as f32, fy - r0 as f32);
+        let i = r0 * self.cols + c0;
+        let (h00, h01) = (self.heights[i], self.heights[i + 1]);
+        let (h10, h11) = (self.heights[i + self.cols], self.heights[i + self.cols + 1]);
+        let bottom = h00 + (h01 - h00) * tx;
+        let top = h10 + (h11 - h10) * tx;
+        bottom + (top - bottom) * ty
+    }
+
     /// Bilinear height at world `(x, y)`; corners that are unknown or off the map take
     /// `fill_value(robot_z)`.
     #[inline]
     pub fn height_at(&self, x: f32, y: f32, robot_z: f32) -> f32 {
         let fill = self.fill_value(robot_z);
-        let fx = (x - self.origin[0]) / self.resolution;
-        let fy = (y - self.origin[1]) / self.resolution;
+        let (fx, fy) = self.grid_coords(x, y);
         // Beyond one cell off the map every corner is off it too (and far-off or NaN
         // coordinates must not reach the integer conversion below).
         let inside = |f: f32, n: usize| f > -1.0 && f < n as f32;
