@@ -124,6 +124,9 @@ pub struct EngineRollout {
     spec: PatchSpec,
     frame: DeltaFrame,
     norm: Normaliser,
+    /// Two `[K]`-candidate windows the chunks slide between, kept across cycles (6 MB each at
+    /// K = 1000: allocating and faulting them in every chunk cost more than the slide).
+    spares: [Windows; 2],
 }
 
 impl EngineRollout {
@@ -143,6 +146,7 @@ impl EngineRollout {
             spec,
             frame,
             norm,
+            spares: Default::default(),
         })
     }
 
@@ -247,12 +251,15 @@ impl RolloutModel for EngineRollout {
         out.resize(k * horizon, Pose::default());
         let mut current = vec![state.pose; k];
         let mut dead = vec![false; k];
-        let mut windows = Windows::of(&state.history, &self.norm);
+        let shared = Windows::of(&state.history, &self.norm);
+        let mut bufs = std::mem::take(&mut self.spares);
+        // Which window the next encode reads: `None` the shared one, else `bufs[i]`.
+        let mut cur: Option<usize> = None;
         let mut futures = vec![0.0; k * p * 2];
         let mut new_poses = vec![Pose::default(); k * p];
         let mut new_patches = vec![0.0; k * p * ss];
         lap(&mut timing.other_ms);
-        let mut ctx = self.engine.encode(&windows.history(1))?;
+        let mut ctx = self.engine.encode(&shared.history(1))?;
         lap(&mut timing.encode_ms);
         for c in 0..horizon / p {
             for (kk, f) in futures.chunks_mut(p * 2).enumerate() {
@@ -297,19 +304,27 @@ impl RolloutModel for EngineRollout {
             new_patches
                 .iter_mut()
                 .for_each(|v| *v = self.norm.patch(*v));
-            windows = self.slide(
-                &windows,
+            let (first, second) = bufs.split_at_mut(1);
+            let (src, dst, next) = match cur {
+                None => (&shared, &mut first[0], 0),
+                Some(0) => (&first[0], &mut second[0], 1),
+                Some(_) => (&second[0], &mut first[0], 0),
+            };
+            let slid = Slide {
                 k,
-                c == 0,
-                &new_patches,
-                &pred.poses,
-                &futures,
-                &dead,
-            );
+                shared: c == 0,
+                patches: &new_patches,
+                deltas: &pred.poses,
+                actions: &futures,
+                dead: &dead,
+            };
+            self.slide(src, dst, &slid);
+            cur = Some(next);
             lap(&mut timing.other_ms);
-            ctx = self.engine.encode(&windows.history(k))?;
+            ctx = self.engine.encode(&bufs[next].history(k))?;
             lap(&mut timing.encode_ms);
         }
+        self.spares = bufs;
         Ok(timing)
     }
 
@@ -327,49 +342,53 @@ impl RolloutModel for EngineRollout {
 }
 
 impl EngineRollout {
-    /// The windows after one chunk: each candidate's last `T − P` steps (or the shared window's
-    /// when `shared`), then the `P` new steps: patch cut at the new pose, the action that led
-    /// there, the predicted delta (all in model units).
-    #[allow(clippy::too_many_arguments)]
-    fn slide(
-        &self,
-        old: &Windows,
-        k: usize,
-        shared: bool,
-        patches: &[f32],
-        deltas: &[f32],
-        actions: &[f32],
-        dead: &[bool],
-    ) -> Windows {
+    /// Writes into `w` the windows after one chunk: each candidate's last `T − P` steps of
+    /// `old` (the shared window's when `shared`), then the `P` new steps: patch cut at the new
+    /// pose, the action that led there, the predicted delta (all in model units).
+    fn slide(&self, old: &Windows, w: &mut Windows, new: &Slide<'_>) {
         let cfg = self.engine.config();
         let (t, p, s) = (cfg.history_len, cfg.pred_len, cfg.patch_size);
-        let ss = s * s;
+        let (ss, k) = (s * s, new.k);
         let keep = t.saturating_sub(p);
         let fresh = t - keep;
-        let mut w = Windows {
-            patches: vec![0.0; k * t * ss],
-            actions: vec![0.0; k * t * 2],
-            deltas: vec![0.0; k * t * 6],
-        };
+        // Every value is overwritten below: resizing only allocates on first use.
+        w.patches.resize(k * t * ss, 0.0);
+        w.actions.resize(k * t * 2, 0.0);
+        w.deltas.resize(k * t * 6, 0.0);
         // One candidate's window of one input: its last `keep` steps, then the fresh ones.
-        let slide = |dst: &mut [f32], prev: &[f32], new: &[f32], kk: usize, width: usize| {
-            let o = if shared { 0 } else { kk };
+        let slide = |dst: &mut [f32], prev: &[f32], add: &[f32], kk: usize, width: usize| {
+            let o = if new.shared { 0 } else { kk };
             let dst = &mut dst[kk * t * width..(kk + 1) * t * width];
             let prev = &prev[o * t * width..(o + 1) * t * width];
             dst[..keep * width].copy_from_slice(&prev[(t - keep) * width..]);
-            let new = &new[kk * p * width..(kk + 1) * p * width];
-            dst[keep * width..].copy_from_slice(&new[(p - fresh) * width..]);
+            let add = &add[kk * p * width..(kk + 1) * p * width];
+            dst[keep * width..].copy_from_slice(&add[(p - fresh) * width..]);
         };
-        for (kk, &dead) in dead.iter().enumerate().take(k) {
-            slide(&mut w.patches, &old.patches, patches, kk, ss);
-            slide(&mut w.actions, &old.actions, actions, kk, 2);
-            slide(&mut w.deltas, &old.deltas, deltas, kk, 6);
+        for (kk, &dead) in new.dead.iter().enumerate().take(k) {
+            slide(&mut w.patches, &old.patches, new.patches, kk, ss);
+            slide(&mut w.actions, &old.actions, new.actions, kk, 2);
+            slide(&mut w.deltas, &old.deltas, new.deltas, kk, 6);
             if dead {
                 w.deltas[kk * t * 6..(kk + 1) * t * 6].fill(0.0);
             }
         }
-        w
     }
+}
+
+/// One chunk's new steps for [`EngineRollout::slide`] (model units).
+struct Slide<'a> {
+    /// Candidates.
+    k: usize,
+    /// Whether the old window is the shared batch-1 one.
+    shared: bool,
+    /// `[K, P, S, S]` patches cut at the new poses.
+    patches: &'a [f32],
+    /// `[K, P, 6]` predicted deltas.
+    deltas: &'a [f32],
+    /// `[K, P, 2]` the actions that led there.
+    actions: &'a [f32],
+    /// Candidates whose prediction went non-finite.
+    dead: &'a [bool],
 }
 
 /// What the model says when asked directly for actions (IKD, BC) for one robot.
