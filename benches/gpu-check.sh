@@ -56,16 +56,19 @@ done
 
 step 300 cargo bench --bench gpu_forward 2>&1 | tee "$out/criterion.log"
 
-echo
-echo "== vertiformer bench, paper size (FKD), results in $out"
-# One JSON object a line (keys as serde_json writes them); pulls out the fields by name.
-awk '
+# One JSON object a line (keys as serde_json writes them): field(k) pulls out field k by name.
+field='
     function field(k) {
         if (!match($0, "\"" k "\":(\"[^\"]*\"|[^,}]*)")) return "?"
         v = substr($0, RSTART + length(k) + 3, RLENGTH - length(k) - 3)
         gsub(/^"|"$/, "", v)
         return v
     }
+'
+
+echo
+echo "== vertiformer bench, paper size (FKD), results in $out"
+awk "$field"'
     BEGIN { printf "%-7s  %-48s  %-24s  %5s  %10s  %9s\n", "backend", "adapter", "what", "batch", "median ms", "GFLOP/s" }
     /^\{/ {
         printf "%-7s  %-48s  %-24s  %5s  %10.3f  %9.1f\n", field("backend"), field("adapter"),
@@ -74,13 +77,7 @@ awk '
 ' "$results"
 echo
 echo "== plan, paper size, K = 1000, N = 18 (mppi_ms: the MPPI cycle; cycle_ms adds the chosen rollout)"
-awk '
-    function field(k) {
-        if (!match($0, "\"" k "\":(\"[^\"]*\"|[^,}]*)")) return "?"
-        v = substr($0, RSTART + length(k) + 3, RLENGTH - length(k) - 3)
-        gsub(/^"|"$/, "", v)
-        return v
-    }
+awk "$field"'
     /^\{/ { printf "%-4s cycle %2s  mppi %9.1f ms  cycle %9.1f ms\n", field("backend"), field("cycle"), field("mppi_ms"), field("cycle_ms") }
 ' "$out/plan.jsonl"
 echo

@@ -18,18 +18,11 @@ use vertiformer::planner::{
     Cost, CostContext, CostWeights, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams,
     PatchSpec, Plan, Planner, Pose, RobotState,
 };
-use vertiformer::{Backend, Engine, LoadOptions, Result};
+use vertiformer::{Backend, Engine, Result};
 
 const GOAL: [f32; 2] = [2.5, 1.2];
 
-fn engine(backend: Backend) -> Result<Arc<Engine>> {
-    let path = common::fixture("official_small_weights.safetensors");
-    Ok(Arc::new(Engine::load(
-        &path,
-        LoadOptions::default(),
-        backend,
-    )?))
-}
+use common::small_engine as engine;
 
 /// A rough 40 m × 40 m map centred on the origin (0.1 m cells): two crossed swells up to
 /// ±0.3 m and a few unknown cells. Large, because the fixture's re-initialised model predicts

@@ -10,7 +10,7 @@ use vertiformer::planner::{
     Cost, DeltaFrame, Driver, ElevationMap, EngineRollout, Fill, Mode, MppiParams, PatchSpec, Pose,
     Residency, Traversability,
 };
-use vertiformer::{Backend, Engine, LoadOptions, Result};
+use vertiformer::{Backend, Result};
 
 /// A 3 m × 2 m map, flat but for a wall across x = 1.5 m with a gap at 1.0 < y < 1.9 m.
 fn walled() -> Arc<ElevationMap> {
@@ -32,8 +32,7 @@ fn driver(
     mode: Mode,
     map: &Arc<ElevationMap>,
 ) -> Result<(Driver, vertiformer::planner::RobotState)> {
-    let path = common::fixture("official_small_weights.safetensors");
-    let engine = Arc::new(Engine::load(&path, LoadOptions::default(), Backend::Cpu)?);
+    let engine = common::small_engine(Backend::Cpu)?;
     let rollout = EngineRollout::new(engine, PatchSpec::new(16), DeltaFrame::Body)?;
     let state = rollout.state_at_rest(map, Pose::planar(0.4, 0.4, 0.0, 0.0))?;
     let params = MppiParams {

@@ -12,16 +12,9 @@ use vertiformer::planner::{
     Cost, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams, PatchSpec, Planner, Pose,
     RobotState, RolloutModel, cut_patch,
 };
-use vertiformer::{Backend, Engine, Futures, History, LoadOptions, Result};
+use vertiformer::{Backend, Engine, Futures, History, Result};
 
-fn engine(backend: Backend) -> Result<Arc<Engine>> {
-    let path = common::fixture("official_small_weights.safetensors");
-    Ok(Arc::new(Engine::load(
-        &path,
-        LoadOptions::default(),
-        backend,
-    )?))
-}
+use common::small_engine as engine;
 
 /// A rough 3 m × 2 m map with rocks up to 0.4 m (seeded).
 fn rough_map() -> ElevationMap {

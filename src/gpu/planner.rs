@@ -27,7 +27,7 @@ use crate::model::io::Futures;
 use crate::planner::cost::{Cost, CostContext, CostWeights};
 use crate::planner::engine_rollout::{EngineRollout, Windows};
 use crate::planner::mppi::{
-    MppiParams, Plan, candidate_controls, check_on_map, check_state, effective_samples,
+    MppiCore, MppiParams, Plan, candidate_controls, check_state, effective_samples,
     importance_weights, no_finite_cost, sample_noise, warm_start, weighted_update,
 };
 use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel};
@@ -92,15 +92,10 @@ struct Buffers {
 #[derive(Debug)]
 pub struct GpuPlanner {
     rollout: EngineRollout,
-    map: Arc<ElevationMap>,
     gpu_map: GpuMap,
     patches: Patches,
     kernels: MppiKernels,
-    goal: [f32; 2],
-    params: MppiParams,
-    cost: Cost,
-    nominal: Vec<[f32; 2]>,
-    cycle: u64,
+    core: MppiCore,
     dims: CycleDims,
     bufs: Buffers,
     profile: bool,
@@ -119,6 +114,19 @@ fn gpu_model(rollout: &EngineRollout) -> Result<&GpuModel> {
     })
 }
 
+impl std::ops::Deref for GpuPlanner {
+    type Target = MppiCore;
+    fn deref(&self) -> &MppiCore {
+        &self.core
+    }
+}
+
+impl std::ops::DerefMut for GpuPlanner {
+    fn deref_mut(&mut self) -> &mut MppiCore {
+        &mut self.core
+    }
+}
+
 impl GpuPlanner {
     /// A planner over `rollout` (whose engine must run on the GPU with a maximum batch of at
     /// least `params.samples`), the nominal sequence at rest as [`crate::planner::Planner::new`]
@@ -130,8 +138,7 @@ impl GpuPlanner {
         params: MppiParams,
         cost: Cost,
     ) -> Result<GpuPlanner> {
-        params.validate(rollout.chunk())?;
-        check_on_map(&map, "goal", goal[0], goal[1])?;
+        let core = MppiCore::new(map, goal, params, cost, rollout.chunk())?;
         let model = gpu_model(&rollout)?;
         if params.samples > model.max_batch() {
             return Err(Error::input(
@@ -154,52 +161,15 @@ impl GpuPlanner {
         };
         let bufs = Buffers::new(&gpu, dims, model.dims.ld_patch);
         Ok(GpuPlanner {
-            gpu_map: GpuMap::new(&gpu, &map)?,
+            gpu_map: GpuMap::new(&gpu, &core.map)?,
             patches: Patches::new(&gpu)?,
             kernels: MppiKernels::new(&gpu),
-            nominal: vec![params.clamp([0.0, 0.0]); params.horizon],
             rollout,
-            map,
-            goal,
-            params,
-            cost,
-            cycle: 0,
+            core,
             dims,
             bufs,
             profile: false,
         })
-    }
-
-    /// The parameters.
-    pub fn params(&self) -> &MppiParams {
-        &self.params
-    }
-
-    /// The map.
-    pub fn map(&self) -> &Arc<ElevationMap> {
-        &self.map
-    }
-
-    /// The goal.
-    pub fn goal(&self) -> [f32; 2] {
-        self.goal
-    }
-
-    /// Moves the goal (the nominal sequence is kept).
-    pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
-        check_on_map(&self.map, "goal", goal[0], goal[1])?;
-        self.goal = goal;
-        Ok(())
-    }
-
-    /// The warm-started nominal sequence the next cycle samples around.
-    pub fn nominal(&self) -> &[[f32; 2]] {
-        &self.nominal
-    }
-
-    /// The cost.
-    pub fn cost(&self) -> &Cost {
-        &self.cost
     }
 
     /// The rollout model (its engine, patch geometry, frame and normalisation).
@@ -217,10 +187,10 @@ impl GpuPlanner {
     /// Rolls one control sequence out (through the engine, with a host round trip per chunk),
     /// for instance the plan's nominal, to draw it or to advance a simulated robot.
     pub fn predict(&mut self, state: &RobotState, controls: &[[f32; 2]]) -> Result<Vec<Pose>> {
-        check_state(&self.map, state)?;
+        check_state(&self.core.map, state)?;
         let mut out = Vec::new();
         self.rollout
-            .rollout(&self.map, state, controls, 1, controls.len(), &mut out)?;
+            .rollout(&self.core.map, state, controls, 1, controls.len(), &mut out)?;
         Ok(out)
     }
 
@@ -233,16 +203,22 @@ impl GpuPlanner {
     /// `rollout.other_ms`, with profiling it is split by phase.
     pub fn plan(&mut self, state: &RobotState) -> Result<Plan> {
         let t0 = Instant::now();
-        check_state(&self.map, state)?;
+        check_state(&self.core.map, state)?;
         self.rollout.check_window(state)?;
         let CycleDims { k, n, .. } = self.dims;
-        let noise = sample_noise(self.params.seed, self.cycle, k, n, self.params.sigma);
+        let noise = sample_noise(
+            self.core.params.seed,
+            self.core.cycle,
+            k,
+            n,
+            self.core.params.sigma,
+        );
         let windows = Windows::of(&state.history, self.rollout.normaliser());
-        let builtin = match &self.cost {
+        let builtin = match &self.core.cost {
             Cost::Builtin(w) => Some(*w),
             Cost::Custom(_) => None,
         };
-        let read_trajectories = self.params.keep_trajectories || builtin.is_none();
+        let read_trajectories = self.core.params.keep_trajectories || builtin.is_none();
         let model = gpu_model(&self.rollout)?;
         self.upload(model.gpu(), &noise, &windows, model.dims.ld_patch);
         let host_ms = ms_since(t0);
@@ -266,7 +242,7 @@ impl GpuPlanner {
         };
         let mut controls = Vec::new();
         if read_trajectories {
-            candidate_controls(&self.nominal, &noise, &self.params, &mut controls);
+            candidate_controls(&self.core.nominal, &noise, &self.core.params, &mut controls);
         }
         let t_host = Instant::now();
         let (costs, best, nominal, ess) = match builtin {
@@ -283,22 +259,24 @@ impl GpuPlanner {
             None => {
                 let mut costs = vec![0.0; k];
                 let ctx = CostContext {
-                    map: &self.map,
-                    goal: self.goal,
+                    map: &self.core.map,
+                    goal: self.core.goal,
                     start: state.pose,
                 };
-                self.cost.evaluate(&ctx, &poses, &controls, n, &mut costs);
+                self.core
+                    .cost
+                    .evaluate(&ctx, &poses, &controls, n, &mut costs);
                 timing.cost_ms += ms_since(t_host);
                 let t_update = Instant::now();
                 let mut w = Vec::new();
-                let best = importance_weights(&costs, self.params.lambda, &mut w)?;
-                let nominal = weighted_update(&w, &controls, n, &self.params);
+                let best = importance_weights(&costs, self.core.params.lambda, &mut w)?;
+                let nominal = weighted_update(&w, &controls, n, &self.core.params);
                 timing.update_ms += ms_since(t_update);
                 (costs, best, nominal, effective_samples(&w))
             }
         };
-        warm_start(&mut self.nominal, &nominal);
-        self.cycle += 1;
+        warm_start(&mut self.core.nominal, &nominal);
+        self.core.cycle += 1;
         timing.total_ms = ms_since(t0);
         Ok(Plan {
             control: nominal[0],
@@ -306,7 +284,11 @@ impl GpuPlanner {
             best_cost: costs[best],
             costs,
             effective_samples: ess,
-            candidates: self.params.keep_trajectories.then_some((controls, poses)),
+            candidates: self
+                .core
+                .params
+                .keep_trajectories
+                .then_some((controls, poses)),
             nominal,
             timing,
         })
@@ -331,7 +313,11 @@ impl GpuPlanner {
         }
         let q = &gpu.queue;
         q.write_buffer(&self.bufs.noise, 0, bytemuck::cast_slice(noise));
-        q.write_buffer(&self.bufs.nominal, 0, bytemuck::cast_slice(&self.nominal));
+        q.write_buffer(
+            &self.bufs.nominal,
+            0,
+            bytemuck::cast_slice(&self.core.nominal),
+        );
         q.write_buffer(&self.bufs.window, 0, bytemuck::cast_slice(&window));
     }
 
@@ -353,7 +339,12 @@ impl GpuPlanner {
         steps.push((
             Phase::Sample,
             Box::new(move |rec| {
-                kn.controls(rec, d, &self.params, (&b.noise, &b.nominal, &b.controls))
+                kn.controls(
+                    rec,
+                    d,
+                    &self.core.params,
+                    (&b.noise, &b.nominal, &b.controls),
+                )
             }),
         ));
         steps.push((
@@ -448,7 +439,7 @@ impl GpuPlanner {
             ));
         }
         if let Some(w) = builtin {
-            let (goal, bounds) = (self.goal, self.map.bounds());
+            let (goal, bounds) = (self.core.goal, self.core.map.bounds());
             let costs_off = SUMMARY_HEADER + 2 * d.n;
             steps.push((
                 Phase::Cost,
@@ -465,10 +456,16 @@ impl GpuPlanner {
             steps.push((
                 Phase::Update,
                 Box::new(move |rec| {
-                    let lambda = self.params.lambda;
+                    let lambda = self.core.params.lambda;
                     kn.weights(rec, d, lambda, (&b.summary, costs_off), &b.weights)?;
                     let inputs = (&b.controls, &b.weights);
-                    kn.update(rec, d, &self.params, inputs, (&b.summary, SUMMARY_HEADER))
+                    kn.update(
+                        rec,
+                        d,
+                        &self.core.params,
+                        inputs,
+                        (&b.summary, SUMMARY_HEADER),
+                    )
                 }),
             ));
         }

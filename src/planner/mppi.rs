@@ -207,16 +207,93 @@ impl Plan {
     }
 }
 
+/// What both MPPI planners (this host one and the GPU-resident [`crate::gpu::GpuPlanner`])
+/// hold besides their rollout: the problem (map, goal, cost, parameters) and the warm start
+/// (the nominal sequence and the cycle count that picks the noise stream). Both planners
+/// dereference to it for its accessors.
+#[derive(Debug)]
+pub struct MppiCore {
+    pub(crate) map: Arc<ElevationMap>,
+    pub(crate) goal: [f32; 2],
+    pub(crate) params: MppiParams,
+    pub(crate) cost: Cost,
+    pub(crate) nominal: Vec<[f32; 2]>,
+    pub(crate) cycle: u64,
+}
+
+impl MppiCore {
+    /// Checks the parameters against the model's `chunk` and the goal against the map; the
+    /// nominal sequence starts at rest (the lower linear limit clamped to 0, no turning).
+    pub(crate) fn new(
+        map: Arc<ElevationMap>,
+        goal: [f32; 2],
+        params: MppiParams,
+        cost: Cost,
+        chunk: usize,
+    ) -> Result<MppiCore> {
+        params.validate(chunk)?;
+        check_on_map(&map, "goal", goal[0], goal[1])?;
+        Ok(MppiCore {
+            nominal: vec![params.clamp([0.0, 0.0]); params.horizon],
+            map,
+            goal,
+            params,
+            cost,
+            cycle: 0,
+        })
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &MppiParams {
+        &self.params
+    }
+
+    /// The map.
+    pub fn map(&self) -> &Arc<ElevationMap> {
+        &self.map
+    }
+
+    /// The goal.
+    pub fn goal(&self) -> [f32; 2] {
+        self.goal
+    }
+
+    /// Moves the goal (the nominal sequence is kept).
+    pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
+        check_on_map(&self.map, "goal", goal[0], goal[1])?;
+        self.goal = goal;
+        Ok(())
+    }
+
+    /// The warm-started nominal sequence the next cycle samples around.
+    pub fn nominal(&self) -> &[[f32; 2]] {
+        &self.nominal
+    }
+
+    /// The cost.
+    pub fn cost(&self) -> &Cost {
+        &self.cost
+    }
+}
+
+impl<M> std::ops::Deref for Planner<M> {
+    type Target = MppiCore;
+    fn deref(&self) -> &MppiCore {
+        &self.core
+    }
+}
+
+impl<M> std::ops::DerefMut for Planner<M> {
+    fn deref_mut(&mut self) -> &mut MppiCore {
+        &mut self.core
+    }
+}
+
 /// An MPPI planner over a rollout model, a map, a goal and a cost.
 #[derive(Debug)]
 pub struct Planner<M> {
     model: M,
-    map: Arc<ElevationMap>,
-    goal: [f32; 2],
-    params: MppiParams,
-    cost: Cost,
-    nominal: Vec<[f32; 2]>,
-    cycle: u64,
+    core: MppiCore,
     controls: Vec<[f32; 2]>,
     poses: Vec<Pose>,
     costs: Vec<f32>,
@@ -306,54 +383,15 @@ impl<M: RolloutModel> Planner<M> {
         params: MppiParams,
         cost: Cost,
     ) -> Result<Self> {
-        params.validate(model.chunk())?;
-        check_on_map(&map, "goal", goal[0], goal[1])?;
-        let rest = params.clamp([0.0, 0.0]);
+        let core = MppiCore::new(map, goal, params, cost, model.chunk())?;
         Ok(Planner {
             model,
-            map,
-            goal,
-            nominal: vec![rest; params.horizon],
-            params,
-            cost,
-            cycle: 0,
+            core,
             controls: Vec::new(),
             poses: Vec::new(),
             costs: Vec::new(),
             weights: Vec::new(),
         })
-    }
-
-    /// The parameters.
-    pub fn params(&self) -> &MppiParams {
-        &self.params
-    }
-
-    /// The map.
-    pub fn map(&self) -> &Arc<ElevationMap> {
-        &self.map
-    }
-
-    /// The goal.
-    pub fn goal(&self) -> [f32; 2] {
-        self.goal
-    }
-
-    /// Moves the goal (the nominal sequence is kept).
-    pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
-        check_on_map(&self.map, "goal", goal[0], goal[1])?;
-        self.goal = goal;
-        Ok(())
-    }
-
-    /// The warm-started nominal sequence the next cycle samples around.
-    pub fn nominal(&self) -> &[[f32; 2]] {
-        &self.nominal
-    }
-
-    /// The cost.
-    pub fn cost(&self) -> &Cost {
-        &self.cost
     }
 
     /// The rollout model.
@@ -367,12 +405,12 @@ impl<M: RolloutModel> Planner<M> {
         self.check_state(state)?;
         let mut out = Vec::new();
         self.model
-            .rollout(&self.map, state, controls, 1, controls.len(), &mut out)?;
+            .rollout(&self.core.map, state, controls, 1, controls.len(), &mut out)?;
         Ok(out)
     }
 
     fn check_state(&self, state: &RobotState) -> Result<()> {
-        check_state(&self.map, state)
+        check_state(&self.core.map, state)
     }
 
     /// One MPPI cycle from `state`: sample, roll out, cost, weigh, update. On success the
@@ -386,13 +424,24 @@ impl<M: RolloutModel> Planner<M> {
             samples: k,
             horizon: n,
             ..
-        } = self.params;
-        let noise = sample_noise(self.params.seed, self.cycle, k, n, self.params.sigma);
-        candidate_controls(&self.nominal, &noise, &self.params, &mut self.controls);
+        } = self.core.params;
+        let noise = sample_noise(
+            self.core.params.seed,
+            self.core.cycle,
+            k,
+            n,
+            self.core.params.sigma,
+        );
+        candidate_controls(
+            &self.core.nominal,
+            &noise,
+            &self.core.params,
+            &mut self.controls,
+        );
         let t1 = Instant::now();
         let rollout =
             self.model
-                .rollout(&self.map, state, &self.controls, k, n, &mut self.poses)?;
+                .rollout(&self.core.map, state, &self.controls, k, n, &mut self.poses)?;
         if self.poses.len() != k * n {
             return Err(Error::input(
                 "rollout",
@@ -402,18 +451,19 @@ impl<M: RolloutModel> Planner<M> {
         let t2 = Instant::now();
         self.costs.resize(k, 0.0);
         let ctx = CostContext {
-            map: &self.map,
-            goal: self.goal,
+            map: &self.core.map,
+            goal: self.core.goal,
             start: state.pose,
         };
-        self.cost
+        self.core
+            .cost
             .evaluate(&ctx, &self.poses, &self.controls, n, &mut self.costs);
         let t3 = Instant::now();
-        let best = importance_weights(&self.costs, self.params.lambda, &mut self.weights)?;
-        let nominal = weighted_update(&self.weights, &self.controls, n, &self.params);
+        let best = importance_weights(&self.costs, self.core.params.lambda, &mut self.weights)?;
+        let nominal = weighted_update(&self.weights, &self.controls, n, &self.core.params);
         let effective_samples = effective_samples(&self.weights);
-        warm_start(&mut self.nominal, &nominal);
-        self.cycle += 1;
+        warm_start(&mut self.core.nominal, &nominal);
+        self.core.cycle += 1;
         let t4 = Instant::now();
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
         Ok(Plan {

@@ -51,3 +51,15 @@ pub fn gpu_or_skip(test: &str) -> Option<vertiformer::gpu::Gpu> {
         }
     }
 }
+
+/// The small fixture checkpoint (the reference architecture, re-initialised parameters) on
+/// `backend`, shared as planners take it.
+pub fn small_engine(
+    backend: vertiformer::Backend,
+) -> vertiformer::Result<std::sync::Arc<vertiformer::Engine>> {
+    let path = fixture("official_small_weights.safetensors");
+    let opts = vertiformer::LoadOptions::default();
+    Ok(std::sync::Arc::new(vertiformer::Engine::load(
+        &path, opts, backend,
+    )?))
+}
