@@ -356,3 +356,87 @@ fn cycle_picks_where_it_runs() -> Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn dead_candidates_stay_dead_without_poisoning_the_others() -> Result<()> {
+    let Some(_gpu) = common::gpu_or_skip("dead_candidates_stay_dead_without_poisoning_the_others")
+    else {
+        return Ok(());
+    };
+    // A forward-delta scale near f32's maximum (6e37 m per model unit): a candidate whose x or
+    // y (the rotation mixes them) overflows to infinity dies, the others live on far off the
+    // map, where the patches read the fill. With the fixture model and this seed 31 of the 64
+    // die over the 18 steps (3e37 kills none, 1e38 all). The cost reads only roll and pitch,
+    // so survivors keep finite costs and dead ones NaN.
+    let huge = |r: EngineRollout| {
+        let mut n = *r.normaliser();
+        n.pose_scale[0] = 6e37;
+        r.with_normaliser(n)
+    };
+    let sideways = |_: &CostContext<'_>, poses: &[Pose], _: &[[f32; 2]]| -> f32 {
+        poses.iter().map(|p| p.roll.abs() + p.pitch.abs()).sum()
+    };
+    let cost = Cost::Custom(Arc::new(sideways));
+    let map = rough_map();
+    let p = MppiParams {
+        keep_trajectories: true,
+        ..params(64)
+    };
+    let mut cpu = Planner::new(
+        huge(rollout(Backend::Cpu)?),
+        map.clone(),
+        GOAL,
+        p,
+        cost.clone(),
+    )?;
+    let mut gpu = GpuPlanner::new(huge(rollout(Backend::Gpu)?), map, GOAL, p, cost)?;
+    let state = start(cpu.map(), gpu.rollout())?;
+    let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
+    let n = p.horizon;
+    let dead = |plan: &Plan| -> Vec<Option<usize>> {
+        (0..p.samples)
+            .map(|k| {
+                plan.trajectory(k, n)
+                    .unwrap()
+                    .iter()
+                    .position(|q| !q.is_finite())
+            })
+            .collect()
+    };
+    let (dc, dg) = (dead(&c), dead(&g));
+    assert_eq!(dc, dg, "the same candidates die at the same steps");
+    let died = dc.iter().filter(|d| d.is_some()).count();
+    assert!(
+        died > 0 && died < p.samples,
+        "{died} of {} died: the test needs both",
+        p.samples
+    );
+    for (k, d) in dc.iter().enumerate() {
+        let traj = c.trajectory(k, n).unwrap();
+        if let Some(step) = d {
+            assert!(
+                traj[*step..]
+                    .iter()
+                    .all(|q| q.to_array().iter().all(|v| v.is_nan())),
+                "{k}"
+            );
+            assert!(c.costs[k].is_nan() && g.costs[k].is_nan(), "{k}");
+        } else {
+            let (a, b) = (c.costs[k], g.costs[k]);
+            assert!(
+                (a - b).abs() <= 1e-4 * a.abs().max(1.0),
+                "candidate {k}: {a} vs {b}"
+            );
+        }
+    }
+    assert_eq!(c.best, g.best);
+    for i in 0..2 {
+        assert!(
+            (c.control[i] - g.control[i]).abs() <= 1e-4,
+            "{:?} vs {:?}",
+            c.control,
+            g.control
+        );
+    }
+    Ok(())
+}
