@@ -187,8 +187,22 @@ impl Engine {
         Ok(Context { inner })
     }
 
-    /// Decodes `batch` candidates against a context of batch 1 (shared) or `batch`.
+    /// Decodes `batch` candidates against a context of batch 1 (shared) or `batch`. A
+    /// non-finite prediction is an error ([`Error::NonFiniteOutput`]).
     pub fn decode(&self, ctx: &Context, f: &Futures<'_>, batch: usize) -> Result<Prediction> {
+        let pred = self.decode_lenient(ctx, f, batch)?;
+        pred.check_finite(self.config().pred_len, &futures_of(f))?;
+        Ok(pred)
+    }
+
+    /// [`Engine::decode`] that lets non-finite predictions through: a planner's rollout marks
+    /// such a candidate dead and keeps it out of the other candidates' inputs.
+    pub(crate) fn decode_lenient(
+        &self,
+        ctx: &Context,
+        f: &Futures<'_>,
+        batch: usize,
+    ) -> Result<Prediction> {
         match (&self.model, &ctx.inner) {
             (Model::Cpu(m), ContextInner::Cpu(c)) => m.decode(c, f, batch),
             (Model::Gpu(m), ContextInner::Gpu(c)) => m.decode(c, f, batch),
@@ -199,11 +213,28 @@ impl Engine {
         }
     }
 
-    /// Encode and decode in one call.
+    /// Encode and decode in one call. A non-finite prediction is an error
+    /// ([`Error::NonFiniteOutput`]).
     pub fn forward(&self, h: &History<'_>, f: &Futures<'_>) -> Result<Prediction> {
-        match &self.model {
+        let pred = match &self.model {
             Model::Cpu(m) => m.forward(h, f),
             Model::Gpu(m) => m.forward(h, f),
-        }
+        }?;
+        let mut inputs = vec![
+            ("patches", h.patches),
+            ("actions", h.actions),
+            ("poses", h.poses),
+        ];
+        inputs.extend(futures_of(f));
+        pred.check_finite(self.config().pred_len, &inputs)?;
+        Ok(pred)
     }
+}
+
+/// The future tensors that are present, named as in an input file.
+fn futures_of<'a>(f: &Futures<'a>) -> Vec<(&'static str, &'a [f32])> {
+    [("future_actions", f.actions), ("future_poses", f.poses)]
+        .into_iter()
+        .filter_map(|(n, v)| v.map(|v| (n, v)))
+        .collect()
 }

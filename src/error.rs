@@ -88,6 +88,29 @@ pub enum Error {
         /// The bad value.
         value: f32,
     },
+    /// A checkpoint tensor holds NaN or an infinity (found at load, before any forward).
+    #[error("weight tensor `{name}` holds a non-finite value {value} at index {index:?}")]
+    NonFiniteWeight {
+        /// Tensor name as in the file.
+        name: String,
+        /// Multi-index of the first bad element.
+        index: Vec<usize>,
+        /// The bad value.
+        value: f32,
+    },
+    /// The forward produced NaN or an infinity from finite weights and inputs: the arithmetic
+    /// overflowed (inputs far outside the model's units, SPEC §6).
+    #[error("output `{name}` is non-finite ({value} at index {index:?}): {cause}")]
+    NonFiniteOutput {
+        /// Output tensor name (`pred_poses`, `pred_actions`).
+        name: String,
+        /// Multi-index of the first bad element.
+        index: Vec<usize>,
+        /// The bad value.
+        value: f32,
+        /// What the inputs looked like (their largest magnitude and where).
+        cause: String,
+    },
     /// Input tensors disagree with each other or with the model (batch, history or horizon sizes).
     #[error("input `{name}`: {reason}")]
     Input {

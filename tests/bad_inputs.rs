@@ -225,7 +225,7 @@ fn unknown_tensors_and_metadata_are_a_warning_not_an_error() {
     let file = TensorFile::from_bytes(raw.bytes(), "extra").unwrap();
     let (_, report) = Weights::from_file(&file, LoadOptions::default()).unwrap();
     assert_eq!(report.unknown, vec!["extra.thing".to_string()]);
-    assert!(report.warning().unwrap().contains("extra.thing"));
+    assert!(report.warnings()[0].contains("extra.thing"));
     assert!(
         report
             .ignored
@@ -297,7 +297,16 @@ fn absent_positional_encoding_is_computed_sinusoidal() {
     let plain = Raw::weights().load().unwrap();
     let mut raw = Raw::weights();
     raw.remove("encoder.pos.pe");
-    let w = raw.load().unwrap();
+    let file = TensorFile::from_bytes(raw.bytes(), "no pos").unwrap();
+    let (w, report) = Weights::from_file(&file, LoadOptions::default()).unwrap();
+    // Computing the table is said, not silent.
+    let warnings = report.warnings();
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.contains("encoder.pos.pe") && w.contains("sinusoidal")),
+        "{warnings:?}"
+    );
     let max = w
         .encoder
         .pos
@@ -319,7 +328,8 @@ fn absent_positional_encoding_is_computed_sinusoidal() {
 }
 
 fn golden_inputs() -> InputSet {
-    InputSet::read(&fixture("official_small_golden.safetensors")).unwrap()
+    InputSet::take(&TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap())
+        .unwrap()
 }
 
 fn small_model() -> CpuModel {
@@ -413,7 +423,7 @@ fn integer_input_tensor_is_refused() {
     let mut raw = Raw::fixture("official_small_golden.safetensors");
     raw.get_mut("actions").1 = Dtype::I32;
     let file = TensorFile::from_bytes(raw.bytes(), "inputs").unwrap();
-    let e = InputSet::from_file(&file).unwrap_err();
+    let e = InputSet::take(&file).unwrap_err();
     assert!(
         matches!(&e, Error::Dtype { name, .. } if name == "actions"),
         "{e:?}"
@@ -432,4 +442,299 @@ fn context_of_another_batch_is_refused() {
         "{e:?}"
     );
     message(&e);
+}
+
+/// The fixture's tensors as a checkpoint of another size, from the seeded random generator,
+/// without metadata (the layer counts then come from the names alone).
+fn random_raw(encoder_layers: usize, decoder_layers: usize) -> Raw {
+    let cfg = vertiformer::model::ModelConfig {
+        encoder_layers,
+        decoder_layers,
+        ..vertiformer::model::Preset::Small.config()
+    };
+    let ck = vertiformer::model::random::checkpoint(&cfg, 7);
+    let tensors = ck
+        .tensors
+        .into_iter()
+        .map(|(n, t)| {
+            let bytes = t.data.iter().flat_map(|v| v.to_le_bytes()).collect();
+            (n, Dtype::F32, t.shape, bytes)
+        })
+        .collect();
+    Raw {
+        tensors,
+        metadata: HashMap::new(),
+    }
+}
+
+#[test]
+fn a_layer_missing_one_tensor_is_an_error_not_a_shorter_model() {
+    // Without metadata the layer count came from the first missing linear1.weight: dropping
+    // that tensor of decoder layer 1 of three ran a one-layer decoder.
+    let mut raw = random_raw(2, 3);
+    assert_eq!(raw.load().unwrap().decoder_layers.len(), 3);
+    raw.remove("transformer_decoder.layers.1.linear1.weight");
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::MissingTensor { name } if name == "transformer_decoder.layers.1.linear1.weight"),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn a_whole_middle_layer_missing_is_an_error_naming_it() {
+    let mut raw = random_raw(3, 2);
+    raw.tensors
+        .retain(|t| !t.0.starts_with("encoder.transformer_encoder.layers.1."));
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::MissingTensor { name } if name.starts_with("encoder.transformer_encoder.layers.1.") && name.contains("layer 2")),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn a_typo_in_a_layer_zero_name_is_an_error() {
+    let mut raw = random_raw(2, 2);
+    raw.get_mut("encoder.transformer_encoder.layers.0.linear1.weight")
+        .0 = "encoder.transformer_encoder.layers.0.linear1.wieght".into();
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::MissingTensor { name } if name == "encoder.transformer_encoder.layers.0.linear1.weight"),
+        "{e:?}"
+    );
+    // One flipped header byte in a layer index ("layers.0" → "layers.8") is a gap.
+    let mut raw = random_raw(2, 2);
+    raw.get_mut("transformer_decoder.layers.0.norm3.bias").0 =
+        "transformer_decoder.layers.8.norm3.bias".into();
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::MissingTensor { name } if name.starts_with("transformer_decoder.layers.2.")),
+        "{e:?}"
+    );
+}
+
+#[test]
+fn zero_encoder_or_decoder_layers_is_an_error() {
+    for (prefix, field) in [
+        ("encoder.transformer_encoder.layers.", "encoder_layers"),
+        ("transformer_decoder.layers.", "decoder_layers"),
+    ] {
+        let mut raw = Raw::weights();
+        raw.tensors.retain(|t| !t.0.starts_with(prefix));
+        let e = raw.load().unwrap_err();
+        assert!(
+            matches!(&e, Error::Config { field: f, .. } if f == field),
+            "{prefix}: {e:?}"
+        );
+        message(&e);
+    }
+}
+
+#[test]
+fn a_learned_positional_table_that_is_missing_is_an_error() {
+    let mut raw = Raw::weights();
+    raw.remove("encoder.pos.pe");
+    raw.metadata.insert(
+        "vertiformer.config".into(),
+        r#"{"nhead": 4, "history_len": 6, "pos_encoding": "learned"}"#.into(),
+    );
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::MissingTensor { name } if name.starts_with("encoder.pos.pe") && name.contains("learned")),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn a_renamed_positional_table_is_an_error_not_a_computed_one() {
+    let mut raw = Raw::weights();
+    raw.get_mut("encoder.pos.pe").0 = "encoder.pos.qe".into();
+    raw.metadata.insert(
+        "vertiformer.config".into(),
+        r#"{"nhead": 4, "history_len": 6}"#.into(),
+    );
+    let e = raw.load().unwrap_err();
+    assert!(
+        matches!(&e, Error::MissingTensor { name } if name.contains("encoder.pos.qe")),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn non_finite_weights_name_the_tensor_and_first_bad_index() {
+    for bad in [f32::NAN, f32::INFINITY] {
+        let mut raw = Raw::weights();
+        let t = raw.get_mut("transformer_decoder.layers.1.linear2.weight");
+        // [64, 128]: flat index of [3, 17].
+        let flat = 3 * 128 + 17;
+        t.3[flat * 4..flat * 4 + 4].copy_from_slice(&bad.to_le_bytes());
+        let e = raw.load().unwrap_err();
+        assert!(
+            matches!(&e, Error::NonFiniteWeight { name, index, .. } if name == "transformer_decoder.layers.1.linear2.weight" && index == &vec![3, 17]),
+            "{e:?}"
+        );
+        message(&e);
+    }
+}
+
+#[test]
+fn finite_inputs_that_overflow_are_an_error_naming_the_output() {
+    let engine = vertiformer::Engine::new(
+        Arc::new(Raw::weights().load().unwrap()),
+        vertiformer::Backend::Cpu,
+    )
+    .unwrap();
+    for which in ["patches", "future_actions"] {
+        let mut set = golden_inputs();
+        match which {
+            "patches" => set.patches.data.iter_mut().for_each(|v| *v = 1e38),
+            _ => set
+                .future_actions
+                .as_mut()
+                .unwrap()
+                .data
+                .iter_mut()
+                .for_each(|v| *v = f32::MAX),
+        }
+        set.validate(engine.config()).unwrap();
+        let f = set.futures(vertiformer::Task::Fkd).unwrap();
+        let e = engine.forward(&set.history(), &f).unwrap_err();
+        assert!(
+            matches!(&e, Error::NonFiniteOutput { name, cause, .. } if name.starts_with("pred_") && cause.contains(which)),
+            "{which}: {e:?}"
+        );
+        message(&e);
+        // The decode alone says the same.
+        let ctx = engine.encode(&set.history()).unwrap();
+        let e = engine.decode(&ctx, &f, set.history().batch).unwrap_err();
+        assert!(matches!(e, Error::NonFiniteOutput { .. }), "{e:?}");
+    }
+}
+
+#[test]
+fn a_device_or_directory_is_not_read_as_a_checkpoint() {
+    for path in ["/dev/zero", "/tmp"] {
+        let path = std::path::Path::new(path);
+        if !path.exists() {
+            continue;
+        }
+        let e = TensorFile::read(path).unwrap_err();
+        assert!(
+            matches!(&e, Error::Format { reason, .. } if reason.contains("not a regular file")),
+            "{e:?}"
+        );
+        message(&e);
+    }
+}
+
+#[test]
+fn an_unknown_input_tensor_is_an_error_listing_the_known_ones() {
+    let set = golden_inputs();
+    let mut tensors = vec![
+        ("patches".to_string(), set.patches.clone()),
+        ("actions".to_string(), set.actions.clone()),
+        ("poses".to_string(), set.poses.clone()),
+    ];
+    // `future_action`, a typo, would have silently run the BC task.
+    tensors.push(("future_action".into(), set.future_actions.clone().unwrap()));
+    let bytes = vertiformer::model::tensors::to_bytes(&tensors, None).unwrap();
+    let file = TensorFile::from_bytes(bytes, "typo.safetensors").unwrap();
+    let e = InputSet::from_file(&file).unwrap_err();
+    assert!(
+        matches!(&e, Error::Input { name, reason } if name == "future_action" && reason.contains("future_actions")),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+#[test]
+fn an_input_of_the_wrong_rank_says_so() {
+    let mut set = golden_inputs();
+    set.patches.shape = vec![24, 16, 16];
+    let cfg = small_model().weights().config;
+    let e = set.validate(&cfg).unwrap_err();
+    assert!(
+        matches!(&e, Error::Input { name, reason } if name == "patches" && reason.contains("rank 3") && reason.contains("rank 4")),
+        "{e:?}"
+    );
+    message(&e);
+}
+
+/// The fixture's raw bytes split into header JSON and data section, and joined back.
+fn split(bytes: &[u8]) -> (serde_json::Map<String, serde_json::Value>, Vec<u8>) {
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    (header, bytes[8 + n..].to_vec())
+}
+
+fn join(header: &serde_json::Map<String, serde_json::Value>, data: &[u8]) -> Vec<u8> {
+    let h = serde_json::to_vec(header).unwrap();
+    let mut out = (h.len() as u64).to_le_bytes().to_vec();
+    out.extend(h);
+    out.extend(data);
+    out
+}
+
+fn offsets(v: &serde_json::Value) -> (u64, u64) {
+    let o = v["data_offsets"].as_array().unwrap();
+    (o[0].as_u64().unwrap(), o[1].as_u64().unwrap())
+}
+
+#[test]
+fn header_faults_name_the_tensors_at_fault() {
+    let bytes = std::fs::read(fixture("official_small_weights.safetensors")).unwrap();
+    let (header, data) = split(&bytes);
+    let victim = "encoder.mid_norm.weight";
+    let (_, end) = offsets(&header[victim]);
+    let next = header
+        .iter()
+        .filter(|(k, _)| *k != "__metadata__")
+        .find(|(_, v)| offsets(v).0 == end)
+        .map(|(k, _)| k.clone())
+        .unwrap();
+
+    // A hole of 4 bytes after the victim: both neighbours are named.
+    let mut h = header.clone();
+    for (k, v) in h.iter_mut() {
+        if k == "__metadata__" {
+            continue;
+        }
+        let (s, e) = offsets(v);
+        if s >= end {
+            v["data_offsets"] = serde_json::json!([s + 4, e + 4]);
+        }
+    }
+    let mut d = data.clone();
+    d.splice(end as usize..end as usize, [0u8; 4]);
+    let e = TensorFile::from_bytes(join(&h, &d), "hole").unwrap_err();
+    let m = message(&e);
+    assert!(
+        m.contains(victim) && m.contains(&next) && m.contains("4 bytes"),
+        "{m}"
+    );
+
+    // A shape that disagrees with its byte range names the tensor, not "invalid shape".
+    let mut h = header.clone();
+    h[victim]["shape"] = serde_json::json!([65]);
+    let m = message(&TensorFile::from_bytes(join(&h, &data), "shape").unwrap_err());
+    assert!(m.contains(victim) && m.contains("[65]"), "{m}");
+
+    // An unknown dtype, and a dtype whose size disagrees.
+    for (dtype, says) in [("F31", "not a safetensors dtype"), ("F16", "take")] {
+        let mut h = header.clone();
+        h[victim]["dtype"] = serde_json::json!(dtype);
+        let m = message(&TensorFile::from_bytes(join(&h, &data), "dtype").unwrap_err());
+        assert!(m.contains(victim) && m.contains(says), "{dtype}: {m}");
+    }
+
+    // A truncated data section names the last tensor.
+    let m = message(
+        &TensorFile::from_bytes(join(&header, &data[..data.len() - 8]), "cut").unwrap_err(),
+    );
+    assert!(m.contains("truncated"), "{m}");
 }

@@ -6,7 +6,8 @@ mod common;
 use std::process::Command;
 
 use common::{assert_close, fixture};
-use vertiformer::model::TensorFile;
+use vertiformer::model::tensors::{self, Tensor};
+use vertiformer::model::{InputSet, TensorFile};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_vertiformer"))
@@ -16,6 +17,23 @@ fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("vertiformer-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir.join(name)
+}
+
+/// The golden file's five input tensors alone (the golden also holds the reference's outputs,
+/// which `infer` would refuse as unknown inputs), written once per test process.
+fn golden_inputs() -> std::path::PathBuf {
+    static PATH: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
+    PATH.get_or_init(|| {
+        let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+        let tensors: Vec<(String, Tensor)> = InputSet::NAMES
+            .iter()
+            .map(|n| (n.to_string(), golden.f32(n).unwrap()))
+            .collect();
+        let path = tmp("golden-inputs.safetensors");
+        tensors::write(&path, &tensors, None).unwrap();
+        path
+    })
+    .clone()
 }
 
 fn run_ok(cmd: &mut Command) -> String {
@@ -37,7 +55,7 @@ fn infer_reproduces_the_goldens_for_every_task() {
                 .arg("--weights")
                 .arg(fixture("official_small_weights.safetensors"))
                 .arg("--inputs")
-                .arg(fixture("official_small_golden.safetensors"))
+                .arg(golden_inputs())
                 .arg("--output")
                 .arg(&out),
         );
@@ -64,7 +82,7 @@ fn infer_on_the_gpu_reproduces_the_goldens() {
             bin()
                 .args(["infer", "--backend", "gpu", "--task", task])
                 .arg("--inputs")
-                .arg(fixture("official_small_golden.safetensors"))
+                .arg(golden_inputs())
                 .arg("--output")
                 .arg(&out),
         );
@@ -92,7 +110,7 @@ fn infer_without_task_follows_the_futures_present() {
     let stdout = run_ok(
         bin()
             .args(["infer", "--backend", "cpu", "--inputs"])
-            .arg(fixture("official_small_golden.safetensors"))
+            .arg(golden_inputs())
             .arg("--output")
             .arg(&out),
     );

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use common::{errors, fixture};
 use vertiformer::cpu::CpuModel;
 use vertiformer::model::weights::LoadOptions;
-use vertiformer::model::{Futures, History, InputSet, Weights};
+use vertiformer::model::{Futures, History, InputSet, TensorFile, Weights};
 
 #[test]
 fn shared_context_decode_equals_broadcast_history_decode() {
@@ -18,7 +18,9 @@ fn shared_context_decode_equals_broadcast_history_decode() {
     )
     .unwrap();
     let model = CpuModel::new(Arc::new(w));
-    let set = InputSet::read(&fixture("official_small_golden.safetensors")).unwrap();
+    let set =
+        InputSet::take(&TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap())
+            .unwrap();
     let one = |v: &[f32], b: usize| v[..v.len() / b].to_vec();
     let (p1, a1, q1) = (
         one(&set.patches.data, 4),

@@ -64,7 +64,7 @@ fn gpu_forward_matches_goldens_and_cpu_for_all_tasks() {
     let model = GpuModel::new(w.clone(), gpu, 8).unwrap();
     let g = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
     let f64_of = |n: &str| g.f64(n).unwrap().1;
-    let inputs = InputSet::from_file(&g).unwrap();
+    let inputs = InputSet::take(&g).unwrap();
     let h = inputs.history();
     let ctx = model.encode(&h).unwrap();
     assert_close(

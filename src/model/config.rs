@@ -199,6 +199,18 @@ pub struct ConfigMetadata {
     pub pred_len: Option<usize>,
     /// `S`.
     pub patch_size: Option<usize>,
+    /// How `encoder.pos.pe` was made; with `learned`, a checkpoint without it is an error.
+    pub pos_encoding: Option<PosEncoding>,
+}
+
+/// The encoder's positional encoding (metadata field `pos_encoding`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PosEncoding {
+    /// The fixed table of SPEC §2 (a buffer; it can be recomputed).
+    Sinusoidal,
+    /// A trained parameter (it cannot).
+    Learned,
 }
 
 impl ConfigMetadata {
@@ -243,6 +255,7 @@ impl ConfigMetadata {
             history_len: Some(cfg.history_len),
             pred_len: Some(cfg.pred_len),
             patch_size: Some(cfg.patch_size),
+            pos_encoding: None,
         }
     }
 }

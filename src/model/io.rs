@@ -125,22 +125,28 @@ pub fn check_input(name: &str, data: &[f32], batch: usize, per: &[usize]) -> Res
     check_finite(name, data, &[&[batch], per].concat())
 }
 
+/// The multi-index in `shape` and value of the first NaN or infinity in `data`, if any.
+pub fn first_non_finite(data: &[f32], shape: &[usize]) -> Option<(Vec<usize>, f32)> {
+    let flat = data.iter().position(|v| !v.is_finite())?;
+    let mut index = vec![0; shape.len()];
+    let mut rest = flat;
+    for (i, &dim) in shape.iter().enumerate().rev() {
+        index[i] = rest % dim.max(1);
+        rest /= dim.max(1);
+    }
+    Some((index, data[flat]))
+}
+
 /// Errors on the first NaN or infinity, naming its multi-index in `shape`.
 pub fn check_finite(name: &str, data: &[f32], shape: &[usize]) -> Result<()> {
-    if let Some(flat) = data.iter().position(|v| !v.is_finite()) {
-        let mut index = vec![0; shape.len()];
-        let mut rest = flat;
-        for (i, &dim) in shape.iter().enumerate().rev() {
-            index[i] = rest % dim.max(1);
-            rest /= dim.max(1);
-        }
-        return Err(Error::NonFinite {
+    match first_non_finite(data, shape) {
+        Some((index, value)) => Err(Error::NonFinite {
             name: name.to_string(),
             index,
-            value: data[flat],
-        });
+            value,
+        }),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 impl History<'_> {
@@ -203,13 +209,39 @@ pub struct InputSet {
 }
 
 impl InputSet {
-    /// Reads the input tensors from a safetensors file (other tensors in it are ignored).
+    /// The tensor names an input file may hold.
+    pub const NAMES: [&'static str; 5] = [
+        "patches",
+        "actions",
+        "poses",
+        "future_actions",
+        "future_poses",
+    ];
+
+    /// Reads the input tensors from a safetensors file.
     pub fn read(path: &Path) -> Result<Self> {
         Self::from_file(&TensorFile::read(path)?)
     }
 
-    /// Takes the input tensors from a parsed file.
+    /// Takes the input tensors from a parsed file. A tensor of any other name is an error (a
+    /// typo such as `future_action` would otherwise silently change the task).
     pub fn from_file(f: &TensorFile) -> Result<Self> {
+        if let Some(other) = f.names().find(|n| !Self::NAMES.contains(n)) {
+            return Err(Error::input(
+                other,
+                format!(
+                    "{}: not an input the engine knows (it accepts {})",
+                    f.what(),
+                    Self::NAMES.join(", ")
+                ),
+            ));
+        }
+        Self::take(f)
+    }
+
+    /// Takes the input tensors from a file that may hold others besides (a golden file with
+    /// the reference's outputs next to its inputs); [`InputSet::from_file`] refuses those.
+    pub fn take(f: &TensorFile) -> Result<Self> {
         let opt = |name: &str| f.contains(name).then(|| f.f32(name)).transpose();
         Ok(InputSet {
             patches: f.f32("patches")?,
@@ -249,11 +281,16 @@ impl InputSet {
             let mut expected = vec![batch];
             expected.extend(dims.iter().map(|d| d.1));
             if shape.len() != expected.len() {
-                return Err(Error::Shape {
-                    name: name.to_string(),
-                    expected,
-                    found: shape.clone(),
-                });
+                let axes: Vec<&str> = dims.iter().map(|d| d.0).collect();
+                return Err(Error::input(
+                    *name,
+                    format!(
+                        "has rank {} (shape {shape:?}), expected rank {}: [B, {}] = {expected:?}",
+                        shape.len(),
+                        expected.len(),
+                        axes.join(", ")
+                    ),
+                ));
             }
             if shape[0] != batch {
                 return Err(Error::input(
@@ -325,6 +362,46 @@ impl InputSet {
 }
 
 impl Prediction {
+    /// Errors on the first non-finite prediction ([`Error::NonFiniteOutput`]), naming the output
+    /// and its index; `inputs` (name, values) are what the forward read, and the error says
+    /// which held the largest magnitude, since finite inputs far outside the model's units are
+    /// what overflows.
+    pub fn check_finite(&self, pred_len: usize, inputs: &[(&str, &[f32])]) -> Result<()> {
+        for (name, data, width) in [
+            ("pred_poses", &self.poses, 6),
+            ("pred_actions", &self.actions, 2),
+        ] {
+            if let Some((index, value)) = first_non_finite(data, &[self.batch, pred_len, width]) {
+                let largest = inputs
+                    .iter()
+                    .filter_map(|(n, v)| {
+                        v.iter()
+                            .map(|x| x.abs())
+                            .max_by(f32::total_cmp)
+                            .map(|m| (*n, m))
+                    })
+                    .max_by(|a, b| a.1.total_cmp(&b.1));
+                let cause = match largest {
+                    Some((n, m)) => format!(
+                        "weights and inputs are finite, so the arithmetic overflowed f32; the \
+                         largest input magnitude is {m:e} in `{n}` (the model expects values \
+                         of order 1, SPEC §6)"
+                    ),
+                    None => {
+                        "weights and inputs are finite, so the arithmetic overflowed f32".into()
+                    }
+                };
+                return Err(Error::NonFiniteOutput {
+                    name: name.into(),
+                    index,
+                    value,
+                    cause,
+                });
+            }
+        }
+        Ok(())
+    }
+
     /// The output tensors of `vertiformer infer`: `pred_poses [B,P,6]`, `pred_actions [B,P,2]`.
     pub fn tensors(&self, pred_len: usize) -> Vec<(String, Tensor)> {
         vec![

@@ -2,6 +2,7 @@
 //! output tensors.
 
 pub mod config;
+mod header;
 pub mod io;
 pub mod random;
 pub mod tensors;

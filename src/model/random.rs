@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use crate::model::config::{CONFIG_KEY, ConfigMetadata, ModelConfig};
+use crate::model::config::{CONFIG_KEY, ConfigMetadata, ModelConfig, PosEncoding};
 use crate::model::io::InputSet;
 use crate::model::tensors::{self, Tensor, TensorFile};
 use crate::model::weights::{LoadOptions, TIED_PAIR, Weights, sinusoidal_pe};
@@ -150,7 +150,11 @@ pub fn checkpoint(cfg: &ModelConfig, seed: u64) -> Checkpoint {
     let metadata = HashMap::from([
         (
             CONFIG_KEY.to_string(),
-            serde_json::to_string(&ConfigMetadata::of(cfg)).expect("config serialises"),
+            serde_json::to_string(&ConfigMetadata {
+                pos_encoding: Some(PosEncoding::Sinusoidal),
+                ..ConfigMetadata::of(cfg)
+            })
+            .expect("config serialises"),
         ),
         (
             "vertiformer.note".to_string(),

@@ -2,11 +2,17 @@
 //! truncated or corrupt files) and writing (with `__metadata__`).
 
 use std::collections::{BTreeMap, HashMap};
+use std::io::Read;
 use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 
 use crate::error::{Error, Result};
+use crate::model::header;
+
+/// Largest safetensors file [`TensorFile::read`] accepts: 8 GiB, about 100 times a paper-size
+/// checkpoint in f32 (85 MB) and far beyond any input batch a planner makes.
+pub const MAX_FILE_BYTES: u64 = 8 << 30;
 
 /// One tensor converted to f32, with its shape.
 #[derive(Debug, Clone, PartialEq)]
@@ -43,18 +49,46 @@ pub struct TensorFile {
 }
 
 impl TensorFile {
-    /// Reads and validates a file.
+    /// Reads and validates a file. Only a regular file of at most [`MAX_FILE_BYTES`] is read:
+    /// a device (`/dev/zero`), a pipe or a directory is refused before anything is allocated.
     pub fn read(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        let io = |source| Error::Io {
             path: path.to_path_buf(),
             source,
-        })?;
-        Self::from_bytes(bytes, path.display().to_string())
+        };
+        let file = std::fs::File::open(path).map_err(io)?;
+        let meta = file.metadata().map_err(io)?;
+        let what = path.display().to_string();
+        if !meta.is_file() {
+            return Err(Error::format(
+                what,
+                "not a regular file (a device, pipe or directory cannot hold a safetensors file)",
+            ));
+        }
+        let too_big = |len: u64| {
+            Error::format(
+                what.clone(),
+                format!("{len} bytes or more, past the {MAX_FILE_BYTES} this reader accepts"),
+            )
+        };
+        if meta.len() > MAX_FILE_BYTES {
+            return Err(too_big(meta.len()));
+        }
+        // The cap also holds for files whose size the metadata does not tell (procfs).
+        let mut bytes = Vec::with_capacity(meta.len() as usize);
+        file.take(MAX_FILE_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(io)?;
+        if bytes.len() as u64 > MAX_FILE_BYTES {
+            return Err(too_big(bytes.len() as u64));
+        }
+        Self::from_bytes(bytes, what)
     }
 
     /// Validates an in-memory file; `what` names it in errors.
     pub fn from_bytes(bytes: Vec<u8>, what: impl Into<String>) -> Result<Self> {
         let what = what.into();
+        header::check(&bytes, &what)?;
         let (entries, metadata) = {
             let st = SafeTensors::deserialize(&bytes)
                 .map_err(|e| Error::format(what.clone(), describe(&e, bytes.len())))?;

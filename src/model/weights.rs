@@ -7,7 +7,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::model::config::{
-    CONFIG_KEY, ConfigMetadata, DEFAULT_HEADS, ModelConfig, STATS_KEY, Stats,
+    CONFIG_KEY, ConfigMetadata, DEFAULT_HEADS, ModelConfig, PosEncoding, STATS_KEY, Stats,
 };
 use crate::model::tensors::TensorFile;
 
@@ -176,18 +176,31 @@ pub struct LoadReport {
     pub derived: Vec<String>,
     /// Where the head count came from.
     pub heads_source: Option<HeadsSource>,
+    /// Positions of the encoder's positional table (`P + T`).
+    pub pos_positions: usize,
 }
 
 impl LoadReport {
-    /// The warning for unknown tensors, if any.
-    pub fn warning(&self) -> Option<String> {
-        (!self.unknown.is_empty()).then(|| {
-            format!(
+    /// Warnings for the user: tensors the engine does not know, and a positional table computed
+    /// because the file has none.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        if !self.unknown.is_empty() {
+            w.push(format!(
                 "ignoring {} tensor(s) the engine does not know: {}",
                 self.unknown.len(),
                 self.unknown.join(", ")
-            )
-        })
+            ));
+        }
+        if self.derived.iter().any(|d| d.starts_with(POS)) {
+            w.push(format!(
+                "the checkpoint has no `{POS}`: using the sinusoidal table of SPEC §2 computed \
+                 for {} positions (a checkpoint trained with a learned table must store it; \
+                 set \"pos_encoding\": \"learned\" in {CONFIG_KEY} to make its absence an error)",
+                self.pos_positions
+            ));
+        }
+        w
     }
 }
 
@@ -266,6 +279,13 @@ impl<'a> Reader<'a> {
             });
         }
         let t = self.file.f32(original)?;
+        if let Some((index, value)) = crate::model::io::first_non_finite(&t.data, &t.shape) {
+            return Err(Error::NonFiniteWeight {
+                name: original.clone(),
+                index,
+                value,
+            });
+        }
         if t.shape != expected {
             return Err(Error::Shape {
                 name: name.to_string(),
@@ -313,13 +333,38 @@ impl<'a> Reader<'a> {
         Ok(Attention { in_proj, out_proj })
     }
 
-    fn count_layers(&self, prefix: &str) -> usize {
-        (0..)
-            .take_while(|i| self.has(&format!("{prefix}.{i}.linear1.weight")))
-            .count()
+    /// The number of layers under `prefix` (`….layers`), counted from every index any tensor
+    /// name carries: a layer index with no tensors below the highest one is an error naming the
+    /// tensor that is missing, and so is a model with no layers at all (an incomplete layer is
+    /// caught when its tensors are read).
+    fn layer_count(&self, prefix: &str, field: &str) -> Result<usize> {
+        let indices: BTreeSet<usize> = self
+            .names
+            .keys()
+            .filter_map(|n| n.strip_prefix(prefix)?.strip_prefix('.'))
+            .filter_map(|rest| rest.split_once('.'))
+            .filter_map(|(i, _)| i.parse().ok())
+            .collect();
+        let Some(&last) = indices.last() else {
+            return Err(Error::config(
+                field,
+                format!(
+                    "the checkpoint has no `{prefix}.N.*` tensors; a VertiFormer has at least \
+                     one layer there"
+                ),
+            ));
+        };
+        if let Some(gap) = (0..last).find(|i| !indices.contains(i)) {
+            return Err(Error::MissingTensor {
+                name: format!(
+                    "{prefix}.{gap}.linear1.weight (layer {gap} has no tensors at all, but the \
+                     file holds tensors of layer {last})"
+                ),
+            });
+        }
+        Ok(last + 1)
     }
 }
-
 /// Shape check for the tensors the configuration is inferred from.
 fn dims<const N: usize>(r: &Reader<'_>, name: &str, what: &str) -> Result<[usize; N]> {
     let shape = r.shape(name).ok_or_else(|| Error::MissingTensor {
@@ -359,12 +404,12 @@ impl Weights {
             config.history_len,
         );
 
-        let pos = if r.has("encoder.pos.pe") {
-            r.take("encoder.pos.pe", &[1, p + t, d])?
+        report.pos_positions = p + t;
+        let pos = if r.has(POS) {
+            r.take(POS, &[1, p + t, d])?
         } else {
-            report
-                .derived
-                .push("encoder.pos.pe (sinusoidal, computed)".into());
+            missing_pos(&meta)?;
+            report.derived.push(format!("{POS} (sinusoidal, computed)"));
             sinusoidal_pe(p + t, d)
         };
         let enc_layers = (0..config.encoder_layers)
@@ -445,6 +490,23 @@ impl Weights {
                 report.unknown.push(original.clone());
             }
         }
+        // A table computed in place of an absent one is only safe when no tensor the engine
+        // does not know could be that table under another name (one flipped header byte).
+        if !r.has(POS) {
+            let shape = [1, p + t, d];
+            if let Some(name) = report
+                .unknown
+                .iter()
+                .find(|n| file.shape(n) == Some(&shape[..]))
+            {
+                return Err(Error::MissingTensor {
+                    name: format!(
+                        "{POS} (tensor `{name}`, which the engine does not know, has its shape \
+                         {shape:?}: renamed?)"
+                    ),
+                });
+            }
+        }
         Ok((weights, report))
     }
 
@@ -501,6 +563,22 @@ impl Weights {
             + lin(&self.pose_decoder)
             + lin(&self.action_decoder)
     }
+}
+
+/// The encoder's positional table.
+const POS: &str = "encoder.pos.pe";
+
+/// May the absent positional table be computed? Not when the metadata says it was learned.
+fn missing_pos(meta: &ConfigMetadata) -> Result<()> {
+    if meta.pos_encoding == Some(PosEncoding::Learned) {
+        return Err(Error::MissingTensor {
+            name: format!(
+                "{POS} ({CONFIG_KEY} says the positional encoding was learned, so it cannot be \
+                 computed)"
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Reads the tied top-level pair under whichever name(s) the file has.
@@ -560,18 +638,13 @@ fn infer_config(
             format!("encoder.img_encoder.weight takes {s2} inputs, not a square S×S patch"),
         ));
     }
-    let encoder_layers = r.count_layers("encoder.transformer_encoder.layers");
-    let decoder_layers = r.count_layers("transformer_decoder.layers");
-    let ff_name = if encoder_layers > 0 {
-        "encoder.transformer_encoder.layers.0.linear1.weight"
-    } else {
-        "transformer_decoder.layers.0.linear1.weight"
-    };
-    let dim_feedforward = if encoder_layers + decoder_layers > 0 {
-        dims::<2>(r, ff_name, "[F, D]")?[0]
-    } else {
-        meta.dim_feedforward.unwrap_or(d)
-    };
+    let encoder_layers = r.layer_count("encoder.transformer_encoder.layers", "encoder_layers")?;
+    let decoder_layers = r.layer_count("transformer_decoder.layers", "decoder_layers")?;
+    let dim_feedforward = dims::<2>(
+        r,
+        "encoder.transformer_encoder.layers.0.linear1.weight",
+        "[F, D]",
+    )?[0];
     let history_len = if r.has("encoder.pos.pe") {
         let [_, n, _] = dims::<3>(r, "encoder.pos.pe", "[1, P+T, D]")?;
         n.checked_sub(p).filter(|&t| t > 0).ok_or_else(|| {

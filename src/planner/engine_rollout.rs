@@ -273,7 +273,7 @@ impl RolloutModel for EngineRollout {
                 actions: Some(&futures),
                 poses: None,
             };
-            let pred = self.engine.decode(&ctx, &futs, k)?;
+            let pred = self.engine.decode_lenient(&ctx, &futs, k)?;
             lap(&mut timing.decode_ms);
             let last = c + 1 == horizon / p;
             for kk in 0..k {

@@ -35,7 +35,7 @@ pub fn load_weights(path: Option<&Path>, heads: Option<usize>) -> Result<(Weight
 /// Loads the weights and builds an engine, printing load warnings and backend notes.
 pub fn engine(path: Option<&Path>, heads: Option<usize>, backend: Backend) -> Result<Engine> {
     let (weights, report) = load_weights(path, heads)?;
-    if let Some(w) = report.warning() {
+    for w in report.warnings() {
         eprintln!("warning: {w}");
     }
     let engine = Engine::new(Arc::new(weights), backend)?;
