@@ -83,19 +83,19 @@ fn forward(c: &mut Criterion, gpu: bool) {
 fn gemm(c: &mut Criterion, gpu: &Gpu) {
     const M: usize = 9000;
     const K: usize = 512;
-    let kernel = Gemm::new(gpu);
+    let kernel = Gemm::new(gpu).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let mut random =
         |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
-    let x = gpu.upload("x", &random(M * pad4(K)));
+    let x = gpu.upload("x", &random(M * pad4(K))).unwrap();
     let mut g = c.benchmark_group("gpu_gemm");
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(5));
     for n in [512usize, 1536] {
-        let w = gpu.upload("w", &random(n * pad4(K)));
-        let b = gpu.upload("b", &random(n));
-        let y = gpu.zeroed("y", M * n);
+        let w = gpu.upload("w", &random(n * pad4(K))).unwrap();
+        let b = gpu.upload("b", &random(n)).unwrap();
+        let y = gpu.zeroed("y", M * n).unwrap();
         let shape = GemmShape::packed(M, n, K, n, 0, Epilogue::Store);
         let ops = GemmOperands {
             x: &x,
@@ -104,7 +104,7 @@ fn gemm(c: &mut Criterion, gpu: &Gpu) {
             y: &y,
         };
         let mut cache = BindCache::default();
-        let mut uniforms = Uniforms::new(gpu, 1);
+        let mut uniforms = Uniforms::new(gpu, 1).unwrap();
         let mut once = || {
             let mut rec = Recorder::new(gpu, &mut cache, &mut uniforms);
             kernel.record(&mut rec, ops, &shape).unwrap();

@@ -63,8 +63,8 @@ fn bench(c: &mut Criterion) {
             println!("patches: GPU adapter {}", gpu.describe());
             let kernel = Patches::new(&gpu).unwrap();
             let gmap = GpuMap::new(&gpu, &map).unwrap();
-            let pose_buf = gpu.upload("poses", bytemuck::cast_slice(&poses));
-            let out_buf = gpu.zeroed("patches", POSES * spec.values());
+            let pose_buf = gpu.upload("poses", bytemuck::cast_slice(&poses)).unwrap();
+            let out_buf = gpu.zeroed("patches", POSES * spec.values()).unwrap();
             let ops = PatchOperands {
                 map: &gmap,
                 poses: &pose_buf,
@@ -72,7 +72,7 @@ fn bench(c: &mut Criterion) {
             };
             let shape = PatchShape::packed(POSES, spec);
             let mut cache = BindCache::default();
-            let mut uniforms = Uniforms::new(&gpu, 1);
+            let mut uniforms = Uniforms::new(&gpu, 1).unwrap();
             g.bench_function("gpu_dispatch", |b| {
                 b.iter(|| {
                     let mut rec = Recorder::new(&gpu, &mut cache, &mut uniforms);

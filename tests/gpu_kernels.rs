@@ -30,7 +30,7 @@ fn random(rng: &mut ChaCha8Rng, len: usize) -> Vec<f32> {
 /// Records what `f` asks for into one submission and waits for it.
 fn run(gpu: &Gpu, f: impl FnOnce(&mut Recorder<'_>)) {
     let mut cache = BindCache::default();
-    let mut uniforms = Uniforms::new(gpu, 16);
+    let mut uniforms = Uniforms::new(gpu, 16).unwrap();
     let mut rec = Recorder::new(gpu, &mut cache, &mut uniforms);
     f(&mut rec);
     rec.submit_and_wait().unwrap();
@@ -87,10 +87,10 @@ fn check_gemm(gpu: &Gpu, gemm: &Gemm, c: &GemmCase, rng: &mut ChaCha8Rng) {
         c.epilogue,
     );
 
-    let xb = gpu.upload("x", &strided(&x, m, k, ldx, x_off));
-    let wb = gpu.upload("w", &strided(&w, n, k, ldw, 0));
-    let bb = gpu.upload("b", &b);
-    let yb = gpu.upload("y", &y0);
+    let xb = gpu.upload("x", &strided(&x, m, k, ldx, x_off)).unwrap();
+    let wb = gpu.upload("w", &strided(&w, n, k, ldw, 0)).unwrap();
+    let bb = gpu.upload("b", &b).unwrap();
+    let yb = gpu.upload("y", &y0).unwrap();
     let shape = GemmShape {
         m,
         n,
@@ -161,7 +161,7 @@ fn gemm_matches_cpu_on_odd_shapes_for_every_epilogue() {
     };
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     for variant in [Style::Shared, Style::Direct] {
-        let gemm = Gemm::with_variant(&gpu, variant);
+        let gemm = Gemm::with_variant(&gpu, variant).unwrap();
         let shapes = [
             (1, 1, 1),
             (1, 67, 130),
@@ -206,10 +206,12 @@ fn gemm_gelu_erf_is_accurate_over_the_f32_range() {
         e *= 1.37;
     }
     let n = v.len();
-    let xb = gpu.upload("x", &strided(&v, n, 1, 4, 0));
-    let wb = gpu.upload("w", &[1.0, f32::NAN, f32::NAN, f32::NAN]);
-    let yb = gpu.upload("y", &vec![f32::NAN; n]);
-    let gemm = Gemm::new(&gpu);
+    let xb = gpu.upload("x", &strided(&v, n, 1, 4, 0)).unwrap();
+    let wb = gpu
+        .upload("w", &[1.0, f32::NAN, f32::NAN, f32::NAN])
+        .unwrap();
+    let yb = gpu.upload("y", &vec![f32::NAN; n]).unwrap();
+    let gemm = Gemm::new(&gpu).unwrap();
     run(&gpu, |rec| {
         let ops = GemmOperands {
             x: &xb,
@@ -252,7 +254,7 @@ fn norms_match_cpu_on_strided_rows() {
     let variants = [Style::Shared, Style::Direct];
     let cases = variants.into_iter().flat_map(|v| shapes.map(|s| (v, s)));
     for (variant, (rows, width)) in cases {
-        let norm = Norm::with_variant(&gpu, variant);
+        let norm = Norm::with_variant(&gpu, variant).unwrap();
         for kind in [NormKind::Layer, NormKind::Rms] {
             let (ldx, x_off, ldy, y_off) = (width + 3, 2, width + 5, 1);
             // Values with an offset so LayerNorm's mean matters.
@@ -272,10 +274,14 @@ fn norms_match_cpu_on_strided_rows() {
                     ops::rms_norm(&mut want, width, &nw);
                 }
             }
-            let xb = gpu.upload("x", &strided(&x, rows, width, ldx, x_off));
-            let gb = gpu.upload("gamma", &nw.weight);
-            let bb = nw.bias.as_ref().map(|b| gpu.upload("beta", b));
-            let yb = gpu.upload("y", &vec![f32::NAN; y_off + rows * ldy]);
+            let xb = gpu
+                .upload("x", &strided(&x, rows, width, ldx, x_off))
+                .unwrap();
+            let gb = gpu.upload("gamma", &nw.weight).unwrap();
+            let bb = nw.bias.as_ref().map(|b| gpu.upload("beta", b).unwrap());
+            let yb = gpu
+                .upload("y", &vec![f32::NAN; y_off + rows * ldy])
+                .unwrap();
             run(&gpu, |rec| {
                 let ops = NormOperands {
                     x: &xb,
@@ -326,7 +332,7 @@ fn attention_matches_cpu_including_shared_context() {
     let Some(gpu) = common::gpu_or_skip("attention_matches_cpu_including_shared_context") else {
         return;
     };
-    let attn = Attention::new(&gpu);
+    let attn = Attention::new(&gpu).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(13);
     // (queries, keys, d_model, heads, causal, batch, shared keys/values)
     let cases = [
@@ -369,9 +375,9 @@ fn attention_matches_cpu_including_shared_context() {
             rows(&kv, 2 * d + 1, d, per_kv),
             &mut want,
         );
-        let qb = gpu.upload("q", &q);
-        let kvb = gpu.upload("kv", &kv);
-        let ob = gpu.upload("out", &vec![f32::NAN; batch * nq * d]);
+        let qb = gpu.upload("q", &q).unwrap();
+        let kvb = gpu.upload("kv", &kv).unwrap();
+        let ob = gpu.upload("out", &vec![f32::NAN; batch * nq * d]).unwrap();
         let place = |stride, offset, rows_per_candidate| Place {
             stride,
             offset,
@@ -412,7 +418,7 @@ fn copy_rows_assembles_broadcasts_and_gathers_exactly() {
     else {
         return;
     };
-    let embed = Embed::new(&gpu);
+    let embed = Embed::new(&gpu).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(17);
     let (batch, p, t, d) = (7, 3, 6, 20);
     let n = p + t;
@@ -421,14 +427,18 @@ fn copy_rows_assembles_broadcasts_and_gathers_exactly() {
     let ctx = random(&mut rng, p * d);
     let mask = random(&mut rng, p * d / 2);
     let (tb, peb, cb, mb) = (
-        gpu.upload("tok", &tok),
-        gpu.upload("pe", &pe),
-        gpu.upload("ctx", &ctx),
-        gpu.upload("mask", &mask),
+        gpu.upload("tok", &tok).unwrap(),
+        gpu.upload("pe", &pe).unwrap(),
+        gpu.upload("ctx", &ctx).unwrap(),
+        gpu.upload("mask", &mask).unwrap(),
     );
-    let seq = gpu.upload("seq", &vec![f32::NAN; batch * n * d]);
-    let gathered = gpu.upload("gathered", &vec![f32::NAN; batch * p * d]);
-    let masked = gpu.upload("masked", &vec![f32::NAN; batch * p * d]);
+    let seq = gpu.upload("seq", &vec![f32::NAN; batch * n * d]).unwrap();
+    let gathered = gpu
+        .upload("gathered", &vec![f32::NAN; batch * p * d])
+        .unwrap();
+    let masked = gpu
+        .upload("masked", &vec![f32::NAN; batch * p * d])
+        .unwrap();
     let map = |stride, offset, group, first| RowMap {
         stride,
         offset,

@@ -119,7 +119,7 @@ fn cpu(map: &ElevationMap, poses: &[Pose], spec: &PatchSpec) -> Vec<f32> {
 /// Records one cut into a fresh recorder and waits for it.
 fn run(gpu: &Gpu, kernel: &Patches, ops: PatchOperands<'_>, shape: &PatchShape) {
     let mut cache = BindCache::default();
-    let mut uniforms = Uniforms::new(gpu, 4);
+    let mut uniforms = Uniforms::new(gpu, 4).unwrap();
     let mut rec = Recorder::new(gpu, &mut cache, &mut uniforms);
     kernel.record(&mut rec, ops, shape).unwrap();
     rec.submit_and_wait().unwrap();
@@ -151,8 +151,10 @@ fn gpu_patches_match_the_cpu_on_a_rough_map() {
         );
         let want = cpu(&map, &poses, &spec);
         let gmap = GpuMap::new(&gpu, &map).unwrap();
-        let pose_buf = gpu.upload("poses", bytemuck::cast_slice(&poses));
-        let out = gpu.upload("patches", &vec![f32::NAN; poses.len() * n]);
+        let pose_buf = gpu.upload("poses", bytemuck::cast_slice(&poses)).unwrap();
+        let out = gpu
+            .upload("patches", &vec![f32::NAN; poses.len() * n])
+            .unwrap();
         let ops = PatchOperands {
             map: &gmap,
             poses: &pose_buf,
@@ -190,14 +192,14 @@ fn strided_poses_and_a_history_slot() {
     for (k, p) in poses.iter().enumerate() {
         padded[3 + 8 * k..3 + 8 * k + 6].copy_from_slice(&p.to_array());
     }
-    let pose_buf = gpu.upload("poses", &padded);
+    let pose_buf = gpu.upload("poses", &padded).unwrap();
     // The history: the other slots and the row padding hold their own values, slot t NaN.
     let mut history: Vec<f32> = (0..b * slots * ld).map(|i| i as f32).collect();
     for k in 0..b {
         let at = (k * slots + t) * ld;
         history[at..at + n].fill(f32::NAN);
     }
-    let out = gpu.upload("history", &history);
+    let out = gpu.upload("history", &history).unwrap();
     let shape = PatchShape {
         batch: b,
         spec,
@@ -236,10 +238,10 @@ fn bad_cuts_are_refused() {
     let map = ElevationMap::flat(0.1, [0.0, 0.0], 10, 10, 0.0).unwrap();
     let gmap = GpuMap::new(&gpu, &map).unwrap();
     let spec = PatchSpec::new(4);
-    let poses = gpu.zeroed("poses", 4 * 6);
-    let out = gpu.zeroed("out", 4 * 16);
+    let poses = gpu.zeroed("poses", 4 * 6).unwrap();
+    let out = gpu.zeroed("out", 4 * 16).unwrap();
     let mut cache = BindCache::default();
-    let mut uniforms = Uniforms::new(&gpu, 4);
+    let mut uniforms = Uniforms::new(&gpu, 4).unwrap();
     let mut rec = Recorder::new(&gpu, &mut cache, &mut uniforms);
     let ops = PatchOperands {
         map: &gmap,

@@ -104,18 +104,18 @@ pub struct Attention {
 
 impl Attention {
     /// Compiles the kernel.
-    pub fn new(gpu: &Gpu) -> Attention {
+    pub fn new(gpu: &Gpu) -> Result<Attention> {
         use Access::{Read, ReadWrite};
-        Attention {
+        Ok(Attention {
             kernel: Kernel::new(
                 gpu,
-                "attention",
+                "attention.wgsl",
                 SOURCE,
                 "attention",
                 &[Read, Read, Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
-            ),
-        }
+            )?,
+        })
     }
 
     /// Records attention for `batch` candidates after checking the shape and buffer sizes.

@@ -1,11 +1,18 @@
 //! The wgpu device the GPU path runs on: instance, adapter selection (a GPU before a CPU
 //! adapter, or the one named by `VERTIFORMER_ADAPTER`), device creation with the adapter's best
-//! limits, the check of those limits against what a model needs, and buffer helpers (upload,
-//! zeroed allocation, readback).
+//! limits, the check of those limits against what a model needs, buffer helpers (upload,
+//! zeroed allocation, readback) and the device's error handling.
+//!
+//! wgpu reports a failed call (a shader that does not validate, a buffer over the device's
+//! limits, an out-of-memory device) not by a return value but to an error scope, or else to an
+//! uncaptured-error handler whose default panics. Every allocation, pipeline creation, bind
+//! group creation, submission and mapping here runs inside error scopes (`Gpu::scoped`) and
+//! comes back as [`Error::Backend`] naming what failed; the handler installed on the device
+//! records what escapes the scopes (queue writes) for the next checked call to return; and a
+//! device-lost callback marks the device lost, after which every checked call returns an error
+//! instead of running on a dead device.
 
-use std::sync::mpsc;
-
-use wgpu::util::DeviceExt;
+use std::sync::{Arc, Mutex, PoisonError, mpsc};
 
 use crate::error::{Error, Result};
 
@@ -50,16 +57,69 @@ pub struct Needs {
     pub max_workgroups_per_dimension: u32,
 }
 
+/// What the device's callbacks report: the loss of the device, and the errors no error scope
+/// caught.
+#[derive(Debug, Default)]
+struct Health {
+    /// Why the device was lost, once it was.
+    lost: Mutex<Option<String>>,
+    /// The first uncaptured error since the last check, and how many followed it.
+    uncaptured: Mutex<Option<(String, usize)>>,
+}
+
+impl Health {
+    fn lose(&self, why: String) {
+        let mut lost = self.lost.lock().unwrap_or_else(PoisonError::into_inner);
+        lost.get_or_insert(why);
+    }
+
+    fn lost(&self) -> Option<String> {
+        self.lost
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    fn record(&self, error: String) {
+        let mut u = self
+            .uncaptured
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner);
+        match &mut *u {
+            Some((_, more)) => *more += 1,
+            None => *u = Some((error, 0)),
+        }
+    }
+
+    fn take_uncaptured(&self) -> Option<(String, usize)> {
+        self.uncaptured
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .take()
+    }
+}
+
+/// What wgpu said, in one message: the validation or internal error's description (the failing
+/// call, the object's label and the cause), or the out-of-memory error's source.
+fn describe(e: &wgpu::Error) -> String {
+    match e {
+        wgpu::Error::OutOfMemory { source } => format!("out of device memory ({source})"),
+        other => other.to_string().trim_end().to_string(),
+    }
+}
+
 /// A wgpu device and queue on the chosen adapter.
 #[derive(Debug)]
 pub struct Gpu {
-    /// The device.
+    /// The device. Calls made on it directly bypass the error handling of [`Gpu`]'s helpers;
+    /// their errors are recorded by the device's handler and returned by the next checked call.
     pub device: wgpu::Device,
     /// Its queue.
     pub queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
     limits: wgpu::Limits,
     dummy: wgpu::Buffer,
+    health: Arc<Health>,
 }
 
 impl Gpu {
@@ -124,19 +184,33 @@ impl Gpu {
             trace: wgpu::Trace::Off,
         }))
         .map_err(|e| backend_error(format!("adapter `{}`: {e}", info.name)))?;
+        let health = Arc::new(Health::default());
+        let h = health.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| h.record(describe(&e))));
+        let h = health.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            h.lose(if message.is_empty() {
+                format!("{reason:?}")
+            } else {
+                format!("{reason:?}: {message}")
+            })
+        });
         let dummy = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("unused binding"),
             size: 16,
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
-        Ok(Gpu {
+        let gpu = Gpu {
             device,
             queue,
             info,
             limits,
             dummy,
-        })
+            health,
+        };
+        gpu.alive()?;
+        Ok(gpu)
     }
 
     /// The adapter in words: name, graphics API and class, e.g.
@@ -206,62 +280,158 @@ impl Gpu {
         Ok(())
     }
 
+    /// Fails if the device was lost, or if a call outside the error scopes (a queue write, a
+    /// call on [`Gpu::device`] directly) failed since the last check. Polls the device first:
+    /// wgpu reports a loss from the device's maintenance, which a poll runs.
+    pub(crate) fn alive(&self) -> Result<()> {
+        let polled = self.device.poll(wgpu::PollType::Poll);
+        if let Some(why) = self.health.lost() {
+            return Err(backend_error(format!(
+                "the device on adapter `{}` was lost ({why}); every GPU call on it fails from \
+                 here on (open a new one, or use the CPU backend)",
+                self.info.name
+            )));
+        }
+        polled.map_err(|e| backend_error(format!("polling the device: {e}")))?;
+        match self.health.take_uncaptured() {
+            Some((error, more)) => Err(backend_error(format!(
+                "an earlier GPU call failed{}: {error}",
+                match more {
+                    0 => String::new(),
+                    n => format!(" (and {n} more after it)"),
+                }
+            ))),
+            None => Ok(()),
+        }
+    }
+
+    /// Runs `f`, the wgpu calls of one step, inside out-of-memory, internal and validation
+    /// error scopes, after checking the device is [alive](Gpu::alive): an error wgpu reports
+    /// comes back as [`Error::Backend`], `what` (the failing kernel, buffer or submission)
+    /// followed by wgpu's message.
+    pub(crate) fn scoped<R>(
+        &self,
+        what: impl FnOnce() -> String,
+        f: impl FnOnce() -> R,
+    ) -> Result<R> {
+        self.alive()?;
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let internal = self.device.push_error_scope(wgpu::ErrorFilter::Internal);
+        let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = f();
+        // Popped innermost first; wgpu resolves the futures at once on native backends.
+        let errors = [validation.pop(), internal.pop(), oom.pop()].map(pollster::block_on);
+        if let Some(e) = errors.iter().flatten().next() {
+            return Err(backend_error(format!("{}: {}", what(), describe(e))));
+        }
+        // Calls on a lost device fail silently (their errors go to the lost callback).
+        self.alive()?;
+        Ok(out)
+    }
+
+    /// A buffer of `size` bytes after checking `size` against the device's `max_buffer_size`.
+    fn buffer(
+        &self,
+        label: &str,
+        size: Option<u64>,
+        usage: wgpu::BufferUsages,
+        mapped_at_creation: bool,
+    ) -> Result<wgpu::Buffer> {
+        let limit = self.limits.max_buffer_size;
+        let size = size.filter(|&s| s <= limit).ok_or_else(|| {
+            backend_error(format!(
+                "buffer `{label}` of {} bytes exceeds the device's max_buffer_size of {limit} \
+                 bytes (adapter `{}`)",
+                size.map_or_else(|| "more than 2^64".into(), |s| s.to_string()),
+                self.info.name
+            ))
+        })?;
+        self.scoped(
+            || format!("allocating buffer `{label}` of {size} bytes"),
+            || {
+                self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(label),
+                    size,
+                    usage,
+                    mapped_at_creation,
+                })
+            },
+        )
+    }
+
     /// A storage buffer holding `data` (also a copy source and destination).
-    pub fn upload(&self, label: &str, data: &[f32]) -> wgpu::Buffer {
+    pub fn upload(&self, label: &str, data: &[f32]) -> Result<wgpu::Buffer> {
         // wgpu refuses zero-sized bindings: keep at least one element.
         let data = if data.is_empty() { &[0.0][..] } else { data };
-        self.device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: bytemuck::cast_slice(data),
-                usage: storage_usage(),
-            })
+        let buffer = self.buffer(label, f32_bytes(data.len()), storage_usage(), true)?;
+        buffer
+            .get_mapped_range_mut(..)
+            .map_err(|e| backend_error(format!("filling buffer `{label}`: {e}")))?
+            .copy_from_slice(bytemuck::cast_slice(data));
+        buffer.unmap();
+        Ok(buffer)
     }
 
     /// A zeroed storage buffer of `len` f32 values (at least one).
-    pub fn zeroed(&self, label: &str, len: usize) -> wgpu::Buffer {
-        self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some(label),
-            size: 4 * len.max(1) as u64,
-            usage: storage_usage(),
-            mapped_at_creation: false,
-        })
+    pub fn zeroed(&self, label: &str, len: usize) -> Result<wgpu::Buffer> {
+        self.buffer(label, f32_bytes(len.max(1)), storage_usage(), false)
     }
 
     /// Reads `len` f32 values from the start of `buffer` (one copy, one submit, one map).
     pub fn read(&self, buffer: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
-        let staging = self.staging(len);
+        let staging = self.staging(len)?;
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("readback"),
             });
         encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, 4 * len as u64);
-        self.queue.submit([encoder.finish()]);
+        self.submit("the readback copy", encoder)?;
         self.map_read(&staging, len)
     }
 
     /// A mappable buffer for reading back `len` f32 values.
-    pub fn staging(&self, len: usize) -> wgpu::Buffer {
-        self.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("staging"),
-            size: 4 * len.max(1) as u64,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        })
+    pub fn staging(&self, len: usize) -> Result<wgpu::Buffer> {
+        let usage = wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST;
+        self.buffer("staging", f32_bytes(len.max(1)), usage, false)
+    }
+
+    /// Finishes `encoder` and submits it (`what` names it in errors).
+    pub(crate) fn submit(&self, what: &str, encoder: wgpu::CommandEncoder) -> Result<()> {
+        self.scoped(
+            || format!("submitting {what}"),
+            || self.queue.submit([encoder.finish()]),
+        )?;
+        Ok(())
+    }
+
+    /// Waits for every submission to complete.
+    pub(crate) fn wait(&self) -> Result<()> {
+        let waited = self.device.poll(wgpu::PollType::wait_indefinitely());
+        self.alive()?;
+        waited.map_err(|e| backend_error(format!("waiting for the device: {e}")))?;
+        Ok(())
     }
 
     /// Waits for the queue, maps `staging` and returns its first `len` f32 values.
     pub fn map_read(&self, staging: &wgpu::Buffer, len: usize) -> Result<Vec<f32>> {
         let bytes = 4 * len as u64;
         let (tx, rx) = mpsc::channel();
-        staging.map_async(wgpu::MapMode::Read, ..bytes.max(4), move |r| {
-            // The receiver waits below; a send error means it is gone, nothing to do.
-            let _ = tx.send(r);
-        });
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| backend_error(format!("waiting for the device: {e}")))?;
+        self.scoped(
+            || {
+                format!(
+                    "mapping {bytes} bytes of a {}-byte readback buffer",
+                    staging.size()
+                )
+            },
+            || {
+                staging.map_async(wgpu::MapMode::Read, ..bytes.max(4), move |r| {
+                    // The receiver waits below; a send error means it is gone, nothing to do.
+                    let _ = tx.send(r);
+                })
+            },
+        )?;
+        self.wait()?;
         rx.recv()
             .map_err(|_| backend_error("buffer mapping was dropped"))?
             .map_err(|e| backend_error(format!("mapping the readback buffer: {e}")))?;
@@ -274,6 +444,11 @@ impl Gpu {
         staging.unmap();
         Ok(out)
     }
+}
+
+/// Bytes of `len` f32 values, `None` past `u64`.
+fn f32_bytes(len: usize) -> Option<u64> {
+    u64::try_from(len).ok()?.checked_mul(4)
 }
 
 /// Usage of every storage buffer: bound to kernels, written from the host, copied.

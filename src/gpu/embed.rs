@@ -90,18 +90,18 @@ pub struct Embed {
 
 impl Embed {
     /// Compiles the kernel.
-    pub fn new(gpu: &Gpu) -> Embed {
+    pub fn new(gpu: &Gpu) -> Result<Embed> {
         use Access::{Read, ReadWrite};
-        Embed {
+        Ok(Embed {
             kernel: Kernel::new(
                 gpu,
-                "copy_rows",
+                "embed.wgsl",
                 SOURCE,
                 "copy_rows",
                 &[Read, Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
-            ),
-        }
+            )?,
+        })
     }
 
     /// Records one row copy after checking it against the buffers' sizes.

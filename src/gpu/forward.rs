@@ -106,15 +106,15 @@ impl GpuModel {
             max_workgroups_per_dimension: (max_batch * dims.n).div_ceil(32) as u32,
         })?;
         let k = Kernels {
-            gemm: Gemm::new(&gpu),
-            norm: Norm::new(&gpu),
-            attn: Attention::new(&gpu),
-            embed: Embed::new(&gpu),
+            gemm: Gemm::new(&gpu)?,
+            norm: Norm::new(&gpu)?,
+            attn: Attention::new(&gpu)?,
+            embed: Embed::new(&gpu)?,
         };
-        let g = GWeights::new(&gpu, &w);
+        let g = GWeights::new(&gpu, &w)?;
         let state = State {
-            scratch: Scratch::new(&gpu, &dims, w.decoder_layers.len(), max_batch),
-            uniforms: Uniforms::new(&gpu, MAX_DISPATCHES),
+            scratch: Scratch::new(&gpu, &dims, w.decoder_layers.len(), max_batch)?,
+            uniforms: Uniforms::new(&gpu, MAX_DISPATCHES)?,
             cache: BindCache::default(),
         };
         Ok(GpuModel {
@@ -164,11 +164,11 @@ impl GpuModel {
         let rows_c = h.batch * dm.p;
         let ctx = GpuContext {
             batch: h.batch,
-            encoded: self.gpu.zeroed("context.encoded", rows_c * dm.d),
-            memory: self.gpu.zeroed("context.memory", rows_c * dm.d),
+            encoded: self.gpu.zeroed("context.encoded", rows_c * dm.d)?,
+            memory: self.gpu.zeroed("context.memory", rows_c * dm.d)?,
             cross_kv: (0..self.w.decoder_layers.len())
                 .map(|_| self.gpu.zeroed("context.cross_kv", rows_c * 2 * dm.d))
-                .collect(),
+                .collect::<Result<_>>()?,
         };
         let mut st = self.lock()?;
         for s in self.slices(h.batch) {
@@ -190,7 +190,7 @@ impl GpuModel {
             for (src, dst) in scratch.cross_kv.iter().zip(&ctx.cross_kv) {
                 encoder.copy_buffer_to_buffer(src, 0, dst, 2 * at, 2 * len);
             }
-            self.gpu.queue.submit([encoder.finish()]);
+            self.gpu.submit("the encode", encoder)?;
         }
         Ok(ctx)
     }
@@ -344,7 +344,7 @@ impl GpuModel {
     ) -> Result<()> {
         let rows = s.len * self.dims.p;
         encoder.copy_buffer_to_buffer(&sc.out, 0, &sc.staging, 0, 4 * 8 * rows as u64);
-        self.gpu.queue.submit([encoder.finish()]);
+        self.gpu.submit("a forward or decode", encoder)?;
         let values = self.gpu.map_read(&sc.staging, 8 * rows)?;
         let r0 = s.start * self.dims.p;
         pred.poses[6 * r0..6 * (r0 + rows)].copy_from_slice(&values[..6 * rows]);

@@ -122,22 +122,22 @@ pub struct Gemm {
 
 impl Gemm {
     /// The style that suits the adapter ([`Style::for_gpu`]).
-    pub fn new(gpu: &Gpu) -> Gemm {
+    pub fn new(gpu: &Gpu) -> Result<Gemm> {
         Gemm::with_variant(gpu, Style::for_gpu(gpu))
     }
 
     /// A chosen variant.
-    pub fn with_variant(gpu: &Gpu, variant: Style) -> Gemm {
+    pub fn with_variant(gpu: &Gpu, variant: Style) -> Result<Gemm> {
         use Access::{Read, ReadWrite};
         let kernel = Kernel::new(
             gpu,
-            entry(variant),
+            "gemm.wgsl",
             SOURCE,
             entry(variant),
             &[Read, Read, Read, ReadWrite],
             std::mem::size_of::<Params>() as u64,
-        );
-        Gemm { kernel, variant }
+        )?;
+        Ok(Gemm { kernel, variant })
     }
 
     /// The variant in use.

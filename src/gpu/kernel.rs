@@ -50,20 +50,18 @@ pub(crate) struct Kernel {
 }
 
 impl Kernel {
-    /// Compiles `entry` of `source`; the storage bindings are 1, 2, ... in the order of `access`.
+    /// Compiles entry point `entry` of `shaders/{file}` (WGSL `source`) under the name
+    /// `entry`; the storage bindings are 1, 2, ... in the order of `access`. A shader or
+    /// pipeline wgpu refuses is an error naming the file and the entry point.
     pub fn new(
         gpu: &Gpu,
-        name: &'static str,
+        file: &'static str,
         source: &str,
-        entry: &str,
+        entry: &'static str,
         access: &[Access],
         params_size: u64,
-    ) -> Kernel {
+    ) -> Result<Kernel> {
         let device = &gpu.device;
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(name),
-            source: wgpu::ShaderSource::Wgsl(source.into()),
-        });
         let mut entries = vec![wgpu::BindGroupLayoutEntry {
             binding: 0,
             visibility: wgpu::ShaderStages::COMPUTE,
@@ -91,30 +89,63 @@ impl Kernel {
                     count: None,
                 }),
         );
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some(name),
-            entries: &entries,
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some(name),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some(name),
-            layout: Some(&pipeline_layout),
-            module: &module,
-            entry_point: Some(entry),
-            compilation_options: wgpu::PipelineCompilationOptions::default(),
-            cache: None,
-        });
-        Kernel {
-            name,
+        let (layout, pipeline_layout) = gpu.scoped(
+            || format!("bind group layout of kernel `{entry}` (shaders/{file})"),
+            || {
+                let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                    label: Some(entry),
+                    entries: &entries,
+                });
+                let pipeline_layout =
+                    device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                        label: Some(entry),
+                        bind_group_layouts: &[Some(&layout)],
+                        immediate_size: 0,
+                    });
+                (layout, pipeline_layout)
+            },
+        )?;
+        let pipeline = pipeline(gpu, file, source, entry, Some(&pipeline_layout))?;
+        Ok(Kernel {
+            name: entry,
             layout,
             pipeline,
             params_size,
-        }
+        })
     }
+}
+
+/// Compiles entry point `entry` of `shaders/{file}` (WGSL `source`) into a compute pipeline
+/// over `layout`, or with `None` the layout the shader implies, inside error scopes: a shader
+/// that does not parse or validate, or a pipeline wgpu refuses, is an [`Error::Backend`]
+/// naming the file and the entry point, with wgpu's message.
+///
+/// [`Error::Backend`]: crate::Error::Backend
+pub(crate) fn pipeline(
+    gpu: &Gpu,
+    file: &str,
+    source: &str,
+    entry: &str,
+    layout: Option<&wgpu::PipelineLayout>,
+) -> Result<wgpu::ComputePipeline> {
+    let device = &gpu.device;
+    gpu.scoped(
+        || format!("kernel `{entry}` (shaders/{file})"),
+        || {
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(file),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout,
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions::default(),
+                cache: None,
+            })
+        },
+    )
 }
 
 /// Every dispatch's parameters for one submission, in one uniform buffer at aligned offsets.
@@ -131,21 +162,27 @@ impl Uniforms {
     const MAX_PARAMS: u64 = 256;
 
     /// Room for `capacity` dispatches per submission.
-    pub fn new(gpu: &Gpu, capacity: usize) -> Uniforms {
+    pub fn new(gpu: &Gpu, capacity: usize) -> Result<Uniforms> {
         let align = u64::from(gpu.limits().min_uniform_buffer_offset_alignment);
         let slot = Self::MAX_PARAMS.div_ceil(align) * align;
-        let buffer = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("uniforms"),
-            size: slot * capacity.max(1) as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        Uniforms {
+        let size = slot * capacity.max(1) as u64;
+        let buffer = gpu.scoped(
+            || format!("allocating the {size}-byte uniform arena"),
+            || {
+                gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("uniforms"),
+                    size,
+                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                })
+            },
+        )?;
+        Ok(Uniforms {
             buffer,
             slot,
             capacity,
             staged: Vec::new(),
-        }
+        })
     }
 
     /// Stages one parameter block; returns its dynamic offset.
@@ -171,41 +208,47 @@ pub struct BindCache {
 }
 
 impl BindCache {
+    /// The bind group of `kernel` over `buffers`, created (inside error scopes) on first use.
     fn get(
         &mut self,
         gpu: &Gpu,
         kernel: &Kernel,
         uniforms: &Uniforms,
         buffers: &[&wgpu::Buffer],
-    ) -> wgpu::BindGroup {
+    ) -> Result<wgpu::BindGroup> {
         let key = (kernel.name, buffers.iter().map(|b| (*b).clone()).collect());
-        self.groups
-            .entry(key)
-            .or_insert_with(|| {
-                let mut entries = vec![wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                        buffer: &uniforms.buffer,
-                        offset: 0,
-                        size: wgpu::BufferSize::new(kernel.params_size),
-                    }),
-                }];
-                entries.extend(
-                    buffers
-                        .iter()
-                        .zip(1..)
-                        .map(|(b, binding)| wgpu::BindGroupEntry {
-                            binding,
-                            resource: b.as_entire_binding(),
-                        }),
-                );
+        if let Some(group) = self.groups.get(&key) {
+            return Ok(group.clone());
+        }
+        let mut entries = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: &uniforms.buffer,
+                offset: 0,
+                size: wgpu::BufferSize::new(kernel.params_size),
+            }),
+        }];
+        entries.extend(
+            buffers
+                .iter()
+                .zip(1..)
+                .map(|(b, binding)| wgpu::BindGroupEntry {
+                    binding,
+                    resource: b.as_entire_binding(),
+                }),
+        );
+        let group = gpu.scoped(
+            || format!("bind group of kernel `{}`", kernel.name),
+            || {
                 gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
                     label: Some(kernel.name),
                     layout: &kernel.layout,
                     entries: &entries,
                 })
-            })
-            .clone()
+            },
+        )?;
+        self.groups.insert(key, group.clone());
+        Ok(group)
     }
 }
 
@@ -264,8 +307,17 @@ impl<'a> Recorder<'a> {
                 kernel.name
             )));
         }
+        let limit = self.gpu.limits().max_storage_buffer_binding_size;
+        if let Some((binding, b)) = (1..).zip(buffers).find(|(_, b)| b.size() > limit) {
+            return Err(backend_error(format!(
+                "kernel `{}` binds a buffer of {} bytes at binding {binding}, more than the \
+                 device's max_storage_buffer_binding_size of {limit} bytes",
+                kernel.name,
+                b.size()
+            )));
+        }
         let offset = self.uniforms.push(params)?;
-        let bind = self.cache.get(self.gpu, kernel, self.uniforms, buffers);
+        let bind = self.cache.get(self.gpu, kernel, self.uniforms, buffers)?;
         self.dispatches.push(Dispatch {
             pipeline: kernel.pipeline.clone(),
             bind,
@@ -300,11 +352,8 @@ impl<'a> Recorder<'a> {
                 label: Some("vertiformer"),
             });
         self.finish(&mut encoder);
-        gpu.queue.submit([encoder.finish()]);
-        gpu.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| backend_error(format!("waiting for the device: {e}")))?;
-        Ok(())
+        gpu.submit("the recorded dispatches", encoder)?;
+        gpu.wait()
     }
 }
 

@@ -7,6 +7,10 @@
 //! [`GpuModel`] runs the whole forward with them, mirroring [`crate::cpu::CpuModel`];
 //! [`GpuPlanner`] chains a whole MPPI cycle ([`patch`] cuts, [`mppi`] kernels, the forward's
 //! encodes and decodes) into one submission.
+//!
+//! wgpu's errors (a refused shader or pipeline, a buffer over the device's limits, running out
+//! of device memory, a lost device) come back as [`crate::Error::Backend`] naming the kernel,
+//! buffer or submission at fault, never as a panic: see [`context`].
 
 pub mod attention;
 pub mod context;

@@ -233,42 +233,42 @@ fn groups_for(items: usize) -> Result<[u32; 3]> {
 
 impl MppiKernels {
     /// Compiles the eight pipelines.
-    pub fn new(gpu: &Gpu) -> MppiKernels {
+    pub fn new(gpu: &Gpu) -> Result<MppiKernels> {
         use Access::{Read, ReadWrite};
         let k = |name: &'static str, access: &[Access], size: usize| {
-            Kernel::new(gpu, name, SOURCE, name, access, size as u64)
+            Kernel::new(gpu, "mppi.wgsl", SOURCE, name, access, size as u64)
         };
         use std::mem::size_of;
-        MppiKernels {
+        Ok(MppiKernels {
             controls: k(
                 "controls",
                 &[Read, Read, ReadWrite],
                 size_of::<ControlParams>(),
-            ),
-            futures: k("futures", &[Read, ReadWrite], size_of::<FutureParams>()),
+            )?,
+            futures: k("futures", &[Read, ReadWrite], size_of::<FutureParams>())?,
             integrate: k(
                 "integrate",
                 &[Read, ReadWrite, ReadWrite, ReadWrite],
                 size_of::<IntegrateParams>(),
-            ),
+            )?,
             slide: k(
                 "slide",
                 &[Read, Read, Read, ReadWrite],
                 size_of::<SlideParams>(),
-            ),
-            normalise: k("normalise", &[ReadWrite], size_of::<NormaliseParams>()),
-            cost: k("cost", &[Read, ReadWrite], size_of::<CostParams>()),
+            )?,
+            normalise: k("normalise", &[ReadWrite], size_of::<NormaliseParams>())?,
+            cost: k("cost", &[Read, ReadWrite], size_of::<CostParams>())?,
             weights: k(
                 "weights",
                 &[ReadWrite, ReadWrite],
                 size_of::<WeightParams>(),
-            ),
+            )?,
             update: k(
                 "update",
                 &[Read, Read, ReadWrite],
                 size_of::<UpdateParams>(),
-            ),
-        }
+            )?,
+        })
     }
 
     /// `controls[k, j] = clamp(nominal[j] + noise[k, j])`, all `[·, 2]`.

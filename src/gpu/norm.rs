@@ -90,24 +90,24 @@ pub struct Norm {
 
 impl Norm {
     /// The style that suits the adapter ([`Style::for_gpu`]).
-    pub fn new(gpu: &Gpu) -> Norm {
+    pub fn new(gpu: &Gpu) -> Result<Norm> {
         Norm::with_variant(gpu, Style::for_gpu(gpu))
     }
 
     /// A chosen variant.
-    pub fn with_variant(gpu: &Gpu, variant: Style) -> Norm {
+    pub fn with_variant(gpu: &Gpu, variant: Style) -> Result<Norm> {
         use Access::{Read, ReadWrite};
-        Norm {
+        Ok(Norm {
             kernel: Kernel::new(
                 gpu,
-                entry(variant),
+                "norm.wgsl",
                 SOURCE,
                 entry(variant),
                 &[Read, Read, Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
-            ),
+            )?,
             variant,
-        }
+        })
     }
 
     /// The variant in use.

@@ -129,7 +129,7 @@ impl GpuMap {
             .map(|&h| if h.is_nan() { UNKNOWN_SENTINEL } else { h })
             .collect();
         Ok(GpuMap {
-            heights: gpu.upload("elevation map", &data),
+            heights: gpu.upload("elevation map", &data)?,
             rows,
             cols,
             origin: map.origin(),
@@ -238,12 +238,12 @@ impl Patches {
         Ok(Patches {
             kernel: Kernel::new(
                 gpu,
-                "cut_patches",
+                "patch.wgsl",
                 SOURCE,
                 "cut_patches",
                 &[Read, Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
-            ),
+            )?,
         })
     }
 
@@ -340,11 +340,11 @@ impl Patches {
             return Ok(Vec::new());
         }
         let shape = PatchShape::packed(poses.len(), *spec);
-        let pose_buf = gpu.upload("poses", bytemuck::cast_slice(poses));
+        let pose_buf = gpu.upload("poses", bytemuck::cast_slice(poses))?;
         let len = poses.len() * spec.values();
-        let out = gpu.zeroed("patches", len);
+        let out = gpu.zeroed("patches", len)?;
         let mut cache = BindCache::default();
-        let mut uniforms = Uniforms::new(gpu, 1);
+        let mut uniforms = Uniforms::new(gpu, 1)?;
         let mut rec = Recorder::new(gpu, &mut cache, &mut uniforms);
         let ops = PatchOperands {
             map,

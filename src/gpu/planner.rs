@@ -159,11 +159,11 @@ impl GpuPlanner {
             t: cfg.history_len,
             p: cfg.pred_len,
         };
-        let bufs = Buffers::new(&gpu, dims, model.dims.ld_patch);
+        let bufs = Buffers::new(&gpu, dims, model.dims.ld_patch)?;
         Ok(GpuPlanner {
             gpu_map: GpuMap::new(&gpu, &core.map)?,
             patches: Patches::new(&gpu)?,
-            kernels: MppiKernels::new(&gpu),
+            kernels: MppiKernels::new(&gpu)?,
             rollout,
             core,
             dims,
@@ -540,7 +540,7 @@ impl Chain<'_> {
         let mut enc = self.encoder();
         self.copy_window(&mut enc);
         if profile {
-            self.gpu.queue.submit([enc.finish()]);
+            self.gpu.submit("the cycle's window copy", enc)?;
             for (phase, step) in steps {
                 let t = Instant::now();
                 let mut rec = Recorder::new(self.gpu, cache, uniforms);
@@ -567,7 +567,7 @@ impl Chain<'_> {
         }
         let t_read = Instant::now();
         let len = self.copy_out(&mut enc, trajectories);
-        self.gpu.queue.submit([enc.finish()]);
+        self.gpu.submit("the MPPI cycle", enc)?;
         let values = self.gpu.map_read(&self.bufs.staging, len)?;
         timing.rollout.other_ms += ms_since(if profile { t_read } else { t0 });
         Ok((values, timing))
@@ -575,21 +575,21 @@ impl Chain<'_> {
 }
 
 impl Buffers {
-    fn new(gpu: &Gpu, d: CycleDims, ld_patch: usize) -> Buffers {
+    fn new(gpu: &Gpu, d: CycleDims, ld_patch: usize) -> Result<Buffers> {
         let z = |name: &str, len: usize| gpu.zeroed(name, len);
         let summary = SUMMARY_HEADER + 2 * d.n + d.k;
-        Buffers {
-            noise: z("mppi noise", d.k * d.n * 2),
-            nominal: z("mppi nominal", d.n * 2),
-            controls: z("mppi controls", d.k * d.n * 2),
-            window: z("mppi window", d.t * (ld_patch + 4 + 8)),
-            state: z("mppi state", d.k * STATE_VALUES),
-            cut_at: z("mppi cut poses", d.k * d.p * 6),
-            trajectories: z("mppi trajectories", d.k * d.n * 6),
-            weights: z("mppi weights", d.k),
-            summary: z("mppi summary", summary),
-            staging: gpu.staging(summary + d.k * d.n * 6),
-        }
+        Ok(Buffers {
+            noise: z("mppi noise", d.k * d.n * 2)?,
+            nominal: z("mppi nominal", d.n * 2)?,
+            controls: z("mppi controls", d.k * d.n * 2)?,
+            window: z("mppi window", d.t * (ld_patch + 4 + 8))?,
+            state: z("mppi state", d.k * STATE_VALUES)?,
+            cut_at: z("mppi cut poses", d.k * d.p * 6)?,
+            trajectories: z("mppi trajectories", d.k * d.n * 6)?,
+            weights: z("mppi weights", d.k)?,
+            summary: z("mppi summary", summary)?,
+            staging: gpu.staging(summary + d.k * d.n * 6)?,
+        })
     }
 }
 

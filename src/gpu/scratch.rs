@@ -1,6 +1,7 @@
 //! Activation buffers of the GPU forward, allocated once for a maximum batch and reused by every
 //! submission, and the configuration-dependent row strides that size them.
 
+use crate::error::Result;
 use crate::gpu::context::Gpu;
 use crate::gpu::gemm::pad4;
 use crate::model::weights::Weights;
@@ -66,36 +67,38 @@ impl Dims {
 }
 
 impl Scratch {
-    pub(super) fn new(gpu: &Gpu, dm: &Dims, layers: usize, b: usize) -> Scratch {
+    pub(super) fn new(gpu: &Gpu, dm: &Dims, layers: usize, b: usize) -> Result<Scratch> {
         let (d, rows_t, rows_e, rows_c) = (dm.d, b * dm.t, b * dm.n, b * dm.p);
         let z = |name: &str, len: usize| gpu.zeroed(name, len);
-        Scratch {
-            patches: z("patches", rows_t * dm.ld_patch),
-            actions: z("actions", rows_t * 4),
-            poses: z("poses", rows_t * 8),
-            future_actions: z("future_actions", rows_c * 4),
-            future_poses: z("future_poses", rows_c * 8),
-            emb: z("emb", rows_t * d),
-            emb_n: z("emb_n", rows_t * d),
-            tok: z("tok", rows_t * d),
-            x_pre: z("x_pre", rows_e * d),
-            x: z("x", rows_e * d),
-            h: z("h", rows_e * d),
-            qkv: z("qkv", rows_e * 3 * d),
-            att: z("att", rows_e * d),
-            ff: z("ff", rows_e * dm.ld_ff),
-            xc: z("xc", rows_c * d),
-            hq: z("hq", rows_c * d),
-            q: z("q", rows_c * d),
-            encoded: z("encoded", rows_c * d),
-            memory: z("memory", rows_c * d),
-            cross_kv: (0..layers).map(|_| z("cross_kv", rows_c * 2 * d)).collect(),
-            qtmp: z("qtmp", rows_c * d),
-            qcat: z("qcat", rows_c * d),
-            xd: z("xd", rows_c * d),
-            out: z("out", rows_c * 8),
-            staging: gpu.staging(rows_c * 8),
-        }
+        Ok(Scratch {
+            patches: z("patches", rows_t * dm.ld_patch)?,
+            actions: z("actions", rows_t * 4)?,
+            poses: z("poses", rows_t * 8)?,
+            future_actions: z("future_actions", rows_c * 4)?,
+            future_poses: z("future_poses", rows_c * 8)?,
+            emb: z("emb", rows_t * d)?,
+            emb_n: z("emb_n", rows_t * d)?,
+            tok: z("tok", rows_t * d)?,
+            x_pre: z("x_pre", rows_e * d)?,
+            x: z("x", rows_e * d)?,
+            h: z("h", rows_e * d)?,
+            qkv: z("qkv", rows_e * 3 * d)?,
+            att: z("att", rows_e * d)?,
+            ff: z("ff", rows_e * dm.ld_ff)?,
+            xc: z("xc", rows_c * d)?,
+            hq: z("hq", rows_c * d)?,
+            q: z("q", rows_c * d)?,
+            encoded: z("encoded", rows_c * d)?,
+            memory: z("memory", rows_c * d)?,
+            cross_kv: (0..layers)
+                .map(|_| z("cross_kv", rows_c * 2 * d))
+                .collect::<Result<_>>()?,
+            qtmp: z("qtmp", rows_c * d)?,
+            qcat: z("qcat", rows_c * d)?,
+            xd: z("xd", rows_c * d)?,
+            out: z("out", rows_c * 8)?,
+            staging: gpu.staging(rows_c * 8)?,
+        })
     }
 
     /// Bytes of the largest buffer a kernel binds.

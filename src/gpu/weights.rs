@@ -5,6 +5,7 @@
 
 use crate::cpu::gemm::linear as cpu_linear;
 use crate::cpu::ops::rms_norm as cpu_rms_norm;
+use crate::error::Result;
 use crate::gpu::context::Gpu;
 use crate::gpu::gemm::{Epilogue, pad4};
 use crate::model::weights::{self, Weights};
@@ -19,7 +20,7 @@ pub(super) struct GLinear {
 }
 
 impl GLinear {
-    pub(super) fn new(gpu: &Gpu, name: &str, l: &weights::Linear) -> GLinear {
+    pub(super) fn new(gpu: &Gpu, name: &str, l: &weights::Linear) -> Result<GLinear> {
         let ld = pad4(l.in_features);
         let mut padded = vec![0f32; l.out_features * ld];
         for (dst, src) in padded
@@ -28,12 +29,12 @@ impl GLinear {
         {
             dst[..l.in_features].copy_from_slice(src);
         }
-        GLinear {
-            w: gpu.upload(name, &padded),
-            b: l.bias.as_ref().map(|b| gpu.upload(name, b)),
+        Ok(GLinear {
+            w: gpu.upload(name, &padded)?,
+            b: l.bias.as_ref().map(|b| gpu.upload(name, b)).transpose()?,
             out: l.out_features,
             inp: l.in_features,
-        }
+        })
     }
 }
 
@@ -46,12 +47,12 @@ pub(super) struct GNorm {
 }
 
 impl GNorm {
-    pub(super) fn new(gpu: &Gpu, name: &str, n: &weights::Norm) -> GNorm {
-        GNorm {
-            w: gpu.upload(name, &n.weight),
-            b: n.bias.as_ref().map(|b| gpu.upload(name, b)),
+    pub(super) fn new(gpu: &Gpu, name: &str, n: &weights::Norm) -> Result<GNorm> {
+        Ok(GNorm {
+            w: gpu.upload(name, &n.weight)?,
+            b: n.bias.as_ref().map(|b| gpu.upload(name, b)).transpose()?,
             width: n.weight.len(),
-        }
+        })
     }
 }
 
@@ -63,11 +64,11 @@ pub(super) struct GAttn {
 }
 
 impl GAttn {
-    pub(super) fn new(gpu: &Gpu, name: &str, a: &weights::Attention) -> GAttn {
-        GAttn {
-            in_proj: GLinear::new(gpu, name, &a.in_proj),
-            out_proj: GLinear::new(gpu, name, &a.out_proj),
-        }
+    pub(super) fn new(gpu: &Gpu, name: &str, a: &weights::Attention) -> Result<GAttn> {
+        Ok(GAttn {
+            in_proj: GLinear::new(gpu, name, &a.in_proj)?,
+            out_proj: GLinear::new(gpu, name, &a.out_proj)?,
+        })
     }
 }
 
@@ -124,7 +125,7 @@ pub(super) struct GWeights {
 }
 
 impl GWeights {
-    pub(super) fn new(gpu: &Gpu, w: &Weights) -> GWeights {
+    pub(super) fn new(gpu: &Gpu, w: &Weights) -> Result<GWeights> {
         let (d, p) = (w.config.d_model, w.config.pred_len);
         let e = &w.encoder;
         let mut normed = e.ctx_token.clone();
@@ -141,52 +142,56 @@ impl GWeights {
         ctx_pre.iter_mut().zip(&e.pos).for_each(|(x, pe)| *x += pe);
         let lin = |name: &str, l| GLinear::new(gpu, name, l);
         let norm = |name: &str, n| GNorm::new(gpu, name, n);
-        GWeights {
-            ctx_pre: gpu.upload("ctx_pre", &ctx_pre),
-            pos: gpu.upload("encoder.pos", &e.pos),
-            img: lin("encoder.img_encoder", &e.img_encoder),
-            enc_action: lin("encoder.action_encoder", &e.action_encoder),
-            enc_pose: lin("encoder.pose_encoder", &e.pose_encoder),
-            enc_pre_norm: norm("encoder.pre_norm", &e.pre_norm),
-            enc_patch_encoder: lin("encoder.patch_encoder", &e.patch_encoder),
-            enc_mid_norm: norm("encoder.mid_norm", &e.mid_norm),
+        Ok(GWeights {
+            ctx_pre: gpu.upload("ctx_pre", &ctx_pre)?,
+            pos: gpu.upload("encoder.pos", &e.pos)?,
+            img: lin("encoder.img_encoder", &e.img_encoder)?,
+            enc_action: lin("encoder.action_encoder", &e.action_encoder)?,
+            enc_pose: lin("encoder.pose_encoder", &e.pose_encoder)?,
+            enc_pre_norm: norm("encoder.pre_norm", &e.pre_norm)?,
+            enc_patch_encoder: lin("encoder.patch_encoder", &e.patch_encoder)?,
+            enc_mid_norm: norm("encoder.mid_norm", &e.mid_norm)?,
             enc_layers: e
                 .layers
                 .iter()
-                .map(|l| GEncLayer {
-                    attn: GAttn::new(gpu, "encoder.self_attn", &l.self_attn),
-                    l1: lin("encoder.linear1", &l.linear1),
-                    l2: lin("encoder.linear2", &l.linear2),
-                    n1: norm("encoder.norm1", &l.norm1),
-                    n2: norm("encoder.norm2", &l.norm2),
+                .map(|l| {
+                    Ok(GEncLayer {
+                        attn: GAttn::new(gpu, "encoder.self_attn", &l.self_attn)?,
+                        l1: lin("encoder.linear1", &l.linear1)?,
+                        l2: lin("encoder.linear2", &l.linear2)?,
+                        n1: norm("encoder.norm1", &l.norm1)?,
+                        n2: norm("encoder.norm2", &l.norm2)?,
+                    })
                 })
-                .collect(),
-            enc_post_norm: norm("encoder.post_norm", &e.post_norm),
-            enc_patch_decoder: lin("encoder.patch_decoder", &e.patch_decoder),
-            action_encoder: lin("action_encoder", &w.action_encoder),
-            pose_encoder: lin("pose_encoder", &w.pose_encoder),
-            pre_norm: norm("pre_norm", &w.pre_norm),
-            patch_encoder: lin("patch_encoder", &w.patch_encoder),
-            patch_decoder: lin("patch_decoder", &w.patch_decoder),
-            mid_norm: norm("mid_norm", &w.mid_norm),
-            post_norm: norm("post_norm", &w.post_norm),
-            mask_actions: gpu.upload("input_mask_actions", &w.input_mask_actions),
-            mask_poses: gpu.upload("input_mask_poses", &w.input_mask_poses),
+                .collect::<Result<_>>()?,
+            enc_post_norm: norm("encoder.post_norm", &e.post_norm)?,
+            enc_patch_decoder: lin("encoder.patch_decoder", &e.patch_decoder)?,
+            action_encoder: lin("action_encoder", &w.action_encoder)?,
+            pose_encoder: lin("pose_encoder", &w.pose_encoder)?,
+            pre_norm: norm("pre_norm", &w.pre_norm)?,
+            patch_encoder: lin("patch_encoder", &w.patch_encoder)?,
+            patch_decoder: lin("patch_decoder", &w.patch_decoder)?,
+            mid_norm: norm("mid_norm", &w.mid_norm)?,
+            post_norm: norm("post_norm", &w.post_norm)?,
+            mask_actions: gpu.upload("input_mask_actions", &w.input_mask_actions)?,
+            mask_poses: gpu.upload("input_mask_poses", &w.input_mask_poses)?,
             dec_layers: w
                 .decoder_layers
                 .iter()
-                .map(|l| GDecLayer {
-                    self_attn: GAttn::new(gpu, "decoder.self_attn", &l.self_attn),
-                    cross_attn: GAttn::new(gpu, "decoder.multihead_attn", &l.cross_attn),
-                    l1: lin("decoder.linear1", &l.linear1),
-                    l2: lin("decoder.linear2", &l.linear2),
-                    n1: norm("decoder.norm1", &l.norm1),
-                    n2: norm("decoder.norm2", &l.norm2),
-                    n3: norm("decoder.norm3", &l.norm3),
+                .map(|l| {
+                    Ok(GDecLayer {
+                        self_attn: GAttn::new(gpu, "decoder.self_attn", &l.self_attn)?,
+                        cross_attn: GAttn::new(gpu, "decoder.multihead_attn", &l.cross_attn)?,
+                        l1: lin("decoder.linear1", &l.linear1)?,
+                        l2: lin("decoder.linear2", &l.linear2)?,
+                        n1: norm("decoder.norm1", &l.norm1)?,
+                        n2: norm("decoder.norm2", &l.norm2)?,
+                        n3: norm("decoder.norm3", &l.norm3)?,
+                    })
                 })
-                .collect(),
-            pose_decoder: lin("pose_decoder", &w.pose_decoder),
-            action_decoder: lin("action_decoder", &w.action_decoder),
-        }
+                .collect::<Result<_>>()?,
+            pose_decoder: lin("pose_decoder", &w.pose_decoder)?,
+            action_decoder: lin("action_decoder", &w.action_decoder)?,
+        })
     }
 }
