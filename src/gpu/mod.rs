@@ -42,6 +42,19 @@ pub struct Shader {
     pub entry_points: &'static [&'static str],
 }
 
+impl Shader {
+    /// Compiles every entry point on `gpu`, each into a pipeline over the layout the shader
+    /// implies: the device-side check (the adapter's compiler and limits) beside the naga
+    /// validation of `tests/shaders_validate.rs`. A shader or pipeline wgpu refuses is an
+    /// [`crate::Error::Backend`] naming the file and the entry point, with wgpu's message.
+    pub fn compile(&self, gpu: &Gpu) -> crate::Result<()> {
+        for entry in self.entry_points {
+            kernel::pipeline(gpu, self.file, self.source, entry, None)?;
+        }
+        Ok(())
+    }
+}
+
 /// Every shader of the crate (validated without a device by `tests/shaders_validate.rs`).
 pub const SHADERS: &[Shader] = &[
     Shader {
