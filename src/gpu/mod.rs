@@ -7,6 +7,10 @@
 //! [`GpuModel`] runs the whole forward with them, mirroring [`crate::cpu::CpuModel`];
 //! [`GpuPlanner`] chains a whole MPPI cycle ([`patch`] cuts, [`mppi`] kernels, the forward's
 //! encodes and decodes) into one submission.
+//!
+//! wgpu's errors (a refused shader or pipeline, a buffer over the device's limits, running out
+//! of device memory, a lost device) come back as [`crate::Error::Backend`] naming the kernel,
+//! buffer or submission at fault, never as a panic: see [`context`].
 
 pub mod attention;
 pub mod context;
@@ -36,6 +40,19 @@ pub struct Shader {
     pub source: &'static str,
     /// Entry points the Rust side compiles.
     pub entry_points: &'static [&'static str],
+}
+
+impl Shader {
+    /// Compiles every entry point on `gpu`, each into a pipeline over the layout the shader
+    /// implies: the device-side check (the adapter's compiler and limits) beside the naga
+    /// validation of `tests/shaders_validate.rs`. A shader or pipeline wgpu refuses is an
+    /// [`crate::Error::Backend`] naming the file and the entry point, with wgpu's message.
+    pub fn compile(&self, gpu: &Gpu) -> crate::Result<()> {
+        for entry in self.entry_points {
+            kernel::pipeline(gpu, self.file, self.source, entry, None)?;
+        }
+        Ok(())
+    }
 }
 
 /// Every shader of the crate (validated without a device by `tests/shaders_validate.rs`).
