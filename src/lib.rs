@@ -45,6 +45,7 @@
 pub mod cpu;
 pub mod engine;
 pub mod error;
+pub mod files;
 pub mod gpu;
 pub mod model;
 pub mod planner;

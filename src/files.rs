@@ -1,0 +1,217 @@
+//! Files in and out, safely: every output is written to a temporary file in its own folder and
+//! renamed into place ([`write_atomic`]), so a failure (a full disk, a crash, an error while
+//! encoding) never leaves a half-written file behind; an output that is the same file as one of
+//! a command's inputs is refused before anything is computed ([`refuse_same_file`]); and
+//! [`read_regular`] reads only regular files up to a size cap, so a FIFO, a device such as
+//! `/dev/zero` or a directory is an error naming the file instead of an endless read.
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::error::{Error, Result};
+
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes `bytes` to `path` atomically: into a new temporary file beside it (`.NAME.tmp-…` in
+/// the same folder, so the rename never crosses file systems), flushed to disk, then renamed
+/// over `path`. Readers see the old file or the whole new one, never a part; on any error the
+/// temporary file is removed and `path` is left as it was. An existing file's permissions are
+/// kept; when `path` is a symbolic link, the file it points to is replaced (as a plain write
+/// would), not the link.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let target = match std::fs::symlink_metadata(path) {
+        Ok(m) if m.file_type().is_symlink() => std::fs::canonicalize(path).unwrap_or(path.into()),
+        _ => path.to_path_buf(),
+    };
+    let name = target
+        .file_name()
+        .ok_or_else(|| Error::input(path.display().to_string(), "is not a file name"))?;
+    let dir = match target.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}-{}",
+        name.to_string_lossy(),
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let result = (|| {
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)?;
+        if let Ok(m) = std::fs::metadata(&target) {
+            file.set_permissions(m.permissions())?;
+        }
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        std::fs::rename(&tmp, &target)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io_error(path))
+}
+
+/// Whether `a` and `b` name the same existing file (through links, hard links, `..` or
+/// different spellings): on unix by device and inode, elsewhere by canonical path. A path that
+/// does not exist (an output not written yet) is no existing file's twin.
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        match (std::fs::metadata(a), std::fs::metadata(b)) {
+            (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
+            _ => false,
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+            (Ok(x), Ok(y)) => x == y,
+            _ => false,
+        }
+    }
+}
+
+/// Errors when the output `output` (named `output_name`, e.g. `--output`) is the same file as
+/// one of `inputs` (each named, e.g. `("--weights", path)`), so that writing it cannot replace
+/// what the command reads.
+pub fn refuse_same_file(output_name: &str, output: &Path, inputs: &[(&str, &Path)]) -> Result<()> {
+    match inputs.iter().find(|(_, input)| same_file(output, input)) {
+        Some((name, input)) => Err(Error::input(
+            output_name,
+            format!(
+                "{} is the same file as {name} {}: refusing to overwrite an input \
+                 (write the output elsewhere)",
+                output.display(),
+                input.display()
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Reads a whole regular file of at most `max_bytes` bytes. A directory, FIFO, socket or device
+/// (`/dev/zero`, `/dev/stdin`) is an error naming the file, and so is a larger file (the read
+/// stops after `max_bytes + 1` bytes even if the file grows meanwhile).
+pub fn read_regular(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
+    let not_regular = |meta: &std::fs::Metadata| {
+        Error::input(
+            path.display().to_string(),
+            format!(
+                "is not a regular file ({:?}): only regular files are read",
+                meta.file_type()
+            ),
+        )
+    };
+    // Checked before opening too: opening a FIFO blocks until something writes to it.
+    let meta = std::fs::metadata(path).map_err(io_error(path))?;
+    if !meta.is_file() {
+        return Err(not_regular(&meta));
+    }
+    let file = std::fs::File::open(path).map_err(io_error(path))?;
+    let meta = file.metadata().map_err(io_error(path))?;
+    if !meta.is_file() {
+        return Err(not_regular(&meta));
+    }
+    let too_big = |len: u64| {
+        Error::input(
+            path.display().to_string(),
+            format!("{len} bytes or more: larger than the {max_bytes} bytes allowed for this file"),
+        )
+    };
+    if meta.len() > max_bytes {
+        return Err(too_big(meta.len()));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(max_bytes.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(io_error(path))?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(too_big(bytes.len() as u64));
+    }
+    Ok(bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dir(name: &str) -> PathBuf {
+        let d =
+            std::env::temp_dir().join(format!("vertiformer-files-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn write_atomic_replaces_whole_files_and_leaves_no_temporary() {
+        let d = dir("atomic");
+        let p = d.join("out.bin");
+        write_atomic(&p, b"first").unwrap();
+        write_atomic(&p, b"second").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"second");
+        assert_eq!(
+            std::fs::read_dir(&d).unwrap().count(),
+            1,
+            "a temporary is left"
+        );
+        // A folder that does not exist: an error naming the file, nothing written.
+        let e = write_atomic(&d.join("no/such/out.bin"), b"x").unwrap_err();
+        assert!(e.to_string().contains("out.bin"), "{e}");
+        // Writing over a directory fails and leaves it (and no temporary) there.
+        std::fs::create_dir(d.join("sub")).unwrap();
+        assert!(write_atomic(&d.join("sub"), b"x").is_err());
+        assert!(d.join("sub").is_dir());
+        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 2);
+    }
+
+    #[test]
+    fn same_file_sees_through_spellings_and_ignores_missing_paths() {
+        let d = dir("same");
+        let p = d.join("a.bin");
+        std::fs::write(&p, b"a").unwrap();
+        let other = d.join("sub/../a.bin");
+        std::fs::create_dir(d.join("sub")).unwrap();
+        assert!(same_file(&p, &other));
+        assert!(!same_file(&p, &d.join("b.bin")));
+        let e = refuse_same_file("--output", &other, &[("--inputs", &p)]).unwrap_err();
+        assert!(
+            e.to_string().contains("--output") && e.to_string().contains("--inputs"),
+            "{e}"
+        );
+        refuse_same_file("--output", &d.join("new.bin"), &[("--inputs", &p)]).unwrap();
+    }
+
+    #[test]
+    fn read_regular_refuses_devices_directories_and_large_files() {
+        let d = dir("read");
+        let p = d.join("a.bin");
+        std::fs::write(&p, [7u8; 10]).unwrap();
+        assert_eq!(read_regular(&p, 10).unwrap(), [7u8; 10]);
+        let e = read_regular(&p, 9).unwrap_err().to_string();
+        assert!(e.contains("a.bin") && e.contains("9 bytes"), "{e}");
+        let e = read_regular(&d, 100).unwrap_err().to_string();
+        assert!(e.contains("not a regular file"), "{e}");
+        #[cfg(unix)]
+        {
+            let e = read_regular(Path::new("/dev/zero"), 100)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("/dev/zero") && e.contains("not a regular file"),
+                "{e}"
+            );
+        }
+    }
+}
