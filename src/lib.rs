@@ -42,6 +42,7 @@
 //! # Ok::<(), vertiformer::Error>(())
 //! ```
 
+pub mod budget;
 pub mod cpu;
 pub mod engine;
 pub mod error;
