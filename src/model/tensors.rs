@@ -211,10 +211,7 @@ pub fn write(
     metadata: Option<HashMap<String, String>>,
 ) -> Result<()> {
     let bytes = to_bytes(tensors, metadata)?;
-    std::fs::write(path, bytes).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    crate::files::write_atomic(path, &bytes)
 }
 
 fn bytemuck_f32(v: &[f32]) -> Vec<u8> {

@@ -328,6 +328,25 @@ impl RolloutModel for EngineRollout {
         Ok(timing)
     }
 
+    /// The engine's forward for `k` candidates ([`crate::budget::forward_bytes`]) plus what the
+    /// rollout keeps per candidate: two history windows to slide between, the new patches,
+    /// futures and poses of a chunk, and the current pose.
+    fn memory_bytes(&self, k: usize, _horizon: usize) -> u64 {
+        let cfg = self.engine.config();
+        let (t, p, ss) = (
+            cfg.history_len,
+            cfg.pred_len,
+            cfg.patch_size * cfg.patch_size,
+        );
+        let window = t * ss + 8 * t;
+        let per_candidate = 2 * window + p * ss + 2 * p + 6 * p + 6;
+        crate::budget::forward_bytes(cfg, k).saturating_add(crate::budget::product(&[
+            k,
+            per_candidate,
+            4,
+        ]))
+    }
+
     fn chunk(&self) -> usize {
         self.engine.config().pred_len
     }

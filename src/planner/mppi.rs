@@ -16,6 +16,13 @@ use crate::planner::rollout::{RolloutModel, RolloutTiming};
 use crate::planner::state::RobotState;
 use crate::planner::terrain::ElevationMap;
 
+/// The longest horizon [`MppiParams::validate`] accepts, in model steps: 180, a minute at the
+/// model's 3 Hz and ten times the paper's 6 s. VertiFormer is chained `N/P` times per candidate,
+/// each chain fed its own predictions, so the error compounds and a minute ahead the rollout
+/// says nothing; and a cycle's time and memory grow linearly with `N` (`--horizon 999999`
+/// would run for hours on one cycle).
+pub const MAX_HORIZON: usize = 180;
+
 /// MPPI's parameters; the defaults are the paper's cycle (SPEC §7).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MppiParams {
@@ -55,7 +62,9 @@ impl Default for MppiParams {
 }
 
 impl MppiParams {
-    /// Checks every field; `chunk` is the model's steps per call.
+    /// Checks every field; `chunk` is the model's steps per call. The horizon must be at most
+    /// [`MAX_HORIZON`], and the planner's `[K, N]` buffers ([`MppiParams::memory_bytes`]) must
+    /// fit the memory budget ([`crate::budget`]).
     pub fn validate(&self, chunk: usize) -> Result<()> {
         if self.samples == 0 {
             return Err(Error::input("samples", "must be at least 1"));
@@ -69,6 +78,27 @@ impl MppiParams {
                 ),
             ));
         }
+        if self.horizon > MAX_HORIZON {
+            return Err(Error::input(
+                "horizon",
+                format!(
+                    "{} steps is more than {MAX_HORIZON} ({} s at 3 Hz): the model would be \
+                     chained {} times per candidate on its own predictions, far past where they \
+                     mean anything, and every cycle would take that much longer",
+                    self.horizon,
+                    MAX_HORIZON / 3,
+                    self.horizon / chunk.max(1)
+                ),
+            ));
+        }
+        crate::budget::check(
+            "samples",
+            &format!(
+                "the planner's buffers for K = {} candidates of N = {} steps",
+                self.samples, self.horizon
+            ),
+            self.memory_bytes(),
+        )?;
         if !(self.lambda.is_finite() && self.lambda >= 0.0) {
             return Err(Error::input(
                 "lambda",
@@ -93,6 +123,23 @@ impl MppiParams {
             }
         }
         Ok(())
+    }
+
+    /// An estimate of the bytes a planner's own buffers take per cycle: the `[K, N]` noise,
+    /// candidate controls and poses (and their copies in [`Plan::candidates`] when
+    /// [`MppiParams::keep_trajectories`] is set), and the `[K]` costs and weights. What the
+    /// rollout model allocates comes on top ([`RolloutModel::memory_bytes`]).
+    pub fn memory_bytes(&self) -> u64 {
+        let control = std::mem::size_of::<[f32; 2]>();
+        let pose = std::mem::size_of::<Pose>();
+        let kept = if self.keep_trajectories {
+            control + pose
+        } else {
+            0
+        };
+        let per_step = 2 * control + pose + kept;
+        crate::budget::product(&[self.samples, self.horizon, per_step])
+            .saturating_add(crate::budget::product(&[self.samples, 3, 4]))
     }
 
     /// `u` clamped to the limits.
@@ -384,6 +431,17 @@ impl<M: RolloutModel> Planner<M> {
         cost: Cost,
     ) -> Result<Self> {
         let core = MppiCore::new(map, goal, params, cost, model.chunk())?;
+        let (k, n) = (params.samples, params.horizon);
+        crate::budget::check(
+            "samples",
+            &format!(
+                "planning K = {k} candidates of N = {n} steps with {}",
+                model.describe()
+            ),
+            params
+                .memory_bytes()
+                .saturating_add(model.memory_bytes(k, n)),
+        )?;
         Ok(Planner {
             model,
             core,
@@ -485,5 +543,50 @@ impl<M: RolloutModel> Planner<M> {
                 total_ms: ms(t0, t4),
             },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn horizons_past_the_bound_are_refused_saying_why() {
+        let ok = MppiParams {
+            horizon: MAX_HORIZON,
+            ..MppiParams::default()
+        };
+        ok.validate(3).unwrap();
+        let long = MppiParams {
+            horizon: MAX_HORIZON + 3,
+            ..ok
+        };
+        let e = long.validate(3).unwrap_err().to_string();
+        assert!(
+            e.contains("horizon") && e.contains("chained 61 times"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn buffers_over_the_memory_budget_are_refused_naming_samples() {
+        let p = MppiParams {
+            samples: 10_000_000,
+            keep_trajectories: true,
+            ..MppiParams::default()
+        };
+        // 10 M × 18 steps × (noise, controls, poses and their kept copies).
+        assert!(
+            p.memory_bytes() > 10_000_000 * 18 * 60,
+            "{}",
+            p.memory_bytes()
+        );
+        let e = p.validate(3).unwrap_err().to_string();
+        assert!(e.contains("samples") && e.contains("memory budget"), "{e}");
+        let huge = MppiParams {
+            samples: usize::MAX,
+            ..p
+        };
+        assert_eq!(huge.memory_bytes(), u64::MAX);
     }
 }

@@ -147,18 +147,51 @@ fn robust_range(map: &ElevationMap) -> (f32, f32) {
     }
 }
 
-/// Renders the scene `width` pixels wide (the height follows the map's aspect ratio), with a
-/// margin of 8 % of the map's larger side around it.
-pub fn render(scene: &Scene<'_>, width: u32) -> RgbImage {
-    let map = scene.map;
+/// The largest picture side [`render`] draws, in pixels. 16384 px (805 MB of RGB at that size
+/// squared) is far more than any screen or print shows; a larger request is a typo that would
+/// take gigabytes and minutes to draw.
+pub const MAX_PICTURE_SIDE: u32 = 16384;
+
+/// The `(width, height)` in pixels of [`render`]'s picture of `map` asked `width` pixels wide:
+/// at least 16 wide, the height following the map's aspect ratio with its margin. A side over
+/// [`MAX_PICTURE_SIDE`] or a picture over the memory budget ([`crate::budget`]) is an error
+/// naming `width` (check it before planning, not after).
+pub fn picture_size(map: &ElevationMap, width: u32) -> Result<(u32, u32)> {
     let [bx0, by0, bx1, by1] = map.bounds();
     let margin = 0.08 * (bx1 - bx0).max(by1 - by0);
     let (x0, y0, x1, y1) = (bx0 - margin, by0 - margin, bx1 + margin, by1 + margin);
-    let px_per_m = width.max(16) as f32 / (x1 - x0);
-    let height = ((y1 - y0) * px_per_m).round().max(1.0) as u32;
+    let width = width.max(16);
+    let px_per_m = width as f32 / (x1 - x0);
+    let height = ((y1 - y0) * px_per_m).round().max(1.0);
+    if width > MAX_PICTURE_SIDE || height > MAX_PICTURE_SIDE as f32 {
+        return Err(Error::input(
+            "width",
+            format!(
+                "a picture {width} px wide is {height} px high on this map: more than the \
+                 {MAX_PICTURE_SIDE} px a side that is drawn"
+            ),
+        ));
+    }
+    let height = height as u32;
+    // The picture, its PNG encoding (at most about as large) and the sorted heights.
+    let bytes = crate::budget::product(&[width as usize, height as usize, 3, 2])
+        .saturating_add(crate::budget::product(&[map.heights().len(), 4]));
+    crate::budget::check("width", &format!("a {width}×{height} picture"), bytes)?;
+    Ok((width, height))
+}
+
+/// Renders the scene `width` pixels wide (sized by [`picture_size`], whose errors it returns),
+/// with a margin of 8 % of the map's larger side around it.
+pub fn render(scene: &Scene<'_>, width: u32) -> Result<RgbImage> {
+    let map = scene.map;
+    let [bx0, by0, bx1, by1] = map.bounds();
+    let margin = 0.08 * (bx1 - bx0).max(by1 - by0);
+    let (x0, x1, y1) = (bx0 - margin, bx1 + margin, by1 + margin);
+    let (width, height) = picture_size(map, width)?;
+    let px_per_m = width as f32 / (x1 - x0);
     let (lo, hi) = robust_range(map);
     let span = (hi - lo).max(1e-6);
-    let mut img = RgbImage::new(width.max(16), height);
+    let mut img = RgbImage::new(width, height);
     let res = map.resolution();
     for (px, py, out) in img.enumerate_pixels_mut() {
         let x = x0 + (px as f32 + 0.5) / px_per_m;
@@ -227,16 +260,19 @@ pub fn render(scene: &Scene<'_>, width: u32) -> RgbImage {
     let (gx, gy) = canvas.pixel(scene.goal[0], scene.goal[1]);
     canvas.dot(gx, gy, 7.0, [20.0, 20.0, 20.0], 1.0);
     canvas.dot(gx, gy, 5.0, [235.0, 40.0, 40.0], 1.0);
-    canvas.img
+    Ok(canvas.img)
 }
 
-/// Writes the picture as a PNG.
+/// Writes the picture as a PNG, atomically ([`crate::files::write_atomic`]): encoded in memory,
+/// then written to a temporary file beside `path` and renamed into place.
 pub fn save_png(img: &RgbImage, path: &Path) -> Result<()> {
-    img.save_with_format(path, image::ImageFormat::Png)
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .map_err(|e| Error::Io {
             path: path.to_path_buf(),
             source: std::io::Error::other(e.to_string()),
-        })
+        })?;
+    crate::files::write_atomic(path, &png)
 }
 
 #[cfg(test)]
@@ -259,7 +295,7 @@ mod tests {
             start: driven[0],
             goal: [1.8, 0.5],
         };
-        let img = render(&scene, 464);
+        let img = render(&scene, 464).unwrap();
         // 2 m plus 0.16 m of margin each side at 200 px/m; y = 0.5 m is row 132.
         assert_eq!((img.width(), img.height()), (464, 264));
         let px = |x: f32, y: f32| {
@@ -273,5 +309,32 @@ mod tests {
         assert_eq!(px(1.8, 0.5), [235, 40, 40], "goal");
         // Flat ground: the lowest colour of the ramp, unshaded.
         assert_eq!(px(0.5, 0.2), [34, 70, 62], "terrain");
+    }
+
+    #[test]
+    fn oversized_pictures_are_errors_naming_the_width() {
+        // A tall, narrow map: 3.3 m wide and 23.2 m high with its margins.
+        let map = ElevationMap::flat(0.01, [0.0, 0.0], 2001, 11, 0.0).unwrap();
+        let scene = Scene {
+            map: &map,
+            candidates: None,
+            driven: &[],
+            from: Pose::default(),
+            chosen: &[],
+            waypoints: &[],
+            start: Pose::default(),
+            goal: [0.05, 0.1],
+        };
+        let e = render(&scene, MAX_PICTURE_SIDE + 1)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("width") && e.contains("16385 px wide"), "{e}");
+        // Under the cap in width, over it in height.
+        let e = picture_size(&map, 3000).unwrap_err().to_string();
+        assert!(e.contains("width") && e.contains("3000 px wide"), "{e}");
+        let (w, h) = picture_size(&map, 300).unwrap();
+        assert_eq!((w, h), (300, 2109));
+        let img = render(&scene, 300).unwrap();
+        assert_eq!((img.width(), img.height()), (w, h));
     }
 }

@@ -42,6 +42,15 @@ pub trait RolloutModel {
         out: &mut Vec<Pose>,
     ) -> Result<RolloutTiming>;
 
+    /// An estimate of the bytes one rollout of `k` candidates over `horizon` steps allocates
+    /// beyond the `[k, horizon]` poses it returns (0 by default: a model that needs nothing
+    /// else). [`crate::planner::Planner::new`] checks it against the memory budget
+    /// ([`crate::budget`]).
+    fn memory_bytes(&self, k: usize, horizon: usize) -> u64 {
+        let _ = (k, horizon);
+        0
+    }
+
     /// Steps per model call: the horizon must be a multiple of it (1 for a step-wise model).
     fn chunk(&self) -> usize {
         1

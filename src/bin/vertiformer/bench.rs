@@ -52,6 +52,11 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     let engine = commands::engine(a.weights.as_deref(), a.heads, a.backend.into())?;
     let cfg = *engine.config();
     let task: Task = a.task.into();
+    vertiformer::budget::check(
+        "--batch",
+        &format!("a forward of {} candidates", a.batch),
+        vertiformer::budget::forward_bytes(&cfg, a.batch),
+    )?;
     let set = random::inputs(&cfg, a.batch, a.seed);
     let futures: Futures<'_> = set.futures(task)?;
     let history = set.history();

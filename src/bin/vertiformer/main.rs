@@ -1,5 +1,6 @@
 //! `vertiformer`: run, inspect, create and time VertiFormer checkpoints from the command line.
 
+mod args;
 mod bench;
 mod commands;
 mod plan;

@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use vertiformer::planner::cycle::Residency;
 use vertiformer::planner::drive::{Driver, Mode, Step};
 use vertiformer::planner::global::Traversability;
-use vertiformer::planner::render::{Scene, render, save_png};
+use vertiformer::planner::render::{Scene, picture_size, render, save_png};
 use vertiformer::planner::terrain::{
     DEFAULT_SCALE, DEFAULT_WORLD, MapOptions, RockTestbed, World, load_map,
 };
@@ -18,7 +18,7 @@ use vertiformer::planner::{
 };
 use vertiformer::{Error, Result};
 
-use crate::{BackendArg, commands};
+use crate::{BackendArg, args, commands};
 
 /// The `--mode` values.
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -43,16 +43,17 @@ pub struct PlanArgs {
     #[arg(long)]
     terrain: Option<String>,
     /// Verti-Bench scale factor (every length and height).
-    #[arg(long, default_value_t = DEFAULT_SCALE)]
+    #[arg(long, default_value_t = DEFAULT_SCALE, value_parser = args::positive, allow_hyphen_values = true)]
     scale: f32,
     /// Metres per cell of a heightmap file.
-    #[arg(long, default_value_t = 0.02)]
+    #[arg(long, default_value_t = 0.02, value_parser = args::positive, allow_hyphen_values = true)]
     resolution: f32,
-    /// Start `x,y,yaw` (m, m, rad). Default: the terrain's first start, facing the goal.
-    #[arg(long, value_parser = parse_floats::<3>, allow_hyphen_values = true)]
+    /// Start `x,y,yaw` (m, m, rad; on the map, |yaw| ≤ 2π). Default: the terrain's first start,
+    /// facing the goal.
+    #[arg(long, value_parser = args::floats::<3>, allow_hyphen_values = true)]
     start: Option<[f32; 3]>,
-    /// Goal `x,y` (m). Default: the terrain's first goal.
-    #[arg(long, value_parser = parse_floats::<2>, allow_hyphen_values = true)]
+    /// Goal `x,y` (m, on the map). Default: the terrain's first goal.
+    #[arg(long, value_parser = args::floats::<2>, allow_hyphen_values = true)]
     goal: Option<[f32; 2]>,
     /// How the model chooses controls.
     #[arg(long, value_enum, default_value = "fkd")]
@@ -67,17 +68,17 @@ pub struct PlanArgs {
     /// MPPI candidates K.
     #[arg(long, default_value_t = 1000)]
     samples: usize,
-    /// Horizon N in model steps (a multiple of P).
+    /// Horizon N in model steps (a multiple of P, at most 180).
     #[arg(long, default_value_t = 18)]
     horizon: usize,
-    /// Planning cycles (stops early at the goal).
-    #[arg(long, default_value_t = 20)]
+    /// Planning cycles (stops early at the goal; at most 3600).
+    #[arg(long, default_value_t = 20, value_parser = cycles)]
     cycles: usize,
     /// Seed of the MPPI noise (and of `rocks` without its own).
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Distance to the goal that counts as arrived (m).
-    #[arg(long, default_value_t = 0.15)]
+    #[arg(long, default_value_t = 0.15, value_parser = args::positive, allow_hyphen_values = true)]
     goal_tolerance: f32,
     /// Where to write the picture.
     #[arg(long, default_value = "plan.png")]
@@ -89,15 +90,15 @@ pub struct PlanArgs {
     #[arg(long)]
     json: bool,
     /// IKD/BC global planner: highest traversable step under the footprint (m).
-    #[arg(long, default_value_t = Traversability::default().max_step)]
+    #[arg(long, default_value_t = Traversability::default().max_step, value_parser = args::positive, allow_hyphen_values = true)]
     max_step: f32,
     /// IKD/BC global planner: steepest traversable slope (rad).
-    #[arg(long, default_value_t = Traversability::default().max_slope)]
+    #[arg(long, default_value_t = Traversability::default().max_slope, value_parser = args::positive, allow_hyphen_values = true)]
     max_slope: f32,
     /// Per-step pose delta scale `dx,dy,dz,droll,dpitch,dyaw` (overrides the checkpoint's
     /// `pose_diff_max`). Default: the checkpoint's statistics; for the bundled checkpoint,
     /// which has none, a robot-sized demo scale.
-    #[arg(long, value_parser = parse_floats::<6>)]
+    #[arg(long, value_parser = args::nonzero_floats::<6>, allow_hyphen_values = true)]
     pose_scale: Option<[f32; 6]>,
     /// Attention heads override.
     #[arg(long)]
@@ -110,26 +111,44 @@ pub struct PlanArgs {
 /// at a robot's pace instead of metres per step.
 const DEMO_POSE_SCALE: [f32; 6] = [0.15, 0.05, 0.03, 0.05, 0.05, 0.25];
 
-fn parse_floats<const N: usize>(s: &str) -> std::result::Result<[f32; N], String> {
-    let v: Vec<f32> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f32>().map_err(|e| format!("`{x}`: {e}")))
-        .collect::<std::result::Result<_, _>>()?;
-    let arr: [f32; N] = v
-        .try_into()
-        .map_err(|v: Vec<f32>| format!("{} numbers given, expected {N}", v.len()))?;
-    if arr.iter().all(|x| x.is_finite()) {
-        Ok(arr)
+/// The most planning cycles one run drives: 3600, twenty minutes at the model's 3 Hz (one cycle
+/// per model step), far past any testbed crossing; more is a typo that would run for hours.
+const MAX_CYCLES: usize = 3600;
+
+fn cycles(s: &str) -> std::result::Result<usize, String> {
+    let n: usize = s.parse().map_err(|e| format!("`{s}`: {e}"))?;
+    if n <= MAX_CYCLES {
+        Ok(n)
     } else {
-        Err("numbers must be finite".into())
+        Err(format!(
+            "{n} cycles is more than {MAX_CYCLES}: each cycle is one 1/3 s model step, so \
+             {MAX_CYCLES} drive for twenty minutes"
+        ))
     }
 }
 
-/// A terrain with its default start and goal, if it has them.
+/// The largest start yaw accepted: 2π. A yaw is an angle in radians, and every angle has a
+/// value in [−2π, 2π]; a larger one is degrees or a typo (and at 1e30 no f32 angle is left).
+const MAX_YAW: f32 = std::f32::consts::TAU;
+
+/// Errors naming `arg` unless `(x, y)` lies on the map.
+fn on_map(map: &ElevationMap, arg: &str, x: f32, y: f32) -> Result<()> {
+    if map.contains(x, y) {
+        return Ok(());
+    }
+    let [x0, y0, x1, y1] = map.bounds();
+    Err(Error::input(
+        arg,
+        format!("({x}, {y}) is off the elevation map (x {x0}..{x1}, y {y0}..{y1})"),
+    ))
+}
+
+/// A terrain with its default start and goal, if it has them, and the files it was read from.
 struct Terrain {
     name: String,
     map: ElevationMap,
     pair: Option<([f32; 2], [f32; 2])>,
+    files: Vec<PathBuf>,
 }
 
 fn terrain(args: &PlanArgs) -> Result<Terrain> {
@@ -145,6 +164,7 @@ fn terrain(args: &PlanArgs) -> Result<Terrain> {
             ),
             map: w.map,
             pair,
+            files: Vec::new(),
         }
     };
     if let Some(rest) = spec.strip_prefix("rocks") {
@@ -166,11 +186,14 @@ fn terrain(args: &PlanArgs) -> Result<Terrain> {
             name: format!("rock testbed, seed {seed}"),
             map: bed.generate()?,
             pair: Some(([s[0], s[1]], [g[0], g[1]])),
+            files: Vec::new(),
         });
     }
     let path = PathBuf::from(spec);
     if spec.ends_with(".json") {
-        return Ok(world(World::load(&path, args.scale)?));
+        let mut t = world(World::load(&path, args.scale)?);
+        t.files = vec![World::heightmap_path(&path)?, path];
+        return Ok(t);
     }
     if !path.exists() {
         return Ok(world(World::builtin(spec, args.scale)?));
@@ -183,6 +206,7 @@ fn terrain(args: &PlanArgs) -> Result<Terrain> {
         name: path.display().to_string(),
         map: load_map(&path, &opts)?,
         pair: None,
+        files: vec![path],
     })
 }
 
@@ -204,6 +228,30 @@ struct CycleLine<'a> {
     effective_samples: Option<f32>,
 }
 
+impl CycleLine<'_> {
+    /// Errors naming the cycle and the field when a number of the result is NaN or infinite:
+    /// a run never reports (or exits 0 after) a non-finite result.
+    fn check(&self) -> Result<()> {
+        let fields = [
+            ("control", self.control.to_vec()),
+            ("best_cost", vec![self.best_cost]),
+            ("pose", self.pose.to_vec()),
+            ("distance_to_goal", vec![self.distance_to_goal]),
+        ];
+        for (name, values) in fields {
+            if !values.iter().all(|v| v.is_finite()) {
+                return Err(Error::input(
+                    format!("cycle {} {name}", self.cycle),
+                    format!(
+                        "{values:?} is not finite (a bad model output?): stopping, no picture written"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Runs `vertiformer plan`.
 pub fn run(args: &PlanArgs) -> Result<()> {
     let untrained = args.weights.is_none();
@@ -213,6 +261,12 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         args.backend.into(),
     )?);
     let t = terrain(args)?;
+    let mut inputs: Vec<(&str, &std::path::Path)> =
+        t.files.iter().map(|f| ("--terrain", f.as_path())).collect();
+    if let Some(w) = &args.weights {
+        inputs.push(("--weights", w));
+    }
+    vertiformer::files::refuse_same_file("--out", &args.out, &inputs)?;
     let (start, goal) = match (args.start, args.goal, t.pair) {
         (Some(s), Some(g), _) => (s, g),
         (s, g, Some((ps, pg))) => {
@@ -227,6 +281,34 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             ));
         }
     };
+    let (start_arg, goal_arg) = match (args.start, args.goal) {
+        (Some(_), Some(_)) => ("--start", "--goal"),
+        (s, g) => (
+            if s.is_some() {
+                "--start"
+            } else {
+                "--start (the terrain's)"
+            },
+            if g.is_some() {
+                "--goal"
+            } else {
+                "--goal (the terrain's)"
+            },
+        ),
+    };
+    on_map(&t.map, start_arg, start[0], start[1])?;
+    if start[2].abs() > MAX_YAW {
+        return Err(Error::input(
+            start_arg,
+            format!(
+                "yaw {:?} rad is outside [−2π, 2π]: give the heading in radians (wrap it first)",
+                start[2]
+            ),
+        ));
+    }
+    on_map(&t.map, goal_arg, goal[0], goal[1])?;
+    // The picture's size is checked before the cycles run, not after.
+    picture_size(&t.map, args.width)?;
     let map = Arc::new(t.map);
     let spec = PatchSpec::new(engine.config().patch_size);
     let mut rollout = EngineRollout::new(engine.clone(), spec, DeltaFrame::Body)?;
@@ -249,12 +331,6 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     };
     if let Some(s) = scale {
         let mut norm = *rollout.normaliser();
-        if !s.iter().all(|v| v.is_finite() && *v != 0.0) {
-            return Err(Error::input(
-                "pose-scale",
-                format!("{s:?}: scales must be non-zero"),
-            ));
-        }
         norm.pose_scale = s;
         rollout = rollout.with_normaliser(norm);
     }
@@ -337,6 +413,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             mppi_ms: step.plan.as_ref().map(|p| p.timing.total_ms),
             effective_samples: step.plan.as_ref().map(|p| p.effective_samples),
         };
+        line.check()?;
         if args.json {
             println!("{}", serde_json::to_string(&line).expect("serialisable"));
         } else {
@@ -390,7 +467,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         start: driven[0],
         goal,
     };
-    save_png(&render(&scene, args.width), &args.out)?;
+    save_png(&render(&scene, args.width)?, &args.out)?;
     eprintln!("wrote {}", args.out.display());
     Ok(())
 }

@@ -10,8 +10,9 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use image::{DynamicImage, ImageFormat};
+use image::{DynamicImage, ImageFormat, ImageReader, Limits};
 
+use crate::budget;
 use crate::error::{Error, Result};
 use crate::model::tensors::{self, Tensor, TensorFile};
 use crate::planner::terrain::map::{ElevationMap, Fill};
@@ -22,6 +23,40 @@ pub const RESOLUTION_KEY: &str = "vertiformer.map.resolution";
 pub const ORIGIN_KEY: &str = "vertiformer.map.origin";
 /// Name of the safetensors tensor holding the `[rows, cols]` heights.
 pub const HEIGHTS_TENSOR: &str = "heights";
+
+/// The most cells a side of a map loaded from a file may have: 16384 (328 m at 2 cm a cell), far
+/// beyond any robot's local map; a larger header is a corrupt or hostile file.
+pub const MAX_MAP_SIDE: usize = 16384;
+
+/// The most cells a map loaded from a file may have: 2²⁶ (8192 × 8192, 67 M cells, about
+/// 1.5 GB while loading). Dimensions are checked from the file's header before any pixel is
+/// decoded.
+pub const MAX_MAP_CELLS: usize = 1 << 26;
+
+/// The largest map file read: [`MAX_MAP_CELLS`] float64 values and 1 MiB of header. Files are
+/// read only when they are regular files (not a FIFO or `/dev/zero`).
+pub const MAX_MAP_FILE_BYTES: u64 = (MAX_MAP_CELLS as u64) * 8 + (1 << 20);
+
+/// Errors naming the file `what` unless a `rows × cols` map fits [`MAX_MAP_SIDE`],
+/// [`MAX_MAP_CELLS`] and the memory budget, `stored` being the bytes per cell of the decoded
+/// file (its values are then widened to f64 and stored as f32).
+pub(crate) fn check_map_size(what: &str, rows: usize, cols: usize, stored: usize) -> Result<()> {
+    let cells = budget::product(&[rows, cols]);
+    if rows > MAX_MAP_SIDE || cols > MAX_MAP_SIDE || cells > MAX_MAP_CELLS as u64 {
+        return Err(Error::input(
+            what,
+            format!(
+                "{cols}×{rows} cells (columns × rows): larger than a map may be \
+                 ({MAX_MAP_SIDE} a side, {MAX_MAP_CELLS} in all)"
+            ),
+        ));
+    }
+    budget::check(
+        what,
+        &format!("loading a {cols}×{rows} map"),
+        budget::product(&[rows, cols, stored + 8 + 4]),
+    )
+}
 
 /// How a file's numbers become a map. Every format maps a stored number `v` to the height
 /// `height_offset + height_scale · v` metres, where `v` is the array value for `.npy` and
@@ -88,6 +123,9 @@ pub fn load_npy(path: &Path, opts: &MapOptions) -> Result<ElevationMap> {
 pub fn load_safetensors(path: &Path, opts: &MapOptions) -> Result<ElevationMap> {
     let what = path.display().to_string();
     let file = TensorFile::read(path)?;
+    if let Some(&[rows, cols]) = file.shape(HEIGHTS_TENSOR) {
+        check_map_size(&what, rows, cols, 4)?;
+    }
     let tensor = file
         .f32(HEIGHTS_TENSOR)
         .map_err(|e| Error::input(&what, e.to_string()))?;
@@ -164,8 +202,20 @@ pub(crate) fn decode_gray(
     format: ImageFormat,
     what: &str,
 ) -> Result<([usize; 2], Vec<f64>)> {
-    let img = image::load_from_memory_with_format(bytes, format)
-        .map_err(|e| Error::input(what, format!("cannot decode the {format:?} image: {e}")))?;
+    let bad = |e: image::ImageError| {
+        Error::input(what, format!("cannot decode the {format:?} image: {e}"))
+    };
+    let reader = || ImageReader::with_format(std::io::Cursor::new(bytes), format);
+    // The header's dimensions first: a small file can claim billions of pixels.
+    let (w, h) = reader().into_dimensions().map_err(bad)?;
+    check_map_size(what, h as usize, w as usize, 8)?;
+    let mut limits = Limits::default();
+    limits.max_image_width = Some(MAX_MAP_SIDE as u32);
+    limits.max_image_height = Some(MAX_MAP_SIDE as u32);
+    limits.max_alloc = Some(budget::memory_budget()?);
+    let mut decoder = reader();
+    decoder.limits(limits);
+    let img = decoder.decode().map_err(bad)?;
     let (cols, rows) = (img.width() as usize, img.height() as usize);
     let top_down = match &img {
         DynamicImage::ImageLuma8(b) => gray(what, b.as_raw(), 1, false)?,
@@ -255,10 +305,7 @@ pub(crate) fn build_map(
 }
 
 fn read(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    crate::files::read_regular(path, MAX_MAP_FILE_BYTES)
 }
 
 /// The magic string that opens every `.npy` file.
@@ -315,6 +362,7 @@ fn parse_npy(bytes: &[u8], what: &str) -> Result<([usize; 2], Vec<f64>)> {
             header.shape
         )));
     };
+    check_map_size(what, rows, cols, size)?;
     let need = rows
         .checked_mul(cols)
         .and_then(|n| n.checked_mul(size))

@@ -1,6 +1,6 @@
-//! Verti-Bench worlds: an 8-bit BMP heightmap `N.bmp` and a `worldN.json` (half-extents, height
-//! range, difficulty, start/goal pairs), scaled by one factor (default 1/32, the paper's testbed
-//! scale). Four worlds from `terrain/verti_bench/` are compiled in ([`BUILTIN_WORLDS`]), so the
+//! Verti-Bench worlds: a `worldN.json` (half-extents, height range, difficulty, start/goal pairs
+//! and, in its `heightmap` field, the 8-bit BMP heightmap `N.bmp` beside it), scaled by one
+//! factor (default 1/32, the paper's testbed scale). Four worlds from `terrain/verti_bench/` are compiled in ([`BUILTIN_WORLDS`]), so the
 //! CLI finds them from any directory; [`World::load`] reads any other.
 //!
 //! Convention (Verti-Bench's, x forward, y left): a point `(x, y)` of a world with half-extents
@@ -9,13 +9,14 @@
 //! centre: cell spacing `2·length/cols` (which must equal `2·width/rows`), map row 0 = image row
 //! `rows − 1`, cell `(0, 0)` at `(−length + spacing/2, −width + spacing/2)`, all times the scale.
 
-use std::path::Path;
+use std::path::{Component, Path, PathBuf};
 
 use image::ImageFormat;
 use serde::Deserialize;
 
 use crate::error::{Error, Result};
-use crate::planner::terrain::load::{MapOptions, build_map, decode_gray};
+use crate::files::read_regular;
+use crate::planner::terrain::load::{MAX_MAP_FILE_BYTES, MapOptions, build_map, decode_gray};
 use crate::planner::terrain::map::{ElevationMap, Fill};
 
 /// The scale that brings the full-size worlds (129 m across, up to 16 m high) to the paper's
@@ -107,6 +108,9 @@ pub struct World {
     pub pairs: Vec<([f32; 3], [f32; 3])>,
 }
 
+/// The largest world JSON read: Verti-Bench's hold ten start/goal pairs in 2 KB.
+const MAX_WORLD_JSON_BYTES: u64 = 16 << 20;
+
 /// The parts of `worldN.json` used here (other fields are ignored).
 #[derive(Deserialize)]
 struct WorldJson {
@@ -114,6 +118,8 @@ struct WorldJson {
     difficulty: Difficulty,
     terrain: TerrainJson,
     positions: Vec<PairJson>,
+    /// The heightmap image, relative to the JSON's folder (`"7.bmp"` in Verti-Bench's files).
+    heightmap: Option<String>,
 }
 
 #[derive(Deserialize)]
@@ -131,37 +137,44 @@ struct PairJson {
 }
 
 impl World {
-    /// Reads `worldN.json` and the `N.bmp` beside it (`N` from the file name `worldN.json`, or
-    /// else the JSON's `world` field) and scales every length and height by `scale`.
+    /// Reads `worldN.json` and its heightmap, and scales every length and height by `scale`.
+    /// The heightmap is the JSON's `heightmap` field, a `.bmp` or `.png` path relative to the
+    /// JSON's folder (an absolute path or one that leaves the folder through `..` is refused);
+    /// without the field, the `N.bmp` beside the JSON (`N` from the file name `worldN.json`, or
+    /// else the JSON's `world` field). A missing, unreadable or corrupt heightmap is an error
+    /// naming the JSON and the field. Only regular files are read.
     pub fn load(json_path: &Path, scale: f32) -> Result<World> {
         let what = json_path.display().to_string();
-        let json = read(json_path)?;
+        let json = read_regular(json_path, MAX_WORLD_JSON_BYTES)?;
         let parsed = parse_json(&json, &what)?;
         let stem = json_path
             .file_stem()
             .and_then(|s| s.to_str())
             .unwrap_or_default();
-        let number = stem
-            .strip_prefix("world")
-            .filter(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
-            .map(str::to_string)
-            .or(parsed.world.map(|n| n.to_string()))
-            .ok_or_else(|| {
-                Error::input(
-                    &what,
-                    "cannot tell the world's number (no `worldN.json` name, no `world` field) \
-                     to find its N.bmp",
+        let (path, format, field) = heightmap(json_path, &parsed, &what)?;
+        let (bytes, bmp_what) = match field {
+            Some(f) => {
+                let bytes = read_regular(&path, MAX_MAP_FILE_BYTES)
+                    .map_err(|e| Error::input(&what, format!("field `heightmap` = `{f}`: {e}")))?;
+                (
+                    bytes,
+                    format!("{} (field `heightmap` of {what})", path.display()),
                 )
-            })?;
-        let bmp_path = json_path.with_file_name(format!("{number}.bmp"));
-        let bmp = read(&bmp_path)?;
-        build(
-            stem,
-            parsed,
-            (&bmp, &bmp_path.display().to_string()),
-            &what,
-            scale,
-        )
+            }
+            None => (
+                read_regular(&path, MAX_MAP_FILE_BYTES)?,
+                path.display().to_string(),
+            ),
+        };
+        build(stem, parsed, (&bytes, format, &bmp_what), &what, scale)
+    }
+
+    /// The heightmap file [`World::load`] would read for the world file `json_path` (reading
+    /// only the JSON), for instance to check that an output does not overwrite it.
+    pub fn heightmap_path(json_path: &Path) -> Result<PathBuf> {
+        let what = json_path.display().to_string();
+        let parsed = parse_json(&read_regular(json_path, MAX_WORLD_JSON_BYTES)?, &what)?;
+        Ok(heightmap(json_path, &parsed, &what)?.0)
     }
 
     /// A compiled-in world by name (`world7` or `7`; see [`BUILTIN_WORLDS`]), scaled by `scale`.
@@ -181,15 +194,79 @@ impl World {
         let json_what = format!("built-in {}.json", b.name);
         let parsed = parse_json(b.json, &json_what)?;
         let bmp_what = format!("built-in {}.bmp", b.name);
-        build(b.name, parsed, (b.bmp, &bmp_what), &json_what, scale)
+        build(
+            b.name,
+            parsed,
+            (b.bmp, ImageFormat::Bmp, &bmp_what),
+            &json_what,
+            scale,
+        )
     }
 }
 
-fn read(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+/// The heightmap of the world file `json_path` (parsed: `json`, named `what` in errors), its
+/// image format and the `heightmap` field it came from (`None`: the `N.bmp` beside the JSON).
+fn heightmap<'j>(
+    json_path: &Path,
+    json: &'j WorldJson,
+    what: &str,
+) -> Result<(PathBuf, ImageFormat, Option<&'j str>)> {
+    let folder = match json_path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let Some(field) = json.heightmap.as_deref() else {
+        let stem = json_path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or_default();
+        let number = stem
+            .strip_prefix("world")
+            .filter(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+            .map(str::to_string)
+            .or(json.world.map(|n| n.to_string()))
+            .ok_or_else(|| {
+                Error::input(
+                    what,
+                    "cannot tell the world's heightmap (no `heightmap` field, no `worldN.json` \
+                     name, no `world` field to find its N.bmp)",
+                )
+            })?;
+        return Ok((folder.join(format!("{number}.bmp")), ImageFormat::Bmp, None));
+    };
+    let bad = |why: &str| Error::input(what, format!("field `heightmap` = `{field}`: {why}"));
+    let rel = Path::new(field);
+    // Depth below the JSON's folder, component by component: `..` may not climb out of it.
+    let mut depth = 0usize;
+    for c in rel.components() {
+        match c {
+            Component::Normal(_) => depth += 1,
+            Component::CurDir => {}
+            Component::ParentDir => {
+                depth = depth.checked_sub(1).ok_or_else(|| {
+                    bad("leaves the JSON's folder through `..`: the heightmap must lie in it")
+                })?;
+            }
+            Component::RootDir | Component::Prefix(_) => {
+                return Err(bad(
+                    "is an absolute path: give the heightmap relative to the JSON's folder",
+                ));
+            }
+        }
+    }
+    if depth == 0 {
+        return Err(bad("names no file"));
+    }
+    let ext = rel
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let format = match ext.as_deref() {
+        Some("bmp") => ImageFormat::Bmp,
+        Some("png") => ImageFormat::Png,
+        _ => return Err(bad("is not a .bmp or .png image")),
+    };
+    Ok((folder.join(rel), format, Some(field)))
 }
 
 fn parse_json(bytes: &[u8], what: &str) -> Result<WorldJson> {
@@ -197,11 +274,12 @@ fn parse_json(bytes: &[u8], what: &str) -> Result<WorldJson> {
         .map_err(|e| Error::input(what, format!("not a Verti-Bench world file: {e}")))
 }
 
-/// The scaled world from its parsed JSON and BMP bytes; errors name the file and field at fault.
+/// The scaled world from its parsed JSON and heightmap bytes; errors name the file and field at
+/// fault.
 fn build(
     name: &str,
     json: WorldJson,
-    (bmp, bmp_what): (&[u8], &str),
+    (bmp, format, bmp_what): (&[u8], ImageFormat, &str),
     what: &str,
     scale: f32,
 ) -> Result<World> {
@@ -229,7 +307,7 @@ fn build(
     if json.positions.is_empty() {
         return Err(Error::input(what, "`positions` holds no start/goal pair"));
     }
-    let ([rows, cols], gray) = decode_gray(bmp, ImageFormat::Bmp, bmp_what)?;
+    let ([rows, cols], gray) = decode_gray(bmp, format, bmp_what)?;
     let s = f64::from(scale);
     let (dx, dy) = (2.0 * t.length / cols as f64, 2.0 * t.width / rows as f64);
     if (dx - dy).abs() > 1e-6 * dx {
@@ -296,6 +374,15 @@ mod tests {
             (DEFAULT_WORLD, Difficulty::Mid)
         );
         assert!(BUILTIN_WORLDS.contains(&DEFAULT_WORLD));
+    }
+
+    #[test]
+    fn builtin_worlds_name_the_heightmap_compiled_in() {
+        for b in &BUILTIN {
+            let json = parse_json(b.json, b.name).unwrap();
+            let n = b.name.strip_prefix("world").unwrap();
+            assert_eq!(json.heightmap, Some(format!("{n}.bmp")), "{}", b.name);
+        }
     }
 
     #[test]

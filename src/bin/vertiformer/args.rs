@@ -1,0 +1,67 @@
+//! Value parsers shared by every subcommand's options: each float option goes through one of
+//! them, so NaN, infinity and (where it means nothing) zero or negative values are refused by
+//! clap with an error naming the option, before anything runs.
+
+/// One float, parsed and required finite.
+fn float(s: &str) -> Result<f32, String> {
+    let v: f32 = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("`{s}` is not a number: {e}"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not a finite number"))
+    }
+}
+
+/// A finite float > 0 (a scale, a resolution, a tolerance, a step, a slope).
+pub fn positive(s: &str) -> Result<f32, String> {
+    let v = float(s)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not positive"))
+    }
+}
+
+/// `N` comma-separated finite floats (`x,y,yaw`).
+pub fn floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
+    let v: Vec<f32> = s.split(',').map(float).collect::<Result<_, _>>()?;
+    v.try_into()
+        .map_err(|v: Vec<f32>| format!("{} numbers given, expected {N}", v.len()))
+}
+
+/// `N` comma-separated finite, non-zero floats (per-component scales).
+pub fn nonzero_floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
+    let v = floats::<N>(s)?;
+    match v.iter().position(|x| *x == 0.0) {
+        Some(i) => Err(format!("component {i} is 0: scales must be non-zero")),
+        None => Ok(v),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn floats_refuse_nan_infinity_and_bad_counts() {
+        assert_eq!(float("-1.5"), Ok(-1.5));
+        assert_eq!(positive("0.02"), Ok(0.02));
+        for bad in ["nan", "NaN", "inf", "-inf", "1e39", "x", ""] {
+            assert!(float(bad).is_err(), "{bad}");
+        }
+        for bad in ["0", "-0.1", "nan"] {
+            assert!(positive(bad).is_err(), "{bad}");
+        }
+        assert_eq!(floats::<3>("1, 2,3"), Ok([1.0, 2.0, 3.0]));
+        assert!(floats::<3>("1,2").unwrap_err().contains("expected 3"));
+        assert!(floats::<2>("1,nan").unwrap_err().contains("finite"));
+        assert!(
+            nonzero_floats::<2>("1,0")
+                .unwrap_err()
+                .contains("component 1")
+        );
+    }
+}
