@@ -656,3 +656,130 @@ fn bad_rock_testbeds_are_errors_naming_the_field() {
         assert!(e.contains(field), "{field}: {e}");
     }
 }
+
+/// Writes `world5.json` (6×4 cells of 1 m, as [`synthetic_world`]) whose `heightmap` field is
+/// `field`, and returns its path.
+fn world_with_heightmap(d: &Path, field: &str) -> PathBuf {
+    let json = serde_json::json!({
+        "world": 5, "difficulty": "low", "heightmap": field,
+        "terrain": {"length": 3.0, "width": 2.0, "min_height": 0.0, "max_height": 2.55},
+        "positions": [{"start": [2.5, -1.5, 1.0], "goal": [-2.5, 1.5, 2.0]}],
+    });
+    let p = d.join("world5.json");
+    std::fs::write(&p, json.to_string()).unwrap();
+    p
+}
+
+#[test]
+fn the_heightmap_field_of_a_world_is_honoured() {
+    let d = dir("verti_bench_heightmap_field");
+    // `5.bmp` beside the JSON is all zeros; the field names another image, in a subfolder.
+    GrayImage::new(6, 4).save(d.join("5.bmp")).unwrap();
+    std::fs::create_dir(d.join("maps")).unwrap();
+    GrayImage::from_pixel(6, 4, Luma([200]))
+        .save(d.join("maps/five.bmp"))
+        .unwrap();
+    let p = world_with_heightmap(&d, "maps/five.bmp");
+    let w = World::load(&p, 1.0).unwrap();
+    let want = (2.55 * 200.0 / 255.0) as f32;
+    assert!(
+        w.map.heights().iter().all(|&h| (h - want).abs() < 1e-5),
+        "{:?}",
+        w.map.heights()
+    );
+    assert_eq!(World::heightmap_path(&p).unwrap(), d.join("maps/five.bmp"));
+    // `..` that stays inside the folder, and a PNG, are fine too.
+    GrayImage::from_pixel(6, 4, Luma([255]))
+        .save(d.join("five.png"))
+        .unwrap();
+    let p = world_with_heightmap(&d, "maps/../five.png");
+    let w = World::load(&p, 1.0).unwrap();
+    assert!(w.map.heights().iter().all(|&h| (h - 2.55).abs() < 1e-5));
+}
+
+#[test]
+fn bad_heightmap_fields_are_errors_naming_the_json_and_the_field() {
+    let d = dir("verti_bench_heightmap_bad");
+    let sub = d.join("world");
+    std::fs::create_dir(&sub).unwrap();
+    // A valid image outside the JSON's folder, which must not be reached.
+    GrayImage::new(6, 4).save(d.join("outside.bmp")).unwrap();
+    std::fs::write(sub.join("corrupt.bmp"), b"BM this is not a bitmap").unwrap();
+    let outside = d.join("outside.bmp").display().to_string();
+    for (field, why) in [
+        ("missing.bmp", "missing.bmp"),
+        ("../outside.bmp", "leaves the JSON's folder"),
+        ("sub/../../outside.bmp", "leaves the JSON's folder"),
+        (outside.as_str(), "absolute path"),
+        ("corrupt.bmp", "cannot decode"),
+        ("heights.txt", "not a .bmp or .png"),
+        (".", "names no file"),
+    ] {
+        let p = world_with_heightmap(&sub, field);
+        let e = World::load(&p, 1.0).unwrap_err().to_string();
+        assert!(
+            e.contains("world5.json") && e.contains("`heightmap`") && e.contains(why),
+            "{field}: {e}"
+        );
+    }
+}
+
+/// A small BMP whose header claims `w × h` pixels (its data is one pixel's).
+fn bmp_claiming(w: i32, h: i32) -> Vec<u8> {
+    let mut bmp = Vec::new();
+    GrayImage::new(1, 1)
+        .write_to(&mut std::io::Cursor::new(&mut bmp), image::ImageFormat::Bmp)
+        .unwrap();
+    bmp[18..22].copy_from_slice(&w.to_le_bytes());
+    bmp[22..26].copy_from_slice(&h.to_le_bytes());
+    bmp
+}
+
+#[test]
+fn huge_maps_are_refused_from_their_header_naming_the_file() {
+    let d = dir("huge_maps");
+    let p = d.join("big.bmp");
+    std::fs::write(&p, bmp_claiming(20000, 20000)).unwrap();
+    let t0 = Instant::now();
+    let e = load_map(&p, &MapOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("big.bmp") && e.contains("20000×20000"), "{e}");
+    // As a world's heightmap.
+    std::fs::rename(&p, d.join("huge.bmp")).unwrap();
+    let e = World::load(&world_with_heightmap(&d, "huge.bmp"), 1.0)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("huge.bmp") && e.contains("20000×20000"), "{e}");
+    // A .npy header claiming 20000 × 20000 float64 values, with none behind it.
+    let p = d.join("big.npy");
+    std::fs::write(&p, npy(1, &header("<f8", false, "(20000, 20000)"), &[])).unwrap();
+    let e = load_map(&p, &MapOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("big.npy") && e.contains("20000×20000"), "{e}");
+    assert!(t0.elapsed().as_secs() < 5, "{:?}", t0.elapsed());
+}
+
+#[cfg(unix)]
+#[test]
+fn terrain_files_that_are_not_regular_files_are_refused() {
+    let d = dir("not_regular");
+    for name in ["zero.npy", "zero.png", "world5.json"] {
+        let p = d.join(name);
+        std::os::unix::fs::symlink("/dev/zero", &p).unwrap();
+        let e = match name {
+            "world5.json" => World::load(&p, 1.0).unwrap_err(),
+            _ => load_map(&p, &MapOptions::default()).unwrap_err(),
+        }
+        .to_string();
+        assert!(e.contains(name) && e.contains("not a regular file"), "{e}");
+    }
+    std::fs::remove_file(d.join("world5.json")).unwrap();
+    let p = world_with_heightmap(&d, "zero.png");
+    let e = World::load(&p, 1.0).unwrap_err().to_string();
+    assert!(
+        e.contains("`heightmap`") && e.contains("not a regular file"),
+        "{e}"
+    );
+}

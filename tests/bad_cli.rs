@@ -1,0 +1,275 @@
+//! Bad command lines get a clear error naming the argument and a failing exit code, before any
+//! work is done: an output that is one of the inputs, float options that are NaN, infinite or
+//! meaningless, a start pose off the map or with an absurd yaw, runs that would not fit in
+//! memory or would not end, and terrain files that are huge or not files at all.
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use common::fixture;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
+}
+
+/// A fresh directory for one test.
+fn dir(test: &str) -> PathBuf {
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("bad_cli")
+        .join(test);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs `cmd`, which must fail within a few seconds; returns its stderr.
+fn fails(cmd: &mut Command) -> String {
+    let t0 = Instant::now();
+    let out = cmd.output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        !out.status.success(),
+        "succeeded: {}\n{stderr}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(
+        t0.elapsed().as_secs() < 20,
+        "took {:?} to fail: {stderr}",
+        t0.elapsed()
+    );
+    stderr
+}
+
+/// `vertiformer plan --backend cpu ARGS` in `d`.
+fn plan(d: &std::path::Path, args: &[&str]) -> Command {
+    let mut c = bin();
+    c.args(["plan", "--backend", "cpu"])
+        .args(args)
+        .current_dir(d);
+    c
+}
+
+#[test]
+fn infer_refuses_to_overwrite_its_inputs_or_weights() {
+    let d = dir("infer_same_file");
+    let inputs = d.join("inputs.safetensors");
+    let weights = d.join("weights.safetensors");
+    std::fs::copy(fixture("official_small_golden.safetensors"), &inputs).unwrap();
+    std::fs::copy(fixture("official_small_weights.safetensors"), &weights).unwrap();
+    let (inputs_before, weights_before) = (
+        std::fs::read(&inputs).unwrap(),
+        std::fs::read(&weights).unwrap(),
+    );
+    let infer = |output: &std::path::Path| {
+        let mut c = bin();
+        c.args(["infer", "--backend", "cpu", "--inputs"])
+            .arg(&inputs)
+            .arg("--weights")
+            .arg(&weights)
+            .arg("--output")
+            .arg(output);
+        c
+    };
+    let e = fails(&mut infer(&inputs));
+    assert!(
+        e.contains("--output") && e.contains("--inputs") && e.contains("same file"),
+        "{e}"
+    );
+    // Another spelling of the same file is the same file.
+    std::fs::create_dir(d.join("sub")).unwrap();
+    let e = fails(&mut infer(&d.join("sub/../weights.safetensors")));
+    assert!(e.contains("--weights") && e.contains("same file"), "{e}");
+    #[cfg(unix)]
+    {
+        let link = d.join("link.safetensors");
+        std::os::unix::fs::symlink(&weights, &link).unwrap();
+        let e = fails(&mut infer(&link));
+        assert!(e.contains("--weights"), "{e}");
+    }
+    assert_eq!(std::fs::read(&inputs).unwrap(), inputs_before);
+    assert_eq!(std::fs::read(&weights).unwrap(), weights_before);
+
+    // A new output is written whole, with no temporary file left beside it.
+    let out = d.join("pred.safetensors");
+    let ok = infer(&out).output().unwrap();
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    vertiformer::model::TensorFile::read(&out).unwrap();
+    let names: Vec<String> = std::fs::read_dir(&d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(!names.iter().any(|n| n.contains(".tmp-")), "{names:?}");
+}
+
+#[test]
+fn plan_refuses_to_draw_over_its_terrain_or_weights() {
+    let d = dir("plan_same_file");
+    let map = d.join("map.png");
+    image::GrayImage::from_fn(40, 30, |x, y| image::Luma([(x * 3 + y) as u8]))
+        .save(&map)
+        .unwrap();
+    let before = std::fs::read(&map).unwrap();
+    let e = fails(&mut plan(
+        &d,
+        &[
+            "--terrain",
+            "map.png",
+            "--start",
+            "0.1,0.1,0",
+            "--goal",
+            "0.5,0.4",
+            "--out",
+            "./map.png",
+        ],
+    ));
+    assert!(
+        e.contains("--out") && e.contains("--terrain") && e.contains("same file"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read(&map).unwrap(), before);
+
+    // A world JSON and the heightmap its `heightmap` field names are inputs too.
+    let world = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("terrain/verti_bench");
+    for f in ["world7.json", "7.bmp"] {
+        std::fs::copy(world.join(f), d.join(f)).unwrap();
+    }
+    let e = fails(&mut plan(
+        &d,
+        &["--terrain", "world7.json", "--out", "7.bmp"],
+    ));
+    assert!(e.contains("--out") && e.contains("7.bmp"), "{e}");
+
+    let w = d.join("w.safetensors");
+    std::fs::copy(fixture("official_small_weights.safetensors"), &w).unwrap();
+    let e = fails(&mut plan(
+        &d,
+        &["--weights", "w.safetensors", "--out", "w.safetensors"],
+    ));
+    assert!(e.contains("--out") && e.contains("--weights"), "{e}");
+}
+
+#[test]
+fn every_float_option_refuses_nan_infinity_and_meaningless_values() {
+    let d = dir("floats");
+    for (option, value) in [
+        ("--goal-tolerance", "nan"),
+        ("--goal-tolerance", "0"),
+        ("--scale", "inf"),
+        ("--scale", "0"),
+        ("--resolution", "-0.02"),
+        ("--resolution", "NaN"),
+        ("--max-step", "nan"),
+        ("--max-slope", "-inf"),
+        ("--start", "0,0,nan"),
+        ("--start", "inf,0,0"),
+        ("--goal", "0,1e39"),
+        ("--pose-scale", "1,1,1,1,1,nan"),
+        ("--pose-scale", "1,1,0,1,1,1"),
+    ] {
+        let e = fails(&mut plan(&d, &[option, value]));
+        assert!(e.contains(option), "{option} {value}: {e}");
+    }
+}
+
+#[test]
+fn start_and_goal_are_checked_up_front() {
+    let d = dir("start_goal");
+    let e = fails(&mut plan(&d, &["--start", "0.2,0.2,1e30"]));
+    assert!(e.contains("--start") && e.contains("yaw"), "{e}");
+    assert!(!e.contains("NaN"), "{e}");
+    let e = fails(&mut plan(&d, &["--start", "0.2,0.2,90"]));
+    assert!(e.contains("--start") && e.contains("radians"), "{e}");
+    let e = fails(&mut plan(&d, &["--start", "9,0.2,0"]));
+    assert!(
+        e.contains("--start") && e.contains("off the elevation map"),
+        "{e}"
+    );
+    let e = fails(&mut plan(&d, &["--goal", "0,-9"]));
+    assert!(
+        e.contains("--goal") && e.contains("off the elevation map"),
+        "{e}"
+    );
+    assert!(!d.join("plan.png").exists());
+}
+
+#[test]
+fn runs_that_would_not_fit_in_memory_are_refused_naming_the_argument_and_bytes() {
+    let d = dir("memory");
+    let bytes = |e: &str| e.contains("bytes") && e.contains("memory budget");
+    let e = fails(&mut plan(&d, &["--samples", "10000000"]));
+    assert!(e.contains("samples") && bytes(&e), "{e}");
+    let e = fails(&mut plan(&d, &["--width", "100000"]));
+    assert!(e.contains("width") && e.contains("100000"), "{e}");
+    let e = fails(plan(&d, &["--width", "9000"]).env("VERTIFORMER_MEMORY_BUDGET", "64M"));
+    assert!(e.contains("width") && bytes(&e), "{e}");
+    let e = fails(bin().args(["bench", "--backend", "cpu", "--batch", "10000000"]));
+    assert!(e.contains("--batch") && bytes(&e), "{e}");
+    // A budget that is not a size is an error naming the variable.
+    let e = fails(plan(&d, &[]).env("VERTIFORMER_MEMORY_BUDGET", "lots"));
+    assert!(e.contains("VERTIFORMER_MEMORY_BUDGET"), "{e}");
+    assert!(!d.join("plan.png").exists());
+}
+
+#[test]
+fn horizons_and_cycle_counts_that_would_not_end_are_refused() {
+    let d = dir("endless");
+    let e = fails(&mut plan(&d, &["--horizon", "999999"]));
+    assert!(e.contains("horizon") && e.contains("chained"), "{e}");
+    let e = fails(&mut plan(&d, &["--cycles", "999999"]));
+    assert!(e.contains("--cycles") && e.contains("3600"), "{e}");
+}
+
+/// The CRC-32 of PNG chunks (ISO 3309, bit by bit).
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = !0u32;
+    for &b in bytes {
+        c ^= u32::from(b);
+        for _ in 0..8 {
+            c = if c & 1 == 1 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
+/// A small PNG whose header claims `w × h` pixels (its data is one pixel's).
+fn png_claiming(w: u32, h: u32) -> Vec<u8> {
+    let mut png = Vec::new();
+    image::GrayImage::new(1, 1)
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .unwrap();
+    assert_eq!(&png[12..16], b"IHDR");
+    png[16..20].copy_from_slice(&w.to_be_bytes());
+    png[20..24].copy_from_slice(&h.to_be_bytes());
+    let crc = crc32(&png[12..29]);
+    png[29..33].copy_from_slice(&crc.to_be_bytes());
+    png
+}
+
+#[test]
+fn huge_and_non_regular_terrain_files_are_refused_naming_the_file() {
+    let d = dir("terrain_files");
+    std::fs::write(d.join("big.png"), png_claiming(20000, 20000)).unwrap();
+    let args = ["--start", "0.1,0.1,0", "--goal", "0.2,0.2", "--terrain"];
+    let e = fails(plan(&d, &args).arg("big.png"));
+    assert!(e.contains("big.png") && e.contains("20000×20000"), "{e}");
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::symlink("/dev/zero", d.join("zero.npy")).unwrap();
+        let e = fails(plan(&d, &args).arg("zero.npy"));
+        assert!(
+            e.contains("zero.npy") && e.contains("not a regular file"),
+            "{e}"
+        );
+    }
+}
