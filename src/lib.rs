@@ -42,9 +42,11 @@
 //! # Ok::<(), vertiformer::Error>(())
 //! ```
 
+pub mod budget;
 pub mod cpu;
 pub mod engine;
 pub mod error;
+pub mod files;
 pub mod gpu;
 pub mod model;
 pub mod planner;
