@@ -57,7 +57,7 @@ fn infer_refuses_to_overwrite_its_inputs_or_weights() {
     let d = dir("infer_same_file");
     let inputs = d.join("inputs.safetensors");
     let weights = d.join("weights.safetensors");
-    std::fs::copy(fixture("official_small_golden.safetensors"), &inputs).unwrap();
+    common::write_golden_inputs(&inputs);
     std::fs::copy(fixture("official_small_weights.safetensors"), &weights).unwrap();
     let (inputs_before, weights_before) = (
         std::fs::read(&inputs).unwrap(),

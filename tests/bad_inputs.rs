@@ -625,7 +625,7 @@ fn a_device_or_directory_is_not_read_as_a_checkpoint() {
         }
         let e = TensorFile::read(path).unwrap_err();
         assert!(
-            matches!(&e, Error::Format { reason, .. } if reason.contains("not a regular file")),
+            matches!(&e, Error::Input { reason, .. } if reason.contains("not a regular file")),
             "{e:?}"
         );
         message(&e);

@@ -6,8 +6,7 @@ mod common;
 use std::process::Command;
 
 use common::{assert_close, fixture};
-use vertiformer::model::tensors::{self, Tensor};
-use vertiformer::model::{InputSet, TensorFile};
+use vertiformer::model::TensorFile;
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_vertiformer"))
@@ -19,18 +18,12 @@ fn tmp(name: &str) -> std::path::PathBuf {
     dir.join(name)
 }
 
-/// The golden file's five input tensors alone (the golden also holds the reference's outputs,
-/// which `infer` would refuse as unknown inputs), written once per test process.
+/// The golden inputs alone, written once per test process.
 fn golden_inputs() -> std::path::PathBuf {
     static PATH: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
     PATH.get_or_init(|| {
-        let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
-        let tensors: Vec<(String, Tensor)> = InputSet::NAMES
-            .iter()
-            .map(|n| (n.to_string(), golden.f32(n).unwrap()))
-            .collect();
         let path = tmp("golden-inputs.safetensors");
-        tensors::write(&path, &tensors, None).unwrap();
+        common::write_golden_inputs(&path);
         path
     })
     .clone()

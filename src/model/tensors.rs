@@ -2,7 +2,6 @@
 //! truncated or corrupt files) and writing (with `__metadata__`).
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::Read;
 use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
@@ -52,37 +51,8 @@ impl TensorFile {
     /// Reads and validates a file. Only a regular file of at most [`MAX_FILE_BYTES`] is read:
     /// a device (`/dev/zero`), a pipe or a directory is refused before anything is allocated.
     pub fn read(path: &Path) -> Result<Self> {
-        let io = |source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let file = std::fs::File::open(path).map_err(io)?;
-        let meta = file.metadata().map_err(io)?;
-        let what = path.display().to_string();
-        if !meta.is_file() {
-            return Err(Error::format(
-                what,
-                "not a regular file (a device, pipe or directory cannot hold a safetensors file)",
-            ));
-        }
-        let too_big = |len: u64| {
-            Error::format(
-                what.clone(),
-                format!("{len} bytes or more, past the {MAX_FILE_BYTES} this reader accepts"),
-            )
-        };
-        if meta.len() > MAX_FILE_BYTES {
-            return Err(too_big(meta.len()));
-        }
-        // The cap also holds for files whose size the metadata does not tell (procfs).
-        let mut bytes = Vec::with_capacity(meta.len() as usize);
-        file.take(MAX_FILE_BYTES + 1)
-            .read_to_end(&mut bytes)
-            .map_err(io)?;
-        if bytes.len() as u64 > MAX_FILE_BYTES {
-            return Err(too_big(bytes.len() as u64));
-        }
-        Self::from_bytes(bytes, what)
+        let bytes = crate::files::read_regular(path, MAX_FILE_BYTES)?;
+        Self::from_bytes(bytes, path.display().to_string())
     }
 
     /// Validates an in-memory file; `what` names it in errors.
@@ -238,7 +208,8 @@ pub fn to_bytes(
     safetensors::serialize(views, metadata).map_err(|e| Error::format("output", e.to_string()))
 }
 
-/// Writes f32 tensors with optional metadata to a file.
+/// Writes f32 tensors with optional metadata to a file, atomically ([`crate::files::write_atomic`]:
+/// a temporary beside it, renamed into place), so a failure never leaves a half-written file.
 pub fn write(
     path: &Path,
     tensors: &[(String, Tensor)],

@@ -10,6 +10,18 @@ pub fn fixture(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// Writes the golden file's five input tensors alone to `path` (the golden also holds the
+/// reference's outputs, which `infer` refuses as unknown inputs).
+pub fn write_golden_inputs(path: &std::path::Path) {
+    use vertiformer::model::{InputSet, TensorFile, tensors};
+    let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+    let named: Vec<(String, tensors::Tensor)> = InputSet::NAMES
+        .iter()
+        .map(|n| (n.to_string(), golden.f32(n).unwrap()))
+        .collect();
+    tensors::write(path, &named, None).unwrap();
+}
+
 /// Relative L2 error `‖got − want‖ / ‖want‖` and max abs error.
 pub fn errors(got: &[f32], want: &[f64]) -> (f64, f64) {
     assert_eq!(got.len(), want.len(), "length mismatch");

@@ -7,7 +7,7 @@ use std::time::Instant;
 use vertiformer::model::tensors::{self, TensorFile};
 use vertiformer::model::weights::{HeadsSource, LoadOptions, LoadReport};
 use vertiformer::model::{InputSet, Prediction, Preset, random};
-use vertiformer::{Backend, Engine, Error, Result, Task, Weights};
+use vertiformer::{Backend, Engine, Result, Task, Weights};
 
 /// The bundled default checkpoint: the small reference model of the fixtures (re-initialised
 /// parameters of the official code, not a trained model).
@@ -66,19 +66,7 @@ pub fn infer(
     let pred = engine.forward(&set.history(), &futures)?;
     let ms = start.elapsed().as_secs_f64() * 1e3;
     let p = engine.config().pred_len;
-    for (name, values) in [("pred_poses", &pred.poses), ("pred_actions", &pred.actions)] {
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(Error::input(
-                name,
-                format!(
-                    "the model predicted {} at flat index {i} (a bad checkpoint or inputs out of \
-                     range?); {} not written",
-                    values[i],
-                    output.display()
-                ),
-            ));
-        }
-    }
+    // `Engine::forward` has refused a non-finite prediction: nothing NaN is written.
     tensors::write(
         output,
         &pred.tensors(p),
