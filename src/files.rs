@@ -108,8 +108,8 @@ pub fn read_regular(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
         Error::input(
             path.display().to_string(),
             format!(
-                "is not a regular file ({:?}): only regular files are read",
-                meta.file_type()
+                "is not a regular file (it is {}): only regular files are read",
+                kind(&meta.file_type())
             ),
         )
     };
@@ -140,6 +140,31 @@ pub fn read_regular(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
         return Err(too_big(bytes.len() as u64));
     }
     Ok(bytes)
+}
+
+/// A file type in words, for errors.
+fn kind(t: &std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_char_device() {
+            return "a character device";
+        }
+        if t.is_block_device() {
+            return "a block device";
+        }
+        if t.is_fifo() {
+            return "a pipe";
+        }
+        if t.is_socket() {
+            return "a socket";
+        }
+    }
+    if t.is_dir() {
+        "a directory"
+    } else {
+        "not a plain file"
+    }
 }
 
 #[cfg(test)]
