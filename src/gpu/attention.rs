@@ -181,3 +181,45 @@ impl Attention {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::layout::assert_wgsl_layout;
+
+    /// `Operand`, nested in `Params`, matches the WGSL `Operand`.
+    #[test]
+    fn operand_matches_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            Operand {
+                stride,
+                off,
+                rows,
+                _pad
+            }
+        );
+    }
+
+    /// The uniform `Params` matches the WGSL `Params`.
+    #[test]
+    fn params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            Params {
+                batch,
+                queries,
+                keys,
+                heads,
+                head_dim,
+                causal,
+                scale,
+                grid_x,
+                q,
+                k,
+                v,
+                o
+            }
+        );
+    }
+}

@@ -163,3 +163,43 @@ impl Embed {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::layout::assert_wgsl_layout;
+
+    /// `Rows`, nested in `Params`, matches the WGSL `Rows`.
+    #[test]
+    fn rows_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            Rows {
+                stride,
+                off,
+                group,
+                first
+            }
+        );
+    }
+
+    /// The uniform `Params` matches the WGSL `Params`.
+    #[test]
+    fn params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            Params {
+                rows,
+                width,
+                per,
+                has_add,
+                add_stride,
+                add_first,
+                grid_x,
+                _pad,
+                src,
+                dst
+            }
+        );
+    }
+}

@@ -216,3 +216,31 @@ impl Gemm {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::layout::assert_wgsl_layout;
+
+    /// The uniform `Params` the GEMM kernels read.
+    #[test]
+    fn params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            Params {
+                m,
+                n,
+                k,
+                ldx,
+                x_off,
+                ldw,
+                w_off,
+                ldy,
+                y_off,
+                b_off,
+                epilogue,
+                has_bias
+            }
+        );
+    }
+}

@@ -18,6 +18,8 @@ pub mod embed;
 pub mod forward;
 pub mod gemm;
 mod kernel;
+#[cfg(test)]
+mod layout;
 pub mod mppi;
 pub mod norm;
 pub mod patch;

@@ -555,3 +555,173 @@ impl MppiKernels {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! Each uniform `*Params` struct of the MPPI kernels against its WGSL twin.
+    //!
+    //! Where the Rust side has one array, WGSL has several members: an array in a WGSL uniform
+    //! needs a 16-byte element stride, so padding words are scalars there and the 8-value pose
+    //! vectors are two `vec4<f32>`s (`_a`: values 0-3, `_b`: values 4-7).
+
+    use super::*;
+    use crate::gpu::layout::assert_wgsl_layout;
+
+    /// `ControlParams` matches the WGSL `ControlParams`.
+    #[test]
+    fn control_params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            ControlParams {
+                count,
+                n,
+                grid_x,
+                _pad,
+                u_min,
+                u_max
+            }
+        );
+    }
+
+    /// `FutureParams` matches the WGSL `FutureParams`.
+    #[test]
+    fn future_params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            FutureParams {
+                k,
+                n,
+                p,
+                chunk,
+                grid_x,
+                _pad0: _pad[0],
+                _pad1: _pad[1],
+                _pad2: _pad[2],
+                mean,
+                deviation,
+            }
+        );
+    }
+
+    /// `IntegrateParams` matches the WGSL `IntegrateParams`.
+    #[test]
+    fn integrate_params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            IntegrateParams {
+                k,
+                n,
+                p,
+                chunk,
+                body,
+                grid_x,
+                _pad0: _pad[0],
+                _pad1: _pad[1],
+                scale_a: scale[0],
+                scale_b: scale[4],
+                start_a: start[0],
+                start_b: start[4],
+            }
+        );
+    }
+
+    /// `SlideParams` matches the WGSL `SlideParams`.
+    #[test]
+    fn slide_params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            SlideParams {
+                k,
+                t,
+                keep,
+                p,
+                fresh,
+                ld,
+                width,
+                from_shared,
+                shared_off,
+                append,
+                incoming_ld,
+                zero_dead,
+                grid_x,
+                _pad0: _pad[0],
+                _pad1: _pad[1],
+                _pad2: _pad[2],
+            }
+        );
+    }
+
+    /// `NormaliseParams` matches the WGSL `NormaliseParams`.
+    #[test]
+    fn normalise_params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            NormaliseParams {
+                k,
+                values,
+                t,
+                first,
+                slots,
+                ld,
+                grid_x,
+                _pad,
+                mean,
+                deviation,
+                _pad1: _pad1[0],
+                _pad2: _pad1[1],
+            }
+        );
+    }
+
+    /// `CostParams` matches the WGSL `CostParams`.
+    #[test]
+    fn cost_params_match_the_wgsl_layout() {
+        // The goal is one `[f32; 2]` in Rust, two scalars in WGSL (a `vec2<f32>` at offset 36
+        // would not be 8-byte aligned).
+        assert_wgsl_layout!(
+            SOURCE,
+            CostParams {
+                k,
+                n,
+                out_off,
+                grid_x,
+                w,
+                off_map,
+                goal_x: goal[0],
+                goal_y: goal[1],
+                _pad,
+                bounds,
+            }
+        );
+    }
+
+    /// `WeightParams` matches the WGSL `WeightParams`.
+    #[test]
+    fn weight_params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            WeightParams {
+                k,
+                costs_off,
+                lambda,
+                _pad
+            }
+        );
+    }
+
+    /// `UpdateParams` matches the WGSL `UpdateParams`.
+    #[test]
+    fn update_params_match_the_wgsl_layout() {
+        assert_wgsl_layout!(
+            SOURCE,
+            UpdateParams {
+                k,
+                n,
+                out_off,
+                grid_x,
+                u_min,
+                u_max
+            }
+        );
+    }
+}

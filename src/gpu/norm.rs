@@ -173,3 +173,33 @@ impl Norm {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::layout::assert_wgsl_layout;
+
+    /// The uniform `Params` the normalisation kernels read.
+    #[test]
+    fn params_match_the_wgsl_layout() {
+        // WGSL has no arrays in uniforms without a 16-byte stride: the Rust `[u32; 2]` padding
+        // is two scalar members there.
+        assert_wgsl_layout!(
+            SOURCE,
+            Params {
+                rows,
+                width,
+                ldx,
+                x_off,
+                ldy,
+                y_off,
+                mode,
+                has_bias,
+                eps,
+                grid_x,
+                _pad0: _pad[0],
+                _pad1: _pad[1],
+            }
+        );
+    }
+}

@@ -356,3 +356,40 @@ impl Patches {
         gpu.read(&out, len)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::layout::assert_wgsl_layout;
+
+    /// The uniform `Params` of the patch-cutting kernel.
+    #[test]
+    fn params_match_the_wgsl_layout() {
+        // The Rust side keeps the map origin as one `[f32; 2]`; the WGSL has two scalars.
+        assert_wgsl_layout!(
+            SOURCE,
+            Params {
+                count,
+                size,
+                rows,
+                cols,
+                pose_off,
+                pose_stride,
+                out_off,
+                out_stride,
+                origin_x: origin[0],
+                origin_y: origin[1],
+                resolution,
+                fill_robot,
+                fill,
+                half_length,
+                step_length,
+                half_width,
+                step_width,
+                clip,
+                grid_x,
+                _pad,
+            }
+        );
+    }
+}
