@@ -17,7 +17,7 @@ use vertiformer::gpu::{Gpu, GpuPlanner};
 use vertiformer::model::{Preset, random};
 use vertiformer::planner::terrain::RockTestbed;
 use vertiformer::planner::{
-    Cost, Cycle, CycleTiming, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Planner, Pose,
+    Cost, CycleTiming, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Planner, Pose,
 };
 use vertiformer::{Backend, Engine};
 
@@ -87,7 +87,7 @@ fn cycle(c: &mut Criterion) {
                 (0..3).for_each(|_| drop(p.plan(&state).unwrap()));
                 let mean = t.elapsed().as_secs_f64() * 1e3 / 3.0;
                 breakdown(&format!("{name} {size} (profiled cycle)"), &profiled, mean);
-                Cycle::Resident(Box::new(p))
+                p.boxed()
             } else {
                 let mut p = Planner::new(model, m, goal, params, Cost::default()).unwrap();
                 let one = p.plan(&state).unwrap().timing;
@@ -95,7 +95,7 @@ fn cycle(c: &mut Criterion) {
                 (0..3).for_each(|_| drop(p.plan(&state).unwrap()));
                 let mean = t.elapsed().as_secs_f64() * 1e3 / 3.0;
                 breakdown(&format!("{name} {size}"), &one, mean);
-                Cycle::Host(Box::new(p))
+                p.boxed()
             };
             let mut group = c.benchmark_group(format!("planner_cycle_{size}"));
             group.sample_size(10);

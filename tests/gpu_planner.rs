@@ -128,7 +128,7 @@ fn resident_cycle_matches_the_cpu_planner() -> Result<()> {
         ..params(100)
     };
     let (mut cpu, mut gpu) = planners(p, Cost::default())?;
-    let state = start(cpu.map(), gpu.rollout())?;
+    let state = start(cpu.map(), gpu.model())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("K = 100", &g, &c);
     assert!(c.costs.iter().all(|v| v.is_finite()));
@@ -166,7 +166,7 @@ fn two_cycles_in_a_row_agree() -> Result<()> {
         return Ok(());
     };
     let (mut cpu, mut gpu) = planners(params(100), Cost::default())?;
-    let state = start(cpu.map(), gpu.rollout())?;
+    let state = start(cpu.map(), gpu.model())?;
     let (c1, g1) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("cycle 1", &g1, &c1);
     for (a, b) in gpu.nominal().iter().zip(cpu.nominal()) {
@@ -176,7 +176,7 @@ fn two_cycles_in_a_row_agree() -> Result<()> {
     // model predicts metre-sized steps, so its own prediction would leave the map); cycle 2
     // samples new noise (stream 1) around the warm-started nominal, from a window that is no
     // longer at rest.
-    let model = gpu.rollout();
+    let model = gpu.model();
     let arrived = Pose::planar(0.62, 1.03, 0.06, 0.25);
     let advanced = model.advance(cpu.map(), &state, c1.control, arrived)?;
     let (c2, g2) = (cpu.plan(&advanced)?, gpu.plan(&advanced)?);
@@ -195,7 +195,7 @@ fn lambda_zero_and_one_candidate_agree() -> Result<()> {
         ..params(64)
     };
     let (mut cpu, mut gpu) = planners(greedy, Cost::default())?;
-    let state = start(cpu.map(), gpu.rollout())?;
+    let state = start(cpu.map(), gpu.model())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("λ = 0", &g, &c);
     assert_eq!(g.effective_samples, 1.0);
@@ -227,7 +227,7 @@ fn custom_cost_runs_on_the_cpu_over_read_back_trajectories() -> Result<()> {
         half.cost(ctx, poses, u) - poses.last().map_or(0.0, |p| p.x - ctx.start.x)
     };
     let (mut cpu, mut gpu) = planners(params(48), Cost::Custom(Arc::new(custom)))?;
-    let state = start(cpu.map(), gpu.rollout())?;
+    let state = start(cpu.map(), gpu.model())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("custom cost", &g, &c);
     assert!(
@@ -249,7 +249,7 @@ fn no_finite_cost_is_an_error_and_keeps_the_nominal() -> Result<()> {
         ..CostWeights::default()
     });
     let (mut cpu, mut gpu) = planners(params(16), broken)?;
-    let state = start(cpu.map(), gpu.rollout())?;
+    let state = start(cpu.map(), gpu.model())?;
     let before = gpu.nominal().to_vec();
     let e = gpu.plan(&state).unwrap_err().to_string();
     assert!(e.contains("costs") && e.contains("NaN or infinite"), "{e}");
@@ -306,7 +306,7 @@ fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
     };
     let (mut one, mut split) = (make()?, make()?);
     split.set_profiling(true);
-    let state = start(&map, one.rollout())?;
+    let state = start(&map, one.model())?;
     let (a, b) = (one.plan(&state)?, split.plan(&state)?);
     assert_eq!(
         a.costs, b.costs,
@@ -348,7 +348,7 @@ fn cycle_picks_where_it_runs() -> Result<()> {
         make(Backend::Gpu, Residency::Host)?,
     );
     assert_eq!((resident.kind(), host.kind()), ("resident", "host"));
-    let state = start(&map, resident.rollout())?;
+    let state = start(&map, resident.model())?;
     assert_agree(
         "resident vs host on the GPU",
         &resident.plan(&state)?,
@@ -390,7 +390,7 @@ fn dead_candidates_stay_dead_without_poisoning_the_others() -> Result<()> {
         cost.clone(),
     )?;
     let mut gpu = GpuPlanner::new(huge(rollout(Backend::Gpu)?), map, GOAL, p, cost)?;
-    let state = start(cpu.map(), gpu.rollout())?;
+    let state = start(cpu.map(), gpu.model())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     let n = p.horizon;
     let dead = |plan: &Plan| -> Vec<Option<usize>> {

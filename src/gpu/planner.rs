@@ -4,7 +4,7 @@
 //! submission, with a single readback of the new nominal sequence and the `K` costs (and the
 //! `[K, N]` trajectories only when asked for).
 //!
-//! Per cycle the host uploads only the noise (from [`sample_noise`], so both backends see the
+//! Per cycle the host uploads only the noise (from [`crate::planner::mppi::sample_noise`], so both backends see the
 //! same), the nominal sequence and the robot's normalised batch-1 window; the start pose travels
 //! in the kernels' parameters and the map lives on the device ([`GpuMap`], uploaded once).
 //! The chain runs over the engine's own scratch buffers (its lock is held for the cycle) with
@@ -24,12 +24,9 @@ use crate::gpu::mppi::{CycleDims, MppiKernels, STATE_VALUES, SUMMARY_HEADER, Win
 use crate::gpu::patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 use crate::gpu::scratch::Scratch;
 use crate::model::io::Futures;
-use crate::planner::cost::{Cost, CostContext, CostWeights};
+use crate::planner::cost::{Cost, CostWeights};
 use crate::planner::engine_rollout::{EngineRollout, Windows};
-use crate::planner::mppi::{
-    MppiCore, MppiParams, Plan, candidate_controls, check_state, effective_samples,
-    importance_weights, no_finite_cost, sample_noise, warm_start, weighted_update,
-};
+use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since, no_finite_cost};
 use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel};
 
 /// What the decoder is given: the future actions (only which futures are given matters to the
@@ -81,25 +78,28 @@ struct Buffers {
     staging: wgpu::Buffer,
 }
 
-/// An MPPI planner whose whole cycle is resident on the GPU (the counterpart of
-/// [`crate::planner::Planner`]`<EngineRollout>` with the same semantics: warm-start shift, the
-/// nominal sequence kept on an error or when no cost is finite).
+/// The GPU-resident executor of an MPPI cycle ([`GpuPlanner`] = [`Mppi`]`<Resident>`): the
+/// same skeleton as the host loop (warm-start shift, the nominal sequence kept on an error or
+/// when no cost is finite), with the rollouts, and for the built-in cost the cost, weights and
+/// update, chained on the device.
 ///
 /// The built-in cost ([`Cost::Builtin`]) runs on the device and only the nominal sequence and
 /// the `K` costs come back. A user's [`Cost::Custom`] cost cannot run there: it forces the
 /// trajectories' readback (`K × N × 24` bytes, 432 KB at K = 1000, N = 18) and the cost,
 /// weights and update on the CPU after the device's rollout.
 #[derive(Debug)]
-pub struct GpuPlanner {
+pub struct Resident {
     rollout: EngineRollout,
     gpu_map: GpuMap,
     patches: Patches,
     kernels: MppiKernels,
-    core: MppiCore,
     dims: CycleDims,
     bufs: Buffers,
     profile: bool,
 }
+
+/// An MPPI planner whose whole cycle is resident on the GPU: one submission and one readback.
+pub type GpuPlanner = Mppi<Resident>;
 
 /// The engine's GPU model, or an error saying the rollout's engine is not on the GPU.
 fn gpu_model(rollout: &EngineRollout) -> Result<&GpuModel> {
@@ -114,20 +114,7 @@ fn gpu_model(rollout: &EngineRollout) -> Result<&GpuModel> {
     })
 }
 
-impl std::ops::Deref for GpuPlanner {
-    type Target = MppiCore;
-    fn deref(&self) -> &MppiCore {
-        &self.core
-    }
-}
-
-impl std::ops::DerefMut for GpuPlanner {
-    fn deref_mut(&mut self) -> &mut MppiCore {
-        &mut self.core
-    }
-}
-
-impl GpuPlanner {
+impl Mppi<Resident> {
     /// A planner over `rollout` (whose engine must run on the GPU with a maximum batch of at
     /// least `params.samples`), the nominal sequence at rest as [`crate::planner::Planner::new`]
     /// starts it. Uploads the map and allocates the cycle's buffers.
@@ -138,7 +125,7 @@ impl GpuPlanner {
         params: MppiParams,
         cost: Cost,
     ) -> Result<GpuPlanner> {
-        let core = MppiCore::new(map, goal, params, cost, rollout.chunk())?;
+        params.validate(rollout.chunk())?;
         let model = gpu_model(&rollout)?;
         if params.samples > model.max_batch() {
             return Err(Error::input(
@@ -160,70 +147,58 @@ impl GpuPlanner {
             p: cfg.pred_len,
         };
         let bufs = Buffers::new(&gpu, dims, model.dims.ld_patch)?;
-        Ok(GpuPlanner {
-            gpu_map: GpuMap::new(&gpu, &core.map)?,
+        let exec = Resident {
+            gpu_map: GpuMap::new(&gpu, &map)?,
             patches: Patches::new(&gpu)?,
             kernels: MppiKernels::new(&gpu)?,
             rollout,
-            core,
             dims,
             bufs,
             profile: false,
-        })
-    }
-
-    /// The rollout model (its engine, patch geometry, frame and normalisation).
-    pub fn rollout(&mut self) -> &mut EngineRollout {
-        &mut self.rollout
+        };
+        Mppi::with_executor(exec, map, goal, params, cost)
     }
 
     /// Profiling mode: each step of the chain is submitted and waited for on its own, so
-    /// [`Plan::timing`] splits the device time into encode, decode, patches, the rest of the
+    /// [`crate::planner::Plan::timing`] splits the device time into encode, decode, patches, the rest of the
     /// rollout, cost and update (slower: dozens of submissions instead of one). Off by default.
     pub fn set_profiling(&mut self, on: bool) {
-        self.profile = on;
+        self.executor().profile = on;
+    }
+}
+
+impl Executor for Resident {
+    type Model = EngineRollout;
+
+    fn model(&mut self) -> &mut EngineRollout {
+        &mut self.rollout
     }
 
-    /// Rolls one control sequence out (through the engine, with a host round trip per chunk),
-    /// for instance the plan's nominal, to draw it or to advance a simulated robot.
-    pub fn predict(&mut self, state: &RobotState, controls: &[[f32; 2]]) -> Result<Vec<Pose>> {
-        check_state(&self.core.map, state)?;
-        let mut out = Vec::new();
-        self.rollout
-            .rollout(&self.core.map, state, controls, 1, controls.len(), &mut out)?;
-        Ok(out)
+    fn kind(&self) -> &'static str {
+        "resident"
     }
 
-    /// One MPPI cycle from `state` as one submission with one readback. On success the planner
-    /// keeps the new nominal sequence shifted by one step; on an error (a bad state, a device
-    /// failure, no finite cost) the nominal sequence is kept as it was.
-    ///
-    /// Timing: `sample_ms` is the host's part (noise and uploads); without profiling
+    fn check(&self, state: &RobotState) -> Result<()> {
+        self.rollout.check_window(state)
+    }
+
+    /// One cycle as one submission with one readback. Timing: without profiling
     /// ([`GpuPlanner::set_profiling`]) the chain from submission to readback is all in
-    /// `rollout.other_ms`, with profiling it is split by phase.
-    pub fn plan(&mut self, state: &RobotState) -> Result<Plan> {
+    /// `rollout.other_ms`, with profiling it is split by phase; the uploads count as sampling.
+    fn run(&mut self, job: &Job<'_>, poses: &mut Vec<Pose>) -> Result<Rolled> {
         let t0 = Instant::now();
-        check_state(&self.core.map, state)?;
-        self.rollout.check_window(state)?;
         let CycleDims { k, n, .. } = self.dims;
-        let noise = sample_noise(
-            self.core.params.seed,
-            self.core.cycle,
-            k,
-            n,
-            self.core.params.sigma,
-        );
-        let windows = Windows::of(&state.history, self.rollout.normaliser());
-        let builtin = match &self.core.cost {
+        let windows = Windows::of(&job.state.history, self.rollout.normaliser());
+        let builtin = match job.cost {
             Cost::Builtin(w) => Some(*w),
             Cost::Custom(_) => None,
         };
-        let read_trajectories = self.core.params.keep_trajectories || builtin.is_none();
+        let read_trajectories = job.params.keep_trajectories || builtin.is_none();
         let model = gpu_model(&self.rollout)?;
-        self.upload(model.gpu(), &noise, &windows, model.dims.ld_patch);
+        self.upload(model.gpu(), job, &windows, model.dims.ld_patch)?;
         let host_ms = ms_since(t0);
         let (values, mut timing) = model.with_state(|sc, cache, uniforms| {
-            let steps = self.steps(model, sc, state.pose, builtin)?;
+            let steps = self.steps(model, sc, job, builtin)?;
             let chain = Chain {
                 gpu: model.gpu(),
                 sc,
@@ -235,67 +210,29 @@ impl GpuPlanner {
         })?;
         timing.sample_ms += host_ms;
         let summary_len = SUMMARY_HEADER + 2 * n + k;
-        let poses: Vec<Pose> = if read_trajectories {
-            bytemuck::cast_slice(&values[summary_len..]).to_vec()
-        } else {
-            Vec::new()
-        };
-        let mut controls = Vec::new();
+        poses.clear();
         if read_trajectories {
-            candidate_controls(&self.core.nominal, &noise, &self.core.params, &mut controls);
+            poses.extend_from_slice(bytemuck::cast_slice(&values[summary_len..]));
         }
-        let t_host = Instant::now();
-        let (costs, best, nominal, ess) = match builtin {
-            Some(_) => {
-                if values[3].to_bits() == 0 {
-                    return Err(no_finite_cost(k));
-                }
-                let best = values[0].to_bits() as usize;
-                let nominal: Vec<[f32; 2]> =
-                    bytemuck::cast_slice(&values[SUMMARY_HEADER..SUMMARY_HEADER + 2 * n]).to_vec();
-                let costs = values[SUMMARY_HEADER + 2 * n..summary_len].to_vec();
-                (costs, best, nominal, values[2])
-            }
-            None => {
-                let mut costs = vec![0.0; k];
-                let ctx = CostContext {
-                    map: &self.core.map,
-                    goal: self.core.goal,
-                    start: state.pose,
-                };
-                self.core
-                    .cost
-                    .evaluate(&ctx, &poses, &controls, n, &mut costs);
-                timing.cost_ms += ms_since(t_host);
-                let t_update = Instant::now();
-                let mut w = Vec::new();
-                let best = importance_weights(&costs, self.core.params.lambda, &mut w)?;
-                let nominal = weighted_update(&w, &controls, n, &self.core.params);
-                timing.update_ms += ms_since(t_update);
-                (costs, best, nominal, effective_samples(&w))
-            }
-        };
-        warm_start(&mut self.core.nominal, &nominal);
-        self.core.cycle += 1;
-        timing.total_ms = ms_since(t0);
-        Ok(Plan {
-            control: nominal[0],
-            best,
-            best_cost: costs[best],
-            costs,
-            effective_samples: ess,
-            candidates: self
-                .core
-                .params
-                .keep_trajectories
-                .then_some((controls, poses)),
-            nominal,
+        if builtin.is_none() {
+            return Ok(Rolled::Trajectories(timing.rollout));
+        }
+        if values[3].to_bits() == 0 {
+            return Err(no_finite_cost(k));
+        }
+        Ok(Rolled::Updated {
+            costs: values[SUMMARY_HEADER + 2 * n..summary_len].to_vec(),
+            best: values[0].to_bits() as usize,
+            nominal: bytemuck::cast_slice(&values[SUMMARY_HEADER..SUMMARY_HEADER + 2 * n]).to_vec(),
+            effective_samples: values[2],
             timing,
         })
     }
+}
 
+impl Resident {
     /// The per-cycle uploads: noise, nominal, the padded batch-1 window.
-    fn upload(&self, gpu: &Gpu, noise: &[[f32; 2]], w: &Windows, ld_patch: usize) {
+    fn upload(&self, gpu: &Gpu, job: &Job<'_>, w: &Windows, ld_patch: usize) -> Result<()> {
         let t = self.dims.t;
         let ss = w.patches.len() / t;
         let mut window = vec![0.0f32; t * (ld_patch + 4 + 8)];
@@ -312,13 +249,10 @@ impl GpuPlanner {
             }
         }
         let q = &gpu.queue;
-        q.write_buffer(&self.bufs.noise, 0, bytemuck::cast_slice(noise));
-        q.write_buffer(
-            &self.bufs.nominal,
-            0,
-            bytemuck::cast_slice(&self.core.nominal),
-        );
+        q.write_buffer(&self.bufs.noise, 0, bytemuck::cast_slice(job.noise));
+        q.write_buffer(&self.bufs.nominal, 0, bytemuck::cast_slice(job.nominal));
         q.write_buffer(&self.bufs.window, 0, bytemuck::cast_slice(&window));
+        Ok(())
     }
 
     /// The chain of one cycle, in order.
@@ -326,7 +260,7 @@ impl GpuPlanner {
         &'a self,
         m: &'a GpuModel,
         sc: &'a Scratch,
-        start: Pose,
+        job: &'a Job<'_>,
         builtin: Option<CostWeights>,
     ) -> Result<Vec<Step<'a>>> {
         let d = self.dims;
@@ -339,12 +273,7 @@ impl GpuPlanner {
         steps.push((
             Phase::Sample,
             Box::new(move |rec| {
-                kn.controls(
-                    rec,
-                    d,
-                    &self.core.params,
-                    (&b.noise, &b.nominal, &b.controls),
-                )
+                kn.controls(rec, d, job.params, (&b.noise, &b.nominal, &b.controls))
             }),
         ));
         steps.push((
@@ -394,7 +323,14 @@ impl GpuPlanner {
                 Phase::Other,
                 Box::new(move |rec| {
                     let outs = (&b.state, &b.trajectories, &b.cut_at);
-                    kn.integrate(rec, d, c, (norm.pose_scale, frame, start), &sc.out, outs)
+                    kn.integrate(
+                        rec,
+                        d,
+                        c,
+                        (norm.pose_scale, frame, job.state.pose),
+                        &sc.out,
+                        outs,
+                    )
                 }),
             ));
             if c + 1 == chunks {
@@ -439,7 +375,7 @@ impl GpuPlanner {
             ));
         }
         if let Some(w) = builtin {
-            let (goal, bounds) = (self.core.goal, self.core.map.bounds());
+            let (goal, bounds) = (job.goal, job.map.bounds());
             let costs_off = SUMMARY_HEADER + 2 * d.n;
             steps.push((
                 Phase::Cost,
@@ -456,16 +392,10 @@ impl GpuPlanner {
             steps.push((
                 Phase::Update,
                 Box::new(move |rec| {
-                    let lambda = self.core.params.lambda;
+                    let lambda = job.params.lambda;
                     kn.weights(rec, d, lambda, (&b.summary, costs_off), &b.weights)?;
                     let inputs = (&b.controls, &b.weights);
-                    kn.update(
-                        rec,
-                        d,
-                        &self.core.params,
-                        inputs,
-                        (&b.summary, SUMMARY_HEADER),
-                    )
+                    kn.update(rec, d, job.params, inputs, (&b.summary, SUMMARY_HEADER))
                 }),
             ));
         }
@@ -591,8 +521,4 @@ impl Buffers {
             staging: gpu.staging(summary + d.k * d.n * 6)?,
         })
     }
-}
-
-fn ms_since(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
 }

@@ -1,6 +1,8 @@
 //! Where an MPPI cycle over VertiFormer runs: on the host around the engine
 //! ([`Planner`]`<EngineRollout>`, either backend, a host round trip per chunk) or resident on
-//! the GPU ([`GpuPlanner`], one submission and one readback per cycle), behind one [`Cycle`].
+//! the GPU ([`GpuPlanner`], one submission and one readback per cycle). Both are the one MPPI
+//! skeleton ([`Mppi`]) over another [`Executor`]; [`Cycle`] boxes the executor so that one type
+//! holds either, and [`Cycle::new`] picks it.
 //!
 //! [`Planner`] stays the generic planner for any [`crate::planner::RolloutModel`] (an analytic
 //! model, a user's own); [`Cycle`] is for VertiFormer through an [`EngineRollout`].
@@ -11,9 +13,7 @@ use crate::error::{Error, Result};
 use crate::gpu::GpuPlanner;
 use crate::planner::cost::Cost;
 use crate::planner::engine_rollout::EngineRollout;
-use crate::planner::mppi::{MppiParams, Plan, Planner};
-use crate::planner::pose::Pose;
-use crate::planner::state::RobotState;
+use crate::planner::mppi::{Executor, Mppi, MppiParams, Planner};
 use crate::planner::terrain::ElevationMap;
 
 /// Which cycle [`Cycle::new`] builds.
@@ -44,19 +44,13 @@ impl std::str::FromStr for Residency {
     }
 }
 
-/// An MPPI planner over VertiFormer, on the host or resident on the GPU, with one API.
-#[derive(Debug)]
-pub enum Cycle {
-    /// The host loop around the engine (both variants boxed: they are large and of different
-    /// sizes).
-    Host(Box<Planner<EngineRollout>>),
-    /// The GPU-resident chain.
-    Resident(Box<GpuPlanner>),
-}
+/// An MPPI planner over VertiFormer, its executor on the host or resident on the GPU: the one
+/// skeleton ([`Mppi`]) over a boxed [`Executor`].
+pub type Cycle = Mppi<Box<dyn Executor<Model = EngineRollout>>>;
 
 impl Cycle {
-    /// A planner as [`Planner::new`] builds one, where `residency` says. A custom cost
-    /// ([`Cost::Custom`]) in a resident cycle runs on the CPU over read-back trajectories.
+    /// A planner as [`Planner::new`] builds one, its executor where `residency` says. A custom
+    /// cost ([`Cost::Custom`]) in a resident cycle runs on the CPU over read-back trajectories.
     pub fn new(
         rollout: EngineRollout,
         map: Arc<ElevationMap>,
@@ -75,89 +69,9 @@ impl Cycle {
             Residency::Resident => true,
         };
         Ok(if resident {
-            Cycle::Resident(Box::new(GpuPlanner::new(rollout, map, goal, params, cost)?))
+            GpuPlanner::new(rollout, map, goal, params, cost)?.boxed()
         } else {
-            Cycle::Host(Box::new(Planner::new(rollout, map, goal, params, cost)?))
+            Planner::new(rollout, map, goal, params, cost)?.boxed()
         })
-    }
-
-    /// `"resident"` or `"host"`.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            Cycle::Host(_) => "host",
-            Cycle::Resident(_) => "resident",
-        }
-    }
-
-    /// One MPPI cycle (see [`Planner::plan`] and [`GpuPlanner::plan`]).
-    pub fn plan(&mut self, state: &RobotState) -> Result<Plan> {
-        match self {
-            Cycle::Host(p) => p.plan(state),
-            Cycle::Resident(p) => p.plan(state),
-        }
-    }
-
-    /// Rolls one control sequence out through the engine.
-    pub fn predict(&mut self, state: &RobotState, controls: &[[f32; 2]]) -> Result<Vec<Pose>> {
-        match self {
-            Cycle::Host(p) => p.predict(state, controls),
-            Cycle::Resident(p) => p.predict(state, controls),
-        }
-    }
-
-    /// The parameters.
-    pub fn params(&self) -> &MppiParams {
-        match self {
-            Cycle::Host(p) => p.params(),
-            Cycle::Resident(p) => p.params(),
-        }
-    }
-
-    /// The map.
-    pub fn map(&self) -> &Arc<ElevationMap> {
-        match self {
-            Cycle::Host(p) => p.map(),
-            Cycle::Resident(p) => p.map(),
-        }
-    }
-
-    /// The goal.
-    pub fn goal(&self) -> [f32; 2] {
-        match self {
-            Cycle::Host(p) => p.goal(),
-            Cycle::Resident(p) => p.goal(),
-        }
-    }
-
-    /// The cost.
-    pub fn cost(&self) -> &Cost {
-        match self {
-            Cycle::Host(p) => p.cost(),
-            Cycle::Resident(p) => p.cost(),
-        }
-    }
-
-    /// The warm-started nominal sequence the next cycle samples around.
-    pub fn nominal(&self) -> &[[f32; 2]] {
-        match self {
-            Cycle::Host(p) => p.nominal(),
-            Cycle::Resident(p) => p.nominal(),
-        }
-    }
-
-    /// Moves the goal (the nominal sequence is kept).
-    pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
-        match self {
-            Cycle::Host(p) => p.set_goal(goal),
-            Cycle::Resident(p) => p.set_goal(goal),
-        }
-    }
-
-    /// The rollout model.
-    pub fn rollout(&mut self) -> &mut EngineRollout {
-        match self {
-            Cycle::Host(p) => p.model(),
-            Cycle::Resident(p) => p.rollout(),
-        }
     }
 }

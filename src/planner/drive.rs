@@ -131,19 +131,19 @@ impl Driver {
                 (plan.control, expected, Some(plan))
             }
             Mode::Ikd => {
-                let p = self.planner.rollout().chunk();
+                let p = self.planner.model().chunk();
                 let path = self
                     .global
                     .as_ref()
                     .expect("IKD drivers hold a global path");
                 let desired = path.poses_ahead(self.planner.map(), &state.pose, self.spacing, p)?;
-                let ikd = self.planner.rollout().ikd(state, &desired)?;
+                let ikd = self.planner.model().ikd(state, &desired)?;
                 let actions: Vec<[f32; 2]> = ikd.actions.iter().map(|&u| params.clamp(u)).collect();
                 let expected = self.planner.predict(state, &actions)?;
                 (actions[0], expected, None)
             }
             Mode::Bc => {
-                let bc = self.planner.rollout().bc(state)?;
+                let bc = self.planner.model().bc(state)?;
                 (params.clamp(bc.actions[0]), bc.poses, None)
             }
         };
@@ -191,7 +191,7 @@ impl Driver {
         }
         let map = self.planner.map().clone();
         self.planner
-            .rollout()
+            .model()
             .advance(&map, state, step.control, next)
     }
 }

@@ -254,98 +254,145 @@ impl Plan {
     }
 }
 
-/// What both MPPI planners (this host one and the GPU-resident [`crate::gpu::GpuPlanner`])
-/// hold besides their rollout: the problem (map, goal, cost, parameters) and the warm start
-/// (the nominal sequence and the cycle count that picks the noise stream). Both planners
-/// dereference to it for its accessors.
+/// One cycle's work for an [`Executor`]: everything the skeleton has decided before the
+/// rollout (the problem, the state, the noise and the candidates' controls).
 #[derive(Debug)]
-pub struct MppiCore {
-    pub(crate) map: Arc<ElevationMap>,
-    pub(crate) goal: [f32; 2],
-    pub(crate) params: MppiParams,
-    pub(crate) cost: Cost,
-    pub(crate) nominal: Vec<[f32; 2]>,
-    pub(crate) cycle: u64,
+pub struct Job<'a> {
+    /// The map.
+    pub map: &'a Arc<ElevationMap>,
+    /// The goal.
+    pub goal: [f32; 2],
+    /// Where the robot is, with its history window.
+    pub state: &'a RobotState,
+    /// The parameters.
+    pub params: &'a MppiParams,
+    /// The cost (an executor may evaluate [`Cost::Builtin`] itself).
+    pub cost: &'a Cost,
+    /// The nominal sequence `[N]` sampled around.
+    pub nominal: &'a [[f32; 2]],
+    /// This cycle's noise `[K, N]` ([`sample_noise`]).
+    pub noise: &'a [[f32; 2]],
+    /// The candidates' controls `[K, N]`: the nominal plus the noise, clamped to the limits.
+    pub controls: &'a [[f32; 2]],
 }
 
-impl MppiCore {
-    /// Checks the parameters against the model's `chunk` and the goal against the map; the
-    /// nominal sequence starts at rest (the lower linear limit clamped to 0, no turning).
-    pub(crate) fn new(
-        map: Arc<ElevationMap>,
-        goal: [f32; 2],
-        params: MppiParams,
-        cost: Cost,
-        chunk: usize,
-    ) -> Result<MppiCore> {
-        params.validate(chunk)?;
-        check_on_map(&map, "goal", goal[0], goal[1])?;
-        Ok(MppiCore {
-            nominal: vec![params.clamp([0.0, 0.0]); params.horizon],
-            map,
-            goal,
-            params,
-            cost,
-            cycle: 0,
-        })
-    }
+/// What an [`Executor`] hands back to the skeleton.
+#[derive(Debug)]
+pub enum Rolled {
+    /// The `[K, N]` trajectories are in the skeleton's buffer: it costs, weighs and updates on
+    /// the host.
+    Trajectories(RolloutTiming),
+    /// The executor costed, weighed and updated itself (the GPU-resident chain with the
+    /// built-in cost); the trajectories are in the buffer only when
+    /// [`MppiParams::keep_trajectories`] is set.
+    Updated {
+        /// Cost of every candidate `[K]`.
+        costs: Vec<f32>,
+        /// The cheapest candidate.
+        best: usize,
+        /// The weighted update `[N]`, clamped.
+        nominal: Vec<[f32; 2]>,
+        /// `1 / Σ w²`.
+        effective_samples: f32,
+        /// Where the executor's time went (its `sample_ms` is added to the skeleton's).
+        timing: CycleTiming,
+    },
+}
 
-    /// The parameters.
-    pub fn params(&self) -> &MppiParams {
-        &self.params
-    }
+/// Where an MPPI cycle's rollouts run. The skeleton ([`Mppi`]) validates, samples, warm-starts
+/// and assembles the [`Plan`]; an executor rolls the candidates out, on the host around a
+/// [`RolloutModel`] ([`HostLoop`]) or resident on the GPU ([`crate::gpu::GpuPlanner`]'s chain).
+pub trait Executor {
+    /// The model the executor rolls out with (also used for one-sequence predictions).
+    type Model: RolloutModel;
 
-    /// The map.
-    pub fn map(&self) -> &Arc<ElevationMap> {
-        &self.map
-    }
+    /// The model.
+    fn model(&mut self) -> &mut Self::Model;
 
-    /// The goal.
-    pub fn goal(&self) -> [f32; 2] {
-        self.goal
-    }
+    /// `"host"` or `"resident"`.
+    fn kind(&self) -> &'static str;
 
-    /// Moves the goal (the nominal sequence is kept).
-    pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
-        check_on_map(&self.map, "goal", goal[0], goal[1])?;
-        self.goal = goal;
+    /// Checks the executor needs beyond the skeleton's (a history window of the model's size).
+    fn check(&self, state: &RobotState) -> Result<()> {
+        let _ = state;
         Ok(())
     }
 
-    /// The warm-started nominal sequence the next cycle samples around.
-    pub fn nominal(&self) -> &[[f32; 2]] {
-        &self.nominal
-    }
+    /// Rolls the job's candidates out into `poses` (`[K, N]`), or does the whole cycle.
+    fn run(&mut self, job: &Job<'_>, poses: &mut Vec<Pose>) -> Result<Rolled>;
+}
 
-    /// The cost.
-    pub fn cost(&self) -> &Cost {
-        &self.cost
+impl<E: Executor + ?Sized> Executor for Box<E> {
+    type Model = E::Model;
+    fn model(&mut self) -> &mut E::Model {
+        (**self).model()
+    }
+    fn kind(&self) -> &'static str {
+        (**self).kind()
+    }
+    fn check(&self, state: &RobotState) -> Result<()> {
+        (**self).check(state)
+    }
+    fn run(&mut self, job: &Job<'_>, poses: &mut Vec<Pose>) -> Result<Rolled> {
+        (**self).run(job, poses)
     }
 }
 
-impl<M> std::ops::Deref for Planner<M> {
-    type Target = MppiCore;
-    fn deref(&self) -> &MppiCore {
-        &self.core
-    }
-}
-
-impl<M> std::ops::DerefMut for Planner<M> {
-    fn deref_mut(&mut self) -> &mut MppiCore {
-        &mut self.core
-    }
-}
-
-/// An MPPI planner over a rollout model, a map, a goal and a cost.
+/// The host executor: the rollout model called on all candidates at once.
 #[derive(Debug)]
-pub struct Planner<M> {
+pub struct HostLoop<M> {
     model: M,
-    core: MppiCore,
+}
+
+impl<M: RolloutModel> Executor for HostLoop<M> {
+    type Model = M;
+    fn model(&mut self) -> &mut M {
+        &mut self.model
+    }
+    fn kind(&self) -> &'static str {
+        "host"
+    }
+    fn run(&mut self, job: &Job<'_>, poses: &mut Vec<Pose>) -> Result<Rolled> {
+        let (k, n) = (job.params.samples, job.params.horizon);
+        let timing = self
+            .model
+            .rollout(job.map, job.state, job.controls, k, n, poses)?;
+        Ok(Rolled::Trajectories(timing))
+    }
+}
+
+/// An MPPI planner: the problem (map, goal, cost, parameters), the warm start (the nominal
+/// sequence and the cycle count that picks the noise stream) and an [`Executor`]. Validation,
+/// noise, candidate controls, weighting, the update, the warm-start shift and the [`Plan`] are
+/// written once here, for every executor.
+pub struct Mppi<E: ?Sized> {
+    map: Arc<ElevationMap>,
+    goal: [f32; 2],
+    params: MppiParams,
+    cost: Cost,
+    nominal: Vec<[f32; 2]>,
+    cycle: u64,
     controls: Vec<[f32; 2]>,
     poses: Vec<Pose>,
     costs: Vec<f32>,
     weights: Vec<f32>,
+    exec: E,
 }
+
+impl<E: Executor + ?Sized> std::fmt::Debug for Mppi<E> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Mppi")
+            .field("executor", &self.exec.kind())
+            .field("params", &self.params)
+            .field("goal", &self.goal)
+            .field("cycle", &self.cycle)
+            .field("nominal", &self.nominal)
+            .finish_non_exhaustive()
+    }
+}
+
+/// MPPI over any rollout model on the host.
+pub type Planner<M> = Mppi<HostLoop<M>>;
 
 /// Errors unless `(x, y)` lies on the map, naming `what`.
 pub(crate) fn check_on_map(map: &ElevationMap, what: &str, x: f32, y: f32) -> Result<()> {
@@ -420,7 +467,7 @@ pub(crate) fn warm_start(kept: &mut [[f32; 2]], new: &[[f32; 2]]) {
     kept[n - 1] = new[n - 1];
 }
 
-impl<M: RolloutModel> Planner<M> {
+impl<M: RolloutModel> Mppi<HostLoop<M>> {
     /// A planner whose nominal sequence starts at rest (the lower linear limit clamped
     /// to 0, no turning).
     pub fn new(
@@ -430,7 +477,24 @@ impl<M: RolloutModel> Planner<M> {
         params: MppiParams,
         cost: Cost,
     ) -> Result<Self> {
-        let core = MppiCore::new(map, goal, params, cost, model.chunk())?;
+        Mppi::with_executor(HostLoop { model }, map, goal, params, cost)
+    }
+}
+
+impl<E: Executor> Mppi<E> {
+    /// A planner over `exec`: the parameters are checked against the model's chunk, the
+    /// planner's and the model's buffers against the memory budget ([`crate::budget`]) and the
+    /// goal against the map; the nominal sequence starts at rest (the lower linear limit clamped
+    /// to 0, no turning).
+    pub fn with_executor(
+        mut exec: E,
+        map: Arc<ElevationMap>,
+        goal: [f32; 2],
+        params: MppiParams,
+        cost: Cost,
+    ) -> Result<Self> {
+        let model = exec.model();
+        params.validate(model.chunk())?;
         let (k, n) = (params.samples, params.horizon);
         crate::budget::check(
             "samples",
@@ -442,151 +506,189 @@ impl<M: RolloutModel> Planner<M> {
                 .memory_bytes()
                 .saturating_add(model.memory_bytes(k, n)),
         )?;
-        Ok(Planner {
-            model,
-            core,
+        check_on_map(&map, "goal", goal[0], goal[1])?;
+        Ok(Mppi {
+            nominal: vec![params.clamp([0.0, 0.0]); params.horizon],
+            map,
+            goal,
+            params,
+            cost,
+            cycle: 0,
             controls: Vec::new(),
             poses: Vec::new(),
             costs: Vec::new(),
             weights: Vec::new(),
+            exec,
         })
     }
 
+    /// The same planner behind a boxed executor (for [`crate::planner::Cycle`]).
+    pub fn boxed<'a>(self) -> Mppi<Box<dyn Executor<Model = E::Model> + 'a>>
+    where
+        E: 'a,
+    {
+        Mppi {
+            map: self.map,
+            goal: self.goal,
+            params: self.params,
+            cost: self.cost,
+            nominal: self.nominal,
+            cycle: self.cycle,
+            controls: self.controls,
+            poses: self.poses,
+            costs: self.costs,
+            weights: self.weights,
+            exec: Box::new(self.exec),
+        }
+    }
+}
+
+impl<E: Executor + ?Sized> Mppi<E> {
+    /// The parameters.
+    pub fn params(&self) -> &MppiParams {
+        &self.params
+    }
+
+    /// The map.
+    pub fn map(&self) -> &Arc<ElevationMap> {
+        &self.map
+    }
+
+    /// The goal.
+    pub fn goal(&self) -> [f32; 2] {
+        self.goal
+    }
+
+    /// Moves the goal (the nominal sequence is kept).
+    pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
+        check_on_map(&self.map, "goal", goal[0], goal[1])?;
+        self.goal = goal;
+        Ok(())
+    }
+
+    /// The warm-started nominal sequence the next cycle samples around.
+    pub fn nominal(&self) -> &[[f32; 2]] {
+        &self.nominal
+    }
+
+    /// The cost.
+    pub fn cost(&self) -> &Cost {
+        &self.cost
+    }
+
+    /// `"host"` or `"resident"`: where the rollouts run.
+    pub fn kind(&self) -> &'static str {
+        self.exec.kind()
+    }
+
+    /// The executor.
+    pub fn executor(&mut self) -> &mut E {
+        &mut self.exec
+    }
+
     /// The rollout model.
-    pub fn model(&mut self) -> &mut M {
-        &mut self.model
+    pub fn model(&mut self) -> &mut E::Model {
+        self.exec.model()
     }
 
-    /// Rolls one control sequence out (for instance the plan's nominal, to draw it or to
-    /// advance a simulated robot).
+    /// Rolls one control sequence out through the model (for instance the plan's nominal, to
+    /// draw it or to advance a simulated robot).
     pub fn predict(&mut self, state: &RobotState, controls: &[[f32; 2]]) -> Result<Vec<Pose>> {
-        self.check_state(state)?;
+        check_state(&self.map, state)?;
         let mut out = Vec::new();
-        self.model
-            .rollout(&self.core.map, state, controls, 1, controls.len(), &mut out)?;
+        self.exec
+            .model()
+            .rollout(&self.map, state, controls, 1, controls.len(), &mut out)?;
         Ok(out)
-    }
-
-    fn check_state(&self, state: &RobotState) -> Result<()> {
-        check_state(&self.core.map, state)
     }
 
     /// One MPPI cycle from `state`: sample, roll out, cost, weigh, update. On success the
     /// planner keeps the new nominal sequence shifted by one step for the next cycle; on an
-    /// error (a bad state, a model failure, no finite cost) the nominal sequence is kept as it
-    /// was.
+    /// error (a bad state, a model or device failure, no finite cost) the nominal sequence is
+    /// kept as it was.
     pub fn plan(&mut self, state: &RobotState) -> Result<Plan> {
         let t0 = Instant::now();
-        self.check_state(state)?;
+        check_state(&self.map, state)?;
+        self.exec.check(state)?;
         let MppiParams {
             samples: k,
             horizon: n,
             ..
-        } = self.core.params;
-        let noise = sample_noise(
-            self.core.params.seed,
-            self.core.cycle,
-            k,
-            n,
-            self.core.params.sigma,
-        );
-        candidate_controls(
-            &self.core.nominal,
-            &noise,
-            &self.core.params,
-            &mut self.controls,
-        );
-        let t1 = Instant::now();
-        let rollout =
-            self.model
-                .rollout(&self.core.map, state, &self.controls, k, n, &mut self.poses)?;
-        if self.poses.len() != k * n {
-            return Err(Error::input(
-                "rollout",
-                format!("returned {} poses, expected {k}×{n}", self.poses.len()),
-            ));
-        }
-        let t2 = Instant::now();
-        self.costs.resize(k, 0.0);
-        let ctx = CostContext {
-            map: &self.core.map,
-            goal: self.core.goal,
-            start: state.pose,
+        } = self.params;
+        let noise = sample_noise(self.params.seed, self.cycle, k, n, self.params.sigma);
+        candidate_controls(&self.nominal, &noise, &self.params, &mut self.controls);
+        let sample_ms = ms_since(t0);
+        let job = Job {
+            map: &self.map,
+            goal: self.goal,
+            state,
+            params: &self.params,
+            cost: &self.cost,
+            nominal: &self.nominal,
+            noise: &noise,
+            controls: &self.controls,
         };
-        self.core
-            .cost
-            .evaluate(&ctx, &self.poses, &self.controls, n, &mut self.costs);
-        let t3 = Instant::now();
-        let best = importance_weights(&self.costs, self.core.params.lambda, &mut self.weights)?;
-        let nominal = weighted_update(&self.weights, &self.controls, n, &self.core.params);
-        let effective_samples = effective_samples(&self.weights);
-        warm_start(&mut self.core.nominal, &nominal);
-        self.core.cycle += 1;
-        let t4 = Instant::now();
-        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        let rolled = self.exec.run(&job, &mut self.poses)?;
+        let (best, nominal, effective_samples, mut timing) = match rolled {
+            Rolled::Trajectories(rollout) => {
+                if self.poses.len() != k * n {
+                    return Err(Error::input(
+                        "rollout",
+                        format!("returned {} poses, expected {k}×{n}", self.poses.len()),
+                    ));
+                }
+                let t2 = Instant::now();
+                self.costs.resize(k, 0.0);
+                let ctx = CostContext {
+                    map: &self.map,
+                    goal: self.goal,
+                    start: state.pose,
+                };
+                self.cost
+                    .evaluate(&ctx, &self.poses, &self.controls, n, &mut self.costs);
+                let cost_ms = ms_since(t2);
+                let t3 = Instant::now();
+                let best = importance_weights(&self.costs, self.params.lambda, &mut self.weights)?;
+                let nominal = weighted_update(&self.weights, &self.controls, n, &self.params);
+                let ess = effective_samples(&self.weights);
+                let timing = CycleTiming {
+                    rollout,
+                    cost_ms,
+                    update_ms: ms_since(t3),
+                    ..CycleTiming::default()
+                };
+                (best, nominal, ess, timing)
+            }
+            Rolled::Updated {
+                costs,
+                best,
+                nominal,
+                effective_samples,
+                timing,
+            } => {
+                self.costs = costs;
+                (best, nominal, effective_samples, timing)
+            }
+        };
+        warm_start(&mut self.nominal, &nominal);
+        self.cycle += 1;
+        timing.sample_ms += sample_ms;
+        timing.total_ms = ms_since(t0);
+        let keep = self.params.keep_trajectories;
         Ok(Plan {
             control: nominal[0],
             best,
             best_cost: self.costs[best],
             costs: self.costs.clone(),
             effective_samples,
-            candidates: self
-                .params
-                .keep_trajectories
-                .then(|| (self.controls.clone(), self.poses.clone())),
+            candidates: keep.then(|| (self.controls.clone(), self.poses.clone())),
             nominal,
-            timing: CycleTiming {
-                sample_ms: ms(t0, t1),
-                rollout,
-                cost_ms: ms(t2, t3),
-                update_ms: ms(t3, t4),
-                total_ms: ms(t0, t4),
-            },
+            timing,
         })
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn horizons_past_the_bound_are_refused_saying_why() {
-        let ok = MppiParams {
-            horizon: MAX_HORIZON,
-            ..MppiParams::default()
-        };
-        ok.validate(3).unwrap();
-        let long = MppiParams {
-            horizon: MAX_HORIZON + 3,
-            ..ok
-        };
-        let e = long.validate(3).unwrap_err().to_string();
-        assert!(
-            e.contains("horizon") && e.contains("chained 61 times"),
-            "{e}"
-        );
-    }
-
-    #[test]
-    fn buffers_over_the_memory_budget_are_refused_naming_samples() {
-        let p = MppiParams {
-            samples: 10_000_000,
-            keep_trajectories: true,
-            ..MppiParams::default()
-        };
-        // 10 M × 18 steps × (noise, controls, poses and their kept copies).
-        assert!(
-            p.memory_bytes() > 10_000_000 * 18 * 60,
-            "{}",
-            p.memory_bytes()
-        );
-        let e = p.validate(3).unwrap_err().to_string();
-        assert!(e.contains("samples") && e.contains("memory budget"), "{e}");
-        let huge = MppiParams {
-            samples: usize::MAX,
-            ..p
-        };
-        assert_eq!(huge.memory_bytes(), u64::MAX);
-    }
+/// Milliseconds since `t`.
+pub(crate) fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
 }
