@@ -11,7 +11,8 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput};
-use vertiformer::cpu::gemm::{Epilogue, Mat, gemm_nt};
+use vertiformer::cpu::gemm::{Mat, gemm_nt};
+use vertiformer::model::ops::Epilogue;
 
 /// (M, K, N, epilogue).
 const SHAPES: &[(usize, usize, usize, Epilogue)] = &[

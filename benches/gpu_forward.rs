@@ -11,8 +11,9 @@ use std::time::{Duration, Instant};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vertiformer::gpu::gemm::{Epilogue, Gemm, GemmOperands, GemmShape, pad4};
+use vertiformer::gpu::gemm::{Gemm, GemmOperands, GemmShape, pad4};
 use vertiformer::gpu::{BindCache, Gpu, Recorder, Uniforms};
+use vertiformer::model::ops::Epilogue;
 use vertiformer::model::{Preset, Weights, random};
 use vertiformer::{Backend, Engine};
 

@@ -9,8 +9,9 @@ mod common;
 use std::sync::Arc;
 
 use vertiformer::cpu::CpuModel;
-use vertiformer::gpu::gemm::{Epilogue, Gemm, GemmOperands, GemmShape};
+use vertiformer::gpu::gemm::{Gemm, GemmOperands, GemmShape};
 use vertiformer::gpu::{BindCache, Gpu, GpuModel, Recorder, SHADERS, Shader, Uniforms};
+use vertiformer::model::ops::Epilogue;
 use vertiformer::model::random;
 use vertiformer::model::weights::LoadOptions;
 use vertiformer::{Backend, Engine, Error, Task, Weights};

@@ -13,7 +13,7 @@ mod common;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vertiformer::cpu::gemm::{Epilogue, Mat, gemm_nt};
+use vertiformer::cpu::gemm::{Mat, gemm_nt};
 use vertiformer::cpu::ops::{self, Rows};
 use vertiformer::gpu::Style;
 use vertiformer::gpu::attention::{Attention, AttnOperands, AttnPlaces, AttnShape, Place};
@@ -21,6 +21,7 @@ use vertiformer::gpu::embed::{CopyOperands, CopyShape, Embed, RowMap};
 use vertiformer::gpu::gemm::{Gemm, GemmOperands, GemmShape, pad4};
 use vertiformer::gpu::norm::{Norm, NormKind, NormOperands, NormShape};
 use vertiformer::gpu::{BindCache, Gpu, Recorder, Uniforms};
+use vertiformer::model::ops::Epilogue;
 use vertiformer::model::weights;
 
 fn random(rng: &mut ChaCha8Rng, len: usize) -> Vec<f32> {

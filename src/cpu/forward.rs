@@ -5,10 +5,11 @@
 
 use std::sync::Arc;
 
-use crate::cpu::gemm::{Epilogue, Mat, gemm_nt, linear};
+use crate::cpu::gemm::{Mat, gemm_nt, linear};
 use crate::cpu::ops::{AttnShape, Layout, Rows, attention, layer_norm, rms_norm};
 use crate::error::Result;
 use crate::model::io::{Futures, History, Prediction};
+use crate::model::ops::Epilogue;
 use crate::model::weights::{Attention, Linear, Weights};
 
 /// The encoder's output for a batch of histories, ready for any number of decodes.

@@ -4,12 +4,8 @@
 
 use rayon::prelude::*;
 
+use crate::model::ops::{LN_EPS, RMS_EPS};
 use crate::model::weights::Norm;
-
-/// RMSNorm epsilon: PyTorch's `nn.RMSNorm(eps=None)` uses the f32 machine epsilon.
-pub const RMS_EPS: f32 = f32::EPSILON;
-/// LayerNorm epsilon (PyTorch default).
-pub const LN_EPS: f32 = 1e-5;
 
 /// Rows per parallel task for the row-wise operations.
 const ROWS_PER_TASK: usize = 256;

@@ -1,6 +1,6 @@
 //! Short-sequence multi-head attention on the GPU (`shaders/attention.wgsl`): one invocation per
 //! (candidate, head, query), scores, optional causal mask, softmax and weighted values fused.
-//! Operands are located like the CPU's [`crate::cpu::ops::Rows`], so keys and values can come
+//! Operands are located like the CPU path's `Rows` (`cpu/ops.rs`), so keys and values can come
 //! from a context shared by all candidates (`rows_per_candidate = 0`).
 
 use bytemuck::{Pod, Zeroable};

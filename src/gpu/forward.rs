@@ -1,5 +1,5 @@
 //! The VertiFormer forward on the GPU (SPEC §3–4), step for step the CPU path's
-//! ([`crate::cpu::forward`]): **encode** (history → context) and **decode** (context + futures →
+//! (`cpu/forward.rs`): **encode** (history → context) and **decode** (context + futures →
 //! predictions), with the shared-context decode (cross-attention keys and values of a batch-1
 //! context read with candidate stride 0).
 //!

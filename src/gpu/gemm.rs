@@ -4,10 +4,10 @@
 
 use bytemuck::{Pod, Zeroable};
 
-pub use crate::cpu::gemm::Epilogue;
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
 use crate::gpu::kernel::{Access, Kernel, Recorder, Style};
+use crate::model::ops::Epilogue;
 
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/gemm.wgsl");

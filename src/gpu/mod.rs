@@ -4,7 +4,7 @@
 //! owns its pipeline, bind group layout and dispatch shape and checks every call against its
 //! buffers; a [`Recorder`] gathers the dispatches of one submission into one compute pass, with
 //! their parameters in one uniform buffer and bind groups created once ([`BindCache`]).
-//! [`GpuModel`] runs the whole forward with them, mirroring [`crate::cpu::CpuModel`];
+//! [`GpuModel`] runs the whole forward with them, mirroring the CPU path's `CpuModel`;
 //! [`GpuPlanner`] chains a whole MPPI cycle ([`patch`] cuts, [`mppi`] kernels, the forward's
 //! encodes and decodes) into one submission.
 //!

@@ -4,10 +4,10 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::cpu::ops::{LN_EPS, RMS_EPS};
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
 use crate::gpu::kernel::{Access, Kernel, Recorder, Style, grid};
+use crate::model::ops::{LN_EPS, RMS_EPS};
 
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/norm.wgsl");

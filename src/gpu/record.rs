@@ -6,12 +6,13 @@ use crate::error::Result;
 use crate::gpu::attention::{AttnOperands, AttnPlaces, AttnShape, Place};
 use crate::gpu::embed::{CopyOperands, CopyShape, RowMap};
 use crate::gpu::forward::GpuModel;
-use crate::gpu::gemm::{Epilogue, GemmOperands, GemmShape, pad4};
+use crate::gpu::gemm::{GemmOperands, GemmShape, pad4};
 use crate::gpu::kernel::Recorder;
 use crate::gpu::norm::{NormKind, NormOperands, NormShape};
 use crate::gpu::scratch::{Dims, Scratch};
 use crate::gpu::weights::{GAttn, GLinear, GNorm};
 use crate::model::io::Futures;
+use crate::model::ops::Epilogue;
 
 impl GpuModel {
     /// `y[:, y_off..] = epilogue(x·Wᵀ + b)` over `m` rows of `x` (row stride `ldx`).

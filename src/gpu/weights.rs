@@ -7,7 +7,8 @@ use crate::cpu::gemm::linear as cpu_linear;
 use crate::cpu::ops::rms_norm as cpu_rms_norm;
 use crate::error::Result;
 use crate::gpu::context::Gpu;
-use crate::gpu::gemm::{Epilogue, pad4};
+use crate::gpu::gemm::pad4;
+use crate::model::ops::Epilogue;
 use crate::model::weights::{self, Weights};
 
 /// A Linear layer on the device, rows padded to a multiple of 4 for the vec4 reads.

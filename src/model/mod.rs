@@ -1,9 +1,10 @@
 //! The model description shared by every backend: configuration, checkpoint loading, input and
-//! output tensors.
+//! output tensors, and the arithmetic facts both backends implement ([`ops`]).
 
 pub mod config;
 mod header;
 pub mod io;
+pub mod ops;
 pub mod random;
 pub mod tensors;
 pub mod weights;

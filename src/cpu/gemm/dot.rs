@@ -10,7 +10,8 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::{Epilogue, Problem, SharedOut, gelu_ps};
+use super::{Problem, SharedOut, gelu_ps};
+use crate::model::ops::Epilogue;
 
 /// Weight rows swept by every chunk of rows before moving on (the widest tile).
 const N_BLOCK: usize = 16;

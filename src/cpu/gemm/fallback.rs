@@ -1,8 +1,9 @@
 //! The portable implementation: the `gemm` crate (NEON, AVX2, AVX-512 microkernels of its own)
 //! with the bias and GELU applied around it.
 
-use super::{Epilogue, Problem};
+use super::Problem;
 use crate::cpu::ops::gelu;
+use crate::model::ops::Epilogue;
 
 /// Products below this many multiply-adds run on the calling thread.
 const PARALLEL_WORK: usize = 1 << 18;

@@ -7,6 +7,7 @@
 //!   BLIS-style packed product with a 14×32 register tile) for everything else;
 //! - everywhere else, `fallback`, a wrapper of the `gemm` crate (NEON on aarch64, AVX2, …).
 
+use crate::model::ops::Epilogue;
 use crate::model::weights::Linear;
 
 #[cfg(target_arch = "x86_64")]
@@ -30,17 +31,6 @@ fn gelu_ps(v: core::arch::x86_64::__m512) -> core::arch::x86_64::__m512 {
     crate::cpu::ops::gelu_lanes(&mut lanes);
     // SAFETY: as above.
     unsafe { _mm512_loadu_ps(lanes.as_ptr()) }
-}
-
-/// What happens to `X·Wᵀ + b` before it lands in `Y`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Epilogue {
-    /// `Y = X·Wᵀ + b`.
-    Store,
-    /// `Y = GELU(X·Wᵀ + b)` (exact erf form).
-    Gelu,
-    /// `Y += X·Wᵀ + b` (residual connection).
-    Accumulate,
 }
 
 /// A matrix operand: `rows × cols` values, row `r` starting at `r * stride`.

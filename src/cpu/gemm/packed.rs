@@ -14,7 +14,8 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::{Epilogue, Problem, SharedOut, gelu_ps};
+use super::{Problem, SharedOut, gelu_ps};
+use crate::model::ops::Epilogue;
 
 /// Rows of the register tile.
 const MR: usize = 14;
