@@ -9,7 +9,7 @@ use crate::cpu::gemm::{Mat, gemm_nt, linear};
 use crate::cpu::ops::{AttnShape, Layout, Rows, attention, layer_norm, rms_norm};
 use crate::error::Result;
 use crate::model::io::{Futures, History, Prediction};
-use crate::model::ops::Epilogue;
+use crate::model::ops::{Epilogue, context_input};
 use crate::model::weights::{Attention, Linear, Weights};
 
 /// The encoder's output for a batch of histories, ready for any number of decodes.
@@ -61,30 +61,16 @@ pub struct Trace {
 #[derive(Debug, Clone)]
 pub struct CpuModel {
     w: Arc<Weights>,
-    /// `[P, D]`: the context tokens after `pre_norm`, `patch_encoder`, positional encoding and
-    /// `mid_norm`: the same for every candidate, so computed once here.
+    /// `[P, D]`: the context tokens after `pre_norm`, `patch_encoder`, positional encoding
+    /// ([`context_input`]) and `mid_norm`: the same for every candidate, so computed once here.
     ctx_in: Vec<f32>,
 }
 
 impl CpuModel {
     /// Prepares the model (precomputes the candidate-independent context-token input).
     pub fn new(w: Arc<Weights>) -> Self {
-        let cfg = w.config;
-        let (d, p) = (cfg.d_model, cfg.pred_len);
-        let e = &w.encoder;
-        let mut normed = e.ctx_token.clone();
-        rms_norm(&mut normed, d, &e.pre_norm);
-        let mut ctx_in = vec![0f32; p * d];
-        linear(
-            &normed,
-            p,
-            &e.patch_encoder,
-            &mut ctx_in,
-            d,
-            Epilogue::Store,
-        );
-        ctx_in.iter_mut().zip(&e.pos).for_each(|(x, pe)| *x += pe);
-        rms_norm(&mut ctx_in, d, &e.mid_norm);
+        let mut ctx_in = context_input(&w);
+        rms_norm(&mut ctx_in, w.config.d_model, &w.encoder.mid_norm);
         CpuModel { w, ctx_in }
     }
 

@@ -1,14 +1,12 @@
 //! The model's weights on the device, uploaded once by [`crate::gpu::GpuModel::new`]: every
 //! Linear layer with its rows padded to a multiple of 4 (the GEMM reads them as vec4), every
 //! norm's scale and shift, the mask tokens, and the candidate-independent context-token input
-//! (computed on the host once).
+//! ([`context_input`], computed on the host once).
 
-use crate::cpu::gemm::linear as cpu_linear;
-use crate::cpu::ops::rms_norm as cpu_rms_norm;
 use crate::error::Result;
 use crate::gpu::context::Gpu;
 use crate::gpu::gemm::pad4;
-use crate::model::ops::Epilogue;
+use crate::model::ops::context_input;
 use crate::model::weights::{self, Weights};
 
 /// A Linear layer on the device, rows padded to a multiple of 4 for the vec4 reads.
@@ -99,7 +97,7 @@ pub(super) struct GDecLayer {
 #[derive(Debug)]
 pub(super) struct GWeights {
     /// `[P, D]`: `patch_encoder(pre_norm(ctx_token)) + pe[0..P]`, the context tokens' input to
-    /// `mid_norm` (candidate-independent, computed on the host once).
+    /// `mid_norm` (candidate-independent, [`context_input`] on the host once).
     pub(super) ctx_pre: wgpu::Buffer,
     pub(super) pos: wgpu::Buffer,
     pub(super) img: GLinear,
@@ -127,24 +125,11 @@ pub(super) struct GWeights {
 
 impl GWeights {
     pub(super) fn new(gpu: &Gpu, w: &Weights) -> Result<GWeights> {
-        let (d, p) = (w.config.d_model, w.config.pred_len);
         let e = &w.encoder;
-        let mut normed = e.ctx_token.clone();
-        cpu_rms_norm(&mut normed, d, &e.pre_norm);
-        let mut ctx_pre = vec![0f32; p * d];
-        cpu_linear(
-            &normed,
-            p,
-            &e.patch_encoder,
-            &mut ctx_pre,
-            d,
-            Epilogue::Store,
-        );
-        ctx_pre.iter_mut().zip(&e.pos).for_each(|(x, pe)| *x += pe);
         let lin = |name: &str, l| GLinear::new(gpu, name, l);
         let norm = |name: &str, n| GNorm::new(gpu, name, n);
         Ok(GWeights {
-            ctx_pre: gpu.upload("ctx_pre", &ctx_pre)?,
+            ctx_pre: gpu.upload("ctx_pre", &context_input(w))?,
             pos: gpu.upload("encoder.pos", &e.pos)?,
             img: lin("encoder.img_encoder", &e.img_encoder)?,
             enc_action: lin("encoder.action_encoder", &e.action_encoder)?,
