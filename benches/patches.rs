@@ -1,5 +1,5 @@
 //! Terrain patch extraction for 1000 poses at the paper's patch size, on the CPU
-//! (`planner::cut_patches`, threads over the poses) and on the GPU (`gpu::patch::Patches`: one
+//! (`planner::cut_patches`, threads over the poses) and on the GPU (`planner::resident::patch::Patches`: one
 //! dispatch into a resident output buffer, and the one-shot `cut` with its pose upload and
 //! readback). Without a GPU adapter the GPU cases are skipped and the bench says why.
 
@@ -8,9 +8,9 @@ use std::time::Duration;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vertiformer::gpu::patch::{GpuMap, PatchOperands, PatchShape, Patches};
 use vertiformer::gpu::{BindCache, Gpu, Recorder, Uniforms};
 use vertiformer::model::Preset;
+use vertiformer::planner::resident::patch::{GpuMap, PatchOperands, PatchShape, Patches};
 use vertiformer::planner::{ElevationMap, Fill, PatchSpec, Pose, cut_patches};
 
 /// Poses per batch (the planner's K).

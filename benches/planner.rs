@@ -13,8 +13,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use vertiformer::gpu::{Gpu, GpuPlanner};
+use vertiformer::gpu::Gpu;
 use vertiformer::model::{Preset, random};
+use vertiformer::planner::resident::GpuPlanner;
 use vertiformer::planner::terrain::RockTestbed;
 use vertiformer::planner::{
     Cost, CycleTiming, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Planner, Pose,

@@ -134,8 +134,8 @@ impl Engine {
     }
 
     /// The GPU model when this engine runs on the GPU (for the resident planning cycle,
-    /// [`crate::gpu::GpuPlanner`]).
-    pub fn gpu_model(&self) -> Option<&GpuModel> {
+    /// [`crate::planner::resident::GpuPlanner`]).
+    pub(crate) fn gpu_model(&self) -> Option<&GpuModel> {
         match &self.model {
             Model::Gpu(m) => Some(m),
             Model::Cpu(_) => None,

@@ -64,7 +64,10 @@ fn a_shader_wgpu_refuses_is_an_error_naming_the_file_and_entry_point() {
         "{reason}"
     );
     // The refused shaders leave nothing behind: every shader of the crate compiles after them.
-    for shader in SHADERS {
+    for shader in SHADERS
+        .iter()
+        .chain(vertiformer::planner::resident::SHADERS)
+    {
         shader
             .compile(&gpu)
             .unwrap_or_else(|e| panic!("shaders/{}: {e}", shader.file));

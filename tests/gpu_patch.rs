@@ -25,8 +25,8 @@ mod common;
 use common::{assert_close, gpu_or_skip};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vertiformer::gpu::patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 use vertiformer::gpu::{BindCache, Gpu, Recorder, Uniforms};
+use vertiformer::planner::resident::patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 use vertiformer::planner::{ElevationMap, Fill, PatchSpec, Pose, cut_patches};
 
 const RES: f32 = 0.1;

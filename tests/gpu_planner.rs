@@ -13,7 +13,7 @@ mod common;
 
 use std::sync::Arc;
 
-use vertiformer::gpu::GpuPlanner;
+use vertiformer::planner::resident::GpuPlanner;
 use vertiformer::planner::{
     Cost, CostContext, CostWeights, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams,
     PatchSpec, Plan, Planner, Pose, RobotState,

@@ -2,11 +2,18 @@
 //! device needed, so a shader error fails on any machine; every `.wgsl` file under `shaders/` is
 //! one the crate compiles, and every entry point the Rust side names exists.
 
-use vertiformer::gpu::SHADERS;
+use vertiformer::gpu::{SHADERS, Shader};
+
+/// The model's shaders and the planner's.
+fn all() -> impl Iterator<Item = &'static Shader> {
+    SHADERS
+        .iter()
+        .chain(vertiformer::planner::resident::SHADERS)
+}
 
 #[test]
 fn every_shader_parses_and_validates() {
-    for shader in SHADERS {
+    for shader in all() {
         let module = naga::front::wgsl::parse_str(shader.source).unwrap_or_else(|e| {
             panic!(
                 "{}",
@@ -41,8 +48,8 @@ fn every_shader_file_is_compiled_by_the_crate() {
         let name = entry.unwrap().file_name().into_string().unwrap();
         if name.ends_with(".wgsl") {
             assert!(
-                SHADERS.iter().any(|s| s.file == name),
-                "shaders/{name} is not listed in vertiformer::gpu::SHADERS"
+                all().any(|s| s.file == name),
+                "shaders/{name} is in neither gpu::SHADERS nor planner::resident::SHADERS"
             );
         }
     }

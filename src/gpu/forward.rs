@@ -26,7 +26,7 @@ use crate::model::io::{Futures, History, Prediction};
 use crate::model::weights::Weights;
 
 /// Dispatches one submission may hold: a forward of the paper model records about 150, the
-/// resident MPPI cycle (`gpu/planner.rs`) six encodes and six decodes plus its own kernels.
+/// resident MPPI cycle (`planner/resident/`) six encodes and six decodes plus its own kernels.
 const MAX_DISPATCHES: usize = 4096;
 
 /// The mutable half of the model: scratch, parameter arena and bind groups, one forward at a
@@ -253,10 +253,16 @@ impl GpuModel {
         Ok(pred)
     }
 
+    /// The padded row width of a patch in the scratch's history window (`S²` rounded up to
+    /// a multiple of 4), the layout the resident planner writes its window in.
+    pub(crate) fn ld_patch(&self) -> usize {
+        self.dims.ld_patch
+    }
+
     /// Runs `f` over the scratch buffers, the bind-group cache and the uniform arena while
     /// holding the model's lock: for recorders in `gpu` that chain their own dispatches with
     /// the forward's in one submission (the resident planner).
-    pub(super) fn with_state<R>(
+    pub(crate) fn with_state<R>(
         &self,
         f: impl FnOnce(&Scratch, &mut BindCache, &mut Uniforms) -> Result<R>,
     ) -> Result<R> {

@@ -4,9 +4,12 @@
 //! owns its pipeline, bind group layout and dispatch shape and checks every call against its
 //! buffers; a [`Recorder`] gathers the dispatches of one submission into one compute pass, with
 //! their parameters in one uniform buffer and bind groups created once ([`BindCache`]).
-//! [`GpuModel`] runs the whole forward with them, mirroring the CPU path's `CpuModel`;
-//! [`GpuPlanner`] chains a whole MPPI cycle ([`patch`] cuts, [`mppi`] kernels, the forward's
-//! encodes and decodes) into one submission.
+//! [`GpuModel`] runs the whole forward with them, mirroring the CPU path's `CpuModel`.
+//!
+//! This module knows nothing of the planner above it: the GPU-resident MPPI cycle and its
+//! kernels (`crate::planner::resident`) are built over the device interface it exposes to the
+//! crate ([`Gpu`], [`Recorder`], the kernel and scratch types, the model's recording entry
+//! points).
 //!
 //! wgpu's errors (a refused shader or pipeline, a buffer over the device's limits, running out
 //! of device memory, a lost device) come back as [`crate::Error::Backend`] naming the kernel,
@@ -17,21 +20,17 @@ pub mod context;
 pub mod embed;
 pub mod forward;
 pub mod gemm;
-mod kernel;
+pub(crate) mod kernel;
 #[cfg(test)]
-mod layout;
-pub mod mppi;
+pub(crate) mod layout;
 pub mod norm;
-pub mod patch;
-pub mod planner;
 mod record;
-mod scratch;
+pub(crate) mod scratch;
 mod weights;
 
 pub use context::{ADAPTER_ENV, Gpu, Needs};
 pub use forward::{GpuContext, GpuModel};
 pub use kernel::{BindCache, Recorder, Style, Uniforms};
-pub use planner::GpuPlanner;
 
 /// A shader file and the entry points the kernels use.
 #[derive(Debug, Clone, Copy)]
@@ -57,7 +56,8 @@ impl Shader {
     }
 }
 
-/// Every shader of the crate (validated without a device by `tests/shaders_validate.rs`).
+/// The model's shaders (validated without a device by `tests/shaders_validate.rs`, with the
+/// planner's own, `crate::planner::resident::SHADERS`).
 pub const SHADERS: &[Shader] = &[
     Shader {
         file: "gemm.wgsl",
@@ -78,20 +78,5 @@ pub const SHADERS: &[Shader] = &[
         file: "embed.wgsl",
         source: embed::SOURCE,
         entry_points: &["copy_rows"],
-    },
-    Shader {
-        file: "sincos.wgsl",
-        source: patch::SINCOS,
-        entry_points: &[],
-    },
-    Shader {
-        file: "patch.wgsl",
-        source: patch::SOURCE,
-        entry_points: &["cut_patches"],
-    },
-    Shader {
-        file: "mppi.wgsl",
-        source: mppi::SOURCE,
-        entry_points: mppi::ENTRY_POINTS,
     },
 ];

@@ -176,7 +176,7 @@ impl GpuModel {
 
     /// The encoder for `b` candidates (SPEC §3): scratch inputs → `encoded`, `memory` and the
     /// cross-attention keys and values, all in the scratch.
-    pub(super) fn record_encode(
+    pub(crate) fn record_encode(
         &self,
         rec: &mut Recorder<'_>,
         sc: &Scratch,
@@ -324,7 +324,7 @@ impl GpuModel {
 
     /// The decoder for `b` candidates (SPEC §4) against the scratch's cross-attention keys and
     /// values (`shared`: one context row block for all candidates) → `out`.
-    pub(super) fn record_decode(
+    pub(crate) fn record_decode(
         &self,
         rec: &mut Recorder<'_>,
         sc: &Scratch,

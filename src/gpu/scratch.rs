@@ -8,11 +8,11 @@ use crate::model::weights::Weights;
 
 /// Activation buffers for `max_batch` candidates, reused by every forward.
 #[derive(Debug)]
-pub(super) struct Scratch {
-    pub(super) patches: wgpu::Buffer,
-    pub(super) actions: wgpu::Buffer,
-    pub(super) poses: wgpu::Buffer,
-    pub(super) future_actions: wgpu::Buffer,
+pub(crate) struct Scratch {
+    pub(crate) patches: wgpu::Buffer,
+    pub(crate) actions: wgpu::Buffer,
+    pub(crate) poses: wgpu::Buffer,
+    pub(crate) future_actions: wgpu::Buffer,
     pub(super) future_poses: wgpu::Buffer,
     pub(super) emb: wgpu::Buffer,
     pub(super) emb_n: wgpu::Buffer,
@@ -33,7 +33,7 @@ pub(super) struct Scratch {
     pub(super) qcat: wgpu::Buffer,
     pub(super) xd: wgpu::Buffer,
     /// `[B·P, 8]`: predicted poses (`B·P·6` values) then actions (`B·P·2`).
-    pub(super) out: wgpu::Buffer,
+    pub(crate) out: wgpu::Buffer,
     pub(super) staging: wgpu::Buffer,
 }
 

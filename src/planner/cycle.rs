@@ -10,10 +10,10 @@
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::gpu::GpuPlanner;
 use crate::planner::cost::Cost;
 use crate::planner::engine_rollout::EngineRollout;
 use crate::planner::mppi::{Executor, Mppi, MppiParams, Planner};
+use crate::planner::resident::GpuPlanner;
 use crate::planner::terrain::ElevationMap;
 
 /// Which cycle [`Cycle::new`] builds.

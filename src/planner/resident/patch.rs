@@ -18,13 +18,13 @@ use crate::planner::{ElevationMap, Fill, Pose};
 
 /// The WGSL source: `shaders/sincos.wgsl` (the portable rotation) then `shaders/patch.wgsl`.
 pub const SOURCE: &str = concat!(
-    include_str!("../../shaders/sincos.wgsl"),
-    include_str!("../../shaders/patch.wgsl")
+    include_str!("../../../shaders/sincos.wgsl"),
+    include_str!("../../../shaders/patch.wgsl")
 );
 
 /// The portable `sincos` alone (`shaders/sincos.wgsl`), which every kernel that rotates by a
 /// yaw is prefixed with.
-pub const SINCOS: &str = include_str!("../../shaders/sincos.wgsl");
+pub const SINCOS: &str = include_str!("../../../shaders/sincos.wgsl");
 
 /// Invocations per workgroup (`WG` in the shader).
 const WG: u32 = 64;

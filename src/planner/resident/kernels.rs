@@ -1,7 +1,7 @@
 //! The MPPI cycle's own kernels (`shaders/mppi.wgsl`): candidate controls, the decoder's future
 //! rows, pose integration into trajectories, the history-window slide, patch normalisation, the
 //! built-in cost, the importance weights and the weighted update, each recorded into a
-//! [`Recorder`] so [`crate::gpu::planner`] chains them with the model's dispatches.
+//! [`Recorder`] so [`crate::planner::resident`] chains them with the model's dispatches.
 //!
 //! Each record call checks its buffers' sizes against the shape it is given; the values are the
 //! device's (nothing is read back here).
@@ -15,8 +15,8 @@ use crate::planner::{CostWeights, DeltaFrame, MppiParams, Pose};
 
 /// The WGSL source: `shaders/sincos.wgsl` (the portable rotation) then `shaders/mppi.wgsl`.
 pub const SOURCE: &str = concat!(
-    include_str!("../../shaders/sincos.wgsl"),
-    include_str!("../../shaders/mppi.wgsl")
+    include_str!("../../../shaders/sincos.wgsl"),
+    include_str!("../../../shaders/mppi.wgsl")
 );
 
 /// Entry points of the shader.

@@ -13,21 +13,44 @@
 //! encoded once at batch 1 and decoded with the shared context, dead candidates kept out of the
 //! others' inputs.
 
+pub mod kernels;
+pub mod patch;
+
+/// The planner's shaders (validated without a device by `tests/shaders_validate.rs`).
+pub const SHADERS: &[Shader] = &[
+    Shader {
+        file: "sincos.wgsl",
+        source: patch::SINCOS,
+        entry_points: &[],
+    },
+    Shader {
+        file: "patch.wgsl",
+        source: patch::SOURCE,
+        entry_points: &["cut_patches"],
+    },
+    Shader {
+        file: "mppi.wgsl",
+        source: kernels::SOURCE,
+        entry_points: kernels::ENTRY_POINTS,
+    },
+];
+
 use std::sync::Arc;
 use std::time::Instant;
 
 use crate::error::{Error, Result};
+use crate::gpu::Shader;
 use crate::gpu::context::Gpu;
 use crate::gpu::forward::GpuModel;
 use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
-use crate::gpu::mppi::{CycleDims, MppiKernels, STATE_VALUES, SUMMARY_HEADER, WindowPart};
-use crate::gpu::patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 use crate::gpu::scratch::Scratch;
 use crate::model::io::Futures;
 use crate::planner::cost::{Cost, CostWeights};
 use crate::planner::engine_rollout::{EngineRollout, Windows};
 use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since, no_finite_cost};
 use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel};
+use kernels::{CycleDims, MppiKernels, STATE_VALUES, SUMMARY_HEADER, WindowPart};
+use patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 
 /// What the decoder is given: the future actions (only which futures are given matters to the
 /// recording; the rows are the scratch's, written by the `futures` kernel).
@@ -146,7 +169,7 @@ impl Mppi<Resident> {
             t: cfg.history_len,
             p: cfg.pred_len,
         };
-        let bufs = Buffers::new(&gpu, dims, model.dims.ld_patch)?;
+        let bufs = Buffers::new(&gpu, dims, model.ld_patch())?;
         let exec = Resident {
             gpu_map: GpuMap::new(&gpu, &map)?,
             patches: Patches::new(&gpu)?,
@@ -195,7 +218,7 @@ impl Executor for Resident {
         };
         let read_trajectories = job.params.keep_trajectories || builtin.is_none();
         let model = gpu_model(&self.rollout)?;
-        self.upload(model.gpu(), job, &windows, model.dims.ld_patch)?;
+        self.upload(model.gpu(), job, &windows, model.ld_patch())?;
         let host_ms = ms_since(t0);
         let (values, mut timing) = model.with_state(|sc, cache, uniforms| {
             let steps = self.steps(model, sc, job, builtin)?;
@@ -203,7 +226,7 @@ impl Executor for Resident {
                 gpu: model.gpu(),
                 sc,
                 bufs: &self.bufs,
-                ld_patch: model.dims.ld_patch,
+                ld_patch: model.ld_patch(),
                 t: self.dims.t,
             };
             chain.run(cache, uniforms, &steps, read_trajectories, self.profile)
@@ -267,7 +290,7 @@ impl Resident {
         let (b, kn) = (&self.bufs, &self.kernels);
         let norm = *self.rollout.normaliser();
         let (frame, spec) = (self.rollout.frame(), *self.rollout.spec());
-        let ld_patch = m.dims.ld_patch;
+        let ld_patch = m.ld_patch();
         let (keep, fresh) = (d.keep(), d.fresh());
         let mut steps: Vec<Step<'a>> = Vec::new();
         steps.push((
