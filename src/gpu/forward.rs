@@ -20,7 +20,7 @@ use crate::gpu::embed::Embed;
 use crate::gpu::gemm::Gemm;
 use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
 use crate::gpu::norm::Norm;
-use crate::gpu::scratch::{Dims, Scratch};
+use crate::gpu::scratch::{ACTION_LD, Dims, POSE_LD, Scratch, WindowLayout};
 use crate::gpu::weights::GWeights;
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::weights::Weights;
@@ -253,10 +253,9 @@ impl GpuModel {
         Ok(pred)
     }
 
-    /// The padded row width of a patch in the scratch's history window (`S²` rounded up to
-    /// a multiple of 4), the layout the resident planner writes its window in.
-    pub(crate) fn ld_patch(&self) -> usize {
-        self.dims.ld_patch
+    /// The scratch's history-window layout, which the resident planner writes its window in.
+    pub(crate) fn window_layout(&self) -> WindowLayout {
+        self.dims.window()
     }
 
     /// Runs `f` over the scratch buffers, the bind-group cache and the uniform arena while
@@ -299,9 +298,10 @@ impl GpuModel {
     fn upload_history(&self, sc: &Scratch, h: &History<'_>, s: Slice) {
         let (t, s2) = (self.dims.t, self.w.config.patch_len());
         let rows = s.start * t..(s.start + s.len) * t;
-        self.write_rows(&sc.patches, h.patches, s2, self.dims.ld_patch, rows.clone());
-        self.write_rows(&sc.actions, h.actions, 2, 4, rows.clone());
-        self.write_rows(&sc.poses, h.poses, 6, 8, rows);
+        let [pp, pa, pd] = self.dims.window().parts(s2);
+        self.write_rows(&sc.patches, h.patches, pp.width, pp.ld, rows.clone());
+        self.write_rows(&sc.actions, h.actions, pa.width, pa.ld, rows.clone());
+        self.write_rows(&sc.poses, h.poses, pd.width, pd.ld, rows);
     }
 
     /// Writes slice `s` of the given futures into the scratch inputs, rows padded to 4.
@@ -309,10 +309,10 @@ impl GpuModel {
         let p = self.dims.p;
         let rows = s.start * p..(s.start + s.len) * p;
         if let Some(a) = f.actions {
-            self.write_rows(&sc.future_actions, a, 2, 4, rows.clone());
+            self.write_rows(&sc.future_actions, a, 2, ACTION_LD, rows.clone());
         }
         if let Some(po) = f.poses {
-            self.write_rows(&sc.future_poses, po, 6, 8, rows);
+            self.write_rows(&sc.future_poses, po, 6, POSE_LD, rows);
         }
     }
 

@@ -37,6 +37,77 @@ pub(crate) struct Scratch {
     pub(super) staging: wgpu::Buffer,
 }
 
+/// Row stride of an action row in the scratch's windows: 2 values padded to 4.
+pub(crate) const ACTION_LD: usize = 4;
+/// Row stride of a pose or pose-delta row: 6 values padded to 8.
+pub(crate) const POSE_LD: usize = 8;
+
+/// The one definition of the scratch's padded history window: for `T` slots, patch rows
+/// `ld_patch` apart, action rows [`ACTION_LD`] apart and delta rows [`POSE_LD`] apart. The
+/// forward writes a batch's windows row by row in it; the resident planner packs one window
+/// (patches, then actions, then deltas) into a single upload and copies its parts out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct WindowLayout {
+    /// History slots `T`.
+    pub(crate) t: usize,
+    /// Patch row stride (`S²` padded to 4).
+    pub(crate) ld_patch: usize,
+}
+
+/// One part of a packed window: its offset (values), row stride and values used per row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct WindowRows {
+    /// Offset of the part's first row in the packed window.
+    pub(crate) offset: usize,
+    /// Row stride.
+    pub(crate) ld: usize,
+    /// Values used per row.
+    pub(crate) width: usize,
+}
+
+impl WindowLayout {
+    /// The patches, actions and deltas of one packed window, in that order.
+    pub(crate) fn parts(&self, patch_values: usize) -> [WindowRows; 3] {
+        let (t, ld) = (self.t, self.ld_patch);
+        [
+            WindowRows {
+                offset: 0,
+                ld,
+                width: patch_values,
+            },
+            WindowRows {
+                offset: t * ld,
+                ld: ACTION_LD,
+                width: 2,
+            },
+            WindowRows {
+                offset: t * (ld + ACTION_LD),
+                ld: POSE_LD,
+                width: 6,
+            },
+        ]
+    }
+
+    /// Values of one packed window.
+    pub(crate) fn len(&self) -> usize {
+        self.t * (self.ld_patch + ACTION_LD + POSE_LD)
+    }
+
+    /// One window (`[T, S²]` patches, `[T, 2]` actions, `[T, 6]` deltas, unpadded) packed into
+    /// this layout, padding zero.
+    pub(crate) fn pack(&self, patches: &[f32], actions: &[f32], deltas: &[f32]) -> Vec<f32> {
+        let mut out = vec![0.0f32; self.len()];
+        let parts = self.parts(patches.len() / self.t.max(1));
+        for (part, src) in parts.iter().zip([patches, actions, deltas]) {
+            let rows = out[part.offset..].chunks_mut(part.ld);
+            for (d, s) in rows.zip(src.chunks(part.width)).take(self.t) {
+                d[..part.width].copy_from_slice(s);
+            }
+        }
+        out
+    }
+}
+
 /// Row strides that depend on the configuration.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Dims {
@@ -52,6 +123,14 @@ pub(super) struct Dims {
 }
 
 impl Dims {
+    /// The history-window layout of these sizes.
+    pub(super) fn window(&self) -> WindowLayout {
+        WindowLayout {
+            t: self.t,
+            ld_patch: self.ld_patch,
+        }
+    }
+
     pub(super) fn of(w: &Weights) -> Dims {
         let c = w.config;
         Dims {
@@ -106,5 +185,38 @@ impl Scratch {
         let rows_e = b * dm.n;
         let widest = (3 * dm.d).max(dm.ld_ff);
         4 * (rows_e * widest).max(b * dm.t * dm.ld_patch) as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_packed_window_puts_each_row_at_its_part_offset_with_zero_padding() {
+        let layout = WindowLayout { t: 2, ld_patch: 4 };
+        let patches = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]; // S² = 3, padded to 4
+        let actions = [7.0, 8.0, 9.0, 10.0];
+        let deltas: Vec<f32> = (11..23).map(|v| v as f32).collect();
+        let w = layout.pack(&patches, &actions, &deltas);
+        assert_eq!(w.len(), 2 * (4 + ACTION_LD + POSE_LD));
+        let [p, a, d] = layout.parts(3);
+        assert_eq!((p.offset, a.offset, d.offset), (0, 8, 16));
+        assert_eq!(
+            &w[p.offset..a.offset],
+            &[1.0, 2.0, 3.0, 0.0, 4.0, 5.0, 6.0, 0.0]
+        );
+        assert_eq!(
+            &w[a.offset..d.offset],
+            &[7.0, 8.0, 0.0, 0.0, 9.0, 10.0, 0.0, 0.0]
+        );
+        assert_eq!(
+            &w[d.offset..d.offset + 8],
+            &[11.0, 12.0, 13.0, 14.0, 15.0, 16.0, 0.0, 0.0]
+        );
+        assert_eq!(
+            &w[d.offset + 8..],
+            &[17.0, 18.0, 19.0, 20.0, 21.0, 22.0, 0.0, 0.0]
+        );
     }
 }

@@ -162,6 +162,14 @@ pub struct CycleDims {
 }
 
 impl CycleDims {
+    /// The layout of this cycle's summary readback.
+    pub fn summary(&self) -> SummaryLayout {
+        SummaryLayout {
+            k: self.k,
+            n: self.n,
+        }
+    }
+
     /// Window slots kept from the old window by a slide (`T − P`, at least 0).
     pub fn keep(&self) -> usize {
         self.t.saturating_sub(self.p)
@@ -170,6 +178,65 @@ impl CycleDims {
     /// Window slots a slide fills with new steps (`T − keep`).
     pub fn fresh(&self) -> usize {
         self.t - self.keep()
+    }
+}
+
+/// The one definition of the summary buffer each cycle reads back: [`SUMMARY_HEADER`] values
+/// (the best candidate as u32 bits, its cost, the effective samples, the number of finite
+/// costs as u32 bits), the new nominal sequence `[N, 2]`, then the costs `[K]`. The cost,
+/// weights and update kernels write it, [`SummaryLayout::read`] parses it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SummaryLayout {
+    /// Candidates `K`.
+    pub k: usize,
+    /// Steps `N`.
+    pub n: usize,
+}
+
+/// A parsed summary readback.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    /// The cheapest candidate.
+    pub best: usize,
+    /// Its cost.
+    pub best_cost: f32,
+    /// `1 / Σ w²`.
+    pub effective_samples: f32,
+    /// How many costs were finite (0: the cycle has no update).
+    pub finite: u32,
+    /// The weighted update `[N]`.
+    pub nominal: Vec<[f32; 2]>,
+    /// The costs `[K]`.
+    pub costs: Vec<f32>,
+}
+
+impl SummaryLayout {
+    /// Where the nominal sequence starts.
+    pub fn nominal_off(&self) -> usize {
+        SUMMARY_HEADER
+    }
+
+    /// Where the costs start.
+    pub fn costs_off(&self) -> usize {
+        SUMMARY_HEADER + 2 * self.n
+    }
+
+    /// Values in the summary.
+    pub fn values(&self) -> usize {
+        self.costs_off() + self.k
+    }
+
+    /// Parses the first [`SummaryLayout::values`] values of a readback.
+    pub fn read(&self, values: &[f32]) -> Summary {
+        debug_assert!(values.len() >= self.values(), "a short summary readback");
+        Summary {
+            best: values[0].to_bits() as usize,
+            best_cost: values[1],
+            effective_samples: values[2],
+            finite: values[3].to_bits(),
+            nominal: bytemuck::cast_slice(&values[self.nominal_off()..self.costs_off()]).to_vec(),
+            costs: values[self.costs_off()..self.values()].to_vec(),
+        }
     }
 }
 
@@ -566,6 +633,28 @@ mod tests {
 
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
+
+    #[test]
+    fn the_summary_layout_reads_back_what_the_kernels_write_where() {
+        let layout = SummaryLayout { k: 3, n: 2 };
+        let mut values = vec![
+            f32::from_bits(2), // best
+            0.5,               // its cost
+            1.7,               // effective samples
+            f32::from_bits(3), // finite costs
+        ];
+        values.extend([0.1, 0.2, 0.3, 0.4]); // nominal [N, 2]
+        values.extend([2.0, 1.0, 0.5]); // costs [K]
+        values.extend([9.0; 6]); // trajectories follow
+        assert_eq!(layout.values(), 11);
+        let s = layout.read(&values);
+        assert_eq!(
+            (s.best, s.best_cost, s.effective_samples, s.finite),
+            (2, 0.5, 1.7, 3)
+        );
+        assert_eq!(s.nominal, vec![[0.1, 0.2], [0.3, 0.4]]);
+        assert_eq!(s.costs, vec![2.0, 1.0, 0.5]);
+    }
 
     /// `ControlParams` matches the WGSL `ControlParams`.
     #[test]

@@ -43,13 +43,13 @@ use crate::gpu::Shader;
 use crate::gpu::context::Gpu;
 use crate::gpu::forward::GpuModel;
 use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
-use crate::gpu::scratch::Scratch;
+use crate::gpu::scratch::{ACTION_LD, Scratch, WindowLayout};
 use crate::model::io::Futures;
 use crate::planner::cost::{Cost, CostWeights};
 use crate::planner::engine_rollout::{EngineRollout, Windows};
 use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since, no_finite_cost};
 use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel};
-use kernels::{CycleDims, MppiKernels, STATE_VALUES, SUMMARY_HEADER, WindowPart};
+use kernels::{CycleDims, MppiKernels, STATE_VALUES, WindowPart};
 use patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 
 /// What the decoder is given: the future actions (only which futures are given matters to the
@@ -117,6 +117,7 @@ pub struct Resident {
     patches: Patches,
     kernels: MppiKernels,
     dims: CycleDims,
+    layout: WindowLayout,
     bufs: Buffers,
     profile: bool,
 }
@@ -169,13 +170,15 @@ impl Mppi<Resident> {
             t: cfg.history_len,
             p: cfg.pred_len,
         };
-        let bufs = Buffers::new(&gpu, dims, model.ld_patch())?;
+        let layout = model.window_layout();
+        let bufs = Buffers::new(&gpu, dims, &layout)?;
         let exec = Resident {
             gpu_map: GpuMap::new(&gpu, &map)?,
             patches: Patches::new(&gpu)?,
             kernels: MppiKernels::new(&gpu)?,
             rollout,
             dims,
+            layout,
             bufs,
             profile: false,
         };
@@ -210,7 +213,7 @@ impl Executor for Resident {
     /// `rollout.other_ms`, with profiling it is split by phase; the uploads count as sampling.
     fn run(&mut self, job: &Job<'_>, poses: &mut Vec<Pose>) -> Result<Rolled> {
         let t0 = Instant::now();
-        let CycleDims { k, n, .. } = self.dims;
+        let k = self.dims.k;
         let windows = Windows::of(&job.state.history, self.rollout.normaliser());
         let builtin = match job.cost {
             Cost::Builtin(w) => Some(*w),
@@ -218,7 +221,7 @@ impl Executor for Resident {
         };
         let read_trajectories = job.params.keep_trajectories || builtin.is_none();
         let model = gpu_model(&self.rollout)?;
-        self.upload(model.gpu(), job, &windows, model.ld_patch())?;
+        self.upload(model.gpu(), job, &windows)?;
         let host_ms = ms_since(t0);
         let (values, mut timing) = model.with_state(|sc, cache, uniforms| {
             let steps = self.steps(model, sc, job, builtin)?;
@@ -226,28 +229,28 @@ impl Executor for Resident {
                 gpu: model.gpu(),
                 sc,
                 bufs: &self.bufs,
-                ld_patch: model.ld_patch(),
-                t: self.dims.t,
+                layout: &self.layout,
             };
             chain.run(cache, uniforms, &steps, read_trajectories, self.profile)
         })?;
         timing.sample_ms += host_ms;
-        let summary_len = SUMMARY_HEADER + 2 * n + k;
+        let layout = self.dims.summary();
         poses.clear();
         if read_trajectories {
-            poses.extend_from_slice(bytemuck::cast_slice(&values[summary_len..]));
+            poses.extend_from_slice(bytemuck::cast_slice(&values[layout.values()..]));
         }
         if builtin.is_none() {
             return Ok(Rolled::Trajectories(timing.rollout));
         }
-        if values[3].to_bits() == 0 {
+        let summary = layout.read(&values);
+        if summary.finite == 0 {
             return Err(no_finite_cost(k));
         }
         Ok(Rolled::Updated {
-            costs: values[SUMMARY_HEADER + 2 * n..summary_len].to_vec(),
-            best: values[0].to_bits() as usize,
-            nominal: bytemuck::cast_slice(&values[SUMMARY_HEADER..SUMMARY_HEADER + 2 * n]).to_vec(),
-            effective_samples: values[2],
+            costs: summary.costs,
+            best: summary.best,
+            nominal: summary.nominal,
+            effective_samples: summary.effective_samples,
             timing,
         })
     }
@@ -255,22 +258,8 @@ impl Executor for Resident {
 
 impl Resident {
     /// The per-cycle uploads: noise, nominal, the padded batch-1 window.
-    fn upload(&self, gpu: &Gpu, job: &Job<'_>, w: &Windows, ld_patch: usize) -> Result<()> {
-        let t = self.dims.t;
-        let ss = w.patches.len() / t;
-        let mut window = vec![0.0f32; t * (ld_patch + 4 + 8)];
-        let (patches, rest) = window.split_at_mut(t * ld_patch);
-        let (actions, deltas) = rest.split_at_mut(t * 4);
-        let rows = [
-            (patches, &w.patches, ss, ld_patch),
-            (actions, &w.actions, 2, 4),
-            (deltas, &w.deltas, 6, 8),
-        ];
-        for (dst, src, width, ld) in rows {
-            for (d, s) in dst.chunks_mut(ld).zip(src.chunks(width)) {
-                d[..width].copy_from_slice(s);
-            }
-        }
+    fn upload(&self, gpu: &Gpu, job: &Job<'_>, w: &Windows) -> Result<()> {
+        let window = self.layout.pack(&w.patches, &w.actions, &w.deltas);
         let q = &gpu.queue;
         q.write_buffer(&self.bufs.noise, 0, bytemuck::cast_slice(job.noise));
         q.write_buffer(&self.bufs.nominal, 0, bytemuck::cast_slice(job.nominal));
@@ -290,7 +279,7 @@ impl Resident {
         let (b, kn) = (&self.bufs, &self.kernels);
         let norm = *self.rollout.normaliser();
         let (frame, spec) = (self.rollout.frame(), *self.rollout.spec());
-        let ld_patch = m.ld_patch();
+        let [pp, pa, pd] = self.layout.parts(spec.values());
         let (keep, fresh) = (d.keep(), d.fresh());
         let mut steps: Vec<Step<'a>> = Vec::new();
         steps.push((
@@ -306,25 +295,26 @@ impl Resident {
         let parts = [
             WindowPart {
                 window: &sc.patches,
-                ld: ld_patch,
-                width: spec.values(),
-                shared_off: 0,
+                ld: pp.ld,
+                width: pp.width,
+                shared_off: pp.offset,
                 incoming: None,
                 zero_dead: false,
             },
             WindowPart {
                 window: &sc.actions,
-                ld: 4,
-                width: 2,
-                shared_off: d.t * ld_patch,
-                incoming: Some((&sc.future_actions, 4)),
+                ld: pa.ld,
+                width: pa.width,
+                shared_off: pa.offset,
+                incoming: Some((&sc.future_actions, ACTION_LD)),
                 zero_dead: false,
             },
             WindowPart {
                 window: &sc.poses,
-                ld: 8,
-                width: 6,
-                shared_off: d.t * (ld_patch + 4),
+                ld: pd.ld,
+                width: pd.width,
+                // The decoder's output rows: `[K·P, 6]` poses first.
+                shared_off: pd.offset,
                 incoming: Some((&sc.out, 6)),
                 zero_dead: true,
             },
@@ -379,7 +369,7 @@ impl Resident {
                                 offset: 6 * j,
                                 stride: 6 * d.p,
                             },
-                            out: Strided::slot(keep + j - (d.p - fresh), d.t, ld_patch),
+                            out: Strided::slot(keep + j - (d.p - fresh), d.t, pp.ld),
                         };
                         let ops = PatchOperands {
                             map: &self.gpu_map,
@@ -389,7 +379,7 @@ impl Resident {
                         self.patches.record(rec, ops, &shape)
                     })?;
                     let stats = (norm.patch_mean, norm.patch_std);
-                    kn.normalise(rec, d, (spec.values(), ld_patch), stats, &sc.patches)
+                    kn.normalise(rec, d, (pp.width, pp.ld), stats, &sc.patches)
                 }),
             ));
             steps.push((
@@ -399,7 +389,7 @@ impl Resident {
         }
         if let Some(w) = builtin {
             let (goal, bounds) = (job.goal, job.map.bounds());
-            let costs_off = SUMMARY_HEADER + 2 * d.n;
+            let costs_off = d.summary().costs_off();
             steps.push((
                 Phase::Cost,
                 Box::new(move |rec| {
@@ -418,7 +408,13 @@ impl Resident {
                     let lambda = job.params.lambda;
                     kn.weights(rec, d, lambda, (&b.summary, costs_off), &b.weights)?;
                     let inputs = (&b.controls, &b.weights);
-                    kn.update(rec, d, job.params, inputs, (&b.summary, SUMMARY_HEADER))
+                    kn.update(
+                        rec,
+                        d,
+                        job.params,
+                        inputs,
+                        (&b.summary, d.summary().nominal_off()),
+                    )
                 }),
             ));
         }
@@ -431,20 +427,17 @@ struct Chain<'a> {
     gpu: &'a Gpu,
     sc: &'a Scratch,
     bufs: &'a Buffers,
-    ld_patch: usize,
-    t: usize,
+    layout: &'a WindowLayout,
 }
 
 impl Chain<'_> {
     /// The batch-1 window into the scratch's first rows, where the chunk-0 encode reads it.
     fn copy_window(&self, enc: &mut wgpu::CommandEncoder) {
-        let t = self.t as u64;
-        let parts = [
-            (&self.sc.patches, 0, t * self.ld_patch as u64),
-            (&self.sc.actions, t * self.ld_patch as u64, t * 4),
-            (&self.sc.poses, t * (self.ld_patch as u64 + 4), t * 8),
-        ];
-        for (dst, at, values) in parts {
+        let t = self.layout.t;
+        let parts = self.layout.parts(0);
+        let dsts = [&self.sc.patches, &self.sc.actions, &self.sc.poses];
+        for (part, dst) in parts.iter().zip(dsts) {
+            let (at, values) = (part.offset as u64, (t * part.ld) as u64);
             enc.copy_buffer_to_buffer(&self.bufs.window, 4 * at, dst, 0, 4 * values);
         }
     }
@@ -528,14 +521,14 @@ impl Chain<'_> {
 }
 
 impl Buffers {
-    fn new(gpu: &Gpu, d: CycleDims, ld_patch: usize) -> Result<Buffers> {
+    fn new(gpu: &Gpu, d: CycleDims, layout: &WindowLayout) -> Result<Buffers> {
         let z = |name: &str, len: usize| gpu.zeroed(name, len);
-        let summary = SUMMARY_HEADER + 2 * d.n + d.k;
+        let summary = d.summary().values();
         Ok(Buffers {
             noise: z("mppi noise", d.k * d.n * 2)?,
             nominal: z("mppi nominal", d.n * 2)?,
             controls: z("mppi controls", d.k * d.n * 2)?,
-            window: z("mppi window", d.t * (ld_patch + 4 + 8))?,
+            window: z("mppi window", layout.len())?,
             state: z("mppi state", d.k * STATE_VALUES)?,
             cut_at: z("mppi cut poses", d.k * d.p * 6)?,
             trajectories: z("mppi trajectories", d.k * d.n * 6)?,
