@@ -290,7 +290,7 @@ fn refuses_a_cpu_engine_and_too_many_samples() -> Result<()> {
 
 #[test]
 fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
-    let Some(_gpu) = common::gpu_or_skip("profiling_splits_the_cycle_and_gives_the_same_plan")
+    let Some(gpu) = common::gpu_or_skip("profiling_splits_the_cycle_and_gives_the_same_plan")
     else {
         return Ok(());
     };
@@ -317,6 +317,24 @@ fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
     assert!(r.encode_ms > 0.0 && r.decode_ms > 0.0 && r.patches_ms > 0.0);
     assert!(b.timing.cost_ms > 0.0 && b.timing.update_ms > 0.0);
     assert!(a.timing.total_ms > 0.0);
+    // Where the adapter writes timestamps, the profiled cycle is the one submission that runs.
+    use vertiformer::planner::TimingSource;
+    assert_eq!(a.timing.source, TimingSource::Device);
+    let want = if gpu.has_timestamps() {
+        TimingSource::DeviceTimestamps
+    } else {
+        TimingSource::DeviceSubmissions
+    };
+    println!(
+        "profiled on {}: {:?}, encode {:.3} ms, decode {:.3} ms, patches {:.3} ms, other {:.3} ms",
+        gpu.describe(),
+        b.timing.source,
+        r.encode_ms,
+        r.decode_ms,
+        r.patches_ms,
+        r.other_ms
+    );
+    assert_eq!(b.timing.source, want);
     Ok(())
 }
 

@@ -120,6 +120,7 @@ pub struct Gpu {
     limits: wgpu::Limits,
     dummy: wgpu::Buffer,
     health: Arc<Health>,
+    timestamps: bool,
 }
 
 impl Gpu {
@@ -175,9 +176,11 @@ impl Gpu {
         };
         let info = chosen.get_info();
         let limits = chosen.limits();
+        // Timestamp queries split a profiled cycle inside its one submission; optional.
+        let features = chosen.features() & wgpu::Features::TIMESTAMP_QUERY;
         let (device, queue) = pollster::block_on(chosen.request_device(&wgpu::DeviceDescriptor {
             label: Some("vertiformer"),
-            required_features: wgpu::Features::empty(),
+            required_features: features,
             required_limits: limits.clone(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
@@ -208,6 +211,7 @@ impl Gpu {
             limits,
             dummy,
             health,
+            timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
         };
         gpu.alive()?;
         Ok(gpu)
@@ -394,6 +398,36 @@ impl Gpu {
     pub fn staging(&self, len: usize) -> Result<wgpu::Buffer> {
         let usage = wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST;
         self.buffer("staging", f32_bytes(len.max(1)), usage, false)
+    }
+
+    /// Whether the device writes timestamp queries (`wgpu::Features::TIMESTAMP_QUERY`), which
+    /// [`crate::gpu::Recorder::finish_timed`] uses to time the parts of one submission.
+    pub fn has_timestamps(&self) -> bool {
+        self.timestamps
+    }
+
+    /// A query set of `count` timestamps with a buffer to resolve them into and a readback
+    /// buffer of the same size.
+    pub(crate) fn timestamp_queries(
+        &self,
+        count: u32,
+    ) -> Result<(wgpu::QuerySet, wgpu::Buffer, wgpu::Buffer)> {
+        let set = self.scoped(
+            || format!("a query set of {count} timestamps"),
+            || {
+                self.device.create_query_set(&wgpu::QuerySetDescriptor {
+                    label: Some("vertiformer timestamps"),
+                    ty: wgpu::QueryType::Timestamp,
+                    count,
+                })
+            },
+        )?;
+        let bytes = Some(8 * u64::from(count));
+        let usage = wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC;
+        let resolve = self.buffer("timestamp resolve", bytes, usage, false)?;
+        let usage = wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST;
+        let read = self.buffer("timestamp readback", bytes, usage, false)?;
+        Ok((set, resolve, read))
     }
 
     /// Finishes `encoder` and submits it (`what` names it in errors).

@@ -268,6 +268,33 @@ pub struct Recorder<'a> {
     cache: &'a mut BindCache,
     uniforms: &'a mut Uniforms,
     dispatches: Vec<Dispatch>,
+    /// Where each timed segment starts (dispatch indices, ascending).
+    segments: Vec<usize>,
+}
+
+/// Timestamps written around the segments of one submission ([`Recorder::finish_timed`]),
+/// read after the submission has completed.
+#[derive(Debug)]
+pub struct Timestamps {
+    read: wgpu::Buffer,
+    segments: usize,
+}
+
+impl Timestamps {
+    /// Milliseconds each segment took on the device (from its pass's start to its end), in
+    /// segment order. Call after the submission holding the segments has completed.
+    pub fn read_ms(&self, gpu: &Gpu) -> Result<Vec<f64>> {
+        let words = gpu.map_read(&self.read, 4 * self.segments)?;
+        let ticks: Vec<u64> = words
+            .chunks_exact(2)
+            .map(|w| u64::from(w[0].to_bits()) | (u64::from(w[1].to_bits()) << 32))
+            .collect();
+        let period_ns = f64::from(gpu.queue.get_timestamp_period());
+        Ok(ticks
+            .chunks_exact(2)
+            .map(|t| t[1].saturating_sub(t[0]) as f64 * period_ns / 1e6)
+            .collect())
+    }
 }
 
 impl<'a> Recorder<'a> {
@@ -280,7 +307,13 @@ impl<'a> Recorder<'a> {
             cache,
             uniforms,
             dispatches: Vec::new(),
+            segments: Vec::new(),
         }
+    }
+
+    /// Starts a timed segment at the next dispatch ([`Recorder::finish_timed`]).
+    pub fn segment(&mut self) {
+        self.segments.push(self.dispatches.len());
     }
 
     /// The device.
@@ -341,6 +374,50 @@ impl<'a> Recorder<'a> {
             pass.set_bind_group(0, &d.bind, &[d.offset]);
             pass.dispatch_workgroups(d.groups[0], d.groups[1], d.groups[2]);
         }
+    }
+
+    /// Like [`Recorder::finish`], but each segment ([`Recorder::segment`]; dispatches before
+    /// the first belong to none) in a compute pass of its own with timestamps at its start and
+    /// end, all in `encoder`, so one submission is timed part by part. `None` when the device
+    /// has no timestamp queries ([`Gpu::has_timestamps`]): the dispatches are then recorded as
+    /// by [`Recorder::finish`].
+    pub fn finish_timed(self, encoder: &mut wgpu::CommandEncoder) -> Result<Option<Timestamps>> {
+        if !self.gpu.has_timestamps() || self.segments.is_empty() {
+            self.finish(encoder);
+            return Ok(None);
+        }
+        let n = self.segments.len();
+        let queries = u32::try_from(2 * n)
+            .ok()
+            .filter(|&q| q <= wgpu::QUERY_SET_MAX_QUERIES)
+            .ok_or_else(|| backend_error(format!("{n} timed segments are too many")))?;
+        let (set, resolve, read) = self.gpu.timestamp_queries(queries)?;
+        self.gpu
+            .queue
+            .write_buffer(&self.uniforms.buffer, 0, &self.uniforms.staged);
+        let mut bounds = vec![0];
+        bounds.extend(&self.segments);
+        bounds.push(self.dispatches.len());
+        for (i, w) in bounds.windows(2).enumerate() {
+            // Segment i is pass i + 1; pass 0 holds what precedes the first segment.
+            let timestamp_writes = (i > 0).then(|| wgpu::ComputePassTimestampWrites {
+                query_set: &set,
+                beginning_of_pass_write_index: Some(2 * (i as u32 - 1)),
+                end_of_pass_write_index: Some(2 * (i as u32 - 1) + 1),
+            });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("vertiformer timed"),
+                timestamp_writes,
+            });
+            for d in &self.dispatches[w[0]..w[1]] {
+                pass.set_pipeline(&d.pipeline);
+                pass.set_bind_group(0, &d.bind, &[d.offset]);
+                pass.dispatch_workgroups(d.groups[0], d.groups[1], d.groups[2]);
+            }
+        }
+        encoder.resolve_query_set(&set, 0..queries, &resolve, 0);
+        encoder.copy_buffer_to_buffer(&resolve, 0, &read, 0, 8 * u64::from(queries));
+        Ok(Some(Timestamps { read, segments: n }))
     }
 
     /// Records everything into a fresh encoder, submits it and waits for the device.

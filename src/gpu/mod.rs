@@ -30,7 +30,7 @@ mod weights;
 
 pub use context::{ADAPTER_ENV, Gpu, Needs};
 pub use forward::{GpuContext, GpuModel};
-pub use kernel::{BindCache, Recorder, Style, Uniforms};
+pub use kernel::{BindCache, Recorder, Style, Timestamps, Uniforms};
 
 /// A shader file and the entry points the kernels use.
 #[derive(Debug, Clone, Copy)]

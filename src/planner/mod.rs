@@ -27,7 +27,9 @@ pub use drive::{Driver, Mode, Step};
 pub use engine_rollout::{DirectStep, EngineRollout, Normaliser};
 pub use global::{GlobalPath, Traversability, TraversabilityGrid};
 pub use kinematic::Kinematic;
-pub use mppi::{CycleTiming, Executor, HostLoop, Job, Mppi, MppiParams, Plan, Planner, Rolled};
+pub use mppi::{
+    CycleTiming, Executor, HostLoop, Job, Mppi, MppiParams, Plan, Planner, Rolled, TimingSource,
+};
 pub use patch::{PatchSpec, cut_patch, cut_patches};
 pub use pose::{DeltaFrame, Pose};
 pub use rollout::{RolloutModel, RolloutTiming};

@@ -222,6 +222,27 @@ pub struct CycleTiming {
     pub update_ms: f64,
     /// The whole cycle.
     pub total_ms: f64,
+    /// How the phases were measured.
+    pub source: TimingSource,
+}
+
+/// How a [`CycleTiming`]'s phases were measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum TimingSource {
+    /// Host clocks around each phase (the host loop; a GPU engine's encode may land in the
+    /// next decode, since the engine does not wait for it).
+    #[default]
+    Host,
+    /// The GPU-resident chain without profiling: one submission, its device time all in
+    /// `rollout.other_ms`.
+    Device,
+    /// Profiled with timestamp queries written around each step inside the one submission
+    /// that runs: the cycle that is measured is the cycle that runs.
+    DeviceTimestamps,
+    /// Profiled by submitting and waiting for each step on its own (the adapter has no
+    /// timestamp queries): approximate, since it adds a submission per step and loses the
+    /// overlap between steps.
+    DeviceSubmissions,
 }
 
 /// One cycle's result.
@@ -280,8 +301,9 @@ pub struct Job<'a> {
 #[derive(Debug)]
 pub enum Rolled {
     /// The `[K, N]` trajectories are in the skeleton's buffer: it costs, weighs and updates on
-    /// the host.
-    Trajectories(RolloutTiming),
+    /// the host. The timing is the executor's part (its cost and update fields are the
+    /// skeleton's to fill).
+    Trajectories(CycleTiming),
     /// The executor costed, weighed and updated itself (the GPU-resident chain with the
     /// built-in cost); the trajectories are in the buffer only when
     /// [`MppiParams::keep_trajectories`] is set.
@@ -357,7 +379,10 @@ impl<M: RolloutModel> Executor for HostLoop<M> {
         let timing = self
             .model
             .rollout(job.map, job.state, job.controls, k, n, poses)?;
-        Ok(Rolled::Trajectories(timing))
+        Ok(Rolled::Trajectories(CycleTiming {
+            rollout: timing,
+            ..CycleTiming::default()
+        }))
     }
 }
 
@@ -630,7 +655,7 @@ impl<E: Executor + ?Sized> Mppi<E> {
         };
         let rolled = self.exec.run(&job, &mut self.poses)?;
         let (best, nominal, effective_samples, mut timing) = match rolled {
-            Rolled::Trajectories(rollout) => {
+            Rolled::Trajectories(executor) => {
                 if self.poses.len() != k * n {
                     return Err(Error::input(
                         "rollout",
@@ -652,10 +677,9 @@ impl<E: Executor + ?Sized> Mppi<E> {
                 let nominal = weighted_update(&self.weights, &self.controls, n, &self.params);
                 let ess = effective_samples(&self.weights);
                 let timing = CycleTiming {
-                    rollout,
-                    cost_ms,
-                    update_ms: ms_since(t3),
-                    ..CycleTiming::default()
+                    cost_ms: executor.cost_ms + cost_ms,
+                    update_ms: executor.update_ms + ms_since(t3),
+                    ..executor
                 };
                 (best, nominal, ess, timing)
             }

@@ -48,7 +48,7 @@ use crate::model::io::Futures;
 use crate::planner::cost::{Cost, CostWeights};
 use crate::planner::engine_rollout::{EngineRollout, Windows};
 use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since, no_finite_cost};
-use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel};
+use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel, TimingSource};
 use kernels::{CycleDims, MppiKernels, STATE_VALUES, WindowPart};
 use patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 
@@ -69,6 +69,21 @@ enum Phase {
     Other,
     Cost,
     Update,
+}
+
+impl Phase {
+    /// Where this phase's time goes in a cycle's timing.
+    fn slot(self, t: &mut CycleTiming) -> &mut f64 {
+        match self {
+            Phase::Sample => &mut t.sample_ms,
+            Phase::Encode => &mut t.rollout.encode_ms,
+            Phase::Decode => &mut t.rollout.decode_ms,
+            Phase::Patches => &mut t.rollout.patches_ms,
+            Phase::Other => &mut t.rollout.other_ms,
+            Phase::Cost => &mut t.cost_ms,
+            Phase::Update => &mut t.update_ms,
+        }
+    }
 }
 
 /// One recorded step of the chain.
@@ -185,9 +200,12 @@ impl Mppi<Resident> {
         Mppi::with_executor(exec, map, goal, params, cost)
     }
 
-    /// Profiling mode: each step of the chain is submitted and waited for on its own, so
-    /// [`crate::planner::Plan::timing`] splits the device time into encode, decode, patches, the rest of the
-    /// rollout, cost and update (slower: dozens of submissions instead of one). Off by default.
+    /// Profiling mode: [`crate::planner::Plan::timing`] splits the device time into encode,
+    /// decode, patches, the rest of the rollout, cost and update. Where the adapter has
+    /// timestamp queries they are written around each step inside the cycle's one submission
+    /// ([`crate::planner::TimingSource::DeviceTimestamps`]); elsewhere each step is submitted
+    /// and waited for on its own, an approximation
+    /// ([`crate::planner::TimingSource::DeviceSubmissions`]). Off by default.
     pub fn set_profiling(&mut self, on: bool) {
         self.executor().profile = on;
     }
@@ -240,7 +258,7 @@ impl Executor for Resident {
             poses.extend_from_slice(bytemuck::cast_slice(&values[layout.values()..]));
         }
         if builtin.is_none() {
-            return Ok(Rolled::Trajectories(timing.rollout));
+            return Ok(Rolled::Trajectories(timing));
         }
         let summary = layout.read(&values);
         if summary.finite == 0 {
@@ -482,28 +500,33 @@ impl Chain<'_> {
         profile: bool,
     ) -> Result<(Vec<f32>, CycleTiming)> {
         let t0 = Instant::now();
-        let mut timing = CycleTiming::default();
+        let mut timing = CycleTiming {
+            source: TimingSource::Device,
+            ..CycleTiming::default()
+        };
         let mut enc = self.encoder();
         self.copy_window(&mut enc);
-        if profile {
+        let mut stamps = None;
+        if profile && self.gpu.has_timestamps() {
+            // Every step in the one submission, timed on the device.
+            let mut rec = Recorder::new(self.gpu, cache, uniforms);
+            for (_, step) in steps {
+                rec.segment();
+                step(&mut rec)?;
+            }
+            stamps = rec.finish_timed(&mut enc)?;
+            timing.source = TimingSource::DeviceTimestamps;
+        } else if profile {
             self.gpu.submit("the cycle's window copy", enc)?;
             for (phase, step) in steps {
                 let t = Instant::now();
                 let mut rec = Recorder::new(self.gpu, cache, uniforms);
                 step(&mut rec)?;
                 rec.submit_and_wait()?;
-                let slot = match phase {
-                    Phase::Sample => &mut timing.sample_ms,
-                    Phase::Encode => &mut timing.rollout.encode_ms,
-                    Phase::Decode => &mut timing.rollout.decode_ms,
-                    Phase::Patches => &mut timing.rollout.patches_ms,
-                    Phase::Other => &mut timing.rollout.other_ms,
-                    Phase::Cost => &mut timing.cost_ms,
-                    Phase::Update => &mut timing.update_ms,
-                };
-                *slot += ms_since(t);
+                *phase.slot(&mut timing) += ms_since(t);
             }
             enc = self.encoder();
+            timing.source = TimingSource::DeviceSubmissions;
         } else {
             let mut rec = Recorder::new(self.gpu, cache, uniforms);
             for (_, step) in steps {
@@ -515,7 +538,14 @@ impl Chain<'_> {
         let len = self.copy_out(&mut enc, trajectories);
         self.gpu.submit("the MPPI cycle", enc)?;
         let values = self.gpu.map_read(&self.bufs.staging, len)?;
-        timing.rollout.other_ms += ms_since(if profile { t_read } else { t0 });
+        match stamps {
+            Some(stamps) => {
+                for ((phase, _), ms) in steps.iter().zip(stamps.read_ms(self.gpu)?) {
+                    *phase.slot(&mut timing) += ms;
+                }
+            }
+            None => timing.rollout.other_ms += ms_since(if profile { t_read } else { t0 }),
+        }
         Ok((values, timing))
     }
 }
