@@ -119,6 +119,16 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// Every candidate of an MPPI cycle has a NaN or infinite cost, so no importance weights
+    /// exist; the planner keeps its nominal sequence as it was.
+    #[error(
+        "all {candidates} candidate costs are NaN or infinite (a bad model output?); the nominal \
+         sequence is kept"
+    )]
+    NoFiniteCost {
+        /// Candidates in the cycle (`K`).
+        candidates: usize,
+    },
     /// The requested backend cannot run here (no adapter, device limits too small, ...).
     #[error("backend {backend}: {reason}")]
     Backend {

@@ -18,7 +18,7 @@ use vertiformer::planner::{
     Cost, CostContext, CostWeights, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams,
     PatchSpec, Plan, Planner, Pose, RobotState,
 };
-use vertiformer::{Backend, Engine, Result};
+use vertiformer::{Backend, Engine, Error, Result};
 
 const GOAL: [f32; 2] = [2.5, 1.2];
 
@@ -251,11 +251,14 @@ fn no_finite_cost_is_an_error_and_keeps_the_nominal() -> Result<()> {
     let (mut cpu, mut gpu) = planners(params(16), broken)?;
     let state = start(cpu.map(), gpu.model())?;
     let before = gpu.nominal().to_vec();
-    let e = gpu.plan(&state).unwrap_err().to_string();
+    let e = gpu.plan(&state).unwrap_err();
+    assert!(matches!(e, Error::NoFiniteCost { candidates: 16 }), "{e}");
+    let e = e.to_string();
     assert!(e.contains("costs") && e.contains("NaN or infinite"), "{e}");
     assert_eq!(gpu.nominal(), &before[..]);
-    let ce = cpu.plan(&state).unwrap_err().to_string();
-    assert_eq!(e, ce);
+    let ce = cpu.plan(&state).unwrap_err();
+    assert!(matches!(ce, Error::NoFiniteCost { candidates: 16 }), "{ce}");
+    assert_eq!(e, ce.to_string());
     Ok(())
 }
 

@@ -4,13 +4,13 @@
 
 use std::sync::Arc;
 
-use vertiformer::Result;
 use vertiformer::planner::Planner;
 use vertiformer::planner::mppi::{importance_weights, sample_noise};
 use vertiformer::planner::{
     Cost, CostContext, DeltaFrame, ElevationMap, HistoryWindow, Kinematic, MppiParams, Pose,
     RobotState, RolloutModel, RolloutTiming,
 };
+use vertiformer::{Error, Result};
 
 fn flat() -> Arc<ElevationMap> {
     Arc::new(ElevationMap::flat(0.05, [0.0, 0.0], 101, 121, 0.0).unwrap())
@@ -131,7 +131,11 @@ fn importance_weights_shift_and_skip_non_finite_costs() -> Result<()> {
     importance_weights(&[3.0, 1.0, 2.0], 0.0, &mut w)?;
     assert_eq!(w, vec![0.0, 1.0, 0.0]);
     let err = importance_weights(&[f32::NAN, f32::INFINITY], 1.0, &mut w).unwrap_err();
-    assert!(err.to_string().contains("costs"), "{err}");
+    assert!(
+        matches!(err, Error::NoFiniteCost { candidates: 2 }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("all 2 candidate costs"), "{err}");
     Ok(())
 }
 
@@ -161,8 +165,13 @@ impl RolloutModel for Broken {
 fn all_costs_nan_is_an_error_and_the_nominal_is_kept() -> Result<()> {
     let mut p = Planner::new(Broken, flat(), [4.0, 3.0], params(32, 0), Cost::default())?;
     let before = p.nominal().to_vec();
-    let err = p.plan(&state_at(1.0, 1.0, 0.0)).unwrap_err().to_string();
-    assert!(err.contains("costs") && err.contains("nominal"), "{err}");
+    let err = p.plan(&state_at(1.0, 1.0, 0.0)).unwrap_err();
+    assert!(
+        matches!(err, Error::NoFiniteCost { candidates: 32 }),
+        "{err}"
+    );
+    let msg = err.to_string();
+    assert!(msg.contains("costs") && msg.contains("nominal"), "{msg}");
     assert_eq!(p.nominal(), &before[..]);
     Ok(())
 }

@@ -26,7 +26,7 @@ use crate::gpu::scratch::Scratch;
 use crate::model::io::Futures;
 use crate::planner::cost::{Cost, CostWeights};
 use crate::planner::engine_rollout::{EngineRollout, Windows};
-use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since, no_finite_cost};
+use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since};
 use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel};
 
 /// What the decoder is given: the future actions (only which futures are given matters to the
@@ -218,7 +218,7 @@ impl Executor for Resident {
             return Ok(Rolled::Trajectories(timing.rollout));
         }
         if values[3].to_bits() == 0 {
-            return Err(no_finite_cost(k));
+            return Err(Error::NoFiniteCost { candidates: k });
         }
         Ok(Rolled::Updated {
             costs: values[SUMMARY_HEADER + 2 * n..summary_len].to_vec(),

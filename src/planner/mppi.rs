@@ -167,20 +167,9 @@ pub fn sample_noise(seed: u64, cycle: u64, k: usize, n: usize, sigma: [f32; 2]) 
     noise
 }
 
-/// The error of a cycle whose `k` costs are all NaN or infinite.
-pub(crate) fn no_finite_cost(k: usize) -> Error {
-    Error::input(
-        "costs",
-        format!(
-            "all {k} candidate costs are NaN or infinite (a bad model output?); the nominal \
-             sequence is kept"
-        ),
-    )
-}
-
 /// Importance weights `w_k = exp(−(S_k − min S)/λ) / Σ`, into `w`; candidates with a NaN or
 /// infinite cost get weight 0, `λ = 0` puts all weight on the best. Returns the best candidate;
-/// an error when no cost is finite.
+/// [`Error::NoFiniteCost`] when no cost is finite.
 pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Result<usize> {
     let best = costs
         .iter()
@@ -188,7 +177,9 @@ pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Resul
         .filter(|(_, c)| c.is_finite())
         .min_by(|a, b| a.1.total_cmp(b.1))
         .map(|(i, _)| i)
-        .ok_or_else(|| no_finite_cost(costs.len()))?;
+        .ok_or(Error::NoFiniteCost {
+            candidates: costs.len(),
+        })?;
     let min = costs[best];
     w.clear();
     if lambda == 0.0 {
