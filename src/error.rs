@@ -129,6 +129,21 @@ pub enum Error {
         /// Candidates in the cycle (`K`).
         candidates: usize,
     },
+    /// A point (a start, a goal, a robot's pose) lies outside the map it must be on.
+    #[error(
+        "input `{what}`: ({x}, {y}) is off the map (x {}..{}, y {}..{})",
+        .bounds[0], .bounds[2], .bounds[1], .bounds[3]
+    )]
+    OffMap {
+        /// The argument or field holding the point (`goal`, `state.pose`, `--start`, ...).
+        what: String,
+        /// The point's `x` (m).
+        x: f32,
+        /// The point's `y` (m).
+        y: f32,
+        /// The map's extent `[x_min, y_min, x_max, y_max]` (m).
+        bounds: [f32; 4],
+    },
     /// The requested backend cannot run here (no adapter, device limits too small, ...).
     #[error("backend {backend}: {reason}")]
     Backend {

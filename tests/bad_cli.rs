@@ -188,12 +188,12 @@ fn start_and_goal_are_checked_up_front() {
     assert!(e.contains("--start") && e.contains("radians"), "{e}");
     let e = fails(&mut plan(&d, &["--start", "9,0.2,0"]));
     assert!(
-        e.contains("--start") && e.contains("off the elevation map"),
+        e.contains("`--start`") && e.contains("(9, 0.2) is off the map (x "),
         "{e}"
     );
     let e = fails(&mut plan(&d, &["--goal", "0,-9"]));
     assert!(
-        e.contains("--goal") && e.contains("off the elevation map"),
+        e.contains("`--goal`") && e.contains("(0, -9) is off the map (x "),
         "{e}"
     );
     assert!(!d.join("plan.png").exists());

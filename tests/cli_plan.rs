@@ -95,7 +95,7 @@ fn bad_terrain_arguments_are_clear_errors() {
     assert!(e.contains("seed"), "{e}");
     let e = fail(&["--goal", "99,0"]);
     assert!(
-        e.contains("goal") && e.contains("off the elevation map"),
+        e.contains("goal") && e.contains("(99, 0) is off the map"),
         "{e}"
     );
     let e = fail(&["--horizon", "17"]);

@@ -247,6 +247,7 @@ fn a_custom_cost_is_used_and_sees_the_trajectories() -> Result<()> {
 
 #[test]
 fn off_map_states_and_goals_are_errors() -> Result<()> {
+    let bounds = flat().bounds();
     let e = Planner::new(
         Kinematic::default(),
         flat(),
@@ -254,10 +255,14 @@ fn off_map_states_and_goals_are_errors() -> Result<()> {
         params(8, 0),
         Cost::default(),
     )
-    .unwrap_err()
-    .to_string();
+    .unwrap_err();
     assert!(
-        e.contains("goal") && e.contains("off the elevation map"),
+        matches!(&e, Error::OffMap { what, x: 50.0, y: 1.0, bounds: b } if what == "goal" && *b == bounds),
+        "{e}"
+    );
+    let e = e.to_string();
+    assert!(
+        e.contains("`goal`") && e.contains("(50, 1) is off the map (x 0..6, y 0..5)"),
         "{e}"
     );
     let mut p = Planner::new(
@@ -267,11 +272,19 @@ fn off_map_states_and_goals_are_errors() -> Result<()> {
         params(8, 0),
         Cost::default(),
     )?;
-    let e = p.plan(&state_at(-1.0, 1.0, 0.0)).unwrap_err().to_string();
+    let e = p.set_goal([1.0, -0.5]).unwrap_err();
     assert!(
-        e.contains("state.pose") && e.contains("off the elevation map"),
+        matches!(&e, Error::OffMap { what, x: 1.0, y: -0.5, .. } if what == "goal"),
         "{e}"
     );
+    assert_eq!(p.goal(), [5.0, 1.0], "a refused goal is not taken");
+    let e = p.plan(&state_at(-1.0, 1.0, 0.0)).unwrap_err();
+    assert!(
+        matches!(&e, Error::OffMap { what, x: -1.0, y: 1.0, .. } if what == "state.pose"),
+        "{e}"
+    );
+    let e = e.to_string();
+    assert!(e.contains("state.pose") && e.contains("off the map"), "{e}");
     let e = p
         .plan(&state_at(f32::NAN, 1.0, 0.0))
         .unwrap_err()

@@ -385,18 +385,6 @@ impl<E: Executor + ?Sized> std::fmt::Debug for Mppi<E> {
 /// MPPI over any rollout model on the host.
 pub type Planner<M> = Mppi<HostLoop<M>>;
 
-/// Errors unless `(x, y)` lies on the map, naming `what`.
-pub(crate) fn check_on_map(map: &ElevationMap, what: &str, x: f32, y: f32) -> Result<()> {
-    if x.is_finite() && y.is_finite() && map.contains(x, y) {
-        return Ok(());
-    }
-    let [x0, y0, x1, y1] = map.bounds();
-    Err(Error::input(
-        what,
-        format!("({x}, {y}) is off the elevation map (x {x0}..{x1}, y {y0}..{y1})"),
-    ))
-}
-
 /// Errors unless `state` has a finite pose on `map` and a valid history window.
 pub(crate) fn check_state(map: &ElevationMap, state: &RobotState) -> Result<()> {
     if !state.pose.is_finite() {
@@ -405,7 +393,7 @@ pub(crate) fn check_state(map: &ElevationMap, state: &RobotState) -> Result<()> 
             format!("{:?} is not finite", state.pose),
         ));
     }
-    check_on_map(map, "state.pose", state.pose.x, state.pose.y)?;
+    map.check_contains("state.pose", state.pose.x, state.pose.y)?;
     state.history.validate()
 }
 
@@ -497,7 +485,7 @@ impl<E: Executor> Mppi<E> {
                 .memory_bytes()
                 .saturating_add(model.memory_bytes(k, n)),
         )?;
-        check_on_map(&map, "goal", goal[0], goal[1])?;
+        map.check_contains("goal", goal[0], goal[1])?;
         Ok(Mppi {
             nominal: vec![params.clamp([0.0, 0.0]); params.horizon],
             map,
@@ -552,7 +540,7 @@ impl<E: Executor + ?Sized> Mppi<E> {
 
     /// Moves the goal (the nominal sequence is kept).
     pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
-        check_on_map(&self.map, "goal", goal[0], goal[1])?;
+        self.map.check_contains("goal", goal[0], goal[1])?;
         self.goal = goal;
         Ok(())
     }

@@ -131,18 +131,6 @@ fn cycles(s: &str) -> std::result::Result<usize, String> {
 /// value in [−2π, 2π]; a larger one is degrees or a typo (and at 1e30 no f32 angle is left).
 const MAX_YAW: f32 = std::f32::consts::TAU;
 
-/// Errors naming `arg` unless `(x, y)` lies on the map.
-fn on_map(map: &ElevationMap, arg: &str, x: f32, y: f32) -> Result<()> {
-    if map.contains(x, y) {
-        return Ok(());
-    }
-    let [x0, y0, x1, y1] = map.bounds();
-    Err(Error::input(
-        arg,
-        format!("({x}, {y}) is off the elevation map (x {x0}..{x1}, y {y0}..{y1})"),
-    ))
-}
-
 /// A terrain with its default start and goal, if it has them, and the files it was read from.
 struct Terrain {
     name: String,
@@ -296,7 +284,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             },
         ),
     };
-    on_map(&t.map, start_arg, start[0], start[1])?;
+    t.map.check_contains(start_arg, start[0], start[1])?;
     if start[2].abs() > MAX_YAW {
         return Err(Error::input(
             start_arg,
@@ -306,7 +294,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             ),
         ));
     }
-    on_map(&t.map, goal_arg, goal[0], goal[1])?;
+    t.map.check_contains(goal_arg, goal[0], goal[1])?;
     // The picture's size is checked before the cycles run, not after.
     picture_size(&t.map, args.width)?;
     let map = Arc::new(t.map);

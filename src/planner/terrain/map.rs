@@ -197,6 +197,20 @@ impl ElevationMap {
         (x0..=x1).contains(&x) && (y0..=y1).contains(&y)
     }
 
+    /// [`Error::OffMap`] naming `what` (the argument or field holding the point) unless
+    /// [`contains`](Self::contains) holds for `(x, y)` (a NaN coordinate is off the map).
+    pub fn check_contains(&self, what: &str, x: f32, y: f32) -> Result<()> {
+        if self.contains(x, y) {
+            return Ok(());
+        }
+        Err(Error::OffMap {
+            what: what.into(),
+            x,
+            y,
+            bounds: self.bounds(),
+        })
+    }
+
     /// The height an unknown or off-map sample takes for a robot at height `robot_z`.
     pub fn fill_value(&self, robot_z: f32) -> f32 {
         match self.fill {
