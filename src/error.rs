@@ -144,6 +144,33 @@ pub enum Error {
         /// The map's extent `[x_min, y_min, x_max, y_max]` (m).
         bounds: [f32; 4],
     },
+    /// A global path's start or goal lies on a cell the traversability grid marks as an
+    /// obstacle.
+    #[error("input `{what}`: ({x}, {y}) lies on an untraversable cell (row {row}, column {col})")]
+    Untraversable {
+        /// `start` or `goal`.
+        what: String,
+        /// The point's `x` (m).
+        x: f32,
+        /// The point's `y` (m).
+        y: f32,
+        /// The cell's row.
+        row: usize,
+        /// The cell's column.
+        col: usize,
+    },
+    /// No path over traversable cells joins the global planner's start and goal (both on
+    /// traversable cells of the map).
+    #[error(
+        "goal ({}, {}) cannot be reached from the start ({}, {}) over traversable cells",
+        .goal[0], .goal[1], .start[0], .start[1]
+    )]
+    Unreachable {
+        /// World `(x, y)` of the start.
+        start: [f32; 2],
+        /// World `(x, y)` of the goal.
+        goal: [f32; 2],
+    },
     /// The requested backend cannot run here (no adapter, device limits too small, ...).
     #[error("backend {backend}: {reason}")]
     Backend {

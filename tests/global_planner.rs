@@ -7,6 +7,7 @@ use std::f32::consts::FRAC_PI_2;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use vertiformer::Error;
 use vertiformer::planner::{
     ElevationMap, Fill, GlobalPath, Pose, Traversability, TraversabilityGrid,
 };
@@ -199,19 +200,52 @@ fn a_wall_is_crossed_through_its_gap() {
 #[test]
 fn bad_endpoints_are_errors_naming_them() {
     let closed = Traversability::default().grid(&walled(0..0)).unwrap();
-    let err = |r: vertiformer::Result<GlobalPath>| r.unwrap_err().to_string();
-    let e = err(closed.astar([0.5, 0.3], [2.5, 0.3]));
-    assert!(e.contains("goal") && e.contains("cannot be reached"), "{e}");
-    let e = err(closed.plan([0.5, 0.3], [1.5, 0.3]));
-    assert!(e.contains("goal") && e.contains("untraversable"), "{e}");
-    let e = err(closed.astar([1.5, 1.0], [0.5, 0.3]));
-    assert!(e.contains("start") && e.contains("untraversable"), "{e}");
-    let e = err(closed.astar([-0.1, 0.3], [0.5, 0.3]));
-    assert!(e.contains("start") && e.contains("off the map"), "{e}");
-    let e = err(closed.astar([0.5, 0.3], [0.5, 2.1]));
-    assert!(e.contains("goal") && e.contains("off the map"), "{e}");
-    let e = err(closed.astar([f32::NAN, 0.3], [0.5, 0.3]));
-    assert!(e.contains("start"), "{e}");
+    let e = closed.astar([0.5, 0.3], [2.5, 0.3]).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::Unreachable {
+                start: [0.5, 0.3],
+                goal: [2.5, 0.3]
+            }
+        ),
+        "{e}"
+    );
+    let m = e.to_string();
+    assert!(m.contains("goal") && m.contains("cannot be reached"), "{m}");
+    let e = closed.plan([0.5, 0.3], [1.5, 0.3]).unwrap_err();
+    assert!(
+        matches!(&e, Error::Untraversable { what, x: 1.5, y: 0.3, col: 30, .. } if what == "goal"),
+        "{e}"
+    );
+    let m = e.to_string();
+    assert!(m.contains("goal") && m.contains("untraversable"), "{m}");
+    let e = closed.astar([1.5, 1.0], [0.5, 0.3]).unwrap_err();
+    assert!(
+        matches!(&e, Error::Untraversable { what, row: 20, col: 30, .. } if what == "start"),
+        "{e}"
+    );
+    let m = e.to_string();
+    assert!(m.contains("start") && m.contains("untraversable"), "{m}");
+    let e = closed.astar([-0.1, 0.3], [0.5, 0.3]).unwrap_err();
+    assert!(
+        matches!(&e, Error::OffMap { what, x: -0.1, y: 0.3, .. } if what == "start"),
+        "{e}"
+    );
+    let m = e.to_string();
+    assert!(m.contains("start") && m.contains("off the map"), "{m}");
+    let e = closed.astar([0.5, 0.3], [0.5, 2.1]).unwrap_err();
+    assert!(
+        matches!(&e, Error::OffMap { what, x: 0.5, y: 2.1, .. } if what == "goal"),
+        "{e}"
+    );
+    let m = e.to_string();
+    assert!(m.contains("goal") && m.contains("off the map"), "{m}");
+    let e = closed.astar([f32::NAN, 0.3], [0.5, 0.3]).unwrap_err();
+    assert!(
+        matches!(&e, Error::OffMap { what, x, .. } if what == "start" && x.is_nan()),
+        "{e}"
+    );
 }
 
 #[test]
@@ -272,8 +306,9 @@ fn astar_finds_the_cost_dijkstra_finds() {
                 }
                 None => {
                     unreachable += 1;
-                    let e = found.unwrap_err().to_string();
-                    assert!(e.contains("goal"), "{e}");
+                    let e = found.unwrap_err();
+                    assert!(matches!(e, Error::Unreachable { .. }), "{e}");
+                    assert!(e.to_string().contains("goal"), "{e}");
                 }
             }
         }

@@ -10,15 +10,20 @@ use vertiformer::planner::{
     Cost, DeltaFrame, Driver, ElevationMap, EngineRollout, Fill, Mode, MppiParams, PatchSpec, Pose,
     Residency, Traversability,
 };
-use vertiformer::{Backend, Result};
+use vertiformer::{Backend, Error, Result};
 
 /// A 3 m × 2 m map, flat but for a wall across x = 1.5 m with a gap at 1.0 < y < 1.9 m.
 fn walled() -> Arc<ElevationMap> {
+    wall_with_gap(1.0..1.9)
+}
+
+/// A 3 m × 2 m map, flat but for a wall across x = 1.5 m open where `y` lies in `gap`.
+fn wall_with_gap(gap: std::ops::Range<f32>) -> Arc<ElevationMap> {
     let (rows, cols, res) = (41, 61, 0.05);
     let heights = (0..rows * cols)
         .map(|i| {
             let (x, y) = ((i % cols) as f32 * res, (i / cols) as f32 * res);
-            if (x - 1.5).abs() < 0.08 && !(1.0..1.9).contains(&y) {
+            if (x - 1.5).abs() < 0.08 && !gap.contains(&y) {
                 0.5
             } else {
                 0.0
@@ -95,5 +100,28 @@ fn ikd_follows_a_global_path_through_the_gap() -> Result<()> {
     let y = crossing[0][1] + f * (crossing[1][1] - crossing[0][1]);
     assert!((1.0..1.9).contains(&y), "crossed the wall at y = {y}");
     assert!("ikd".parse::<Mode>()? == Mode::Ikd && "walk".parse::<Mode>().is_err());
+    Ok(())
+}
+
+#[test]
+fn a_goal_behind_a_closed_wall_is_unreachable_for_ikd_and_bc_not_fkd() -> Result<()> {
+    let closed = wall_with_gap(0.0..0.0);
+    for mode in [Mode::Ikd, Mode::Bc] {
+        let e = driver(mode, &closed).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                Error::Unreachable {
+                    start: [0.4, 0.4],
+                    goal: [2.6, 0.4]
+                }
+            ),
+            "{mode:?}: {e}"
+        );
+    }
+    // The caller's fallback: FKD needs no global path.
+    let (mut d, state) = driver(Mode::Fkd, &closed)?;
+    assert!(d.global_path().is_none());
+    d.step(&state)?;
     Ok(())
 }

@@ -70,10 +70,11 @@ pub struct Driver {
 
 impl Driver {
     /// A driver towards `goal`. IKD and BC plan a global path from `start` first (over the
-    /// `traversability` grid of the map); `spacing` is the arc length between the desired
-    /// poses IKD asks for (the distance per model step, e.g. 0.5 m/s at 3 Hz ≈ 0.17 m).
-    /// `residency` says where FKD's MPPI cycle runs ([`Residency::Auto`]: resident on the GPU
-    /// when the engine is there).
+    /// `traversability` grid of the map: [`Error::Unreachable`] or [`Error::Untraversable`]
+    /// when the grid holds none, where an FKD driver, which needs no path, may still drive);
+    /// `spacing` is the arc length between the desired poses IKD asks for (the distance per
+    /// model step, e.g. 0.5 m/s at 3 Hz ≈ 0.17 m). `residency` says where FKD's MPPI cycle
+    /// runs ([`Residency::Auto`]: resident on the GPU when the engine is there).
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         mode: Mode,

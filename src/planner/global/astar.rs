@@ -56,8 +56,8 @@ impl TraversabilityGrid {
     /// cutting past an obstacle's corner). The heuristic is the octile distance times
     /// [`min_cost`](Self::min_cost), never more than the true cost, so the path is optimal.
     ///
-    /// Errors name `start` or `goal`: off the map, on an untraversable cell, or (`goal`) not
-    /// reachable from the start.
+    /// Errors: [`Error::OffMap`] or [`Error::Untraversable`] naming `start` or `goal`, and
+    /// [`Error::Unreachable`] when no path over traversable cells joins them.
     pub fn astar(&self, start: [f32; 2], goal: [f32; 2]) -> Result<GlobalPath> {
         let (cells, cost) = self.search(start, goal)?;
         Ok(self.path(&cells, cost))
@@ -150,13 +150,7 @@ impl TraversabilityGrid {
                 }
             }
         }
-        Err(Error::input(
-            "goal",
-            format!(
-                "({}, {}) cannot be reached from the start over traversable cells",
-                goal[0], goal[1]
-            ),
-        ))
+        Err(Error::Unreachable { start, goal })
     }
 
     /// The shortcut pass over a path of neighbouring cells: the cells kept and the cost of the

@@ -101,28 +101,29 @@ impl TraversabilityGrid {
         ]
     }
 
-    /// The traversable cell holding `p`, or an error naming `what` (`start` or `goal`).
+    /// The traversable cell holding `p`, or an error naming `what` (`start` or `goal`):
+    /// [`Error::OffMap`] (the grid's extent, cell edges included) or [`Error::Untraversable`].
     pub(super) fn endpoint(&self, what: &str, p: [f32; 2]) -> Result<(usize, usize)> {
         let [x, y] = p;
         let h = self.resolution / 2.0;
         let (x0, y0) = (self.origin[0] - h, self.origin[1] - h);
         let [x1, y1] = self.centre(self.rows - 1, self.cols - 1).map(|v| v + h);
-        let cell = self.cell_of(x, y).ok_or_else(|| {
-            Error::input(
-                what,
-                format!("({x}, {y}) lies off the map (x in [{x0}, {x1}], y in [{y0}, {y1}])"),
-            )
+        let (row, col) = self.cell_of(x, y).ok_or_else(|| Error::OffMap {
+            what: what.into(),
+            x,
+            y,
+            bounds: [x0, y0, x1, y1],
         })?;
-        if !self.cost(cell.0, cell.1).is_finite() {
-            return Err(Error::input(
-                what,
-                format!(
-                    "({x}, {y}) lies on an untraversable cell (row {}, column {})",
-                    cell.0, cell.1
-                ),
-            ));
+        if !self.cost(row, col).is_finite() {
+            return Err(Error::Untraversable {
+                what: what.into(),
+                x,
+                y,
+                row,
+                col,
+            });
         }
-        Ok(cell)
+        Ok((row, col))
     }
 
     /// Cost of the straight segment between the centres of cells `a` and `b`: each cell's cost
