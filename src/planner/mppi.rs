@@ -167,20 +167,9 @@ pub fn sample_noise(seed: u64, cycle: u64, k: usize, n: usize, sigma: [f32; 2]) 
     noise
 }
 
-/// The error of a cycle whose `k` costs are all NaN or infinite.
-pub(crate) fn no_finite_cost(k: usize) -> Error {
-    Error::input(
-        "costs",
-        format!(
-            "all {k} candidate costs are NaN or infinite (a bad model output?); the nominal \
-             sequence is kept"
-        ),
-    )
-}
-
 /// Importance weights `w_k = exp(−(S_k − min S)/λ) / Σ`, into `w`; candidates with a NaN or
 /// infinite cost get weight 0, `λ = 0` puts all weight on the best. Returns the best candidate;
-/// an error when no cost is finite.
+/// [`Error::NoFiniteCost`] when no cost is finite.
 pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Result<usize> {
     let best = costs
         .iter()
@@ -188,7 +177,9 @@ pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Resul
         .filter(|(_, c)| c.is_finite())
         .min_by(|a, b| a.1.total_cmp(b.1))
         .map(|(i, _)| i)
-        .ok_or_else(|| no_finite_cost(costs.len()))?;
+        .ok_or(Error::NoFiniteCost {
+            candidates: costs.len(),
+        })?;
     let min = costs[best];
     w.clear();
     if lambda == 0.0 {
@@ -419,18 +410,6 @@ impl<E: Executor + ?Sized> std::fmt::Debug for Mppi<E> {
 /// MPPI over any rollout model on the host.
 pub type Planner<M> = Mppi<HostLoop<M>>;
 
-/// Errors unless `(x, y)` lies on the map, naming `what`.
-pub(crate) fn check_on_map(map: &ElevationMap, what: &str, x: f32, y: f32) -> Result<()> {
-    if x.is_finite() && y.is_finite() && map.contains(x, y) {
-        return Ok(());
-    }
-    let [x0, y0, x1, y1] = map.bounds();
-    Err(Error::input(
-        what,
-        format!("({x}, {y}) is off the elevation map (x {x0}..{x1}, y {y0}..{y1})"),
-    ))
-}
-
 /// Errors unless `state` has a finite pose on `map` and a valid history window.
 pub(crate) fn check_state(map: &ElevationMap, state: &RobotState) -> Result<()> {
     if !state.pose.is_finite() {
@@ -439,7 +418,7 @@ pub(crate) fn check_state(map: &ElevationMap, state: &RobotState) -> Result<()> 
             format!("{:?} is not finite", state.pose),
         ));
     }
-    check_on_map(map, "state.pose", state.pose.x, state.pose.y)?;
+    map.check_contains("state.pose", state.pose.x, state.pose.y)?;
     state.history.validate()
 }
 
@@ -531,7 +510,7 @@ impl<E: Executor> Mppi<E> {
                 .memory_bytes()
                 .saturating_add(model.memory_bytes(k, n)),
         )?;
-        check_on_map(&map, "goal", goal[0], goal[1])?;
+        map.check_contains("goal", goal[0], goal[1])?;
         Ok(Mppi {
             nominal: vec![params.clamp([0.0, 0.0]); params.horizon],
             map,
@@ -586,7 +565,7 @@ impl<E: Executor + ?Sized> Mppi<E> {
 
     /// Moves the goal (the nominal sequence is kept).
     pub fn set_goal(&mut self, goal: [f32; 2]) -> Result<()> {
-        check_on_map(&self.map, "goal", goal[0], goal[1])?;
+        self.map.check_contains("goal", goal[0], goal[1])?;
         self.goal = goal;
         Ok(())
     }

@@ -47,7 +47,7 @@ use crate::gpu::scratch::{ACTION_LD, Scratch, WindowLayout};
 use crate::model::io::Futures;
 use crate::planner::cost::{Cost, CostWeights};
 use crate::planner::engine_rollout::{EngineRollout, Windows};
-use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since, no_finite_cost};
+use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since};
 use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel, TimingSource};
 use kernels::{CycleDims, MppiKernels, STATE_VALUES, WindowPart};
 use patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
@@ -262,7 +262,7 @@ impl Executor for Resident {
         }
         let summary = layout.read(&values);
         if summary.finite == 0 {
-            return Err(no_finite_cost(k));
+            return Err(Error::NoFiniteCost { candidates: k });
         }
         Ok(Rolled::Updated {
             costs: summary.costs,
