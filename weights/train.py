@@ -1,0 +1,372 @@
+#!/usr/bin/env python3
+"""Train VertiFormer on data from `vertiformer collect`, and keep the trainer and the engine in step.
+
+    python weights/train.py check-reference          # our PyTorch model reproduces the official goldens
+    python weights/train.py export-parity            # tiny checkpoint + its float64 outputs (committed)
+    python weights/train.py train --data DIR --out weights/vertiformer-small.safetensors [...]
+
+Runs in a virtual environment with `pip install -r weights/requirements.txt`, never in CI. The model
+is `weights/vertiformer_torch.py` (reference `state_dict` names, docs/SPEC.md §1–5).
+
+Data (`collect --out DIR`): safetensors shards `DIR/*.safetensors`, each holding episodes as
+`<episode>.poses [N, 6]` (absolute x, y, z, roll, pitch, yaw at 3 Hz, REP 103), `<episode>.actions
+[N, 2]` (the command applied from pose k to pose k + 1: linear m/s, angular rad/s) and
+`<episode>.patches [N, S, S]` (cut at pose k with the planner's PatchSpec, relative height clipped
+to ±0.5 m and divided by 0.5), with metadata `vertiformer.episodes` (a JSON list of objects with
+`name` and `terrain`), and `DIR/stats.json` (the `vertiformer.stats` object over the whole set).
+
+Training sample with newest history pose i (the planner's convention, src/planner/state.rs):
+history slot j = i−T+1..i holds (patch at pose j, action into pose j = actions[j−1], delta into
+pose j); the future actions are actions[i..i+P] (leaving poses i..i+P−1) and the future pose deltas
+those into poses i+1..i+P. Deltas are body-frame as `Pose::delta_to` (yaw wrapped). Each sample
+draws its task (FKD: future poses masked; IKD: future actions masked; BC: both), and the loss is
+the MSE of what was masked, in model units (SPEC §6), temporal mean then batch mean.
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from vertiformer_torch import (  # noqa: E402
+    CONFIG_KEY, VertiFormer, load_reference, metadata, state_for_export,
+)
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+FIXTURES = os.path.join(HERE, "fixtures")
+
+
+# ---------------------------------------------------------------------------------------------
+# Parity with the reference and with the Rust engine
+
+
+def check_reference(args) -> None:
+    """Loads the official checkpoint into our definition and compares with the official goldens
+    (float64 both sides): any difference is a bug in vertiformer_torch.py."""
+    from safetensors.torch import load_file
+
+    model = load_reference(os.path.join(FIXTURES, "official_small_weights.safetensors")).double()
+    g = load_file(os.path.join(FIXTURES, "official_small_golden.safetensors"))
+    inputs = [g[k].double() for k in ("patches", "actions", "poses")]
+    worst = 0.0
+    with torch.no_grad():
+        for task, fa, fp in tasks(g["future_actions"].double(), g["future_poses"].double()):
+            poses, actions = model(*inputs, fa, fp)
+            for name, got in (("pred_poses", poses), ("pred_actions", actions)):
+                want = g[f"{task}.{name}"]
+                err = (got - want).abs().max().item()
+                rel = ((got - want).norm() / want.norm()).item()
+                worst = max(worst, rel)
+                print(f"{task:3} {name:12} max abs {err:.2e}, rel L2 {rel:.2e}")
+    # Both sides are float64 evaluations of the same function: agreement to rounding.
+    if worst > 1e-10:
+        raise SystemExit(f"our PyTorch model differs from the reference: rel L2 {worst:.2e}")
+    print("our PyTorch definition reproduces the official goldens")
+
+
+def tasks(fa, fp):
+    return [("fkd", fa, None), ("ikd", None, fp), ("bc", None, None), ("all", fa, fp)]
+
+
+TINY = {
+    "d_model": 32, "nhead": 4, "dim_feedforward": 48, "encoder_layers": 2, "decoder_layers": 2,
+    "history_len": 6, "pred_len": 3, "patch_size": 8, "pos_encoding": "sinusoidal",
+}
+
+
+def export_parity(args) -> None:
+    """A tiny seeded checkpoint with non-trivial parameters and its float64 outputs on fixed
+    inputs: `fixtures/trainer_tiny.safetensors` and `fixtures/trainer_tiny_golden.safetensors`,
+    which tests/trainer_parity.rs checks the engine against (CI has no torch)."""
+    from safetensors.torch import save_file
+
+    torch.manual_seed(args.seed)
+    model = VertiFormer(TINY)
+    with torch.no_grad():
+        # Default inits leave norms at 1 and biases near 0: perturb every tensor so a wrong
+        # name, transpose or missing term changes the outputs.
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    model.eval()
+    stats = {"pose_diff_max": [0.2, 0.05, 0.03, 0.05, 0.05, 0.3], "action_mean": [0.4, 0.0],
+             "action_std": [0.3, 0.5], "patch_mean": 0.01, "patch_std": 0.3}
+    save_file(state_for_export(model), os.path.join(FIXTURES, "trainer_tiny.safetensors"),
+              metadata=metadata(model, stats))
+    b, t, p, s = 3, TINY["history_len"], TINY["pred_len"], TINY["patch_size"]
+    gen = torch.Generator().manual_seed(args.seed + 1)
+    inputs = {
+        "patches": torch.randn(b, t, s, s, generator=gen),
+        "actions": torch.randn(b, t, 2, generator=gen),
+        "poses": torch.randn(b, t, 6, generator=gen),
+        "future_actions": torch.randn(b, p, 2, generator=gen),
+        "future_poses": torch.randn(b, p, 6, generator=gen),
+    }
+    out = dict(inputs)
+    double = model.double()
+    with torch.no_grad():
+        for task, fa, fp in tasks(inputs["future_actions"], inputs["future_poses"]):
+            poses, actions = double(
+                *(inputs[k].double() for k in ("patches", "actions", "poses")),
+                None if fa is None else fa.double(), None if fp is None else fp.double())
+            out[f"{task}.pred_poses"] = poses
+            out[f"{task}.pred_actions"] = actions
+    save_file(out, os.path.join(FIXTURES, "trainer_tiny_golden.safetensors"),
+              metadata={"note": "inputs float32; outputs float64 from weights/train.py export-parity"})
+    print("wrote fixtures/trainer_tiny.safetensors and fixtures/trainer_tiny_golden.safetensors")
+
+
+# ---------------------------------------------------------------------------------------------
+# Data
+
+
+def wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def deltas(poses: np.ndarray) -> np.ndarray:
+    """`[N-1, 6]` body-frame deltas from pose k to k + 1 (as `Pose::delta_to`)."""
+    d = poses[1:] - poses[:-1]
+    yaw = poses[:-1, 5]
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = d.copy()
+    out[:, 0] = c * d[:, 0] + s * d[:, 1]
+    out[:, 1] = -s * d[:, 0] + c * d[:, 1]
+    out[:, 5] = wrap(d[:, 5])
+    return out
+
+
+def load_episodes(folder: str):
+    from safetensors import safe_open
+
+    eps = []
+    shards = sorted(f for f in os.listdir(folder) if f.endswith(".safetensors"))
+    if not shards:
+        raise SystemExit(f"{folder}: no .safetensors shards")
+    for shard in shards:
+        path = os.path.join(folder, shard)
+        with safe_open(path, "np") as f:
+            listed = json.loads(f.metadata().get("vertiformer.episodes", "[]"))
+            for e in listed:
+                name = e["name"]
+                eps.append({
+                    "name": f"{shard}/{name}",
+                    "terrain": e.get("terrain", name),
+                    "poses": f.get_tensor(f"{name}.poses").astype(np.float64),
+                    "actions": f.get_tensor(f"{name}.actions").astype(np.float32),
+                    "patches": f.get_tensor(f"{name}.patches").astype(np.float32),
+                })
+    with open(os.path.join(folder, "stats.json")) as fh:
+        stats = json.load(fh)
+    return eps, stats
+
+
+def windows(eps, t: int, p: int):
+    """Every training sample of every episode: history, futures, targets (physical units)."""
+    cols = {k: [] for k in ("patches", "actions", "poses", "fa", "fp")}
+    for e in eps:
+        n = len(e["poses"])
+        d = deltas(e["poses"])  # d[k] = delta into pose k + 1
+        for i in range(t, n - p):
+            hist = range(i - t + 1, i + 1)
+            cols["patches"].append(e["patches"][i - t + 1:i + 1])
+            cols["actions"].append(e["actions"][[j - 1 for j in hist]])
+            cols["poses"].append(d[[j - 1 for j in hist]])
+            cols["fa"].append(e["actions"][i:i + p])
+            cols["fp"].append(d[i:i + p])
+    return {k: np.stack(v).astype(np.float32) for k, v in cols.items()}
+
+
+def normalise(w, stats):
+    pdm = np.asarray(stats["pose_diff_max"], np.float32)
+    am, asd = np.asarray(stats["action_mean"], np.float32), np.asarray(stats["action_std"], np.float32)
+    pm, ps = np.float32(stats["patch_mean"]), np.float32(stats["patch_std"])
+    return {
+        "patches": (w["patches"] - pm) / ps,
+        "actions": (w["actions"] - am) / asd,
+        "poses": w["poses"] / pdm,
+        "fa": (w["fa"] - am) / asd,
+        "fp": w["fp"] / pdm,
+    }
+
+
+def split(eps, val_share: float, seed: int):
+    """Validation = whole terrains (and so whole episodes) the training never sees."""
+    terrains = sorted({e["terrain"] for e in eps})
+    rng = np.random.default_rng(seed)
+    rng.shuffle(terrains)
+    n_val = max(1, int(round(val_share * len(terrains))))
+    val = set(terrains[:n_val])
+    return [e for e in eps if e["terrain"] not in val], [e for e in eps if e["terrain"] in val]
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+
+
+def masked_forward(model: VertiFormer, b: dict, mask_a: torch.Tensor, mask_p: torch.Tensor):
+    """The forward with a per-sample choice of masked futures (the batched form of SPEC §4)."""
+    n = b["patches"].shape[0]
+    memory = model.patch_encoder(model.encoder(b["patches"], b["actions"], b["poses"]))
+    qa = torch.where(mask_a[:, None, None], model.input_mask_actions.expand(n, -1, -1),
+                     model.pre_norm(model.action_encoder(b["fa"])))
+    qp = torch.where(mask_p[:, None, None], model.input_mask_poses.expand(n, -1, -1),
+                     model.pre_norm(model.pose_encoder(b["fp"])))
+    q = model.patch_encoder(torch.cat([qa, qp], dim=-1))
+    mask = model.causal.to(q.dtype)
+    z = model.transformer_decoder(q, memory, tgt_mask=mask, memory_mask=mask)
+    z = model.post_norm(model.patch_decoder(model.mid_norm(z)))
+    return model.pose_decoder(z), model.action_decoder(z)
+
+
+def task_masks(n: int, probs, gen: torch.Generator):
+    """Per sample: 0 FKD (poses masked), 1 IKD (actions masked), 2 BC (both)."""
+    task = torch.multinomial(torch.tensor(probs), n, replacement=True, generator=gen)
+    return task != 0, task != 1  # mask_actions, mask_poses
+
+
+def loss_of(model, b, mask_a, mask_p):
+    pred_p, pred_a = masked_forward(model, b, mask_a, mask_p)
+    lp = ((pred_p - b["fp"]) ** 2).mean(dim=(1, 2))  # temporal (and component) mean
+    la = ((pred_a - b["fa"]) ** 2).mean(dim=(1, 2))
+    # Only what was masked is a target; the batch mean over the samples that had it.
+    term = lambda l, m: (l * m).sum() / m.sum().clamp(min=1)  # noqa: E731
+    return term(lp, mask_p.float()) + term(la, mask_a.float()), term(lp, mask_p.float()), term(la, mask_a.float())
+
+
+def batches(data: dict, size: int, gen: torch.Generator | None):
+    n = data["patches"].shape[0]
+    order = torch.randperm(n, generator=gen) if gen is not None else torch.arange(n)
+    for s in range(0, n, size):
+        idx = order[s:s + size]
+        yield {k: v[idx] for k, v in data.items()}
+
+
+def train(args) -> None:
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.threads)
+    eps, stats = load_episodes(args.data)
+    tr_eps, va_eps = split(eps, args.val_share, args.seed)
+    cfg = {"d_model": args.d_model, "nhead": args.nhead, "dim_feedforward": args.ff,
+           "encoder_layers": args.encoder_layers, "decoder_layers": args.decoder_layers,
+           "history_len": 6, "pred_len": 3, "patch_size": args.patch_size,
+           "pos_encoding": "sinusoidal"}
+    t, p = cfg["history_len"], cfg["pred_len"]
+    to_t = lambda w: {k: torch.from_numpy(v) for k, v in normalise(w, stats).items()}  # noqa: E731
+    tr, va = to_t(windows(tr_eps, t, p)), to_t(windows(va_eps, t, p))
+    print(f"{len(tr_eps)} training episodes ({tr['patches'].shape[0]} samples), "
+          f"{len(va_eps)} validation episodes ({va['patches'].shape[0]} samples) on unseen terrain")
+    model = VertiFormer(cfg, dropout=args.dropout, pos_dropout=args.pos_dropout)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, betas=(0.9, 0.95), eps=1e-6,
+                            weight_decay=args.weight_decay)
+    steps = args.epochs * math.ceil(tr["patches"].shape[0] / args.batch)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    gen = torch.Generator().manual_seed(args.seed)
+    val_gen = torch.Generator().manual_seed(args.seed + 7)
+    va_masks = task_masks(va["patches"].shape[0], args.task_probs, val_gen)
+    log = {"step": [], "train": [], "val": [], "val_fkd": [], "val_ikd": [], "epoch_s": []}
+    start = time.time()
+    step = 0
+    for epoch in range(args.epochs):
+        t0 = time.time()
+        model.train()
+        for b in batches(tr, args.batch, gen):
+            ma, mp = task_masks(b["patches"].shape[0], args.task_probs, gen)
+            loss, _, _ = loss_of(model, b, ma, mp)
+            opt.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            step += 1
+            log["step"].append(step)
+            log["train"].append(loss.item())
+        model.eval()
+        with torch.no_grad():
+            vl, vp, vaa = [], [], []
+            for s in range(0, va["patches"].shape[0], 2048):
+                b = {k: v[s:s + 2048] for k, v in va.items()}
+                m = (va_masks[0][s:s + 2048], va_masks[1][s:s + 2048])
+                l, lp, la = loss_of(model, b, *m)
+                vl.append(l.item()); vp.append(lp.item()); vaa.append(la.item())
+        log["val"].append((step, float(np.mean(vl))))
+        log["val_fkd"].append(float(np.mean(vp)))
+        log["val_ikd"].append(float(np.mean(vaa)))
+        log["epoch_s"].append(time.time() - t0)
+        print(f"epoch {epoch + 1}/{args.epochs}: train {np.mean(log['train'][-50:]):.4f}, "
+              f"val {log['val'][-1][1]:.4f} (poses {log['val_fkd'][-1]:.4f}, actions "
+              f"{log['val_ikd'][-1]:.4f}), {time.time() - t0:.0f} s", flush=True)
+        if time.time() - start > args.max_minutes * 60:
+            print(f"stopping: {args.max_minutes} min wall-time budget")
+            break
+    model.eval()
+    from safetensors.torch import save_file
+
+    meta = metadata(model, stats)
+    meta["vertiformer.training"] = json.dumps({
+        "steps": step, "epochs_run": len(log["epoch_s"]), "wall_s": time.time() - start,
+        "seed": args.seed, "data": os.path.abspath(args.data), "train_episodes": len(tr_eps),
+        "val_episodes": len(va_eps), "val_terrains": sorted({e["terrain"] for e in va_eps}),
+        "task_probs": args.task_probs, "dropout": args.dropout, "lr": args.lr,
+    })
+    save_file(state_for_export(model), args.out, metadata=meta)
+    with open(args.out + ".log.json", "w") as fh:
+        json.dump(log, fh)
+    plot(log, args.out.replace(".safetensors", "-loss.png"))
+    print(f"wrote {args.out} after {step} steps, {time.time() - start:.0f} s")
+
+
+def plot(log, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    w = 25
+    tr = np.convolve(log["train"], np.ones(w) / w, mode="valid") if len(log["train"]) > w else log["train"]
+    ax.plot(np.arange(len(tr)) + 1, tr, label="train (moving mean of 25 steps)")
+    ax.plot([s for s, _ in log["val"]], [v for _, v in log["val"]], "o-", label="validation (unseen terrain)")
+    ax.set_xlabel("step"); ax.set_ylabel("MSE of the masked modality (model units)")
+    ax.set_yscale("log"); ax.legend(); ax.grid(alpha=0.3)
+    fig.tight_layout(); fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("check-reference")
+    e = sub.add_parser("export-parity")
+    e.add_argument("--seed", type=int, default=11)
+    t = sub.add_parser("train")
+    t.add_argument("--data", required=True)
+    t.add_argument("--out", default=os.path.join(HERE, "vertiformer-small.safetensors"))
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--d-model", type=int, default=128)
+    t.add_argument("--nhead", type=int, default=4)
+    t.add_argument("--ff", type=int, default=256)
+    t.add_argument("--encoder-layers", type=int, default=4)
+    t.add_argument("--decoder-layers", type=int, default=2)
+    t.add_argument("--patch-size", type=int, default=16)
+    t.add_argument("--epochs", type=int, default=20)
+    t.add_argument("--batch", type=int, default=512)
+    t.add_argument("--lr", type=float, default=5e-4)
+    t.add_argument("--weight-decay", type=float, default=0.08)
+    t.add_argument("--dropout", type=float, default=0.1)
+    t.add_argument("--pos-dropout", type=float, default=0.1)
+    t.add_argument("--task-probs", type=float, nargs=3, default=[0.5, 0.25, 0.25],
+                   metavar=("FKD", "IKD", "BC"))
+    t.add_argument("--val-share", type=float, default=0.15, help="share of terrains held out")
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--max-minutes", type=float, default=45.0)
+    args = ap.parse_args()
+    {"check-reference": check_reference, "export-parity": export_parity, "train": train}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    main()
