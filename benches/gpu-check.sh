@@ -35,7 +35,7 @@ fi
 step 300 cargo build --release --bins
 step 60 "$bin" info --backend gpu
 step 60 "$bin" init --preset paper --seed 1 --output "$weights"
-step 240 cargo test --release --test gpu_forward --test gpu_kernels --test cli --test gpu_patch \
+step 240 cargo test --release --lib --test gpu_forward --test cli \
     --test gpu_planner --test planner_engine
 
 # Closed-loop planning at paper size, K = 1000, N = 18: the GPU-resident cycle, then the CPU.

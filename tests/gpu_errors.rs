@@ -9,9 +9,7 @@ mod common;
 use std::sync::Arc;
 
 use vertiformer::cpu::CpuModel;
-use vertiformer::gpu::gemm::{Gemm, GemmOperands, GemmShape};
-use vertiformer::gpu::{BindCache, Gpu, GpuModel, Recorder, SHADERS, Shader, Uniforms};
-use vertiformer::model::ops::Epilogue;
+use vertiformer::gpu::{Gpu, GpuModel, SHADERS, Shader};
 use vertiformer::model::random;
 use vertiformer::model::weights::LoadOptions;
 use vertiformer::{Backend, Engine, Error, Task, Weights};
@@ -93,35 +91,7 @@ fn buffers_over_the_device_limits_are_errors_naming_size_and_limit() {
     }
     let reason = gpu_reason("staging past usize", gpu.staging(usize::MAX));
     assert!(reason.contains("max_buffer_size"), "{reason}");
-
-    // A buffer the device holds but cannot bind whole as a storage buffer (lavapipe: 128 MiB
-    // of at most 2 GiB), given to a kernel.
-    let bind = limits.max_storage_buffer_binding_size;
-    if bind >= limits.max_buffer_size || bind > 1 << 30 {
-        println!("binding limit {bind} B: too large to allocate past here, not checked");
-    } else {
-        let gemm = Gemm::new(&gpu).unwrap();
-        let x = gpu.upload("x", &[1.0; 4]).unwrap();
-        let wide = gpu.zeroed("wide", (bind / 4 + 1) as usize).unwrap();
-        let mut cache = BindCache::default();
-        let mut uniforms = Uniforms::new(&gpu, 4).unwrap();
-        let mut rec = Recorder::new(&gpu, &mut cache, &mut uniforms);
-        let ops = GemmOperands {
-            x: &x,
-            w: &x,
-            bias: None,
-            y: &wide,
-        };
-        let shape = GemmShape::packed(1, 1, 4, 1, 0, Epilogue::Store);
-        let reason = gpu_reason("oversized binding", gemm.record(&mut rec, ops, &shape));
-        for part in [
-            "kernel `gemm_".to_string(),
-            (bind + 4).to_string(),
-            format!("max_storage_buffer_binding_size of {bind}"),
-        ] {
-            assert!(reason.contains(&part), "`{part}` missing from: {reason}");
-        }
-    }
+    // A kernel given a buffer over the binding limit: `gpu::gemm`'s unit tests.
 
     // The device is still usable.
     let data = [1.0, 2.0, 3.0];

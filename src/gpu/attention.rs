@@ -184,8 +184,26 @@ impl Attention {
 
 #[cfg(test)]
 mod tests {
+    //! The uniform layouts against the WGSL, and the kernel against the CPU's `attention`.
+    //!
+    //! Twin tests: the kernels against their CPU twins (`cpu::gemm`, `cpu::ops`) on random inputs
+    //! with odd sizes. Output buffers (and the padding lanes of vec4-read operands) are poisoned
+    //! with NaN before each run, so an element the kernel fails to write, or a padding value it
+    //! wrongly reads, fails the comparison.
+    //!
+    //! Tolerances: the two sides sum in different orders, and the error of an f32 sum of `K`
+    //! terms with a different order is about `ε·sqrt(K)` times the sum of the terms' magnitudes
+    //! (`ε = 1.19e-7`, random-walk rounding). The bounds below are `1e-6·sqrt(K)` (about
+    //! 8ε·sqrt(K)) times that magnitude: loose enough for any summation order, tight enough that a
+    //! wrong index, a dropped bias or a missing term (errors of the order of the values
+    //! themselves) fails.
+
     use super::*;
+    use crate::cpu::ops::{self, Rows};
     use crate::gpu::layout::assert_wgsl_layout;
+    use crate::gpu::testing::{random, run, test_gpu};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
 
     /// `Operand`, nested in `Params`, matches the WGSL `Operand`.
     #[test]
@@ -221,5 +239,90 @@ mod tests {
                 o
             }
         );
+    }
+
+    #[test]
+    fn attention_matches_cpu_including_shared_context() {
+        let Some(gpu) = test_gpu("attention_matches_cpu_including_shared_context") else {
+            return;
+        };
+        let attn = Attention::new(&gpu).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        // (queries, keys, d_model, heads, causal, batch, shared keys/values)
+        let cases = [
+            (9, 9, 64, 4, false, 1, false),
+            (9, 9, 64, 4, false, 1000, false),
+            (3, 9, 48, 3, false, 7, false),
+            (3, 3, 64, 4, true, 7, false),
+            (3, 3, 64, 4, true, 7, true),
+            (5, 5, 512, 8, true, 3, false),
+            (1, 1, 4, 1, false, 2, true),
+        ];
+        for &(nq, nk, d, heads, causal, batch, shared) in &cases {
+            let shape = AttnShape {
+                queries: nq,
+                keys: nk,
+                d_model: d,
+                heads,
+                causal,
+            };
+            let cpu_shape = ops::AttnShape {
+                keys: nk,
+                d_model: d,
+                heads,
+                causal,
+            };
+            // Queries in their own buffer (row stride d + 2, offset 1); keys and values side by
+            // side in one buffer with stride 2d + 1 (as the cross-attention's K/V).
+            let kv_cands = if shared { 1 } else { batch };
+            let q = random(&mut rng, batch * nq * (d + 2) + 1);
+            let kv = random(&mut rng, kv_cands * nk * (2 * d + 1));
+            let per_kv = if shared { 0 } else { nk };
+            let rows = |data, stride, offset, per| Rows::candidate_major(data, stride, offset, per);
+            let mut want = vec![0f32; batch * nq * d];
+            ops::attention(
+                cpu_shape,
+                ops::Layout::CandidateMajor { per: nq },
+                0,
+                rows(&q, d + 2, 1, nq),
+                rows(&kv, 2 * d + 1, 0, per_kv),
+                rows(&kv, 2 * d + 1, d, per_kv),
+                &mut want,
+            );
+            let qb = gpu.upload("q", &q).unwrap();
+            let kvb = gpu.upload("kv", &kv).unwrap();
+            let ob = gpu.upload("out", &vec![f32::NAN; batch * nq * d]).unwrap();
+            let place = |stride, offset, rows_per_candidate| Place {
+                stride,
+                offset,
+                rows_per_candidate,
+            };
+            run(&gpu, |rec| {
+                let ops = AttnOperands {
+                    q: &qb,
+                    k: &kvb,
+                    v: &kvb,
+                    out: &ob,
+                };
+                let at = AttnPlaces {
+                    q: place(d + 2, 1, nq),
+                    k: place(2 * d + 1, 0, per_kv),
+                    v: place(2 * d + 1, d, per_kv),
+                    out: place(d, 0, nq),
+                };
+                attn.record(rec, shape, batch, ops, &at).unwrap();
+            });
+            let got = gpu.read(&ob, want.len()).unwrap();
+            // Scores are sums of head_dim products (|terms| ≤ 1), the output a convex mix of
+            // values in [-1, 1]: absolute error ≈ ε·sqrt(head_dim) of magnitude-1 quantities.
+            let tol = 1e-6 * ((d / heads) as f64).sqrt();
+            for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                let err = (*g as f64 - *w as f64).abs();
+                assert!(
+                    err <= tol,
+                    "{shape:?} batch {batch} shared {shared}: [{i}] gpu {g} cpu {w} err {err:e}"
+                );
+            }
+        }
     }
 }

@@ -455,3 +455,22 @@ fn f32_bytes(len: usize) -> Option<u64> {
 fn storage_usage() -> wgpu::BufferUsages {
     wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::testing::test_gpu;
+
+    #[test]
+    fn naming_an_absent_adapter_is_a_clear_backend_error() {
+        if test_gpu("naming_an_absent_adapter_is_a_clear_backend_error").is_none() {
+            return;
+        }
+        let err = Gpu::with_adapter(Some("no-such-adapter-anywhere")).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("no-such-adapter-anywhere") && msg.contains("found"),
+            "{msg}"
+        );
+    }
+}

@@ -166,8 +166,14 @@ impl Embed {
 
 #[cfg(test)]
 mod tests {
+    //! The uniform layouts against the WGSL, and the row copies checked value by value (they are
+    //! exact: copies and one f32 add, the CPU twin's `tokens + positions`).
+
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
+    use crate::gpu::testing::{random, run, test_gpu};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
 
     /// `Rows`, nested in `Params`, matches the WGSL `Rows`.
     #[test]
@@ -201,5 +207,132 @@ mod tests {
                 dst
             }
         );
+    }
+
+    #[test]
+    fn copy_rows_assembles_broadcasts_and_gathers_exactly() {
+        let Some(gpu) = test_gpu("copy_rows_assembles_broadcasts_and_gathers_exactly") else {
+            return;
+        };
+        let embed = Embed::new(&gpu).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let (batch, p, t, d) = (7, 3, 6, 20);
+        let n = p + t;
+        let tok = random(&mut rng, batch * t * d);
+        let pe = random(&mut rng, n * d);
+        let ctx = random(&mut rng, p * d);
+        let mask = random(&mut rng, p * d / 2);
+        let (tb, peb, cb, mb) = (
+            gpu.upload("tok", &tok).unwrap(),
+            gpu.upload("pe", &pe).unwrap(),
+            gpu.upload("ctx", &ctx).unwrap(),
+            gpu.upload("mask", &mask).unwrap(),
+        );
+        let seq = gpu.upload("seq", &vec![f32::NAN; batch * n * d]).unwrap();
+        let gathered = gpu
+            .upload("gathered", &vec![f32::NAN; batch * p * d])
+            .unwrap();
+        let masked = gpu
+            .upload("masked", &vec![f32::NAN; batch * p * d])
+            .unwrap();
+        let map = |stride, offset, group, first| RowMap {
+            stride,
+            offset,
+            group,
+            first,
+        };
+        run(&gpu, |rec| {
+            // History tokens plus positions P.., then the context tokens broadcast.
+            let history = CopyShape {
+                rows: batch * t,
+                width: d,
+                per: t,
+                src: map(d, 0, t, 0),
+                dst: map(d, 0, n, p),
+                add: Some((d, p)),
+            };
+            let ops = CopyOperands {
+                src: &tb,
+                add: Some(&peb),
+                dst: &seq,
+            };
+            embed.record(rec, ops, &history).unwrap();
+            let context = CopyShape {
+                rows: batch * p,
+                width: d,
+                per: p,
+                src: map(d, 0, 0, 0),
+                dst: map(d, 0, n, 0),
+                add: None,
+            };
+            let ops = CopyOperands {
+                src: &cb,
+                add: None,
+                dst: &seq,
+            };
+            embed.record(rec, ops, &context).unwrap();
+            // A mask token broadcast into the right half of every query row.
+            let mask_shape = CopyShape {
+                rows: batch * p,
+                width: d / 2,
+                per: p,
+                src: map(d / 2, 0, 0, 0),
+                dst: map(d, d / 2, p, 0),
+                add: None,
+            };
+            let ops = CopyOperands {
+                src: &mb,
+                add: None,
+                dst: &masked,
+            };
+            embed.record(rec, ops, &mask_shape).unwrap();
+        });
+        // Gather the context rows back out of the sequence (a second submission reads the first).
+        run(&gpu, |rec| {
+            let gather = CopyShape {
+                rows: batch * p,
+                width: d,
+                per: p,
+                src: map(d, 0, n, 0),
+                dst: map(d, 0, p, 0),
+                add: None,
+            };
+            let ops = CopyOperands {
+                src: &seq,
+                add: None,
+                dst: &gathered,
+            };
+            embed.record(rec, ops, &gather).unwrap();
+        });
+        let got_seq = gpu.read(&seq, batch * n * d).unwrap();
+        for b in 0..batch {
+            for i in 0..n {
+                for c in 0..d {
+                    let want = if i < p {
+                        ctx[i * d + c]
+                    } else {
+                        tok[(b * t + i - p) * d + c] + pe[i * d + c]
+                    };
+                    assert_eq!(got_seq[(b * n + i) * d + c], want, "seq ({b}, {i}, {c})");
+                }
+            }
+        }
+        let got_gathered = gpu.read(&gathered, batch * p * d).unwrap();
+        for b in 0..batch {
+            assert_eq!(
+                &got_gathered[b * p * d..(b + 1) * p * d],
+                &ctx[..],
+                "gathered {b}"
+            );
+        }
+        let got_masked = gpu.read(&masked, batch * p * d).unwrap();
+        for r in 0..batch * p {
+            let row = &got_masked[r * d..(r + 1) * d];
+            assert!(
+                row[..d / 2].iter().all(|v| v.is_nan()),
+                "left half {r} written"
+            );
+            assert_eq!(&row[d / 2..], &mask[(r % p) * d / 2..(r % p + 1) * d / 2]);
+        }
     }
 }

@@ -219,8 +219,27 @@ impl Gemm {
 
 #[cfg(test)]
 mod tests {
+    //! The uniform layout against the WGSL, and the kernels against the CPU's `gemm_nt`.
+    //!
+    //! Twin tests: the kernels against their CPU twins (`cpu::gemm`, `cpu::ops`) on random inputs
+    //! with odd sizes. Output buffers (and the padding lanes of vec4-read operands) are poisoned
+    //! with NaN before each run, so an element the kernel fails to write, or a padding value it
+    //! wrongly reads, fails the comparison.
+    //!
+    //! Tolerances: the two sides sum in different orders, and the error of an f32 sum of `K`
+    //! terms with a different order is about `ε·sqrt(K)` times the sum of the terms' magnitudes
+    //! (`ε = 1.19e-7`, random-walk rounding). The bounds below are `1e-6·sqrt(K)` (about
+    //! 8ε·sqrt(K)) times that magnitude: loose enough for any summation order, tight enough that a
+    //! wrong index, a dropped bias or a missing term (errors of the order of the values
+    //! themselves) fails.
+
     use super::*;
+    use crate::cpu::gemm::{Mat, gemm_nt};
+    use crate::gpu::kernel::{BindCache, Uniforms};
     use crate::gpu::layout::assert_wgsl_layout;
+    use crate::gpu::testing::{random, run, strided, test_gpu};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
 
     /// The uniform `Params` the GEMM kernels read.
     #[test]
@@ -242,5 +261,246 @@ mod tests {
                 has_bias
             }
         );
+    }
+
+    struct GemmCase {
+        m: usize,
+        n: usize,
+        k: usize,
+        /// Extra values between rows of X and of Y, and X's leading offset (multiples of 4 for X).
+        x_pad: usize,
+        y_pad: usize,
+        y_off: usize,
+        bias: bool,
+        epilogue: Epilogue,
+    }
+
+    fn check_gemm(gpu: &Gpu, gemm: &Gemm, c: &GemmCase, rng: &mut ChaCha8Rng) {
+        let (m, n, k) = (c.m, c.n, c.k);
+        let x = random(rng, m * k);
+        let w = random(rng, n * k);
+        let b = random(rng, n);
+        let (ldx, x_off) = (pad4(k) + c.x_pad, c.x_pad);
+        let ldw = pad4(k);
+        let ldy = n + c.y_pad;
+        let y0: Vec<f32> = match c.epilogue {
+            Epilogue::Accumulate => random(rng, c.y_off + m * ldy),
+            _ => vec![f32::NAN; c.y_off + m * ldy],
+        };
+        let bias = c.bias.then_some(&b[..]);
+
+        let mut want = y0.clone();
+        gemm_nt(
+            Mat {
+                data: &x,
+                rows: m,
+                stride: k,
+            },
+            k,
+            &w,
+            n,
+            bias,
+            &mut want[c.y_off..],
+            ldy,
+            c.epilogue,
+        );
+
+        let xb = gpu.upload("x", &strided(&x, m, k, ldx, x_off)).unwrap();
+        let wb = gpu.upload("w", &strided(&w, n, k, ldw, 0)).unwrap();
+        let bb = gpu.upload("b", &b).unwrap();
+        let yb = gpu.upload("y", &y0).unwrap();
+        let shape = GemmShape {
+            m,
+            n,
+            k,
+            ldx,
+            x_off,
+            ldw,
+            w_off: 0,
+            ldy,
+            y_off: c.y_off,
+            b_off: 0,
+            epilogue: c.epilogue,
+        };
+        run(gpu, |rec| {
+            let ops = GemmOperands {
+                x: &xb,
+                w: &wb,
+                bias: c.bias.then_some(&bb),
+                y: &yb,
+            };
+            gemm.record(rec, ops, &shape).unwrap();
+        });
+        let got = gpu.read(&yb, y0.len()).unwrap();
+
+        let tag = format!(
+            "{:?} m={m} n={n} k={k} {:?} bias={}",
+            gemm.variant(),
+            c.epilogue,
+            c.bias
+        );
+        let mut worst = 0f64;
+        for r in 0..m {
+            for col in 0..ldy {
+                let i = c.y_off + r * ldy + col;
+                if col >= n {
+                    assert!(
+                        got[i].to_bits() == y0[i].to_bits() || (got[i].is_nan() && y0[i].is_nan()),
+                        "{tag}: gap ({r}, {col}) was written"
+                    );
+                    continue;
+                }
+                // Magnitude of the terms summed into this output.
+                let mut scale: f64 = (0..k)
+                    .map(|j| (x[r * k + j] as f64 * w[col * k + j] as f64).abs())
+                    .sum();
+                scale += bias.map_or(0.0, |b| b[col].abs() as f64);
+                if c.epilogue == Epilogue::Accumulate {
+                    scale += y0[i].abs() as f64;
+                }
+                let tol = 1e-6 * (k as f64).sqrt() * scale.max(1e-3);
+                let err = (got[i] as f64 - want[i] as f64).abs();
+                assert!(
+                    err <= tol,
+                    "{tag}: ({r}, {col}) gpu {} cpu {} err {err:e} tol {tol:e}",
+                    got[i],
+                    want[i]
+                );
+                worst = worst.max(err / tol);
+            }
+        }
+        println!("{tag}: worst error {worst:.3} of tolerance");
+    }
+
+    #[test]
+    fn gemm_matches_cpu_on_odd_shapes_for_every_epilogue() {
+        let Some(gpu) = test_gpu("gemm_matches_cpu_on_odd_shapes_for_every_epilogue") else {
+            return;
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for variant in [Style::Shared, Style::Direct] {
+            let gemm = Gemm::with_variant(&gpu, variant).unwrap();
+            let shapes = [
+                (1, 1, 1),
+                (1, 67, 130),
+                (7, 5, 3),
+                (7, 33, 17),
+                (9, 96, 64),
+                (65, 130, 66),
+                (130, 2, 6),
+                (9001, 67, 259),
+            ];
+            for (i, &(m, n, k)) in shapes.iter().enumerate() {
+                for (j, epilogue) in [Epilogue::Store, Epilogue::Gelu, Epilogue::Accumulate]
+                    .into_iter()
+                    .enumerate()
+                {
+                    let case = GemmCase {
+                        m,
+                        n,
+                        k,
+                        x_pad: 4 * ((i + j) % 2),
+                        y_pad: (i + 2 * j) % 3,
+                        y_off: (i + j) % 5,
+                        bias: (i + j) % 3 != 1,
+                        epilogue,
+                    };
+                    check_gemm(&gpu, &gemm, &case, &mut rng);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gemm_gelu_erf_is_accurate_over_the_f32_range() {
+        let Some(gpu) = test_gpu("gemm_gelu_erf_is_accurate_over_the_f32_range") else {
+            return;
+        };
+        // GELU of each input through a 1×1 product with weight 1: gelu(v) = 0.5·v·(1 + erf(v/√2)).
+        let mut v: Vec<f32> = (-400_000..=400_000).map(|i| i as f32 * 2.5e-5).collect();
+        let mut e = 1e-30f32;
+        while e < 1e30 {
+            v.extend([e, -e]);
+            e *= 1.37;
+        }
+        let n = v.len();
+        let xb = gpu.upload("x", &strided(&v, n, 1, 4, 0)).unwrap();
+        let wb = gpu
+            .upload("w", &[1.0, f32::NAN, f32::NAN, f32::NAN])
+            .unwrap();
+        let yb = gpu.upload("y", &vec![f32::NAN; n]).unwrap();
+        let gemm = Gemm::new(&gpu).unwrap();
+        run(&gpu, |rec| {
+            let ops = GemmOperands {
+                x: &xb,
+                w: &wb,
+                bias: None,
+                y: &yb,
+            };
+            let shape = GemmShape::packed(n, 1, 1, 1, 0, Epilogue::Gelu);
+            gemm.record(rec, ops, &shape).unwrap();
+        });
+        let got = gpu.read(&yb, n).unwrap();
+        // Error budget: erf below 1e-7 absolute (scaled by 0.5·|v| in GELU), the f32 rounding of
+        // `1 + erf` (half an ulp of a value in [0, 2], 6e-8, also scaled) and of the products
+        // (two ulps of the result).
+        let mut worst_erf = 0f64;
+        for (x, g) in v.iter().zip(&got) {
+            let x = *x as f64;
+            let want = 0.5 * x * (1.0 + libm::erf(x / std::f64::consts::SQRT_2));
+            let err = (*g as f64 - want).abs();
+            let ulp = (want.abs() * f32::EPSILON as f64).max(f32::MIN_POSITIVE as f64);
+            let tol = 0.5 * x.abs() * (1e-7 + 6e-8) + 2.0 * ulp;
+            assert!(
+                err <= tol,
+                "gelu({x}): gpu {g} want {want} err {err:e} tol {tol:e}"
+            );
+            if x.abs() > 1e-3 {
+                worst_erf = worst_erf.max((err - 2.0 * ulp).max(0.0) / (0.5 * x.abs()));
+            }
+        }
+        println!("gelu: worst implied erf error {worst_erf:.2e} (budget 1e-7 + 6e-8 rounding)");
+    }
+
+    /// A buffer the device holds but cannot bind whole as a storage buffer (lavapipe: 128 MiB
+    /// of at most 2 GiB), given to a kernel: an `Error::Backend` naming the kernel, the size and
+    /// the limit, not wgpu's panic.
+    #[test]
+    fn a_buffer_over_the_binding_limit_is_an_error_naming_size_and_limit() {
+        let name = "a_buffer_over_the_binding_limit_is_an_error_naming_size_and_limit";
+        let Some(gpu) = test_gpu(name) else {
+            return;
+        };
+        let limits = gpu.limits().clone();
+        let bind = limits.max_storage_buffer_binding_size;
+        if bind >= limits.max_buffer_size || bind > 1 << 30 {
+            println!("binding limit {bind} B: too large to allocate past here, not checked");
+            return;
+        }
+        let gemm = Gemm::new(&gpu).unwrap();
+        let x = gpu.upload("x", &[1.0; 4]).unwrap();
+        let wide = gpu.zeroed("wide", (bind / 4 + 1) as usize).unwrap();
+        let mut cache = BindCache::default();
+        let mut uniforms = Uniforms::new(&gpu, 4).unwrap();
+        let mut rec = Recorder::new(&gpu, &mut cache, &mut uniforms);
+        let ops = GemmOperands {
+            x: &x,
+            w: &x,
+            bias: None,
+            y: &wide,
+        };
+        let shape = GemmShape::packed(1, 1, 4, 1, 0, Epilogue::Store);
+        let reason = match gemm.record(&mut rec, ops, &shape) {
+            Err(crate::Error::Backend { backend, reason }) if backend == "gpu" => reason,
+            other => panic!("expected a GPU backend error, got {other:?}"),
+        };
+        println!("oversized binding: {reason}");
+        for part in [
+            "kernel `gemm_".to_string(),
+            (bind + 4).to_string(),
+            format!("max_storage_buffer_binding_size of {bind}"),
+        ] {
+            assert!(reason.contains(&part), "`{part}` missing from: {reason}");
+        }
     }
 }

@@ -26,6 +26,8 @@ pub(crate) mod layout;
 pub mod norm;
 mod record;
 pub(crate) mod scratch;
+#[cfg(test)]
+pub(crate) mod testing;
 mod weights;
 
 pub use context::{ADAPTER_ENV, Gpu, Needs};

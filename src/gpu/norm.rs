@@ -176,8 +176,28 @@ impl Norm {
 
 #[cfg(test)]
 mod tests {
+    //! The uniform layout against the WGSL, and the kernels against the CPU's `layer_norm` and
+    //! `rms_norm`.
+    //!
+    //! Twin tests: the kernels against their CPU twins (`cpu::gemm`, `cpu::ops`) on random inputs
+    //! with odd sizes. Output buffers (and the padding lanes of vec4-read operands) are poisoned
+    //! with NaN before each run, so an element the kernel fails to write, or a padding value it
+    //! wrongly reads, fails the comparison.
+    //!
+    //! Tolerances: the two sides sum in different orders, and the error of an f32 sum of `K`
+    //! terms with a different order is about `ε·sqrt(K)` times the sum of the terms' magnitudes
+    //! (`ε = 1.19e-7`, random-walk rounding). The bounds below are `1e-6·sqrt(K)` (about
+    //! 8ε·sqrt(K)) times that magnitude: loose enough for any summation order, tight enough that a
+    //! wrong index, a dropped bias or a missing term (errors of the order of the values
+    //! themselves) fails.
+
     use super::*;
+    use crate::cpu::ops;
     use crate::gpu::layout::assert_wgsl_layout;
+    use crate::gpu::testing::{random, run, strided, test_gpu};
+    use crate::model::weights;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
 
     /// The uniform `Params` the normalisation kernels read.
     #[test]
@@ -201,5 +221,88 @@ mod tests {
                 _pad1: _pad[1],
             }
         );
+    }
+
+    #[test]
+    fn norms_match_cpu_on_strided_rows() {
+        let Some(gpu) = test_gpu("norms_match_cpu_on_strided_rows") else {
+            return;
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let shapes = [(1, 1), (7, 33), (9001, 64), (30, 512), (5, 130)];
+        let variants = [Style::Shared, Style::Direct];
+        let cases = variants.into_iter().flat_map(|v| shapes.map(|s| (v, s)));
+        for (variant, (rows, width)) in cases {
+            let norm = Norm::with_variant(&gpu, variant).unwrap();
+            for kind in [NormKind::Layer, NormKind::Rms] {
+                let (ldx, x_off, ldy, y_off) = (width + 3, 2, width + 5, 1);
+                // Values with an offset so LayerNorm's mean matters.
+                let x: Vec<f32> = random(&mut rng, rows * width)
+                    .into_iter()
+                    .map(|v| 3.0 * v + 0.5)
+                    .collect();
+                let nw = weights::Norm {
+                    weight: random(&mut rng, width),
+                    bias: (kind == NormKind::Layer).then(|| random(&mut rng, width)),
+                };
+                let mut want = vec![0f32; rows * width];
+                match kind {
+                    NormKind::Layer => ops::layer_norm(&x, &nw, &mut want),
+                    NormKind::Rms => {
+                        want.copy_from_slice(&x);
+                        ops::rms_norm(&mut want, width, &nw);
+                    }
+                }
+                let xb = gpu
+                    .upload("x", &strided(&x, rows, width, ldx, x_off))
+                    .unwrap();
+                let gb = gpu.upload("gamma", &nw.weight).unwrap();
+                let bb = nw.bias.as_ref().map(|b| gpu.upload("beta", b).unwrap());
+                let yb = gpu
+                    .upload("y", &vec![f32::NAN; y_off + rows * ldy])
+                    .unwrap();
+                run(&gpu, |rec| {
+                    let ops = NormOperands {
+                        x: &xb,
+                        weight: &gb,
+                        bias: bb.as_ref(),
+                        y: &yb,
+                    };
+                    let shape = NormShape {
+                        kind,
+                        rows,
+                        width,
+                        ldx,
+                        x_off,
+                        ldy,
+                        y_off,
+                    };
+                    norm.record(rec, ops, &shape).unwrap();
+                });
+                let got = gpu.read(&yb, y_off + rows * ldy).unwrap();
+                // Mean and variance are sums of `width` terms: relative error ≈ ε·sqrt(width) of
+                // the normalised value (|value| + |bias| bounds the magnitudes involved).
+                let tol = 1e-6 * (width as f64).sqrt();
+                for r in 0..rows {
+                    for c in 0..ldy {
+                        let g = got[y_off + r * ldy + c];
+                        if c >= width {
+                            assert!(
+                                g.is_nan(),
+                                "{variant:?} {kind:?} {rows}×{width}: gap ({r},{c}) written"
+                            );
+                            continue;
+                        }
+                        let w = want[r * width + c] as f64;
+                        let b = nw.bias.as_ref().map_or(0.0, |b| b[c].abs() as f64);
+                        let err = (g as f64 - w).abs();
+                        assert!(
+                            err <= tol * (w.abs() + b + 1.0),
+                            "{variant:?} {kind:?} {rows}×{width} ({r},{c}): gpu {g} cpu {w} err {err:e}"
+                        );
+                    }
+                }
+            }
+        }
     }
 }
