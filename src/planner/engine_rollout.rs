@@ -63,7 +63,8 @@ impl Normaliser {
         }
     }
 
-    fn action(&self, u: [f32; 2]) -> [f32; 2] {
+    /// An action in model units (the resident `futures` kernel's twin).
+    pub(crate) fn action(&self, u: [f32; 2]) -> [f32; 2] {
         [
             (u[0] - self.action_mean[0]) / self.action_std[0],
             (u[1] - self.action_mean[1]) / self.action_std[1],
@@ -80,7 +81,8 @@ impl Normaliser {
         std::array::from_fn(|i| d[i] * self.pose_scale[i])
     }
 
-    fn patch(&self, p: f32) -> f32 {
+    /// A patch value in model units (the resident `normalise` kernel's twin).
+    pub(crate) fn patch(&self, p: f32) -> f32 {
         (p - self.patch_mean) / self.patch_std
     }
 }
@@ -276,24 +278,20 @@ impl RolloutModel for EngineRollout {
             let pred = self.engine.decode_lenient(&ctx, &futs, k)?;
             lap(&mut timing.decode_ms);
             let last = c + 1 == horizon / p;
-            for kk in 0..k {
-                let mut pose = current[kk];
-                for j in 0..p {
-                    let row = &pred.poses[(kk * p + j) * 6..(kk * p + j + 1) * 6];
-                    let next = pose.integrate(self.norm.delta_out(row), self.frame);
-                    dead[kk] |= !next.is_finite();
-                    pose = if dead[kk] {
-                        Pose::from_array([f32::NAN; 6])
-                    } else {
-                        next
-                    };
-                    out[kk * horizon + c * p + j] = pose;
-                    // A dead candidate (its prediction went non-finite) keeps finite inputs
-                    // for the other candidates' sake; its poses stay NaN, so its cost does.
-                    new_poses[kk * p + j] = if dead[kk] { state.pose } else { pose };
-                }
-                current[kk] = pose;
-            }
+            let at = Chunk {
+                p,
+                horizon,
+                chunk: c,
+                start: state.pose,
+            };
+            integrate_chunk(
+                &self.norm,
+                self.frame,
+                at,
+                &pred.poses,
+                (&mut current, &mut dead),
+                (out, &mut new_poses),
+            );
             if last {
                 lap(&mut timing.other_ms);
                 break;
@@ -318,7 +316,7 @@ impl RolloutModel for EngineRollout {
                 actions: &futures,
                 dead: &dead,
             };
-            self.slide(src, dst, &slid);
+            slide_windows((cfg.history_len, p, ss), src, dst, &slid);
             cur = Some(next);
             lap(&mut timing.other_ms);
             ctx = self.engine.encode(&bufs[next].history(k))?;
@@ -360,54 +358,102 @@ impl RolloutModel for EngineRollout {
     }
 }
 
-impl EngineRollout {
-    /// Writes into `w` the windows after one chunk: each candidate's last `T − P` steps of
-    /// `old` (the shared window's when `shared`), then the `P` new steps: patch cut at the new
-    /// pose, the action that led there, the predicted delta (all in model units).
-    fn slide(&self, old: &Windows, w: &mut Windows, new: &Slide<'_>) {
-        let cfg = self.engine.config();
-        let (t, p, s) = (cfg.history_len, cfg.pred_len, cfg.patch_size);
-        let (ss, k) = (s * s, new.k);
-        let keep = t.saturating_sub(p);
-        let fresh = t - keep;
-        // Every value is overwritten below: resizing only allocates on first use.
-        w.patches.resize(k * t * ss, 0.0);
-        w.actions.resize(k * t * 2, 0.0);
-        w.deltas.resize(k * t * 6, 0.0);
-        // One candidate's window of one input: its last `keep` steps, then the fresh ones.
-        let slide = |dst: &mut [f32], prev: &[f32], add: &[f32], kk: usize, width: usize| {
-            let o = if new.shared { 0 } else { kk };
-            let dst = &mut dst[kk * t * width..(kk + 1) * t * width];
-            let prev = &prev[o * t * width..(o + 1) * t * width];
-            dst[..keep * width].copy_from_slice(&prev[(t - keep) * width..]);
-            let add = &add[kk * p * width..(kk + 1) * p * width];
-            dst[keep * width..].copy_from_slice(&add[(p - fresh) * width..]);
-        };
-        for (kk, &dead) in new.dead.iter().enumerate().take(k) {
-            slide(&mut w.patches, &old.patches, new.patches, kk, ss);
-            slide(&mut w.actions, &old.actions, new.actions, kk, 2);
-            slide(&mut w.deltas, &old.deltas, new.deltas, kk, 6);
-            if dead {
-                w.deltas[kk * t * 6..(kk + 1) * t * 6].fill(0.0);
-            }
+/// Where one chunk's poses go: `P` steps per chunk, `N` per candidate, this chunk's index and
+/// the pose the rollouts start from.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Chunk {
+    pub(crate) p: usize,
+    pub(crate) horizon: usize,
+    pub(crate) chunk: usize,
+    pub(crate) start: Pose,
+}
+
+/// One chunk's predicted deltas (`[K·P, 6]`, model units) de-normalised and integrated from each
+/// candidate's `current` pose into its `[N]` trajectory in `out` (the CPU twin of the resident
+/// `integrate` kernel). A candidate whose pose goes non-finite is `dead` from there on: its
+/// poses are NaN, so its cost is, and the poses its next patches are cut at (`cut_at`, `[K·P]`)
+/// are the start pose, so the other candidates' inputs stay finite.
+pub(crate) fn integrate_chunk(
+    norm: &Normaliser,
+    frame: DeltaFrame,
+    at: Chunk,
+    deltas: &[f32],
+    (current, dead): (&mut [Pose], &mut [bool]),
+    (out, cut_at): (&mut [Pose], &mut [Pose]),
+) {
+    let Chunk {
+        p,
+        horizon,
+        chunk: c,
+        start,
+    } = at;
+    for (kk, (pose, dead)) in current.iter_mut().zip(dead.iter_mut()).enumerate() {
+        for j in 0..p {
+            let row = &deltas[(kk * p + j) * 6..(kk * p + j + 1) * 6];
+            let next = pose.integrate(norm.delta_out(row), frame);
+            *dead |= !next.is_finite();
+            *pose = if *dead {
+                Pose::from_array([f32::NAN; 6])
+            } else {
+                next
+            };
+            out[kk * horizon + c * p + j] = *pose;
+            cut_at[kk * p + j] = if *dead { start } else { *pose };
         }
     }
 }
 
-/// One chunk's new steps for [`EngineRollout::slide`] (model units).
-struct Slide<'a> {
+/// Writes into `w` the windows after one chunk (`T` slots, chunk `P`, `S²` values per patch):
+/// each candidate's last `T − P` steps of `old` (the shared window's when `shared`), then the
+/// `P` new steps: patch cut at the new pose, the action that led there, the predicted delta (all
+/// in model units); a dead candidate's deltas are zeroed. The CPU twin of the resident `slide`
+/// kernel.
+pub(crate) fn slide_windows(
+    (t, p, ss): (usize, usize, usize),
+    old: &Windows,
+    w: &mut Windows,
+    new: &Slide<'_>,
+) {
+    let k = new.k;
+    let keep = t.saturating_sub(p);
+    let fresh = t - keep;
+    // Every value is overwritten below: resizing only allocates on first use.
+    w.patches.resize(k * t * ss, 0.0);
+    w.actions.resize(k * t * 2, 0.0);
+    w.deltas.resize(k * t * 6, 0.0);
+    // One candidate's window of one input: its last `keep` steps, then the fresh ones.
+    let slide = |dst: &mut [f32], prev: &[f32], add: &[f32], kk: usize, width: usize| {
+        let o = if new.shared { 0 } else { kk };
+        let dst = &mut dst[kk * t * width..(kk + 1) * t * width];
+        let prev = &prev[o * t * width..(o + 1) * t * width];
+        dst[..keep * width].copy_from_slice(&prev[(t - keep) * width..]);
+        let add = &add[kk * p * width..(kk + 1) * p * width];
+        dst[keep * width..].copy_from_slice(&add[(p - fresh) * width..]);
+    };
+    for (kk, &dead) in new.dead.iter().enumerate().take(k) {
+        slide(&mut w.patches, &old.patches, new.patches, kk, ss);
+        slide(&mut w.actions, &old.actions, new.actions, kk, 2);
+        slide(&mut w.deltas, &old.deltas, new.deltas, kk, 6);
+        if dead {
+            w.deltas[kk * t * 6..(kk + 1) * t * 6].fill(0.0);
+        }
+    }
+}
+
+/// One chunk's new steps for [`slide_windows`] (model units).
+pub(crate) struct Slide<'a> {
     /// Candidates.
-    k: usize,
+    pub(crate) k: usize,
     /// Whether the old window is the shared batch-1 one.
-    shared: bool,
+    pub(crate) shared: bool,
     /// `[K, P, S, S]` patches cut at the new poses.
-    patches: &'a [f32],
+    pub(crate) patches: &'a [f32],
     /// `[K, P, 6]` predicted deltas.
-    deltas: &'a [f32],
+    pub(crate) deltas: &'a [f32],
     /// `[K, P, 2]` the actions that led there.
-    actions: &'a [f32],
+    pub(crate) actions: &'a [f32],
     /// Candidates whose prediction went non-finite.
-    dead: &'a [bool],
+    pub(crate) dead: &'a [bool],
 }
 
 /// What the model says when asked directly for actions (IKD, BC) for one robot.
