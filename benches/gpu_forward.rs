@@ -9,11 +9,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use vertiformer::gpu::gemm::{Gemm, GemmOperands, GemmShape, pad4};
-use vertiformer::gpu::{BindCache, Gpu, Recorder, Uniforms};
-use vertiformer::model::ops::Epilogue;
+use vertiformer::bench_support::GemmBench;
+use vertiformer::gpu::Gpu;
 use vertiformer::model::{Preset, Weights, random};
 use vertiformer::{Backend, Engine};
 
@@ -84,49 +81,27 @@ fn forward(c: &mut Criterion, gpu: bool) {
 fn gemm(c: &mut Criterion, gpu: &Gpu) {
     const M: usize = 9000;
     const K: usize = 512;
-    let kernel = Gemm::new(gpu).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let mut random =
-        |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
-    let x = gpu.upload("x", &random(M * pad4(K))).unwrap();
     let mut g = c.benchmark_group("gpu_gemm");
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(5));
     for n in [512usize, 1536] {
-        let w = gpu.upload("w", &random(n * pad4(K))).unwrap();
-        let b = gpu.upload("b", &random(n)).unwrap();
-        let y = gpu.zeroed("y", M * n).unwrap();
-        let shape = GemmShape::packed(M, n, K, n, 0, Epilogue::Store);
-        let ops = GemmOperands {
-            x: &x,
-            w: &w,
-            bias: Some(&b),
-            y: &y,
-        };
-        let mut cache = BindCache::default();
-        let mut uniforms = Uniforms::new(gpu, 1).unwrap();
-        let mut once = || {
-            let mut rec = Recorder::new(gpu, &mut cache, &mut uniforms);
-            kernel.record(&mut rec, ops, &shape).unwrap();
-            rec.submit_and_wait().unwrap();
-        };
+        let mut kernel = GemmBench::new(gpu, (M, n, K), 3).unwrap();
+        let variant = kernel.variant();
+        let mut once = || kernel.run().unwrap();
         let flop = 2 * (M * n * K) as u64;
         g.throughput(Throughput::Elements(flop));
         // Every timed run, warm-up included, for one GFLOP/s figure per size.
         let (mut runs, mut took) = (0u64, Duration::ZERO);
-        g.bench_function(
-            BenchmarkId::new(format!("{:?}", kernel.variant()), n),
-            |bch| {
-                bch.iter_custom(|iters| {
-                    let start = Instant::now();
-                    (0..iters).for_each(|_| once());
-                    let t = start.elapsed();
-                    (runs, took) = (runs + iters, took + t);
-                    t
-                })
-            },
-        );
+        g.bench_function(BenchmarkId::new(variant.as_str(), n), |bch| {
+            bch.iter_custom(|iters| {
+                let start = Instant::now();
+                (0..iters).for_each(|_| once());
+                let t = start.elapsed();
+                (runs, took) = (runs + iters, took + t);
+                t
+            })
+        });
         let gflops = flop as f64 * runs as f64 / took.as_secs_f64() / 1e9;
         println!("gpu_gemm M={M} N={n} K={K}: {gflops:.1} GFLOP/s (mean of {runs} runs)");
     }

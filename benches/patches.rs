@@ -1,16 +1,16 @@
 //! Terrain patch extraction for 1000 poses at the paper's patch size, on the CPU
-//! (`planner::cut_patches`, threads over the poses) and on the GPU (`planner::resident::patch::Patches`: one
-//! dispatch into a resident output buffer, and the one-shot `cut` with its pose upload and
-//! readback). Without a GPU adapter the GPU cases are skipped and the bench says why.
+//! (`planner::cut_patches`, threads over the poses) and on the GPU (the crate-private patch
+//! kernel through `bench_support::PatchBench`: one dispatch into a resident output buffer, and
+//! the one-shot cut with its pose upload and readback). Without a GPU adapter the GPU cases are skipped and the bench says why.
 
 use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vertiformer::gpu::{BindCache, Gpu, Recorder, Uniforms};
+use vertiformer::bench_support::PatchBench;
+use vertiformer::gpu::Gpu;
 use vertiformer::model::Preset;
-use vertiformer::planner::resident::patch::{GpuMap, PatchOperands, PatchShape, Patches};
 use vertiformer::planner::{ElevationMap, Fill, PatchSpec, Pose, cut_patches};
 
 /// Poses per batch (the planner's K).
@@ -61,28 +61,9 @@ fn bench(c: &mut Criterion) {
     match Gpu::new() {
         Ok(gpu) => {
             println!("patches: GPU adapter {}", gpu.describe());
-            let kernel = Patches::new(&gpu).unwrap();
-            let gmap = GpuMap::new(&gpu, &map).unwrap();
-            let pose_buf = gpu.upload("poses", bytemuck::cast_slice(&poses)).unwrap();
-            let out_buf = gpu.zeroed("patches", POSES * spec.values()).unwrap();
-            let ops = PatchOperands {
-                map: &gmap,
-                poses: &pose_buf,
-                out: &out_buf,
-            };
-            let shape = PatchShape::packed(POSES, spec);
-            let mut cache = BindCache::default();
-            let mut uniforms = Uniforms::new(&gpu, 1).unwrap();
-            g.bench_function("gpu_dispatch", |b| {
-                b.iter(|| {
-                    let mut rec = Recorder::new(&gpu, &mut cache, &mut uniforms);
-                    kernel.record(&mut rec, ops, &shape).unwrap();
-                    rec.submit_and_wait().unwrap();
-                })
-            });
-            g.bench_function("gpu_one_shot", |b| {
-                b.iter(|| kernel.cut(&gpu, &gmap, &poses, &spec).unwrap())
-            });
+            let mut kernel = PatchBench::new(&gpu, &map, &poses, spec).unwrap();
+            g.bench_function("gpu_dispatch", |b| b.iter(|| kernel.dispatch().unwrap()));
+            g.bench_function("gpu_one_shot", |b| b.iter(|| kernel.one_shot().unwrap()));
         }
         Err(e) => println!("patches: skipping the GPU cases: no usable adapter ({e})"),
     }

@@ -42,6 +42,8 @@
 //! # Ok::<(), vertiformer::Error>(())
 //! ```
 
+#[doc(hidden)]
+pub mod bench_support;
 pub mod budget;
 pub mod cpu;
 pub mod engine;

@@ -1,29 +1,30 @@
 //! The GPU path: our own WGSL compute kernels (`shaders/`) run through wgpu.
 //!
-//! [`Gpu`] opens the adapter; each kernel family ([`gemm`], [`norm`], [`attention`], [`embed`])
-//! owns its pipeline, bind group layout and dispatch shape and checks every call against its
-//! buffers; a [`Recorder`] gathers the dispatches of one submission into one compute pass, with
-//! their parameters in one uniform buffer and bind groups created once ([`BindCache`]).
-//! [`GpuModel`] runs the whole forward with them, mirroring the CPU path's `CpuModel`.
+//! [`Gpu`] opens the adapter; each kernel family (the crate-private `gemm`, `norm`, `attention`
+//! and `embed`, each tested there against its CPU twin) owns its pipeline, bind group layout and
+//! dispatch shape and checks every call against its buffers; a `Recorder` gathers the
+//! dispatches of one submission into one compute pass, with their parameters in one uniform
+//! buffer and bind groups created once (`BindCache`). [`GpuModel`] runs the whole forward with
+//! them, mirroring the CPU path's `CpuModel`.
 //!
 //! This module knows nothing of the planner above it: the GPU-resident MPPI cycle and its
 //! kernels (`crate::planner::resident`) are built over the device interface it exposes to the
-//! crate ([`Gpu`], [`Recorder`], the kernel and scratch types, the model's recording entry
+//! crate ([`Gpu`], `Recorder`, the kernel and scratch types, the model's recording entry
 //! points).
 //!
 //! wgpu's errors (a refused shader or pipeline, a buffer over the device's limits, running out
 //! of device memory, a lost device) come back as [`crate::Error::Backend`] naming the kernel,
 //! buffer or submission at fault, never as a panic: see [`context`].
 
-pub mod attention;
+pub(crate) mod attention;
 pub mod context;
-pub mod embed;
+pub(crate) mod embed;
 pub mod forward;
-pub mod gemm;
+pub(crate) mod gemm;
 pub(crate) mod kernel;
 #[cfg(test)]
 pub(crate) mod layout;
-pub mod norm;
+pub(crate) mod norm;
 mod record;
 pub(crate) mod scratch;
 #[cfg(test)]
@@ -32,7 +33,6 @@ mod weights;
 
 pub use context::{ADAPTER_ENV, Gpu, Needs};
 pub use forward::{GpuContext, GpuModel};
-pub use kernel::{BindCache, Recorder, Style, Uniforms};
 
 /// A shader file and the entry points the kernels use.
 #[derive(Debug, Clone, Copy)]

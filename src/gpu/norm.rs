@@ -110,11 +110,6 @@ impl Norm {
         })
     }
 
-    /// The variant in use.
-    pub fn variant(&self) -> Style {
-        self.variant
-    }
-
     /// Records one normalisation after checking the layout against the buffers' sizes.
     pub fn record(
         &self,

@@ -1,5 +1,5 @@
 //! Terrain patches: the `S×S` height samples under a robot that the model reads (SPEC §6–7), cut
-//! on the CPU here and on the GPU by `shaders/patch.wgsl` ([`crate::planner::resident::patch`]) with the same
+//! on the CPU here and on the GPU by `shaders/patch.wgsl` (`planner::resident::patch`) with the same
 //! f32 formula.
 //!
 //! # Convention

@@ -6,15 +6,15 @@
 //!
 //! Per cycle the host uploads only the noise (from [`crate::planner::mppi::sample_noise`], so both backends see the
 //! same), the nominal sequence and the robot's normalised batch-1 window; the start pose travels
-//! in the kernels' parameters and the map lives on the device ([`GpuMap`], uploaded once).
+//! in the kernels' parameters and the map lives on the device (`GpuMap`, uploaded once).
 //! The chain runs over the engine's own scratch buffers (its lock is held for the cycle) with
 //! the window in the scratch's padded row layout, as [`EngineRollout`] lays it out on the CPU:
 //! history slot `t` = (patch at pose `t`, action into pose `t`, delta into pose `t`), chunk 0
 //! encoded once at batch 1 and decoded with the shared context, dead candidates kept out of the
 //! others' inputs.
 
-pub mod kernels;
-pub mod patch;
+pub(crate) mod kernels;
+pub(crate) mod patch;
 
 /// The planner's shaders (validated without a device by `tests/shaders_validate.rs`).
 pub const SHADERS: &[Shader] = &[

@@ -140,11 +140,6 @@ impl GpuMap {
             },
         })
     }
-
-    /// The device buffer of heights (`rows × cols`, unknown cells as a sentinel).
-    pub fn heights(&self) -> &wgpu::Buffer {
-        &self.heights
-    }
 }
 
 /// The buffers of one patch cut.
