@@ -28,7 +28,13 @@ fn load() -> Arc<Weights> {
     assert!(report.warnings().is_empty(), "{:?}", report.warnings());
     let c = w.config;
     assert_eq!(
-        (c.d_model, c.nhead, c.dim_feedforward, c.encoder_layers, c.decoder_layers),
+        (
+            c.d_model,
+            c.nhead,
+            c.dim_feedforward,
+            c.encoder_layers,
+            c.decoder_layers
+        ),
         (32, 4, 48, 2, 2)
     );
     assert_eq!((c.history_len, c.pred_len, c.patch_size), (6, 3, 8));

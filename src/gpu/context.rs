@@ -401,7 +401,7 @@ impl Gpu {
     }
 
     /// Whether the device writes timestamp queries (`wgpu::Features::TIMESTAMP_QUERY`), which
-    /// [`crate::gpu::Recorder::finish_timed`] uses to time the parts of one submission.
+    /// the recorder uses to time the parts of one submission (a profiled planning cycle).
     pub fn has_timestamps(&self) -> bool {
         self.timestamps
     }
@@ -488,4 +488,23 @@ fn f32_bytes(len: usize) -> Option<u64> {
 /// Usage of every storage buffer: bound to kernels, written from the host, copied.
 fn storage_usage() -> wgpu::BufferUsages {
     wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::COPY_SRC
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::testing::test_gpu;
+
+    #[test]
+    fn naming_an_absent_adapter_is_a_clear_backend_error() {
+        if test_gpu("naming_an_absent_adapter_is_a_clear_backend_error").is_none() {
+            return;
+        }
+        let err = Gpu::with_adapter(Some("no-such-adapter-anywhere")).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("no-such-adapter-anywhere") && msg.contains("found"),
+            "{msg}"
+        );
+    }
 }
