@@ -57,16 +57,25 @@ pub trait TrajectoryCost: Send + Sync {
 }
 
 impl TrajectoryCost for CostWeights {
+    /// A trajectory with a non-finite pose component, or whose cost overflows, costs NaN
+    /// (weight 0: a dead candidate), as the GPU's cost kernel has it; the distance is
+    /// `sqrt(dx² + dy²)` as there, so both backends agree on which candidates are dead.
     fn cost(&self, ctx: &CostContext<'_>, poses: &[Pose], _controls: &[[f32; 2]]) -> f32 {
-        let dist = |p: &Pose| (p.x - ctx.goal[0]).hypot(p.y - ctx.goal[1]);
+        let dist = |p: &Pose| {
+            let (dx, dy) = (p.x - ctx.goal[0], p.y - ctx.goal[1]);
+            (dx * dx + dy * dy).sqrt()
+        };
         let mut s = 0.0;
+        let mut finite = true;
         for p in poses {
+            finite &= p.is_finite();
             s += self.goal * dist(p) + self.roll * p.roll.abs() + self.pitch * p.pitch.abs();
             if !ctx.map.contains(p.x, p.y) {
                 s += self.off_map;
             }
         }
-        s + poses.last().map_or(0.0, |p| self.terminal * dist(p))
+        let s = s + poses.last().map_or(0.0, |p| self.terminal * dist(p));
+        if finite && s.is_finite() { s } else { f32::NAN }
     }
 }
 

@@ -1280,10 +1280,12 @@ mod tests {
             })
             .collect();
         // On the map's edges (inside), dead from step 2 on (NaN poses, as integrate writes),
-        // and an infinite x.
+        // an infinite x, a NaN height alone, and a distance whose square overflows.
         (poses[0].x, poses[1].y) = (2.0, -1.0);
         poses[d.n + 2..2 * d.n].fill(Pose::from_array([f32::NAN; 6]));
         poses[2 * d.n + 4].x = f32::INFINITY;
+        poses[3 * d.n + 1].z = f32::NAN;
+        poses[4 * d.n + 5].x = 1e20;
         let ctx = CostContext {
             map: &map,
             goal,
@@ -1311,13 +1313,11 @@ mod tests {
                 .all(|v| v.is_nan())
         );
         let got = &got[out_off..out_off + d.k];
-        // A non-finite cost is NaN on the GPU, NaN or +∞ on the CPU: both weigh 0.
-        assert!(want[1].is_nan() && want[2] == f32::INFINITY && want[0].is_finite());
-        for (g, w) in got.iter().zip(&want) {
-            assert!(
-                w.is_finite() || g.is_nan(),
-                "non-finite cost: gpu {g}, cpu {w}"
-            );
+        // A trajectory with a non-finite pose component, or a cost that overflows, is dead
+        // (NaN) on both backends, the same candidates.
+        assert!(want[0].is_finite() && want[1..5].iter().all(|c| c.is_nan()));
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert_eq!(g.is_nan(), w.is_nan(), "candidate {i}: gpu {g}, cpu {w}");
         }
         let finite = |v: &[f32]| -> Vec<f32> {
             v.iter()
@@ -1325,10 +1325,10 @@ mod tests {
                 .map(|(g, w)| if w.is_finite() { *g } else { f32::NAN })
                 .collect()
         };
-        // Every term is non-negative, so the cost S bounds every partial sum and term. Per
-        // step, `sqrt(dx² + dy²)` differs from `hypot` by up to 2 ulp, and up to 6 roundings
-        // (the products and sums, which may be fused) may differ, each by at most ε·S:
-        // 8ε·S per step, N + 1 terms.
+        // Every term is non-negative, so the cost S bounds every partial sum and term. Both
+        // sides compute `sqrt(dx² + dy²)` (WGSL's sqrt within 1 ulp of the correctly rounded
+        // one Rust's is), and up to 6 roundings (the products and sums, which may be fused)
+        // may differ, each by at most ε·S: 8ε·S per step, N + 1 terms.
         let tol = |i: usize| 8.0 * (d.n + 1) as f64 * EPS * f64::from(want[i]).abs();
         assert_within("cost", &finite(got), &finite(&want), tol);
     }
