@@ -15,6 +15,7 @@ pub mod kinematic;
 pub mod mppi;
 pub mod patch;
 pub mod pose;
+pub mod pursuit;
 pub mod render;
 pub mod resident;
 pub mod rollout;
@@ -32,6 +33,7 @@ pub use mppi::{
 };
 pub use patch::{PatchSpec, cut_patch, cut_patches};
 pub use pose::{DeltaFrame, Pose};
+pub use pursuit::PurePursuit;
 pub use rollout::{RolloutModel, RolloutTiming};
 pub use state::{HistoryWindow, RobotState};
 pub use terrain::{ElevationMap, Fill};

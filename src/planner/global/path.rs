@@ -136,6 +136,21 @@ impl GlobalPath {
             .collect())
     }
 
+    /// The point at arc length `s` (clamped to the path), and the direction of the segment it
+    /// lies on (`None` on a one-point path).
+    pub fn point_at(&self, s: f32) -> ([f32; 2], Option<f32>) {
+        let segments = self.waypoints.len() - 1;
+        if segments == 0 {
+            return (self.waypoints[0], None);
+        }
+        let s = s.clamp(0.0, self.length());
+        let i = (self.along.partition_point(|&a| a <= s) - 1).min(segments - 1);
+        let (a, b) = (self.waypoints[i], self.waypoints[i + 1]);
+        let t = ((s - self.along[i]) / (self.along[i + 1] - self.along[i])).clamp(0.0, 1.0);
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        ([a[0] + t * dx, a[1] + t * dy], Some(dy.atan2(dx)))
+    }
+
     /// Arc length of the point of the path closest to `pose` (the first such on ties).
     fn closest(&self, pose: &Pose, name: &str) -> Result<f32> {
         if !(pose.x.is_finite() && pose.y.is_finite()) {
@@ -162,18 +177,8 @@ impl GlobalPath {
 
     /// The pose at arc length `s` (0 ≤ s ≤ length).
     fn pose_at(&self, map: &ElevationMap, s: f32, from: &Pose) -> Pose {
-        let segments = self.waypoints.len() - 1;
-        let (x, y, yaw) = if segments == 0 {
-            let [x, y] = self.waypoints[0];
-            (x, y, from.yaw)
-        } else {
-            // The segment starting at or before `s` (the last one at the goal).
-            let i = (self.along.partition_point(|&a| a <= s) - 1).min(segments - 1);
-            let (a, b) = (self.waypoints[i], self.waypoints[i + 1]);
-            let t = ((s - self.along[i]) / (self.along[i + 1] - self.along[i])).clamp(0.0, 1.0);
-            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-            (a[0] + t * dx, a[1] + t * dy, dy.atan2(dx))
-        };
+        let ([x, y], heading) = self.point_at(s);
+        let yaw = heading.unwrap_or(from.yaw);
         let h = |dx: f32, dy: f32| map.height_at(x + dx, y + dy, from.z);
         let (cos, sin) = (yaw.cos(), yaw.sin());
         let d = self.baseline;
