@@ -11,10 +11,10 @@ use vertiformer::planner::drive::{Driver, Mode, Step};
 use vertiformer::planner::global::Traversability;
 use vertiformer::planner::render::{Scene, picture_size, render, save_png};
 use vertiformer::planner::terrain::{
-    DEFAULT_SCALE, DEFAULT_WORLD, MapOptions, RockTestbed, World, load_map,
+    DEFAULT_SCALE, DEFAULT_WORLD, Terrain, TerrainOptions, TerrainSpec,
 };
 use vertiformer::planner::{
-    Cost, DeltaFrame, ElevationMap, EngineRollout, MppiParams, PatchSpec, Pose, RobotState,
+    Cost, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Pose, RobotState,
 };
 use vertiformer::{Error, Result};
 
@@ -131,70 +131,12 @@ fn cycles(s: &str) -> std::result::Result<usize, String> {
 /// value in [−2π, 2π]; a larger one is degrees or a typo (and at 1e30 no f32 angle is left).
 const MAX_YAW: f32 = std::f32::consts::TAU;
 
-/// A terrain with its default start and goal, if it has them, and the files it was read from.
-struct Terrain {
-    name: String,
-    map: ElevationMap,
-    pair: Option<([f32; 2], [f32; 2])>,
-    files: Vec<PathBuf>,
-}
-
 fn terrain(args: &PlanArgs) -> Result<Terrain> {
     let spec = args.terrain.as_deref().unwrap_or(DEFAULT_WORLD);
-    let world = |w: World| {
-        let pair = w.pairs.first().map(|(s, g)| ([s[0], s[1]], [g[0], g[1]]));
-        Terrain {
-            name: format!(
-                "Verti-Bench {} ({}, scale {})",
-                w.name,
-                w.difficulty.name(),
-                args.scale
-            ),
-            map: w.map,
-            pair,
-            files: Vec::new(),
-        }
-    };
-    if let Some(rest) = spec.strip_prefix("rocks") {
-        let seed = match rest.strip_prefix(':') {
-            Some(s) => s
-                .parse()
-                .map_err(|_| Error::input("terrain", format!("`{s}` is not a seed")))?,
-            None if rest.is_empty() => args.seed,
-            None => {
-                return Err(Error::input(
-                    "terrain",
-                    format!("`{spec}`: use rocks[:SEED]"),
-                ));
-            }
-        };
-        let bed = RockTestbed::with_seed(seed);
-        let (s, g) = bed.start_goal();
-        return Ok(Terrain {
-            name: format!("rock testbed, seed {seed}"),
-            map: bed.generate()?,
-            pair: Some(([s[0], s[1]], [g[0], g[1]])),
-            files: Vec::new(),
-        });
-    }
-    let path = PathBuf::from(spec);
-    if spec.ends_with(".json") {
-        let mut t = world(World::load(&path, args.scale)?);
-        t.files = vec![World::heightmap_path(&path)?, path];
-        return Ok(t);
-    }
-    if !path.exists() {
-        return Ok(world(World::builtin(spec, args.scale)?));
-    }
-    let opts = MapOptions {
+    TerrainSpec::parse(spec)?.load(&TerrainOptions {
+        scale: args.scale,
         resolution: args.resolution,
-        ..MapOptions::default()
-    };
-    Ok(Terrain {
-        name: path.display().to_string(),
-        map: load_map(&path, &opts)?,
-        pair: None,
-        files: vec![path],
+        seed: args.seed,
     })
 }
 
@@ -255,7 +197,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         inputs.push(("--weights", w));
     }
     vertiformer::files::refuse_same_file("--out", &args.out, &inputs)?;
-    let (start, goal) = match (args.start, args.goal, t.pair) {
+    let (start, goal) = match (args.start, args.goal, t.pairs.first().copied()) {
         (Some(s), Some(g), _) => (s, g),
         (s, g, Some((ps, pg))) => {
             let goal = g.unwrap_or(pg);

@@ -4,9 +4,11 @@
 pub mod load;
 pub mod map;
 pub mod rocks;
+pub mod spec;
 pub mod verti_bench;
 
 pub use load::{MapOptions, load_map, save_safetensors};
 pub use map::{ElevationMap, Fill};
 pub use rocks::RockTestbed;
+pub use spec::{Terrain, TerrainOptions, TerrainSpec};
 pub use verti_bench::{DEFAULT_SCALE, DEFAULT_WORLD, Difficulty, World};

@@ -1,0 +1,201 @@
+//! Terrains as a command line names them (`rocks[:SEED]`, a built-in Verti-Bench world, a
+//! `worldN.json`, a heightmap file), loaded with their start/goal pairs: one parser for `plan`,
+//! `eval` and `collect`.
+
+use std::path::PathBuf;
+
+use crate::error::{Error, Result};
+use crate::planner::terrain::{ElevationMap, MapOptions, RockTestbed, World, load_map};
+
+/// One terrain of a `--terrain` argument.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum TerrainSpec {
+    /// A generated rock testbed (`rocks` takes the caller's default seed).
+    Rocks(Option<u64>),
+    /// A compiled-in Verti-Bench world (`world7`, `7`).
+    Builtin(String),
+    /// A Verti-Bench `worldN.json` with its heightmap.
+    World(PathBuf),
+    /// A heightmap file (`.npy`, `.safetensors`, `.png`, `.bmp`) without start/goal pairs.
+    Heightmap(PathBuf),
+}
+
+/// How to scale and read what a spec names.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TerrainOptions {
+    /// Verti-Bench scale factor (every length and height).
+    pub scale: f32,
+    /// Metres per cell of a heightmap file.
+    pub resolution: f32,
+    /// The seed of `rocks` without its own.
+    pub seed: u64,
+}
+
+/// A loaded terrain: its map, its start/goal pairs (`(x, y)` in metres) and the files it was
+/// read from (so that an output can be checked not to overwrite them).
+#[derive(Debug, Clone)]
+pub struct Terrain {
+    /// In words, for logs and tables.
+    pub name: String,
+    /// A short identifier (`world7`, `rocks:3`, the file name).
+    pub id: String,
+    /// The elevation map.
+    pub map: ElevationMap,
+    /// Start and goal pairs, as the terrain defines them.
+    pub pairs: Vec<([f32; 2], [f32; 2])>,
+    /// Files read.
+    pub files: Vec<PathBuf>,
+}
+
+impl TerrainSpec {
+    /// Parses one entry: `rocks`, `rocks:SEED`, a path ending in `.json`, an existing file, or
+    /// the name of a built-in world.
+    pub fn parse(s: &str) -> Result<TerrainSpec> {
+        if let Some(rest) = s.strip_prefix("rocks") {
+            return match rest.strip_prefix(':') {
+                Some(seed) => seed
+                    .parse()
+                    .map(|v| TerrainSpec::Rocks(Some(v)))
+                    .map_err(|_| {
+                        Error::input("terrain", format!("`{seed}` in `{s}` is not a seed"))
+                    }),
+                None if rest.is_empty() => Ok(TerrainSpec::Rocks(None)),
+                None => Err(Error::input("terrain", format!("`{s}`: use rocks[:SEED]"))),
+            };
+        }
+        let path = PathBuf::from(s);
+        if s.ends_with(".json") {
+            return Ok(TerrainSpec::World(path));
+        }
+        if path.exists() {
+            return Ok(TerrainSpec::Heightmap(path));
+        }
+        Ok(TerrainSpec::Builtin(s.to_string()))
+    }
+
+    /// Loads the terrain.
+    pub fn load(&self, o: &TerrainOptions) -> Result<Terrain> {
+        let world = |w: World, files: Vec<PathBuf>| Terrain {
+            name: format!(
+                "Verti-Bench {} ({}, scale {})",
+                w.name,
+                w.difficulty.name(),
+                o.scale
+            ),
+            id: w.name.clone(),
+            pairs: w
+                .pairs
+                .iter()
+                .map(|(s, g)| ([s[0], s[1]], [g[0], g[1]]))
+                .collect(),
+            map: w.map,
+            files,
+        };
+        Ok(match self {
+            TerrainSpec::Rocks(seed) => {
+                let seed = seed.unwrap_or(o.seed);
+                let bed = RockTestbed::with_seed(seed);
+                let (s, g) = bed.start_goal();
+                Terrain {
+                    name: format!("rock testbed, seed {seed}"),
+                    id: format!("rocks:{seed}"),
+                    map: bed.generate()?,
+                    pairs: vec![([s[0], s[1]], [g[0], g[1]])],
+                    files: Vec::new(),
+                }
+            }
+            TerrainSpec::Builtin(name) => world(World::builtin(name, o.scale)?, Vec::new()),
+            TerrainSpec::World(path) => {
+                let files = vec![World::heightmap_path(path)?, path.clone()];
+                world(World::load(path, o.scale)?, files)
+            }
+            TerrainSpec::Heightmap(path) => {
+                let opts = MapOptions {
+                    resolution: o.resolution,
+                    ..MapOptions::default()
+                };
+                Terrain {
+                    name: path.display().to_string(),
+                    id: path.file_name().map_or_else(
+                        || path.display().to_string(),
+                        |f| f.to_string_lossy().into(),
+                    ),
+                    map: load_map(path, &opts)?,
+                    pairs: Vec::new(),
+                    files: vec![path.clone()],
+                }
+            }
+        })
+    }
+}
+
+impl Terrain {
+    /// The pairs with every point moved at least `margin` metres inside the map's bounds
+    /// (clamped towards the interior): Verti-Bench's starts lie 0.14 m from the edge at scale
+    /// 1/32, where a robot would hang off the map.
+    pub fn pairs_inside(&self, margin: f32) -> Vec<([f32; 2], [f32; 2])> {
+        let [x0, y0, x1, y1] = self.map.bounds();
+        let inside = |p: [f32; 2]| {
+            let clamp = |v: f32, lo: f32, hi: f32| {
+                if lo <= hi {
+                    v.clamp(lo, hi)
+                } else {
+                    0.5 * (lo + hi)
+                }
+            };
+            [
+                clamp(p[0], x0 + margin, x1 - margin),
+                clamp(p[1], y0 + margin, y1 - margin),
+            ]
+        };
+        self.pairs
+            .iter()
+            .map(|&(s, g)| (inside(s), inside(g)))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_kind_of_entry_parses() {
+        assert_eq!(
+            TerrainSpec::parse("rocks").unwrap(),
+            TerrainSpec::Rocks(None)
+        );
+        assert_eq!(
+            TerrainSpec::parse("rocks:7").unwrap(),
+            TerrainSpec::Rocks(Some(7))
+        );
+        assert!(TerrainSpec::parse("rocks:x").is_err());
+        assert!(TerrainSpec::parse("rocksy").is_err());
+        assert_eq!(
+            TerrainSpec::parse("a/world3.json").unwrap(),
+            TerrainSpec::World("a/world3.json".into())
+        );
+        assert_eq!(
+            TerrainSpec::parse("world7").unwrap(),
+            TerrainSpec::Builtin("world7".into())
+        );
+    }
+
+    #[test]
+    fn pairs_move_inside_the_map_by_the_margin() {
+        let o = TerrainOptions {
+            scale: crate::planner::terrain::DEFAULT_SCALE,
+            resolution: 0.02,
+            seed: 0,
+        };
+        let t = TerrainSpec::Builtin("world7".into()).load(&o).unwrap();
+        let [x0, y0, x1, y1] = t.map.bounds();
+        for (s, g) in t.pairs_inside(0.3) {
+            for p in [s, g] {
+                assert!(p[0] >= x0 + 0.3 - 1e-6 && p[0] <= x1 - 0.3 + 1e-6, "{p:?}");
+                assert!(p[1] >= y0 + 0.3 - 1e-6 && p[1] <= y1 - 0.3 + 1e-6, "{p:?}");
+            }
+        }
+        assert_eq!(t.pairs_inside(0.3).len(), t.pairs.len());
+    }
+}
