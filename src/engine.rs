@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use crate::cpu::{self, CpuModel};
 use crate::error::{Error, Result};
+#[cfg(feature = "gpu")]
 use crate::gpu::{Gpu, GpuContext, GpuModel};
 use crate::model::ModelConfig;
 use crate::model::io::{Futures, History, Prediction};
@@ -20,12 +21,14 @@ pub const DEFAULT_MAX_BATCH: usize = 1024;
 pub enum Backend {
     /// A hardware GPU adapter when one exists, otherwise the CPU path (saying why). A software
     /// adapter such as lavapipe is not taken: the CPU path is faster than emulated Vulkan.
+    /// Without the `gpu` feature: the CPU path, saying so.
     #[default]
     Auto,
     /// The CPU path.
     Cpu,
     /// The WGSL kernels through wgpu, on the adapter `VERTIFORMER_ADAPTER` names or the most
-    /// capable one (software adapters included).
+    /// capable one (software adapters included). Without the `gpu` feature the variant exists
+    /// (code that names it compiles either way) and asking for it is an [`Error::Backend`].
     Gpu,
 }
 
@@ -54,6 +57,7 @@ pub struct Context {
 #[derive(Debug)]
 enum ContextInner {
     Cpu(cpu::Context),
+    #[cfg(feature = "gpu")]
     Gpu(GpuContext),
 }
 
@@ -62,6 +66,7 @@ impl Context {
     pub fn batch(&self) -> usize {
         match &self.inner {
             ContextInner::Cpu(c) => c.batch(),
+            #[cfg(feature = "gpu")]
             ContextInner::Gpu(c) => c.batch(),
         }
     }
@@ -70,7 +75,56 @@ impl Context {
 #[derive(Debug)]
 enum Model {
     Cpu(CpuModel),
+    #[cfg(feature = "gpu")]
     Gpu(Box<GpuModel>),
+}
+
+#[cfg(feature = "gpu")]
+impl Model {
+    /// The GPU model for [`Backend::Gpu`]: on the adapter [`Gpu::new`] picks, software ones
+    /// included.
+    fn gpu(weights: &Arc<Weights>, max_batch: usize) -> Result<Model> {
+        let gpu = Arc::new(Gpu::new()?);
+        let model = GpuModel::new(weights.clone(), gpu, max_batch)?;
+        Ok(Model::Gpu(Box::new(model)))
+    }
+
+    /// The GPU model for [`Backend::Auto`]: on a hardware adapter only, or why not.
+    fn hardware_gpu(weights: &Arc<Weights>, max_batch: usize) -> Result<Model, String> {
+        let gpu = Gpu::new().map_err(|e| e.to_string())?;
+        if gpu.is_cpu() {
+            return Err(format!(
+                "the only GPU adapter is {}, a software one; the CPU path is faster \
+                 (--backend gpu uses it anyway)",
+                gpu.describe()
+            ));
+        }
+        let model = GpuModel::new(weights.clone(), Arc::new(gpu), max_batch);
+        Ok(Model::Gpu(Box::new(model.map_err(|e| e.to_string())?)))
+    }
+}
+
+#[cfg(not(feature = "gpu"))]
+impl Model {
+    /// [`Backend::Gpu`] in a build without the GPU backend: an error naming the feature.
+    fn gpu(_: &Arc<Weights>, _: usize) -> Result<Model> {
+        Err(without_gpu_feature("the GPU backend"))
+    }
+
+    /// [`Backend::Auto`] in a build without the GPU backend: why the CPU runs.
+    fn hardware_gpu(_: &Arc<Weights>, _: usize) -> Result<Model, String> {
+        Err("vertiformer was built without the `gpu` feature".into())
+    }
+}
+
+/// The error for asking a build without the `gpu` feature for `what` (the GPU backend, the
+/// GPU-resident MPPI cycle).
+#[cfg(not(feature = "gpu"))]
+pub(crate) fn without_gpu_feature(what: &str) -> Error {
+    Error::Backend {
+        backend: "gpu".into(),
+        reason: format!("{what} needs the `gpu` feature, and vertiformer was built without it"),
+    }
 }
 
 /// A loaded model on a chosen backend.
@@ -102,28 +156,16 @@ impl Engine {
         backend: Backend,
         max_batch: usize,
     ) -> Result<Engine> {
-        let gpu_model = |gpu: Gpu| GpuModel::new(weights.clone(), Arc::new(gpu), max_batch);
         let (model, note) = match backend {
             Backend::Cpu => (Model::Cpu(CpuModel::new(weights.clone())), None),
-            Backend::Gpu => (Model::Gpu(Box::new(gpu_model(Gpu::new()?)?)), None),
-            Backend::Auto => {
-                let why = match Gpu::new() {
-                    Ok(gpu) if gpu.is_cpu() => Err(format!(
-                        "the only GPU adapter is {}, a software one; the CPU path is faster \
-                         (--backend gpu uses it anyway)",
-                        gpu.describe()
-                    )),
-                    Ok(gpu) => gpu_model(gpu).map_err(|e| e.to_string()),
-                    Err(e) => Err(e.to_string()),
-                };
-                match why {
-                    Ok(m) => (Model::Gpu(Box::new(m)), None),
-                    Err(why) => (
-                        Model::Cpu(CpuModel::new(weights.clone())),
-                        Some(format!("auto backend uses the CPU: {why}")),
-                    ),
-                }
-            }
+            Backend::Gpu => (Model::gpu(&weights, max_batch)?, None),
+            Backend::Auto => match Model::hardware_gpu(&weights, max_batch) {
+                Ok(m) => (m, None),
+                Err(why) => (
+                    Model::Cpu(CpuModel::new(weights.clone())),
+                    Some(format!("auto backend uses the CPU: {why}")),
+                ),
+            },
         };
         Ok(Engine {
             weights,
@@ -135,6 +177,7 @@ impl Engine {
 
     /// The GPU model when this engine runs on the GPU (for the resident planning cycle,
     /// [`crate::planner::resident::GpuPlanner`]).
+    #[cfg(feature = "gpu")]
     pub(crate) fn gpu_model(&self) -> Option<&GpuModel> {
         match &self.model {
             Model::Gpu(m) => Some(m),
@@ -161,6 +204,7 @@ impl Engine {
     pub fn backend_name(&self) -> &'static str {
         match self.model {
             Model::Cpu(_) => "cpu",
+            #[cfg(feature = "gpu")]
             Model::Gpu(_) => "gpu",
         }
     }
@@ -169,6 +213,7 @@ impl Engine {
     pub fn adapter(&self) -> String {
         match &self.model {
             Model::Cpu(_) => format!("CPU, {} threads", rayon::current_num_threads()),
+            #[cfg(feature = "gpu")]
             Model::Gpu(m) => m.gpu().describe(),
         }
     }
@@ -182,6 +227,7 @@ impl Engine {
     pub fn encode(&self, h: &History<'_>) -> Result<Context> {
         let inner = match &self.model {
             Model::Cpu(m) => ContextInner::Cpu(m.encode(h)?),
+            #[cfg(feature = "gpu")]
             Model::Gpu(m) => ContextInner::Gpu(m.encode(h)?),
         };
         Ok(Context { inner })
@@ -205,7 +251,9 @@ impl Engine {
     ) -> Result<Prediction> {
         match (&self.model, &ctx.inner) {
             (Model::Cpu(m), ContextInner::Cpu(c)) => m.decode(c, f, batch),
+            #[cfg(feature = "gpu")]
             (Model::Gpu(m), ContextInner::Gpu(c)) => m.decode(c, f, batch),
+            #[cfg(feature = "gpu")]
             _ => Err(Error::input(
                 "context",
                 "was encoded by an engine on another backend",
@@ -218,6 +266,7 @@ impl Engine {
     pub fn forward(&self, h: &History<'_>, f: &Futures<'_>) -> Result<Prediction> {
         let pred = match &self.model {
             Model::Cpu(m) => m.forward(h, f),
+            #[cfg(feature = "gpu")]
             Model::Gpu(m) => m.forward(h, f),
         }?;
         let mut inputs = vec![

@@ -15,9 +15,13 @@
 //!    candidates against the broadcast context.
 //! 4. The CPU backend ([`cpu`]) runs every Linear of all candidates as one GEMM
 //!    ([`cpu::gemm`]) and the short attentions per candidate ([`cpu::ops`]).
-//! 5. The GPU backend ([`gpu`]) records the same steps as WGSL compute dispatches (`shaders/`)
-//!    into one command encoder per forward, with weights uploaded once and activation buffers
-//!    planned for a maximum batch; the context stays on the device.
+//! 5. The GPU backend ([`gpu`], feature `gpu`) records the same steps as WGSL compute
+//!    dispatches (`shaders/`) into one command encoder per forward, with weights uploaded once
+//!    and activation buffers planned for a maximum batch; the context stays on the device.
+//!
+//! Cargo features: `gpu` (the GPU backend and the GPU-resident MPPI cycle, through wgpu) and
+//! `cli` (the `vertiformer` binary), both on by default. A planner that links the library
+//! alone depends on it with `default-features = false` (and `features = ["gpu"]` for the GPU).
 //!
 //! ```
 //! use std::path::Path;
@@ -47,6 +51,7 @@ pub mod cpu;
 pub mod engine;
 pub mod error;
 pub mod files;
+#[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod model;
 pub mod planner;

@@ -2,6 +2,7 @@
 //! work is done: an output that is one of the inputs, float options that are NaN, infinite or
 //! meaningless, a start pose off the map or with an absurd yaw, runs that would not fit in
 //! memory or would not end, and terrain files that are huge or not files at all.
+#![cfg(feature = "cli")]
 
 mod common;
 

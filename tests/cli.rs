@@ -1,5 +1,6 @@
 //! The `vertiformer` binary end to end: `infer` reproduces the reference goldens, `info`,
 //! `init` and `bench` work, and a bad file gives a clear error and a failing exit code.
+#![cfg(feature = "cli")]
 
 mod common;
 
@@ -64,6 +65,7 @@ fn infer_reproduces_the_goldens_for_every_task() {
 }
 
 #[test]
+#[cfg(feature = "gpu")]
 fn infer_on_the_gpu_reproduces_the_goldens() {
     if common::gpu_or_skip("infer_on_the_gpu_reproduces_the_goldens").is_none() {
         return;

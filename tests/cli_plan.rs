@@ -1,6 +1,7 @@
 //! `vertiformer plan` end to end: with no arguments it plans on the bundled weights and the
 //! built-in world and writes a picture; `--json` gives one parseable object per cycle; every
 //! mode runs; bad terrain arguments are clear errors.
+#![cfg(feature = "cli")]
 
 use std::path::PathBuf;
 use std::process::{Command, Output};

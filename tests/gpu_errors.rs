@@ -3,6 +3,7 @@
 //! point), buffers over the device's limits (naming the size and the limit), a failed call
 //! outside the error scopes (reported by the next checked call), and a lost device (every later
 //! call fails at once, without hanging), after which an `Engine` on the CPU still runs.
+#![cfg(feature = "gpu")]
 
 mod common;
 

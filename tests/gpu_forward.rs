@@ -8,6 +8,7 @@
 //! (about 1e-7 relative per operation, compounded over some 30 layers of operations), while a
 //! wrong operation gives errors of order 1e-1. Each task's inputs differ, so an output element
 //! the GPU failed to write (left at zero or at an earlier run's value) differs from the CPU's.
+#![cfg(feature = "gpu")]
 
 mod common;
 

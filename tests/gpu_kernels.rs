@@ -8,6 +8,7 @@
 //! (`ε = 1.19e-7`, random-walk rounding). The bounds below are `1e-6·sqrt(K)` (about 8ε·sqrt(K))
 //! times that magnitude: loose enough for any summation order, tight enough that a wrong index,
 //! a dropped bias or a missing term (errors of the order of the values themselves) fails.
+#![cfg(feature = "gpu")]
 
 mod common;
 

@@ -19,6 +19,7 @@
 //! lavapipe does (WGSL allows 2.5 ulp, which would add about 2.5 ulp of the cell coordinate,
 //! 1e-5 cells, on others). Values are of order 0.3 and most samples agree to the last bit, so a
 //! relative L2 of 1e-6 (typical error 3e-7) is ample yet fails for any systematic mistake.
+#![cfg(feature = "gpu")]
 
 mod common;
 

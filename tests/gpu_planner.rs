@@ -8,6 +8,7 @@
 //! fuse multiply-adds in the integration and cost, and the order of the weight sum. The
 //! engine-based GPU planner already meets the bound (costs within 1e-4 relative, first
 //! control within 1e-4) with the same kernels; the resident one is held to the same bound.
+#![cfg(feature = "gpu")]
 
 mod common;
 

@@ -193,6 +193,7 @@ fn ikd_and_bc_ask_the_model_for_actions() -> Result<()> {
 }
 
 #[test]
+#[cfg(feature = "gpu")]
 fn gpu_and_cpu_planners_agree() -> Result<()> {
     let Some(_gpu) = common::gpu_or_skip("gpu_and_cpu_planners_agree") else {
         return Ok(());

@@ -1,6 +1,7 @@
 //! Every WGSL shader parses and validates with naga (the front end wgpu itself uses), with no
 //! device needed, so a shader error fails on any machine; every `.wgsl` file under `shaders/` is
 //! one the crate compiles, and every entry point the Rust side names exists.
+#![cfg(feature = "gpu")]
 
 use vertiformer::gpu::{SHADERS, Shader};
 

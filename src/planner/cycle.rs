@@ -13,6 +13,7 @@ use crate::error::{Error, Result};
 use crate::planner::cost::Cost;
 use crate::planner::engine_rollout::EngineRollout;
 use crate::planner::mppi::{Executor, Mppi, MppiParams, Planner};
+#[cfg(feature = "gpu")]
 use crate::planner::resident::GpuPlanner;
 use crate::planner::terrain::ElevationMap;
 
@@ -20,12 +21,13 @@ use crate::planner::terrain::ElevationMap;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Residency {
     /// Resident when the rollout's engine runs on the GPU and holds all `K` candidates in one
-    /// submission, else on the host.
+    /// submission, else on the host (always, without the `gpu` feature).
     #[default]
     Auto,
     /// On the host around the engine (either backend).
     Host,
-    /// Resident on the GPU (an error if the engine is not on the GPU).
+    /// Resident on the GPU (an error if the engine is not on the GPU, or if the crate was built
+    /// without the `gpu` feature).
     Resident,
 }
 
@@ -59,19 +61,57 @@ impl Cycle {
         cost: Cost,
         residency: Residency,
     ) -> Result<Cycle> {
-        let fits = rollout
-            .engine()
-            .gpu_model()
-            .is_some_and(|m| params.samples <= m.max_batch());
         let resident = match residency {
-            Residency::Auto => fits,
+            Residency::Auto => fits_resident(&rollout, &params),
             Residency::Host => false,
             Residency::Resident => true,
         };
-        Ok(if resident {
-            GpuPlanner::new(rollout, map, goal, params, cost)?.boxed()
+        if resident {
+            resident_executor(rollout, map, goal, params, cost)
         } else {
-            Planner::new(rollout, map, goal, params, cost)?.boxed()
-        })
+            Ok(Planner::new(rollout, map, goal, params, cost)?.boxed())
+        }
     }
+}
+
+/// Whether the rollout's engine runs on the GPU and holds all `params.samples` candidates in
+/// one submission.
+#[cfg(feature = "gpu")]
+fn fits_resident(rollout: &EngineRollout, params: &MppiParams) -> bool {
+    rollout
+        .engine()
+        .gpu_model()
+        .is_some_and(|m| params.samples <= m.max_batch())
+}
+
+/// The GPU-resident executor ([`GpuPlanner`]).
+#[cfg(feature = "gpu")]
+fn resident_executor(
+    rollout: EngineRollout,
+    map: Arc<ElevationMap>,
+    goal: [f32; 2],
+    params: MppiParams,
+    cost: Cost,
+) -> Result<Cycle> {
+    Ok(GpuPlanner::new(rollout, map, goal, params, cost)?.boxed())
+}
+
+/// Without the `gpu` feature no engine runs on the GPU: [`Residency::Auto`] stays on the host.
+#[cfg(not(feature = "gpu"))]
+fn fits_resident(_: &EngineRollout, _: &MppiParams) -> bool {
+    false
+}
+
+/// [`Residency::Resident`] without the `gpu` feature: an error naming the feature.
+#[cfg(not(feature = "gpu"))]
+fn resident_executor(
+    _: EngineRollout,
+    _: Arc<ElevationMap>,
+    _: [f32; 2],
+    _: MppiParams,
+    _: Cost,
+) -> Result<Cycle> {
+    Err(crate::engine::without_gpu_feature(
+        "the GPU-resident MPPI cycle",
+    ))
 }

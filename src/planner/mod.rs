@@ -16,6 +16,7 @@ pub mod mppi;
 pub mod patch;
 pub mod pose;
 pub mod render;
+#[cfg(feature = "gpu")]
 pub mod resident;
 pub mod rollout;
 pub mod state;

@@ -48,6 +48,7 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel: f64, abs: f64) {
 /// The GPU for a test, or `None` when this machine has no adapter: the test then prints that it
 /// skipped and why, and passes. With `CI=true` a missing adapter fails the test instead (CI
 /// installs lavapipe, so the GPU tests must really run there).
+#[cfg(feature = "gpu")]
 pub fn gpu_or_skip(test: &str) -> Option<vertiformer::gpu::Gpu> {
     match vertiformer::gpu::Gpu::new() {
         Ok(gpu) => {
