@@ -81,6 +81,7 @@ fn the_cpu_engine_reproduces_the_trainers_outputs() {
     check(&Engine::new(load(), Backend::Cpu).unwrap());
 }
 
+#[cfg(feature = "gpu")]
 #[test]
 fn the_gpu_engine_reproduces_the_trainers_outputs() {
     if common::gpu_or_skip("the_gpu_engine_reproduces_the_trainers_outputs").is_none() {

@@ -17,6 +17,7 @@ pub mod patch;
 pub mod pose;
 pub mod pursuit;
 pub mod render;
+#[cfg(feature = "gpu")]
 pub mod resident;
 pub mod rollout;
 pub mod state;
