@@ -1,6 +1,6 @@
 //! Where an MPPI cycle over VertiFormer runs: on the host around the engine
 //! ([`Planner`]`<EngineRollout>`, either backend, a host round trip per chunk) or resident on
-//! the GPU ([`GpuPlanner`], one submission and one readback per cycle). Both are the one MPPI
+//! the GPU (`GpuPlanner`, one submission and one readback per cycle). Both are the one MPPI
 //! skeleton ([`Mppi`]) over another [`Executor`]; [`Cycle`] boxes the executor so that one type
 //! holds either, and [`Cycle::new`] picks it.
 //!

@@ -314,7 +314,8 @@ pub enum Rolled {
 
 /// Where an MPPI cycle's rollouts run. The skeleton ([`Mppi`]) validates, samples, warm-starts
 /// and assembles the [`Plan`]; an executor rolls the candidates out, on the host around a
-/// [`RolloutModel`] ([`HostLoop`]) or resident on the GPU ([`crate::planner::resident::GpuPlanner`]'s chain).
+/// [`RolloutModel`] ([`HostLoop`]) or resident on the GPU (the chain of
+/// `planner::resident::GpuPlanner`, feature `gpu`).
 pub trait Executor {
     /// The model the executor rolls out with (also used for one-sequence predictions).
     type Model: RolloutModel;
