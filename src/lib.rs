@@ -50,6 +50,8 @@ pub mod files;
 pub mod gpu;
 pub mod model;
 pub mod planner;
+#[cfg(feature = "sim")]
+pub mod sim;
 
 pub use engine::{Backend, Engine};
 pub use error::{Error, Result};
