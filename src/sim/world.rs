@@ -210,3 +210,23 @@ impl Vehicle {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planner::terrain::map::Fill;
+
+    #[test]
+    fn heightfield_rows_are_map_rows_reversed_and_unknown_cells_filled() {
+        // Map rows grow with y; heightfield rows grow with rapier Z = −y.
+        let h = vec![0.0, 1.0, 2.0, 10.0, f32::NAN, 12.0];
+        let map = ElevationMap::new(0.5, [0.0, 0.0], 2, 3, h.clone(), Fill::Max).unwrap();
+        let a = heightfield_heights(&map);
+        assert_eq!((a.nrows(), a.ncols()), (2, 3));
+        assert_eq!([a[(1, 0)], a[(1, 1)], a[(1, 2)]], [0.0, 1.0, 2.0]);
+        assert_eq!([a[(0, 0)], a[(0, 1)], a[(0, 2)]], [10.0, 12.0, 12.0]);
+        // RobotHeight has no robot here: the lowest known height.
+        let map = map.with_fill(Fill::RobotHeight);
+        assert_eq!(heightfield_heights(&map)[(0, 1)], 0.0);
+    }
+}
