@@ -51,6 +51,13 @@ fn ramp(t: f32) -> [f32; 3] {
     std::array::from_fn(|c| a.1[c] + (b.1[c] - a.1[c]) * f)
 }
 
+/// The colour of a height at `t` in `[0, 1]` of the colour range, lit by `shade` (1: unshaded):
+/// the one function behind the map and its colour bar.
+fn elevation_colour(t: f32, shade: f32) -> [u8; 3] {
+    let c = ramp(t);
+    std::array::from_fn(|i| (c[i] * shade).clamp(0.0, 255.0) as u8)
+}
+
 /// Green (cheapest) through yellow to red (most expensive) for a rank in `[0, 1]`.
 fn cost_colour(rank: f32) -> [f32; 3] {
     let r = rank.clamp(0.0, 1.0);
@@ -60,6 +67,19 @@ fn cost_colour(rank: f32) -> [f32; 3] {
         [255.0, 200.0 * (2.0 - 2.0 * r), 40.0]
     }
 }
+
+/// The dark outline under the driven and predicted paths and the start and goal markers.
+const OUTLINE: [f32; 3] = [20.0, 20.0, 20.0];
+/// The driven path's colour.
+const DRIVEN: [f32; 3] = [0.0, 230.0, 255.0];
+/// The predicted (chosen) path's colour.
+const PREDICTED: [f32; 3] = [255.0, 255.0, 255.0];
+/// The global path's colour.
+const GLOBAL: [f32; 3] = [60.0, 140.0, 255.0];
+/// The start marker's colour.
+const START: [f32; 3] = [40.0, 220.0, 60.0];
+/// The goal marker's colour.
+const GOAL: [f32; 3] = [235.0, 40.0, 40.0];
 
 /// A canvas over the map's extent.
 struct Canvas {
@@ -95,9 +115,14 @@ impl Canvas {
         }
     }
 
-    /// A line between world points, `width` pixels wide.
-    fn line(&mut self, a: (f32, f32), b: (f32, f32), width: f32, c: [f32; 3], alpha: f32) {
-        let (pa, pb) = (self.pixel(a.0, a.1), self.pixel(b.0, b.1));
+    /// A marker (start or goal): a dot of `c` with a dark outline, centred on pixel `(cx, cy)`.
+    fn marker(&mut self, cx: f32, cy: f32, c: [f32; 3]) {
+        self.dot(cx, cy, 7.0, OUTLINE, 1.0);
+        self.dot(cx, cy, 5.0, c, 1.0);
+    }
+
+    /// A line between pixels, `width` pixels wide.
+    fn line_px(&mut self, pa: (f32, f32), pb: (f32, f32), width: f32, c: [f32; 3], alpha: f32) {
         let steps = (pb.0 - pa.0)
             .abs()
             .max((pb.1 - pa.1).abs())
@@ -114,6 +139,12 @@ impl Canvas {
         }
     }
 
+    /// A line between world points, `width` pixels wide.
+    fn line(&mut self, a: (f32, f32), b: (f32, f32), width: f32, c: [f32; 3], alpha: f32) {
+        let (pa, pb) = (self.pixel(a.0, a.1), self.pixel(b.0, b.1));
+        self.line_px(pa, pb, width, c, alpha);
+    }
+
     fn path(&mut self, from: Option<&Pose>, poses: &[Pose], width: f32, c: [f32; 3], alpha: f32) {
         let mut prev = from.copied();
         for p in poses.iter().filter(|p| p.x.is_finite() && p.y.is_finite()) {
@@ -122,6 +153,12 @@ impl Canvas {
             }
             prev = Some(*p);
         }
+    }
+
+    /// A path drawn `c` on its dark outline (the driven and predicted paths).
+    fn outlined_path(&mut self, from: Option<&Pose>, poses: &[Pose], c: [f32; 3]) {
+        self.path(from, poses, 4.0, OUTLINE, 1.0);
+        self.path(from, poses, 2.0, c, 1.0);
     }
 }
 
@@ -152,50 +189,70 @@ fn robust_range(map: &ElevationMap) -> (f32, f32) {
 /// take gigabytes and minutes to draw.
 pub const MAX_PICTURE_SIDE: u32 = 16384;
 
+/// Where the map lies in a picture.
+struct Frame {
+    width: u32,
+    height: u32,
+    /// West edge and north edge of the picture (m).
+    x0: f32,
+    y1: f32,
+    px_per_m: f32,
+}
+
+impl Frame {
+    /// The frame of `map` drawn `width` pixels wide, checked as [`picture_size`] says.
+    fn new(map: &ElevationMap, width: u32) -> Result<Self> {
+        let [bx0, by0, bx1, by1] = map.bounds();
+        let margin = 0.08 * (bx1 - bx0).max(by1 - by0);
+        let (x0, y0, x1, y1) = (bx0 - margin, by0 - margin, bx1 + margin, by1 + margin);
+        let width = width.max(16);
+        let px_per_m = width as f32 / (x1 - x0);
+        let height = ((y1 - y0) * px_per_m).round().max(1.0);
+        if width > MAX_PICTURE_SIDE || height > MAX_PICTURE_SIDE as f32 {
+            return Err(Error::input(
+                "width",
+                format!(
+                    "a picture {width} px wide is {height} px high on this map: more than the \
+                     {MAX_PICTURE_SIDE} px a side that is drawn"
+                ),
+            ));
+        }
+        let height = height as u32;
+        // The picture, its PNG encoding (at most about as large) and the sorted heights.
+        let bytes = crate::budget::product(&[width as usize, height as usize, 3, 2])
+            .saturating_add(crate::budget::product(&[map.heights().len(), 4]));
+        crate::budget::check("width", &format!("a {width}×{height} picture"), bytes)?;
+        Ok(Self {
+            width,
+            height,
+            x0,
+            y1,
+            px_per_m,
+        })
+    }
+}
+
 /// The `(width, height)` in pixels of [`render`]'s picture of `map` asked `width` pixels wide:
 /// at least 16 wide, the height following the map's aspect ratio with its margin. A side over
 /// [`MAX_PICTURE_SIDE`] or a picture over the memory budget ([`crate::budget`]) is an error
 /// naming `width` (check it before planning, not after).
 pub fn picture_size(map: &ElevationMap, width: u32) -> Result<(u32, u32)> {
-    let [bx0, by0, bx1, by1] = map.bounds();
-    let margin = 0.08 * (bx1 - bx0).max(by1 - by0);
-    let (x0, y0, x1, y1) = (bx0 - margin, by0 - margin, bx1 + margin, by1 + margin);
-    let width = width.max(16);
-    let px_per_m = width as f32 / (x1 - x0);
-    let height = ((y1 - y0) * px_per_m).round().max(1.0);
-    if width > MAX_PICTURE_SIDE || height > MAX_PICTURE_SIDE as f32 {
-        return Err(Error::input(
-            "width",
-            format!(
-                "a picture {width} px wide is {height} px high on this map: more than the \
-                 {MAX_PICTURE_SIDE} px a side that is drawn"
-            ),
-        ));
-    }
-    let height = height as u32;
-    // The picture, its PNG encoding (at most about as large) and the sorted heights.
-    let bytes = crate::budget::product(&[width as usize, height as usize, 3, 2])
-        .saturating_add(crate::budget::product(&[map.heights().len(), 4]));
-    crate::budget::check("width", &format!("a {width}×{height} picture"), bytes)?;
-    Ok((width, height))
+    let f = Frame::new(map, width)?;
+    Ok((f.width, f.height))
 }
 
 /// Renders the scene `width` pixels wide (sized by [`picture_size`], whose errors it returns),
 /// with a margin of 8 % of the map's larger side around it.
 pub fn render(scene: &Scene<'_>, width: u32) -> Result<RgbImage> {
     let map = scene.map;
-    let [bx0, by0, bx1, by1] = map.bounds();
-    let margin = 0.08 * (bx1 - bx0).max(by1 - by0);
-    let (x0, x1, y1) = (bx0 - margin, bx1 + margin, by1 + margin);
-    let (width, height) = picture_size(map, width)?;
-    let px_per_m = width as f32 / (x1 - x0);
+    let f = Frame::new(map, width)?;
     let (lo, hi) = robust_range(map);
     let span = (hi - lo).max(1e-6);
-    let mut img = RgbImage::new(width, height);
+    let mut img = RgbImage::new(f.width, f.height);
     let res = map.resolution();
     for (px, py, out) in img.enumerate_pixels_mut() {
-        let x = x0 + (px as f32 + 0.5) / px_per_m;
-        let y = y1 - (py as f32 + 0.5) / px_per_m;
+        let x = f.x0 + (px as f32 + 0.5) / f.px_per_m;
+        let y = f.y1 - (py as f32 + 0.5) / f.px_per_m;
         let h = map.height_at(x, y, f32::NAN);
         if !map.contains(x, y) || h.is_nan() {
             *out = Rgb(MARGIN_GREY);
@@ -206,16 +263,13 @@ pub fn render(scene: &Scene<'_>, width: u32) -> Result<RgbImage> {
         let gy = (map.height_at(x, y + res, h) - map.height_at(x, y - res, h)) / (2.0 * res);
         let lambert = (gx * 0.7 - gy * 0.7 + 1.0) / (gx * gx + gy * gy + 1.0).sqrt();
         let shade = 0.5 + 0.5 * lambert.clamp(0.2, 1.4);
-        let c = ramp((h - lo) / span);
-        *out = Rgb(std::array::from_fn(|i| {
-            (c[i] * shade).clamp(0.0, 255.0) as u8
-        }));
+        *out = Rgb(elevation_colour((h - lo) / span, shade));
     }
     let mut canvas = Canvas {
         img,
-        x0,
-        y1,
-        px_per_m,
+        x0: f.x0,
+        y1: f.y1,
+        px_per_m: f.px_per_m,
     };
     if let Some((poses, n, costs)) = scene.candidates
         && n > 0
@@ -230,36 +284,14 @@ pub fn render(scene: &Scene<'_>, width: u32) -> Result<RgbImage> {
         }
     }
     for w in scene.waypoints.windows(2) {
-        canvas.line(
-            (w[0][0], w[0][1]),
-            (w[1][0], w[1][1]),
-            2.0,
-            [60.0, 140.0, 255.0],
-            0.9,
-        );
+        canvas.line((w[0][0], w[0][1]), (w[1][0], w[1][1]), 2.0, GLOBAL, 0.9);
     }
-    canvas.path(None, scene.driven, 4.0, [20.0, 20.0, 20.0], 1.0);
-    canvas.path(None, scene.driven, 2.0, [0.0, 230.0, 255.0], 1.0);
-    canvas.path(
-        Some(&scene.from),
-        scene.chosen,
-        4.0,
-        [20.0, 20.0, 20.0],
-        1.0,
-    );
-    canvas.path(
-        Some(&scene.from),
-        scene.chosen,
-        2.0,
-        [255.0, 255.0, 255.0],
-        1.0,
-    );
+    canvas.outlined_path(None, scene.driven, DRIVEN);
+    canvas.outlined_path(Some(&scene.from), scene.chosen, PREDICTED);
     let (sx, sy) = canvas.pixel(scene.start.x, scene.start.y);
-    canvas.dot(sx, sy, 7.0, [20.0, 20.0, 20.0], 1.0);
-    canvas.dot(sx, sy, 5.0, [40.0, 220.0, 60.0], 1.0);
+    canvas.marker(sx, sy, START);
     let (gx, gy) = canvas.pixel(scene.goal[0], scene.goal[1]);
-    canvas.dot(gx, gy, 7.0, [20.0, 20.0, 20.0], 1.0);
-    canvas.dot(gx, gy, 5.0, [235.0, 40.0, 40.0], 1.0);
+    canvas.marker(gx, gy, GOAL);
     Ok(canvas.img)
 }
 
