@@ -396,6 +396,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         waypoints: &waypoints,
         start: driven[0],
         goal,
+        title: None,
     };
     save_png(&render(&scene, args.width)?, &args.out)?;
     eprintln!("wrote {}", args.out.display());

@@ -1,5 +1,7 @@
 //! The planner's picture: the elevation map as a shaded colour image, the candidate
-//! trajectories coloured by cost, the chosen and driven paths, a global path, start and goal.
+//! trajectories coloured by cost, the chosen and driven paths, a global path, start and goal;
+//! under the map a panel with a legend of what is drawn, a scale bar in metres, the height colour
+//! bar and an optional title, its text in a tiny built-in bitmap font (no font crate or file).
 
 use std::path::Path;
 
@@ -8,6 +10,9 @@ use image::{Rgb, RgbImage};
 use crate::error::{Error, Result};
 use crate::planner::pose::Pose;
 use crate::planner::terrain::ElevationMap;
+
+mod font;
+mod panel;
 
 /// What to draw.
 #[derive(Debug, Clone, Copy)]
@@ -20,7 +25,7 @@ pub struct Scene<'a> {
     pub driven: &'a [Pose],
     /// The pose the last cycle planned from (where candidates and the chosen path begin).
     pub from: Pose,
-    /// The chosen (nominal) trajectory of the last cycle.
+    /// The chosen (nominal) trajectory of the last cycle: the predicted path.
     pub chosen: &'a [Pose],
     /// A global path's waypoints, if one was planned.
     pub waypoints: &'a [[f32; 2]],
@@ -28,7 +33,13 @@ pub struct Scene<'a> {
     pub start: Pose,
     /// The goal.
     pub goal: [f32; 2],
+    /// A short title drawn last in the panel under the map, e.g. how the run ended (`"goal"`,
+    /// `"rollover"`); its first [`MAX_TITLE_CHARS`] characters are drawn.
+    pub title: Option<&'a str>,
 }
+
+/// The most characters of [`Scene::title`] drawn (the panel's height is reserved for this many).
+pub const MAX_TITLE_CHARS: usize = 20;
 
 /// Colour stops of the elevation ramp, low to high: deep green, green, sand, brown, snow.
 const RAMP: [(f32, [f32; 3]); 5] = [
@@ -81,12 +92,14 @@ const START: [f32; 3] = [40.0, 220.0, 60.0];
 /// The goal marker's colour.
 const GOAL: [f32; 3] = [235.0, 40.0, 40.0];
 
-/// A canvas over the map's extent.
+/// A canvas over the map's extent (world coordinates) and the picture's pixels.
 struct Canvas {
     img: RgbImage,
     x0: f32,
     y1: f32,
     px_per_m: f32,
+    /// Rows from here down are not drawn on (the map's drawing stays out of the panel).
+    bottom: u32,
 }
 
 impl Canvas {
@@ -95,12 +108,21 @@ impl Canvas {
     }
 
     fn blend(&mut self, px: i64, py: i64, c: [f32; 3], alpha: f32) {
-        if px < 0 || py < 0 || px >= self.img.width() as i64 || py >= self.img.height() as i64 {
+        if px < 0 || py < 0 || px >= self.img.width() as i64 || py >= self.bottom as i64 {
             return;
         }
         let p = self.img.get_pixel_mut(px as u32, py as u32);
         for (v, c) in p.0.iter_mut().zip(c) {
             *v = (*v as f32 * (1.0 - alpha) + c * alpha).round() as u8;
+        }
+    }
+
+    /// A `w`×`h` pixel rectangle, opaque.
+    fn fill(&mut self, x: i64, y: i64, w: i64, h: i64, c: [f32; 3]) {
+        for py in y..y + h {
+            for px in x..x + w {
+                self.blend(px, py, c, 1.0);
+            }
         }
     }
 
@@ -189,9 +211,11 @@ fn robust_range(map: &ElevationMap) -> (f32, f32) {
 /// take gigabytes and minutes to draw.
 pub const MAX_PICTURE_SIDE: u32 = 16384;
 
-/// Where the map lies in a picture.
+/// Where the map and the panel lie in a picture.
 struct Frame {
     width: u32,
+    /// Rows of the map with its margin; the panel is below.
+    map_height: u32,
     height: u32,
     /// West edge and north edge of the picture (m).
     x0: f32,
@@ -207,7 +231,8 @@ impl Frame {
         let (x0, y0, x1, y1) = (bx0 - margin, by0 - margin, bx1 + margin, by1 + margin);
         let width = width.max(16);
         let px_per_m = width as f32 / (x1 - x0);
-        let height = ((y1 - y0) * px_per_m).round().max(1.0);
+        let map_height = ((y1 - y0) * px_per_m).round().max(1.0);
+        let height = map_height + panel::height(map, width, px_per_m) as f32;
         if width > MAX_PICTURE_SIDE || height > MAX_PICTURE_SIDE as f32 {
             return Err(Error::input(
                 "width",
@@ -224,6 +249,7 @@ impl Frame {
         crate::budget::check("width", &format!("a {width}×{height} picture"), bytes)?;
         Ok(Self {
             width,
+            map_height: map_height as u32,
             height,
             x0,
             y1,
@@ -233,16 +259,19 @@ impl Frame {
 }
 
 /// The `(width, height)` in pixels of [`render`]'s picture of `map` asked `width` pixels wide:
-/// at least 16 wide, the height following the map's aspect ratio with its margin. A side over
-/// [`MAX_PICTURE_SIDE`] or a picture over the memory budget ([`crate::budget`]) is an error
-/// naming `width` (check it before planning, not after).
+/// at least 16 wide, the map's height following its aspect ratio with its margin, and the panel
+/// (legend, scale bar, colour bar) below it. A side over [`MAX_PICTURE_SIDE`] or a picture over
+/// the memory budget ([`crate::budget`]) is an error naming `width` (check it before planning,
+/// not after). The size does not depend on the scene: the panel is as high as the most it can
+/// hold at this width needs.
 pub fn picture_size(map: &ElevationMap, width: u32) -> Result<(u32, u32)> {
     let f = Frame::new(map, width)?;
     Ok((f.width, f.height))
 }
 
-/// Renders the scene `width` pixels wide (sized by [`picture_size`], whose errors it returns),
-/// with a margin of 8 % of the map's larger side around it.
+/// Renders the scene `width` pixels wide (sized by [`picture_size`], whose errors it returns):
+/// the map with a margin of 8 % of its larger side around it, and under it the panel with the
+/// title, the legend of the elements present, a scale bar in metres and the height colour bar.
 pub fn render(scene: &Scene<'_>, width: u32) -> Result<RgbImage> {
     let map = scene.map;
     let f = Frame::new(map, width)?;
@@ -251,6 +280,10 @@ pub fn render(scene: &Scene<'_>, width: u32) -> Result<RgbImage> {
     let mut img = RgbImage::new(f.width, f.height);
     let res = map.resolution();
     for (px, py, out) in img.enumerate_pixels_mut() {
+        if py >= f.map_height {
+            *out = Rgb(panel::BACKGROUND);
+            continue;
+        }
         let x = f.x0 + (px as f32 + 0.5) / f.px_per_m;
         let y = f.y1 - (py as f32 + 0.5) / f.px_per_m;
         let h = map.height_at(x, y, f32::NAN);
@@ -270,6 +303,7 @@ pub fn render(scene: &Scene<'_>, width: u32) -> Result<RgbImage> {
         x0: f.x0,
         y1: f.y1,
         px_per_m: f.px_per_m,
+        bottom: f.map_height,
     };
     if let Some((poses, n, costs)) = scene.candidates
         && n > 0
@@ -292,6 +326,8 @@ pub fn render(scene: &Scene<'_>, width: u32) -> Result<RgbImage> {
     canvas.marker(sx, sy, START);
     let (gx, gy) = canvas.pixel(scene.goal[0], scene.goal[1]);
     canvas.marker(gx, gy, GOAL);
+    canvas.bottom = f.height;
+    panel::draw(&mut canvas, scene, f.map_height, (lo, hi));
     Ok(canvas.img)
 }
 
@@ -326,10 +362,16 @@ mod tests {
             waypoints: &[],
             start: driven[0],
             goal: [1.8, 0.5],
+            title: None,
         };
         let img = render(&scene, 464).unwrap();
-        // 2 m plus 0.16 m of margin each side at 200 px/m; y = 0.5 m is row 132.
-        assert_eq!((img.width(), img.height()), (464, 264));
+        // 2 m plus 0.16 m of margin each side at 200 px/m; y = 0.5 m is row 132. The panel is
+        // under the map.
+        let f = Frame::new(&map, 464).unwrap();
+        assert_eq!((f.width, f.map_height), (464, 264));
+        assert!(f.height > f.map_height);
+        assert_eq!(img.dimensions(), (f.width, f.height));
+        assert_eq!(img.get_pixel(10, 270).0, panel::BACKGROUND, "panel");
         let px = |x: f32, y: f32| {
             img.get_pixel(((x + 0.16) * 200.0) as u32, ((1.16 - y) * 200.0) as u32)
                 .0
@@ -356,6 +398,7 @@ mod tests {
             waypoints: &[],
             start: Pose::default(),
             goal: [0.05, 0.1],
+            title: None,
         };
         let e = render(&scene, MAX_PICTURE_SIDE + 1)
             .unwrap_err()
@@ -364,8 +407,13 @@ mod tests {
         // Under the cap in width, over it in height.
         let e = picture_size(&map, 3000).unwrap_err().to_string();
         assert!(e.contains("width") && e.contains("3000 px wide"), "{e}");
+        // The panel counts: 2330 px wide, the map alone is 16381 px high.
+        let e = picture_size(&map, 2330).unwrap_err().to_string();
+        assert!(e.contains("2330 px wide"), "{e}");
         let (w, h) = picture_size(&map, 300).unwrap();
-        assert_eq!((w, h), (300, 2109));
+        assert_eq!(Frame::new(&map, 300).unwrap().map_height, 2109);
+        assert_eq!(w, 300);
+        assert!(h > 2109, "{h}");
         let img = render(&scene, 300).unwrap();
         assert_eq!((img.width(), img.height()), (w, h));
     }
