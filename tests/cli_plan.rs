@@ -72,9 +72,70 @@ fn json_gives_one_object_per_cycle_in_every_mode() {
             assert_eq!(v["control"].as_array().unwrap().len(), 2);
             assert!(v["best_cost"].as_f64().unwrap().is_finite());
             assert!(v["cycle_ms"].as_f64().unwrap() > 0.0);
+            // It drives in the simulator by default; the run of 2 cycles ends in an event.
+            assert_eq!(v["dynamics"], "sim", "{mode}");
+            let last = i + 1 == lines.len();
+            assert_eq!(v["event"].is_null(), !last, "{mode}: {v}");
         }
+        let event = lines.last().unwrap()["event"].as_str().unwrap().to_string();
+        assert!(
+            ["goal", "rollover", "stuck", "off_map", "timeout"].contains(&event.as_str()),
+            "{event}"
+        );
         assert!(out.exists(), "{mode}: no picture");
     }
+}
+
+#[test]
+fn the_model_dynamics_keep_the_loop_on_the_models_own_prediction() {
+    let dir = tmp_dir("model-dynamics");
+    let (stdout, stderr) = ok(bin()
+        .args([
+            "plan",
+            "--json",
+            "--dynamics",
+            "model",
+            "--samples",
+            "32",
+            "--cycles",
+            "2",
+            "--backend",
+            "cpu",
+        ])
+        .current_dir(&dir)
+        .output()
+        .unwrap());
+    assert!(stderr.contains("the model's own prediction"), "{stderr}");
+    for l in stdout.lines() {
+        let v: serde_json::Value = serde_json::from_str(l).unwrap();
+        assert_eq!(v["dynamics"], "model");
+        assert!(v["event"].is_null());
+    }
+}
+
+#[test]
+fn a_simulated_start_the_crawler_cannot_stand_on_is_a_clear_error() {
+    // The crawler's wheels would hang off the map 0.05 m from its corner.
+    let dir = tmp_dir("bad-sim-start");
+    let out = bin()
+        .args([
+            "plan",
+            "--terrain",
+            "world7",
+            "--start",
+            "-1.99,-1.99,0",
+            "--goal",
+            "0,0",
+        ])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("--start") && stderr.contains("simulated crawler"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -16,6 +16,7 @@ use vertiformer::planner::terrain::{
 use vertiformer::planner::{
     Cost, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Pose, RobotState,
 };
+use vertiformer::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
 use vertiformer::{Error, Result};
 
 use crate::{BackendArg, args, commands};
@@ -29,6 +30,28 @@ enum ModeArg {
     Ikd,
     /// Behaviour cloning (history only).
     Bc,
+}
+
+/// The `--dynamics` values.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum DynamicsArg {
+    /// The rapier3d simulator of the rock crawler.
+    Sim,
+    /// The model's own prediction.
+    Model,
+}
+
+/// How far inside the map a terrain's own start and goal are moved (m): Verti-Bench's lie
+/// 0.14 m from the edge at scale 1/32, where the crawler's wheels (0.25 m ahead of and 0.19 m
+/// beside its centre, radius 0.06 m) would hang off the map.
+const PAIR_MARGIN: f32 = 0.35;
+
+/// What moves the robot between cycles.
+enum World {
+    /// The simulator and the events it is watched for.
+    Sim(Box<Simulator>, EventMonitor),
+    /// The model's first predicted pose.
+    Model,
 }
 
 /// Arguments of `vertiformer plan`.
@@ -71,7 +94,12 @@ pub struct PlanArgs {
     /// Horizon N in model steps (a multiple of P, at most 180).
     #[arg(long, default_value_t = 18)]
     horizon: usize,
-    /// Planning cycles (stops early at the goal; at most 3600).
+    /// What moves the robot: `sim` (the rigid-body simulator: each cycle's first control runs
+    /// for one 1/3 s step and the next cycle plans from the simulated state) or `model` (the
+    /// model's own first predicted pose, no simulator).
+    #[arg(long, value_enum, default_value = "sim")]
+    dynamics: DynamicsArg,
+    /// Planning cycles (stops early at an event; at most 3600).
     #[arg(long, default_value_t = 20, value_parser = cycles)]
     cycles: usize,
     /// Seed of the MPPI noise (and of `rocks` without its own).
@@ -156,6 +184,11 @@ struct CycleLine<'a> {
     mppi_ms: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     effective_samples: Option<f32>,
+    /// `sim` (`pose` is the simulated one) or `model` (the model's prediction).
+    dynamics: &'a str,
+    /// The event that ended the run after this cycle (`goal`, `rollover`, `stuck`, `off_map`,
+    /// `timeout`), else null.
+    event: Option<&'a str>,
 }
 
 impl CycleLine<'_> {
@@ -197,7 +230,11 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         inputs.push(("--weights", w));
     }
     vertiformer::files::refuse_same_file("--out", &args.out, &inputs)?;
-    let (start, goal) = match (args.start, args.goal, t.pairs.first().copied()) {
+    let (start, goal) = match (
+        args.start,
+        args.goal,
+        t.pairs_inside(PAIR_MARGIN).first().copied(),
+    ) {
         (Some(s), Some(g), _) => (s, g),
         (s, g, Some((ps, pg))) => {
             let goal = g.unwrap_or(pg);
@@ -264,9 +301,29 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         norm.pose_scale = s;
         rollout = rollout.with_normaliser(norm);
     }
-    let z = map.height_at(start[0], start[1], 0.0);
-    let mut state: RobotState =
-        rollout.state_at_rest(&map, Pose::planar(start[0], start[1], z, start[2]))?;
+    let mut world = match args.dynamics {
+        DynamicsArg::Sim => {
+            let sim = Simulator::new(map.clone(), VehicleParams::default(), start)
+                .map_err(|e| Error::input(start_arg, format!("the simulated crawler: {e}")))?;
+            let rules = EventRules {
+                goal_tolerance: args.goal_tolerance,
+                // The run's length: the last cycle's step ends it as a timeout.
+                time_limit: args.cycles as f32 / 3.0 - 1e-3,
+                ..EventRules::new(goal)
+            };
+            let monitor = EventMonitor::new(rules, &map)?;
+            World::Sim(Box::new(sim), monitor)
+        }
+        DynamicsArg::Model => World::Model,
+    };
+    let first = match &world {
+        World::Sim(sim, _) => sim.state().pose,
+        World::Model => {
+            let z = map.height_at(start[0], start[1], 0.0);
+            Pose::planar(start[0], start[1], z, start[2])
+        }
+    };
+    let mut state: RobotState = rollout.state_at_rest(&map, first)?;
     let params = MppiParams {
         samples: args.samples,
         horizon: args.horizon,
@@ -297,8 +354,12 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         args.residency,
     )?;
     eprintln!(
-        "planning on {}: {} mode ({} cycle), K = {}, N = {}, {} on {}, from ({:.2}, {:.2}) to ({:.2}, {:.2})",
+        "planning on {} ({}): {} mode ({} cycle), K = {}, N = {}, {} on {}, from ({:.2}, {:.2}) to ({:.2}, {:.2})",
         t.name,
+        match args.dynamics {
+            DynamicsArg::Sim => "driving in the simulator",
+            DynamicsArg::Model => "moved by the model's own prediction",
+        },
         mode_name,
         driver.planner().kind(),
         args.samples,
@@ -327,9 +388,20 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     });
     let mut driven = vec![state.pose];
     let mut last: Option<(Pose, Step)> = None;
+    let mut event = None;
     for cycle in 0..args.cycles {
         let step = driver.step(&state)?;
-        let next = driver.advance(&state, &step)?;
+        let next = match &mut world {
+            World::Sim(sim, monitor) => {
+                let s = sim.step(step.control)?;
+                event = monitor.check(&s);
+                driver
+                    .planner()
+                    .model()
+                    .advance(&map, &state, step.control, s.pose)?
+            }
+            World::Model => driver.advance(&state, &step)?,
+        };
         let dist = (next.pose.x - goal[0]).hypot(next.pose.y - goal[1]);
         let line = CycleLine {
             cycle,
@@ -342,6 +414,11 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             distance_to_goal: dist,
             mppi_ms: step.plan.as_ref().map(|p| p.timing.total_ms),
             effective_samples: step.plan.as_ref().map(|p| p.effective_samples),
+            dynamics: match args.dynamics {
+                DynamicsArg::Sim => "sim",
+                DynamicsArg::Model => "model",
+            },
+            event: event.map(Event::name),
         };
         line.check()?;
         if args.json {
@@ -363,13 +440,23 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         last = Some((state.pose, step));
         state = next;
         driven.push(state.pose);
-        if dist < args.goal_tolerance {
-            eprintln!("reached the goal after {} cycles", cycle + 1);
+        if let Some(e) = event {
+            eprintln!(
+                "{e} after {} cycles ({:.1} s simulated)",
+                cycle + 1,
+                (cycle + 1) as f32 / 3.0
+            );
             break;
         }
-        if !map.contains(state.pose.x, state.pose.y) {
-            eprintln!("stopped: the predicted pose left the map");
-            break;
+        if matches!(world, World::Model) {
+            if dist < args.goal_tolerance {
+                eprintln!("reached the goal after {} cycles", cycle + 1);
+                break;
+            }
+            if !map.contains(state.pose.x, state.pose.y) {
+                eprintln!("stopped: the predicted pose left the map");
+                break;
+            }
         }
     }
     if let Some(b) = bar {
@@ -396,7 +483,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         waypoints: &waypoints,
         start: driven[0],
         goal,
-        title: None,
+        title: event.map(Event::name),
     };
     save_png(&render(&scene, args.width)?, &args.out)?;
     eprintln!("wrote {}", args.out.display());
