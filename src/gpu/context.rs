@@ -124,6 +124,26 @@ pub struct Gpu {
 }
 
 impl Gpu {
+    /// The GPU for a test named `name`, or `None` when this machine has no adapter: the test
+    /// then prints that it skipped and why, and passes. With `CI=true` a missing adapter
+    /// panics instead, so a CI that installs a driver (lavapipe) really runs its GPU tests.
+    /// The crate's own GPU tests use it; so may an embedder's.
+    pub fn for_test(name: &str) -> Option<Gpu> {
+        match Gpu::new() {
+            Ok(gpu) => {
+                println!("{name}: running on {}", gpu.describe());
+                Some(gpu)
+            }
+            Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
+                panic!("{name}: CI=true and no usable GPU adapter (CI installs lavapipe): {e}")
+            }
+            Err(e) => {
+                eprintln!("SKIPPED {name}: no usable GPU adapter here ({e})");
+                None
+            }
+        }
+    }
+
     /// Opens the adapter named by [`ADAPTER_ENV`] if set, else the most capable one.
     pub fn new() -> Result<Gpu> {
         let wanted = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());

@@ -7,24 +7,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::gpu::context::Gpu;
 use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
 
-/// The GPU for test `name`, or `None` when this machine has no adapter: the test then prints
-/// that it skipped and why, and passes. With `CI=true` a missing adapter fails the test instead
-/// (CI installs lavapipe, so the GPU tests must really run there), as `tests/common`'s
-/// `gpu_or_skip` does for the integration tests.
+/// The GPU for test `name` ([`Gpu::for_test`]).
 pub(crate) fn test_gpu(name: &str) -> Option<Gpu> {
-    match Gpu::new() {
-        Ok(gpu) => {
-            println!("{name}: running on {}", gpu.describe());
-            Some(gpu)
-        }
-        Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("{name}: CI=true and no usable GPU adapter (CI installs lavapipe): {e}")
-        }
-        Err(e) => {
-            eprintln!("SKIPPED {name}: no usable GPU adapter here ({e})");
-            None
-        }
-    }
+    Gpu::for_test(name)
 }
 
 /// Records what `f` asks for into one submission and waits for it.

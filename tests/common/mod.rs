@@ -45,24 +45,11 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel: f64, abs: f64) {
     );
 }
 
-/// The GPU for a test, or `None` when this machine has no adapter: the test then prints that it
-/// skipped and why, and passes. With `CI=true` a missing adapter fails the test instead (CI
-/// installs lavapipe, so the GPU tests must really run there).
+/// The GPU for a test, or `None` (skipped) without an adapter; with `CI=true` a missing
+/// adapter fails the test ([`vertiformer::gpu::Gpu::for_test`]).
 #[cfg(feature = "gpu")]
 pub fn gpu_or_skip(test: &str) -> Option<vertiformer::gpu::Gpu> {
-    match vertiformer::gpu::Gpu::new() {
-        Ok(gpu) => {
-            println!("{test}: running on {}", gpu.describe());
-            Some(gpu)
-        }
-        Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("{test}: CI=true and no usable GPU adapter (CI installs lavapipe): {e}")
-        }
-        Err(e) => {
-            eprintln!("SKIPPED {test}: no usable GPU adapter here ({e})");
-            None
-        }
-    }
+    vertiformer::gpu::Gpu::for_test(test)
 }
 
 /// The small fixture checkpoint (the reference architecture, re-initialised parameters) on
