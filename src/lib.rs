@@ -53,6 +53,8 @@ pub mod budget;
 pub mod cpu;
 pub mod engine;
 pub mod error;
+#[cfg(feature = "sim")]
+pub mod eval;
 pub mod files;
 #[cfg(feature = "gpu")]
 pub mod gpu;

@@ -1,0 +1,177 @@
+//! The controllers a trial can drive with, behind one `control(state)` call.
+
+use std::sync::Arc;
+
+use crate::engine::Engine;
+use crate::error::{Error, Result};
+use crate::planner::{
+    Cost, DeltaFrame, Driver, ElevationMap, EngineRollout, Kinematic, Mode, MppiParams, PatchSpec,
+    Planner, PurePursuit, Residency, RobotState, Traversability,
+};
+
+/// Which controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ControllerKind {
+    /// MPPI over VertiFormer (forward kinodynamics).
+    Fkd,
+    /// Inverse kinodynamics along the global A* path.
+    Ikd,
+    /// Behaviour cloning from the history alone (along the A* path's goal).
+    Bc,
+    /// The same MPPI over the analytic unicycle model (no learned model).
+    MppiKinematic,
+    /// Pure pursuit along the A* path at a constant speed (no learned model).
+    Pursuit,
+}
+
+impl ControllerKind {
+    /// All five, in the table's order.
+    pub const ALL: [ControllerKind; 5] = [
+        ControllerKind::Fkd,
+        ControllerKind::Ikd,
+        ControllerKind::Bc,
+        ControllerKind::MppiKinematic,
+        ControllerKind::Pursuit,
+    ];
+
+    /// `fkd`, `ikd`, `bc`, `mppi-kinematic` or `pursuit`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Fkd => "fkd",
+            ControllerKind::Ikd => "ikd",
+            ControllerKind::Bc => "bc",
+            ControllerKind::MppiKinematic => "mppi-kinematic",
+            ControllerKind::Pursuit => "pursuit",
+        }
+    }
+
+    /// Whether it needs the learned model.
+    pub fn uses_model(self) -> bool {
+        matches!(
+            self,
+            ControllerKind::Fkd | ControllerKind::Ikd | ControllerKind::Bc
+        )
+    }
+}
+
+impl std::str::FromStr for ControllerKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<ControllerKind> {
+        ControllerKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                Error::input(
+                    "controllers",
+                    format!(
+                        "`{s}` is not one of {}",
+                        ControllerKind::ALL.map(ControllerKind::name).join(", ")
+                    ),
+                )
+            })
+    }
+}
+
+/// What the controllers share.
+#[derive(Debug, Clone)]
+pub struct ControllerSettings {
+    /// MPPI's parameters (FKD and the kinematic baseline; their seed is the trial's).
+    pub mppi: MppiParams,
+    /// The global planner's limits (IKD, BC, pursuit).
+    pub traversability: Traversability,
+    /// Pure pursuit's speed (m/s), lookahead (m) and turn-rate limit (rad/s).
+    pub pursuit: [f32; 3],
+    /// The pose-delta scale when the checkpoint has no statistics (the untrained bundled one).
+    pub pose_scale: Option<[f32; 6]>,
+}
+
+impl Default for ControllerSettings {
+    fn default() -> Self {
+        ControllerSettings {
+            mppi: MppiParams::default(),
+            traversability: Traversability::default(),
+            pursuit: [0.5, 0.3, 1.0],
+            pose_scale: None,
+        }
+    }
+}
+
+/// A controller of one trial, with what it plans with.
+#[derive(Debug)]
+pub enum Controller {
+    /// FKD, IKD or BC through the model.
+    Model(Box<Driver>),
+    /// MPPI over the kinematic model.
+    Kinematic(Box<Planner<Kinematic>>),
+    /// Pure pursuit.
+    Pursuit(PurePursuit),
+}
+
+/// Arc length between IKD's desired poses: what the robot covers per model step at 0.5 m/s.
+const IKD_SPACING: f32 = 0.5 / 3.0;
+
+impl Controller {
+    /// The controller `kind` for a trial from `start` (`x, y`) to `goal` on `map`; the model
+    /// kinds need `engine`.
+    pub fn new(
+        kind: ControllerKind,
+        engine: Option<&Arc<Engine>>,
+        map: &Arc<ElevationMap>,
+        start: [f32; 2],
+        goal: [f32; 2],
+        s: &ControllerSettings,
+    ) -> Result<Controller> {
+        Ok(match kind {
+            ControllerKind::Fkd | ControllerKind::Ikd | ControllerKind::Bc => {
+                let engine = engine.ok_or_else(|| {
+                    Error::input("controllers", format!("`{}` needs a model", kind.name()))
+                })?;
+                let spec = PatchSpec::new(engine.config().patch_size);
+                let mut rollout = EngineRollout::new(engine.clone(), spec, DeltaFrame::Body)?;
+                if let Some(scale) = s.pose_scale {
+                    let mut norm = *rollout.normaliser();
+                    norm.pose_scale = scale;
+                    rollout = rollout.with_normaliser(norm);
+                }
+                let mode = match kind {
+                    ControllerKind::Fkd => Mode::Fkd,
+                    ControllerKind::Ikd => Mode::Ikd,
+                    _ => Mode::Bc,
+                };
+                Controller::Model(Box::new(Driver::new(
+                    mode,
+                    rollout,
+                    map.clone(),
+                    start,
+                    goal,
+                    s.mppi,
+                    Cost::default(),
+                    &s.traversability,
+                    IKD_SPACING,
+                    Residency::Auto,
+                )?))
+            }
+            ControllerKind::MppiKinematic => Controller::Kinematic(Box::new(Planner::new(
+                Kinematic::default(),
+                map.clone(),
+                goal,
+                s.mppi,
+                Cost::default(),
+            )?)),
+            ControllerKind::Pursuit => {
+                let path = s.traversability.grid(map)?.plan(start, goal)?;
+                let [speed, lookahead, max_angular] = s.pursuit;
+                Controller::Pursuit(PurePursuit::new(path, speed, lookahead, max_angular)?)
+            }
+        })
+    }
+
+    /// The command for the next step from `state`.
+    pub fn control(&mut self, state: &RobotState) -> Result<[f32; 2]> {
+        match self {
+            Controller::Model(d) => Ok(d.step(state)?.control),
+            Controller::Kinematic(p) => Ok(p.plan(state)?.control),
+            Controller::Pursuit(p) => p.control(&state.pose),
+        }
+    }
+}

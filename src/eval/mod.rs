@@ -1,0 +1,11 @@
+//! Closed-loop evaluation in the simulator (the paper's robot table): controllers that drive the
+//! simulated crawler from its simulated state (MPPI over VertiFormer, IKD and BC through the
+//! model, and two baselines without a learned model: MPPI over the kinematic model and pure
+//! pursuit), one trial per (terrain, start/goal pair, controller), and the per-trial and
+//! per-controller metrics: success, traversal time, mean and max |roll| and |pitch|, the event.
+
+pub mod controller;
+pub mod trial;
+
+pub use controller::{Controller, ControllerKind, ControllerSettings};
+pub use trial::{Summary, TrialResult, run_trial, summarise};

@@ -1,0 +1,337 @@
+//! One closed-loop trial in the simulator and the per-controller summary of many.
+
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use crate::engine::Engine;
+use crate::error::Result;
+use crate::eval::controller::{Controller, ControllerKind, ControllerSettings};
+use crate::planner::{
+    DeltaFrame, ElevationMap, HistoryWindow, PatchSpec, Pose, RobotState, cut_patch,
+};
+use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
+
+/// History steps and patch side of the baselines' state (the paper's `T` and `S`); the model
+/// controllers take their checkpoint's.
+const BASELINE_WINDOW: (usize, usize) = (6, 16);
+
+/// What one trial gave.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrialResult {
+    /// The terrain's identifier (`world7`, `rocks:3`, ...).
+    pub terrain: String,
+    /// Which start/goal pair of the terrain.
+    pub pair: usize,
+    /// The controller's name.
+    pub controller: &'static str,
+    /// What ended the run.
+    pub event: Event,
+    /// The goal reached within the time limit without rollover or stuck.
+    pub success: bool,
+    /// Simulated seconds until the event.
+    pub time: f32,
+    /// Mean |roll| over the run's steps (rad).
+    pub roll_mean: f32,
+    /// Mean |pitch| (rad).
+    pub pitch_mean: f32,
+    /// Largest |roll| (rad).
+    pub roll_max: f32,
+    /// Largest |pitch| (rad).
+    pub pitch_max: f32,
+    /// Model steps driven.
+    pub steps: usize,
+    /// The simulated poses, start first (for pictures; not serialised).
+    #[serde(skip)]
+    pub driven: Vec<Pose>,
+}
+
+/// Drives `kind` from `start` to `goal` on `map` in the simulator until an event of `rules`
+/// (whose goal is `goal`). The robot starts at rest facing the goal; each step the controller
+/// plans from the simulated state (its history window: patches cut at the simulated poses, the
+/// executed actions, the simulated pose deltas) and its command runs for one 1/3 s step.
+#[allow(clippy::too_many_arguments)]
+pub fn run_trial(
+    terrain: &str,
+    pair: usize,
+    map: &Arc<ElevationMap>,
+    (start, goal): ([f32; 2], [f32; 2]),
+    kind: ControllerKind,
+    engine: Option<&Arc<Engine>>,
+    settings: &ControllerSettings,
+    rules: &EventRules,
+) -> Result<TrialResult> {
+    let yaw = (goal[1] - start[1]).atan2(goal[0] - start[0]);
+    let mut sim = Simulator::new(
+        map.clone(),
+        VehicleParams::default(),
+        [start[0], start[1], yaw],
+    )?;
+    let mut monitor = EventMonitor::new(
+        EventRules {
+            goal,
+            ..rules.clone()
+        },
+        map,
+    )?;
+    let mut controller = Controller::new(kind, engine, map, start, goal, settings)?;
+    let (t, s) = match (kind.uses_model(), engine) {
+        (true, Some(e)) => (e.config().history_len, e.config().patch_size),
+        _ => BASELINE_WINDOW,
+    };
+    let spec = PatchSpec::new(s);
+    let first = sim.state().pose;
+    let mut state = RobotState {
+        pose: first,
+        history: HistoryWindow::at_rest(t, &cut_patch(map, &first, &spec)?),
+    };
+    let mut driven = vec![first];
+    let event = loop {
+        let control = controller.control(&state)?;
+        let s = sim.step(control)?;
+        let patch = cut_patch(map, &s.pose, &spec)?;
+        state = state.advanced(s.pose, control, &patch, DeltaFrame::Body);
+        driven.push(s.pose);
+        if let Some(e) = monitor.check(&s) {
+            break e;
+        }
+    };
+    let steps = driven.len() - 1;
+    let after = &driven[1..];
+    let mean = |f: fn(&Pose) -> f32| after.iter().map(|p| f(p).abs()).sum::<f32>() / steps as f32;
+    let max = |f: fn(&Pose) -> f32| after.iter().map(|p| f(p).abs()).fold(0.0, f32::max);
+    Ok(TrialResult {
+        terrain: terrain.to_string(),
+        pair,
+        controller: kind.name(),
+        event,
+        success: event == Event::Goal,
+        time: sim.state().time,
+        roll_mean: mean(|p| p.roll),
+        pitch_mean: mean(|p| p.pitch),
+        roll_max: max(|p| p.roll),
+        pitch_max: max(|p| p.pitch),
+        steps,
+        driven,
+    })
+}
+
+/// One controller's row of the table.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// The controller.
+    pub controller: String,
+    /// Trials run.
+    pub trials: usize,
+    /// Trials that reached the goal.
+    pub success: usize,
+    /// Mean traversal time of the successful trials (s; `None` without one).
+    pub time_mean: Option<f32>,
+    /// Its sample standard deviation.
+    pub time_sd: Option<f32>,
+    /// Mean over the trials of each trial's mean |roll| (rad).
+    pub roll_mean: f32,
+    /// Its standard deviation.
+    pub roll_sd: f32,
+    /// Mean over the trials of each trial's mean |pitch| (rad).
+    pub pitch_mean: f32,
+    /// Its standard deviation.
+    pub pitch_sd: f32,
+}
+
+/// The per-controller rows of `results`, in the order the controllers first appear.
+pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
+    let mut names: Vec<&str> = Vec::new();
+    for r in results {
+        if !names.contains(&r.controller) {
+            names.push(r.controller);
+        }
+    }
+    names
+        .into_iter()
+        .map(|name| {
+            let rows: Vec<&TrialResult> = results.iter().filter(|r| r.controller == name).collect();
+            let times: Vec<f32> = rows.iter().filter(|r| r.success).map(|r| r.time).collect();
+            let (roll_mean, roll_sd) =
+                mean_sd(&rows.iter().map(|r| r.roll_mean).collect::<Vec<_>>());
+            let (pitch_mean, pitch_sd) =
+                mean_sd(&rows.iter().map(|r| r.pitch_mean).collect::<Vec<_>>());
+            let (tm, ts) = mean_sd(&times);
+            Summary {
+                controller: name.to_string(),
+                trials: rows.len(),
+                success: times.len(),
+                time_mean: (!times.is_empty()).then_some(tm),
+                time_sd: (!times.is_empty()).then_some(ts),
+                roll_mean,
+                roll_sd,
+                pitch_mean,
+                pitch_sd,
+            }
+        })
+        .collect()
+}
+
+/// Mean and sample standard deviation (0 for fewer than two values; NaN mean for none).
+fn mean_sd(v: &[f32]) -> (f32, f32) {
+    let n = v.len() as f32;
+    let mean = v.iter().sum::<f32>() / n;
+    let sd = if v.len() < 2 {
+        0.0
+    } else {
+        (v.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / (n - 1.0)).sqrt()
+    };
+    (mean, sd)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(controller: &'static str, success: bool, time: f32, roll: f32) -> TrialResult {
+        TrialResult {
+            terrain: "t".into(),
+            pair: 0,
+            controller,
+            event: if success { Event::Goal } else { Event::Stuck },
+            success,
+            time,
+            roll_mean: roll,
+            pitch_mean: 0.1,
+            roll_max: roll,
+            pitch_max: 0.1,
+            steps: 3,
+            driven: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn the_summary_counts_successes_and_times_only_successful_trials() {
+        let rows = [
+            result("a", true, 10.0, 0.1),
+            result("b", false, 60.0, 0.5),
+            result("a", true, 12.0, 0.3),
+            result("a", false, 60.0, 0.2),
+        ];
+        let s = summarise(&rows);
+        assert_eq!(s.len(), 2);
+        assert_eq!(
+            (s[0].controller.as_str(), s[0].trials, s[0].success),
+            ("a", 3, 2)
+        );
+        assert_eq!(s[0].time_mean, Some(11.0));
+        assert!((s[0].time_sd.unwrap() - 2f32.sqrt()).abs() < 1e-6);
+        assert!((s[0].roll_mean - 0.2).abs() < 1e-6);
+        assert_eq!((s[1].success, s[1].time_mean), (0, None));
+    }
+
+    #[test]
+    fn pure_pursuit_reaches_a_goal_on_flat_ground_in_the_simulator() {
+        let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
+        let rules = EventRules {
+            time_limit: 20.0,
+            ..EventRules::new([0.0, 0.0])
+        };
+        let r = run_trial(
+            "flat",
+            0,
+            &map,
+            ([-0.8, -0.6], [0.8, 0.6]),
+            ControllerKind::Pursuit,
+            None,
+            &ControllerSettings::default(),
+            &rules,
+        )
+        .unwrap();
+        assert_eq!(r.event, Event::Goal, "{r:?}");
+        assert!(r.success && r.time > 2.0 && r.time < 10.0, "{r:?}");
+        assert!(r.roll_max < 0.05 && r.pitch_max < 0.05, "{r:?}");
+        assert_eq!(r.driven.len(), r.steps + 1);
+    }
+
+    #[test]
+    fn mppi_over_the_kinematic_model_reaches_a_goal_on_flat_ground() {
+        let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
+        let rules = EventRules {
+            time_limit: 20.0,
+            ..EventRules::new([0.0, 0.0])
+        };
+        let settings = ControllerSettings {
+            mppi: crate::planner::MppiParams {
+                samples: 128,
+                seed: 3,
+                ..crate::planner::MppiParams::default()
+            },
+            ..ControllerSettings::default()
+        };
+        let r = run_trial(
+            "flat",
+            0,
+            &map,
+            ([-0.8, 0.0], [0.8, 0.0]),
+            ControllerKind::MppiKinematic,
+            None,
+            &settings,
+            &rules,
+        )
+        .unwrap();
+        assert_eq!(r.event, Event::Goal, "{r:?}");
+    }
+
+    #[test]
+    fn the_model_controllers_drive_until_an_event() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("weights/fixtures/official_small_weights.safetensors");
+        let engine =
+            Arc::new(Engine::load(&path, Default::default(), crate::engine::Backend::Cpu).unwrap());
+        let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
+        let rules = EventRules {
+            time_limit: 1.0,
+            ..EventRules::new([0.0, 0.0])
+        };
+        let settings = ControllerSettings {
+            mppi: crate::planner::MppiParams {
+                samples: 16,
+                ..crate::planner::MppiParams::default()
+            },
+            // The fixture is untrained and has no statistics: a robot-sized delta scale.
+            pose_scale: Some([0.15, 0.05, 0.03, 0.05, 0.05, 0.25]),
+            ..ControllerSettings::default()
+        };
+        for kind in [ControllerKind::Fkd, ControllerKind::Ikd, ControllerKind::Bc] {
+            let r = run_trial(
+                "flat",
+                0,
+                &map,
+                ([-0.8, 0.0], [0.8, 0.0]),
+                kind,
+                Some(&engine),
+                &settings,
+                &rules,
+            )
+            .unwrap();
+            // An untrained model: the run ends, by the 1 s limit at the latest.
+            assert!(r.steps >= 1 && r.steps <= 3, "{kind:?}: {r:?}");
+            assert_eq!(r.controller, kind.name());
+        }
+        let e = Controller::new(
+            ControllerKind::Fkd,
+            None,
+            &map,
+            [0.0, 0.0],
+            [1.0, 0.0],
+            &settings,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("needs a model"), "{e}");
+    }
+
+    #[test]
+    fn controller_names_round_trip_and_unknown_ones_are_named() {
+        for k in ControllerKind::ALL {
+            assert_eq!(k.name().parse::<ControllerKind>().unwrap(), k);
+        }
+        let e = "mppi".parse::<ControllerKind>().unwrap_err();
+        assert!(e.to_string().contains("pursuit"), "{e}");
+    }
+}
