@@ -3,6 +3,7 @@
 mod args;
 mod bench;
 mod commands;
+mod eval;
 mod plan;
 
 use std::path::PathBuf;
@@ -120,6 +121,9 @@ enum Command {
     /// Plan on a terrain with MPPI (or IKD, BC) in closed loop and draw the plan as a PNG.
     /// With no arguments: the bundled weights on a built-in Verti-Bench world.
     Plan(plan::PlanArgs),
+    /// Closed-loop trials in the simulator: success, traversal time, roll and pitch per
+    /// controller (fkd, ikd, bc, mppi-kinematic, pursuit), the paper's table.
+    Eval(eval::EvalArgs),
 }
 
 /// Mesa's Vulkan drivers print `XDG_RUNTIME_DIR is invalid or not set` on headless machines
@@ -178,6 +182,7 @@ fn main() -> ExitCode {
         ),
         Command::Bench(args) => bench::run(&args),
         Command::Plan(args) => plan::run(&args),
+        Command::Eval(args) => eval::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

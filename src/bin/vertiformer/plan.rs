@@ -137,7 +137,7 @@ pub struct PlanArgs {
 /// about what the paper's 1/10-scale robot does (0.15 m forward, 0.05 m sideways, 0.03 m up,
 /// 0.05 rad of roll and pitch, 0.25 rad of yaw), so the untrained model's O(1) outputs move it
 /// at a robot's pace instead of metres per step.
-const DEMO_POSE_SCALE: [f32; 6] = [0.15, 0.05, 0.03, 0.05, 0.05, 0.25];
+pub const DEMO_POSE_SCALE: [f32; 6] = [0.15, 0.05, 0.03, 0.05, 0.05, 0.25];
 
 /// The most planning cycles one run drives: 3600, twenty minutes at the model's 3 Hz (one cycle
 /// per model step), far past any testbed crossing; more is a typo that would run for hours.

@@ -1,0 +1,246 @@
+//! The `eval` subcommand: closed-loop trials in the simulator over terrains, start/goal pairs
+//! and controllers, and the paper's table (success, traversal time, roll, pitch).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use clap::Args;
+use vertiformer::eval::{ControllerKind, ControllerSettings, TrialResult, run_trial, summarise};
+use vertiformer::planner::render::{Scene, render, save_png};
+use vertiformer::planner::terrain::{DEFAULT_SCALE, TerrainOptions, TerrainSpec};
+use vertiformer::planner::{MppiParams, Pose};
+use vertiformer::sim::EventRules;
+use vertiformer::{Error, Result};
+
+use crate::{BackendArg, args, commands};
+
+/// The shipped worlds and ten rock testbeds: the default sweep.
+const DEFAULT_TERRAINS: &str = "world7,world13,world44,world66,rocks:1,rocks:2,rocks:3,rocks:5,rocks:6,rocks:7,rocks:8,rocks:9,rocks:10,rocks:11";
+
+/// Arguments of `vertiformer eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Terrains, comma-separated: built-in world names, `worldN.json` paths, `rocks:SEED`.
+    #[arg(long, default_value = DEFAULT_TERRAINS)]
+    terrain: String,
+    /// Verti-Bench scale factor.
+    #[arg(long, default_value_t = DEFAULT_SCALE, value_parser = args::positive)]
+    scale: f32,
+    /// Controllers, comma-separated: fkd, ikd, bc, mppi-kinematic, pursuit.
+    #[arg(long, default_value = "fkd,ikd,bc,mppi-kinematic,pursuit")]
+    controllers: String,
+    /// Start/goal pairs per terrain (a rock testbed has one).
+    #[arg(long, default_value_t = 10)]
+    trials: usize,
+    /// Seed of the MPPI noise (each trial adds its index).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Checkpoint for the model controllers. Default: the bundled (untrained) one.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Backend of the model controllers.
+    #[arg(long, value_enum, default_value = "auto")]
+    backend: BackendArg,
+    /// MPPI candidates K.
+    #[arg(long, default_value_t = 1000)]
+    samples: usize,
+    /// Simulated time limit per trial (s).
+    #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
+    time_limit: f32,
+    /// One JSON object per trial on stdout, then the summary.
+    #[arg(long)]
+    json: bool,
+    /// Folder for a PNG per trial, summary.md and summary.json.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Run only shard `i` of `n` of the trial list (`i/n`, 0-based): trial `j` belongs to
+    /// shard `j mod n`. Shards' `--json` lines concatenated give the whole sweep.
+    #[arg(long, value_parser = shard)]
+    shard: Option<(usize, usize)>,
+}
+
+fn shard(s: &str) -> std::result::Result<(usize, usize), String> {
+    let (i, n) = s.split_once('/').ok_or("use i/n")?;
+    let (i, n): (usize, usize) = (
+        i.trim().parse().map_err(|e| format!("`{i}`: {e}"))?,
+        n.trim().parse().map_err(|e| format!("`{n}`: {e}"))?,
+    );
+    if n == 0 || i >= n {
+        return Err(format!("shard {i}/{n}: need 0 ≤ i < n"));
+    }
+    Ok((i, n))
+}
+
+/// Margin by which a terrain's pairs are moved inside the map (as `plan`'s).
+const PAIR_MARGIN: f32 = 0.35;
+
+/// Runs `vertiformer eval`.
+pub fn run(a: &EvalArgs) -> Result<()> {
+    if a.trials == 0 {
+        return Err(Error::input("--trials", "must be at least 1"));
+    }
+    let kinds = a
+        .controllers
+        .split(',')
+        .map(|s| s.trim().parse::<ControllerKind>())
+        .collect::<Result<Vec<_>>>()?;
+    let opts = TerrainOptions {
+        scale: a.scale,
+        resolution: 0.02,
+        seed: a.seed,
+    };
+    let terrains = a
+        .terrain
+        .split(',')
+        .map(|s| TerrainSpec::parse(s.trim())?.load(&opts))
+        .collect::<Result<Vec<_>>>()?;
+    let engine = if kinds.iter().any(|k| k.uses_model()) {
+        Some(Arc::new(commands::engine(
+            a.weights.as_deref(),
+            None,
+            a.backend.into(),
+        )?))
+    } else {
+        None
+    };
+    let untrained = a.weights.is_none();
+    let settings = ControllerSettings {
+        mppi: MppiParams {
+            samples: a.samples,
+            ..MppiParams::default()
+        },
+        pose_scale: untrained.then_some(crate::plan::DEMO_POSE_SCALE),
+        ..ControllerSettings::default()
+    };
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+            path: dir.clone(),
+            source,
+        })?;
+    }
+    let mut jobs = Vec::new();
+    for (ti, t) in terrains.iter().enumerate() {
+        let pairs = t.pairs_inside(PAIR_MARGIN);
+        if pairs.is_empty() {
+            return Err(Error::input(
+                "--terrain",
+                format!("{} has no start/goal pair", t.name),
+            ));
+        }
+        for (pi, pair) in pairs.into_iter().take(a.trials).enumerate() {
+            for &k in &kinds {
+                jobs.push((ti, pi, pair, k));
+            }
+        }
+    }
+    let rules = EventRules {
+        time_limit: a.time_limit,
+        ..EventRules::new([0.0, 0.0])
+    };
+    let maps: Vec<_> = terrains.iter().map(|t| Arc::new(t.map.clone())).collect();
+    let mut results: Vec<TrialResult> = Vec::new();
+    for (j, &(ti, pi, pair, kind)) in jobs.iter().enumerate() {
+        if let Some((i, n)) = a.shard
+            && j % n != i
+        {
+            continue;
+        }
+        let t = &terrains[ti];
+        let s = ControllerSettings {
+            mppi: MppiParams {
+                seed: a.seed + j as u64,
+                ..settings.mppi
+            },
+            ..settings.clone()
+        };
+        let r = run_trial(
+            &t.id,
+            pi,
+            &maps[ti],
+            pair,
+            kind,
+            engine.as_ref(),
+            &s,
+            &rules,
+        )
+        .map_err(|e| {
+            Error::input(
+                format!("trial {} pair {pi} {}", t.id, kind.name()),
+                e.to_string(),
+            )
+        })?;
+        if a.json {
+            println!("{}", serde_json::to_string(&r).expect("serialisable"));
+        } else {
+            eprintln!(
+                "{:<10} pair {pi:2} {:<15} {:<9} {:5.1} s, |roll| {:.3}, |pitch| {:.3}",
+                r.terrain,
+                r.controller,
+                r.event.name(),
+                r.time,
+                r.roll_mean,
+                r.pitch_mean
+            );
+        }
+        if let Some(dir) = &a.out {
+            let start = r.driven[0];
+            let scene = Scene {
+                map: &maps[ti],
+                candidates: None,
+                driven: &r.driven,
+                from: *r.driven.last().unwrap_or(&start),
+                chosen: &[] as &[Pose],
+                waypoints: &[],
+                start,
+                goal: pair.1,
+                title: Some(r.event.name()),
+            };
+            let file = dir.join(format!(
+                "{}-{pi}-{}.png",
+                r.terrain.replace(':', "_"),
+                r.controller
+            ));
+            save_png(&render(&scene, 600)?, &file)?;
+        }
+        results.push(r);
+    }
+    let summary = summarise(&results);
+    let table = markdown(&summary, untrained);
+    if a.json {
+        println!("{}", serde_json::json!({ "summary": summary }));
+    } else {
+        print!("{table}");
+    }
+    if let Some(dir) = &a.out {
+        vertiformer::files::write_atomic(&dir.join("summary.md"), table.as_bytes())?;
+        let json = serde_json::to_vec_pretty(
+            &serde_json::json!({ "summary": summary, "trials": results }),
+        )
+        .expect("serialisable");
+        vertiformer::files::write_atomic(&dir.join("summary.json"), &json)?;
+    }
+    Ok(())
+}
+
+/// The paper's table as markdown.
+fn markdown(rows: &[vertiformer::eval::Summary], untrained: bool) -> String {
+    let mut s = String::from(
+        "| controller | success | time (s) | roll (rad) | pitch (rad) |\n|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let time = match (r.time_mean, r.time_sd) {
+            (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
+            _ => "–".into(),
+        };
+        let note = if untrained && ["fkd", "ikd", "bc"].contains(&r.controller.as_str()) {
+            " (untrained model)"
+        } else {
+            ""
+        };
+        s += &format!(
+            "| {}{note} | {}/{} | {time} | {:.3} ± {:.3} | {:.3} ± {:.3} |\n",
+            r.controller, r.success, r.trials, r.roll_mean, r.roll_sd, r.pitch_mean, r.pitch_sd
+        );
+    }
+    s
+}

@@ -1,0 +1,121 @@
+//! `vertiformer eval` end to end on a tiny sweep: one JSON object per trial and a summary, the
+//! files of `--out` parse, shards partition the sweep, and bad arguments are clear errors.
+#![cfg(feature = "cli")]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
+}
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("vertiformer-eval-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The trials' JSON lines and the summary line of a run.
+fn run(extra: &[&str]) -> (Vec<serde_json::Value>, serde_json::Value) {
+    let out = bin()
+        .args([
+            "eval",
+            "--terrain",
+            "world7",
+            "--controllers",
+            "pursuit,mppi-kinematic",
+            "--trials",
+            "2",
+            "--samples",
+            "32",
+            "--time-limit",
+            "12",
+            "--json",
+        ])
+        .args(extra)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let summary = lines.pop().unwrap();
+    (lines, summary)
+}
+
+#[test]
+fn a_tiny_sweep_gives_a_line_per_trial_a_summary_and_its_files() {
+    let dir = tmp_dir("tiny");
+    let (trials, summary) = run(&["--out", dir.to_str().unwrap()]);
+    assert_eq!(trials.len(), 4, "2 pairs × 2 controllers");
+    for t in &trials {
+        let event = t["event"].as_str().unwrap();
+        assert!(
+            ["goal", "rollover", "stuck", "off_map", "timeout"].contains(&event),
+            "{t}"
+        );
+        assert_eq!(t["success"], event == "goal");
+        assert!(t["time"].as_f64().unwrap() > 0.0 && t["time"].as_f64().unwrap() <= 12.1);
+        assert!(t["roll_mean"].as_f64().unwrap() >= 0.0);
+    }
+    let rows = summary["summary"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        assert_eq!(r["trials"], 2);
+        for field in [
+            "controller",
+            "success",
+            "time_mean",
+            "time_sd",
+            "roll_mean",
+            "pitch_mean",
+        ] {
+            assert!(r.get(field).is_some(), "{field} in {r}");
+        }
+    }
+    let file: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(file["summary"], summary["summary"]);
+    let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
+    assert!(
+        md.contains("| pursuit |") && md.contains("| mppi-kinematic |"),
+        "{md}"
+    );
+    assert!(dir.join("world7-0-pursuit.png").exists());
+}
+
+#[test]
+fn shards_partition_the_sweep() {
+    let (all, _) = run(&[]);
+    let (a, _) = run(&["--shard", "0/2"]);
+    let (b, _) = run(&["--shard", "1/2"]);
+    assert_eq!(a.len() + b.len(), all.len());
+    let key = |v: &serde_json::Value| format!("{}-{}-{}", v["terrain"], v["pair"], v["controller"]);
+    let mut merged: Vec<String> = a.iter().chain(&b).map(key).collect();
+    let mut want: Vec<String> = all.iter().map(key).collect();
+    merged.sort();
+    want.sort();
+    assert_eq!(merged, want);
+}
+
+#[test]
+fn bad_arguments_are_clear_errors() {
+    for (args, says) in [
+        (vec!["--controllers", "mppi"], "pursuit"),
+        (vec!["--scale", "0"], "--scale"),
+        (vec!["--terrain", "/no/such/world9.json"], "world9.json"),
+        (vec!["--shard", "2/2"], "--shard"),
+        (vec!["--trials", "0"], "--trials"),
+    ] {
+        let out = bin().arg("eval").args(&args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+    }
+}
