@@ -63,9 +63,7 @@ fn main() -> Result<()> {
     if engine.weights().stats.pose_diff_max.is_none() {
         // No training statistics in the checkpoint: give the per-step delta scale of your
         // robot's data here (these are a 1/10-scale crawler's at 3 Hz).
-        let mut norm = *model.normaliser();
-        norm.pose_scale = [0.15, 0.05, 0.03, 0.05, 0.05, 0.25];
-        model = model.with_normaliser(norm);
+        model = model.with_pose_scale([0.15, 0.05, 0.03, 0.05, 0.05, 0.25]);
     }
     let mut state = model.state_at_rest(&map, Pose::planar(start[0], start[1], start[2], 0.0))?;
     let cost = CarefulNearRocks {

@@ -6,7 +6,7 @@ mod common;
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use common::fixture;
+use common::{fixture, header_join, header_parts};
 use safetensors::Dtype;
 use vertiformer::Error;
 use vertiformer::cpu::CpuModel;
@@ -665,21 +665,6 @@ fn an_input_of_the_wrong_rank_says_so() {
     message(&e);
 }
 
-/// The fixture's raw bytes split into header JSON and data section, and joined back.
-fn split(bytes: &[u8]) -> (serde_json::Map<String, serde_json::Value>, Vec<u8>) {
-    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let header = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-    (header, bytes[8 + n..].to_vec())
-}
-
-fn join(header: &serde_json::Map<String, serde_json::Value>, data: &[u8]) -> Vec<u8> {
-    let h = serde_json::to_vec(header).unwrap();
-    let mut out = (h.len() as u64).to_le_bytes().to_vec();
-    out.extend(h);
-    out.extend(data);
-    out
-}
-
 fn offsets(v: &serde_json::Value) -> (u64, u64) {
     let o = v["data_offsets"].as_array().unwrap();
     (o[0].as_u64().unwrap(), o[1].as_u64().unwrap())
@@ -688,7 +673,7 @@ fn offsets(v: &serde_json::Value) -> (u64, u64) {
 #[test]
 fn header_faults_name_the_tensors_at_fault() {
     let bytes = std::fs::read(fixture("official_small_weights.safetensors")).unwrap();
-    let (header, data) = split(&bytes);
+    let (header, data) = header_parts(&bytes);
     let victim = "encoder.mid_norm.weight";
     let (_, end) = offsets(&header[victim]);
     let next = header
@@ -711,7 +696,7 @@ fn header_faults_name_the_tensors_at_fault() {
     }
     let mut d = data.clone();
     d.splice(end as usize..end as usize, [0u8; 4]);
-    let e = TensorFile::from_bytes(join(&h, &d), "hole").unwrap_err();
+    let e = TensorFile::from_bytes(header_join(&h, &d), "hole").unwrap_err();
     let m = message(&e);
     assert!(
         m.contains(victim) && m.contains(&next) && m.contains("4 bytes"),
@@ -721,20 +706,20 @@ fn header_faults_name_the_tensors_at_fault() {
     // A shape that disagrees with its byte range names the tensor, not "invalid shape".
     let mut h = header.clone();
     h[victim]["shape"] = serde_json::json!([65]);
-    let m = message(&TensorFile::from_bytes(join(&h, &data), "shape").unwrap_err());
+    let m = message(&TensorFile::from_bytes(header_join(&h, &data), "shape").unwrap_err());
     assert!(m.contains(victim) && m.contains("[65]"), "{m}");
 
     // An unknown dtype, and a dtype whose size disagrees.
     for (dtype, says) in [("F31", "not a safetensors dtype"), ("F16", "take")] {
         let mut h = header.clone();
         h[victim]["dtype"] = serde_json::json!(dtype);
-        let m = message(&TensorFile::from_bytes(join(&h, &data), "dtype").unwrap_err());
+        let m = message(&TensorFile::from_bytes(header_join(&h, &data), "dtype").unwrap_err());
         assert!(m.contains(victim) && m.contains(says), "{dtype}: {m}");
     }
 
     // A truncated data section names the last tensor.
     let m = message(
-        &TensorFile::from_bytes(join(&header, &data[..data.len() - 8]), "cut").unwrap_err(),
+        &TensorFile::from_bytes(header_join(&header, &data[..data.len() - 8]), "cut").unwrap_err(),
     );
     assert!(m.contains("truncated"), "{m}");
 }

@@ -31,19 +31,12 @@ struct Parts {
 
 impl Parts {
     fn of(bytes: &[u8]) -> Parts {
-        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-        Parts {
-            header: serde_json::from_slice(&bytes[8..8 + n]).unwrap(),
-            data: bytes[8 + n..].to_vec(),
-        }
+        let (header, data) = common::header_parts(bytes);
+        Parts { header, data }
     }
 
     fn bytes(&self) -> Vec<u8> {
-        let h = serde_json::to_vec(&self.header).unwrap();
-        let mut out = (h.len() as u64).to_le_bytes().to_vec();
-        out.extend(h);
-        out.extend(&self.data);
-        out
+        common::header_join(&self.header, &self.data)
     }
 
     fn names(&self) -> Vec<String> {

@@ -129,9 +129,7 @@ impl Controller {
                 let spec = PatchSpec::new(engine.config().patch_size);
                 let mut rollout = EngineRollout::new(engine.clone(), spec, DeltaFrame::Body)?;
                 if let Some(scale) = s.pose_scale {
-                    let mut norm = *rollout.normaliser();
-                    norm.pose_scale = scale;
-                    rollout = rollout.with_normaliser(norm);
+                    rollout = rollout.with_pose_scale(scale);
                 }
                 let mode = match kind {
                     ControllerKind::Fkd => Mode::Fkd,

@@ -46,8 +46,8 @@ pub struct TrialResult {
     pub driven: Vec<Pose>,
 }
 
-/// Drives `kind` from `start` to `goal` on `map` in the simulator until an event of `rules`
-/// (whose goal is `goal`). The robot starts at rest facing the goal; each step the controller
+/// Drives `kind` from `start` to the goal of `rules` on `map` in the simulator until an event
+/// of `rules`. The robot starts at rest facing the goal; each step the controller
 /// plans from the simulated state (its history window: patches cut at the simulated poses, the
 /// executed actions, the simulated pose deltas) and its command runs for one 1/3 s step.
 #[allow(clippy::too_many_arguments)]
@@ -55,25 +55,20 @@ pub fn run_trial(
     terrain: &str,
     pair: usize,
     map: &Arc<ElevationMap>,
-    (start, goal): ([f32; 2], [f32; 2]),
+    start: [f32; 2],
     kind: ControllerKind,
     engine: Option<&Arc<Engine>>,
     settings: &ControllerSettings,
     rules: &EventRules,
 ) -> Result<TrialResult> {
+    let goal = rules.goal;
     let yaw = (goal[1] - start[1]).atan2(goal[0] - start[0]);
     let mut sim = Simulator::new(
         map.clone(),
         VehicleParams::default(),
         [start[0], start[1], yaw],
     )?;
-    let mut monitor = EventMonitor::new(
-        EventRules {
-            goal,
-            ..rules.clone()
-        },
-        map,
-    )?;
+    let mut monitor = EventMonitor::new(rules.clone(), map)?;
     let mut controller = Controller::new(kind, engine, map, start, goal, settings)?;
     let (t, s) = match (kind.uses_model(), engine) {
         (true, Some(e)) => (e.config().history_len, e.config().patch_size),
@@ -230,13 +225,13 @@ mod tests {
         let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
         let rules = EventRules {
             time_limit: 20.0,
-            ..EventRules::new([0.0, 0.0])
+            ..EventRules::new([0.8, 0.6])
         };
         let r = run_trial(
             "flat",
             0,
             &map,
-            ([-0.8, -0.6], [0.8, 0.6]),
+            [-0.8, -0.6],
             ControllerKind::Pursuit,
             None,
             &ControllerSettings::default(),
@@ -254,7 +249,7 @@ mod tests {
         let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
         let rules = EventRules {
             time_limit: 20.0,
-            ..EventRules::new([0.0, 0.0])
+            ..EventRules::new([0.8, 0.0])
         };
         let settings = ControllerSettings {
             mppi: crate::planner::MppiParams {
@@ -268,7 +263,7 @@ mod tests {
             "flat",
             0,
             &map,
-            ([-0.8, 0.0], [0.8, 0.0]),
+            [-0.8, 0.0],
             ControllerKind::MppiKinematic,
             None,
             &settings,
@@ -287,7 +282,7 @@ mod tests {
         let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
         let rules = EventRules {
             time_limit: 1.0,
-            ..EventRules::new([0.0, 0.0])
+            ..EventRules::new([0.8, 0.0])
         };
         let settings = ControllerSettings {
             mppi: crate::planner::MppiParams {
@@ -303,7 +298,7 @@ mod tests {
                 "flat",
                 0,
                 &map,
-                ([-0.8, 0.0], [0.8, 0.0]),
+                [-0.8, 0.0],
                 kind,
                 Some(&engine),
                 &settings,

@@ -201,7 +201,7 @@ mod tests {
     use super::*;
     use crate::cpu::ops::{self, Rows};
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{random, run, test_gpu};
+    use crate::gpu::testing::{random, run};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -243,7 +243,7 @@ mod tests {
 
     #[test]
     fn attention_matches_cpu_including_shared_context() {
-        let Some(gpu) = test_gpu("attention_matches_cpu_including_shared_context") else {
+        let Some(gpu) = Gpu::for_test("attention_matches_cpu_including_shared_context") else {
             return;
         };
         let attn = Attention::new(&gpu).unwrap();

@@ -513,11 +513,10 @@ fn storage_usage() -> wgpu::BufferUsages {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::gpu::testing::test_gpu;
 
     #[test]
     fn naming_an_absent_adapter_is_a_clear_backend_error() {
-        if test_gpu("naming_an_absent_adapter_is_a_clear_backend_error").is_none() {
+        if Gpu::for_test("naming_an_absent_adapter_is_a_clear_backend_error").is_none() {
             return;
         }
         let err = Gpu::with_adapter(Some("no-such-adapter-anywhere")).unwrap_err();

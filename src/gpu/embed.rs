@@ -171,7 +171,7 @@ mod tests {
 
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{random, run, test_gpu};
+    use crate::gpu::testing::{random, run};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -211,7 +211,7 @@ mod tests {
 
     #[test]
     fn copy_rows_assembles_broadcasts_and_gathers_exactly() {
-        let Some(gpu) = test_gpu("copy_rows_assembles_broadcasts_and_gathers_exactly") else {
+        let Some(gpu) = Gpu::for_test("copy_rows_assembles_broadcasts_and_gathers_exactly") else {
             return;
         };
         let embed = Embed::new(&gpu).unwrap();

@@ -237,7 +237,7 @@ mod tests {
     use crate::cpu::gemm::{Mat, gemm_nt};
     use crate::gpu::kernel::{BindCache, Uniforms};
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{random, run, strided, test_gpu};
+    use crate::gpu::testing::{random, run, strided};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -374,7 +374,7 @@ mod tests {
 
     #[test]
     fn gemm_matches_cpu_on_odd_shapes_for_every_epilogue() {
-        let Some(gpu) = test_gpu("gemm_matches_cpu_on_odd_shapes_for_every_epilogue") else {
+        let Some(gpu) = Gpu::for_test("gemm_matches_cpu_on_odd_shapes_for_every_epilogue") else {
             return;
         };
         let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -413,7 +413,7 @@ mod tests {
 
     #[test]
     fn gemm_gelu_erf_is_accurate_over_the_f32_range() {
-        let Some(gpu) = test_gpu("gemm_gelu_erf_is_accurate_over_the_f32_range") else {
+        let Some(gpu) = Gpu::for_test("gemm_gelu_erf_is_accurate_over_the_f32_range") else {
             return;
         };
         // GELU of each input through a 1×1 product with weight 1: gelu(v) = 0.5·v·(1 + erf(v/√2)).
@@ -468,7 +468,7 @@ mod tests {
     #[test]
     fn a_buffer_over_the_binding_limit_is_an_error_naming_size_and_limit() {
         let name = "a_buffer_over_the_binding_limit_is_an_error_naming_size_and_limit";
-        let Some(gpu) = test_gpu(name) else {
+        let Some(gpu) = Gpu::for_test(name) else {
             return;
         };
         let limits = gpu.limits().clone();

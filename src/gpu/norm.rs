@@ -189,7 +189,7 @@ mod tests {
     use super::*;
     use crate::cpu::ops;
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{random, run, strided, test_gpu};
+    use crate::gpu::testing::{random, run, strided};
     use crate::model::weights;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -220,7 +220,7 @@ mod tests {
 
     #[test]
     fn norms_match_cpu_on_strided_rows() {
-        let Some(gpu) = test_gpu("norms_match_cpu_on_strided_rows") else {
+        let Some(gpu) = Gpu::for_test("norms_match_cpu_on_strided_rows") else {
             return;
         };
         let mut rng = ChaCha8Rng::seed_from_u64(11);

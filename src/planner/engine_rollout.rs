@@ -158,6 +158,16 @@ impl EngineRollout {
         self
     }
 
+    /// The same rollout with the pose-delta scale replaced (for a checkpoint without
+    /// `pose_diff_max`, or a robot whose per-step deltas differ from the training data's).
+    pub fn with_pose_scale(self, pose_scale: [f32; 6]) -> Self {
+        let norm = Normaliser {
+            pose_scale,
+            ..self.norm
+        };
+        self.with_normaliser(norm)
+    }
+
     /// The normalisation in use.
     pub fn normaliser(&self) -> &Normaliser {
         &self.norm

@@ -22,27 +22,27 @@ pub fn write_golden_inputs(path: &std::path::Path) {
     tensors::write(path, &named, None).unwrap();
 }
 
-/// Relative L2 error `‖got − want‖ / ‖want‖` and max abs error.
-pub fn errors(got: &[f32], want: &[f64]) -> (f64, f64) {
-    assert_eq!(got.len(), want.len(), "length mismatch");
-    let (mut num, mut den, mut max) = (0f64, 0f64, 0f64);
-    for (g, w) in got.iter().zip(want) {
-        let e = *g as f64 - w;
-        num += e * e;
-        den += w * w;
-        max = max.max(e.abs());
-    }
-    ((num / den.max(f64::MIN_POSITIVE)).sqrt(), max)
+#[path = "../../src/compare.rs"]
+mod compare;
+#[allow(unused_imports)] // as `dead_code` above: not every test binary uses every helper
+pub use compare::{assert_close, errors};
+
+/// A safetensors file split into its header object and data section.
+pub fn header_parts(bytes: &[u8]) -> (serde_json::Map<String, serde_json::Value>, Vec<u8>) {
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    (
+        serde_json::from_slice(&bytes[8..8 + n]).unwrap(),
+        bytes[8 + n..].to_vec(),
+    )
 }
 
-/// Asserts relative L2 ≤ `rel` and max abs ≤ `abs`, printing both.
-pub fn assert_close(what: &str, got: &[f32], want: &[f64], rel: f64, abs: f64) {
-    let (r, m) = errors(got, want);
-    println!("{what}: rel L2 {r:.3e}, max abs {m:.3e}");
-    assert!(
-        r <= rel && m <= abs,
-        "{what}: rel L2 {r:.3e} (≤ {rel:e}), max abs {m:.3e} (≤ {abs:e})"
-    );
+/// The file of a header object and a data section.
+pub fn header_join(header: &serde_json::Map<String, serde_json::Value>, data: &[u8]) -> Vec<u8> {
+    let h = serde_json::to_vec(header).unwrap();
+    let mut out = (h.len() as u64).to_le_bytes().to_vec();
+    out.extend(h);
+    out.extend(data);
+    out
 }
 
 /// The GPU for a test, or `None` (skipped) without an adapter; with `CI=true` a missing

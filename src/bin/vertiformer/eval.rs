@@ -7,7 +7,7 @@ use std::sync::Arc;
 use clap::Args;
 use vertiformer::eval::{ControllerKind, ControllerSettings, TrialResult, run_trial, summarise};
 use vertiformer::planner::render::{Scene, render, save_png};
-use vertiformer::planner::terrain::{DEFAULT_SCALE, TerrainOptions, TerrainSpec};
+use vertiformer::planner::terrain::{DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec};
 use vertiformer::planner::{MppiParams, Pose};
 use vertiformer::sim::EventRules;
 use vertiformer::{Error, Result};
@@ -71,9 +71,6 @@ fn shard(s: &str) -> std::result::Result<(usize, usize), String> {
     Ok((i, n))
 }
 
-/// Margin by which a terrain's pairs are moved inside the map (as `plan`'s).
-const PAIR_MARGIN: f32 = 0.35;
-
 /// Runs `vertiformer eval`.
 pub fn run(a: &EvalArgs) -> Result<()> {
     if a.trials == 0 {
@@ -92,7 +89,18 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let terrains = a
         .terrain
         .split(',')
-        .map(|s| TerrainSpec::parse(s.trim())?.load(&opts))
+        .map(|s| {
+            let t = TerrainSpec::parse(s.trim())?.load(&opts)?;
+            let pairs = t.pairs_inside(PAIR_MARGIN);
+            if pairs.is_empty() {
+                return Err(Error::input(
+                    "--terrain",
+                    format!("{} has no start/goal pair", t.name),
+                ));
+            }
+            // Its identifier, its map (shared by its trials) and its pairs.
+            Ok((t.id, Arc::new(t.map), pairs))
+        })
         .collect::<Result<Vec<_>>>()?;
     let engine = if kinds.iter().any(|k| k.uses_model()) {
         Some(Arc::new(commands::engine(
@@ -119,15 +127,8 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         })?;
     }
     let mut jobs = Vec::new();
-    for (ti, t) in terrains.iter().enumerate() {
-        let pairs = t.pairs_inside(PAIR_MARGIN);
-        if pairs.is_empty() {
-            return Err(Error::input(
-                "--terrain",
-                format!("{} has no start/goal pair", t.name),
-            ));
-        }
-        for (pi, pair) in pairs.into_iter().take(a.trials).enumerate() {
+    for (ti, (_, _, pairs)) in terrains.iter().enumerate() {
+        for (pi, &pair) in pairs.iter().take(a.trials).enumerate() {
             for &k in &kinds {
                 jobs.push((ti, pi, pair, k));
             }
@@ -137,7 +138,6 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         time_limit: a.time_limit,
         ..EventRules::new([0.0, 0.0])
     };
-    let maps: Vec<_> = terrains.iter().map(|t| Arc::new(t.map.clone())).collect();
     let mut results: Vec<TrialResult> = Vec::new();
     for (j, &(ti, pi, pair, kind)) in jobs.iter().enumerate() {
         if let Some((i, n)) = a.shard
@@ -145,7 +145,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         {
             continue;
         }
-        let t = &terrains[ti];
+        let (id, map, _) = &terrains[ti];
         let s = ControllerSettings {
             mppi: MppiParams {
                 seed: a.seed + j as u64,
@@ -153,22 +153,12 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             },
             ..settings.clone()
         };
-        let r = run_trial(
-            &t.id,
-            pi,
-            &maps[ti],
-            pair,
-            kind,
-            engine.as_ref(),
-            &s,
-            &rules,
-        )
-        .map_err(|e| {
-            Error::input(
-                format!("trial {} pair {pi} {}", t.id, kind.name()),
-                e.to_string(),
-            )
-        })?;
+        let trial_rules = EventRules {
+            goal: pair.1,
+            ..rules.clone()
+        };
+        let r = run_trial(id, pi, map, pair.0, kind, engine.as_ref(), &s, &trial_rules)
+            .inspect_err(|_| eprintln!("trial {id} pair {pi} {} failed:", kind.name()))?;
         if a.json {
             println!("{}", serde_json::to_string(&r).expect("serialisable"));
         } else {
@@ -185,7 +175,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         if let Some(dir) = &a.out {
             let start = r.driven[0];
             let scene = Scene {
-                map: &maps[ti],
+                map,
                 candidates: None,
                 driven: &r.driven,
                 from: *r.driven.last().unwrap_or(&start),

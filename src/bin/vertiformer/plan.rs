@@ -11,7 +11,7 @@ use vertiformer::planner::drive::{Driver, Mode, Step};
 use vertiformer::planner::global::Traversability;
 use vertiformer::planner::render::{Scene, picture_size, render, save_png};
 use vertiformer::planner::terrain::{
-    DEFAULT_SCALE, DEFAULT_WORLD, Terrain, TerrainOptions, TerrainSpec,
+    DEFAULT_SCALE, DEFAULT_WORLD, PAIR_MARGIN, Terrain, TerrainOptions, TerrainSpec,
 };
 use vertiformer::planner::{
     Cost, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Pose, RobotState,
@@ -41,13 +41,8 @@ enum DynamicsArg {
     Model,
 }
 
-/// How far inside the map a terrain's own start and goal are moved (m): Verti-Bench's lie
-/// 0.14 m from the edge at scale 1/32, where the crawler's wheels (0.25 m ahead of and 0.19 m
-/// beside its centre, radius 0.06 m) would hang off the map.
-const PAIR_MARGIN: f32 = 0.35;
-
 /// What moves the robot between cycles.
-enum World {
+enum Dynamics {
     /// The simulator and the events it is watched for.
     Sim(Box<Simulator>, EventMonitor),
     /// The model's first predicted pose.
@@ -297,11 +292,9 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         }
     };
     if let Some(s) = scale {
-        let mut norm = *rollout.normaliser();
-        norm.pose_scale = s;
-        rollout = rollout.with_normaliser(norm);
+        rollout = rollout.with_pose_scale(s);
     }
-    let mut world = match args.dynamics {
+    let mut dynamics = match args.dynamics {
         DynamicsArg::Sim => {
             let sim = Simulator::new(map.clone(), VehicleParams::default(), start)
                 .map_err(|e| Error::input(start_arg, format!("the simulated crawler: {e}")))?;
@@ -312,13 +305,13 @@ pub fn run(args: &PlanArgs) -> Result<()> {
                 ..EventRules::new(goal)
             };
             let monitor = EventMonitor::new(rules, &map)?;
-            World::Sim(Box::new(sim), monitor)
+            Dynamics::Sim(Box::new(sim), monitor)
         }
-        DynamicsArg::Model => World::Model,
+        DynamicsArg::Model => Dynamics::Model,
     };
-    let first = match &world {
-        World::Sim(sim, _) => sim.state().pose,
-        World::Model => {
+    let first = match &dynamics {
+        Dynamics::Sim(sim, _) => sim.state().pose,
+        Dynamics::Model => {
             let z = map.height_at(start[0], start[1], 0.0);
             Pose::planar(start[0], start[1], z, start[2])
         }
@@ -391,8 +384,8 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     let mut event = None;
     for cycle in 0..args.cycles {
         let step = driver.step(&state)?;
-        let next = match &mut world {
-            World::Sim(sim, monitor) => {
+        let next = match &mut dynamics {
+            Dynamics::Sim(sim, monitor) => {
                 let s = sim.step(step.control)?;
                 event = monitor.check(&s);
                 driver
@@ -400,7 +393,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
                     .model()
                     .advance(&map, &state, step.control, s.pose)?
             }
-            World::Model => driver.advance(&state, &step)?,
+            Dynamics::Model => driver.advance(&state, &step)?,
         };
         let dist = (next.pose.x - goal[0]).hypot(next.pose.y - goal[1]);
         let line = CycleLine {
@@ -448,7 +441,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             );
             break;
         }
-        if matches!(world, World::Model) {
+        if matches!(dynamics, Dynamics::Model) {
             if dist < args.goal_tolerance {
                 eprintln!("reached the goal after {} cycles", cycle + 1);
                 break;

@@ -646,7 +646,7 @@ mod tests {
 
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{errors, random, run, test_gpu};
+    use crate::gpu::testing::{errors, random, run};
     use crate::planner::engine_rollout::{
         Chunk, Normaliser, Slide, Windows, integrate_chunk, slide_windows,
     };
@@ -919,7 +919,7 @@ mod tests {
 
     #[test]
     fn controls_match_candidate_controls() {
-        let Some(gpu) = test_gpu("controls_match_candidate_controls") else {
+        let Some(gpu) = Gpu::for_test("controls_match_candidate_controls") else {
             return;
         };
         // K·N·2 = 938 values: several workgroups and a partial last one.
@@ -964,7 +964,7 @@ mod tests {
 
     #[test]
     fn futures_match_the_normalised_actions() {
-        let Some(gpu) = test_gpu("futures_match_the_normalised_actions") else {
+        let Some(gpu) = Gpu::for_test("futures_match_the_normalised_actions") else {
             return;
         };
         let d = CycleDims {
@@ -1000,7 +1000,8 @@ mod tests {
 
     #[test]
     fn integrate_matches_integrate_chunk_with_dead_candidates() {
-        let Some(gpu) = test_gpu("integrate_matches_integrate_chunk_with_dead_candidates") else {
+        let Some(gpu) = Gpu::for_test("integrate_matches_integrate_chunk_with_dead_candidates")
+        else {
             return;
         };
         // K = 70: two workgroups; two chunks, the second starting from the kernel's own state.
@@ -1111,7 +1112,8 @@ mod tests {
 
     #[test]
     fn slide_matches_slide_windows_from_shared_and_in_place() {
-        let Some(gpu) = test_gpu("slide_matches_slide_windows_from_shared_and_in_place") else {
+        let Some(gpu) = Gpu::for_test("slide_matches_slide_windows_from_shared_and_in_place")
+        else {
             return;
         };
         let kn = kernels(&gpu);
@@ -1223,7 +1225,7 @@ mod tests {
 
     #[test]
     fn normalise_matches_the_normalised_patches() {
-        let Some(gpu) = test_gpu("normalise_matches_the_normalised_patches") else {
+        let Some(gpu) = Gpu::for_test("normalise_matches_the_normalised_patches") else {
             return;
         };
         let norm = normaliser();
@@ -1255,7 +1257,7 @@ mod tests {
 
     #[test]
     fn cost_matches_the_builtin_cost() {
-        let Some(gpu) = test_gpu("cost_matches_the_builtin_cost") else {
+        let Some(gpu) = Gpu::for_test("cost_matches_the_builtin_cost") else {
             return;
         };
         let d = CycleDims {
@@ -1335,7 +1337,7 @@ mod tests {
 
     #[test]
     fn weights_match_importance_weights() {
-        let Some(gpu) = test_gpu("weights_match_importance_weights") else {
+        let Some(gpu) = Gpu::for_test("weights_match_importance_weights") else {
             return;
         };
         let kn = kernels(&gpu);
@@ -1422,7 +1424,7 @@ mod tests {
 
     #[test]
     fn update_matches_weighted_update() {
-        let Some(gpu) = test_gpu("update_matches_weighted_update") else {
+        let Some(gpu) = Gpu::for_test("update_matches_weighted_update") else {
             return;
         };
         let kn = kernels(&gpu);

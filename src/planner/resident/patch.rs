@@ -380,7 +380,7 @@ mod tests {
 
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{assert_close, test_gpu};
+    use crate::gpu::testing::assert_close;
     use crate::planner::cut_patches;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -514,7 +514,7 @@ mod tests {
 
     #[test]
     fn gpu_patches_match_the_cpu_on_a_rough_map() {
-        let Some(gpu) = test_gpu("gpu_patches_match_the_cpu_on_a_rough_map") else {
+        let Some(gpu) = Gpu::for_test("gpu_patches_match_the_cpu_on_a_rough_map") else {
             return;
         };
         let kernel = Patches::new(&gpu).unwrap();
@@ -559,7 +559,7 @@ mod tests {
 
     #[test]
     fn strided_poses_and_a_history_slot() {
-        let Some(gpu) = test_gpu("strided_poses_and_a_history_slot") else {
+        let Some(gpu) = Gpu::for_test("strided_poses_and_a_history_slot") else {
             return;
         };
         let kernel = Patches::new(&gpu).unwrap();
@@ -618,7 +618,7 @@ mod tests {
 
     #[test]
     fn bad_cuts_are_refused() {
-        let Some(gpu) = test_gpu("bad_cuts_are_refused") else {
+        let Some(gpu) = Gpu::for_test("bad_cuts_are_refused") else {
             return;
         };
         let kernel = Patches::new(&gpu).unwrap();

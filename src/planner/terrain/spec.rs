@@ -7,6 +7,11 @@ use std::path::PathBuf;
 use crate::error::{Error, Result};
 use crate::planner::terrain::{ElevationMap, MapOptions, RockTestbed, World, load_map};
 
+/// How far inside the map `plan` and `eval` move a terrain's own start and goal (m):
+/// Verti-Bench's lie 0.14 m from the edge at scale 1/32, where the simulated crawler's wheels
+/// (0.25 m ahead of and 0.19 m beside its centre, radius 0.06 m) would hang off the map.
+pub const PAIR_MARGIN: f32 = 0.35;
+
 /// One terrain of a `--terrain` argument.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum TerrainSpec {
