@@ -50,6 +50,8 @@
 #[doc(hidden)]
 pub mod bench_support;
 pub mod budget;
+#[cfg(feature = "sim")]
+pub mod collect;
 #[cfg(all(test, feature = "gpu"))]
 mod compare;
 pub mod cpu;

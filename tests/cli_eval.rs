@@ -119,3 +119,41 @@ fn bad_arguments_are_clear_errors() {
         assert!(stderr.contains(says), "{args:?}: {stderr}");
     }
 }
+
+/// A world whose start lies inside a rock face: a 0.5 m ridge between the crawler's axles.
+#[test]
+fn a_start_inside_a_rock_face_is_a_clear_error() {
+    let dir = tmp_dir("rock-face");
+    // 129 × 129 cells of 1 m at full scale (4.03 m at 1/32): ground at gray 0, a ridge of
+    // gray 255 (0.5 m scaled) across columns 25 to 28, 1 to 4 m (3 to 12 cm scaled) ahead of
+    // the start at x = −40 m, between its axles (±5.4 m).
+    let img = image::GrayImage::from_fn(129, 129, |c, _| {
+        image::Luma([if (25..=28).contains(&c) { 255 } else { 0 }])
+    });
+    img.save(dir.join("1.bmp")).unwrap();
+    let world = serde_json::json!({
+        "world": 1,
+        "difficulty": "low",
+        "heightmap": "1.bmp",
+        "terrain": { "length": 64.5, "width": 64.5, "min_height": 0.0, "max_height": 16.0 },
+        "positions": [{ "start": [-40.0, 0.0, 0.0], "goal": [40.0, 0.0, 0.0] }],
+    });
+    let json = dir.join("world1.json");
+    std::fs::write(&json, world.to_string()).unwrap();
+    let out = bin()
+        .args([
+            "eval",
+            "--controllers",
+            "pursuit",
+            "--terrain",
+            json.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("start") && stderr.contains("inside a rock face"),
+        "{stderr}"
+    );
+}

@@ -25,6 +25,16 @@ pub fn positive(s: &str) -> Result<f32, String> {
     }
 }
 
+/// A finite float ≥ 0 (a temperature).
+pub fn non_negative(s: &str) -> Result<f32, String> {
+    let v = float(s)?;
+    if v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{v} is negative"))
+    }
+}
+
 /// `N` comma-separated finite floats (`x,y,yaw`).
 pub fn floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
     let v: Vec<f32> = s.split(',').map(float).collect::<Result<_, _>>()?;

@@ -7,7 +7,9 @@ use std::sync::Arc;
 use clap::Args;
 use vertiformer::eval::{ControllerKind, ControllerSettings, TrialResult, run_trial, summarise};
 use vertiformer::planner::render::{Scene, render, save_png};
-use vertiformer::planner::terrain::{DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec};
+use vertiformer::planner::terrain::{
+    DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
+};
 use vertiformer::planner::{MppiParams, Pose};
 use vertiformer::sim::EventRules;
 use vertiformer::{Error, Result};
@@ -26,6 +28,9 @@ pub struct EvalArgs {
     /// Verti-Bench scale factor.
     #[arg(long, default_value_t = DEFAULT_SCALE, value_parser = args::positive)]
     scale: f32,
+    /// Tallest rock of the `rocks:SEED` testbeds (m).
+    #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::positive)]
+    rock_height: f32,
     /// Controllers, comma-separated: fkd, ikd, bc, mppi-kinematic, pursuit.
     #[arg(long, default_value = "fkd,ikd,bc,mppi-kinematic,pursuit")]
     controllers: String,
@@ -35,7 +40,7 @@ pub struct EvalArgs {
     /// Seed of the MPPI noise (each trial adds its index).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Checkpoint for the model controllers. Default: the bundled (untrained) one.
+    /// Checkpoint for the model controllers. Default: the bundled trained small model.
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Backend of the model controllers.
@@ -44,6 +49,9 @@ pub struct EvalArgs {
     /// MPPI candidates K.
     #[arg(long, default_value_t = 1000)]
     samples: usize,
+    /// MPPI temperature λ, relative to the candidates' mean excess cost (0: the best one).
+    #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = args::non_negative)]
+    lambda: f32,
     /// Simulated time limit per trial (s).
     #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
     time_limit: f32,
@@ -85,6 +93,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         scale: a.scale,
         resolution: 0.02,
         seed: a.seed,
+        rock_height: a.rock_height,
     };
     let terrains = a
         .terrain
@@ -111,13 +120,12 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     } else {
         None
     };
-    let untrained = a.weights.is_none();
     let settings = ControllerSettings {
         mppi: MppiParams {
             samples: a.samples,
+            lambda: a.lambda,
             ..MppiParams::default()
         },
-        pose_scale: untrained.then_some(crate::plan::DEMO_POSE_SCALE),
         ..ControllerSettings::default()
     };
     if let Some(dir) = &a.out {
@@ -195,7 +203,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         results.push(r);
     }
     let summary = summarise(&results);
-    let table = markdown(&summary, untrained);
+    let table = markdown(&summary);
     if a.json {
         println!("{}", serde_json::json!({ "summary": summary }));
     } else {
@@ -213,7 +221,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
 }
 
 /// The paper's table as markdown.
-fn markdown(rows: &[vertiformer::eval::Summary], untrained: bool) -> String {
+fn markdown(rows: &[vertiformer::eval::Summary]) -> String {
     let mut s = String::from(
         "| controller | success | time (s) | roll (rad) | pitch (rad) |\n|---|---|---|---|---|\n",
     );
@@ -222,13 +230,8 @@ fn markdown(rows: &[vertiformer::eval::Summary], untrained: bool) -> String {
             (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
             _ => "–".into(),
         };
-        let note = if untrained && ["fkd", "ikd", "bc"].contains(&r.controller.as_str()) {
-            " (untrained model)"
-        } else {
-            ""
-        };
         s += &format!(
-            "| {}{note} | {}/{} | {time} | {:.3} ± {:.3} | {:.3} ± {:.3} |\n",
+            "| {} | {}/{} | {time} | {:.3} ± {:.3} | {:.3} ± {:.3} |\n",
             r.controller, r.success, r.trials, r.roll_mean, r.roll_sd, r.pitch_mean, r.pitch_sd
         );
     }

@@ -1,7 +1,9 @@
 //! `vertiformer`: run, inspect, create and time VertiFormer checkpoints from the command line.
 
+mod accuracy;
 mod args;
 mod bench;
+mod collect;
 mod commands;
 mod eval;
 mod plan;
@@ -124,6 +126,12 @@ enum Command {
     /// Closed-loop trials in the simulator: success, traversal time, roll and pitch per
     /// controller (fkd, ikd, bc, mppi-kinematic, pursuit), the paper's table.
     Eval(eval::EvalArgs),
+    /// Training data from the simulator: episodes of a demonstration policy on rock testbeds
+    /// and Verti-Bench training maps, as safetensors shards with their statistics.
+    Collect(collect::CollectArgs),
+    /// Open-loop accuracy on held-out data from `collect`: the paper's FKD error rate, the IKD
+    /// action error and BC's errors, for the model, constant velocity and the kinematic model.
+    Accuracy(accuracy::AccuracyArgs),
 }
 
 /// Mesa's Vulkan drivers print `XDG_RUNTIME_DIR is invalid or not set` on headless machines
@@ -183,6 +191,8 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(&args),
         Command::Plan(args) => plan::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Collect(args) => collect::run(&args),
+        Command::Accuracy(args) => accuracy::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

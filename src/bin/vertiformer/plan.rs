@@ -11,7 +11,8 @@ use vertiformer::planner::drive::{Driver, Mode, Step};
 use vertiformer::planner::global::Traversability;
 use vertiformer::planner::render::{Scene, picture_size, render, save_png};
 use vertiformer::planner::terrain::{
-    DEFAULT_SCALE, DEFAULT_WORLD, PAIR_MARGIN, Terrain, TerrainOptions, TerrainSpec,
+    DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, DEFAULT_WORLD, PAIR_MARGIN, Terrain, TerrainOptions,
+    TerrainSpec,
 };
 use vertiformer::planner::{
     Cost, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Pose, RobotState,
@@ -52,7 +53,7 @@ enum Dynamics {
 /// Arguments of `vertiformer plan`.
 #[derive(Args)]
 pub struct PlanArgs {
-    /// Checkpoint. Default: the bundled small checkpoint (untrained).
+    /// Checkpoint. Default: the bundled trained small model (weights/vertiformer-small.safetensors).
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Terrain: `rocks[:SEED]` (a generated rock testbed), a built-in Verti-Bench world
@@ -95,8 +96,14 @@ pub struct PlanArgs {
     #[arg(long, value_enum, default_value = "sim")]
     dynamics: DynamicsArg,
     /// Planning cycles (stops early at an event; at most 3600).
-    #[arg(long, default_value_t = 20, value_parser = cycles)]
+    #[arg(long, default_value_t = 180, value_parser = cycles)]
     cycles: usize,
+    /// MPPI temperature λ, relative to the candidates' mean excess cost (0: the best one).
+    #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = args::non_negative)]
+    lambda: f32,
+    /// Tallest rock of a `rocks` testbed (m).
+    #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::positive)]
+    rock_height: f32,
     /// Seed of the MPPI noise (and of `rocks` without its own).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -128,12 +135,6 @@ pub struct PlanArgs {
     heads: Option<usize>,
 }
 
-/// Pose delta scale for the bundled (untrained, statistics-free) checkpoint: per 1/3 s step
-/// about what the paper's 1/10-scale robot does (0.15 m forward, 0.05 m sideways, 0.03 m up,
-/// 0.05 rad of roll and pitch, 0.25 rad of yaw), so the untrained model's O(1) outputs move it
-/// at a robot's pace instead of metres per step.
-pub const DEMO_POSE_SCALE: [f32; 6] = [0.15, 0.05, 0.03, 0.05, 0.05, 0.25];
-
 /// The most planning cycles one run drives: 3600, twenty minutes at the model's 3 Hz (one cycle
 /// per model step), far past any testbed crossing; more is a typo that would run for hours.
 const MAX_CYCLES: usize = 3600;
@@ -160,6 +161,7 @@ fn terrain(args: &PlanArgs) -> Result<Terrain> {
         scale: args.scale,
         resolution: args.resolution,
         seed: args.seed,
+        rock_height: args.rock_height,
     })
 }
 
@@ -212,7 +214,6 @@ impl CycleLine<'_> {
 
 /// Runs `vertiformer plan`.
 pub fn run(args: &PlanArgs) -> Result<()> {
-    let untrained = args.weights.is_none();
     let engine = Arc::new(commands::engine(
         args.weights.as_deref(),
         args.heads,
@@ -274,15 +275,9 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     let map = Arc::new(t.map);
     let spec = PatchSpec::new(engine.config().patch_size);
     let mut rollout = EngineRollout::new(engine.clone(), spec, DeltaFrame::Body)?;
-    let scale = match (args.pose_scale, untrained) {
-        (Some(s), _) => Some(s),
-        (None, true) => {
-            eprintln!(
-                "note: pose deltas scaled by {DEMO_POSE_SCALE:?} (the bundled checkpoint has no statistics)"
-            );
-            Some(DEMO_POSE_SCALE)
-        }
-        (None, false) => {
+    let scale = match args.pose_scale {
+        Some(s) => Some(s),
+        None => {
             if engine.weights().stats.pose_diff_max.is_none() {
                 eprintln!(
                     "note: the checkpoint has no vertiformer.stats pose_diff_max: deltas are taken in metres and radians as predicted (pass --pose-scale)"
@@ -320,6 +315,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     let params = MppiParams {
         samples: args.samples,
         horizon: args.horizon,
+        lambda: args.lambda,
         seed: args.seed,
         keep_trajectories: true,
         ..MppiParams::default()
@@ -364,13 +360,6 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         goal[0],
         goal[1]
     );
-    if untrained {
-        eprintln!(
-            "note: the bundled weights are UNTRAINED (random parameters of the reference \
-             architecture): the predicted motion is meaningless until you pass --weights with \
-             a trained checkpoint"
-        );
-    }
     let bar = (!args.json && args.cycles > 1).then(|| {
         let b = ProgressBar::new(args.cycles as u64);
         b.set_style(

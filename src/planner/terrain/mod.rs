@@ -10,5 +10,5 @@ pub mod verti_bench;
 pub use load::{MapOptions, load_map, save_safetensors};
 pub use map::{ElevationMap, Fill};
 pub use rocks::RockTestbed;
-pub use spec::{PAIR_MARGIN, Terrain, TerrainOptions, TerrainSpec};
+pub use spec::{DEFAULT_ROCK_HEIGHT, PAIR_MARGIN, Terrain, TerrainOptions, TerrainSpec};
 pub use verti_bench::{DEFAULT_SCALE, DEFAULT_WORLD, Difficulty, World};

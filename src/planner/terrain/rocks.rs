@@ -95,6 +95,19 @@ impl RockTestbed {
         }
     }
 
+    /// The same testbed with every height (rocks, planks' rise, the map's top) scaled so that
+    /// the tallest rock may reach `top` metres: the default's 0.6 m boulders are for a robot
+    /// that climbs them; the simulated crawler climbs about 0.07 m.
+    pub fn with_top(self, top: f32) -> Self {
+        let f = top / self.rock_height[1];
+        RockTestbed {
+            rock_height: self.rock_height.map(|h| h * f),
+            plank_rise: self.plank_rise.map(|h| h * f),
+            max_height: self.max_height * f,
+            ..self
+        }
+    }
+
     /// Start and goal `[x, y, z]`: the middle of the left and right flat strips, on the ground.
     pub fn start_goal(&self) -> ([f32; 3], [f32; 3]) {
         let x = self.length / 2.0 - self.clear_margin / 2.0;

@@ -34,7 +34,14 @@ pub struct TerrainOptions {
     pub resolution: f32,
     /// The seed of `rocks` without its own.
     pub seed: u64,
+    /// Tallest rock of a `rocks` testbed (m; [`RockTestbed::with_top`]).
+    pub rock_height: f32,
 }
+
+/// The default tallest rock of `rocks` testbeds in `plan` and `eval` (m), calibrated to the
+/// simulated crawler so that pure pursuit along the A* path fails a sizeable share of them
+/// (README, "Closed loop").
+pub const DEFAULT_ROCK_HEIGHT: f32 = 0.2;
 
 /// A loaded terrain: its map, its start/goal pairs (`(x, y)` in metres) and the files it was
 /// read from (so that an output can be checked not to overwrite them).
@@ -99,10 +106,10 @@ impl TerrainSpec {
         Ok(match self {
             TerrainSpec::Rocks(seed) => {
                 let seed = seed.unwrap_or(o.seed);
-                let bed = RockTestbed::with_seed(seed);
+                let bed = RockTestbed::with_seed(seed).with_top(o.rock_height);
                 let (s, g) = bed.start_goal();
                 Terrain {
-                    name: format!("rock testbed, seed {seed}"),
+                    name: format!("rock testbed, seed {seed}, rocks up to {} m", o.rock_height),
                     id: format!("rocks:{seed}"),
                     map: bed.generate()?,
                     pairs: vec![([s[0], s[1]], [g[0], g[1]])],
@@ -192,6 +199,7 @@ mod tests {
             scale: crate::planner::terrain::DEFAULT_SCALE,
             resolution: 0.02,
             seed: 0,
+            rock_height: DEFAULT_ROCK_HEIGHT,
         };
         let t = TerrainSpec::Builtin("world7".into()).load(&o).unwrap();
         let [x0, y0, x1, y1] = t.map.bounds();

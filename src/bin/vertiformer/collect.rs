@@ -1,0 +1,97 @@
+//! The `collect` subcommand: training data from the simulator (episodes of the demonstration
+//! policy on rock testbeds and Verti-Bench training maps) as safetensors shards.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use vertiformer::Result;
+use vertiformer::collect::{CollectOptions, CollectReport, TerrainSource, collect};
+use vertiformer::planner::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
+
+use crate::args;
+
+/// The shipped training maps and fresh rock testbeds.
+const DEFAULT_TERRAINS: &str = concat!(
+    "maps:",
+    env!("CARGO_MANIFEST_DIR"),
+    "/terrain/verti_bench_maps,rocks"
+);
+
+/// Arguments of `vertiformer collect`.
+#[derive(Args)]
+pub struct CollectArgs {
+    /// Terrains, comma-separated; each episode picks one: `rocks` (a fresh seeded testbed per
+    /// episode), `rocks:SEED`, `maps:DIR` (a folder of Verti-Bench training BMPs), a heightmap
+    /// file. Verti-Bench test worlds are refused. Default: the shipped training maps and rocks.
+    #[arg(long, default_value = DEFAULT_TERRAINS)]
+    terrain: String,
+    /// Simulated minutes to collect in all.
+    #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
+    minutes: f32,
+    /// Seed of every draw (terrain, start, policy).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Patch side S (the model's patch_size).
+    #[arg(long, default_value_t = 16)]
+    patch_size: usize,
+    /// Output folder (created; refused if it already holds a dataset).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Runs `vertiformer collect`.
+pub fn run(a: &CollectArgs) -> Result<()> {
+    let terrain_opts = TerrainOptions {
+        scale: DEFAULT_SCALE,
+        resolution: 0.02,
+        seed: a.seed,
+        rock_height: DEFAULT_ROCK_HEIGHT,
+    };
+    let sources = a
+        .terrain
+        .split(',')
+        .map(|s| TerrainSource::parse(s.trim(), &terrain_opts))
+        .collect::<Result<Vec<_>>>()?;
+    let opts = CollectOptions {
+        sources,
+        seconds: a.minutes * 60.0,
+        seed: a.seed,
+        patch_size: a.patch_size,
+        ..CollectOptions::default()
+    };
+    let bar = ProgressBar::new((opts.seconds).ceil() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} simulated s, {elapsed} ({eta} left) {msg}",
+        )
+        .expect("a valid template"),
+    );
+    let started = Instant::now();
+    let set = collect(&opts, &|s| bar.inc(s.round() as u64))?;
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f32();
+    let report = CollectReport::of(&set);
+    let meta = serde_json::json!({
+        "seed": a.seed,
+        "minutes": a.minutes,
+        "terrain": a.terrain,
+        "patch_size": a.patch_size,
+        "version": env!("CARGO_PKG_VERSION"),
+    });
+    let files = set.write(&a.out, &[("vertiformer.collect", meta.to_string())])?;
+    let json = serde_json::json!({ "report": report, "wall_s": wall });
+    let pretty = serde_json::to_vec_pretty(&json).expect("serialisable");
+    vertiformer::files::write_atomic(&a.out.join("report.json"), &pretty)?;
+    eprintln!(
+        "{} episodes, {:.1} simulated min in {wall:.1} s ({:.0}× real time) → {} ({} files)",
+        report.episodes,
+        report.simulated_s / 60.0,
+        report.simulated_s / wall.max(1e-3),
+        a.out.display(),
+        files.len()
+    );
+    println!("{}", serde_json::to_string(&json).expect("serialisable"));
+    Ok(())
+}

@@ -1,0 +1,427 @@
+//! Driving data on disk: episodes at 3 Hz in safetensors shards, the statistics the model is
+//! normalised with (SPEC §6), and the training windows cut from an episode (the layout
+//! `weights/train.py` reads; its docstring and this module describe the same format).
+//!
+//! A folder holds `shard-NNNNN.safetensors` files and `stats.json`. Each shard holds episodes
+//! as `<name>.poses [N, 6]` (absolute x, y, z, roll, pitch, yaw), `<name>.actions [N, 2]`
+//! (action `k` is the command applied from pose `k` to pose `k + 1`; the last is the one the
+//! policy chose at the final pose) and `<name>.patches [N, S, S]` (cut at pose `k` with the
+//! planner's [`PatchSpec`](crate::planner::PatchSpec), in `[-1, 1]`), and the metadata
+//! [`EPISODES_KEY`] (a JSON list of [`EpisodeInfo`]) and `vertiformer.stats` (the statistics
+//! over the whole folder, also in `stats.json`).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::model::config::{STATS_KEY, Stats};
+use crate::model::tensors::{self, Tensor, TensorFile};
+use crate::planner::{DeltaFrame, Pose};
+use crate::sim::Event;
+
+/// Metadata key of a shard's episode list.
+pub const EPISODES_KEY: &str = "vertiformer.episodes";
+/// Episodes per shard.
+const EPISODES_PER_SHARD: usize = 32;
+/// The quantile of |pose delta| that sets `pose_diff_max`: a robust maximum, so that the few
+/// steps of a rollover do not set the scale of every other step.
+const POSE_SCALE_QUANTILE: f64 = 0.999;
+
+/// What an episode was driven on and how it ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeInfo {
+    /// Its tensors' name prefix within the shard.
+    pub name: String,
+    /// The terrain's identifier (`maps:17.bmp`, `rocks:SEED`, a file name): episodes with the
+    /// same identifier share their terrain, which is what a train/validation split keeps apart.
+    pub terrain: String,
+    /// The seed the episode's start, policy (and generated terrain) were drawn from.
+    pub seed: u64,
+    /// The terrain's extent across (m).
+    pub extent: f32,
+    /// The terrain's relief: highest minus lowest height (m).
+    pub relief: f32,
+    /// What ended it ([`Event::Timeout`]: its planned duration ran out).
+    pub event: Event,
+}
+
+/// One episode: `N` poses, actions and patches.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// Where and how.
+    pub info: EpisodeInfo,
+    /// Absolute poses at 3 Hz.
+    pub poses: Vec<Pose>,
+    /// Action `k` leaves pose `k`.
+    pub actions: Vec<[f32; 2]>,
+    /// `N × S × S` patch values, pose-major.
+    pub patches: Vec<f32>,
+}
+
+impl Episode {
+    /// Steps (poses).
+    pub fn len(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// Whether it holds no pose.
+    pub fn is_empty(&self) -> bool {
+        self.poses.is_empty()
+    }
+
+    /// Body-frame pose deltas: `[k]` leads from pose `k` to pose `k + 1` (`N − 1` of them).
+    pub fn deltas(&self) -> Vec<[f32; 6]> {
+        self.poses
+            .windows(2)
+            .map(|w| w[0].delta_to(&w[1], DeltaFrame::Body))
+            .collect()
+    }
+}
+
+/// A set of episodes with a common patch size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    /// Patch side `S`.
+    pub patch_size: usize,
+    /// The episodes, in collection order.
+    pub episodes: Vec<Episode>,
+}
+
+/// One training or evaluation sample in physical units: the history window whose newest pose is
+/// `i` (the planner's convention: slot `j` holds the patch at pose `j`, the action into pose `j`
+/// and the delta into pose `j`) and the `P` future actions (leaving poses `i..i+P`) and deltas
+/// (into poses `i+1..=i+P`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Window {
+    /// `T × S × S`.
+    pub patches: Vec<f32>,
+    /// `T` actions.
+    pub actions: Vec<[f32; 2]>,
+    /// `T` deltas.
+    pub deltas: Vec<[f32; 6]>,
+    /// `P` future actions.
+    pub future_actions: Vec<[f32; 2]>,
+    /// `P` future deltas.
+    pub future_deltas: Vec<[f32; 6]>,
+}
+
+impl Dataset {
+    /// Poses in all episodes.
+    pub fn steps(&self) -> usize {
+        self.episodes.iter().map(Episode::len).sum()
+    }
+
+    /// The normalisation statistics over every episode (SPEC §6): `pose_diff_max` is the
+    /// 99.9th percentile of each |delta| component (a robust maximum), the action and patch
+    /// means and standard deviations are over every value.
+    pub fn stats(&self) -> Result<Stats> {
+        let mut abs: [Vec<f32>; 6] = Default::default();
+        let (mut a_sum, mut a_sq, mut n_a) = ([0f64; 2], [0f64; 2], 0usize);
+        let (mut p_sum, mut p_sq) = (0f64, 0f64);
+        for e in &self.episodes {
+            for d in e.deltas() {
+                for (c, v) in abs.iter_mut().zip(d) {
+                    c.push(v.abs());
+                }
+            }
+            for u in &e.actions {
+                for c in 0..2 {
+                    a_sum[c] += f64::from(u[c]);
+                    a_sq[c] += f64::from(u[c]).powi(2);
+                }
+                n_a += 1;
+            }
+            for &p in &e.patches {
+                p_sum += f64::from(p);
+                p_sq += f64::from(p).powi(2);
+            }
+        }
+        let n_p = self.steps() * self.patch_size * self.patch_size;
+        if abs[0].is_empty() || n_p == 0 {
+            return Err(Error::input(
+                "dataset",
+                "no episode with two poses: nothing to take statistics of",
+            ));
+        }
+        let quantile = |v: &mut Vec<f32>| {
+            v.sort_by(f32::total_cmp);
+            let i = ((v.len() - 1) as f64 * POSE_SCALE_QUANTILE).round() as usize;
+            // A component that never moves (z on flat ground) keeps a unit-free floor.
+            v[i].max(1e-4)
+        };
+        let sd = |sum: f64, sq: f64, n: usize| {
+            let m = sum / n as f64;
+            ((sq / n as f64 - m * m).max(0.0).sqrt() as f32).max(1e-4)
+        };
+        let pose_diff_max: [f32; 6] = std::array::from_fn(|c| quantile(&mut abs[c]));
+        Ok(Stats {
+            pose_diff_max: Some(pose_diff_max),
+            action_mean: Some([0, 1].map(|c| (a_sum[c] / n_a as f64) as f32)),
+            action_std: Some([0, 1].map(|c| sd(a_sum[c], a_sq[c], n_a))),
+            patch_mean: Some((p_sum / n_p as f64) as f32),
+            patch_std: Some(sd(p_sum, p_sq, n_p)),
+        })
+    }
+
+    /// Every window of history `t` and horizon `p` of episode `e` (those with `t` poses of
+    /// past and `p` of future inside the episode).
+    pub fn windows(&self, e: &Episode, t: usize, p: usize) -> Vec<Window> {
+        let s2 = self.patch_size * self.patch_size;
+        let d = e.deltas();
+        let n = e.len();
+        (t..n.saturating_sub(p))
+            .map(|i| {
+                let hist = i + 1 - t..=i;
+                Window {
+                    patches: e.patches[(i + 1 - t) * s2..(i + 1) * s2].to_vec(),
+                    actions: hist.clone().map(|j| e.actions[j - 1]).collect(),
+                    deltas: hist.map(|j| d[j - 1]).collect(),
+                    future_actions: e.actions[i..i + p].to_vec(),
+                    future_deltas: d[i..i + p].to_vec(),
+                }
+            })
+            .collect()
+    }
+
+    /// Writes the set into `dir` (created if needed) as shards and `stats.json`; a folder that
+    /// already holds a dataset is refused rather than mixed into.
+    pub fn write(&self, dir: &Path, extra_metadata: &[(&str, String)]) -> Result<Vec<PathBuf>> {
+        let io = |source| Error::Io {
+            path: dir.to_path_buf(),
+            source,
+        };
+        std::fs::create_dir_all(dir).map_err(io)?;
+        if let Some(old) = std::fs::read_dir(dir).map_err(io)?.flatten().find(|f| {
+            let name = f.file_name();
+            let name = name.to_string_lossy();
+            name.ends_with(".safetensors") || name == "stats.json"
+        }) {
+            return Err(Error::input(
+                dir.display().to_string(),
+                format!(
+                    "already holds a dataset ({}): choose an empty folder",
+                    old.file_name().to_string_lossy()
+                ),
+            ));
+        }
+        let stats = serde_json::to_string(&self.stats()?).expect("serialisable");
+        let s = self.patch_size;
+        let mut written = Vec::new();
+        for (k, chunk) in self.episodes.chunks(EPISODES_PER_SHARD).enumerate() {
+            let mut tensors = Vec::new();
+            for e in chunk {
+                let n = e.len();
+                let name = &e.info.name;
+                let poses = e.poses.iter().flat_map(|p| p.to_array()).collect();
+                let actions = e.actions.iter().flatten().copied().collect();
+                tensors.push((format!("{name}.poses"), Tensor::new(vec![n, 6], poses)));
+                tensors.push((format!("{name}.actions"), Tensor::new(vec![n, 2], actions)));
+                tensors.push((
+                    format!("{name}.patches"),
+                    Tensor::new(vec![n, s, s], e.patches.clone()),
+                ));
+            }
+            let infos: Vec<&EpisodeInfo> = chunk.iter().map(|e| &e.info).collect();
+            let mut meta = HashMap::from([
+                (
+                    EPISODES_KEY.to_string(),
+                    serde_json::to_string(&infos).expect("serialisable"),
+                ),
+                (STATS_KEY.to_string(), stats.clone()),
+            ]);
+            for (key, value) in extra_metadata {
+                meta.insert(key.to_string(), value.clone());
+            }
+            let path = dir.join(format!("shard-{k:05}.safetensors"));
+            tensors::write(&path, &tensors, Some(meta))?;
+            written.push(path);
+        }
+        let path = dir.join("stats.json");
+        crate::files::write_atomic(&path, stats.as_bytes())?;
+        written.push(path);
+        Ok(written)
+    }
+
+    /// Reads every `*.safetensors` shard of `dir` (in name order). Errors name the file and the
+    /// tensor or field at fault: a missing episode list, a listed episode without its tensors,
+    /// shapes that disagree, patch sizes that differ between episodes, non-finite values.
+    pub fn load(dir: &Path) -> Result<Dataset> {
+        let io = |source| Error::Io {
+            path: dir.to_path_buf(),
+            source,
+        };
+        let mut shards: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(io)?
+            .flatten()
+            .map(|f| f.path())
+            .filter(|p| p.extension().is_some_and(|e| e == "safetensors"))
+            .collect();
+        shards.sort();
+        if shards.is_empty() {
+            return Err(Error::input(
+                dir.display().to_string(),
+                "holds no .safetensors shard (what `vertiformer collect --out` writes)",
+            ));
+        }
+        let mut set = Dataset {
+            patch_size: 0,
+            episodes: Vec::new(),
+        };
+        for path in shards {
+            let file = TensorFile::read(&path)?;
+            let what = file.what().to_string();
+            let listed = file
+                .metadata()
+                .get(EPISODES_KEY)
+                .ok_or_else(|| Error::input(&what, format!("has no `{EPISODES_KEY}` metadata")))?;
+            let infos: Vec<EpisodeInfo> = serde_json::from_str(listed)
+                .map_err(|e| Error::input(&what, format!("metadata `{EPISODES_KEY}`: {e}")))?;
+            for info in infos {
+                let e = read_episode(&file, info, &mut set.patch_size)?;
+                set.episodes.push(e);
+            }
+        }
+        Ok(set)
+    }
+}
+
+/// One listed episode of `file`, checking its shapes against each other and `patch_size` (set
+/// by the first episode read).
+fn read_episode(file: &TensorFile, info: EpisodeInfo, patch_size: &mut usize) -> Result<Episode> {
+    let what = file.what();
+    let name = &info.name;
+    let get = |suffix: &str| {
+        let t = format!("{name}.{suffix}");
+        let tensor = file
+            .f32(&t)
+            .map_err(|e| Error::input(what, format!("episode `{name}`: {e}")))?;
+        if let Some(i) = tensor.data.iter().position(|v| !v.is_finite()) {
+            return Err(Error::input(
+                what,
+                format!("tensor `{t}` holds {} at index {i}", tensor.data[i]),
+            ));
+        }
+        Ok((t, tensor))
+    };
+    let (pn, poses) = get("poses")?;
+    let (an, actions) = get("actions")?;
+    let (tn, patches) = get("patches")?;
+    let n = poses.shape.first().copied().unwrap_or(0);
+    let bad = |t: &str, shape: &[usize], want: String| {
+        Error::input(
+            what,
+            format!("tensor `{t}` has shape {shape:?}, expected {want}"),
+        )
+    };
+    if poses.shape != [n, 6] || n == 0 {
+        return Err(bad(&pn, &poses.shape, "[N ≥ 1, 6]".into()));
+    }
+    if actions.shape != [n, 2] {
+        return Err(bad(&an, &actions.shape, format!("[{n}, 2]")));
+    }
+    let s = match patches.shape.as_slice() {
+        &[m, s, s2] if m == n && s == s2 && s > 0 => s,
+        other => return Err(bad(&tn, other, format!("[{n}, S, S]"))),
+    };
+    if *patch_size == 0 {
+        *patch_size = s;
+    } else if s != *patch_size {
+        return Err(bad(
+            &tn,
+            &patches.shape,
+            format!(
+                "[{n}, {p}, {p}] (the first episode's patch size)",
+                p = *patch_size
+            ),
+        ));
+    }
+    Ok(Episode {
+        info,
+        poses: poses
+            .data
+            .chunks_exact(6)
+            .map(|c| Pose::from_array(c.try_into().expect("6 values")))
+            .collect(),
+        actions: actions.data.chunks_exact(2).map(|c| [c[0], c[1]]).collect(),
+        patches: patches.data,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(name: &str, n: usize, s: usize) -> Episode {
+        Episode {
+            info: EpisodeInfo {
+                name: name.into(),
+                terrain: "t".into(),
+                seed: 1,
+                extent: 4.0,
+                relief: 0.2,
+                event: Event::Timeout,
+            },
+            poses: (0..n)
+                .map(|k| Pose::planar(0.1 * k as f32, 0.0, 0.0, 0.05 * k as f32))
+                .collect(),
+            actions: (0..n).map(|k| [0.3, 0.1 * k as f32]).collect(),
+            patches: (0..n * s * s).map(|i| (i % 7) as f32 / 7.0).collect(),
+        }
+    }
+
+    #[test]
+    fn a_written_set_loads_back_equal_and_a_second_write_is_refused() {
+        let dir = std::env::temp_dir().join(format!("vf-dataset-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let set = Dataset {
+            patch_size: 4,
+            episodes: (0..40)
+                .map(|k| episode(&format!("ep{k:05}"), 12, 4))
+                .collect(),
+        };
+        let files = set.write(&dir, &[]).unwrap();
+        assert_eq!(files.len(), 3, "two shards and stats.json");
+        assert_eq!(Dataset::load(&dir).unwrap(), set);
+        let e = set.write(&dir, &[]).unwrap_err();
+        assert!(e.to_string().contains("already holds a dataset"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn windows_follow_the_planners_convention() {
+        let set = Dataset {
+            patch_size: 2,
+            episodes: vec![episode("a", 12, 2)],
+        };
+        let e = &set.episodes[0];
+        let w = set.windows(e, 6, 3);
+        // Newest history pose i from 6 to 12 − 3 − 1 = 8.
+        assert_eq!(w.len(), 3);
+        let (first, d) = (&w[0], e.deltas());
+        assert_eq!(first.actions[5], e.actions[5], "action into pose 6");
+        assert_eq!(first.deltas[5], d[5], "delta into pose 6");
+        assert_eq!(
+            first.future_actions[0], e.actions[6],
+            "action leaving pose 6"
+        );
+        assert_eq!(first.future_deltas[2], d[8], "delta into pose 9");
+        assert_eq!(first.patches[..4], e.patches[4..8], "patch at pose 1 first");
+    }
+
+    #[test]
+    fn stats_describe_the_data() {
+        let set = Dataset {
+            patch_size: 2,
+            episodes: vec![episode("a", 50, 2)],
+        };
+        let s = set.stats().unwrap();
+        let pdm = s.pose_diff_max.unwrap();
+        assert!((pdm[0] - 0.1).abs() < 0.01, "{pdm:?}");
+        assert!((pdm[5] - 0.05).abs() < 1e-4, "{pdm:?}");
+        assert_eq!(pdm[2], 1e-4, "a component that never moves keeps the floor");
+        assert!((s.action_mean.unwrap()[0] - 0.3).abs() < 1e-6);
+        assert!(s.action_std.unwrap()[0] <= 1e-4 + 1e-6);
+    }
+}

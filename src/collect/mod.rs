@@ -1,0 +1,468 @@
+//! Training data from the simulator (`vertiformer collect`): episodes of the demonstration
+//! policy ([`policy`]) on training terrain ([`TerrainSource`]: seeded rock testbeds, folders of
+//! Verti-Bench *training* maps, heightmap files; never the Verti-Bench test worlds), run in
+//! parallel and gathered in a fixed order into a [`Dataset`] ([`dataset`]).
+//!
+//! Determinism: episode `k` draws its terrain, start and policy from `(seed, k)` alone, and
+//! the set is the shortest prefix of episodes `0, 1, ...` whose simulated time reaches the
+//! target, whatever the number of threads.
+
+pub mod dataset;
+pub mod policy;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::planner::terrain::{
+    ElevationMap, Fill, MapOptions, RockTestbed, TerrainOptions, TerrainSpec, load_map,
+};
+use crate::planner::{PatchSpec, Pose, cut_patch};
+use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
+
+pub use dataset::{Dataset, Episode, EpisodeInfo, Window};
+pub use policy::{DemoPolicy, PolicyParams};
+
+/// Where a `collect` episode may drive.
+#[derive(Debug, Clone)]
+pub enum TerrainSource {
+    /// One fixed terrain (`rocks:SEED`, a heightmap file): every episode draws its own start.
+    Fixed {
+        /// Its identifier.
+        id: String,
+        /// Its map.
+        map: Arc<ElevationMap>,
+    },
+    /// A new rock testbed per episode (`rocks`): seed, size (4 to 6 m by 2.5 to 4 m), rock
+    /// count and rock heights (tallest 0.06 to 0.3 m) drawn.
+    RandomRocks,
+    /// Verti-Bench training maps (`maps:DIR`, the `.bmp` files of a folder): per episode one
+    /// map, an extent of 4 to 8 m across and 0.1 to 0.8 m of height between gray 0 and 255.
+    Maps(Vec<PathBuf>),
+}
+
+impl TerrainSource {
+    /// Parses one `--terrain` entry: `rocks` (a fresh testbed per episode), `rocks:SEED`,
+    /// `maps:DIR` or a heightmap file. Verti-Bench worlds are refused: they are the test set.
+    pub fn parse(entry: &str, opts: &TerrainOptions) -> Result<TerrainSource> {
+        if entry == "rocks" {
+            return Ok(TerrainSource::RandomRocks);
+        }
+        if let Some(dir) = entry.strip_prefix("maps:") {
+            return maps_in(Path::new(dir)).map(TerrainSource::Maps);
+        }
+        match TerrainSpec::parse(entry)? {
+            spec @ (TerrainSpec::Rocks(_) | TerrainSpec::Heightmap(_)) => {
+                let t = spec.load(opts)?;
+                Ok(TerrainSource::Fixed {
+                    id: t.id,
+                    map: Arc::new(t.map),
+                })
+            }
+            TerrainSpec::Builtin(_) | TerrainSpec::World(_) => Err(Error::input(
+                "--terrain",
+                format!(
+                    "`{entry}` is a Verti-Bench test world (or not a file): those are for \
+                     evaluation only; collect on `rocks`, `rocks:SEED`, `maps:DIR` or a heightmap file"
+                ),
+            )),
+        }
+    }
+
+    /// The map episode `rng` draws from this source, with its identifier.
+    fn draw(&self, rng: &mut ChaCha8Rng) -> Result<(String, Arc<ElevationMap>)> {
+        Ok(match self {
+            TerrainSource::Fixed { id, map } => (id.clone(), map.clone()),
+            TerrainSource::RandomRocks => {
+                // Seeds from 2^40 on, far from the small seeds `eval` names its testbeds by.
+                let seed = (1u64 << 40) + rng.random_range(0..1u64 << 40);
+                let top = rng.random_range(0.06..0.3);
+                let bed = RockTestbed {
+                    length: rng.random_range(4.0..6.0),
+                    width: rng.random_range(2.5..4.0),
+                    rocks: rng.random_range(15..=50),
+                    rock_height: [0.02, top],
+                    plank_rise: [0.03, top.max(0.04)],
+                    seed,
+                    ..RockTestbed::default()
+                };
+                (format!("rocks:{seed}"), Arc::new(bed.generate()?))
+            }
+            TerrainSource::Maps(files) => {
+                let file = &files[rng.random_range(0..files.len())];
+                let extent = rng.random_range(4.0..8.0f32);
+                let opts = MapOptions {
+                    // 128 samples across `extent`, centred on the origin.
+                    resolution: extent / 127.0,
+                    origin: [-extent / 2.0, -extent / 2.0],
+                    fill: Fill::Min,
+                    height_scale: rng.random_range(0.1..0.8),
+                    height_offset: 0.0,
+                };
+                let id = file.file_name().map_or_else(
+                    || file.display().to_string(),
+                    |f| f.to_string_lossy().into_owned(),
+                );
+                (format!("maps:{id}"), Arc::new(load_map(file, &opts)?))
+            }
+        })
+    }
+}
+
+/// The `.bmp` files of `dir`, sorted; an error naming the folder when there are none.
+fn maps_in(dir: &Path) -> Result<Vec<PathBuf>> {
+    let what = format!("--terrain maps:{}", dir.display());
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::input(&what, e.to_string()))?;
+    let mut files: Vec<PathBuf> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("bmp")))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(Error::input(&what, "holds no .bmp map"));
+    }
+    Ok(files)
+}
+
+/// What to collect.
+#[derive(Debug, Clone)]
+pub struct CollectOptions {
+    /// Where episodes drive; each episode picks one source uniformly.
+    pub sources: Vec<TerrainSource>,
+    /// Simulated time to collect in all (s).
+    pub seconds: f32,
+    /// Range of an episode's planned duration (s; default 20 to 60); rollover, stuck or
+    /// leaving the map end it sooner.
+    pub episode_seconds: [f32; 2],
+    /// Seed of every draw.
+    pub seed: u64,
+    /// Patch side `S` (default 16, the model's).
+    pub patch_size: usize,
+    /// The driving policy.
+    pub policy: PolicyParams,
+    /// The vehicle.
+    pub vehicle: VehicleParams,
+}
+
+impl Default for CollectOptions {
+    fn default() -> Self {
+        CollectOptions {
+            sources: vec![TerrainSource::RandomRocks],
+            seconds: 600.0,
+            episode_seconds: [20.0, 60.0],
+            seed: 0,
+            patch_size: 16,
+            policy: PolicyParams::default(),
+            vehicle: VehicleParams::default(),
+        }
+    }
+}
+
+/// Shares of what the data holds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CollectReport {
+    /// Episodes.
+    pub episodes: usize,
+    /// Model steps (poses).
+    pub steps: usize,
+    /// Simulated seconds.
+    pub simulated_s: f32,
+    /// Episodes per ending event (`timeout`: the planned duration ran out).
+    pub events: Vec<(&'static str, usize)>,
+    /// Share of steps stalled: commanded |v| ≥ 0.2 m/s but under 2 cm travelled.
+    pub stall_share: f32,
+    /// Share of steps with |roll| > 0.3 rad.
+    pub large_roll_share: f32,
+    /// Share of steps with |pitch| > 0.3 rad.
+    pub large_pitch_share: f32,
+    /// Share of steps reversing (commanded v < 0).
+    pub reverse_share: f32,
+    /// Largest |roll| (rad).
+    pub roll_max: f32,
+}
+
+impl CollectReport {
+    /// The report of `set`.
+    pub fn of(set: &Dataset) -> CollectReport {
+        let steps = set.steps();
+        let mut events = Vec::new();
+        for ev in [
+            Event::Timeout,
+            Event::Stuck,
+            Event::Rollover,
+            Event::OffMap,
+            Event::Goal,
+        ] {
+            let n = set.episodes.iter().filter(|e| e.info.event == ev).count();
+            if n > 0 {
+                events.push((ev.name(), n));
+            }
+        }
+        let (mut stall, mut roll, mut pitch, mut rev, mut roll_max) = (0, 0, 0, 0, 0f32);
+        for e in &set.episodes {
+            for (k, p) in e.poses.iter().enumerate() {
+                roll += usize::from(p.roll.abs() > 0.3);
+                pitch += usize::from(p.pitch.abs() > 0.3);
+                roll_max = roll_max.max(p.roll.abs());
+                let u = e.actions[k];
+                rev += usize::from(u[0] < 0.0);
+                if let Some(next) = e.poses.get(k + 1) {
+                    let moved = (next.x - p.x).hypot(next.y - p.y);
+                    stall += usize::from(u[0].abs() >= 0.2 && moved < 0.02);
+                }
+            }
+        }
+        let share = |n: usize| n as f32 / steps.max(1) as f32;
+        CollectReport {
+            episodes: set.episodes.len(),
+            steps,
+            simulated_s: set
+                .episodes
+                .iter()
+                .map(|e| (e.len() - 1) as f32 / 3.0)
+                .sum(),
+            events,
+            stall_share: share(stall),
+            large_roll_share: share(roll),
+            large_pitch_share: share(pitch),
+            reverse_share: share(rev),
+            roll_max,
+        }
+    }
+}
+
+/// Starts tried per episode before it is left out (a start on a steep slope or inside a rock
+/// is refused by the simulator).
+const START_TRIES: usize = 24;
+/// How far inside the map starts lie (m): the crawler's wheels reach 0.25 m ahead of its
+/// centre.
+const START_MARGIN: f32 = 0.4;
+/// How far inside the map waypoints lie (m); beyond it the policy heads back in, with room to
+/// turn (the crawler's turning radius is 0.7 m).
+const WAYPOINT_MARGIN: f32 = 1.0;
+/// An episode ends as `off_map` once the chassis centre is this close to the map's edge (m),
+/// before a wheel drops off the heightfield (a fall no real terrain has).
+const EDGE_MARGIN: f32 = 0.3;
+
+/// Collects `opts.seconds` of simulated driving. `progress` is called (from any thread) with the
+/// simulated seconds of each episode as it finishes, including episodes computed beyond the
+/// target and dropped.
+pub fn collect(opts: &CollectOptions, progress: &(dyn Fn(f32) + Sync)) -> Result<Dataset> {
+    validate(opts)?;
+    let s2 = opts.patch_size * opts.patch_size;
+    crate::budget::check(
+        "--minutes",
+        &format!("{} simulated s of {s2}-value patches", opts.seconds),
+        crate::budget::product(&[(opts.seconds * 3.0).ceil() as usize + 1, s2 + 8, 4]),
+    )?;
+    let chunk = 2 * rayon::current_num_threads().max(1);
+    let mut episodes = Vec::new();
+    let mut seconds = 0.0;
+    let mut next = 0u64;
+    while seconds < opts.seconds {
+        let results: Vec<Result<Option<Episode>>> = (next..next + chunk as u64)
+            .into_par_iter()
+            .map(|k| {
+                let e = run_episode(opts, k)?;
+                if let Some(e) = &e {
+                    progress((e.len() - 1) as f32 / 3.0);
+                }
+                Ok(e)
+            })
+            .collect();
+        next += chunk as u64;
+        for r in results {
+            let Some(e) = r? else { continue };
+            if seconds >= opts.seconds {
+                break;
+            }
+            seconds += (e.len() - 1) as f32 / 3.0;
+            episodes.push(e);
+        }
+        if next > 1_000_000 && episodes.is_empty() {
+            return Err(Error::input(
+                "--terrain",
+                "no episode could start on any terrain (every start too steep or inside a rock)",
+            ));
+        }
+    }
+    Ok(Dataset {
+        patch_size: opts.patch_size,
+        episodes,
+    })
+}
+
+fn validate(opts: &CollectOptions) -> Result<()> {
+    if opts.sources.is_empty() {
+        return Err(Error::input("--terrain", "names no terrain"));
+    }
+    if !(opts.seconds.is_finite() && opts.seconds > 0.0) {
+        return Err(Error::input(
+            "--minutes",
+            format!("{} s is not a positive duration", opts.seconds),
+        ));
+    }
+    let [lo, hi] = opts.episode_seconds;
+    if !(lo.is_finite() && hi.is_finite() && lo >= 1.0 && lo <= hi) {
+        return Err(Error::input(
+            "episode_seconds",
+            format!("{lo} to {hi} s: need 1 ≤ lo ≤ hi"),
+        ));
+    }
+    PatchSpec::new(opts.patch_size).validate()?;
+    opts.vehicle.validate()
+}
+
+/// Episode `k`: its terrain, start, policy and duration drawn from `(seed, k)`. `None` when no
+/// start of [`START_TRIES`] could be placed.
+fn run_episode(opts: &CollectOptions, k: u64) -> Result<Option<Episode>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    rng.set_stream(k);
+    let source = &opts.sources[rng.random_range(0..opts.sources.len())];
+    let (terrain, map) = source.draw(&mut rng)?;
+    let [x0, y0, x1, y1] = map.bounds();
+    let shrink = |m: f32| [x0 + m, y0 + m, x1 - m, y1 - m];
+    let (area, waypoints) = (shrink(START_MARGIN), shrink(WAYPOINT_MARGIN));
+    if waypoints[0] >= waypoints[2] || waypoints[1] >= waypoints[3] {
+        return Err(Error::input(
+            "--terrain",
+            format!(
+                "{terrain} is too small to drive on: {:.2} × {:.2} m, at least {} m a side",
+                x1 - x0,
+                y1 - y0,
+                2.0 * WAYPOINT_MARGIN
+            ),
+        ));
+    }
+    let mut sim = None;
+    for _ in 0..START_TRIES {
+        let start = [
+            rng.random_range(area[0]..=area[2]),
+            rng.random_range(area[1]..=area[3]),
+            rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
+        ];
+        if let Ok(s) = Simulator::new(map.clone(), opts.vehicle.clone(), start) {
+            sim = Some(s);
+            break;
+        }
+    }
+    let Some(mut sim) = sim else {
+        return Ok(None);
+    };
+    let [lo, hi] = opts.episode_seconds;
+    let duration = rng.random_range(lo..=hi);
+    let policy_seed = rng.random::<u64>();
+    let mut policy = DemoPolicy::new(opts.policy, waypoints, policy_seed);
+    // No goal: the corner of the map, with a tolerance no robot centre can meet.
+    let rules = EventRules {
+        goal_tolerance: f32::MIN_POSITIVE,
+        time_limit: duration,
+        ..EventRules::new([x0, y0])
+    };
+    let mut monitor = EventMonitor::new(rules, &map)?;
+    let spec = PatchSpec::new(opts.patch_size);
+    let mut poses: Vec<Pose> = Vec::new();
+    let mut actions = Vec::new();
+    let mut patches = Vec::new();
+    let mut pose = sim.state().pose;
+    let event = loop {
+        let u = policy.action(&pose);
+        poses.push(pose);
+        actions.push(u);
+        patches.extend(cut_patch(&map, &pose, &spec)?);
+        let state = sim.step(u)?;
+        pose = state.pose;
+        if !(x0 + EDGE_MARGIN..=x1 - EDGE_MARGIN).contains(&pose.x)
+            || !(y0 + EDGE_MARGIN..=y1 - EDGE_MARGIN).contains(&pose.y)
+        {
+            break Event::OffMap;
+        }
+        match monitor.check(&state) {
+            None | Some(Event::Goal) => {}
+            Some(e) => break e,
+        }
+    };
+    // The final pose, with the command the policy gives there.
+    actions.push(policy.action(&pose));
+    poses.push(pose);
+    patches.extend(cut_patch(&map, &pose, &spec)?);
+    let (lo_h, hi_h) = map.height_range();
+    Ok(Some(Episode {
+        info: EpisodeInfo {
+            name: format!("ep{k:06}"),
+            terrain,
+            seed: opts.seed,
+            extent: (x1 - x0).max(y1 - y0),
+            relief: hi_h - lo_h,
+            event,
+        },
+        poses,
+        actions,
+        patches,
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny(seed: u64) -> CollectOptions {
+        CollectOptions {
+            seconds: 30.0,
+            episode_seconds: [5.0, 10.0],
+            seed,
+            patch_size: 8,
+            ..CollectOptions::default()
+        }
+    }
+
+    #[test]
+    fn collection_is_deterministic_and_reaches_its_time() {
+        let a = collect(&tiny(3), &|_| {}).unwrap();
+        let b = collect(&tiny(3), &|_| {}).unwrap();
+        assert_eq!(a, b);
+        let r = CollectReport::of(&a);
+        assert!(r.simulated_s >= 30.0, "{r:?}");
+        assert!(
+            a.episodes
+                .iter()
+                .all(|e| e.info.terrain.starts_with("rocks:"))
+        );
+        for e in &a.episodes {
+            assert_eq!(e.actions.len(), e.len());
+            assert_eq!(e.patches.len(), e.len() * 64);
+            assert!(e.patches.iter().all(|p| (-1.0..=1.0).contains(p)));
+        }
+        assert_ne!(a, collect(&tiny(4), &|_| {}).unwrap());
+    }
+
+    #[test]
+    fn test_worlds_and_bad_entries_are_refused_by_name() {
+        let o = TerrainOptions {
+            scale: 1.0 / 32.0,
+            resolution: 0.02,
+            seed: 0,
+            rock_height: crate::planner::terrain::DEFAULT_ROCK_HEIGHT,
+        };
+        let e = TerrainSource::parse("world7", &o).unwrap_err();
+        assert!(e.to_string().contains("test world"), "{e}");
+        let e = TerrainSource::parse("maps:/nonexistent/dir", &o).unwrap_err();
+        assert!(e.to_string().contains("maps:/nonexistent/dir"), "{e}");
+        assert!(matches!(
+            TerrainSource::parse("rocks:4", &o).unwrap(),
+            TerrainSource::Fixed { .. }
+        ));
+        let bad = CollectOptions {
+            seconds: 0.0,
+            ..CollectOptions::default()
+        };
+        let e = collect(&bad, &|_| {}).unwrap_err();
+        assert!(e.to_string().contains("--minutes"), "{e}");
+    }
+}

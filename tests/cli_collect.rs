@@ -1,0 +1,140 @@
+//! `vertiformer collect` and `vertiformer accuracy` end to end on a tiny case: the shards and
+//! statistics parse and hold what the format says, the same seed gives the same files, and bad
+//! arguments are clear errors.
+#![cfg(feature = "cli")]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use vertiformer::collect::Dataset;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
+}
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("vertiformer-collect-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn collect(out: &Path, seed: &str) -> serde_json::Value {
+    let maps = concat!(env!("CARGO_MANIFEST_DIR"), "/terrain/verti_bench_maps");
+    let run = bin()
+        .args([
+            "collect",
+            "--minutes",
+            "1",
+            "--seed",
+            seed,
+            "--patch-size",
+            "16",
+        ])
+        .args(["--terrain", &format!("maps:{maps},rocks,rocks:3")])
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    serde_json::from_str(stdout.trim()).unwrap()
+}
+
+#[test]
+fn a_minute_of_data_parses_and_repeats_with_its_seed() {
+    let (a, b) = (tmp_dir("a"), tmp_dir("b"));
+    let report = collect(&a, "5");
+    collect(&b, "5");
+    let r = &report["report"];
+    assert!(r["simulated_s"].as_f64().unwrap() >= 60.0, "{r}");
+    let set = Dataset::load(&a).unwrap();
+    assert_eq!(set.patch_size, 16);
+    assert_eq!(set.episodes.len() as u64, r["episodes"].as_u64().unwrap());
+    for e in &set.episodes {
+        assert_eq!(e.actions.len(), e.len());
+        assert!(
+            e.info.terrain.starts_with("maps:") || e.info.terrain.starts_with("rocks:"),
+            "{:?}",
+            e.info
+        );
+    }
+    // Same seed, same bytes.
+    for f in ["shard-00000.safetensors", "stats.json"] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    let stats: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.join("stats.json")).unwrap()).unwrap();
+    assert_eq!(stats["pose_diff_max"].as_array().unwrap().len(), 6);
+    // The shards carry the statistics the model will be normalised with.
+    let shard =
+        vertiformer::model::tensors::TensorFile::read(&a.join("shard-00000.safetensors")).unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_str(&shard.metadata()["vertiformer.stats"]).unwrap();
+    assert_eq!(meta, stats);
+    // A second collection into the same folder is refused, not mixed in.
+    let again = bin()
+        .args(["collect", "--minutes", "0.1", "--out"])
+        .arg(&a)
+        .output()
+        .unwrap();
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a dataset"));
+
+    // accuracy reads it: one row per predictor with the fields the issue names.
+    let acc = bin()
+        .args(["accuracy", "--json", "--data"])
+        .arg(&a)
+        .output()
+        .unwrap();
+    assert!(
+        acc.status.success(),
+        "{}",
+        String::from_utf8_lossy(&acc.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&acc.stdout).unwrap();
+    let rows = v["predictors"].as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    for r in rows {
+        for field in ["fkd_error_rate", "fkd_xyz_error", "ikd_action_error"] {
+            assert!(r.get(field).is_some(), "{field} in {r}");
+        }
+        assert!(r["fkd_error_rate"].as_f64().unwrap() > 0.0, "{r}");
+    }
+    for d in [a, b] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+#[test]
+fn bad_arguments_are_clear_errors() {
+    let out = tmp_dir("bad");
+    let out = out.to_str().unwrap();
+    for (args, says) in [
+        (vec!["--terrain", "world7", "--out", out], "test world"),
+        (
+            vec!["--terrain", "maps:/no/such/dir", "--out", out],
+            "/no/such/dir",
+        ),
+        (vec!["--terrain", "rocks:x", "--out", out], "rocks:x"),
+        (vec!["--minutes", "0", "--out", out], "--minutes"),
+        (vec!["--minutes", "nan", "--out", out], "--minutes"),
+    ] {
+        let run = bin().arg("collect").args(&args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success(), "{args:?}");
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+    }
+    let run = bin()
+        .args(["accuracy", "--data", "/no/such/data"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&run.stderr).contains("/no/such/data"));
+}
