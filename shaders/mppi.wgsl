@@ -384,6 +384,8 @@ struct WeightParams {
 }
 
 const WG_REDUCE: u32 = 256u;
+// Candidates the costs' spread is taken over (`planner::mppi::SPREAD_SAMPLE`).
+const SPREAD_SAMPLE: u32 = 1024u;
 
 @group(0) @binding(0) var<uniform> pw: WeightParams;
 @group(0) @binding(1) var<storage, read_write> summary: array<f32>;
@@ -393,6 +395,7 @@ var<workgroup> red_cost: array<f32, WG_REDUCE>;
 var<workgroup> red_index: array<u32, WG_REDUCE>;
 var<workgroup> red_count: array<u32, WG_REDUCE>;
 var<workgroup> red_sum: array<f32, WG_REDUCE>;
+var<workgroup> median_cost: f32;
 
 // Whether candidate (cb, ib) beats (ca, ia): a lower cost, or the same at a lower index.
 fn better(ca: f32, ia: u32, cb: f32, ib: u32) -> bool {
@@ -458,7 +461,42 @@ fn weights(@builtin(local_invocation_index) lid: u32) {
         }
         return;
     }
-    if pw.lambda == 0.0 {
+    // The temperature: λ times the median excess cost of the finite costs among the first
+    // SPREAD_SAMPLE candidates (`planner::mppi::temperature`). The median by rank counting:
+    // the candidate with `m` finite sampled costs before it (lower, or equal at a lower index).
+    let n_s = min(pw.k, SPREAD_SAMPLE);
+    var in_sample = 0u;
+    for (var k = lid; k < n_s; k += WG_REDUCE) {
+        in_sample += select(0u, 1u, finite(summary[pw.costs_off + k]));
+    }
+    red_count[lid] = in_sample;
+    for (var half = WG_REDUCE / 2u; half > 0u; half /= 2u) {
+        workgroupBarrier();
+        if lid < half {
+            red_count[lid] += red_count[lid + half];
+        }
+    }
+    let sampled = workgroupUniformLoad(&red_count[0]);
+    if lid == 0u {
+        median_cost = min_cost;
+    }
+    workgroupBarrier();
+    let m = (max(sampled, 1u) - 1u) / 2u;
+    for (var k = lid; k < n_s; k += WG_REDUCE) {
+        let c = summary[pw.costs_off + k];
+        if finite(c) {
+            var rank = 0u;
+            for (var j = 0u; j < n_s; j += 1u) {
+                let cj = summary[pw.costs_off + j];
+                rank += select(0u, 1u, finite(cj) && (cj < c || (cj == c && j < k)));
+            }
+            if rank == m {
+                median_cost = c;
+            }
+        }
+    }
+    let temperature = pw.lambda * (workgroupUniformLoad(&median_cost) - min_cost);
+    if !(temperature > 0.0) {
         for (var k = lid; k < pw.k; k += WG_REDUCE) {
             weights_out[k] = select(0.0, 1.0, k == best_k);
         }
@@ -475,7 +513,7 @@ fn weights(@builtin(local_invocation_index) lid: u32) {
         let c = summary[pw.costs_off + k];
         var w = 0.0;
         if finite(c) {
-            w = exp(-(c - min_cost) / pw.lambda);
+            w = exp(-(c - min_cost) / temperature);
         }
         weights_out[k] = w;
         partial += w;

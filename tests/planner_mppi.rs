@@ -127,6 +127,20 @@ fn importance_weights_shift_and_skip_non_finite_costs() -> Result<()> {
     for (a, b) in w.iter().zip(&w2) {
         assert!((a - b).abs() < 1e-3, "{w:?} vs {w2:?}");
     }
+    // λ is relative to the mean excess cost (here (2 + 0 + 1) / 3 = 1): costs a hundred times
+    // larger give the same weights.
+    let mut w3 = Vec::new();
+    importance_weights(
+        &[300.0, 100.0, f32::NAN, 200.0, f32::INFINITY],
+        1.0,
+        &mut w3,
+    )?;
+    for (a, b) in w.iter().zip(&w3) {
+        assert!((a - b).abs() < 1e-6, "{w:?} vs {w3:?}");
+    }
+    // Equal costs leave nothing to weigh by: all weight on the first.
+    importance_weights(&[2.0, 2.0, 2.0], 1.0, &mut w3)?;
+    assert_eq!(w3, vec![1.0, 0.0, 0.0]);
     // λ = 0: all weight on the best.
     importance_weights(&[3.0, 1.0, 2.0], 0.0, &mut w)?;
     assert_eq!(w, vec![0.0, 1.0, 0.0]);

@@ -30,7 +30,8 @@ pub struct MppiParams {
     pub samples: usize,
     /// Steps per candidate `N` (a multiple of the model's chunk `P`).
     pub horizon: usize,
-    /// Temperature `λ` of the importance weights (in cost units); 0 takes the best candidate.
+    /// Temperature `λ` of the importance weights, relative to the candidates' median excess
+    /// cost ([`importance_weights`]); 0 takes the best candidate.
     pub lambda: f32,
     /// Standard deviation of the sampling noise per control `(linear m/s, angular rad/s)`.
     pub sigma: [f32; 2],
@@ -45,13 +46,14 @@ pub struct MppiParams {
 }
 
 impl Default for MppiParams {
-    /// K = 1000, N = 18 (6 s at 3 Hz), λ = 1, σ = (0.3 m/s, 0.6 rad/s), v ∈ [0, 1] m/s,
-    /// ω ∈ [−1, 1] rad/s, seed 0.
+    /// K = 1000, N = 18 (6 s at 3 Hz), λ = 0.1 (relative: tuned on `plan`'s default world
+    /// with the bundled model, an effective sample size of about 10 to 70 of the 1000), σ =
+    /// (0.3 m/s, 0.6 rad/s), v ∈ [0, 1] m/s, ω ∈ [−1, 1] rad/s, seed 0.
     fn default() -> Self {
         MppiParams {
             samples: 1000,
             horizon: 18,
-            lambda: 1.0,
+            lambda: 0.1,
             sigma: [0.3, 0.6],
             u_min: [0.0, -1.0],
             u_max: [1.0, 1.0],
@@ -167,9 +169,40 @@ pub fn sample_noise(seed: u64, cycle: u64, k: usize, n: usize, sigma: [f32; 2]) 
     noise
 }
 
-/// Importance weights `w_k = exp(−(S_k − min S)/λ) / Σ`, into `w`; candidates with a NaN or
-/// infinite cost get weight 0, `λ = 0` puts all weight on the best. Returns the best candidate;
-/// [`Error::NoFiniteCost`] when no cost is finite.
+/// Candidates the spread of the costs is taken over: the first ones. Candidates are drawn
+/// alike, so they are a sample of all, and a GPU finds their median by counting ranks in
+/// `O(n²)`, which stays cheap for this many.
+pub const SPREAD_SAMPLE: usize = 1024;
+
+/// The temperature of [`importance_weights`]: `λ · (median S − min S)`, the median taken over
+/// the finite costs among the first [`SPREAD_SAMPLE`] candidates (the lower median of an even
+/// count), `min` the lowest finite cost of all. The median, not the mean, because the mean
+/// follows the few candidates that run into a wall or off the map (costs many times the rest).
+/// 0 when no sampled cost is finite.
+pub fn temperature(costs: &[f32], lambda: f32, min: f32) -> f32 {
+    let mut sample: Vec<f32> = costs
+        .iter()
+        .take(SPREAD_SAMPLE)
+        .copied()
+        .filter(|c| c.is_finite())
+        .collect();
+    if sample.is_empty() {
+        return 0.0;
+    }
+    let m = (sample.len() - 1) / 2;
+    let (_, median, _) = sample.select_nth_unstable_by(m, f32::total_cmp);
+    lambda * (*median - min)
+}
+
+/// Importance weights `w_k = exp(−(S_k − min S) / T) / Σ`, into `w`, with the temperature
+/// `T = λ · (median S − min S)` ([`temperature`]): `λ` is relative to how much the candidates
+/// differ, so the same `λ` keeps a similar spread of weight whether costs are in the tens or
+/// the thousands (with an absolute `λ` = 1 against costs in the hundreds, every cycle put all
+/// weight on one candidate). At `λ` = 1 the median candidate weighs `1/e` of the best.
+/// Candidates with a NaN or infinite cost get weight 0; `λ = 0`, or a temperature of 0 (at
+/// least half the sampled candidates tie with the best), put all weight on the best (the lowest
+/// index among equals). Returns the best candidate; [`Error::NoFiniteCost`] when no cost is
+/// finite.
 pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Result<usize> {
     let best = costs
         .iter()
@@ -181,15 +214,16 @@ pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Resul
             candidates: costs.len(),
         })?;
     let min = costs[best];
+    let temperature = temperature(costs, lambda, min);
     w.clear();
-    if lambda == 0.0 {
+    if !(temperature > 0.0) {
         w.resize(costs.len(), 0.0);
         w[best] = 1.0;
         return Ok(best);
     }
     w.extend(costs.iter().map(|&c| {
         if c.is_finite() {
-            (-(c - min) / lambda).exp()
+            (-(c - min) / temperature).exp()
         } else {
             0.0
         }

@@ -1350,11 +1350,17 @@ mod tests {
         }
         costs[200] = 5e4;
         (costs[10], costs[260]) = (-1.0, -1.0);
-        let cases: [(&str, Vec<f32>, f32); 5] = [
+        // Beyond the median's sample of 1024, with ties (whole costs), a NaN inside the sample.
+        let mut wide: Vec<f32> = (0..1500).map(|_| rng.random_range(0..40) as f32).collect();
+        wide[3] = f32::NAN;
+        let cases: Vec<(&str, Vec<f32>, f32)> = vec![
             ("K=300 λ=1", costs.clone(), 1.0),
             ("K=300 λ=0.05", costs.clone(), 0.05),
             ("K=300 λ=0", costs.clone(), 0.0),
             ("K=7 λ=2", costs[..7].to_vec(), 2.0),
+            ("K=1500 ties λ=0.3", wide, 0.3),
+            // The median ties with the best: a temperature of 0, all weight on the best.
+            ("half tie", vec![3.0, 1.0, 1.0, 1.0, 1.0, 2.0, 4.0], 1.0),
             ("all NaN", vec![f32::NAN; 5], 1.0),
         ];
         for (what, costs, lambda) in cases {
@@ -1391,24 +1397,30 @@ mod tests {
                 costs[best].to_bits(),
                 "{what}: its cost"
             );
-            // w_k = e_k / Σ e with e_k = exp(x_k), x_k = −(S_k − min)/λ. Relative to w_k: the
-            // GPU's division in x_k (2.5 ulp, so 3.5|x_k|ε in e_k), its exp (3 + 2|x_k| ulp;
-            // Rust's is within 1), the sums in different orders (the CPU's in sequence within
-            // (K − 1)ε, the GPU's strided then tree within (K/256 + 8)ε) and the final division
-            // (2.5 + 0.5 ulp). Plus f32::MIN_POSITIVE absolute: a GPU may flush the subnormal
-            // weights of far candidates to 0.
+            // w_k = e_k / Σ e with e_k = exp(x_k), x_k = −(S_k − min)/T, T = λ·(median − min):
+            // T is exact on both (a comparison, a subtraction and a product in f32). Relative to
+            // w_k: the GPU's division in x_k (2.5 ulp, so 3.5|x_k|ε in e_k), its exp (3 + 2|x_k|
+            // ulp; Rust's is within 1), the sums in different orders (the CPU's in sequence
+            // within (K − 1)ε, the GPU's strided then tree within (K/256 + 8)ε) and the final
+            // division (2.5 + 0.5 ulp). Plus f32::MIN_POSITIVE absolute: a GPU may flush the
+            // subnormal weights of far candidates to 0.
             let k = d.k as f64;
+            let t = f64::from(crate::planner::mppi::temperature(
+                &costs,
+                lambda,
+                costs[best],
+            ));
             let x = |i: usize| {
                 let c = f64::from(costs[i]);
-                if c.is_finite() && lambda > 0.0 {
-                    (c - f64::from(costs[best])) / f64::from(lambda)
+                if c.is_finite() && t > 0.0 {
+                    (c - f64::from(costs[best])) / t
                 } else {
                     0.0
                 }
             };
             let rel = |i: usize| EPS * (3.0 + 1.0 + 5.5 * x(i) + (k - 1.0) + k / 256.0 + 8.0 + 3.0);
             let tol = |i: usize| rel(i) * f64::from(want[i]) + f64::from(f32::MIN_POSITIVE);
-            if lambda == 0.0 {
+            if t == 0.0 {
                 // One-hot: exact.
                 assert_ulps(&format!("weights {what}"), &got, &want, 0);
             } else {
