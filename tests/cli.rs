@@ -106,6 +106,8 @@ fn infer_without_task_follows_the_futures_present() {
         bin()
             .args(["infer", "--backend", "cpu", "--inputs"])
             .arg(golden_inputs())
+            .arg("--weights")
+            .arg(fixture("official_small_weights_tied.safetensors"))
             .arg("--output")
             .arg(&out),
     );
@@ -113,7 +115,7 @@ fn infer_without_task_follows_the_futures_present() {
     let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
     let got = TensorFile::read(&out).unwrap().f32("pred_poses").unwrap();
     assert_close(
-        "bundled all",
+        "fixture all",
         &got.data,
         &golden.f64("all.pred_poses").unwrap().1,
         1e-5,

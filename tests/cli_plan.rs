@@ -1,5 +1,5 @@
-//! `vertiformer plan` end to end: with no arguments it plans on the bundled weights and the
-//! built-in world and writes a picture; `--json` gives one parseable object per cycle; every
+//! `vertiformer plan` end to end: with no arguments it drives the bundled trained model to the
+//! goal of the built-in world and draws it; `--json` gives one parseable object per cycle; every
 //! mode runs; bad terrain arguments are clear errors.
 #![cfg(feature = "cli")]
 
@@ -24,12 +24,24 @@ fn ok(out: Output) -> (String, String) {
 }
 
 #[test]
-fn plan_with_no_arguments_writes_a_picture_and_says_the_weights_are_untrained() {
+fn plan_with_no_arguments_reaches_the_goal_and_draws_it() {
+    // The defaults but the backend (the CPU path) and --json, to read the cycles back.
     let dir = tmp_dir("default");
-    let (stdout, stderr) = ok(bin().arg("plan").current_dir(&dir).output().unwrap());
-    assert!(stdout.contains("cycle   0: control ("), "{stdout}");
-    assert!(stderr.contains("UNTRAINED"), "{stderr}");
+    let (stdout, stderr) = ok(bin()
+        .args(["plan", "--backend", "cpu", "--json"])
+        .current_dir(&dir)
+        .output()
+        .unwrap());
+    assert!(stderr.contains("vertiformer-small"), "{stderr}");
     assert!(stderr.contains("world7"), "{stderr}");
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let last = lines.last().unwrap();
+    // 180 cycles (60 s) at most; the crawler needs about 8 s at 0.5 m/s for the 4 m.
+    assert_eq!(last["event"], "goal", "{last}");
+    assert!(lines.len() <= 60, "{} cycles", lines.len());
     let img = image::open(dir.join("plan.png")).unwrap().to_rgb8();
     assert_eq!(img.width(), 900);
     // The start marker (green) is drawn somewhere.

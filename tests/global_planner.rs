@@ -325,7 +325,8 @@ fn poses_ahead_on_a_straight_path() {
     let map = ElevationMap::flat(0.05, [-1.0, -1.0], 41, 81, 0.3).unwrap();
     let path = GlobalPath::from_waypoints(vec![[0.0, 0.0], [2.0, 0.0]], 0.2).unwrap();
     assert_eq!(path.length(), 2.0);
-    let from = Pose::planar(0.05, 0.02, 0.3, 0.4);
+    // The robot's body rides 0.12 m above the ground at 0.3 m; its desired poses do too.
+    let from = Pose::planar(0.05, 0.02, 0.42, 0.4);
     let poses = path.poses_ahead(&map, &from, 0.1, 6).unwrap();
     assert_eq!(poses.len(), 6);
     for (k, p) in poses.iter().enumerate() {
@@ -333,7 +334,7 @@ fn poses_ahead_on_a_straight_path() {
         let s = 0.05 + 0.1 * (k + 1) as f32;
         assert!((p.x - s).abs() < 1e-5 && p.y == 0.0, "{p:?}");
         assert_eq!((p.yaw, p.roll, p.pitch), (0.0, 0.0, 0.0));
-        assert!((p.z - 0.3).abs() < 1e-6);
+        assert!((p.z - 0.42).abs() < 1e-6, "{p:?}");
     }
     assert!((path.remaining_from(&from).unwrap() - 1.95).abs() < 1e-5);
     // Near the goal the poses stop there and repeat.

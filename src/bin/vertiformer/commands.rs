@@ -9,10 +9,9 @@ use vertiformer::model::weights::{HeadsSource, LoadOptions, LoadReport};
 use vertiformer::model::{InputSet, Prediction, Preset, random};
 use vertiformer::{Backend, Engine, Result, Task, Weights};
 
-/// The bundled default checkpoint: the small reference model of the fixtures (re-initialised
-/// parameters of the official code, not a trained model).
-const BUNDLED: &[u8] =
-    include_bytes!("../../../weights/fixtures/official_small_weights_tied.safetensors");
+/// The bundled default checkpoint: the small model trained on simulated driving
+/// (`weights/MODEL_CARD.md`).
+const BUNDLED: &[u8] = include_bytes!("../../../weights/vertiformer-small.safetensors");
 
 /// Loads `path`, or the bundled checkpoint when `None`, saying which on stderr.
 pub fn load_weights(path: Option<&Path>, heads: Option<usize>) -> Result<(Weights, LoadReport)> {
@@ -21,8 +20,8 @@ pub fn load_weights(path: Option<&Path>, heads: Option<usize>) -> Result<(Weight
         Some(p) => Weights::load(p, opts),
         None => {
             eprintln!(
-                "note: using the bundled small checkpoint (reference architecture, untrained \
-                 re-initialised parameters); pass --weights for a real one"
+                "note: using the bundled vertiformer-small checkpoint (trained in simulation, \
+                 weights/MODEL_CARD.md); pass --weights for another"
             );
             Weights::from_file(
                 &TensorFile::from_bytes(BUNDLED.to_vec(), "bundled checkpoint")?,

@@ -103,8 +103,9 @@ impl GlobalPath {
     /// at the goal: poses past the end repeat the last one.
     ///
     /// Each pose lies on the path, heads along its segment (yaw = the tangent's direction; at
-    /// the goal the last segment's; `from.yaw` on a one-point path) and sits on the terrain:
-    /// `z` is `map.height_at(x, y, from.z)`, and roll and pitch are the attitude of a body
+    /// the goal the last segment's; `from.yaw` on a one-point path) and rides the terrain at
+    /// `from`'s height above it: `z` is `map.height_at(x, y, from.z)` plus `from.z` less the
+    /// ground under `from`, and roll and pitch are the attitude of a body
     /// resting on the local ground plane, with gradients by differences at `±baseline` along
     /// the heading (`g_f`) and across it (`g_l`, positive rising to the left).
     ///
@@ -185,10 +186,14 @@ impl GlobalPath {
         let forward = (h(d * cos, d * sin) - h(-d * cos, -d * sin)) / (2.0 * d);
         let left = (h(-d * sin, d * cos) - h(d * sin, -d * cos)) / (2.0 * d);
         let pitch = -forward.atan();
+        // The robot keeps its ride height above the ground: a pose's z is its body's, not
+        // the terrain's (IKD's desired deltas would otherwise start with a drop of the whole
+        // ride height).
+        let ride = from.z - map.height_at(from.x, from.y, from.z);
         Pose {
             x,
             y,
-            z: h(0.0, 0.0),
+            z: h(0.0, 0.0) + ride,
             roll: (left * pitch.cos()).atan(),
             pitch,
             yaw,
