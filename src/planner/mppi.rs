@@ -48,14 +48,16 @@ pub struct MppiParams {
 impl Default for MppiParams {
     /// K = 1000, N = 18 (6 s at 3 Hz), λ = 0.1 (relative: tuned on `plan`'s default world
     /// with the bundled model, an effective sample size of about 10 to 70 of the 1000), σ =
-    /// (0.3 m/s, 0.6 rad/s), v ∈ [0, 1] m/s, ω ∈ [−1, 1] rad/s, seed 0.
+    /// (0.3 m/s, 0.6 rad/s), v ∈ [−0.5, 1] m/s (reversing allowed: a car-like robot that
+    /// arrives beside its goal at the wrong heading backs up and turns instead of circling at
+    /// the goal's edge), ω ∈ [−1, 1] rad/s, seed 0.
     fn default() -> Self {
         MppiParams {
             samples: 1000,
             horizon: 18,
             lambda: 0.1,
             sigma: [0.3, 0.6],
-            u_min: [0.0, -1.0],
+            u_min: [-0.5, -1.0],
             u_max: [1.0, 1.0],
             seed: 0,
             keep_trajectories: false,

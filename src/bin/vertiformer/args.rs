@@ -3,7 +3,7 @@
 //! clap with an error naming the option, before anything runs.
 
 /// One float, parsed and required finite.
-fn float(s: &str) -> Result<f32, String> {
+pub fn finite(s: &str) -> Result<f32, String> {
     let v: f32 = s
         .trim()
         .parse()
@@ -17,7 +17,7 @@ fn float(s: &str) -> Result<f32, String> {
 
 /// A finite float > 0 (a scale, a resolution, a tolerance, a step, a slope).
 pub fn positive(s: &str) -> Result<f32, String> {
-    let v = float(s)?;
+    let v = finite(s)?;
     if v > 0.0 {
         Ok(v)
     } else {
@@ -27,7 +27,7 @@ pub fn positive(s: &str) -> Result<f32, String> {
 
 /// A finite float ≥ 0 (a temperature).
 pub fn non_negative(s: &str) -> Result<f32, String> {
-    let v = float(s)?;
+    let v = finite(s)?;
     if v >= 0.0 {
         Ok(v)
     } else {
@@ -37,7 +37,7 @@ pub fn non_negative(s: &str) -> Result<f32, String> {
 
 /// `N` comma-separated finite floats (`x,y,yaw`).
 pub fn floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
-    let v: Vec<f32> = s.split(',').map(float).collect::<Result<_, _>>()?;
+    let v: Vec<f32> = s.split(',').map(finite).collect::<Result<_, _>>()?;
     v.try_into()
         .map_err(|v: Vec<f32>| format!("{} numbers given, expected {N}", v.len()))
 }

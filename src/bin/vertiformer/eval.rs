@@ -52,6 +52,9 @@ pub struct EvalArgs {
     /// MPPI temperature λ, relative to the candidates' mean excess cost (0: the best one).
     #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = args::non_negative)]
     lambda: f32,
+    /// Lowest commanded speed MPPI samples (m/s; negative allows reversing).
+    #[arg(long, default_value_t = MppiParams::default().u_min[0], allow_hyphen_values = true, value_parser = args::finite)]
+    min_speed: f32,
     /// Simulated time limit per trial (s).
     #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
     time_limit: f32,
@@ -124,6 +127,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         mppi: MppiParams {
             samples: a.samples,
             lambda: a.lambda,
+            u_min: [a.min_speed, MppiParams::default().u_min[1]],
             ..MppiParams::default()
         },
         ..ControllerSettings::default()

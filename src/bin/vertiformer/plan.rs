@@ -101,6 +101,9 @@ pub struct PlanArgs {
     /// MPPI temperature λ, relative to the candidates' mean excess cost (0: the best one).
     #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = args::non_negative)]
     lambda: f32,
+    /// Lowest commanded speed MPPI samples (m/s; negative allows reversing).
+    #[arg(long, default_value_t = MppiParams::default().u_min[0], allow_hyphen_values = true, value_parser = args::finite)]
+    min_speed: f32,
     /// Tallest rock of a `rocks` testbed (m).
     #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::positive)]
     rock_height: f32,
@@ -316,6 +319,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         samples: args.samples,
         horizon: args.horizon,
         lambda: args.lambda,
+        u_min: [args.min_speed, MppiParams::default().u_min[1]],
         seed: args.seed,
         keep_trajectories: true,
         ..MppiParams::default()
