@@ -76,6 +76,8 @@ fn infer_on_the_gpu_reproduces_the_goldens() {
         let stdout = run_ok(
             bin()
                 .args(["infer", "--backend", "gpu", "--task", task])
+                .arg("--weights")
+                .arg(fixture("official_small_weights_tied.safetensors"))
                 .arg("--inputs")
                 .arg(golden_inputs())
                 .arg("--output")

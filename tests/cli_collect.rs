@@ -62,14 +62,16 @@ fn a_minute_of_data_parses_and_repeats_with_its_seed() {
             e.info
         );
     }
-    // Same seed, same bytes.
-    for f in ["shard-00000.safetensors", "stats.json"] {
-        assert_eq!(
-            std::fs::read(a.join(f)).unwrap(),
-            std::fs::read(b.join(f)).unwrap(),
-            "{f}"
-        );
-    }
+    // Same seed, same data, bit for bit (the files' metadata may list its keys in another
+    // order).
+    assert!(
+        set == Dataset::load(&b).unwrap(),
+        "the same seed gave other episodes"
+    );
+    assert_eq!(
+        std::fs::read(a.join("stats.json")).unwrap(),
+        std::fs::read(b.join("stats.json")).unwrap()
+    );
     let stats: serde_json::Value =
         serde_json::from_slice(&std::fs::read(a.join("stats.json")).unwrap()).unwrap();
     assert_eq!(stats["pose_diff_max"].as_array().unwrap().len(), 6);

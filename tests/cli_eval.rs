@@ -125,10 +125,10 @@ fn bad_arguments_are_clear_errors() {
 fn a_start_inside_a_rock_face_is_a_clear_error() {
     let dir = tmp_dir("rock-face");
     // 129 × 129 cells of 1 m at full scale (4.03 m at 1/32): ground at gray 0, a ridge of
-    // gray 255 (0.5 m scaled) across columns 25 to 28, 1 to 4 m (3 to 12 cm scaled) ahead of
-    // the start at x = −40 m, between its axles (±5.4 m).
+    // gray 255 (0.5 m scaled) across columns 23 to 25, around the start at x = −40 m (column
+    // 24.5), between the wheels' footprints (columns 17 to 21 and 28 to 32).
     let img = image::GrayImage::from_fn(129, 129, |c, _| {
-        image::Luma([if (25..=28).contains(&c) { 255 } else { 0 }])
+        image::Luma([if (23..=25).contains(&c) { 255 } else { 0 }])
     });
     img.save(dir.join("1.bmp")).unwrap();
     let world = serde_json::json!({

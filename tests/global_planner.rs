@@ -389,9 +389,9 @@ fn poses_sit_on_the_terrain_with_the_documented_signs() {
     let map = ElevationMap::new(res, [0.0, 0.0], rows, cols, heights, Fill::Min).unwrap();
     let east = GlobalPath::from_waypoints(vec![[0.5, 1.0], [2.5, 1.0]], 0.2).unwrap();
     let p = east
-        .poses_ahead(&map, &Pose::planar(0.5, 1.0, 0.0, 0.0), 0.5, 1)
+        .poses_ahead(&map, &Pose::planar(0.5, 1.0, 0.1, 0.0), 0.5, 1)
         .unwrap()[0];
-    // Heading uphill: nose up, pitch negative. 1e-5: bilinear on a plane, heights < 1 m.
+    // From a robot on the ground (0.1 m at x = 0.5), heading uphill: nose up, pitch negative. 1e-5: bilinear on a plane, heights < 1 m.
     assert!((p.pitch + 0.2f32.atan()).abs() < 1e-5, "{p:?}");
     assert!(p.roll.abs() < 1e-5 && (p.z - 0.2).abs() < 1e-5, "{p:?}");
     let north = GlobalPath::from_waypoints(vec![[1.5, 0.2], [1.5, 1.8]], 0.2).unwrap();

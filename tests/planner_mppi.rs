@@ -243,6 +243,8 @@ fn a_custom_cost_is_used_and_sees_the_trajectories() -> Result<()> {
         [5.0, 1.0],
         MppiParams {
             keep_trajectories: true,
+            // Forward only: reversing while turning right would end far to the left too.
+            u_min: [0.0, -1.0],
             ..params(128, 1)
         },
         Cost::Custom(Arc::new(left)),

@@ -218,7 +218,8 @@ pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Resul
     let min = costs[best];
     let temperature = temperature(costs, lambda, min);
     w.clear();
-    if !(temperature > 0.0) {
+    // λ = 0, or the median ties the best.
+    if temperature.is_nan() || temperature <= 0.0 {
         w.resize(costs.len(), 0.0);
         w[best] = 1.0;
         return Ok(best);

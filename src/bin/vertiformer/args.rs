@@ -57,10 +57,10 @@ mod tests {
 
     #[test]
     fn floats_refuse_nan_infinity_and_bad_counts() {
-        assert_eq!(float("-1.5"), Ok(-1.5));
+        assert_eq!(finite("-1.5"), Ok(-1.5));
         assert_eq!(positive("0.02"), Ok(0.02));
         for bad in ["nan", "NaN", "inf", "-inf", "1e39", "x", ""] {
-            assert!(float(bad).is_err(), "{bad}");
+            assert!(finite(bad).is_err(), "{bad}");
         }
         for bad in ["0", "-0.1", "nan"] {
             assert!(positive(bad).is_err(), "{bad}");
