@@ -92,7 +92,7 @@ fn a_tiny_sweep_gives_a_line_per_trial_a_summary_and_its_files() {
 
 #[test]
 fn shards_partition_the_sweep() {
-    let (all, _) = run(&[]);
+    let (all, full) = run(&[]);
     let (a, _) = run(&["--shard", "0/2"]);
     let (b, _) = run(&["--shard", "1/2"]);
     assert_eq!(a.len() + b.len(), all.len());
@@ -102,6 +102,62 @@ fn shards_partition_the_sweep() {
     merged.sort();
     want.sort();
     assert_eq!(merged, want);
+
+    // --merge reads the shards' lines back and gives the whole sweep's table.
+    let dir = tmp_dir("merge");
+    let files: Vec<PathBuf> = [(&a, "a.jsonl"), (&b, "b.jsonl")]
+        .iter()
+        .map(|(lines, name)| {
+            let path = dir.join(name);
+            let text: Vec<String> = lines.iter().map(|v| v.to_string()).collect();
+            std::fs::write(&path, text.join("\n") + "\n").unwrap();
+            path
+        })
+        .collect();
+    let list = format!("{},{}", files[0].display(), files[1].display());
+    let out = bin()
+        .args(["eval", "--json", "--merge", &list])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let row = |v: &serde_json::Value, c: &str| {
+        v["summary"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["controller"] == c)
+            .unwrap()
+            .clone()
+    };
+    for c in ["pursuit", "mppi-kinematic"] {
+        let (m, w) = (row(&got, c), row(&full, c));
+        assert_eq!(
+            (&m["trials"], &m["success"]),
+            (&w["trials"], &w["success"]),
+            "{c}"
+        );
+        // The same f32 values summed in another order: a few ulp.
+        for f in ["roll_mean", "pitch_mean"] {
+            let (x, y) = (m[f].as_f64().unwrap(), w[f].as_f64().unwrap());
+            assert!(
+                (x - y).abs() <= 1e-6 * y.abs().max(1e-3),
+                "{c} {f}: {x} vs {y}"
+            );
+        }
+    }
+    // A trial listed twice is refused, naming the file and line.
+    let twice = format!("{},{}", files[0].display(), files[0].display());
+    let out = bin().args(["eval", "--merge", &twice]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("listed twice"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -5,13 +5,14 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use clap::Args;
+use serde::Deserialize;
 use vertiformer::eval::{ControllerKind, ControllerSettings, TrialResult, run_trial, summarise};
 use vertiformer::planner::render::{Scene, render, save_png};
 use vertiformer::planner::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
 };
 use vertiformer::planner::{MppiParams, Pose};
-use vertiformer::sim::EventRules;
+use vertiformer::sim::{Event, EventRules};
 use vertiformer::{Error, Result};
 
 use crate::{BackendArg, args, commands};
@@ -68,6 +69,10 @@ pub struct EvalArgs {
     /// shard `j mod n`. Shards' `--json` lines concatenated give the whole sweep.
     #[arg(long, value_parser = shard)]
     shard: Option<(usize, usize)>,
+    /// Run nothing: read the `--json` output of shards (comma-separated files), and print
+    /// (and with `--out`, write) the table of all their trials.
+    #[arg(long, value_delimiter = ',')]
+    merge: Vec<PathBuf>,
 }
 
 fn shard(s: &str) -> std::result::Result<(usize, usize), String> {
@@ -84,6 +89,10 @@ fn shard(s: &str) -> std::result::Result<(usize, usize), String> {
 
 /// Runs `vertiformer eval`.
 pub fn run(a: &EvalArgs) -> Result<()> {
+    if !a.merge.is_empty() {
+        let results = merged(&a.merge)?;
+        return report(a, &results);
+    }
     if a.trials == 0 {
         return Err(Error::input("--trials", "must be at least 1"));
     }
@@ -206,7 +215,13 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         }
         results.push(r);
     }
-    let summary = summarise(&results);
+    report(a, &results)
+}
+
+/// Prints the table of `results` (or, with `--json`, its summary line) and writes `summary.md`
+/// and `summary.json` into `--out`.
+fn report(a: &EvalArgs, results: &[TrialResult]) -> Result<()> {
+    let summary = summarise(results);
     let table = markdown(&summary);
     if a.json {
         println!("{}", serde_json::json!({ "summary": summary }));
@@ -214,6 +229,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         print!("{table}");
     }
     if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+            path: dir.clone(),
+            source,
+        })?;
         vertiformer::files::write_atomic(&dir.join("summary.md"), table.as_bytes())?;
         let json = serde_json::to_vec_pretty(
             &serde_json::json!({ "summary": summary, "trials": results }),
@@ -222,6 +241,75 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         vertiformer::files::write_atomic(&dir.join("summary.json"), &json)?;
     }
     Ok(())
+}
+
+/// One trial line of `--json` output.
+#[derive(Deserialize)]
+struct TrialLine {
+    terrain: String,
+    pair: usize,
+    controller: String,
+    event: Event,
+    success: bool,
+    time: f32,
+    roll_mean: f32,
+    pitch_mean: f32,
+    roll_max: f32,
+    pitch_max: f32,
+    steps: usize,
+}
+
+/// The trials of shards' `--json` outputs (their summary lines skipped). Errors name the file
+/// and line: unreadable, not a trial, an unknown controller, a trial listed twice.
+fn merged(files: &[PathBuf]) -> Result<Vec<TrialResult>> {
+    let mut results: Vec<TrialResult> = Vec::new();
+    for path in files {
+        let what = |line: usize| format!("--merge {}:{line}", path.display());
+        let bytes = vertiformer::files::read_regular(path, 1 << 30)?;
+        for (i, line) in String::from_utf8_lossy(&bytes).lines().enumerate() {
+            let value: serde_json::Value = serde_json::from_str(line)
+                .map_err(|e| Error::input(what(i + 1), format!("not JSON: {e}")))?;
+            if value.get("summary").is_some() {
+                continue;
+            }
+            let t: TrialLine = serde_json::from_value(value)
+                .map_err(|e| Error::input(what(i + 1), format!("not a trial: {e}")))?;
+            let kind: ControllerKind = t
+                .controller
+                .parse()
+                .map_err(|e: Error| Error::input(what(i + 1), e.to_string()))?;
+            if results
+                .iter()
+                .any(|r| r.terrain == t.terrain && r.pair == t.pair && r.controller == kind.name())
+            {
+                return Err(Error::input(
+                    what(i + 1),
+                    format!(
+                        "trial {} pair {} {} is listed twice",
+                        t.terrain, t.pair, t.controller
+                    ),
+                ));
+            }
+            results.push(TrialResult {
+                terrain: t.terrain,
+                pair: t.pair,
+                controller: kind.name(),
+                event: t.event,
+                success: t.success,
+                time: t.time,
+                roll_mean: t.roll_mean,
+                pitch_mean: t.pitch_mean,
+                roll_max: t.roll_max,
+                pitch_max: t.pitch_max,
+                steps: t.steps,
+                driven: Vec::new(),
+            });
+        }
+    }
+    if results.is_empty() {
+        return Err(Error::input("--merge", "the files hold no trial"));
+    }
+    Ok(results)
 }
 
 /// The paper's table as markdown.
