@@ -71,6 +71,11 @@ impl Episode {
         self.poses.is_empty()
     }
 
+    /// Simulated seconds it spans (3 Hz steps between its poses).
+    pub fn seconds(&self) -> f32 {
+        self.len().saturating_sub(1) as f32 / 3.0
+    }
+
     /// Body-frame pose deltas: `[k]` leads from pose `k` to pose `k + 1` (`N − 1` of them).
     pub fn deltas(&self) -> Vec<[f32; 6]> {
         self.poses

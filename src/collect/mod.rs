@@ -222,11 +222,7 @@ impl CollectReport {
         CollectReport {
             episodes: set.episodes.len(),
             steps,
-            simulated_s: set
-                .episodes
-                .iter()
-                .map(|e| (e.len() - 1) as f32 / 3.0)
-                .sum(),
+            simulated_s: set.episodes.iter().map(Episode::seconds).sum(),
             events,
             stall_share: share(stall),
             large_roll_share: share(roll),
@@ -271,7 +267,7 @@ pub fn collect(opts: &CollectOptions, progress: &(dyn Fn(f32) + Sync)) -> Result
             .map(|k| {
                 let e = run_episode(opts, k)?;
                 if let Some(e) = &e {
-                    progress((e.len() - 1) as f32 / 3.0);
+                    progress(e.seconds());
                 }
                 Ok(e)
             })
@@ -282,7 +278,7 @@ pub fn collect(opts: &CollectOptions, progress: &(dyn Fn(f32) + Sync)) -> Result
             if seconds >= opts.seconds {
                 break;
             }
-            seconds += (e.len() - 1) as f32 / 3.0;
+            seconds += e.seconds();
             episodes.push(e);
         }
         if next > 1_000_000 && episodes.is_empty() {

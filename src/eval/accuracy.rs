@@ -245,35 +245,27 @@ fn kinematic(windows: &[Window], p: usize) -> Tallies {
 fn model_tallies(engine: &Engine, windows: &[Window], p: usize) -> Result<Tallies> {
     let n = Normaliser::new(&engine.weights().stats)?;
     let (mut fkd, mut ikd, mut bc) = (Tally::new(p), Tally::new(p), Tally::new(p));
-    let action_in = |u: &[f32; 2]| {
-        [
-            (u[0] - n.action_mean[0]) / n.action_std[0],
-            (u[1] - n.action_mean[1]) / n.action_std[1],
-        ]
+    let actions_in = |us: &[[f32; 2]], out: &mut Vec<f32>| {
+        out.extend(us.iter().flat_map(|&u| n.action(u)));
     };
-    let delta_in = |d: &[f32; 6]| std::array::from_fn::<f32, 6, _>(|i| d[i] / n.pose_scale[i]);
+    let deltas_in = |ds: &[[f32; 6]], out: &mut Vec<f32>| {
+        for d in ds {
+            let at = out.len();
+            out.resize(at + 6, 0.0);
+            n.delta_in(d, &mut out[at..]);
+        }
+    };
     for chunk in windows.chunks(BATCH) {
         let b = chunk.len();
-        let flat2 = |f: &dyn Fn(&Window) -> Vec<[f32; 2]>| -> Vec<f32> {
-            chunk
-                .iter()
-                .flat_map(|w| f(w).iter().flat_map(action_in).collect::<Vec<_>>())
-                .collect()
-        };
-        let flat6 = |f: &dyn Fn(&Window) -> Vec<[f32; 6]>| -> Vec<f32> {
-            chunk
-                .iter()
-                .flat_map(|w| f(w).iter().flat_map(delta_in).collect::<Vec<_>>())
-                .collect()
-        };
-        let patches: Vec<f32> = chunk
-            .iter()
-            .flat_map(|w| w.patches.iter().map(|&v| (v - n.patch_mean) / n.patch_std))
-            .collect();
-        let actions = flat2(&|w| w.actions.clone());
-        let deltas = flat6(&|w| w.deltas.clone());
-        let fa = flat2(&|w| w.future_actions.clone());
-        let fp = flat6(&|w| w.future_deltas.clone());
+        let (mut patches, mut actions, mut deltas, mut fa, mut fp) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for w in chunk {
+            patches.extend(w.patches.iter().map(|&v| n.patch(v)));
+            actions_in(&w.actions, &mut actions);
+            deltas_in(&w.deltas, &mut deltas);
+            actions_in(&w.future_actions, &mut fa);
+            deltas_in(&w.future_deltas, &mut fp);
+        }
         let history = History {
             batch: b,
             patches: &patches,
@@ -284,21 +276,10 @@ fn model_tallies(engine: &Engine, windows: &[Window], p: usize) -> Result<Tallie
         let decode = |actions: Option<&[f32]>, poses: Option<&[f32]>| {
             engine.decode(&ctx, &Futures { actions, poses }, b)
         };
-        let poses_out = |v: &[f32]| -> Vec<[f32; 6]> {
-            v.chunks(6)
-                .map(|d| std::array::from_fn(|i| d[i] * n.pose_scale[i]))
-                .collect()
-        };
-        let actions_out = |v: &[f32]| -> Vec<[f32; 2]> {
-            v.chunks(2)
-                .map(|u| {
-                    [
-                        u[0] * n.action_std[0] + n.action_mean[0],
-                        u[1] * n.action_std[1] + n.action_mean[1],
-                    ]
-                })
-                .collect()
-        };
+        let poses_out =
+            |v: &[f32]| -> Vec<[f32; 6]> { v.chunks(6).map(|d| n.delta_out(d)).collect() };
+        let actions_out =
+            |v: &[f32]| -> Vec<[f32; 2]> { v.chunks(2).map(|u| n.action_out(u)).collect() };
         let f = decode(Some(&fa), None)?;
         let i = decode(None, Some(&fp))?;
         let c = decode(None, None)?;

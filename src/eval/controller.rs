@@ -9,8 +9,9 @@ use crate::planner::{
     Planner, PurePursuit, Residency, RobotState, Traversability,
 };
 
-/// Which controller.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Which controller (serialised by its [`name`](ControllerKind::name)).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum ControllerKind {
     /// MPPI over VertiFormer (forward kinodynamics).
     Fkd,

@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::engine::Engine;
 use crate::error::Result;
@@ -16,15 +16,15 @@ use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
 /// controllers take their checkpoint's.
 const BASELINE_WINDOW: (usize, usize) = (6, 16);
 
-/// What one trial gave.
-#[derive(Debug, Clone, Serialize)]
+/// What one trial gave (one line of `eval --json`, read back by `eval --merge`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrialResult {
     /// The terrain's identifier (`world7`, `rocks:3`, ...).
     pub terrain: String,
     /// Which start/goal pair of the terrain.
     pub pair: usize,
-    /// The controller's name.
-    pub controller: &'static str,
+    /// The controller.
+    pub controller: ControllerKind,
     /// What ended the run.
     pub event: Event,
     /// The goal reached within the time limit without rollover or stuck.
@@ -41,7 +41,7 @@ pub struct TrialResult {
     pub pitch_max: f32,
     /// Model steps driven.
     pub steps: usize,
-    /// The simulated poses, start first (for pictures; not serialised).
+    /// The simulated poses, start first (for pictures; not serialised, empty when read back).
     #[serde(skip)]
     pub driven: Vec<Pose>,
 }
@@ -98,7 +98,7 @@ pub fn run_trial(
     Ok(TrialResult {
         terrain: terrain.to_string(),
         pair,
-        controller: kind.name(),
+        controller: kind,
         event,
         success: event == Event::Goal,
         time: sim.state().time,
@@ -136,16 +136,16 @@ pub struct Summary {
 
 /// The per-controller rows of `results`, in the order the controllers first appear.
 pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
-    let mut names: Vec<&str> = Vec::new();
+    let mut kinds: Vec<ControllerKind> = Vec::new();
     for r in results {
-        if !names.contains(&r.controller) {
-            names.push(r.controller);
+        if !kinds.contains(&r.controller) {
+            kinds.push(r.controller);
         }
     }
-    names
+    kinds
         .into_iter()
-        .map(|name| {
-            let rows: Vec<&TrialResult> = results.iter().filter(|r| r.controller == name).collect();
+        .map(|kind| {
+            let rows: Vec<&TrialResult> = results.iter().filter(|r| r.controller == kind).collect();
             let times: Vec<f32> = rows.iter().filter(|r| r.success).map(|r| r.time).collect();
             let (roll_mean, roll_sd) =
                 mean_sd(&rows.iter().map(|r| r.roll_mean).collect::<Vec<_>>());
@@ -153,7 +153,7 @@ pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
                 mean_sd(&rows.iter().map(|r| r.pitch_mean).collect::<Vec<_>>());
             let (tm, ts) = mean_sd(&times);
             Summary {
-                controller: name.to_string(),
+                controller: kind.name().to_string(),
                 trials: rows.len(),
                 success: times.len(),
                 time_mean: (!times.is_empty()).then_some(tm),
@@ -183,7 +183,7 @@ fn mean_sd(v: &[f32]) -> (f32, f32) {
 mod tests {
     use super::*;
 
-    fn result(controller: &'static str, success: bool, time: f32, roll: f32) -> TrialResult {
+    fn result(controller: ControllerKind, success: bool, time: f32, roll: f32) -> TrialResult {
         TrialResult {
             terrain: "t".into(),
             pair: 0,
@@ -203,16 +203,16 @@ mod tests {
     #[test]
     fn the_summary_counts_successes_and_times_only_successful_trials() {
         let rows = [
-            result("a", true, 10.0, 0.1),
-            result("b", false, 60.0, 0.5),
-            result("a", true, 12.0, 0.3),
-            result("a", false, 60.0, 0.2),
+            result(ControllerKind::Fkd, true, 10.0, 0.1),
+            result(ControllerKind::Pursuit, false, 60.0, 0.5),
+            result(ControllerKind::Fkd, true, 12.0, 0.3),
+            result(ControllerKind::Fkd, false, 60.0, 0.2),
         ];
         let s = summarise(&rows);
         assert_eq!(s.len(), 2);
         assert_eq!(
             (s[0].controller.as_str(), s[0].trials, s[0].success),
-            ("a", 3, 2)
+            ("fkd", 3, 2)
         );
         assert_eq!(s[0].time_mean, Some(11.0));
         assert!((s[0].time_sd.unwrap() - 2f32.sqrt()).abs() < 1e-6);
@@ -307,7 +307,7 @@ mod tests {
             .unwrap();
             // An untrained model: the run ends, by the 1 s limit at the latest.
             assert!(r.steps >= 1 && r.steps <= 3, "{kind:?}: {r:?}");
-            assert_eq!(r.controller, kind.name());
+            assert_eq!(r.controller, kind);
         }
         let e = Controller::new(
             ControllerKind::Fkd,
@@ -325,6 +325,10 @@ mod tests {
     fn controller_names_round_trip_and_unknown_ones_are_named() {
         for k in ControllerKind::ALL {
             assert_eq!(k.name().parse::<ControllerKind>().unwrap(), k);
+            assert_eq!(
+                serde_json::to_string(&k).unwrap(),
+                format!("\"{}\"", k.name())
+            );
         }
         let e = "mppi".parse::<ControllerKind>().unwrap_err();
         assert!(e.to_string().contains("pursuit"), "{e}");

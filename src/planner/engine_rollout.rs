@@ -71,13 +71,23 @@ impl Normaliser {
         ]
     }
 
-    fn delta_in(&self, d: &[f32; 6], out: &mut [f32]) {
+    /// A model action back in physical units.
+    pub(crate) fn action_out(&self, u: &[f32]) -> [f32; 2] {
+        [
+            u[0] * self.action_std[0] + self.action_mean[0],
+            u[1] * self.action_std[1] + self.action_mean[1],
+        ]
+    }
+
+    /// A pose delta in model units, into `out` (6 values).
+    pub(crate) fn delta_in(&self, d: &[f32; 6], out: &mut [f32]) {
         for i in 0..6 {
             out[i] = d[i] / self.pose_scale[i];
         }
     }
 
-    fn delta_out(&self, d: &[f32]) -> [f32; 6] {
+    /// A model pose delta back in metres and radians.
+    pub(crate) fn delta_out(&self, d: &[f32]) -> [f32; 6] {
         std::array::from_fn(|i| d[i] * self.pose_scale[i])
     }
 
@@ -539,14 +549,6 @@ impl EngineRollout {
     }
 
     fn actions_out(&self, a: &[f32]) -> Vec<[f32; 2]> {
-        let n = &self.norm;
-        a.chunks(2)
-            .map(|u| {
-                [
-                    u[0] * n.action_std[0] + n.action_mean[0],
-                    u[1] * n.action_std[1] + n.action_mean[1],
-                ]
-            })
-            .collect()
+        a.chunks(2).map(|u| self.norm.action_out(u)).collect()
     }
 }

@@ -2,6 +2,30 @@
 //! them, so NaN, infinity and (where it means nothing) zero or negative values are refused by
 //! clap with an error naming the option, before anything runs.
 
+use vertiformer::planner::MppiParams;
+
+/// The MPPI options `plan` and `eval` share.
+#[derive(clap::Args)]
+pub struct MppiTuning {
+    /// MPPI temperature λ, relative to the candidates' median excess cost (0: the best one).
+    #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = non_negative)]
+    lambda: f32,
+    /// Lowest commanded speed MPPI samples (m/s; negative allows reversing).
+    #[arg(long, default_value_t = MppiParams::default().u_min[0], allow_hyphen_values = true, value_parser = finite)]
+    min_speed: f32,
+}
+
+impl MppiTuning {
+    /// `params` with this temperature and speed floor.
+    pub fn apply(&self, params: MppiParams) -> MppiParams {
+        MppiParams {
+            lambda: self.lambda,
+            u_min: [self.min_speed, params.u_min[1]],
+            ..params
+        }
+    }
+}
+
 /// One float, parsed and required finite.
 pub fn finite(s: &str) -> Result<f32, String> {
     let v: f32 = s

@@ -5,14 +5,13 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use clap::Args;
-use serde::Deserialize;
 use vertiformer::eval::{ControllerKind, ControllerSettings, TrialResult, run_trial, summarise};
 use vertiformer::planner::render::{Scene, render, save_png};
 use vertiformer::planner::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
 };
 use vertiformer::planner::{MppiParams, Pose};
-use vertiformer::sim::{Event, EventRules};
+use vertiformer::sim::EventRules;
 use vertiformer::{Error, Result};
 
 use crate::{BackendArg, args, commands};
@@ -50,12 +49,9 @@ pub struct EvalArgs {
     /// MPPI candidates K.
     #[arg(long, default_value_t = 1000)]
     samples: usize,
-    /// MPPI temperature λ, relative to the candidates' mean excess cost (0: the best one).
-    #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = args::non_negative)]
-    lambda: f32,
-    /// Lowest commanded speed MPPI samples (m/s; negative allows reversing).
-    #[arg(long, default_value_t = MppiParams::default().u_min[0], allow_hyphen_values = true, value_parser = args::finite)]
-    min_speed: f32,
+    /// MPPI's temperature and speed floor.
+    #[command(flatten)]
+    tuning: args::MppiTuning,
     /// Simulated time limit per trial (s).
     #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
     time_limit: f32,
@@ -135,9 +131,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let settings = ControllerSettings {
         mppi: MppiParams {
             samples: a.samples,
-            lambda: a.lambda,
-            u_min: [a.min_speed, MppiParams::default().u_min[1]],
-            ..MppiParams::default()
+            ..a.tuning.apply(MppiParams::default())
         },
         ..ControllerSettings::default()
     };
@@ -186,7 +180,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             eprintln!(
                 "{:<10} pair {pi:2} {:<15} {:<9} {:5.1} s, |roll| {:.3}, |pitch| {:.3}",
                 r.terrain,
-                r.controller,
+                r.controller.name(),
                 r.event.name(),
                 r.time,
                 r.roll_mean,
@@ -209,7 +203,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             let file = dir.join(format!(
                 "{}-{pi}-{}.png",
                 r.terrain.replace(':', "_"),
-                r.controller
+                r.controller.name()
             ));
             save_png(&render(&scene, 600)?, &file)?;
         }
@@ -243,22 +237,6 @@ fn report(a: &EvalArgs, results: &[TrialResult]) -> Result<()> {
     Ok(())
 }
 
-/// One trial line of `--json` output.
-#[derive(Deserialize)]
-struct TrialLine {
-    terrain: String,
-    pair: usize,
-    controller: String,
-    event: Event,
-    success: bool,
-    time: f32,
-    roll_mean: f32,
-    pitch_mean: f32,
-    roll_max: f32,
-    pitch_max: f32,
-    steps: usize,
-}
-
 /// The trials of shards' `--json` outputs (their summary lines skipped). Errors name the file
 /// and line: unreadable, not a trial, an unknown controller, a trial listed twice.
 fn merged(files: &[PathBuf]) -> Result<Vec<TrialResult>> {
@@ -272,38 +250,23 @@ fn merged(files: &[PathBuf]) -> Result<Vec<TrialResult>> {
             if value.get("summary").is_some() {
                 continue;
             }
-            let t: TrialLine = serde_json::from_value(value)
+            let t: TrialResult = serde_json::from_value(value)
                 .map_err(|e| Error::input(what(i + 1), format!("not a trial: {e}")))?;
-            let kind: ControllerKind = t
-                .controller
-                .parse()
-                .map_err(|e: Error| Error::input(what(i + 1), e.to_string()))?;
             if results
                 .iter()
-                .any(|r| r.terrain == t.terrain && r.pair == t.pair && r.controller == kind.name())
+                .any(|r| r.terrain == t.terrain && r.pair == t.pair && r.controller == t.controller)
             {
                 return Err(Error::input(
                     what(i + 1),
                     format!(
                         "trial {} pair {} {} is listed twice",
-                        t.terrain, t.pair, t.controller
+                        t.terrain,
+                        t.pair,
+                        t.controller.name()
                     ),
                 ));
             }
-            results.push(TrialResult {
-                terrain: t.terrain,
-                pair: t.pair,
-                controller: kind.name(),
-                event: t.event,
-                success: t.success,
-                time: t.time,
-                roll_mean: t.roll_mean,
-                pitch_mean: t.pitch_mean,
-                roll_max: t.roll_max,
-                pitch_max: t.pitch_max,
-                steps: t.steps,
-                driven: Vec::new(),
-            });
+            results.push(t);
         }
     }
     if results.is_empty() {

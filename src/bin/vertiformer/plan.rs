@@ -98,12 +98,9 @@ pub struct PlanArgs {
     /// Planning cycles (stops early at an event; at most 3600).
     #[arg(long, default_value_t = 180, value_parser = cycles)]
     cycles: usize,
-    /// MPPI temperature λ, relative to the candidates' mean excess cost (0: the best one).
-    #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = args::non_negative)]
-    lambda: f32,
-    /// Lowest commanded speed MPPI samples (m/s; negative allows reversing).
-    #[arg(long, default_value_t = MppiParams::default().u_min[0], allow_hyphen_values = true, value_parser = args::finite)]
-    min_speed: f32,
+    /// MPPI's temperature and speed floor.
+    #[command(flatten)]
+    tuning: args::MppiTuning,
     /// Tallest rock of a `rocks` testbed (m).
     #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::positive)]
     rock_height: f32,
@@ -318,11 +315,9 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     let params = MppiParams {
         samples: args.samples,
         horizon: args.horizon,
-        lambda: args.lambda,
-        u_min: [args.min_speed, MppiParams::default().u_min[1]],
         seed: args.seed,
         keep_trajectories: true,
-        ..MppiParams::default()
+        ..args.tuning.apply(MppiParams::default())
     };
     let mode = match args.mode {
         ModeArg::Fkd => Mode::Fkd,
