@@ -327,14 +327,21 @@ struct CostParams {
     off_map: f32,
     goal_x: f32,
     goal_y: f32,
-    _pad: f32,
+    // Per step, per metre of protrusion above `free_height` (0: the term is off).
+    clearance: f32,
     // The map's cell-centre bounds x0, y0, x1, y1.
     bounds: vec4<f32>,
+    free_height: f32,
+    _pad0: f32,
+    _pad1: f32,
+    _pad2: f32,
 }
 
 @group(0) @binding(0) var<uniform> pk: CostParams;
 @group(0) @binding(1) var<storage, read> poses: array<f32>;
 @group(0) @binding(2) var<storage, read_write> cost_out: array<f32>;
+// The terrain's protrusion into the chassis at each pose, [K, N] (patch.wgsl's `clearance`).
+@group(0) @binding(3) var<storage, read> protrusion: array<f32>;
 
 fn goal_distance(x: f32, y: f32) -> f32 {
     let dx = x - pk.goal_x;
@@ -362,6 +369,9 @@ fn cost(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) l
         }
         last = goal_distance(x, y);
         s += pk.w.x * last + pk.w.z * abs(roll) + pk.w.w * abs(pitch);
+        if pk.clearance != 0.0 {
+            s += pk.clearance * max(protrusion[k * pk.n + j] - pk.free_height, 0.0);
+        }
         let b = pk.bounds;
         if !(x >= b.x && x <= b.z && y >= b.y && y <= b.w) {
             s += pk.off_map;

@@ -9,6 +9,11 @@
 // UNKNOWN_SENTINEL (no NaN on the device). An unknown or off-map corner reads the fill: the
 // robot's z when `fill_robot` is 1, else `fill`.
 //
+// `clearance` is the twin of `protrusion` in src/planner/clearance.rs: for pose b, the highest
+// height above the plane through the terrain under the four wheels, over the ALONG × ACROSS
+// points u = half_length − i·step_length, v = half_width − j·step_width under the chassis,
+// written to `out_off + b·out_stride`; one invocation per pose.
+//
 // One invocation per sample, on a 2D grid of workgroups `grid_x` wide. `sincos` comes from
 // shaders/sincos.wgsl, which the Rust side puts in front of this file.
 
@@ -32,7 +37,12 @@ struct Params {
     step_width: f32,
     clip: f32,
     grid_x: u32,
-    _pad: u32,
+    // `clearance` only: the wheels' contact points ±half_wheelbase along, ±half_track across.
+    half_wheelbase: f32,
+    half_track: f32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -104,4 +114,50 @@ fn cut_patches(
     let fill = select(p.fill, pz, p.fill_robot != 0u);
     let h = height_at(x, y, fill);
     out[p.out_off + b * p.out_stride + k] = clamp(h - pz, -p.clip, p.clip) / p.clip;
+}
+
+const ALONG: u32 = 7u;
+const ACROSS: u32 = 5u;
+
+// Height at body point (u, v) of a pose at (px, py) with yaw sine and cosine `sc`.
+fn body_height(px: f32, py: f32, sc: vec2<f32>, u: f32, v: f32, fill: f32) -> f32 {
+    let x = px + u * sc.y - v * sc.x;
+    let y = py + u * sc.x + v * sc.y;
+    return height_at(x, y, fill);
+}
+
+@compute @workgroup_size(64)
+fn clearance(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let b = (wg.y * p.grid_x + wg.x) * WG + lid;
+    if b >= p.count {
+        return;
+    }
+    let at = p.pose_off + b * p.pose_stride;
+    let px = poses[at];
+    let py = poses[at + 1u];
+    let fill = select(p.fill, poses[at + 2u], p.fill_robot != 0u);
+    let sc = sincos(poses[at + 5u]);
+    let a = p.half_wheelbase;
+    let w = p.half_track;
+    let fl = body_height(px, py, sc, a, w, fill);
+    let fr = body_height(px, py, sc, a, -w, fill);
+    let rl = body_height(px, py, sc, -a, w, fill);
+    let rr = body_height(px, py, sc, -a, -w, fill);
+    var highest = -3.0e38;
+    for (var i = 0u; i < ALONG; i++) {
+        let u = p.half_length - f32(i) * p.step_length;
+        let tu = (u + a) / (2.0 * a);
+        let left = rl + (fl - rl) * tu;
+        let right = rr + (fr - rr) * tu;
+        for (var j = 0u; j < ACROSS; j++) {
+            let v = p.half_width - f32(j) * p.step_width;
+            let tv = (v + w) / (2.0 * w);
+            let plane = right + (left - right) * tv;
+            highest = max(highest, body_height(px, py, sc, u, v, fill) - plane);
+        }
+    }
+    out[p.out_off + b * p.out_stride] = highest;
 }

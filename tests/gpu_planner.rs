@@ -8,6 +8,14 @@
 //! fuse multiply-adds in the integration and cost, and the order of the weight sum. The
 //! engine-based GPU planner already meets the bound (costs within 1e-4 relative, first
 //! control within 1e-4) with the same kernels; the resident one is held to the same bound.
+//!
+//! The clearance term is off in the backend-against-backend comparisons: it charges 500 per
+//! metre of terrain rising into the chassis, so it moves with a pose by 500 times the
+//! terrain's slope (3 m/m at this map's unknown cells, which read the robot's height), and the
+//! two backends' poses, within 1e-4 of each other as the trajectories must be, then move
+//! a cost by more than 1e-4 of it. The term is checked on the device against the CPU over the
+//! same read-back trajectories instead (`the_clearance_term_runs_on_the_device`), and its
+//! kernels against their CPU twins at the unit level.
 #![cfg(feature = "gpu")]
 
 mod common;
@@ -65,6 +73,14 @@ fn planners(params: MppiParams, cost: Cost) -> Result<(Planner<EngineRollout>, G
     )?;
     let gpu = GpuPlanner::new(rollout(Backend::Gpu)?, map, GOAL, params, cost)?;
     Ok((cpu, gpu))
+}
+
+/// The built-in cost without its clearance term (module doc).
+fn twin_cost() -> Cost {
+    Cost::Builtin(CostWeights {
+        clearance: 0.0,
+        ..CostWeights::default()
+    })
 }
 
 fn as_f64(v: &[f32]) -> Vec<f64> {
@@ -128,7 +144,7 @@ fn resident_cycle_matches_the_cpu_planner() -> Result<()> {
         keep_trajectories: true,
         ..params(100)
     };
-    let (mut cpu, mut gpu) = planners(p, Cost::default())?;
+    let (mut cpu, mut gpu) = planners(p, twin_cost())?;
     let state = start(cpu.map(), gpu.model())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("K = 100", &g, &c);
@@ -162,11 +178,49 @@ fn resident_cycle_matches_the_cpu_planner() -> Result<()> {
 }
 
 #[test]
+fn the_clearance_term_runs_on_the_device() -> Result<()> {
+    let Some(_gpu) = common::gpu_or_skip("the_clearance_term_runs_on_the_device") else {
+        return Ok(());
+    };
+    let p = MppiParams {
+        keep_trajectories: true,
+        ..params(100)
+    };
+    let (cpu, mut gpu) = planners(p, Cost::default())?;
+    let state = start(cpu.map(), gpu.model())?;
+    let g = gpu.plan(&state)?;
+    let (controls, poses) = g.candidates.as_ref().unwrap();
+    let ctx = CostContext {
+        map: cpu.map(),
+        goal: GOAL,
+        start: state.pose,
+    };
+    // The CPU's built-in cost over the device's own trajectories, with and without the term.
+    let evaluate = |cost: &Cost| {
+        let mut out = vec![0.0; p.samples];
+        cost.evaluate(&ctx, poses, controls, p.horizon, &mut out);
+        out
+    };
+    let (with, without) = (evaluate(&Cost::default()), evaluate(&twin_cost()));
+    common::assert_close("costs", &g.costs, &as_f64(&with), 1e-5, f64::INFINITY);
+    for (i, (a, b)) in g.costs.iter().zip(&with).enumerate() {
+        assert!(
+            (a - b).abs() <= 1e-4 * b.abs().max(1.0),
+            "candidate {i}: {a} vs {b}"
+        );
+    }
+    // The term matters here: some candidates drive where the terrain rises into the chassis.
+    let charged = with.iter().zip(&without).filter(|(a, b)| a > b).count();
+    assert!(charged > 5, "{charged} candidates pay for clearance");
+    Ok(())
+}
+
+#[test]
 fn two_cycles_in_a_row_agree() -> Result<()> {
     let Some(_gpu) = common::gpu_or_skip("two_cycles_in_a_row_agree") else {
         return Ok(());
     };
-    let (mut cpu, mut gpu) = planners(params(100), Cost::default())?;
+    let (mut cpu, mut gpu) = planners(params(100), twin_cost())?;
     let state = start(cpu.map(), gpu.model())?;
     let (c1, g1) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("cycle 1", &g1, &c1);
@@ -195,13 +249,13 @@ fn lambda_zero_and_one_candidate_agree() -> Result<()> {
         lambda: 0.0,
         ..params(64)
     };
-    let (mut cpu, mut gpu) = planners(greedy, Cost::default())?;
+    let (mut cpu, mut gpu) = planners(greedy, twin_cost())?;
     let state = start(cpu.map(), gpu.model())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("λ = 0", &g, &c);
     assert_eq!(g.effective_samples, 1.0);
 
-    let (mut cpu, mut gpu) = planners(params(1), Cost::default())?;
+    let (mut cpu, mut gpu) = planners(params(1), twin_cost())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("K = 1", &g, &c);
     assert_eq!(g.costs.len(), 1);
@@ -221,7 +275,9 @@ fn custom_cost_runs_on_the_cpu_over_read_back_trajectories() -> Result<()> {
         terminal: 5.0,
         roll: 2.5,
         pitch: 2.5,
+        clearance: 0.0,
         off_map: 500.0,
+        ..CostWeights::default()
     };
     let custom = move |ctx: &CostContext<'_>, poses: &[Pose], u: &[[f32; 2]]| -> f32 {
         use vertiformer::planner::TrajectoryCost;

@@ -1,11 +1,13 @@
-//! What a candidate trajectory costs: the built-in terms (goal distance, roll, pitch, leaving
-//! the map) with configurable weights, which every backend evaluates, and the trait a user's
+//! What a candidate trajectory costs: the built-in terms (goal distance, roll, pitch, the
+//! chassis' clearance over the terrain, leaving the map) with configurable weights, which every backend evaluates, and the trait a user's
 //! own cost implements (evaluated on the CPU over the trajectories).
 
 use std::sync::Arc;
 
 use rayon::prelude::*;
 
+use crate::error::{Error, Result};
+use crate::planner::clearance::{Body, protrusion};
 use crate::planner::pose::Pose;
 use crate::planner::terrain::ElevationMap;
 
@@ -20,8 +22,10 @@ pub struct CostContext<'a> {
     pub start: Pose,
 }
 
-/// The built-in cost: `Σ_j (goal·d_j + roll·|roll_j| + pitch·|pitch_j| + off_map·[off map]_j)
-/// + terminal·d_N`, with `d_j` the planar distance of pose `j` to the goal (metres, radians).
+/// The built-in cost: `Σ_j (goal·d_j + roll·|roll_j| + pitch·|pitch_j| + clearance·max(0, c_j −
+/// free_height) + off_map·[off map]_j) + terminal·d_N`, with `d_j` the planar distance of pose
+/// `j` to the goal and `c_j` how far the terrain rises into the chassis there
+/// ([`protrusion`](crate::planner::clearance::protrusion) of `body`; metres, radians).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CostWeights {
     /// Per step, per metre of distance to the goal (running term).
@@ -32,20 +36,61 @@ pub struct CostWeights {
     pub roll: f32,
     /// Per step, per radian of |pitch|.
     pub pitch: f32,
+    /// Per step, per metre the terrain rises above `free_height` into the chassis (0: off).
+    pub clearance: f32,
+    /// Protrusion of the terrain into the chassis that costs nothing (m).
+    pub free_height: f32,
+    /// The chassis the clearance term checks.
+    pub body: Body,
     /// Per step spent off the map.
     pub off_map: f32,
 }
 
 impl Default for CostWeights {
-    /// Goal 1/step/m, terminal 10/m, roll and pitch 5/step/rad, off-map 1000/step.
+    /// Goal 1/step/m, terminal 10/m, roll and pitch 5/step/rad, clearance 500/step/m above
+    /// 0.05 m (the simulator's crawler clears 0.07 m on its suspension: a 0.1 m rock under it
+    /// costs 25 per step, a detour of half a metre about 10), off-map 1000/step.
     fn default() -> Self {
         CostWeights {
             goal: 1.0,
             terminal: 10.0,
             roll: 5.0,
             pitch: 5.0,
+            clearance: 500.0,
+            free_height: 0.05,
+            body: Body::default(),
             off_map: 1000.0,
         }
+    }
+}
+
+impl CostWeights {
+    /// Checks the clearance term's settings (the other weights may be anything, an infinite
+    /// one making every candidate dead): a finite `clearance` and `free_height` and a body
+    /// of finite, positive dimensions. Errors name the field (`cost.<field>`).
+    pub fn validate(&self) -> Result<()> {
+        if !self.clearance.is_finite() {
+            return Err(Error::input(
+                "cost.clearance",
+                format!("{} is not finite", self.clearance),
+            ));
+        }
+        if !self.free_height.is_finite() {
+            return Err(Error::input(
+                "cost.free_height",
+                format!("{} m is not finite", self.free_height),
+            ));
+        }
+        if !self.body.is_valid() {
+            return Err(Error::input(
+                "cost.body",
+                format!(
+                    "{:?}: every dimension must be finite and positive",
+                    self.body
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -70,6 +115,10 @@ impl TrajectoryCost for CostWeights {
         for p in poses {
             finite &= p.is_finite();
             s += self.goal * dist(p) + self.roll * p.roll.abs() + self.pitch * p.pitch.abs();
+            if self.clearance != 0.0 {
+                let rise = protrusion(ctx.map, p, &self.body) - self.free_height;
+                s += self.clearance * rise.max(0.0);
+            }
             if !ctx.map.contains(p.x, p.y) {
                 s += self.off_map;
             }
@@ -133,5 +182,89 @@ impl Cost {
             .zip(poses.par_chunks(n).zip(controls.par_chunks(n)))
             .with_min_len(16)
             .for_each(|(o, (p, u))| *o = f.cost(ctx, p, u));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planner::Fill;
+
+    fn pose(x: f32) -> Pose {
+        Pose {
+            x,
+            y: 0.0,
+            z: 0.1,
+            roll: 0.0,
+            pitch: 0.0,
+            yaw: 0.0,
+        }
+    }
+
+    #[test]
+    fn a_rock_under_the_chassis_costs_its_rise_above_the_free_height() {
+        // A 0.12 m block at x ∈ [0.9, 1.1] on a 3 m strip at 0.02 m.
+        let (res, cols, rows) = (0.02, 151, 31);
+        let heights = (0..rows * cols)
+            .map(|i| {
+                let x = (i % cols) as f32 * res;
+                if (0.9..=1.1).contains(&x) { 0.12 } else { 0.0 }
+            })
+            .collect();
+        let map = ElevationMap::new(res, [0.0, -0.3], rows, cols, heights, Fill::Min).unwrap();
+        let ctx = CostContext {
+            map: &map,
+            goal: [2.5, 0.0],
+            start: pose(0.5),
+        };
+        let on = CostWeights::default();
+        let off = CostWeights {
+            clearance: 0.0,
+            ..on
+        };
+        let clear = [pose(0.5), pose(0.6)];
+        assert_eq!(
+            on.cost(&ctx, &clear, &[[0.0; 2]; 2]),
+            off.cost(&ctx, &clear, &[[0.0; 2]; 2])
+        );
+        // Centred on the block, 0.07 m above the free height.
+        let over = [pose(0.5), pose(1.0)];
+        let extra = on.cost(&ctx, &over, &[[0.0; 2]; 2]) - off.cost(&ctx, &over, &[[0.0; 2]; 2]);
+        let want = on.clearance * (0.12 - on.free_height);
+        assert!((extra - want).abs() < 1e-3, "{extra} vs {want}");
+    }
+
+    #[test]
+    fn bad_clearance_settings_are_named() {
+        CostWeights::default().validate().unwrap();
+        for (w, field) in [
+            (
+                CostWeights {
+                    clearance: f32::NAN,
+                    ..CostWeights::default()
+                },
+                "cost.clearance",
+            ),
+            (
+                CostWeights {
+                    free_height: f32::INFINITY,
+                    ..CostWeights::default()
+                },
+                "cost.free_height",
+            ),
+            (
+                CostWeights {
+                    body: Body {
+                        wheelbase: 0.0,
+                        ..Body::default()
+                    },
+                    ..CostWeights::default()
+                },
+                "cost.body",
+            ),
+        ] {
+            let e = w.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{e}");
+        }
     }
 }

@@ -1,11 +1,12 @@
 //! The planner around the model (SPEC §6–8): terrain ([`terrain`]) and the patches cut from it
 //! ([`patch`]), poses and their integration ([`pose`]), the robot's state and history window
 //! ([`state`]), the dynamics models MPPI rolls out ([`rollout`]: the analytic [`kinematic`]
-//! one and VertiFormer through the engine, [`engine_rollout`]), costs ([`cost`]), MPPI itself
+//! one and VertiFormer through the engine, [`engine_rollout`]), costs ([`cost`], with the chassis' clearance over the terrain from [`clearance`]), MPPI itself
 //! ([`mppi`]) and where its cycle over VertiFormer runs ([`cycle`]: host or GPU-resident), the
 //! global planner of the IKD and BC modes ([`global`]), and one driver over the three modes
 //! ([`drive`]), and the picture of a plan ([`render`]).
 
+pub mod clearance;
 pub mod cost;
 pub mod cycle;
 pub mod drive;

@@ -537,6 +537,9 @@ impl<E: Executor> Mppi<E> {
     ) -> Result<Self> {
         let model = exec.model();
         params.validate(model.chunk())?;
+        if let Cost::Builtin(w) = &cost {
+            w.validate()?;
+        }
         let (k, n) = (params.samples, params.horizon);
         crate::budget::check(
             "samples",

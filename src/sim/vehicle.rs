@@ -11,6 +11,7 @@
 use std::f32::consts::FRAC_PI_2;
 
 use crate::error::{Error, Result};
+use crate::planner::clearance::Body;
 
 /// Wheel order of every per-wheel array: front left, front right, rear left, rear right.
 pub const WHEEL_NAMES: [&str; 4] = ["front_left", "front_right", "rear_left", "rear_right"];
@@ -162,6 +163,17 @@ impl VehicleParams {
         Ok(())
     }
 
+    /// The footprint the planner's clearance cost checks ([`Body`]): the chassis box and the
+    /// wheels' contact points.
+    pub fn body(&self) -> Body {
+        Body {
+            length: self.chassis_size[0],
+            width: self.chassis_size[1],
+            wheelbase: self.wheelbase,
+            track: self.track,
+        }
+    }
+
     /// The turning radius of the rear axle's centre at full steering, `wheelbase /
     /// tan(max_steer)` (the bicycle model's).
     pub fn min_turn_radius(&self) -> f32 {
@@ -247,6 +259,8 @@ mod tests {
     fn defaults_are_valid_and_ackermann_is_consistent() {
         let p = VehicleParams::default();
         p.validate().unwrap();
+        // The planner's default clearance footprint is this vehicle's.
+        assert_eq!(p.body(), Body::default());
         assert!((p.total_mass() - 3.0).abs() < 1e-6);
         // Straight: no steering, equal spins.
         let a = Ackermann::new(&p, 0.0, 1.2);

@@ -124,8 +124,10 @@ struct CostParams {
     w: [f32; 4],
     off_map: f32,
     goal: [f32; 2],
-    _pad: f32,
+    clearance: f32,
     bounds: [f32; 4],
+    free_height: f32,
+    _pad: [f32; 3],
 }
 
 #[repr(C)]
@@ -324,7 +326,7 @@ impl MppiKernels {
                 size_of::<SlideParams>(),
             )?,
             normalise: k("normalise", &[ReadWrite], size_of::<NormaliseParams>())?,
-            cost: k("cost", &[Read, ReadWrite], size_of::<CostParams>())?,
+            cost: k("cost", &[Read, ReadWrite, Read], size_of::<CostParams>())?,
             weights: k(
                 "weights",
                 &[ReadWrite, ReadWrite],
@@ -529,19 +531,26 @@ impl MppiKernels {
     }
 
     /// The built-in cost of every candidate's `[N, 6]` trajectory into `out[out_off..][..K]`
-    /// (NaN for a non-finite trajectory); `bounds` are the map's `[x0, y0, x1, y1]`.
+    /// (NaN for a non-finite trajectory); `bounds` are the map's `[x0, y0, x1, y1]`, and
+    /// `protrusion` the `[K, N]` clearance of the trajectories' poses
+    /// ([`Patches::record_clearance`](super::patch::Patches::record_clearance); unread when
+    /// the clearance weight is 0).
     #[allow(clippy::too_many_arguments)]
     pub fn cost(
         &self,
         rec: &mut Recorder<'_>,
         d: CycleDims,
         (w, goal, bounds): (&CostWeights, [f32; 2], [f32; 4]),
-        trajectories: &wgpu::Buffer,
+        (trajectories, protrusion): (&wgpu::Buffer, &wgpu::Buffer),
         (out, out_off): (&wgpu::Buffer, usize),
     ) -> Result<()> {
         check(
             "cost",
-            &[(trajectories, 6 * d.k * d.n), (out, out_off + d.k)],
+            &[
+                (trajectories, 6 * d.k * d.n),
+                (protrusion, d.k * d.n),
+                (out, out_off + d.k),
+            ],
         )?;
         let g = groups_for(d.k)?;
         let p = CostParams {
@@ -552,10 +561,13 @@ impl MppiKernels {
             w: [w.goal, w.terminal, w.roll, w.pitch],
             off_map: w.off_map,
             goal,
-            _pad: 0.0,
+            clearance: w.clearance,
             bounds,
+            free_height: w.free_height,
+            _pad: [0.0; 3],
         };
-        rec.dispatch(&self.cost, bytemuck::bytes_of(&p), &[trajectories, out], g)
+        let buffers = [trajectories, out, protrusion];
+        rec.dispatch(&self.cost, bytemuck::bytes_of(&p), &buffers, g)
     }
 
     /// The importance weights of the `K` costs at `summary[costs_off..]` into `weights`, and the
@@ -647,13 +659,14 @@ mod tests {
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
     use crate::gpu::testing::{errors, random, run};
+    use crate::planner::clearance::protrusion;
     use crate::planner::engine_rollout::{
         Chunk, Normaliser, Slide, Windows, integrate_chunk, slide_windows,
     };
     use crate::planner::mppi::{
         candidate_controls, effective_samples, importance_weights, sample_noise, weighted_update,
     };
-    use crate::planner::{Cost, CostContext, ElevationMap};
+    use crate::planner::{Cost, CostContext, ElevationMap, Fill};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -801,8 +814,12 @@ mod tests {
                 off_map,
                 goal_x: goal[0],
                 goal_y: goal[1],
-                _pad,
+                clearance,
                 bounds,
+                free_height,
+                _pad0: _pad[0],
+                _pad1: _pad[1],
+                _pad2: _pad[2],
             }
         );
     }
@@ -1266,8 +1283,15 @@ mod tests {
             t: 4,
             p: 3,
         };
-        // Cell centres over x ∈ [-1, 2], y ∈ [-1, 1].
-        let map = ElevationMap::flat(0.1, [-1.0, -1.0], 21, 31, 0.0).unwrap();
+        // Cell centres over x ∈ [-1, 2], y ∈ [-1, 1], a 0.15 m rock at (0.5, 0) that rises
+        // into some poses' chassis.
+        let heights = (0..21 * 31)
+            .map(|i| {
+                let (x, y) = (-1.0 + 0.1 * (i % 31) as f32, -1.0 + 0.1 * (i / 31) as f32);
+                0.15 * (-((x - 0.5).powi(2) + y * y) / 0.01).exp()
+            })
+            .collect();
+        let map = ElevationMap::new(0.1, [-1.0, -1.0], 21, 31, heights, Fill::Min).unwrap();
         let w = CostWeights::default();
         let goal = [1.5, 0.3];
         let mut rng = ChaCha8Rng::seed_from_u64(6);
@@ -1281,6 +1305,10 @@ mod tests {
                 yaw: rng.random_range(-3.0..3.0),
             })
             .collect();
+        // Every third pose near the rock.
+        for p in poses.iter_mut().step_by(3) {
+            (p.x, p.y) = (rng.random_range(0.3..0.7), rng.random_range(-0.2..0.2));
+        }
         // On the map's edges (inside), dead from step 2 on (NaN poses, as integrate writes),
         // an infinite x, a NaN height alone, and a distance whose square overflows.
         (poses[0].x, poses[1].y) = (2.0, -1.0);
@@ -1299,12 +1327,16 @@ mod tests {
         let tb = gpu
             .upload("trajectories", bytemuck::cast_slice(&poses))
             .unwrap();
+        // The clearance kernel has its own test (resident::patch): here its CPU twin's values.
+        let rise: Vec<f32> = poses.iter().map(|p| protrusion(&map, p, &w.body)).collect();
+        assert!(rise.iter().filter(|&&r| r > w.free_height).count() > 5);
+        let rb = gpu.upload("protrusion", &rise).unwrap();
         let out_off = 3;
         let ob = gpu.upload("costs", &nans(out_off + d.k + 1)).unwrap();
         run(&gpu, |rec| {
             let how = (&w, goal, map.bounds());
             kernels(&gpu)
-                .cost(rec, d, how, &tb, (&ob, out_off))
+                .cost(rec, d, how, (&tb, &rb), (&ob, out_off))
                 .unwrap()
         });
         let got = gpu.read(&ob, out_off + d.k + 1).unwrap();
@@ -1329,9 +1361,10 @@ mod tests {
         };
         // Every term is non-negative, so the cost S bounds every partial sum and term. Both
         // sides compute `sqrt(dx² + dy²)` (WGSL's sqrt within 1 ulp of the correctly rounded
-        // one Rust's is), and up to 6 roundings (the products and sums, which may be fused)
-        // may differ, each by at most ε·S: 8ε·S per step, N + 1 terms.
-        let tol = |i: usize| 8.0 * (d.n + 1) as f64 * EPS * f64::from(want[i]).abs();
+        // one Rust's is) and the same correctly rounded `protrusion − free_height`, and up to
+        // 8 roundings (the products and sums, which may be fused) may differ, each by at most
+        // ε·S: 10ε·S per step, N + 1 terms.
+        let tol = |i: usize| 10.0 * (d.n + 1) as f64 * EPS * f64::from(want[i]).abs();
         assert_within("cost", &finite(got), &finite(&want), tol);
     }
 

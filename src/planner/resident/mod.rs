@@ -107,6 +107,8 @@ struct Buffers {
     cut_at: wgpu::Buffer,
     /// `[K, N, 6]` predicted poses.
     trajectories: wgpu::Buffer,
+    /// `[K, N]`: how far the terrain rises into the chassis at each predicted pose.
+    protrusion: wgpu::Buffer,
     /// `[K]` importance weights.
     weights: wgpu::Buffer,
     /// Header (best, its cost, effective samples, finite count), `[N, 2]` new nominal, `[K]`
@@ -411,11 +413,21 @@ impl Resident {
             steps.push((
                 Phase::Cost,
                 Box::new(move |rec| {
+                    if w.clearance != 0.0 {
+                        let ops = PatchOperands {
+                            map: &self.gpu_map,
+                            poses: &b.trajectories,
+                            out: &b.protrusion,
+                        };
+                        let layout = (Strided::packed(6), Strided::packed(1));
+                        self.patches
+                            .record_clearance(rec, ops, (d.k * d.n, &w.body), layout)?;
+                    }
                     kn.cost(
                         rec,
                         d,
                         (&w, goal, bounds),
-                        &b.trajectories,
+                        (&b.trajectories, &b.protrusion),
                         (&b.summary, costs_off),
                     )
                 }),
@@ -562,6 +574,7 @@ impl Buffers {
             state: z("mppi state", d.k * STATE_VALUES)?,
             cut_at: z("mppi cut poses", d.k * d.p * 6)?,
             trajectories: z("mppi trajectories", d.k * d.n * 6)?,
+            protrusion: z("mppi protrusion", d.k * d.n)?,
             weights: z("mppi weights", d.k)?,
             summary: z("mppi summary", summary)?,
             staging: gpu.staging(summary + d.k * d.n * 6)?,

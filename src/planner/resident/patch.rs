@@ -1,6 +1,8 @@
 //! Terrain patches on the GPU (`shaders/patch.wgsl`): an elevation map uploaded once
 //! ([`GpuMap`]) and one dispatch that cuts the patches of a batch of poses ([`Patches`]), with
-//! the CPU's convention and formula ([`crate::planner::patch`]).
+//! the CPU's convention and formula ([`crate::planner::patch`]); and, over the same map, the
+//! chassis clearance of a batch of poses ([`Patches::record_clearance`], the twin of
+//! [`crate::planner::clearance::protrusion`]).
 //!
 //! The dispatch is *recorded* into a [`Recorder`], so a planner chains it with the model's
 //! dispatches in one submission: it reads the poses from any storage buffer at an offset and
@@ -13,6 +15,7 @@ use bytemuck::{Pod, Zeroable};
 use crate::error::{Error, Result};
 use crate::gpu::context::{Gpu, backend_error};
 use crate::gpu::kernel::{Access, BindCache, Kernel, Recorder, Uniforms, grid};
+use crate::planner::clearance::{Body, Grid};
 use crate::planner::patch::{PatchSpec, check_poses, half_and_step};
 use crate::planner::{ElevationMap, Fill, Pose};
 
@@ -199,13 +202,16 @@ struct Params {
     step_width: f32,
     clip: f32,
     grid_x: u32,
-    _pad: u32,
+    half_wheelbase: f32,
+    half_track: f32,
+    _pad: [u32; 3],
 }
 
-/// The patch-cutting pipeline.
+/// The patch-cutting pipeline, and the chassis-clearance one over the same map.
 #[derive(Debug)]
 pub struct Patches {
     kernel: Kernel,
+    clearance: Kernel,
 }
 
 /// Largest storage binding of the device, in bytes.
@@ -230,15 +236,19 @@ impl Patches {
             )));
         }
         use Access::{Read, ReadWrite};
-        Ok(Patches {
-            kernel: Kernel::new(
+        let kernel = |entry| {
+            Kernel::new(
                 gpu,
                 "patch.wgsl",
                 SOURCE,
-                "cut_patches",
+                entry,
                 &[Read, Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
-            )?,
+            )
+        };
+        Ok(Patches {
+            kernel: kernel("cut_patches")?,
+            clearance: kernel("clearance")?,
         })
     }
 
@@ -309,10 +319,93 @@ impl Patches {
             step_width,
             clip: s.spec.clip,
             grid_x: groups[0],
-            _pad: 0,
+            half_wheelbase: 0.0,
+            half_track: 0.0,
+            _pad: [0; 3],
         };
         rec.dispatch(
             &self.kernel,
+            bytemuck::bytes_of(&params),
+            &[&m.heights, ops.poses, ops.out],
+            groups,
+        )
+    }
+
+    /// Records the chassis clearance of `batch` poses (laid out as `poses` says) into one
+    /// value per pose at `out` ([`crate::planner::clearance::protrusion`] of `body`). The
+    /// poses are not checked for finiteness (a non-finite pose gives an unspecified value).
+    pub fn record_clearance(
+        &self,
+        rec: &mut Recorder<'_>,
+        ops: PatchOperands<'_>,
+        (batch, body): (usize, &Body),
+        (poses, out): (Strided, Strided),
+    ) -> Result<()> {
+        if !body.is_valid() {
+            return Err(Error::input(
+                "body",
+                format!("{body:?}: every dimension must be finite and positive"),
+            ));
+        }
+        if batch == 0 {
+            return Ok(());
+        }
+        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
+        if poses.stride < POSE_VALUES
+            || out.stride < 1
+            || len(ops.poses) < poses.end(batch, POSE_VALUES)
+            || len(ops.out) < out.end(batch, 1)
+        {
+            return Err(backend_error(format!(
+                "clearance: {batch} poses at {poses:?} into {out:?} do not fit the buffers \
+                 ({} and {} values)",
+                len(ops.poses),
+                len(ops.out)
+            )));
+        }
+        if ops.out == ops.poses || ops.out == &ops.map.heights {
+            return Err(backend_error(
+                "clearance: the output buffer is also an input",
+            ));
+        }
+        let limit = max_binding(rec.gpu());
+        if ops.poses.size().max(ops.out.size()) > limit {
+            return Err(backend_error(format!(
+                "clearance: a buffer exceeds the adapter's {limit}-byte storage binding"
+            )));
+        }
+        let u32_of = |v: usize| {
+            u32::try_from(v).map_err(|_| backend_error("clearance: too many values for u32"))
+        };
+        let count = u32_of(batch)?;
+        let groups = grid(count.div_ceil(WG));
+        let g = Grid::of(body);
+        let m = ops.map;
+        let params = Params {
+            count,
+            size: 0,
+            rows: m.rows,
+            cols: m.cols,
+            pose_off: u32_of(poses.offset)?,
+            pose_stride: u32_of(poses.stride)?,
+            out_off: u32_of(out.offset)?,
+            out_stride: u32_of(out.stride)?,
+            origin: m.origin,
+            resolution: m.resolution,
+            fill_robot: m.fill.is_none().into(),
+            fill: m.fill.unwrap_or(0.0),
+            half_length: g.half_length,
+            step_length: g.step_length,
+            half_width: g.half_width,
+            step_width: g.step_width,
+            clip: 0.0,
+            grid_x: groups[0],
+            half_wheelbase: g.half_wheelbase,
+            half_track: g.half_track,
+            _pad: [0; 3],
+        };
+        rec.dispatch(
+            &self.clearance,
             bytemuck::bytes_of(&params),
             &[&m.heights, ops.poses, ops.out],
             groups,
@@ -381,6 +474,7 @@ mod tests {
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
     use crate::gpu::testing::assert_close;
+    use crate::planner::clearance::protrusion;
     use crate::planner::cut_patches;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -411,7 +505,11 @@ mod tests {
                 step_width,
                 clip,
                 grid_x,
-                _pad,
+                half_wheelbase,
+                half_track,
+                _pad0: _pad[0],
+                _pad1: _pad[1],
+                _pad2: _pad[2],
             }
         );
     }
@@ -555,6 +653,101 @@ mod tests {
             let once = kernel.cut(&gpu, &gmap, &poses, &spec).unwrap();
             assert_eq!(once, got, "{fill:?}: one-shot cut");
         }
+    }
+
+    /// The clearance kernel against `protrusion`. Each value is a terrain height minus the
+    /// wheels' plane, a bilinear combination of four heights whose weights sum in absolute value
+    /// to at most 1.5 (the chassis reaches 0.25 m ahead of the 0.17 m axles); every height moves
+    /// by at most `δ·g` (module doc), so the value by `2.5·δ·g` plus a few ulp of the heights.
+    #[test]
+    fn gpu_clearance_matches_the_cpu_on_a_rough_map() {
+        let Some(gpu) = Gpu::for_test("gpu_clearance_matches_the_cpu_on_a_rough_map") else {
+            return;
+        };
+        let kernel = Patches::new(&gpu).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let poses = poses(&mut rng);
+        let body = Body::default();
+        for fill in [Fill::RobotHeight, Fill::Min, Fill::Value(0.1)] {
+            let map = rough_map(&mut rng, fill);
+            let (lo, hi) = map.height_range();
+            let g = [-0.1f32, 0.3, lo, hi]
+                .map(|z| steepest(&map, map.fill_value(z)))
+                .into_iter()
+                .fold(0.0, f32::max);
+            let bound = 2.5 * DELTA * g + 4.0 * f32::EPSILON * hi.abs().max(lo.abs());
+            assert!(
+                bound < 1e-5,
+                "{fill:?}: steepest {g} m/m bounds the error by {bound:e}"
+            );
+            let want: Vec<f64> = poses
+                .iter()
+                .map(|p| f64::from(protrusion(&map, p, &body)))
+                .collect();
+            let gmap = GpuMap::new(&gpu, &map).unwrap();
+            let pose_buf = gpu.upload("poses", bytemuck::cast_slice(&poses)).unwrap();
+            // Every other slot of the output, the others left as they were.
+            let out = gpu
+                .upload("clearance", &vec![f32::NAN; 2 * poses.len() + 1])
+                .unwrap();
+            let ops = PatchOperands {
+                map: &gmap,
+                poses: &pose_buf,
+                out: &out,
+            };
+            let mut cache = BindCache::default();
+            let mut uniforms = Uniforms::new(&gpu, 1).unwrap();
+            let mut rec = Recorder::new(&gpu, &mut cache, &mut uniforms);
+            let layout = (
+                Strided::packed(POSE_VALUES),
+                Strided {
+                    offset: 1,
+                    stride: 2,
+                },
+            );
+            kernel
+                .record_clearance(&mut rec, ops, (poses.len(), &body), layout)
+                .unwrap();
+            rec.submit_and_wait().unwrap();
+            let all = gpu.read(&out, 2 * poses.len() + 1).unwrap();
+            assert!(
+                all.iter().step_by(2).all(|v| v.is_nan()),
+                "{fill:?}: wrote between"
+            );
+            let got: Vec<f32> = all[1..].iter().step_by(2).copied().collect();
+            assert_close(&format!("clearance, {fill:?}"), &got, &want, 1e-6, 1e-5);
+            // The map holds rocks up to 0.3 m: some poses have one under the chassis.
+            assert!(
+                want.iter().any(|&v| v > 0.05),
+                "{fill:?}: no rock under any pose"
+            );
+        }
+        let bad = Body {
+            track: 0.0,
+            ..Body::default()
+        };
+        let map = rough_map(&mut rng, Fill::Min);
+        let gmap = GpuMap::new(&gpu, &map).unwrap();
+        let pose_buf = gpu.upload("poses", bytemuck::cast_slice(&poses)).unwrap();
+        let out = gpu.zeroed("clearance", 4).unwrap();
+        let ops = PatchOperands {
+            map: &gmap,
+            poses: &pose_buf,
+            out: &out,
+        };
+        let mut cache = BindCache::default();
+        let mut uniforms = Uniforms::new(&gpu, 1).unwrap();
+        let mut rec = Recorder::new(&gpu, &mut cache, &mut uniforms);
+        let packed = (Strided::packed(POSE_VALUES), Strided::packed(1));
+        let e = kernel
+            .record_clearance(&mut rec, ops, (2, &bad), packed)
+            .unwrap_err();
+        assert!(e.to_string().contains("body"), "{e}");
+        // Five outputs do not fit a buffer of four.
+        let e = kernel
+            .record_clearance(&mut rec, ops, (5, &Body::default()), packed)
+            .unwrap_err();
+        assert!(e.to_string().contains("do not fit"), "{e}");
     }
 
     #[test]

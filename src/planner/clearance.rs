@@ -1,0 +1,173 @@
+//! How far the terrain under a pose rises into the chassis: the highest ground above the plane
+//! the four wheels stand on, over a grid of points under the chassis box. A pose whose
+//! protrusion exceeds the chassis' ground clearance high-centres the vehicle (or drives its
+//! nose into a rock face); the cost's clearance term ([`crate::planner::CostWeights`]) charges
+//! for it. `shaders/clearance.wgsl` is the GPU twin, with the same operations in the same
+//! order (rotation by [`sincos`], bilinear lookups, then the plane).
+
+use crate::planner::patch::sincos;
+use crate::planner::pose::Pose;
+use crate::planner::terrain::ElevationMap;
+
+/// Sample points along the chassis (front to back).
+pub const ALONG: usize = 7;
+/// Sample points across the chassis.
+pub const ACROSS: usize = 5;
+
+/// The vehicle's footprint: the chassis box and where the wheels touch the ground (m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Body {
+    /// Chassis length (default 0.50 m, the simulator's crawler).
+    pub length: f32,
+    /// Chassis width (default 0.30 m).
+    pub width: f32,
+    /// Front to rear axle (default 0.34 m).
+    pub wheelbase: f32,
+    /// Left to right wheel centres (default 0.38 m).
+    pub track: f32,
+}
+
+impl Default for Body {
+    /// The simulator's rock crawler (`sim::VehicleParams::default()`).
+    fn default() -> Self {
+        Body {
+            length: 0.50,
+            width: 0.30,
+            wheelbase: 0.34,
+            track: 0.38,
+        }
+    }
+}
+
+impl Body {
+    /// Whether every dimension is finite and positive.
+    pub fn is_valid(&self) -> bool {
+        [self.length, self.width, self.wheelbase, self.track]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0)
+    }
+}
+
+/// The highest terrain above the wheels' plane at a point under the chassis of `pose` (m;
+/// negative where all of it lies below the plane). The plane interpolates the terrain heights
+/// under the four wheel centres bilinearly; heights come from
+/// [`ElevationMap::height_at`] (unknown ground reads the map's fill).
+pub fn protrusion(map: &ElevationMap, pose: &Pose, body: &Body) -> f32 {
+    let g = Grid::of(body);
+    let (s, c) = sincos(pose.yaw);
+    let height = |u: f32, v: f32| {
+        let x = pose.x + u * c - v * s;
+        let y = pose.y + u * s + v * c;
+        map.height_at(x, y, pose.z)
+    };
+    let (a, b) = (g.half_wheelbase, g.half_track);
+    // Front left, front right, rear left, rear right.
+    let (fl, fr, rl, rr) = (height(a, b), height(a, -b), height(-a, b), height(-a, -b));
+    let mut highest = f32::NEG_INFINITY;
+    for i in 0..ALONG {
+        let u = g.half_length - i as f32 * g.step_length;
+        let tu = (u + a) / (2.0 * a);
+        let left = rl + (fl - rl) * tu;
+        let right = rr + (fr - rr) * tu;
+        for j in 0..ACROSS {
+            let v = g.half_width - j as f32 * g.step_width;
+            let tv = (v + b) / (2.0 * b);
+            let plane = right + (left - right) * tv;
+            highest = highest.max(height(u, v) - plane);
+        }
+    }
+    highest
+}
+
+/// The sample grid of a body: what the CPU and the GPU kernel both start from.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Grid {
+    pub half_length: f32,
+    pub step_length: f32,
+    pub half_width: f32,
+    pub step_width: f32,
+    pub half_wheelbase: f32,
+    pub half_track: f32,
+}
+
+impl Grid {
+    pub(crate) fn of(body: &Body) -> Grid {
+        Grid {
+            half_length: 0.5 * body.length,
+            step_length: body.length / (ALONG - 1) as f32,
+            half_width: 0.5 * body.width,
+            step_width: body.width / (ACROSS - 1) as f32,
+            half_wheelbase: 0.5 * body.wheelbase,
+            half_track: 0.5 * body.track,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planner::Fill;
+
+    fn pose(x: f32, y: f32, yaw: f32) -> Pose {
+        Pose {
+            x,
+            y,
+            z: 0.1,
+            roll: 0.0,
+            pitch: 0.0,
+            yaw,
+        }
+    }
+
+    /// A 4 × 4 m map at 0.02 m with `h(x, y)`.
+    fn map(h: impl Fn(f32, f32) -> f32) -> ElevationMap {
+        let (res, n) = (0.02, 201);
+        let heights = (0..n)
+            .flat_map(|r| (0..n).map(move |c| (c as f32 * res - 2.0, r as f32 * res - 2.0)))
+            .map(|(x, y)| h(x, y))
+            .collect();
+        ElevationMap::new(res, [-2.0, -2.0], n, n, heights, Fill::Min).unwrap()
+    }
+
+    #[test]
+    fn a_plane_protrudes_nowhere() {
+        let m = map(|x, y| 0.2 * x - 0.1 * y + 0.05);
+        for yaw in [0.0, 0.7, -2.5] {
+            let p = protrusion(&m, &pose(0.3, -0.2, yaw), &Body::default());
+            assert!(p.abs() < 1e-5, "yaw {yaw}: {p}");
+        }
+    }
+
+    #[test]
+    fn a_rock_under_the_chassis_protrudes_by_its_height() {
+        // A 0.12 m block 0.1 m across under the middle of the chassis, clear of the wheels.
+        let m = map(|x, y| {
+            if x.abs() < 0.05 && y.abs() < 0.05 {
+                0.12
+            } else {
+                0.0
+            }
+        });
+        let body = Body::default();
+        let p = protrusion(&m, &pose(0.0, 0.0, 0.0), &body);
+        assert!((p - 0.12).abs() < 1e-6, "{p}");
+        // Turned a quarter, the block is still under the chassis' centre line.
+        let p = protrusion(&m, &pose(0.0, 0.0, std::f32::consts::FRAC_PI_2), &body);
+        assert!((p - 0.12).abs() < 1e-6, "{p}");
+        // Beside the chassis it is not under it.
+        let p = protrusion(&m, &pose(0.0, 0.6, 0.0), &body);
+        assert!(p.abs() < 1e-6, "{p}");
+    }
+
+    #[test]
+    fn a_rock_face_ahead_of_the_front_axle_protrudes_at_the_nose() {
+        // A step up 0.1 m starting 0.2 m ahead of the centre: past the front wheels (0.17 m),
+        // under the nose (0.25 m).
+        let m = map(|x, _| if x > 0.2 { 0.1 } else { 0.0 });
+        let p = protrusion(&m, &pose(0.0, 0.0, 0.0), &Body::default());
+        assert!((p - 0.1).abs() < 1e-6, "{p}");
+        // Driving away from it, nothing protrudes.
+        let p = protrusion(&m, &pose(-0.3, 0.0, 0.0), &Body::default());
+        assert!(p.abs() < 1e-6, "{p}");
+    }
+}
