@@ -167,17 +167,24 @@ def load_episodes(folder: str):
     return eps, stats
 
 
-def windows(eps, t: int, p: int):
-    """Every training sample of every episode: history, futures, targets (physical units)."""
+def windows(eps, t: int, p: int, rest_starts: bool = False):
+    """Every training sample of every episode: history, futures, targets (physical units).
+
+    With `rest_starts`, also the `t` windows whose newest pose is one of the first `t` poses,
+    the steps before pose 0 filled as the planner's `HistoryWindow::at_rest` fills them (the
+    patch at pose 0, no action, no motion): an episode starts at rest, as a trial does, and
+    without them the model never sees a history at rest followed by driving off."""
     cols = {k: [] for k in ("patches", "actions", "poses", "fa", "fp")}
     for e in eps:
         n = len(e["poses"])
         d = deltas(e["poses"])  # d[k] = delta into pose k + 1
-        for i in range(t, n - p):
+        first = 0 if rest_starts else t
+        for i in range(first, n - p):
             hist = range(i - t + 1, i + 1)
-            cols["patches"].append(e["patches"][i - t + 1:i + 1])
-            cols["actions"].append(e["actions"][[j - 1 for j in hist]])
-            cols["poses"].append(d[[j - 1 for j in hist]])
+            cols["patches"].append(e["patches"][[max(j, 0) for j in hist]])
+            cols["actions"].append(np.stack([
+                e["actions"][j - 1] if j > 0 else np.zeros(2, np.float32) for j in hist]))
+            cols["poses"].append(np.stack([d[j - 1] if j > 0 else np.zeros(6) for j in hist]))
             cols["fa"].append(e["actions"][i:i + p])
             cols["fp"].append(d[i:i + p])
     return {k: np.stack(v).astype(np.float32) for k, v in cols.items()}
@@ -259,7 +266,8 @@ def train(args) -> None:
            "pos_encoding": "sinusoidal"}
     t, p = cfg["history_len"], cfg["pred_len"]
     to_t = lambda w: {k: torch.from_numpy(v) for k, v in normalise(w, stats).items()}  # noqa: E731
-    tr, va = to_t(windows(tr_eps, t, p)), to_t(windows(va_eps, t, p))
+    rest = args.rest_starts
+    tr, va = to_t(windows(tr_eps, t, p, rest)), to_t(windows(va_eps, t, p, rest))
     print(f"{len(tr_eps)} training episodes ({tr['patches'].shape[0]} samples), "
           f"{len(va_eps)} validation episodes ({va['patches'].shape[0]} samples) on unseen terrain")
     model = VertiFormer(cfg, dropout=args.dropout, pos_dropout=args.pos_dropout)
@@ -311,7 +319,8 @@ def train(args) -> None:
     meta = metadata(model, stats)
     meta["vertiformer.training"] = json.dumps({
         "steps": step, "epochs_run": len(log["epoch_s"]), "wall_s": time.time() - start,
-        "seed": args.seed, "data": os.path.abspath(args.data), "train_episodes": len(tr_eps),
+        "seed": args.seed, "data": os.path.basename(os.path.normpath(args.data)),
+        "train_episodes": len(tr_eps),
         "val_episodes": len(va_eps), "val_terrains": sorted({e["terrain"] for e in va_eps}),
         "task_probs": args.task_probs, "dropout": args.dropout, "lr": args.lr,
     })
@@ -364,6 +373,8 @@ def main() -> None:
     t.add_argument("--val-share", type=float, default=0.15, help="share of terrains held out")
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--max-minutes", type=float, default=45.0)
+    t.add_argument("--rest-starts", action=argparse.BooleanOptionalAction, default=True,
+                   help="also train on the windows of each episode's start, padded at rest")
     args = ap.parse_args()
     {"check-reference": check_reference, "export-parity": export_parity, "train": train}[args.cmd](args)
 

@@ -1,7 +1,9 @@
 //! The demonstration policy of `collect`: a seeded stand-in for the paper's teleoperated
 //! driving. Mostly goal-seeking towards random waypoints (varied routes), with smooth random
 //! throttle and steering perturbations and occasional manoeuvres (reversing, hard turns at full
-//! lock, pauses), so that the data holds stalls, large roll and some rollovers.
+//! lock, pauses), so that the data holds stalls, large roll and some rollovers; and, like a
+//! driver, it backs off a rock it has stalled against and tries another way, so that the data
+//! also holds recoveries (rather than stalls that run into the stuck rule and end the episode).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -37,6 +39,12 @@ pub struct PolicyParams {
     pub waypoint_tolerance: f32,
     /// Steps before an unreached waypoint is given up for a new one (default 45, 15 s).
     pub waypoint_patience: usize,
+    /// Steps of commanded driving with less than `stall_distance` of progress that count as a
+    /// stall, after which the policy reverses for 2 to 5 steps, turning, and picks a new
+    /// waypoint (default 3, 1 s; 0: never).
+    pub stall_steps: usize,
+    /// Planar progress over `stall_steps` below which the vehicle is stalled (m; default 0.05).
+    pub stall_distance: f32,
 }
 
 impl Default for PolicyParams {
@@ -52,6 +60,8 @@ impl Default for PolicyParams {
             manoeuvre_rate: 0.06,
             waypoint_tolerance: 0.3,
             waypoint_patience: 45,
+            stall_steps: 3,
+            stall_distance: 0.05,
         }
     }
 }
@@ -75,6 +85,9 @@ pub struct DemoPolicy {
     waypoint_age: usize,
     noise: [f32; 2],
     manoeuvre: Option<Manoeuvre>,
+    /// Where each of the last `stall_steps` commands was given and its linear speed, newest
+    /// last.
+    recent: std::collections::VecDeque<([f32; 2], f32)>,
 }
 
 impl DemoPolicy {
@@ -92,6 +105,7 @@ impl DemoPolicy {
             waypoint_age: 0,
             noise: [0.0, 0.0],
             manoeuvre: None,
+            recent: std::collections::VecDeque::new(),
         };
         policy.waypoint = policy.draw_waypoint();
         policy
@@ -116,7 +130,44 @@ impl DemoPolicy {
 
     /// The command `[linear m/s, angular rad/s]` at `pose`, advancing the policy by one step.
     pub fn action(&mut self, pose: &Pose) -> [f32; 2] {
+        let u = self.decide(pose);
+        if self.params.stall_steps > 0 {
+            self.recent.push_back(([pose.x, pose.y], u[0]));
+            if self.recent.len() > self.params.stall_steps {
+                self.recent.pop_front();
+            }
+        }
+        u
+    }
+
+    /// The direction of travel (±1) of the last `stall_steps` commands when they all drove
+    /// the same way (|linear| ≥ 0.1 m/s) and moved the vehicle less than `stall_distance`.
+    fn stalled(&self, pose: &Pose) -> Option<f32> {
         let p = self.params;
+        let ([x, y], first) = *self.recent.front()?;
+        let same = |&(_, v): &([f32; 2], f32)| v.abs() >= 0.1 && v.signum() == first.signum();
+        let stuck = self.recent.len() == p.stall_steps
+            && self.recent.iter().all(same)
+            && (pose.x - x).hypot(pose.y - y) < p.stall_distance;
+        stuck.then_some(first.signum())
+    }
+
+    fn decide(&mut self, pose: &Pose) -> [f32; 2] {
+        let p = self.params;
+        if let Some(direction) = self.stalled(pose) {
+            // Back off (or, stalled reversing, pull forward) turning, and look for another way.
+            let side = if self.rng.random::<bool>() { 1.0 } else { -1.0 };
+            self.manoeuvre = Some(Manoeuvre {
+                command: [
+                    -direction * self.rng.random_range(0.25..0.5),
+                    side * self.rng.random_range(0.5..=1.0) * p.max_angular,
+                ],
+                steps: self.rng.random_range(2..=5),
+            });
+            self.waypoint = self.draw_waypoint();
+            self.waypoint_age = 0;
+            self.recent.clear();
+        }
         let (dx, dy) = (self.waypoint[0] - pose.x, self.waypoint[1] - pose.y);
         self.waypoint_age += 1;
         if dx.hypot(dy) < p.waypoint_tolerance || self.waypoint_age > p.waypoint_patience {
@@ -200,9 +251,14 @@ mod tests {
     #[test]
     fn the_same_seed_gives_the_same_commands_and_commands_stay_bounded() {
         let area = [-1.0, -1.0, 1.0, 1.0];
-        let mut a = DemoPolicy::new(PolicyParams::default(), area, 5);
-        let mut b = DemoPolicy::new(PolicyParams::default(), area, 5);
-        let mut c = DemoPolicy::new(PolicyParams::default(), area, 6);
+        // A pose that never changes would be a stall: recovery off here (tested below).
+        let params = PolicyParams {
+            stall_steps: 0,
+            ..PolicyParams::default()
+        };
+        let mut a = DemoPolicy::new(params, area, 5);
+        let mut b = DemoPolicy::new(params, area, 5);
+        let mut c = DemoPolicy::new(params, area, 6);
         let pose = Pose::planar(0.0, 0.0, 0.0, 0.3);
         let (mut reversed, mut differs) = (0, false);
         for _ in 0..600 {
@@ -232,5 +288,36 @@ mod tests {
         assert!(u[0] > 0.0 && u[1] > 0.0, "{u:?}");
         let u = p.action(&Pose::planar(0.0, 2.0, 0.0, 0.0));
         assert!(u[1] < 0.0, "{u:?}");
+    }
+
+    #[test]
+    fn it_backs_off_a_stall_and_pulls_forward_from_a_stalled_reverse() {
+        let params = PolicyParams {
+            manoeuvre_rate: 0.0,
+            speed_noise: 0.0,
+            turn_noise: 0.0,
+            ..PolicyParams::default()
+        };
+        let mut p = DemoPolicy::new(params, [-5.0, -5.0, 5.0, 5.0], 1);
+        // Moving freely: no recovery.
+        for k in 0..10 {
+            let u = p.action(&Pose::planar(0.2 * k as f32, 0.0, 0.0, 0.0));
+            assert!(u[0] > 0.0, "step {k}: {u:?}");
+        }
+        // Against a rock: three forward commands without progress, then reversing.
+        let rock = Pose::planar(2.0, 0.0, 0.0, 0.0);
+        let forward: Vec<[f32; 2]> = (0..3).map(|_| p.action(&rock)).collect();
+        assert!(forward.iter().all(|u| u[0] > 0.1), "{forward:?}");
+        let back = p.action(&rock);
+        assert!(back[0] <= -0.25 && back[1] != 0.0, "{back:?}");
+        // Stalled reversing too (the rear against something): it pulls forward.
+        let mut u = back;
+        for _ in 0..8 {
+            u = p.action(&rock);
+            if u[0] > 0.0 {
+                break;
+            }
+        }
+        assert!(u[0] > 0.0, "{u:?}");
     }
 }
