@@ -168,6 +168,8 @@ fn bad_arguments_are_clear_errors() {
         (vec!["--terrain", "/no/such/world9.json"], "world9.json"),
         (vec!["--shard", "2/2"], "--shard"),
         (vec!["--trials", "0"], "--trials"),
+        (vec!["--max-step", "0"], "--max-step"),
+        (vec!["--max-slope", "nan"], "--max-slope"),
     ] {
         let out = bin().arg("eval").args(&args).output().unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);

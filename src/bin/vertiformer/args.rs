@@ -3,6 +3,7 @@
 //! clap with an error naming the option, before anything runs.
 
 use vertiformer::planner::MppiParams;
+use vertiformer::planner::global::Traversability;
 
 /// The MPPI options `plan` and `eval` share.
 #[derive(clap::Args)]
@@ -22,6 +23,29 @@ impl MppiTuning {
             lambda: self.lambda,
             u_min: [self.min_speed, params.u_min[1]],
             ..params
+        }
+    }
+}
+
+/// The global planner's limits (the A* path of IKD, BC and pure pursuit) `plan` and `eval`
+/// share.
+#[derive(clap::Args)]
+pub struct GlobalLimits {
+    /// IKD/BC/pursuit global planner: highest traversable step under the footprint (m).
+    #[arg(long, default_value_t = Traversability::default().max_step, value_parser = positive, allow_hyphen_values = true)]
+    max_step: f32,
+    /// IKD/BC/pursuit global planner: steepest traversable slope (rad).
+    #[arg(long, default_value_t = Traversability::default().max_slope, value_parser = positive, allow_hyphen_values = true)]
+    max_slope: f32,
+}
+
+impl GlobalLimits {
+    /// The default traversability model with these limits.
+    pub fn traversability(&self) -> Traversability {
+        Traversability {
+            max_step: self.max_step,
+            max_slope: self.max_slope,
+            ..Traversability::default()
         }
     }
 }

@@ -52,6 +52,9 @@ pub struct EvalArgs {
     /// MPPI's temperature and speed floor.
     #[command(flatten)]
     tuning: args::MppiTuning,
+    /// The global planner's limits (ikd, bc, pursuit).
+    #[command(flatten)]
+    limits: args::GlobalLimits,
     /// Simulated time limit per trial (s).
     #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
     time_limit: f32,
@@ -133,6 +136,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             samples: a.samples,
             ..a.tuning.apply(MppiParams::default())
         },
+        traversability: a.limits.traversability(),
         ..ControllerSettings::default()
     };
     if let Some(dir) = &a.out {

@@ -8,7 +8,6 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use vertiformer::planner::cycle::Residency;
 use vertiformer::planner::drive::{Driver, Mode, Step};
-use vertiformer::planner::global::Traversability;
 use vertiformer::planner::render::{Scene, picture_size, render, save_png};
 use vertiformer::planner::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, DEFAULT_WORLD, PAIR_MARGIN, Terrain, TerrainOptions,
@@ -119,12 +118,9 @@ pub struct PlanArgs {
     /// One JSON object per cycle on stdout instead of text.
     #[arg(long)]
     json: bool,
-    /// IKD/BC global planner: highest traversable step under the footprint (m).
-    #[arg(long, default_value_t = Traversability::default().max_step, value_parser = args::positive, allow_hyphen_values = true)]
-    max_step: f32,
-    /// IKD/BC global planner: steepest traversable slope (rad).
-    #[arg(long, default_value_t = Traversability::default().max_slope, value_parser = args::positive, allow_hyphen_values = true)]
-    max_slope: f32,
+    /// The IKD/BC global planner's limits.
+    #[command(flatten)]
+    limits: args::GlobalLimits,
     /// Per-step pose delta scale `dx,dy,dz,droll,dpitch,dyaw` (overrides the checkpoint's
     /// `pose_diff_max`). Default: the checkpoint's statistics; for the bundled checkpoint,
     /// which has none, a robot-sized demo scale.
@@ -333,11 +329,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         goal,
         params,
         Cost::default(),
-        &Traversability {
-            max_step: args.max_step,
-            max_slope: args.max_slope,
-            ..Traversability::default()
-        },
+        &args.limits.traversability(),
         0.5 / 3.0,
         args.residency,
     )?;
