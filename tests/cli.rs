@@ -202,3 +202,22 @@ fn bad_checkpoint_fails_with_a_clear_message() {
         "{stderr}"
     );
 }
+
+/// `vertiformer info | head -1`: the reader goes away, and the program ends quietly with the
+/// broken-pipe status instead of a panic.
+#[cfg(unix)]
+#[test]
+fn a_closed_stdout_ends_quietly() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = bin()
+        .args(["info", "--weights"])
+        .arg(fixture("official_small_weights.safetensors"))
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(141), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}

@@ -152,8 +152,32 @@ fn quiet_mesa() {
     }
 }
 
+/// Exit status of a program whose output pipe was closed (128 + SIGPIPE, what a shell reports
+/// for a Unix tool killed by the signal).
+const BROKEN_PIPE_EXIT: i32 = 141;
+
+/// A closed stdout (`vertiformer info | head -3`) ends the program quietly with
+/// [`BROKEN_PIPE_EXIT`], as Unix tools end, instead of with `println!`'s panic: Rust ignores
+/// SIGPIPE, so the write fails and `println!` panics with "failed printing to stdout".
+fn quiet_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let payload = info.payload();
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if message.starts_with("failed printing to stdout") && message.contains("Broken pipe") {
+            std::process::exit(BROKEN_PIPE_EXIT);
+        }
+        default(info);
+    }));
+}
+
 fn main() -> ExitCode {
     quiet_mesa();
+    quiet_broken_pipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Infer {
