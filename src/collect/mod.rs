@@ -355,11 +355,9 @@ fn run_episode(opts: &CollectOptions, k: u64) -> Result<Option<Episode>> {
     let duration = rng.random_range(lo..=hi);
     let policy_seed = rng.random::<u64>();
     let mut policy = DemoPolicy::new(opts.policy, waypoints, policy_seed);
-    // No goal: the corner of the map, with a tolerance no robot centre can meet.
     let rules = EventRules {
-        goal_tolerance: f32::MIN_POSITIVE,
         time_limit: duration,
-        ..EventRules::new([x0, y0])
+        ..EventRules::without_goal()
     };
     let mut monitor = EventMonitor::new(rules, &map)?;
     let spec = PatchSpec::new(opts.patch_size);

@@ -5,7 +5,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use crate::engine::Engine;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::eval::controller::{Controller, ControllerKind, ControllerSettings};
 use crate::planner::{
     DeltaFrame, ElevationMap, HistoryWindow, PatchSpec, Pose, RobotState, cut_patch,
@@ -61,7 +61,9 @@ pub fn run_trial(
     settings: &ControllerSettings,
     rules: &EventRules,
 ) -> Result<TrialResult> {
-    let goal = rules.goal;
+    let goal = rules
+        .goal
+        .ok_or_else(|| Error::input("rules.goal", "a trial drives to a goal: none given"))?;
     let yaw = (goal[1] - start[1]).atan2(goal[0] - start[0]);
     let mut sim = Simulator::new(
         map.clone(),
@@ -242,6 +244,23 @@ mod tests {
         assert!(r.success && r.time > 2.0 && r.time < 10.0, "{r:?}");
         assert!(r.roll_max < 0.05 && r.pitch_max < 0.05, "{r:?}");
         assert_eq!(r.driven.len(), r.steps + 1);
+    }
+
+    #[test]
+    fn a_trial_without_a_goal_is_an_error() {
+        let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
+        let e = run_trial(
+            "flat",
+            0,
+            &map,
+            [-0.8, -0.6],
+            ControllerKind::Pursuit,
+            None,
+            &ControllerSettings::default(),
+            &EventRules::without_goal(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("rules.goal"), "{e}");
     }
 
     #[test]

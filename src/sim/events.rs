@@ -48,8 +48,9 @@ impl std::fmt::Display for Event {
 /// The rules of [`EventMonitor`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct EventRules {
-    /// Goal `(x, y)` in the map frame (m).
-    pub goal: [f32; 2],
+    /// Goal `(x, y)` in the map frame (m); `None` for a run without one (collecting data), which
+    /// no [`Event::Goal`] ends.
+    pub goal: Option<[f32; 2]>,
     /// Planar distance from the goal that counts as reached (default 0.2 m).
     pub goal_tolerance: f32,
     /// Largest |roll| and |pitch| before a rollover (default 1.2 rad, 69°: past the default
@@ -66,10 +67,18 @@ pub struct EventRules {
 }
 
 impl EventRules {
+    /// The default rules of a run without a goal.
+    pub fn without_goal() -> EventRules {
+        EventRules {
+            goal: None,
+            ..EventRules::new([0.0, 0.0])
+        }
+    }
+
     /// The default rules for a goal at `goal`.
     pub fn new(goal: [f32; 2]) -> EventRules {
         EventRules {
-            goal,
+            goal: Some(goal),
             goal_tolerance: 0.2,
             rollover_angle: 1.2,
             stuck_window: 15,
@@ -101,7 +110,9 @@ impl EventMonitor {
     /// A monitor for runs on `map`. Errors name the field: a goal off the map, a tolerance,
     /// angle, progress or time limit that is not positive and finite, a zero window.
     pub fn new(rules: EventRules, map: &ElevationMap) -> Result<EventMonitor> {
-        map.check_contains("rules.goal", rules.goal[0], rules.goal[1])?;
+        if let Some([x, y]) = rules.goal {
+            map.check_contains("rules.goal", x, y)?;
+        }
         for (name, v) in [
             ("goal_tolerance", rules.goal_tolerance),
             ("rollover_angle", rules.rollover_angle),
@@ -155,7 +166,9 @@ impl EventMonitor {
         {
             return Some(Event::Rollover);
         }
-        if (p.x - r.goal[0]).hypot(p.y - r.goal[1]) <= r.goal_tolerance {
+        if let Some([gx, gy]) = r.goal
+            && (p.x - gx).hypot(p.y - gy) <= r.goal_tolerance
+        {
             return Some(Event::Goal);
         }
         if self.trail.len() > r.stuck_window {
@@ -208,5 +221,28 @@ mod tests {
         };
         let e = EventMonitor::new(rules, &map).unwrap_err();
         assert!(e.to_string().contains("rules.stuck_window"), "{e}");
+    }
+
+    #[test]
+    fn a_run_without_a_goal_ends_by_the_other_rules_only() {
+        let map = ElevationMap::flat(0.1, [0.0, 0.0], 11, 11, 0.0).unwrap();
+        let mut rules = EventRules::without_goal();
+        rules.stuck_window = 3;
+        let mut m = EventMonitor::new(rules, &map).unwrap();
+        let at = |x: f32, time: f32| SimState {
+            pose: crate::planner::Pose::planar(x, 0.5, 0.1, 0.0),
+            linvel: [0.0; 3],
+            angvel: [0.0; 3],
+            wheel_contacts: [true; 4],
+            chassis_contact: false,
+            time,
+        };
+        // Driving across the map: nothing fires, wherever a goal might have been.
+        for k in 0..5 {
+            assert_eq!(m.check(&at(0.1 + 0.2 * k as f32, k as f32 / 3.0)), None);
+        }
+        // Standing still: stuck, as with a goal.
+        let events: Vec<_> = (0..4).map(|k| m.check(&at(0.9, 2.0 + k as f32))).collect();
+        assert_eq!(events.last(), Some(&Some(Event::Stuck)), "{events:?}");
     }
 }

@@ -155,7 +155,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     }
     let rules = EventRules {
         time_limit: a.time_limit,
-        ..EventRules::new([0.0, 0.0])
+        ..EventRules::without_goal()
     };
     let mut results: Vec<TrialResult> = Vec::new();
     for (j, &(ti, pi, pair, kind)) in jobs.iter().enumerate() {
@@ -173,7 +173,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             ..settings.clone()
         };
         let trial_rules = EventRules {
-            goal: pair.1,
+            goal: Some(pair.1),
             ..rules.clone()
         };
         let r = run_trial(id, pi, map, pair.0, kind, engine.as_ref(), &s, &trial_rules)
