@@ -40,8 +40,8 @@ pub struct PolicyParams {
     /// Steps before an unreached waypoint is given up for a new one (default 45, 15 s).
     pub waypoint_patience: usize,
     /// Steps of commanded driving with less than `stall_distance` of progress that count as a
-    /// stall, after which the policy reverses for 2 to 5 steps, turning, and picks a new
-    /// waypoint (default 3, 1 s; 0: never).
+    /// stall, after which the policy backs off for 2 to 5 steps, turning (reversing, or pulling
+    /// forward when it stalled reversing), and picks a new waypoint (default 3, 1 s; 0: never).
     pub stall_steps: usize,
     /// Planar progress over `stall_steps` below which the vehicle is stalled (m; default 0.05).
     pub stall_distance: f32,

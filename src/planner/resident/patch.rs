@@ -220,6 +220,68 @@ fn max_binding(gpu: &Gpu) -> u64 {
     l.max_storage_buffer_binding_size.min(l.max_buffer_size)
 }
 
+/// `v` as a u32 for the uniform of `kernel`.
+fn u32_of(kernel: &str, v: usize) -> Result<u32> {
+    u32::try_from(v).map_err(|_| backend_error(format!("{kernel}: too many values for u32")))
+}
+
+/// The uniform of a dispatch of `kernel` over `batch ≥ 1` poses laid out as `poses`, writing
+/// `width` values per pose laid out as `out`, and its workgroups for `invocations`
+/// invocations, after checking the layout against the buffers and the device: the map's grid
+/// and fill, the layout and `grid_x` set, the kernel's own fields zero.
+fn checked_params(
+    rec: &Recorder<'_>,
+    ops: PatchOperands<'_>,
+    kernel: &str,
+    (batch, width, poses, out): (usize, usize, Strided, Strided),
+    invocations: usize,
+) -> Result<(Params, [u32; 3])> {
+    let len = |b: &wgpu::Buffer| b.size() as usize / 4;
+    if poses.stride < POSE_VALUES || out.stride < width {
+        return Err(backend_error(format!(
+            "{kernel}: strides below a pose (6) or an output row ({width}): poses {poses:?}, \
+             out {out:?}"
+        )));
+    }
+    if len(ops.poses) < poses.end(batch, POSE_VALUES) || len(ops.out) < out.end(batch, width) {
+        return Err(backend_error(format!(
+            "{kernel}: {batch} poses at {poses:?} into {out:?} do not fit the buffers (poses \
+             hold {}, out {} values)",
+            len(ops.poses),
+            len(ops.out)
+        )));
+    }
+    if ops.out == ops.poses || ops.out == &ops.map.heights {
+        return Err(backend_error(format!(
+            "{kernel}: the output buffer is also an input"
+        )));
+    }
+    let limit = max_binding(rec.gpu());
+    if ops.poses.size().max(ops.out.size()) > limit {
+        return Err(backend_error(format!(
+            "{kernel}: a buffer exceeds the adapter's {limit}-byte storage binding"
+        )));
+    }
+    let groups = grid(u32_of(kernel, invocations)?.div_ceil(WG));
+    let m = ops.map;
+    let params = Params {
+        count: u32_of(kernel, batch)?,
+        rows: m.rows,
+        cols: m.cols,
+        pose_off: u32_of(kernel, poses.offset)?,
+        pose_stride: u32_of(kernel, poses.stride)?,
+        out_off: u32_of(kernel, out.offset)?,
+        out_stride: u32_of(kernel, out.stride)?,
+        origin: m.origin,
+        resolution: m.resolution,
+        fill_robot: m.fill.is_none().into(),
+        fill: m.fill.unwrap_or(0.0),
+        grid_x: groups[0],
+        ..Params::zeroed()
+    };
+    Ok((params, groups))
+}
+
 impl Patches {
     /// Compiles the kernel after checking the device's compute limits against its needs (64
     /// invocations per workgroup, 3 storage buffers).
@@ -266,69 +328,16 @@ impl Patches {
             return Ok(());
         }
         let n = s.spec.values();
-        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
-        if s.poses.stride < POSE_VALUES || s.out.stride < n {
-            return Err(backend_error(format!(
-                "cut_patches: strides below a pose (6) or a patch ({n}) in {s:?}"
-            )));
-        }
-        if len(ops.poses) < s.poses.end(s.batch, POSE_VALUES)
-            || len(ops.out) < s.out.end(s.batch, n)
-        {
-            return Err(backend_error(format!(
-                "cut_patches: a buffer is too small for {s:?} (poses hold {}, out {} values)",
-                len(ops.poses),
-                len(ops.out)
-            )));
-        }
-        if ops.out == ops.poses || ops.out == &ops.map.heights {
-            return Err(backend_error(
-                "cut_patches: the output buffer is also an input",
-            ));
-        }
-        let limit = max_binding(rec.gpu());
-        if ops.poses.size().max(ops.out.size()) > limit {
-            return Err(backend_error(format!(
-                "cut_patches: a buffer exceeds the adapter's {limit}-byte storage binding"
-            )));
-        }
-        let u32_of = |v: usize| {
-            u32::try_from(v).map_err(|_| backend_error("cut_patches: too many values for u32"))
-        };
-        let samples = u32_of(s.batch * n)?;
-        let groups = grid(samples.div_ceil(WG));
+        let layout = (s.batch, n, s.poses, s.out);
+        let (mut params, groups) = checked_params(rec, ops, "cut_patches", layout, s.batch * n)?;
         let (half_length, step_length) = half_and_step(s.spec.length, s.spec.size);
         let (half_width, step_width) = half_and_step(s.spec.width, s.spec.size);
-        let m = ops.map;
-        let params = Params {
-            count: u32_of(s.batch)?,
-            size: u32_of(s.spec.size)?,
-            rows: m.rows,
-            cols: m.cols,
-            pose_off: u32_of(s.poses.offset)?,
-            pose_stride: u32_of(s.poses.stride)?,
-            out_off: u32_of(s.out.offset)?,
-            out_stride: u32_of(s.out.stride)?,
-            origin: m.origin,
-            resolution: m.resolution,
-            fill_robot: m.fill.is_none().into(),
-            fill: m.fill.unwrap_or(0.0),
-            half_length,
-            step_length,
-            half_width,
-            step_width,
-            clip: s.spec.clip,
-            grid_x: groups[0],
-            half_wheelbase: 0.0,
-            half_track: 0.0,
-            _pad: [0; 3],
-        };
-        rec.dispatch(
-            &self.kernel,
-            bytemuck::bytes_of(&params),
-            &[&m.heights, ops.poses, ops.out],
-            groups,
-        )
+        params.size = u32_of("cut_patches", s.spec.size)?;
+        (params.half_length, params.step_length) = (half_length, step_length);
+        (params.half_width, params.step_width) = (half_width, step_width);
+        params.clip = s.spec.clip;
+        let buffers = [&ops.map.heights, ops.poses, ops.out];
+        rec.dispatch(&self.kernel, bytemuck::bytes_of(&params), &buffers, groups)
     }
 
     /// Records the chassis clearance of `batch` poses (laid out as `poses` says) into one
@@ -350,64 +359,17 @@ impl Patches {
         if batch == 0 {
             return Ok(());
         }
-        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
-        if poses.stride < POSE_VALUES
-            || out.stride < 1
-            || len(ops.poses) < poses.end(batch, POSE_VALUES)
-            || len(ops.out) < out.end(batch, 1)
-        {
-            return Err(backend_error(format!(
-                "clearance: {batch} poses at {poses:?} into {out:?} do not fit the buffers \
-                 ({} and {} values)",
-                len(ops.poses),
-                len(ops.out)
-            )));
-        }
-        if ops.out == ops.poses || ops.out == &ops.map.heights {
-            return Err(backend_error(
-                "clearance: the output buffer is also an input",
-            ));
-        }
-        let limit = max_binding(rec.gpu());
-        if ops.poses.size().max(ops.out.size()) > limit {
-            return Err(backend_error(format!(
-                "clearance: a buffer exceeds the adapter's {limit}-byte storage binding"
-            )));
-        }
-        let u32_of = |v: usize| {
-            u32::try_from(v).map_err(|_| backend_error("clearance: too many values for u32"))
-        };
-        let count = u32_of(batch)?;
-        let groups = grid(count.div_ceil(WG));
+        let layout = (batch, 1, poses, out);
+        let (mut params, groups) = checked_params(rec, ops, "clearance", layout, batch)?;
         let g = Grid::of(body);
-        let m = ops.map;
-        let params = Params {
-            count,
-            size: 0,
-            rows: m.rows,
-            cols: m.cols,
-            pose_off: u32_of(poses.offset)?,
-            pose_stride: u32_of(poses.stride)?,
-            out_off: u32_of(out.offset)?,
-            out_stride: u32_of(out.stride)?,
-            origin: m.origin,
-            resolution: m.resolution,
-            fill_robot: m.fill.is_none().into(),
-            fill: m.fill.unwrap_or(0.0),
-            half_length: g.half_length,
-            step_length: g.step_length,
-            half_width: g.half_width,
-            step_width: g.step_width,
-            clip: 0.0,
-            grid_x: groups[0],
-            half_wheelbase: g.half_wheelbase,
-            half_track: g.half_track,
-            _pad: [0; 3],
-        };
+        (params.half_length, params.step_length) = (g.half_length, g.step_length);
+        (params.half_width, params.step_width) = (g.half_width, g.step_width);
+        (params.half_wheelbase, params.half_track) = (g.half_wheelbase, g.half_track);
+        let buffers = [&ops.map.heights, ops.poses, ops.out];
         rec.dispatch(
             &self.clearance,
             bytemuck::bytes_of(&params),
-            &[&m.heights, ops.poses, ops.out],
+            &buffers,
             groups,
         )
     }
