@@ -105,7 +105,12 @@ fn a_minute_of_data_parses_and_repeats_with_its_seed() {
     let rows = v["predictors"].as_array().unwrap();
     assert_eq!(rows.len(), 3);
     for r in rows {
-        for field in ["fkd_error_rate", "fkd_xyz_error", "ikd_action_error"] {
+        for field in [
+            "fkd_error_rate",
+            "fkd_error_rate_rpy",
+            "fkd_xyz_error",
+            "ikd_action_error",
+        ] {
             assert!(r.get(field).is_some(), "{field} in {r}");
         }
         assert!(r["fkd_error_rate"].as_f64().unwrap() > 0.0, "{r}");

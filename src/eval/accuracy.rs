@@ -55,6 +55,10 @@ pub struct Accuracy {
     pub fkd_error_rate: f32,
     /// Its X, Y, Z parts.
     pub fkd_error_rate_xyz: [f32; 3],
+    /// The same relative error of the roll, pitch and yaw deltas (not part of the paper's
+    /// figure; 1.0 is what predicting no change scores). The planner's roll and pitch cost
+    /// terms are only as informative as the first two.
+    pub fkd_error_rate_rpy: [f32; 3],
     /// Mean |predicted − true| X, Y, Z delta over the axes and steps (m).
     pub fkd_xyz_error: f32,
     /// Mean distance between the predicted and true position after the `P` steps (m).
@@ -71,9 +75,9 @@ pub struct Accuracy {
 #[derive(Debug, Clone)]
 struct Tally {
     p: usize,
-    /// Per step and axis: Σ|error|, Σ|true|.
-    err: Vec<[f64; 3]>,
-    truth: Vec<[f64; 3]>,
+    /// Per step and component (x, y, z, roll, pitch, yaw): Σ|error|, Σ|true|.
+    err: Vec<[f64; 6]>,
+    truth: Vec<[f64; 6]>,
     /// Σ final position error.
     final_err: f64,
     /// Σ |action error| per component, and the number of actions.
@@ -86,8 +90,8 @@ impl Tally {
     fn new(p: usize) -> Tally {
         Tally {
             p,
-            err: vec![[0.0; 3]; p],
-            truth: vec![[0.0; 3]; p],
+            err: vec![[0.0; 6]; p],
+            truth: vec![[0.0; 6]; p],
             final_err: 0.0,
             action: [0.0; 2],
             actions: 0,
@@ -102,7 +106,7 @@ impl Tally {
             })
         };
         for k in 0..self.p {
-            for a in 0..3 {
+            for a in 0..6 {
                 self.err[k][a] += f64::from((pred[k][a] - truth[k][a]).abs());
                 self.truth[k][a] += f64::from(truth[k][a].abs());
             }
@@ -121,13 +125,21 @@ impl Tally {
         }
     }
 
+    /// Component `a`'s error rate: per step Σ|error| / Σ|true| (0 / 0 counts as 0), averaged
+    /// over the steps.
+    fn rate_of(&self, a: usize) -> f32 {
+        let per_step: f64 = (0..self.p)
+            .map(|k| self.err[k][a] / self.truth[k][a].max(1e-12))
+            .sum();
+        (per_step / self.p as f64) as f32
+    }
+
     fn rate_xyz(&self) -> [f32; 3] {
-        std::array::from_fn(|a| {
-            let per_step: f64 = (0..self.p)
-                .map(|k| self.err[k][a] / self.truth[k][a].max(1e-12))
-                .sum();
-            (per_step / self.p as f64) as f32
-        })
+        std::array::from_fn(|a| self.rate_of(a))
+    }
+
+    fn rate_rpy(&self) -> [f32; 3] {
+        std::array::from_fn(|a| self.rate_of(3 + a))
     }
 
     fn rate(&self) -> f32 {
@@ -135,7 +147,7 @@ impl Tally {
     }
 
     fn xyz_error(&self) -> f32 {
-        let sum: f64 = self.err.iter().flatten().sum();
+        let sum: f64 = self.err.iter().flat_map(|e| &e[..3]).sum();
         (sum / (3 * self.p * self.samples.max(1)) as f64) as f32
     }
 
@@ -194,6 +206,7 @@ pub fn accuracy(
                 samples: fkd.samples,
                 fkd_error_rate: fkd.rate(),
                 fkd_error_rate_xyz: fkd.rate_xyz(),
+                fkd_error_rate_rpy: fkd.rate_rpy(),
                 fkd_xyz_error: fkd.xyz_error(),
                 fkd_final_position_error: (fkd.final_err / fkd.samples.max(1) as f64) as f32,
                 ikd_action_error: ikd.map(|t| t.action_error()),
@@ -355,16 +368,21 @@ mod tests {
     #[test]
     fn the_error_rate_follows_its_definition() {
         let mut t = Tally::new(1);
-        // Truth x deltas 1 and 3, predictions 2 and 2: Σ|err| = 2, Σ|true| = 4 → 0.5.
+        // Truth x deltas 1 and 3, predictions 2 and 2: Σ|err| = 2, Σ|true| = 4 → 0.5. Pitch:
+        // truth 0.1 and -0.1, predicted 0 (no change) → 1.0. Roll never moves (0 / 0 → 0).
         t.poses(
-            &[[2.0, 1.0, 1.0, 0.0, 0.0, 0.0]],
-            &[[1.0, 1.0, 1.0, 0.0, 0.0, 0.0]],
+            &[[2.0, 1.0, 1.0, 0.0, 0.0, 0.5]],
+            &[[1.0, 1.0, 1.0, 0.0, 0.1, 0.5]],
         );
         t.poses(
-            &[[2.0, 1.0, 1.0, 0.0, 0.0, 0.0]],
-            &[[3.0, 1.0, 1.0, 0.0, 0.0, 0.0]],
+            &[[2.0, 1.0, 1.0, 0.0, 0.0, 0.5]],
+            &[[3.0, 1.0, 1.0, 0.0, -0.1, 0.25]],
         );
         assert_eq!(t.rate_xyz(), [0.5, 0.0, 0.0]);
+        // Yaw: Σ|err| = 0.25, Σ|true| = 0.75.
+        let [roll, pitch, yaw] = t.rate_rpy();
+        assert_eq!((roll, pitch), (0.0, 1.0));
+        assert!((yaw - 1.0 / 3.0).abs() < 1e-7, "{yaw}");
         assert!((t.rate() - 0.5 / 3.0).abs() < 1e-7);
         assert!((t.xyz_error() - 2.0 / 6.0).abs() < 1e-7);
     }

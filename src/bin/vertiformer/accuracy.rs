@@ -58,14 +58,16 @@ fn markdown(rows: &[Accuracy]) -> String {
     let pair = |v: Option<[f32; 2]>| v.map_or("–".into(), |[a, b]| format!("{a:.3} / {b:.3}"));
     let one = |v: Option<f32>| v.map_or("–".into(), |x| format!("{x:.3}"));
     let mut s = String::from(
-        "| predictor | FKD error rate (X, Y, Z) | FKD xyz error (m) | final position (m) | \
-         IKD action error (m/s / rad/s) | BC error rate | BC action error |\n\
-         |---|---|---|---|---|---|---|\n",
+        "| predictor | FKD error rate (X, Y, Z) | roll, pitch, yaw | FKD xyz error (m) | \
+         final position (m) | IKD action error (m/s / rad/s) | BC error rate | BC action error |\n\
+         |---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let [x, y, z] = r.fkd_error_rate_xyz;
+        let [roll, pitch, yaw] = r.fkd_error_rate_rpy;
         s += &format!(
-            "| {} | {:.3} ({x:.3}, {y:.3}, {z:.3}) | {:.4} | {:.4} | {} | {} | {} |\n",
+            "| {} | {:.3} ({x:.3}, {y:.3}, {z:.3}) | {roll:.3}, {pitch:.3}, {yaw:.3} | {:.4} | \
+             {:.4} | {} | {} | {} |\n",
             r.predictor,
             r.fkd_error_rate,
             r.fkd_xyz_error,
