@@ -273,15 +273,20 @@ mod tests {
         assert!(reversed > 10 && reversed < 300, "{reversed}");
     }
 
-    #[test]
-    fn it_heads_for_its_waypoint() {
-        let params = PolicyParams {
+    /// The default policy without perturbations or manoeuvres: every command is the
+    /// goal-seeking (or recovering) one.
+    fn steady() -> PolicyParams {
+        PolicyParams {
             manoeuvre_rate: 0.0,
             speed_noise: 0.0,
             turn_noise: 0.0,
             ..PolicyParams::default()
-        };
-        let mut p = DemoPolicy::new(params, [1.0, 1.0, 1.0, 1.0], 0);
+        }
+    }
+
+    #[test]
+    fn it_heads_for_its_waypoint() {
+        let mut p = DemoPolicy::new(steady(), [1.0, 1.0, 1.0, 1.0], 0);
         assert_eq!(p.waypoint(), [1.0, 1.0]);
         // Waypoint up and to the left of a robot facing +x: a left turn, forward.
         let u = p.action(&Pose::planar(0.0, 0.0, 0.0, 0.0));
@@ -292,13 +297,7 @@ mod tests {
 
     #[test]
     fn it_backs_off_a_stall_and_pulls_forward_from_a_stalled_reverse() {
-        let params = PolicyParams {
-            manoeuvre_rate: 0.0,
-            speed_noise: 0.0,
-            turn_noise: 0.0,
-            ..PolicyParams::default()
-        };
-        let mut p = DemoPolicy::new(params, [-5.0, -5.0, 5.0, 5.0], 1);
+        let mut p = DemoPolicy::new(steady(), [-5.0, -5.0, 5.0, 5.0], 1);
         // Moving freely: no recovery.
         for k in 0..10 {
             let u = p.action(&Pose::planar(0.2 * k as f32, 0.0, 0.0, 0.0));

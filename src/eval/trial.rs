@@ -222,14 +222,10 @@ mod tests {
         assert_eq!((s[1].success, s[1].time_mean), (0, None));
     }
 
-    #[test]
-    fn pure_pursuit_reaches_a_goal_on_flat_ground_in_the_simulator() {
+    /// Pure pursuit from (−0.8, −0.6) on a flat 3 m map under `rules`.
+    fn pursuit_on_flat(rules: &EventRules) -> Result<TrialResult> {
         let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
-        let rules = EventRules {
-            time_limit: 20.0,
-            ..EventRules::new([0.8, 0.6])
-        };
-        let r = run_trial(
+        run_trial(
             "flat",
             0,
             &map,
@@ -237,9 +233,17 @@ mod tests {
             ControllerKind::Pursuit,
             None,
             &ControllerSettings::default(),
-            &rules,
+            rules,
         )
-        .unwrap();
+    }
+
+    #[test]
+    fn pure_pursuit_reaches_a_goal_on_flat_ground_in_the_simulator() {
+        let rules = EventRules {
+            time_limit: 20.0,
+            ..EventRules::new([0.8, 0.6])
+        };
+        let r = pursuit_on_flat(&rules).unwrap();
         assert_eq!(r.event, Event::Goal, "{r:?}");
         assert!(r.success && r.time > 2.0 && r.time < 10.0, "{r:?}");
         assert!(r.roll_max < 0.05 && r.pitch_max < 0.05, "{r:?}");
@@ -248,18 +252,7 @@ mod tests {
 
     #[test]
     fn a_trial_without_a_goal_is_an_error() {
-        let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
-        let e = run_trial(
-            "flat",
-            0,
-            &map,
-            [-0.8, -0.6],
-            ControllerKind::Pursuit,
-            None,
-            &ControllerSettings::default(),
-            &EventRules::without_goal(),
-        )
-        .unwrap_err();
+        let e = pursuit_on_flat(&EventRules::without_goal()).unwrap_err();
         assert!(e.to_string().contains("rules.goal"), "{e}");
     }
 
