@@ -4,6 +4,7 @@
     python weights/train.py check-reference          # our PyTorch model reproduces the official goldens
     python weights/train.py export-parity            # tiny checkpoint + its float64 outputs (committed)
     python weights/train.py train --data DIR --out weights/vertiformer-small.safetensors [...]
+    python weights/train.py ridge --data DIR --heldout DIR   # a linear baseline for the card
 
 Runs in a virtual environment with `pip install -r weights/requirements.txt`, never in CI. The model
 is `weights/vertiformer_torch.py` (reference `state_dict` names, docs/SPEC.md §1–5).
@@ -21,6 +22,13 @@ pose j); the future actions are actions[i..i+P] (leaving poses i..i+P−1) and t
 those into poses i+1..i+P. Deltas are body-frame as `Pose::delta_to` (yaw wrapped). Each sample
 draws its task (FKD: future poses masked; IKD: future actions masked; BC: both), and the loss is
 the MSE of what was masked, in model units (SPEC §6), temporal mean then batch mean.
+
+Sized queries (`--sized-queries`, the default): the decoder's future actions and poses pass a
+bias-free Linear and an RMSNorm, which in the usual range keep only their direction (a 2-vector
+action then says its turn-to-speed ratio, not its speed). Training feeds them at
+`vertiformer_torch.QUERY_SCALE` = sqrt(float32 eps), where the RMSNorm's eps keeps their size, and
+the export folds that scale into the weights and the statistics: the file is a plain reference
+model (`check_export` verifies it after writing).
 """
 
 import argparse
@@ -36,7 +44,8 @@ from torch import nn
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from vertiformer_torch import (  # noqa: E402
-    CONFIG_KEY, VertiFormer, load_reference, metadata, state_for_export,
+    CONFIG_KEY, QUERY_SCALE, VertiFormer, fold_query_scale, load_reference, metadata,
+    state_for_export,
 )
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -221,10 +230,11 @@ def masked_forward(model: VertiFormer, b: dict, mask_a: torch.Tensor, mask_p: to
     """The forward with a per-sample choice of masked futures (the batched form of SPEC §4)."""
     n = b["patches"].shape[0]
     memory = model.patch_encoder(model.encoder(b["patches"], b["actions"], b["poses"]))
+    c = model.query_scale
     qa = torch.where(mask_a[:, None, None], model.input_mask_actions.expand(n, -1, -1),
-                     model.pre_norm(model.action_encoder(b["fa"])))
+                     model.pre_norm(model.action_encoder(b["fa"] * c)))
     qp = torch.where(mask_p[:, None, None], model.input_mask_poses.expand(n, -1, -1),
-                     model.pre_norm(model.pose_encoder(b["fp"])))
+                     model.pre_norm(model.pose_encoder(b["fp"] * c)))
     q = model.patch_encoder(torch.cat([qa, qp], dim=-1))
     mask = model.causal.to(q.dtype)
     z = model.transformer_decoder(q, memory, tgt_mask=mask, memory_mask=mask)
@@ -270,7 +280,8 @@ def train(args) -> None:
     tr, va = to_t(windows(tr_eps, t, p, rest)), to_t(windows(va_eps, t, p, rest))
     print(f"{len(tr_eps)} training episodes ({tr['patches'].shape[0]} samples), "
           f"{len(va_eps)} validation episodes ({va['patches'].shape[0]} samples) on unseen terrain")
-    model = VertiFormer(cfg, dropout=args.dropout, pos_dropout=args.pos_dropout)
+    model = VertiFormer(cfg, dropout=args.dropout, pos_dropout=args.pos_dropout,
+                        query_scale=QUERY_SCALE if args.sized_queries else 1.0)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, betas=(0.9, 0.95), eps=1e-6,
                             weight_decay=args.weight_decay)
     steps = args.epochs * math.ceil(tr["patches"].shape[0] / args.batch)
@@ -316,19 +327,66 @@ def train(args) -> None:
     model.eval()
     from safetensors.torch import save_file
 
-    meta = metadata(model, stats)
+    state, out_stats = fold_query_scale(model, stats)
+    meta = metadata(model, out_stats)
     meta["vertiformer.training"] = json.dumps({
         "steps": step, "epochs_run": len(log["epoch_s"]), "wall_s": time.time() - start,
         "seed": args.seed, "data": os.path.basename(os.path.normpath(args.data)),
         "train_episodes": len(tr_eps),
         "val_episodes": len(va_eps), "val_terrains": sorted({e["terrain"] for e in va_eps}),
         "task_probs": args.task_probs, "dropout": args.dropout, "lr": args.lr,
+        "query_scale": model.query_scale,
     })
-    save_file(state_for_export(model), args.out, metadata=meta)
+    save_file(state, args.out, metadata=meta)
+    check_export(model, args.out, {k: v[:256] for k, v in va.items()})
     with open(args.out + ".log.json", "w") as fh:
         json.dump(log, fh)
     plot(log, args.out.replace(".safetensors", "-loss.png"))
     print(f"wrote {args.out} after {step} steps, {time.time() - start:.0f} s")
+
+
+def check_export(model: VertiFormer, path: str, b: dict) -> None:
+    """The written file, loaded as a reference model (scale 1) and fed inputs in its units (the
+    training units times the query scale), gives the trained model's outputs times that scale."""
+    c = model.query_scale
+    ref = load_reference(path)
+    with torch.no_grad():
+        for task, fa, fp in tasks(b["fa"], b["fp"]):
+            want = model(b["patches"], b["actions"], b["poses"], fa, fp)
+            got = ref(b["patches"], b["actions"] * c, b["poses"] * c,
+                      None if fa is None else fa * c, None if fp is None else fp * c)
+            for name, w, g in zip(("poses", "actions"), want, got):
+                rel = ((g - w * c).norm() / (w * c).norm()).item()
+                # float32 both sides, the same function with the scale moved: rounding only.
+                if not rel < 1e-4:
+                    raise SystemExit(f"{path}: exported {task} {name} differ, rel L2 {rel:.2e}")
+    print(f"checked {path}: the exported reference model matches the trained one")
+
+
+def ridge(args) -> None:
+    """A linear baseline: ridge regression from every normalised input (history patches, actions
+    and deltas, future actions) to the future deltas, fitted on `--data` and scored on
+    `--heldout` with `vertiformer accuracy`'s per-step error rate (Σ|error| / Σ|true| per axis
+    and step, averaged over the steps)."""
+    eps, stats = load_episodes(args.data)
+    held, _ = load_episodes(args.heldout)
+    t, p = 6, 3
+
+    def design(w):
+        n = w["patches"].shape[0]
+        cols = [np.ones((n, 1)), w["poses"].reshape(n, -1), w["actions"].reshape(n, -1),
+                w["fa"].reshape(n, -1), w["patches"].reshape(n, -1)]
+        return np.concatenate(cols, 1).astype(np.float64), w["fp"].reshape(n, -1)
+
+    x, y = design(normalise(windows(eps, t, p), stats))
+    coef = np.linalg.solve(x.T @ x + 1e-2 * np.eye(x.shape[1]), x.T @ y)
+    xh, yh = design(normalise(windows(held, t, p), stats))
+    pdm = np.asarray(stats["pose_diff_max"])
+    pred, true = (xh @ coef).reshape(-1, p, 6) * pdm, yh.reshape(-1, p, 6) * pdm
+    rate = (np.abs(pred - true).sum(0) / np.abs(true).sum(0)).mean(0)
+    print(f"ridge on {xh.shape[0]} held-out windows: FKD error rate {rate[:3].mean():.3f} "
+          f"(X, Y, Z {rate[0]:.3f}, {rate[1]:.3f}, {rate[2]:.3f}; roll, pitch, yaw "
+          f"{rate[3]:.3f}, {rate[4]:.3f}, {rate[5]:.3f})")
 
 
 def plot(log, path):
@@ -373,10 +431,18 @@ def main() -> None:
     t.add_argument("--val-share", type=float, default=0.15, help="share of terrains held out")
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--max-minutes", type=float, default=45.0)
+    t.add_argument("--sized-queries", action=argparse.BooleanOptionalAction, default=True,
+                   help="train the decoder's queries at sqrt(eps) scale, where their RMSNorm keeps "
+                        "the size of the future actions and poses (vertiformer_torch.QUERY_SCALE)")
     t.add_argument("--rest-starts", action=argparse.BooleanOptionalAction, default=True,
                    help="also train on the windows of each episode's start, padded at rest")
+    r = sub.add_parser("ridge")
+    r.add_argument("--data", required=True)
+    r.add_argument("--heldout", required=True)
     args = ap.parse_args()
-    {"check-reference": check_reference, "export-parity": export_parity, "train": train}[args.cmd](args)
+    commands = {"check-reference": check_reference, "export-parity": export_parity, "train": train,
+                "ridge": ridge}
+    commands[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -91,10 +91,14 @@ class VertiEncoder(nn.Module):
 class VertiFormer(nn.Module):
     """The multi-task model of SPEC §4: FKD, IKD and BC with learnable mask tokens."""
 
-    def __init__(self, cfg: dict, dropout: float = 0.0, pos_dropout: float = 0.0):
+    def __init__(self, cfg: dict, dropout: float = 0.0, pos_dropout: float = 0.0,
+                 query_scale: float = 1.0):
         super().__init__()
         d, p = cfg["d_model"], cfg["pred_len"]
         self.cfg = dict(cfg)
+        # Training-only reparametrisation (see `fold_query_scale`): the decoder's query halves
+        # see their inputs times this. 1.0 is the reference forward.
+        self.query_scale = query_scale
         self.encoder = VertiEncoder(cfg, dropout, pos_dropout)
         self.action_encoder = nn.Linear(2, d // 2, bias=False)
         self.pose_encoder = nn.Linear(6, d // 2, bias=False)
@@ -123,11 +127,11 @@ class VertiFormer(nn.Module):
         if future_actions is None:
             qa = self.input_mask_actions.expand(b, -1, -1)
         else:
-            qa = self.pre_norm(self.action_encoder(future_actions))
+            qa = self.pre_norm(self.action_encoder(future_actions * self.query_scale))
         if future_poses is None:
             qp = self.input_mask_poses.expand(b, -1, -1)
         else:
-            qp = self.pre_norm(self.pose_encoder(future_poses))
+            qp = self.pre_norm(self.pose_encoder(future_poses * self.query_scale))
         q = self.patch_encoder(torch.cat([qa, qp], dim=-1))
         mask = self.causal.to(q.dtype)
         z = self.transformer_decoder(q, memory, tgt_mask=mask, memory_mask=mask)
@@ -141,6 +145,35 @@ def state_for_export(model: VertiFormer) -> dict:
     sd = {k: v.detach().float().contiguous().clone() for k, v in model.state_dict().items()}
     sd["patch_decoder.weight"] = sd["patch_encoder.weight"].clone()
     return sd
+
+
+# The decoder's queries are `pre_norm(action_encoder(a))` and `pre_norm(pose_encoder(p))`: a
+# bias-free Linear then an RMSNorm, so in the reference's working range (|Wa|² ≫ eps) they keep only
+# the direction of `a` and lose its size: `a` and `2a`, a fast and a slow candidate on one heading
+# ratio, give one query. RMSNorm's eps (float32 machine epsilon, SPEC §2) makes the map
+# `u / sqrt(mean(u²) + eps)` keep the size where `mean(u²)` is of order eps. Training with
+# `query_scale = sqrt(eps)` puts the queries there (`u / sqrt(mean(u²) + 1)` in training units);
+# exporting folds the scale into the statistics and weights, so the file is a reference model in
+# units `c` times smaller.
+QUERY_SCALE = math.sqrt(torch.finfo(torch.float32).eps)
+
+
+def fold_query_scale(model: VertiFormer, stats: dict) -> tuple[dict, dict]:
+    """The exported `state_dict` and `vertiformer.stats` of a model trained with `query_scale`
+    `c`: a reference model (scale 1) whose action and pose units are `c` times the training
+    units. Inputs `c·x` reach the encoder's action and pose Linears, so those divide by `c`; the
+    queries' Linears take `c·x` as trained; the outputs come out `c` times smaller, so the two
+    decoders multiply by `c`; and the statistics that map physical to model units divide by `c`."""
+    c = model.query_scale
+    sd = state_for_export(model)
+    for k in ("encoder.action_encoder.weight", "encoder.pose_encoder.weight"):
+        sd[k] = (sd[k].double() / c).float()
+    for k in ("pose_decoder.weight", "action_decoder.weight"):
+        sd[k] = (sd[k].double() * c).float()
+    out = dict(stats)
+    out["pose_diff_max"] = [float(v) / c for v in stats["pose_diff_max"]]
+    out["action_std"] = [float(v) / c for v in stats["action_std"]]
+    return sd, out
 
 
 def metadata(model: VertiFormer, stats: dict | None) -> dict:
