@@ -121,9 +121,9 @@ pub struct PlanArgs {
     /// The IKD/BC global planner's limits.
     #[command(flatten)]
     limits: args::GlobalLimits,
-    /// Per-step pose delta scale `dx,dy,dz,droll,dpitch,dyaw` (overrides the checkpoint's
-    /// `pose_diff_max`). Default: the checkpoint's statistics; for the bundled checkpoint,
-    /// which has none, a robot-sized demo scale.
+    /// Per-step pose delta scale `dx,dy,dz,droll,dpitch,dyaw`: metres and radians per model
+    /// unit (overrides the checkpoint's `pose_diff_max`). Default: the checkpoint's statistics,
+    /// the identity without them.
     #[arg(long, value_parser = args::nonzero_floats::<6>, allow_hyphen_values = true)]
     pose_scale: Option<[f32; 6]>,
     /// Attention heads override.
