@@ -1,19 +1,71 @@
 //! The bundled trained model (`weights/vertiformer-small.safetensors`) on driving it has never
 //! seen: rock testbeds drawn with a seed of this test (collection draws its testbeds' seeds from
 //! its own seed, so these are not the training set's). It must beat the constant-velocity
-//! baseline on the paper's FKD error rate and on the IKD action error.
+//! baseline on the paper's FKD error rate and on the IKD action error, and its forward
+//! predictions must follow the size of the commanded speed, not only its direction.
 #![cfg(feature = "sim")]
 
 use std::path::Path;
 
 use vertiformer::collect::{CollectOptions, TerrainSource, collect};
 use vertiformer::eval::{Predictor, accuracy};
-use vertiformer::{Backend, Engine, LoadOptions};
+use vertiformer::planner::Normaliser;
+use vertiformer::{Backend, Engine, Futures, History, LoadOptions};
+
+fn bundled() -> Engine {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/vertiformer-small.safetensors");
+    Engine::load(&path, LoadOptions::default(), Backend::Cpu).unwrap()
+}
+
+/// The decoder's action query is a bias-free Linear then an RMSNorm (SPEC §4): trained in the
+/// reference's range it sees only the direction of a normalised action, so two speeds on one
+/// heading give one prediction. The bundled model is trained where the norm keeps the size
+/// (weights/vertiformer_torch.py, `QUERY_SCALE`): after a history of driving straight at 0.6 m/s on
+/// flat ground, commanding 1.0 m/s must be predicted to go further than holding 0.6 m/s. The
+/// turn rate is the statistics' mean, so the two normalised actions differ in size only.
+#[test]
+fn the_bundled_model_predicts_further_at_a_higher_commanded_speed() {
+    let engine = bundled();
+    let c = *engine.config();
+    let n = Normaliser::new(&engine.weights().stats).unwrap();
+    let (t, p, s2) = (c.history_len, c.pred_len, c.patch_size * c.patch_size);
+    let action = |v: f32| [(v - n.action_mean[0]) / n.action_std[0], 0.0];
+    // A step of 0.6 m/s for 1/3 s straight ahead; the flat patch at the data's mean.
+    let delta = [0.2 / n.pose_scale[0], 0.0, 0.0, 0.0, 0.0, 0.0];
+    let patches = vec![0.0; t * s2];
+    let actions: Vec<f32> = (0..t).flat_map(|_| action(0.6)).collect();
+    let poses: Vec<f32> = (0..t).flat_map(|_| delta).collect();
+    let h = History {
+        batch: 1,
+        patches: &patches,
+        actions: &actions,
+        poses: &poses,
+    };
+    let ahead = |v: f32| {
+        let fa: Vec<f32> = (0..p).flat_map(|_| action(v)).collect();
+        let f = Futures {
+            actions: Some(&fa),
+            poses: None,
+        };
+        let pred = engine.forward(&h, &f).unwrap();
+        pred.poses
+            .chunks(6)
+            .map(|d| d[0] * n.pose_scale[0])
+            .sum::<f32>()
+    };
+    let (hold, faster) = (ahead(0.6), ahead(1.0));
+    // On level ground the simulated crawler advances 0.85 m over one second per m/s commanded
+    // (least squares over the sixteen hours of training data), so 0.4 m/s more is 0.34 m more;
+    // asking for under half of that leaves room for the model's error.
+    assert!(
+        faster > hold + 0.15,
+        "predicted advance over {p} steps: {faster} m at 1.0 m/s, {hold} m at 0.6 m/s"
+    );
+}
 
 #[test]
 fn the_bundled_model_beats_constant_velocity_on_held_out_driving() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/vertiformer-small.safetensors");
-    let engine = Engine::load(&path, LoadOptions::default(), Backend::Cpu).unwrap();
+    let engine = bundled();
     let opts = CollectOptions {
         sources: vec![TerrainSource::RandomRocks],
         seconds: 120.0,
