@@ -62,16 +62,17 @@ fn a_minute_of_data_parses_and_repeats_with_its_seed() {
             e.info
         );
     }
-    // Same seed, same data, bit for bit (the files' metadata may list its keys in another
-    // order).
+    // Same seed, same data, and the same files byte for byte.
     assert!(
         set == Dataset::load(&b).unwrap(),
         "the same seed gave other episodes"
     );
-    assert_eq!(
-        std::fs::read(a.join("stats.json")).unwrap(),
-        std::fs::read(b.join("stats.json")).unwrap()
-    );
+    for name in ["stats.json", "shard-00000.safetensors"] {
+        assert!(
+            std::fs::read(a.join(name)).unwrap() == std::fs::read(b.join(name)).unwrap(),
+            "{name} differs between two runs with one seed"
+        );
+    }
     let stats: serde_json::Value =
         serde_json::from_slice(&std::fs::read(a.join("stats.json")).unwrap()).unwrap();
     assert_eq!(stats["pose_diff_max"].as_array().unwrap().len(), 6);

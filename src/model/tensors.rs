@@ -188,7 +188,8 @@ fn describe(e: &safetensors::SafeTensorError, len: usize) -> String {
     }
 }
 
-/// Serialises f32 tensors with optional `__metadata__` into safetensors bytes.
+/// Serialises f32 tensors with optional `__metadata__` into safetensors bytes. Equal inputs give
+/// equal bytes: the header's keys are sorted ([`canonical_header`]).
 pub fn to_bytes(
     tensors: &[(String, Tensor)],
     metadata: Option<HashMap<String, String>>,
@@ -205,7 +206,33 @@ pub fn to_bytes(
                 .map_err(|e| Error::format(n.clone(), e.to_string()))
         })
         .collect::<Result<Vec<_>>>()?;
-    safetensors::serialize(views, metadata).map_err(|e| Error::format("output", e.to_string()))
+    let bytes = safetensors::serialize(views, metadata)
+        .map_err(|e| Error::format("output", e.to_string()))?;
+    canonical_header(bytes)
+}
+
+/// The same file with its JSON header's object keys sorted. safetensors writes `__metadata__`
+/// from a `HashMap`, whose order changes from one map to the next, so two runs with one seed
+/// wrote different bytes. Sorting keeps every key and value, so the compact JSON has the same
+/// length and the padding (spaces, up to the 8-byte-aligned length the header had) and every
+/// data offset stay as they were.
+fn canonical_header(mut bytes: Vec<u8>) -> Result<Vec<u8>> {
+    let bad = |why: &str| Error::format("output", format!("safetensors header: {why}"));
+    let n = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
+        .ok_or_else(|| bad("shorter than 8 bytes"))?;
+    let header = bytes.get(8..8 + n).ok_or_else(|| bad("truncated"))?;
+    // serde_json's map is ordered by key (no `preserve_order` feature in this build).
+    let value: serde_json::Value =
+        serde_json::from_slice(header).map_err(|e| bad(&e.to_string()))?;
+    let mut sorted = serde_json::to_vec(&value).map_err(|e| bad(&e.to_string()))?;
+    if sorted.len() > n {
+        return Err(bad("sorting its keys changed its length"));
+    }
+    sorted.resize(n, b' ');
+    bytes[8..8 + n].copy_from_slice(&sorted);
+    Ok(bytes)
 }
 
 /// Writes f32 tensors with optional metadata to a file, atomically ([`crate::files::write_atomic`]:
@@ -221,4 +248,35 @@ pub fn write(
 
 fn bytemuck_f32(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn metadata() -> HashMap<String, String> {
+        (0..24)
+            .map(|i| (format!("key{i}"), format!("value \"{i}\"")))
+            .collect()
+    }
+
+    /// Two maps with the same entries iterate in different orders (each has its own random
+    /// hasher state); the bytes must not depend on that.
+    #[test]
+    fn equal_tensors_and_metadata_give_equal_bytes() {
+        let tensors = [
+            ("b".to_string(), Tensor::new(vec![2], vec![1.0, 2.0])),
+            (
+                "a".to_string(),
+                Tensor::new(vec![1, 3], vec![3.0, 4.0, 5.0]),
+            ),
+        ];
+        let first = to_bytes(&tensors, Some(metadata())).unwrap();
+        for _ in 0..8 {
+            assert_eq!(to_bytes(&tensors, Some(metadata())).unwrap(), first);
+        }
+        let back = TensorFile::from_bytes(first, "memory").unwrap();
+        assert_eq!(back.metadata(), &metadata());
+        assert_eq!(back.f32("a").unwrap(), tensors[1].1);
+    }
 }
