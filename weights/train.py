@@ -230,16 +230,11 @@ def masked_forward(model: VertiFormer, b: dict, mask_a: torch.Tensor, mask_p: to
     """The forward with a per-sample choice of masked futures (the batched form of SPEC §4)."""
     n = b["patches"].shape[0]
     memory = model.patch_encoder(model.encoder(b["patches"], b["actions"], b["poses"]))
-    c = model.query_scale
     qa = torch.where(mask_a[:, None, None], model.input_mask_actions.expand(n, -1, -1),
-                     model.pre_norm(model.action_encoder(b["fa"] * c)))
+                     model.action_query(b["fa"]))
     qp = torch.where(mask_p[:, None, None], model.input_mask_poses.expand(n, -1, -1),
-                     model.pre_norm(model.pose_encoder(b["fp"] * c)))
-    q = model.patch_encoder(torch.cat([qa, qp], dim=-1))
-    mask = model.causal.to(q.dtype)
-    z = model.transformer_decoder(q, memory, tgt_mask=mask, memory_mask=mask)
-    z = model.post_norm(model.patch_decoder(model.mid_norm(z)))
-    return model.pose_decoder(z), model.action_decoder(z)
+                     model.pose_query(b["fp"]))
+    return model.decode(memory, qa, qp)
 
 
 def task_masks(n: int, probs, gen: torch.Generator):

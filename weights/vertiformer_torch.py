@@ -127,11 +127,23 @@ class VertiFormer(nn.Module):
         if future_actions is None:
             qa = self.input_mask_actions.expand(b, -1, -1)
         else:
-            qa = self.pre_norm(self.action_encoder(future_actions * self.query_scale))
+            qa = self.action_query(future_actions)
         if future_poses is None:
             qp = self.input_mask_poses.expand(b, -1, -1)
         else:
-            qp = self.pre_norm(self.pose_encoder(future_poses * self.query_scale))
+            qp = self.pose_query(future_poses)
+        return self.decode(memory, qa, qp)
+
+    def action_query(self, future_actions):
+        """The actions half of the queries when the future actions are given (SPEC §4 step 2)."""
+        return self.pre_norm(self.action_encoder(future_actions * self.query_scale))
+
+    def pose_query(self, future_poses):
+        """The poses half of the queries when the future poses are given."""
+        return self.pre_norm(self.pose_encoder(future_poses * self.query_scale))
+
+    def decode(self, memory, qa, qp):
+        """SPEC §4 steps 3–6: the two query halves and the memory into predicted poses, actions."""
         q = self.patch_encoder(torch.cat([qa, qp], dim=-1))
         mask = self.causal.to(q.dtype)
         z = self.transformer_decoder(q, memory, tgt_mask=mask, memory_mask=mask)

@@ -28,8 +28,9 @@ fn dtype_bits(dtype: &str) -> Option<usize> {
     })
 }
 
-/// Checks the header of a whole safetensors file held in `bytes`; `what` names the file.
-pub fn check(bytes: &[u8], what: &str) -> Result<()> {
+/// The header of a whole safetensors file held in `bytes`: its length `n` (the data starts at
+/// `8 + n`) and its JSON; `what` names the file in errors.
+pub fn parse(bytes: &[u8], what: &str) -> Result<(usize, serde_json::Value)> {
     let bad = |reason: String| Error::format(what, reason);
     let len = bytes.len();
     let Some(n) = bytes.get(..8) else {
@@ -51,8 +52,15 @@ pub fn check(bytes: &[u8], what: &str) -> Result<()> {
     };
     let header =
         std::str::from_utf8(header).map_err(|e| bad(format!("header is not UTF-8 ({e})")))?;
-    let json: serde_json::Value =
+    let json =
         serde_json::from_str(header).map_err(|e| bad(format!("header is not valid JSON ({e})")))?;
+    Ok((n, json))
+}
+
+/// Checks the header of a whole safetensors file held in `bytes`; `what` names the file.
+pub fn check(bytes: &[u8], what: &str) -> Result<()> {
+    let bad = |reason: String| Error::format(what, reason);
+    let (n, json) = parse(bytes, what)?;
     let serde_json::Value::Object(entries) = json else {
         return Err(bad("header is not a JSON object".into()));
     };
@@ -64,7 +72,7 @@ pub fn check(bytes: &[u8], what: &str) -> Result<()> {
         }
         declared.push(check_entry(name, entry).map_err(|r| bad(format!("tensor `{name}`: {r}")))?);
     }
-    check_layout(declared, len - 8 - n).map_err(bad)
+    check_layout(declared, bytes.len() - 8 - n).map_err(bad)
 }
 
 /// `__metadata__` must map strings to strings.

@@ -217,18 +217,15 @@ pub fn to_bytes(
 /// length and the padding (spaces, up to the 8-byte-aligned length the header had) and every
 /// data offset stay as they were.
 fn canonical_header(mut bytes: Vec<u8>) -> Result<Vec<u8>> {
-    let bad = |why: &str| Error::format("output", format!("safetensors header: {why}"));
-    let n = bytes
-        .get(..8)
-        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
-        .ok_or_else(|| bad("shorter than 8 bytes"))?;
-    let header = bytes.get(8..8 + n).ok_or_else(|| bad("truncated"))?;
+    let (n, value) = header::parse(&bytes, "output")?;
     // serde_json's map is ordered by key (no `preserve_order` feature in this build).
-    let value: serde_json::Value =
-        serde_json::from_slice(header).map_err(|e| bad(&e.to_string()))?;
-    let mut sorted = serde_json::to_vec(&value).map_err(|e| bad(&e.to_string()))?;
+    let mut sorted =
+        serde_json::to_vec(&value).map_err(|e| Error::format("output", e.to_string()))?;
     if sorted.len() > n {
-        return Err(bad("sorting its keys changed its length"));
+        return Err(Error::format(
+            "output",
+            "safetensors header: sorting its keys changed its length",
+        ));
     }
     sorted.resize(n, b' ');
     bytes[8..8 + n].copy_from_slice(&sorted);
