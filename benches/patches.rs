@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use vertiformer::bench_support::PatchBench;
 use vertiformer::gpu::Gpu;
 use vertiformer::model::Preset;
-use vertiformer::planner::{ElevationMap, Fill, PatchSpec, Pose, cut_patches};
+use vertiformer::world::{ElevationMap, Fill, PatchSpec, Pose, cut_patches};
 
 /// Poses per batch (the planner's K).
 const POSES: usize = 1000;

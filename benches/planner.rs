@@ -16,10 +16,9 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use vertiformer::gpu::Gpu;
 use vertiformer::model::{Preset, random};
 use vertiformer::planner::resident::GpuPlanner;
-use vertiformer::planner::terrain::RockTestbed;
-use vertiformer::planner::{
-    Cost, CycleTiming, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Planner, Pose,
-};
+use vertiformer::planner::{Cost, CycleTiming, EngineRollout, MppiParams, Planner};
+use vertiformer::world::terrain::RockTestbed;
+use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
 use vertiformer::{Backend, Engine};
 
 fn quick() -> bool {

@@ -9,8 +9,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
-use vertiformer::planner::terrain::{DEFAULT_SCALE, World};
 use vertiformer::sim::{EventMonitor, EventRules, Simulator, VehicleParams};
+use vertiformer::world::terrain::{DEFAULT_SCALE, World};
 
 /// Most model steps per run (10 s).
 const MAX_STEPS: usize = 30;

@@ -13,11 +13,11 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use vertiformer::planner::terrain::RockTestbed;
 use vertiformer::planner::{
-    Cost, CostContext, CostWeights, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Planner,
-    Pose, TrajectoryCost,
+    Cost, CostContext, CostWeights, EngineRollout, MppiParams, Planner, TrajectoryCost,
 };
+use vertiformer::world::terrain::RockTestbed;
+use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
 use vertiformer::{Backend, Engine, LoadOptions, Result};
 
 /// The built-in terms plus `turn · |ω|` wherever the terrain under the robot is above `rock`.

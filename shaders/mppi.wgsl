@@ -149,7 +149,7 @@ fn start(i: u32) -> f32 {
     return pi.start_b[i - 4u];
 }
 
-// `wrap_angle` of src/planner/pose.rs: (a + π).rem_euclid(τ) − π, then −π moved to π. The
+// `wrap_angle` of src/world/angle.rs: (a + π).rem_euclid(τ) − π, then −π moved to π. The
 // remainder x − τ·trunc(x/τ) is the exact fmod of Rust's rem_euclid for |x| < 2τ, where yaws
 // plus one step's turn lie.
 fn wrap_angle(a: f32) -> f32 {

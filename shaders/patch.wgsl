@@ -1,4 +1,4 @@
-// Terrain patches for a batch of poses, the twin of `cut_patches` in src/planner/patch.rs (see
+// Terrain patches for a batch of poses, the twin of `cut_patches` in src/world/patch.rs (see
 // its module doc for the convention): sample (i, j) of pose b is the bilinear height at
 // x = px + a·cos(yaw) − b·sin(yaw), y = py + a·sin(yaw) + b·cos(yaw) with a = hl − (i + 0.5)·sl,
 // b = hw − (j + 0.5)·sw, stored as clamp(h − z, −clip, clip) / clip.
@@ -9,7 +9,7 @@
 // UNKNOWN_SENTINEL (no NaN on the device). An unknown or off-map corner reads the fill: the
 // robot's z when `fill_robot` is 1, else `fill`.
 //
-// `clearance` is the twin of `protrusion` in src/planner/clearance.rs: for pose b, the highest
+// `clearance` is the twin of `protrusion` in src/world/clearance.rs: for pose b, the highest
 // height above the plane through the terrain under the four wheels, over the ALONG × ACROSS
 // points u = half_length − i·step_length, v = half_width − j·step_width under the chassis,
 // written to `out_off + b·out_stride`; one invocation per pose.

@@ -1,5 +1,5 @@
 // The portable (sin θ, cos θ) every kernel that rotates by a yaw uses, the twin of `sincos` in
-// src/planner/patch.rs operation by operation, so CPU and GPU rotations agree whatever a GPU's
+// src/world/angle.rs operation by operation, so CPU and GPU rotations agree whatever a GPU's
 // own sin/cos accuracy. WGSL has no includes: the Rust side prepends this file to the kernels
 // that call it (shaders/patch.wgsl, shaders/mppi.wgsl).
 
@@ -9,7 +9,7 @@ const PIO2_MID: f32 = 253.0 / 524288.0;
 const PIO2_LO: f32 = 1.2675908e-6;
 const FRAC_2_PI: f32 = 0.63661975;
 
-// (sin θ, cos θ) by the operations of `sincos` in src/planner/patch.rs.
+// (sin θ, cos θ) by the operations of `sincos` in src/world/angle.rs.
 fn sincos(theta: f32) -> vec2<f32> {
     let k = floor(theta * FRAC_2_PI + 0.5);
     let r = theta - k * PIO2_HI - k * PIO2_MID - k * PIO2_LO;

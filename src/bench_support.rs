@@ -12,7 +12,7 @@ use crate::gpu::gemm::{Gemm, GemmOperands, GemmShape, pad4};
 use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
 use crate::model::ops::Epilogue;
 use crate::planner::resident::patch::{GpuMap, PatchOperands, PatchShape, Patches};
-use crate::planner::{ElevationMap, PatchSpec, Pose};
+use crate::world::{ElevationMap, PatchSpec, Pose};
 
 /// One GEMM `Y = X·Wᵀ + b` of `[M, K]` by `[N, K]` on seeded random inputs in `[-1, 1)`,
 /// resident on the device.

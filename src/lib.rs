@@ -19,8 +19,13 @@
 //!    dispatches (`shaders/`) into one command encoder per forward, with weights uploaded once
 //!    and activation buffers planned for a maximum batch; the context stays on the device.
 //!
-//! Cargo features: `gpu` (the GPU backend and the GPU-resident MPPI cycle, through wgpu) and
-//! `cli` (the `vertiformer` binary), both on by default. A planner that links the library
+//! Around the model: [`world`] (terrain, poses, patches, clearance) sits below both the
+//! [`planner`] (MPPI, the global planner, the three driving modes) and the simulator (`sim`),
+//! and [`render`] draws their pictures.
+//!
+//! Cargo features: `gpu` (the GPU backend and the GPU-resident MPPI cycle, through wgpu), `sim`
+//! (the rapier3d crawler, data collection and closed-loop evaluation) and `cli` (the `vertiformer`
+//! binary), all three on by default. A planner that links the library
 //! alone depends on it with `default-features = false` (and `features = ["gpu"]` for the GPU).
 //!
 //! ```
@@ -64,8 +69,10 @@ pub mod files;
 pub mod gpu;
 pub mod model;
 pub mod planner;
+pub mod render;
 #[cfg(feature = "sim")]
 pub mod sim;
+pub mod world;
 
 pub use engine::{Backend, Engine};
 pub use error::{Error, Result};

@@ -8,9 +8,8 @@ use std::f32::consts::FRAC_PI_2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vertiformer::Error;
-use vertiformer::planner::{
-    ElevationMap, Fill, GlobalPath, Pose, Traversability, TraversabilityGrid,
-};
+use vertiformer::planner::{GlobalPath, Traversability, TraversabilityGrid};
+use vertiformer::world::{ElevationMap, Fill, Pose};
 
 /// A 3 m × 2 m map at 0.05 m/cell with a 0.5 m wall along column 30, open on rows `gap`.
 fn walled(gap: std::ops::Range<usize>) -> ElevationMap {

@@ -24,9 +24,9 @@ use std::sync::Arc;
 
 use vertiformer::planner::resident::GpuPlanner;
 use vertiformer::planner::{
-    Cost, CostContext, CostWeights, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams,
-    PatchSpec, Plan, Planner, Pose, RobotState,
+    Cost, CostContext, CostWeights, EngineRollout, MppiParams, Plan, Planner, RobotState,
 };
+use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec, Pose};
 use vertiformer::{Backend, Engine, Error, Result};
 
 const GOAL: [f32; 2] = [2.5, 1.2];

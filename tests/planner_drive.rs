@@ -7,9 +7,9 @@ mod common;
 use std::sync::Arc;
 
 use vertiformer::planner::{
-    Cost, DeltaFrame, Driver, ElevationMap, EngineRollout, Fill, Mode, MppiParams, PatchSpec, Pose,
-    Residency, Traversability,
+    Cost, Driver, EngineRollout, Mode, MppiParams, Residency, Traversability,
 };
+use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec, Pose};
 use vertiformer::{Backend, Error, Result};
 
 /// A 3 m × 2 m map, flat but for a wall across x = 1.5 m with a gap at 1.0 < y < 1.9 m.

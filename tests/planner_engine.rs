@@ -8,10 +8,8 @@ use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vertiformer::planner::{
-    Cost, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams, PatchSpec, Planner, Pose,
-    RobotState, RolloutModel, cut_patch,
-};
+use vertiformer::planner::{Cost, EngineRollout, MppiParams, Planner, RobotState, RolloutModel};
+use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec, Pose, cut_patch};
 use vertiformer::{Backend, Engine, Futures, History, Result};
 
 use common::small_engine as engine;

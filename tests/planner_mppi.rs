@@ -7,9 +7,10 @@ use std::sync::Arc;
 use vertiformer::planner::Planner;
 use vertiformer::planner::mppi::{importance_weights, sample_noise};
 use vertiformer::planner::{
-    Cost, CostContext, DeltaFrame, ElevationMap, HistoryWindow, Kinematic, MppiParams, Pose,
-    RobotState, RolloutModel, RolloutTiming,
+    Cost, CostContext, HistoryWindow, Kinematic, MppiParams, RobotState, RolloutModel,
+    RolloutTiming,
 };
+use vertiformer::world::{DeltaFrame, ElevationMap, Pose};
 use vertiformer::{Error, Result};
 
 fn flat() -> Arc<ElevationMap> {

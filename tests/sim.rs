@@ -7,10 +7,10 @@ use std::f32::consts::{FRAC_PI_2, PI};
 use std::sync::Arc;
 
 use vertiformer::Error;
-use vertiformer::planner::{ElevationMap, Fill, terrain::RockTestbed};
 use vertiformer::sim::{
     Event, EventMonitor, EventRules, SimOptions, SimState, Simulator, VehicleParams,
 };
+use vertiformer::world::{ElevationMap, Fill, terrain::RockTestbed};
 
 /// A map of `length × width` metres from the origin at `res` m/cell with heights `h(x, y)`.
 fn map(length: f32, width: f32, res: f32, h: impl Fn(f32, f32) -> f32) -> Arc<ElevationMap> {

@@ -9,9 +9,9 @@ use std::time::Instant;
 use image::{GrayImage, ImageBuffer, Luma, RgbImage};
 use safetensors::Dtype;
 use safetensors::tensor::TensorView;
-use vertiformer::planner::terrain::load::{ORIGIN_KEY, RESOLUTION_KEY};
-use vertiformer::planner::terrain::verti_bench::BUILTIN_WORLDS;
-use vertiformer::planner::terrain::{
+use vertiformer::world::terrain::load::{ORIGIN_KEY, RESOLUTION_KEY};
+use vertiformer::world::terrain::verti_bench::BUILTIN_WORLDS;
+use vertiformer::world::terrain::{
     DEFAULT_SCALE, DEFAULT_WORLD, Difficulty, ElevationMap, Fill, MapOptions, RockTestbed, World,
     load_map, save_safetensors,
 };

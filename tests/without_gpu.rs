@@ -7,9 +7,8 @@ mod common;
 
 use std::sync::Arc;
 
-use vertiformer::planner::{
-    Cost, Cycle, DeltaFrame, ElevationMap, EngineRollout, Fill, MppiParams, PatchSpec, Residency,
-};
+use vertiformer::planner::{Cost, Cycle, EngineRollout, MppiParams, Residency};
+use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec};
 use vertiformer::{Backend, Error, Result};
 
 use common::small_engine as engine;

@@ -6,7 +6,7 @@
 //! as `<name>.poses [N, 6]` (absolute x, y, z, roll, pitch, yaw), `<name>.actions [N, 2]`
 //! (action `k` is the command applied from pose `k` to pose `k + 1`; the last is the one the
 //! policy chose at the final pose) and `<name>.patches [N, S, S]` (cut at pose `k` with the
-//! planner's [`PatchSpec`](crate::planner::PatchSpec), in `[-1, 1]`), and the metadata
+//! planner's [`PatchSpec`](crate::world::PatchSpec), in `[-1, 1]`), and the metadata
 //! [`EPISODES_KEY`] (a JSON list of [`EpisodeInfo`]) and `vertiformer.stats` (the statistics
 //! over the whole folder, also in `stats.json`).
 
@@ -18,8 +18,8 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::model::config::{STATS_KEY, Stats};
 use crate::model::tensors::{self, Tensor, TensorFile};
-use crate::planner::{DeltaFrame, Pose};
 use crate::sim::Event;
+use crate::world::{DeltaFrame, Pose};
 
 /// Metadata key of a shard's episode list.
 pub const EPISODES_KEY: &str = "vertiformer.episodes";

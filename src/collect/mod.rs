@@ -19,11 +19,11 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::planner::terrain::{
+use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
+use crate::world::terrain::{
     ElevationMap, Fill, MapOptions, RockTestbed, TerrainOptions, TerrainSpec, load_map,
 };
-use crate::planner::{PatchSpec, Pose, cut_patch};
-use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
+use crate::world::{PatchSpec, Pose, cut_patch};
 
 pub use dataset::{Dataset, Episode, EpisodeInfo, Window};
 pub use policy::{DemoPolicy, PolicyParams};
@@ -442,7 +442,7 @@ mod tests {
             scale: 1.0 / 32.0,
             resolution: 0.02,
             seed: 0,
-            rock_height: crate::planner::terrain::DEFAULT_ROCK_HEIGHT,
+            rock_height: crate::world::terrain::DEFAULT_ROCK_HEIGHT,
         };
         let e = TerrainSource::parse("world7", &o).unwrap_err();
         assert!(e.to_string().contains("test world"), "{e}");

@@ -9,8 +9,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use crate::planner::Pose;
-use crate::planner::pose::wrap_angle;
+use crate::world::Pose;
+use crate::world::angle::wrap_angle;
 
 /// The policy's knobs; the defaults are what `collect` drives with.
 #[derive(Debug, Clone, Copy, PartialEq)]

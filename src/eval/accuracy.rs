@@ -14,7 +14,8 @@ use crate::collect::{Dataset, Window};
 use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::model::{Futures, History};
-use crate::planner::{DeltaFrame, Normaliser, Pose};
+use crate::planner::Normaliser;
+use crate::world::{DeltaFrame, Pose};
 
 /// Samples per model forward.
 const BATCH: usize = 256;

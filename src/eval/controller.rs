@@ -5,9 +5,10 @@ use std::sync::Arc;
 use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::planner::{
-    Cost, DeltaFrame, Driver, ElevationMap, EngineRollout, Kinematic, Mode, MppiParams, PatchSpec,
-    Planner, PurePursuit, Residency, RobotState, Traversability,
+    Cost, Driver, EngineRollout, Kinematic, Mode, MppiParams, Planner, PurePursuit, Residency,
+    RobotState, Traversability,
 };
+use crate::world::{DeltaFrame, ElevationMap, PatchSpec};
 
 /// Which controller (serialised by its [`name`](ControllerKind::name)).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]

@@ -7,10 +7,9 @@ use serde::{Deserialize, Serialize};
 use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::eval::controller::{Controller, ControllerKind, ControllerSettings};
-use crate::planner::{
-    DeltaFrame, ElevationMap, HistoryWindow, PatchSpec, Pose, RobotState, cut_patch,
-};
+use crate::planner::{HistoryWindow, RobotState};
 use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
+use crate::world::{DeltaFrame, ElevationMap, PatchSpec, Pose, cut_patch};
 
 /// History steps and patch side of the baselines' state (the paper's `T` and `S`); the model
 /// controllers take their checkpoint's.

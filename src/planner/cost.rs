@@ -7,9 +7,9 @@ use std::sync::Arc;
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::planner::clearance::{Body, protrusion};
-use crate::planner::pose::Pose;
-use crate::planner::terrain::ElevationMap;
+use crate::world::clearance::{Body, protrusion};
+use crate::world::pose::Pose;
+use crate::world::terrain::ElevationMap;
 
 /// What a cost sees beside a candidate's trajectory.
 #[derive(Debug, Clone, Copy)]
@@ -25,7 +25,7 @@ pub struct CostContext<'a> {
 /// The built-in cost: `Σ_j (goal·d_j + roll·|roll_j| + pitch·|pitch_j| + clearance·max(0, c_j −
 /// free_height) + off_map·[off map]_j) + terminal·d_N`, with `d_j` the planar distance of pose
 /// `j` to the goal and `c_j` how far the terrain rises into the chassis there
-/// ([`protrusion`](crate::planner::clearance::protrusion) of `body`; metres, radians).
+/// ([`protrusion`](crate::world::clearance::protrusion) of `body`; metres, radians).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CostWeights {
     /// Per step, per metre of distance to the goal (running term).
@@ -188,7 +188,7 @@ impl Cost {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::Fill;
+    use crate::world::Fill;
 
     fn pose(x: f32) -> Pose {
         Pose {

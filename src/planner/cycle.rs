@@ -15,7 +15,7 @@ use crate::planner::engine_rollout::EngineRollout;
 use crate::planner::mppi::{Executor, Mppi, MppiParams, Planner};
 #[cfg(feature = "gpu")]
 use crate::planner::resident::GpuPlanner;
-use crate::planner::terrain::ElevationMap;
+use crate::world::terrain::ElevationMap;
 
 /// Which cycle [`Cycle::new`] builds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

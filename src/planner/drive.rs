@@ -11,10 +11,10 @@ use crate::planner::cycle::{Cycle, Residency};
 use crate::planner::engine_rollout::EngineRollout;
 use crate::planner::global::{GlobalPath, Traversability};
 use crate::planner::mppi::{MppiParams, Plan};
-use crate::planner::pose::Pose;
 use crate::planner::rollout::RolloutModel;
 use crate::planner::state::RobotState;
-use crate::planner::terrain::ElevationMap;
+use crate::world::pose::Pose;
+use crate::world::terrain::ElevationMap;
 
 /// How the model chooses the control.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -10,11 +10,11 @@ use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::model::config::Stats;
 use crate::model::io::{Futures, History};
-use crate::planner::patch::{PatchSpec, cut_patches};
-use crate::planner::pose::{DeltaFrame, Pose};
 use crate::planner::rollout::{RolloutModel, RolloutTiming};
 use crate::planner::state::{HistoryWindow, RobotState};
-use crate::planner::terrain::ElevationMap;
+use crate::world::patch::{PatchSpec, cut_patches};
+use crate::world::pose::{DeltaFrame, Pose};
+use crate::world::terrain::ElevationMap;
 
 /// Physical units ↔ model units (SPEC §6), from the checkpoint's `vertiformer.stats`.
 #[derive(Debug, Clone, Copy, PartialEq)]

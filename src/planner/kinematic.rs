@@ -4,10 +4,10 @@
 use std::time::Instant;
 
 use crate::error::{Error, Result};
-use crate::planner::pose::{Pose, wrap_angle};
 use crate::planner::rollout::{RolloutModel, RolloutTiming};
 use crate::planner::state::RobotState;
-use crate::planner::terrain::ElevationMap;
+use crate::world::terrain::ElevationMap;
+use crate::world::{Pose, wrap_angle};
 
 /// Unicycle kinematics: per step of `dt` seconds the robot turns by `ω·dt` and moves `v·dt`
 /// along its mean heading; its height follows the terrain under it, roll and pitch stay 0.

@@ -11,10 +11,10 @@ use rand_distr::{Distribution, StandardNormal};
 
 use crate::error::{Error, Result};
 use crate::planner::cost::{Cost, CostContext};
-use crate::planner::pose::Pose;
 use crate::planner::rollout::{RolloutModel, RolloutTiming};
 use crate::planner::state::RobotState;
-use crate::planner::terrain::ElevationMap;
+use crate::world::pose::Pose;
+use crate::world::terrain::ElevationMap;
 
 /// The longest horizon [`MppiParams::validate`] accepts, in model steps: 180, a minute at the
 /// model's 3 Hz and ten times the paper's 6 s. VertiFormer is chained `N/P` times per candidate,

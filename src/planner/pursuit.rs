@@ -5,7 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::planner::global::GlobalPath;
-use crate::planner::pose::Pose;
+use crate::world::pose::Pose;
 
 /// A pure-pursuit controller over one path.
 #[derive(Debug, Clone)]
@@ -56,7 +56,7 @@ impl PurePursuit {
         if dist < 1e-6 {
             return Ok([0.0, 0.0]);
         }
-        let alpha = crate::planner::pose::wrap_angle(dy.atan2(dx) - pose.yaw);
+        let alpha = crate::world::angle::wrap_angle(dy.atan2(dx) - pose.yaw);
         if alpha.abs() > std::f32::consts::FRAC_PI_2 {
             return Ok([0.0, self.max_angular.copysign(alpha)]);
         }

@@ -3,9 +3,9 @@
 //! ([`crate::planner::kinematic`]) checks the MPPI logic on its own.
 
 use crate::error::Result;
-use crate::planner::pose::Pose;
 use crate::planner::state::RobotState;
-use crate::planner::terrain::ElevationMap;
+use crate::world::pose::Pose;
+use crate::world::terrain::ElevationMap;
 
 /// Where a rollout's time went, summed over its chunks (milliseconds).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

@@ -2,7 +2,7 @@
 //! encodes (the last `T` steps of terrain patch, action and pose delta).
 
 use crate::error::{Error, Result};
-use crate::planner::pose::{DeltaFrame, Pose};
+use crate::world::pose::{DeltaFrame, Pose};
 
 /// The last `T` steps, oldest first. Slot `t` holds the patch cut at pose `t`, the action that
 /// drove pose `t − 1` to pose `t`, and the delta from pose `t − 1` to pose `t`; so the model's

@@ -6,8 +6,8 @@ use std::collections::VecDeque;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::planner::terrain::map::ElevationMap;
 use crate::sim::SimState;
+use crate::world::terrain::map::ElevationMap;
 
 /// What ended a run. Serialises as its [`name`](Event::name) (the `event` field of every JSON
 /// output).
@@ -230,7 +230,7 @@ mod tests {
         rules.stuck_window = 3;
         let mut m = EventMonitor::new(rules, &map).unwrap();
         let at = |x: f32, time: f32| SimState {
-            pose: crate::planner::Pose::planar(x, 0.5, 0.1, 0.0),
+            pose: crate::world::Pose::planar(x, 0.5, 0.1, 0.0),
             linvel: [0.0; 3],
             angvel: [0.0; 3],
             wheel_contacts: [true; 4],

@@ -9,7 +9,7 @@
 
 use rapier3d::math::{Rotation, Vector};
 
-use crate::planner::pose::Pose;
+use crate::world::pose::Pose;
 
 /// A map-frame point or vector in rapier's frame.
 pub fn to_rapier(v: [f32; 3]) -> Vector {

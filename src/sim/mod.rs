@@ -14,7 +14,7 @@
 //!
 //! ```
 //! use std::sync::Arc;
-//! use vertiformer::planner::ElevationMap;
+//! use vertiformer::world::ElevationMap;
 //! use vertiformer::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
 //!
 //! let map = Arc::new(ElevationMap::flat(0.05, [0.0, 0.0], 41, 41, 0.0)?);
@@ -41,8 +41,8 @@ use rapier3d::math::Pose as RPose;
 use rapier3d::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::planner::pose::Pose;
-use crate::planner::terrain::map::ElevationMap;
+use crate::world::pose::Pose;
+use crate::world::terrain::map::ElevationMap;
 
 pub use events::{Event, EventMonitor, EventRules};
 pub use vehicle::{Ackermann, VehicleParams, WHEEL_NAMES};

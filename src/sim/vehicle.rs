@@ -11,7 +11,7 @@
 use std::f32::consts::FRAC_PI_2;
 
 use crate::error::{Error, Result};
-use crate::planner::clearance::Body;
+use crate::world::clearance::Body;
 
 /// Wheel order of every per-wheel array: front left, front right, rear left, rear right.
 pub const WHEEL_NAMES: [&str; 4] = ["front_left", "front_right", "rear_left", "rear_right"];

@@ -15,9 +15,9 @@ use rapier3d::math::{Pose as RPose, Vector};
 use rapier3d::parry::utils::Array2;
 use rapier3d::prelude::*;
 
-use crate::planner::terrain::map::ElevationMap;
 use crate::sim::frame::to_rapier;
 use crate::sim::vehicle::{Ackermann, VehicleParams};
+use crate::world::terrain::map::ElevationMap;
 
 /// Terrain colliders' collision group.
 const TERRAIN_GROUP: Group = Group::GROUP_1;
@@ -29,7 +29,7 @@ const STEER_LIMIT_MARGIN: f32 = 0.02;
 
 /// The heightfield's heights: map cell `(r, c)` at heightfield row `rows − 1 − r`, column `c`
 /// (see [`crate::sim::frame`]). Unknown (NaN) cells take the map's fill height, with
-/// [`Fill::RobotHeight`](crate::planner::terrain::map::Fill::RobotHeight) (there is no robot
+/// [`Fill::RobotHeight`](crate::world::terrain::map::Fill::RobotHeight) (there is no robot
 /// height for a world) read as the lowest known height: unknown ground is neither a hole nor a
 /// wall.
 fn heightfield_heights(map: &ElevationMap) -> Array2<f32> {
@@ -214,7 +214,7 @@ impl Vehicle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::terrain::map::Fill;
+    use crate::world::terrain::map::Fill;
 
     #[test]
     fn heightfield_rows_are_map_rows_reversed_and_unknown_cells_filled() {

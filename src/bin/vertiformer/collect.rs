@@ -8,7 +8,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use vertiformer::Result;
 use vertiformer::collect::{CollectOptions, CollectReport, TerrainSource, collect};
-use vertiformer::planner::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
+use vertiformer::world::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
 
 use crate::args;
 

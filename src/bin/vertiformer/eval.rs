@@ -6,12 +6,13 @@ use std::sync::Arc;
 
 use clap::Args;
 use vertiformer::eval::{ControllerKind, ControllerSettings, TrialResult, run_trial, summarise};
-use vertiformer::planner::render::{Scene, render, save_png};
-use vertiformer::planner::terrain::{
+use vertiformer::planner::MppiParams;
+use vertiformer::render::{Scene, render, save_png};
+use vertiformer::sim::EventRules;
+use vertiformer::world::Pose;
+use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
 };
-use vertiformer::planner::{MppiParams, Pose};
-use vertiformer::sim::EventRules;
 use vertiformer::{Error, Result};
 
 use crate::{BackendArg, args, commands};

@@ -8,15 +8,14 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use vertiformer::planner::cycle::Residency;
 use vertiformer::planner::drive::{Driver, Mode, Step};
-use vertiformer::planner::render::{Scene, picture_size, render, save_png};
-use vertiformer::planner::terrain::{
+use vertiformer::planner::{Cost, EngineRollout, MppiParams, RobotState};
+use vertiformer::render::{Scene, picture_size, render, save_png};
+use vertiformer::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
+use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, DEFAULT_WORLD, PAIR_MARGIN, Terrain, TerrainOptions,
     TerrainSpec,
 };
-use vertiformer::planner::{
-    Cost, DeltaFrame, EngineRollout, MppiParams, PatchSpec, Pose, RobotState,
-};
-use vertiformer::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
+use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
 use vertiformer::{Error, Result};
 
 use crate::{BackendArg, args, commands};

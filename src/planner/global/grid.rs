@@ -4,7 +4,7 @@
 use std::cmp::Ordering;
 
 use crate::error::{Error, Result};
-use crate::planner::terrain::ElevationMap;
+use crate::world::terrain::ElevationMap;
 
 /// Cost per metre of every cell of an elevation map (≥ 1, `f32::INFINITY` where untraversable),
 /// built by [`Traversability::grid`](super::Traversability::grid). Cells are the map's: `(r, c)`

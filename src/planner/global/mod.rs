@@ -6,7 +6,7 @@
 //! (search and shortcuts), `path.rs` (the path and its poses).
 //!
 //! ```
-//! use vertiformer::planner::{ElevationMap, Pose};
+//! use vertiformer::world::{ElevationMap, Pose};
 //! use vertiformer::planner::global::Traversability;
 //!
 //! let map = ElevationMap::flat(0.02, [0.0, 0.0], 125, 200, 0.0)?;

@@ -2,8 +2,8 @@
 //! reach: arc-length spacing, yaw along the path, z and attitude from the terrain.
 
 use crate::error::{Error, Result};
-use crate::planner::Pose;
-use crate::planner::terrain::ElevationMap;
+use crate::world::Pose;
+use crate::world::terrain::ElevationMap;
 
 /// A polyline of world `(x, y)` waypoints from start to goal, with the baseline over which
 /// [`poses_ahead`](Self::poses_ahead) reads the terrain's attitude.

@@ -4,7 +4,7 @@
 use super::grid::TraversabilityGrid;
 use super::window::height_range;
 use crate::error::{Error, Result};
-use crate::planner::terrain::ElevationMap;
+use crate::world::terrain::ElevationMap;
 
 /// What an unknown (NaN) cell of the elevation map costs.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -184,7 +184,7 @@ fn difference(i: usize, n: usize, k: usize, h: impl Fn(usize) -> f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::terrain::Fill;
+    use crate::world::terrain::Fill;
 
     /// h = 0.3·x on a 0.05 m grid: slope atan(0.3) everywhere (the differences are exact on a
     /// plane up to f32 rounding of heights ≈ 1 m, hence 1e-5), and a step equal to the rise

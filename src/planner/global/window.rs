@@ -2,7 +2,7 @@
 //! along the rows, then along the columns (van Herk / Gil–Werman), so the cost per cell stays
 //! constant whatever the footprint's size.
 
-use crate::planner::terrain::ElevationMap;
+use crate::world::terrain::ElevationMap;
 
 /// Reusable buffers for one 1-D sliding window of half-width `k`.
 struct Window {
@@ -102,7 +102,7 @@ pub(super) fn height_range(map: &ElevationMap, k: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::terrain::Fill;
+    use crate::world::terrain::Fill;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

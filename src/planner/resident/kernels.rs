@@ -11,7 +11,8 @@ use bytemuck::{Pod, Zeroable};
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
 use crate::gpu::kernel::{Access, Kernel, Recorder, grid};
-use crate::planner::{CostWeights, DeltaFrame, MppiParams, Pose};
+use crate::planner::{CostWeights, MppiParams};
+use crate::world::{DeltaFrame, Pose};
 
 /// The WGSL source: `shaders/sincos.wgsl` (the portable rotation) then `shaders/mppi.wgsl`.
 pub const SOURCE: &str = concat!(
@@ -659,14 +660,15 @@ mod tests {
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
     use crate::gpu::testing::{errors, random, run};
-    use crate::planner::clearance::protrusion;
     use crate::planner::engine_rollout::{
         Chunk, Normaliser, Slide, Windows, integrate_chunk, slide_windows,
     };
     use crate::planner::mppi::{
         candidate_controls, effective_samples, importance_weights, sample_noise, weighted_update,
     };
-    use crate::planner::{Cost, CostContext, ElevationMap, Fill};
+    use crate::planner::{Cost, CostContext};
+    use crate::world::clearance::protrusion;
+    use crate::world::{ElevationMap, Fill};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

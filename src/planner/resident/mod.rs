@@ -48,7 +48,8 @@ use crate::model::io::Futures;
 use crate::planner::cost::{Cost, CostWeights};
 use crate::planner::engine_rollout::{EngineRollout, Windows};
 use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since};
-use crate::planner::{CycleTiming, ElevationMap, Pose, RobotState, RolloutModel, TimingSource};
+use crate::planner::{CycleTiming, RobotState, RolloutModel, TimingSource};
+use crate::world::{ElevationMap, Pose};
 use kernels::{CycleDims, MppiKernels, STATE_VALUES, WindowPart};
 use patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 

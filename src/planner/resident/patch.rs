@@ -1,8 +1,8 @@
 //! Terrain patches on the GPU (`shaders/patch.wgsl`): an elevation map uploaded once
 //! ([`GpuMap`]) and one dispatch that cuts the patches of a batch of poses ([`Patches`]), with
-//! the CPU's convention and formula ([`crate::planner::patch`]); and, over the same map, the
+//! the CPU's convention and formula ([`crate::world::patch`]); and, over the same map, the
 //! chassis clearance of a batch of poses ([`Patches::record_clearance`], the twin of
-//! [`crate::planner::clearance::protrusion`]).
+//! [`crate::world::clearance::protrusion`]).
 //!
 //! The dispatch is *recorded* into a [`Recorder`], so a planner chains it with the model's
 //! dispatches in one submission: it reads the poses from any storage buffer at an offset and
@@ -15,9 +15,9 @@ use bytemuck::{Pod, Zeroable};
 use crate::error::{Error, Result};
 use crate::gpu::context::{Gpu, backend_error};
 use crate::gpu::kernel::{Access, BindCache, Kernel, Recorder, Uniforms, grid};
-use crate::planner::clearance::{Body, Grid};
-use crate::planner::patch::{PatchSpec, check_poses, half_and_step};
-use crate::planner::{ElevationMap, Fill, Pose};
+use crate::world::clearance::{Body, Grid};
+use crate::world::patch::{PatchSpec, check_poses, half_and_step};
+use crate::world::{ElevationMap, Fill, Pose};
 
 /// The WGSL source: `shaders/sincos.wgsl` (the portable rotation) then `shaders/patch.wgsl`.
 pub const SOURCE: &str = concat!(
@@ -341,7 +341,7 @@ impl Patches {
     }
 
     /// Records the chassis clearance of `batch` poses (laid out as `poses` says) into one
-    /// value per pose at `out` ([`crate::planner::clearance::protrusion`] of `body`). The
+    /// value per pose at `out` ([`crate::world::clearance::protrusion`] of `body`). The
     /// poses are not checked for finiteness (a non-finite pose gives an unspecified value).
     pub fn record_clearance(
         &self,
@@ -436,8 +436,8 @@ mod tests {
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
     use crate::gpu::testing::assert_close;
-    use crate::planner::clearance::protrusion;
-    use crate::planner::cut_patches;
+    use crate::world::clearance::protrusion;
+    use crate::world::cut_patches;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

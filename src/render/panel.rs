@@ -340,7 +340,7 @@ pub(super) fn height(map: &ElevationMap, width: u32, px_per_m: f32) -> u32 {
 pub(super) fn draw(c: &mut Canvas, scene: &Scene<'_>, top: u32, (lo, hi): (f32, f32)) {
     let m = Metrics::new(c.img.width());
     let [bx0, _, bx1, _] = scene.map.bounds();
-    let finite = |p: &&crate::planner::pose::Pose| p.x.is_finite() && p.y.is_finite();
+    let finite = |p: &&crate::world::pose::Pose| p.x.is_finite() && p.y.is_finite();
     let contents = Contents {
         title: scene.title,
         driven: scene.driven.iter().filter(finite).count() >= 2,
@@ -364,7 +364,7 @@ pub(super) fn draw(c: &mut Canvas, scene: &Scene<'_>, top: u32, (lo, hi): (f32, 
 mod tests {
     use super::super::{Frame, render};
     use super::*;
-    use crate::planner::pose::Pose;
+    use crate::world::pose::Pose;
 
     fn u8s(c: [f32; 3]) -> [u8; 3] {
         c.map(|v| v.round() as u8)
@@ -379,7 +379,7 @@ mod tests {
             rows,
             cols,
             heights,
-            crate::planner::terrain::Fill::Min,
+            crate::world::terrain::Fill::Min,
         )
         .unwrap()
     }

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use crate::error::{Error, Result};
-use crate::planner::terrain::{ElevationMap, MapOptions, RockTestbed, World, load_map};
+use crate::world::terrain::{ElevationMap, MapOptions, RockTestbed, World, load_map};
 
 /// How far inside the map `plan` and `eval` move a terrain's own start and goal (m):
 /// Verti-Bench's lie 0.14 m from the edge at scale 1/32, where the simulated crawler's wheels
@@ -196,7 +196,7 @@ mod tests {
     #[test]
     fn pairs_move_inside_the_map_by_the_margin() {
         let o = TerrainOptions {
-            scale: crate::planner::terrain::DEFAULT_SCALE,
+            scale: crate::world::terrain::DEFAULT_SCALE,
             resolution: 0.02,
             seed: 0,
             rock_height: DEFAULT_ROCK_HEIGHT,

@@ -16,8 +16,8 @@ use serde::Deserialize;
 
 use crate::error::{Error, Result};
 use crate::files::read_regular;
-use crate::planner::terrain::load::{MAX_MAP_FILE_BYTES, MapOptions, build_map, decode_gray};
-use crate::planner::terrain::map::{ElevationMap, Fill};
+use crate::world::terrain::load::{MAX_MAP_FILE_BYTES, MapOptions, build_map, decode_gray};
+use crate::world::terrain::map::{ElevationMap, Fill};
 
 /// The scale that brings the full-size worlds (129 m across, up to 16 m high) to the paper's
 /// testbed (about 4 m, up to 0.5 m).

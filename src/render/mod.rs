@@ -8,8 +8,8 @@ use std::path::Path;
 use image::{Rgb, RgbImage};
 
 use crate::error::{Error, Result};
-use crate::planner::pose::Pose;
-use crate::planner::terrain::ElevationMap;
+use crate::world::pose::Pose;
+use crate::world::terrain::ElevationMap;
 
 mod font;
 mod panel;

@@ -2,6 +2,8 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use crate::world::angle::{sincos, wrap_angle};
+
 /// A 6-DoF pose: position in metres, attitude in radians (roll about x, pitch about y, yaw
 /// about z). Laid out as six `f32` in this order, as the model's pose vectors and GPU buffers.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
@@ -66,13 +68,6 @@ pub enum DeltaFrame {
     World,
 }
 
-/// Wraps an angle to `(-π, π]`.
-pub fn wrap_angle(a: f32) -> f32 {
-    use std::f32::consts::{PI, TAU};
-    let w = (a + PI).rem_euclid(TAU) - PI;
-    if w <= -PI { w + TAU } else { w }
-}
-
 impl Pose {
     /// The pose after one step of `delta = (dx, dy, dz, droll, dpitch, dyaw)` (metres and
     /// radians); `frame` says how `dx, dy` are oriented.
@@ -82,7 +77,7 @@ impl Pose {
         let (wx, wy) = match frame {
             DeltaFrame::Body => {
                 // The portable sin/cos the WGSL kernels repeat, so GPU rollouts match.
-                let (s, c) = crate::planner::patch::sincos(self.yaw);
+                let (s, c) = sincos(self.yaw);
                 (c * dx - s * dy, s * dx + c * dy)
             }
             DeltaFrame::World => (dx, dy),
@@ -102,7 +97,7 @@ impl Pose {
         let (wx, wy) = (next.x - self.x, next.y - self.y);
         let (dx, dy) = match frame {
             DeltaFrame::Body => {
-                let (s, c) = crate::planner::patch::sincos(self.yaw);
+                let (s, c) = sincos(self.yaw);
                 (c * wx + s * wy, -s * wx + c * wy)
             }
             DeltaFrame::World => (wx, wy),

@@ -15,7 +15,7 @@ use image::{DynamicImage, ImageFormat, ImageReader, Limits};
 use crate::budget;
 use crate::error::{Error, Result};
 use crate::model::tensors::{self, Tensor, TensorFile};
-use crate::planner::terrain::map::{ElevationMap, Fill};
+use crate::world::terrain::map::{ElevationMap, Fill};
 
 /// Safetensors metadata key holding the resolution in metres per cell (a JSON number).
 pub const RESOLUTION_KEY: &str = "vertiformer.map.resolution";

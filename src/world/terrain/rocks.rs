@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::{Error, Result};
-use crate::planner::terrain::map::{ElevationMap, Fill};
+use crate::world::terrain::map::{ElevationMap, Fill};
 
 /// Most cells a testbed may have (a guard against a mistyped size or resolution).
 const MAX_CELLS: usize = 1 << 24;

@@ -1,13 +1,13 @@
 //! How far the terrain under a pose rises into the chassis: the highest ground above the plane
 //! the four wheels stand on, over a grid of points under the chassis box. A pose whose
 //! protrusion exceeds the chassis' ground clearance high-centres the vehicle (or drives its
-//! nose into a rock face); the cost's clearance term ([`crate::planner::CostWeights`]) charges
+//! nose into a rock face); the planner's cost (its clearance weight in `CostWeights`) charges
 //! for it. `shaders/clearance.wgsl` is the GPU twin, with the same operations in the same
 //! order (rotation by [`sincos`], bilinear lookups, then the plane).
 
-use crate::planner::patch::sincos;
-use crate::planner::pose::Pose;
-use crate::planner::terrain::ElevationMap;
+use crate::world::angle::sincos;
+use crate::world::pose::Pose;
+use crate::world::terrain::ElevationMap;
 
 /// Sample points along the chassis (front to back).
 pub const ALONG: usize = 7;
@@ -106,7 +106,7 @@ impl Grid {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::Fill;
+    use crate::world::Fill;
 
     fn pose(x: f32, y: f32, yaw: f32) -> Pose {
         Pose {

@@ -1,0 +1,16 @@
+//! The world the robot drives in, below both the planner and the simulator: terrain and where it
+//! comes from ([`terrain`]), poses and their integration ([`pose`]), the angles both backends agree
+//! on ([`angle`]), the terrain patches the model reads ([`patch`]) and the chassis' clearance over
+//! the ground ([`clearance`]).
+
+pub mod angle;
+pub mod clearance;
+pub mod patch;
+pub mod pose;
+pub mod terrain;
+
+pub use angle::{sincos, wrap_angle};
+pub use clearance::{Body, protrusion};
+pub use patch::{PatchSpec, cut_patch, cut_patches};
+pub use pose::{DeltaFrame, Pose};
+pub use terrain::{ElevationMap, Fill};
