@@ -9,8 +9,12 @@ pub mod patch;
 pub mod pose;
 pub mod terrain;
 
+/// Seconds between two model steps: the 3 Hz at which the data is logged, the model predicts, the
+/// planner's horizon is spaced and the simulator advances per command (SPEC §6).
+pub const MODEL_STEP: f32 = 1.0 / 3.0;
+
 pub use angle::{sincos, wrap_angle};
 pub use clearance::{Body, protrusion};
 pub use patch::{PatchSpec, cut_patch, cut_patches};
-pub use pose::{DeltaFrame, Pose};
+pub use pose::{DeltaFrame, POSE_DIM, Pose};
 pub use terrain::{ElevationMap, Fill};

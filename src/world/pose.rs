@@ -4,6 +4,9 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::world::angle::{sincos, wrap_angle};
 
+/// Values in a pose or a pose delta: `x, y, z, roll, pitch, yaw` (the model's pose width).
+pub const POSE_DIM: usize = 6;
+
 /// A 6-DoF pose: position in metres, attitude in radians (roll about x, pitch about y, yaw
 /// about z). Laid out as six `f32` in this order, as the model's pose vectors and GPU buffers.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Pod, Zeroable)]
