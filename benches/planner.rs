@@ -16,7 +16,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use vertiformer::gpu::Gpu;
 use vertiformer::model::{Preset, random};
 use vertiformer::planner::resident::GpuPlanner;
-use vertiformer::planner::{Cost, CycleTiming, EngineRollout, MppiParams, Planner};
+use vertiformer::planner::{Cost, CycleTiming, EngineRollout, MppiParams, Planner, Problem};
 use vertiformer::world::terrain::RockTestbed;
 use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
 use vertiformer::{Backend, Engine};
@@ -79,7 +79,16 @@ fn cycle(c: &mut Criterion) {
             let state = model.state_at_rest(&map, start).unwrap();
             let m = map.clone();
             let mut case = if name == "resident" {
-                let mut p = GpuPlanner::new(model, m, goal, params, Cost::default()).unwrap();
+                let mut p = GpuPlanner::new(
+                    model,
+                    Problem {
+                        map: m,
+                        goal,
+                        params,
+                        cost: Cost::default(),
+                    },
+                )
+                .unwrap();
                 p.set_profiling(true);
                 let profiled = p.plan(&state).unwrap().timing;
                 p.set_profiling(false);
@@ -89,7 +98,16 @@ fn cycle(c: &mut Criterion) {
                 breakdown(&format!("{name} {size} (profiled cycle)"), &profiled, mean);
                 p.boxed()
             } else {
-                let mut p = Planner::new(model, m, goal, params, Cost::default()).unwrap();
+                let mut p = Planner::new(
+                    model,
+                    Problem {
+                        map: m,
+                        goal,
+                        params,
+                        cost: Cost::default(),
+                    },
+                )
+                .unwrap();
                 let one = p.plan(&state).unwrap().timing;
                 let t = Instant::now();
                 (0..3).for_each(|_| drop(p.plan(&state).unwrap()));

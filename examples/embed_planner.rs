@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use vertiformer::planner::{
-    Cost, CostContext, CostWeights, EngineRollout, MppiParams, Planner, TrajectoryCost,
+    Cost, CostContext, CostWeights, EngineRollout, MppiParams, Planner, Problem, TrajectoryCost,
 };
 use vertiformer::world::terrain::RockTestbed;
 use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
@@ -78,10 +78,12 @@ fn main() -> Result<()> {
     };
     let mut planner = Planner::new(
         model,
-        map.clone(),
-        [goal[0], goal[1]],
-        params,
-        Cost::Custom(Arc::new(cost)),
+        Problem {
+            map: map.clone(),
+            goal: [goal[0], goal[1]],
+            params,
+            cost: Cost::Custom(Arc::new(cost)),
+        },
     )?;
 
     for cycle in 0..10 {

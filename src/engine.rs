@@ -4,6 +4,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
+pub use crate::backend::Backend;
 use crate::cpu::{self, CpuModel};
 use crate::error::{Error, Result};
 #[cfg(feature = "gpu")]
@@ -15,37 +16,6 @@ use crate::model::weights::{LoadOptions, LoadReport, Weights};
 /// Candidates per GPU submission unless the caller says otherwise (an MPPI cycle's 1000
 /// samples fit in one); larger batches run in slices.
 pub const DEFAULT_MAX_BATCH: usize = 1024;
-
-/// Which implementation runs the forward.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Backend {
-    /// A hardware GPU adapter when one exists, otherwise the CPU path (saying why). A software
-    /// adapter such as lavapipe is not taken: the CPU path is faster than emulated Vulkan.
-    /// Without the `gpu` feature: the CPU path, saying so.
-    #[default]
-    Auto,
-    /// The CPU path.
-    Cpu,
-    /// The WGSL kernels through wgpu, on the adapter `VERTIFORMER_ADAPTER` names or the most
-    /// capable one (software adapters included). Without the `gpu` feature the variant exists
-    /// (code that names it compiles either way) and asking for it is an [`Error::Backend`].
-    Gpu,
-}
-
-impl std::str::FromStr for Backend {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Backend> {
-        match s {
-            "auto" => Ok(Backend::Auto),
-            "cpu" => Ok(Backend::Cpu),
-            "gpu" => Ok(Backend::Gpu),
-            other => Err(Error::input(
-                "backend",
-                format!("`{other}` is not one of auto, cpu, gpu"),
-            )),
-        }
-    }
-}
 
 /// Encoder output of a batch of histories, held by the backend that made it (on the device
 /// for the GPU).
@@ -122,7 +92,7 @@ impl Model {
 #[cfg(not(feature = "gpu"))]
 pub(crate) fn without_gpu_feature(what: &str) -> Error {
     Error::Backend {
-        backend: "gpu".into(),
+        backend: Backend::Gpu,
         reason: format!("{what} needs the `gpu` feature, and vertiformer was built without it"),
     }
 }
@@ -200,12 +170,12 @@ impl Engine {
         &self.report
     }
 
-    /// Name of the backend in use (`cpu` or `gpu`).
-    pub fn backend_name(&self) -> &'static str {
+    /// The backend in use: [`Backend::Cpu`] or [`Backend::Gpu`] (never `Auto`).
+    pub fn backend(&self) -> Backend {
         match self.model {
-            Model::Cpu(_) => "cpu",
+            Model::Cpu(_) => Backend::Cpu,
             #[cfg(feature = "gpu")]
-            Model::Gpu(_) => "gpu",
+            Model::Gpu(_) => Backend::Gpu,
         }
     }
 

@@ -2,6 +2,9 @@
 
 use std::path::PathBuf;
 
+use crate::backend::Backend;
+use crate::named::UnknownName;
+
 /// Result alias used throughout the crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
@@ -175,10 +178,16 @@ pub enum Error {
     #[error("backend {backend}: {reason}")]
     Backend {
         /// Which backend.
-        backend: String,
+        backend: Backend,
         /// Why it cannot run.
         reason: String,
     },
+}
+
+impl From<UnknownName> for Error {
+    fn from(e: UnknownName) -> Self {
+        Error::input(e.what, e.to_string())
+    }
 }
 
 impl Error {

@@ -51,6 +51,7 @@
 //! # Ok::<(), vertiformer::Error>(())
 //! ```
 
+pub mod backend;
 #[cfg(feature = "gpu")]
 #[doc(hidden)]
 pub mod bench_support;
@@ -68,6 +69,7 @@ pub mod files;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod model;
+pub mod named;
 pub mod planner;
 pub mod render;
 #[cfg(feature = "sim")]
@@ -77,3 +79,4 @@ pub mod world;
 pub use engine::{Backend, Engine};
 pub use error::{Error, Result};
 pub use model::{Futures, History, LoadOptions, ModelConfig, Prediction, Task, Weights};
+pub use named::Named;

@@ -18,7 +18,10 @@ use vertiformer::{Backend, Engine, Error, Task, Weights};
 /// The reason of an `Error::Backend` from the GPU, or a failure naming what came instead.
 fn gpu_reason<T: std::fmt::Debug>(what: &str, r: vertiformer::Result<T>) -> String {
     match r {
-        Err(Error::Backend { backend, reason }) if backend == "gpu" => {
+        Err(Error::Backend {
+            backend: Backend::Gpu,
+            reason,
+        }) => {
             println!("{what}: {reason}");
             reason
         }
@@ -152,7 +155,7 @@ fn after_a_device_loss_gpu_calls_fail_and_the_cpu_engine_still_runs() {
 
     // The CPU path needs no device: same process, same weights.
     let engine = Engine::new(w.clone(), Backend::Cpu).unwrap();
-    assert_eq!(engine.backend_name(), "cpu");
+    assert_eq!(engine.backend(), Backend::Cpu);
     let cpu = engine.forward(&h, &f).unwrap();
     assert_eq!(cpu, CpuModel::new(w).forward(&h, &f).unwrap());
     common::assert_close(

@@ -15,11 +15,11 @@ mod common;
 use std::sync::Arc;
 
 use common::{assert_close, fixture};
-use vertiformer::Task;
 use vertiformer::cpu::CpuModel;
 use vertiformer::gpu::{Gpu, GpuModel};
 use vertiformer::model::weights::LoadOptions;
 use vertiformer::model::{History, InputSet, Prediction, Preset, TensorFile, Weights, random};
+use vertiformer::{Named, Task};
 
 const REL: f64 = 1e-5;
 
@@ -82,7 +82,7 @@ fn gpu_forward_matches_goldens_and_cpu_for_all_tasks() {
         REL,
         1e-4,
     );
-    for task in Task::ALL {
+    for &task in Task::ALL {
         let f = inputs.futures(task).unwrap();
         let t = task.name();
         let forward = model.forward(&h, &f).unwrap();
@@ -130,7 +130,7 @@ fn gpu_forward_matches_cpu_at_batch_1_7_and_1000() {
         let ctx = model.encode(&h).unwrap();
         let mut gpu_time = start.elapsed();
         let cpu_ctx = cpu.encode(&h).unwrap();
-        for task in Task::ALL {
+        for &task in Task::ALL {
             let f = inputs.futures(task).unwrap();
             let want = cpu.decode(&cpu_ctx, &f, batch).unwrap();
             let start = std::time::Instant::now();
@@ -180,7 +180,7 @@ fn shared_context_decode_equals_broadcast_decode() {
     let shared = model.encode(&one.history()).unwrap();
     let broadcast = model.encode(&repeated).unwrap();
     let cpu_shared = cpu.encode(&one.history()).unwrap();
-    for task in Task::ALL {
+    for &task in Task::ALL {
         let f = many.futures(task).unwrap();
         let a = model.decode(&shared, &f, batch).unwrap();
         let b = model.decode(&broadcast, &f, batch).unwrap();
@@ -255,7 +255,7 @@ fn gpu_forward_matches_cpu_at_paper_size() {
         REL,
         f64::INFINITY,
     );
-    for task in Task::ALL {
+    for &task in Task::ALL {
         let f = inputs.futures(task).unwrap();
         let t = task.name();
         same(

@@ -24,7 +24,7 @@ use std::sync::Arc;
 
 use vertiformer::planner::resident::GpuPlanner;
 use vertiformer::planner::{
-    Cost, CostContext, CostWeights, EngineRollout, MppiParams, Plan, Planner, RobotState,
+    Cost, CostContext, CostWeights, EngineRollout, MppiParams, Plan, Planner, Problem, RobotState,
 };
 use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec, Pose};
 use vertiformer::{Backend, Engine, Error, Result};
@@ -66,12 +66,22 @@ fn planners(params: MppiParams, cost: Cost) -> Result<(Planner<EngineRollout>, G
     let map = rough_map();
     let cpu = Planner::new(
         rollout(Backend::Cpu)?,
-        map.clone(),
-        GOAL,
-        params,
-        cost.clone(),
+        Problem {
+            map: map.clone(),
+            goal: GOAL,
+            params,
+            cost: cost.clone(),
+        },
     )?;
-    let gpu = GpuPlanner::new(rollout(Backend::Gpu)?, map, GOAL, params, cost)?;
+    let gpu = GpuPlanner::new(
+        rollout(Backend::Gpu)?,
+        Problem {
+            map,
+            goal: GOAL,
+            params,
+            cost,
+        },
+    )?;
     Ok((cpu, gpu))
 }
 
@@ -324,10 +334,12 @@ fn refuses_a_cpu_engine_and_too_many_samples() -> Result<()> {
     let map = rough_map();
     let e = GpuPlanner::new(
         rollout(Backend::Cpu)?,
-        map.clone(),
-        GOAL,
-        params(8),
-        Cost::default(),
+        Problem {
+            map: map.clone(),
+            goal: GOAL,
+            params: params(8),
+            cost: Cost::default(),
+        },
     )
     .unwrap_err()
     .to_string();
@@ -338,9 +350,17 @@ fn refuses_a_cpu_engine_and_too_many_samples() -> Result<()> {
     let w = engine(Backend::Cpu)?.weights().clone();
     let small = Arc::new(Engine::with_max_batch(w, Backend::Gpu, 8)?);
     let model = EngineRollout::new(small, PatchSpec::new(16), DeltaFrame::Body)?;
-    let e = GpuPlanner::new(model, map, GOAL, params(9), Cost::default())
-        .unwrap_err()
-        .to_string();
+    let e = GpuPlanner::new(
+        model,
+        Problem {
+            map,
+            goal: GOAL,
+            params: params(9),
+            cost: Cost::default(),
+        },
+    )
+    .unwrap_err()
+    .to_string();
     assert!(
         e.contains("samples") && e.contains("maximum batch of 8"),
         "{e}"
@@ -358,10 +378,12 @@ fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
     let make = || {
         GpuPlanner::new(
             rollout(Backend::Gpu)?,
-            map.clone(),
-            GOAL,
-            params(32),
-            Cost::default(),
+            Problem {
+                map: map.clone(),
+                goal: GOAL,
+                params: params(32),
+                cost: Cost::default(),
+            },
         )
     };
     let (mut one, mut split) = (make()?, make()?);
@@ -406,14 +428,16 @@ fn cycle_picks_where_it_runs() -> Result<()> {
         let p = params(16);
         Cycle::new(
             rollout(backend)?,
-            map.clone(),
-            GOAL,
-            p,
-            Cost::default(),
+            Problem {
+                map: map.clone(),
+                goal: GOAL,
+                params: p,
+                cost: Cost::default(),
+            },
             residency,
         )
     };
-    assert_eq!(make(Backend::Cpu, Residency::Auto)?.kind(), "host");
+    assert_eq!(make(Backend::Cpu, Residency::Auto)?.kind(), Residency::Host);
     let e = make(Backend::Cpu, Residency::Resident)
         .unwrap_err()
         .to_string();
@@ -425,7 +449,10 @@ fn cycle_picks_where_it_runs() -> Result<()> {
         make(Backend::Gpu, Residency::Auto)?,
         make(Backend::Gpu, Residency::Host)?,
     );
-    assert_eq!((resident.kind(), host.kind()), ("resident", "host"));
+    assert_eq!(
+        (resident.kind(), host.kind()),
+        (Residency::Resident, Residency::Host)
+    );
     let state = start(&map, resident.model())?;
     assert_agree(
         "resident vs host on the GPU",
@@ -462,12 +489,22 @@ fn dead_candidates_stay_dead_without_poisoning_the_others() -> Result<()> {
     };
     let mut cpu = Planner::new(
         huge(rollout(Backend::Cpu)?),
-        map.clone(),
-        GOAL,
-        p,
-        cost.clone(),
+        Problem {
+            map: map.clone(),
+            goal: GOAL,
+            params: p,
+            cost: cost.clone(),
+        },
     )?;
-    let mut gpu = GpuPlanner::new(huge(rollout(Backend::Gpu)?), map, GOAL, p, cost)?;
+    let mut gpu = GpuPlanner::new(
+        huge(rollout(Backend::Gpu)?),
+        Problem {
+            map,
+            goal: GOAL,
+            params: p,
+            cost,
+        },
+    )?;
     let state = start(cpu.map(), gpu.model())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     let n = p.horizon;

@@ -12,10 +12,10 @@ mod common;
 use std::sync::Arc;
 
 use common::{assert_close, fixture};
-use vertiformer::Task;
 use vertiformer::cpu::CpuModel;
 use vertiformer::model::weights::LoadOptions;
 use vertiformer::model::{Futures, History, TensorFile, Weights};
+use vertiformer::{Named, Task};
 
 const REL: f64 = 1e-5;
 const ABS: f64 = 1e-4;
@@ -41,7 +41,7 @@ fn check(weights_file: &str) {
         poses: &poses,
     };
     let (d, p, n) = (64, 3, 9);
-    for task in Task::ALL {
+    for &task in Task::ALL {
         let f = Futures {
             actions: task.uses_actions().then_some(&fa[..]),
             poses: task.uses_poses().then_some(&fp[..]),

@@ -8,7 +8,9 @@ use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vertiformer::planner::{Cost, EngineRollout, MppiParams, Planner, RobotState, RolloutModel};
+use vertiformer::planner::{
+    Cost, EngineRollout, MppiParams, Planner, Problem, RobotState, RolloutModel,
+};
 use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec, Pose, cut_patch};
 use vertiformer::{Backend, Engine, Futures, History, Result};
 
@@ -138,7 +140,15 @@ fn mppi_on_vertiformer_is_deterministic_and_finite() -> Result<()> {
             seed: 9,
             ..MppiParams::default()
         };
-        let mut planner = Planner::new(model, map.clone(), [2.5, 1.0], params, Cost::default())?;
+        let mut planner = Planner::new(
+            model,
+            Problem {
+                map: map.clone(),
+                goal: [2.5, 1.0],
+                params,
+                cost: Cost::default(),
+            },
+        )?;
         planner.plan(&state)
     };
     let (a, b) = (run()?, run()?);
@@ -205,7 +215,15 @@ fn gpu_and_cpu_planners_agree() -> Result<()> {
             seed: 4,
             ..MppiParams::default()
         };
-        let mut planner = Planner::new(model, map.clone(), [2.5, 1.2], params, Cost::default())?;
+        let mut planner = Planner::new(
+            model,
+            Problem {
+                map: map.clone(),
+                goal: [2.5, 1.2],
+                params,
+                cost: Cost::default(),
+            },
+        )?;
         planner.plan(&state)
     };
     let (cpu, gpu) = (plan(Backend::Cpu)?, plan(Backend::Gpu)?);

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use vertiformer::planner::Planner;
 use vertiformer::planner::mppi::{importance_weights, sample_noise};
 use vertiformer::planner::{
-    Cost, CostContext, HistoryWindow, Kinematic, MppiParams, RobotState, RolloutModel,
+    Cost, CostContext, HistoryWindow, Kinematic, MppiParams, Problem, RobotState, RolloutModel,
     RolloutTiming,
 };
 use vertiformer::world::{DeltaFrame, ElevationMap, Pose};
@@ -37,7 +37,15 @@ fn kinematic_mppi_reaches_a_goal_on_flat_ground() -> Result<()> {
     let map = flat();
     let goal = [5.0, 4.0];
     let model = Kinematic::default();
-    let mut planner = Planner::new(model, map.clone(), goal, params(256, 7), Cost::default())?;
+    let mut planner = Planner::new(
+        model,
+        Problem {
+            map: map.clone(),
+            goal,
+            params: params(256, 7),
+            cost: Cost::default(),
+        },
+    )?;
     // Start facing away from the goal: the planner has to turn around.
     let mut state = state_at(0.5, 0.5, std::f32::consts::PI);
     let patch = [0.0; 16 * 16];
@@ -67,10 +75,12 @@ fn same_seed_same_plan_and_the_nominal_is_shifted() -> Result<()> {
     let run = |seed| -> Result<_> {
         let mut p = Planner::new(
             Kinematic::default(),
-            flat(),
-            [4.0, 3.0],
-            params(64, seed),
-            Cost::default(),
+            Problem {
+                map: flat(),
+                goal: [4.0, 3.0],
+                params: params(64, seed),
+                cost: Cost::default(),
+            },
         )?;
         let s = state_at(1.0, 1.0, 0.0);
         let first = p.plan(&s)?;
@@ -178,7 +188,15 @@ impl RolloutModel for Broken {
 
 #[test]
 fn all_costs_nan_is_an_error_and_the_nominal_is_kept() -> Result<()> {
-    let mut p = Planner::new(Broken, flat(), [4.0, 3.0], params(32, 0), Cost::default())?;
+    let mut p = Planner::new(
+        Broken,
+        Problem {
+            map: flat(),
+            goal: [4.0, 3.0],
+            params: params(32, 0),
+            cost: Cost::default(),
+        },
+    )?;
     let before = p.nominal().to_vec();
     let err = p.plan(&state_at(1.0, 1.0, 0.0)).unwrap_err();
     assert!(
@@ -196,14 +214,16 @@ fn lambda_zero_takes_the_best_candidate_and_one_sample_takes_itself() -> Result<
     let s = state_at(1.0, 1.0, 0.0);
     let mut p = Planner::new(
         Kinematic::default(),
-        flat(),
-        [4.0, 1.0],
-        MppiParams {
-            lambda: 0.0,
-            keep_trajectories: true,
-            ..params(64, 2)
+        Problem {
+            map: flat(),
+            goal: [4.0, 1.0],
+            params: MppiParams {
+                lambda: 0.0,
+                keep_trajectories: true,
+                ..params(64, 2)
+            },
+            cost: Cost::default(),
         },
-        Cost::default(),
     )?;
     let plan = p.plan(&s)?;
     let (controls, _) = plan.candidates.as_ref().unwrap();
@@ -215,10 +235,12 @@ fn lambda_zero_takes_the_best_candidate_and_one_sample_takes_itself() -> Result<
 
     let mut one = Planner::new(
         Kinematic::default(),
-        flat(),
-        [4.0, 1.0],
-        params(1, 2),
-        Cost::default(),
+        Problem {
+            map: flat(),
+            goal: [4.0, 1.0],
+            params: params(1, 2),
+            cost: Cost::default(),
+        },
     )?;
     let plan = one.plan(&s)?;
     assert_eq!(plan.costs.len(), 1);
@@ -240,15 +262,17 @@ fn a_custom_cost_is_used_and_sees_the_trajectories() -> Result<()> {
     let left = |_: &CostContext<'_>, poses: &[Pose], _: &[[f32; 2]]| -poses.last().unwrap().y;
     let mut p = Planner::new(
         Kinematic::default(),
-        flat(),
-        [5.0, 1.0],
-        MppiParams {
-            keep_trajectories: true,
-            // Forward only: reversing while turning right would end far to the left too.
-            u_min: [0.0, -1.0],
-            ..params(128, 1)
+        Problem {
+            map: flat(),
+            goal: [5.0, 1.0],
+            params: MppiParams {
+                keep_trajectories: true,
+                // Forward only: reversing while turning right would end far to the left too.
+                u_min: [0.0, -1.0],
+                ..params(128, 1)
+            },
+            cost: Cost::Custom(Arc::new(left)),
         },
-        Cost::Custom(Arc::new(left)),
     )?;
     let plan = p.plan(&state_at(2.0, 2.0, 0.0))?;
     for k in 0..128 {
@@ -267,10 +291,12 @@ fn off_map_states_and_goals_are_errors() -> Result<()> {
     let bounds = flat().bounds();
     let e = Planner::new(
         Kinematic::default(),
-        flat(),
-        [50.0, 1.0],
-        params(8, 0),
-        Cost::default(),
+        Problem {
+            map: flat(),
+            goal: [50.0, 1.0],
+            params: params(8, 0),
+            cost: Cost::default(),
+        },
     )
     .unwrap_err();
     assert!(
@@ -284,10 +310,12 @@ fn off_map_states_and_goals_are_errors() -> Result<()> {
     );
     let mut p = Planner::new(
         Kinematic::default(),
-        flat(),
-        [5.0, 1.0],
-        params(8, 0),
-        Cost::default(),
+        Problem {
+            map: flat(),
+            goal: [5.0, 1.0],
+            params: params(8, 0),
+            cost: Cost::default(),
+        },
     )?;
     let e = p.set_goal([1.0, -0.5]).unwrap_err();
     assert!(
@@ -309,13 +337,15 @@ fn off_map_states_and_goals_are_errors() -> Result<()> {
     assert!(e.contains("state.pose"), "{e}");
     let e = Planner::new(
         Kinematic::default(),
-        flat(),
-        [5.0, 1.0],
-        MppiParams {
-            lambda: -1.0,
-            ..params(8, 0)
+        Problem {
+            map: flat(),
+            goal: [5.0, 1.0],
+            params: MppiParams {
+                lambda: -1.0,
+                ..params(8, 0)
+            },
+            cost: Cost::default(),
         },
-        Cost::default(),
     )
     .unwrap_err()
     .to_string();

@@ -16,7 +16,7 @@ use std::sync::Arc;
 use common::{assert_close, fixture};
 use vertiformer::model::weights::LoadOptions;
 use vertiformer::model::{Futures, History, InputSet, TensorFile, Weights};
-use vertiformer::{Backend, Engine, Task};
+use vertiformer::{Backend, Engine, Named, Task};
 
 const REL: f64 = 1e-5;
 const ABS: f64 = 1e-4;
@@ -56,7 +56,7 @@ fn check(engine: &Engine) {
         &set.future_actions.as_ref().unwrap().data,
         &set.future_poses.as_ref().unwrap().data,
     );
-    for task in Task::ALL {
+    for &task in Task::ALL {
         let f = Futures {
             actions: task.uses_actions().then_some(&fa[..]),
             poses: task.uses_poses().then_some(&fp[..]),
@@ -66,7 +66,7 @@ fn check(engine: &Engine) {
         for (name, got) in [("pred_poses", &pred.poses), ("pred_actions", &pred.actions)] {
             let (_, want) = g.f64(&format!("{}.{name}", task.name())).unwrap();
             assert_close(
-                &format!("{} {} {name}", engine.backend_name(), task.name()),
+                &format!("{} {} {name}", engine.backend(), task.name()),
                 got,
                 &want,
                 REL,

@@ -7,7 +7,7 @@ mod common;
 
 use std::sync::Arc;
 
-use vertiformer::planner::{Cost, Cycle, EngineRollout, MppiParams, Residency};
+use vertiformer::planner::{Cost, Cycle, EngineRollout, MppiParams, Problem, Residency};
 use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec};
 use vertiformer::{Backend, Error, Result};
 
@@ -17,7 +17,7 @@ use common::small_engine as engine;
 fn the_gpu_backend_is_an_error_naming_the_feature() {
     match engine(Backend::Gpu) {
         Err(Error::Backend { backend, reason }) => {
-            assert_eq!(backend, "gpu");
+            assert_eq!(backend, Backend::Gpu);
             assert!(reason.contains("`gpu` feature"), "{reason}");
         }
         other => panic!("expected Error::Backend, got {other:?}"),
@@ -27,7 +27,7 @@ fn the_gpu_backend_is_an_error_naming_the_feature() {
 #[test]
 fn the_auto_backend_runs_on_the_cpu_and_says_why() -> Result<()> {
     let engine = engine(Backend::Auto)?;
-    assert_eq!(engine.backend_name(), "cpu");
+    assert_eq!(engine.backend(), Backend::Cpu);
     let note = engine.note().expect("a note on why the CPU runs");
     assert!(note.contains("`gpu` feature"), "{note}");
     Ok(())
@@ -52,14 +52,16 @@ fn the_resident_cycle_is_an_error_naming_the_feature() -> Result<()> {
         };
         Cycle::new(
             rollout,
-            map.clone(),
-            [1.0, 1.0],
-            params,
-            Cost::default(),
+            Problem {
+                map: map.clone(),
+                goal: [1.0, 1.0],
+                params,
+                cost: Cost::default(),
+            },
             residency,
         )
     };
-    assert_eq!(cycle(Residency::Auto)?.kind(), "host");
+    assert_eq!(cycle(Residency::Auto)?.kind(), Residency::Host);
     let e = cycle(Residency::Resident).unwrap_err().to_string();
     assert!(e.contains("`gpu` feature"), "{e}");
     Ok(())

@@ -4,9 +4,10 @@ use std::sync::Arc;
 
 use crate::engine::Engine;
 use crate::error::{Error, Result};
+use crate::named::Named;
 use crate::planner::{
-    Cost, Driver, EngineRollout, Kinematic, Mode, MppiParams, Planner, PurePursuit, Residency,
-    RobotState, Traversability,
+    Cost, Driver, EngineRollout, Kinematic, Mode, MppiParams, Planner, Problem, PurePursuit,
+    Residency, RobotState, Traversability,
 };
 use crate::world::{DeltaFrame, ElevationMap, PatchSpec};
 
@@ -27,26 +28,6 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
-    /// All five, in the table's order.
-    pub const ALL: [ControllerKind; 5] = [
-        ControllerKind::Fkd,
-        ControllerKind::Ikd,
-        ControllerKind::Bc,
-        ControllerKind::MppiKinematic,
-        ControllerKind::Pursuit,
-    ];
-
-    /// `fkd`, `ikd`, `bc`, `mppi-kinematic` or `pursuit`.
-    pub fn name(self) -> &'static str {
-        match self {
-            ControllerKind::Fkd => "fkd",
-            ControllerKind::Ikd => "ikd",
-            ControllerKind::Bc => "bc",
-            ControllerKind::MppiKinematic => "mppi-kinematic",
-            ControllerKind::Pursuit => "pursuit",
-        }
-    }
-
     /// Whether it needs the learned model.
     pub fn uses_model(self) -> bool {
         matches!(
@@ -56,23 +37,29 @@ impl ControllerKind {
     }
 }
 
-impl std::str::FromStr for ControllerKind {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<ControllerKind> {
-        ControllerKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| {
-                Error::input(
-                    "controllers",
-                    format!(
-                        "`{s}` is not one of {}",
-                        ControllerKind::ALL.map(ControllerKind::name).join(", ")
-                    ),
-                )
-            })
+impl Named for ControllerKind {
+    const WHAT: &'static str = "controllers";
+    /// All five, in the table's order.
+    const ALL: &'static [ControllerKind] = &[
+        ControllerKind::Fkd,
+        ControllerKind::Ikd,
+        ControllerKind::Bc,
+        ControllerKind::MppiKinematic,
+        ControllerKind::Pursuit,
+    ];
+    /// `fkd`, `ikd`, `bc`, `mppi-kinematic` or `pursuit`.
+    fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Fkd => "fkd",
+            ControllerKind::Ikd => "ikd",
+            ControllerKind::Bc => "bc",
+            ControllerKind::MppiKinematic => "mppi-kinematic",
+            ControllerKind::Pursuit => "pursuit",
+        }
     }
 }
+
+crate::named!(ControllerKind);
 
 /// What the controllers share.
 #[derive(Debug, Clone)]
@@ -153,10 +140,12 @@ impl Controller {
             }
             ControllerKind::MppiKinematic => Controller::Kinematic(Box::new(Planner::new(
                 Kinematic::default(),
-                map.clone(),
-                goal,
-                s.mppi,
-                Cost::default(),
+                Problem {
+                    map: map.clone(),
+                    goal,
+                    params: s.mppi,
+                    cost: Cost::default(),
+                },
             )?)),
             ControllerKind::Pursuit => {
                 let path = s.traversability.grid(map)?.plan(start, goal)?;

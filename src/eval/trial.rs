@@ -154,7 +154,7 @@ pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
                 mean_sd(&rows.iter().map(|r| r.pitch_mean).collect::<Vec<_>>());
             let (tm, ts) = mean_sd(&times);
             Summary {
-                controller: kind.name().to_string(),
+                controller: kind.to_string(),
                 trials: rows.len(),
                 success: times.len(),
                 time_mean: (!times.is_empty()).then_some(tm),
@@ -334,7 +334,8 @@ mod tests {
 
     #[test]
     fn controller_names_round_trip_and_unknown_ones_are_named() {
-        for k in ControllerKind::ALL {
+        use crate::named::Named;
+        for &k in ControllerKind::ALL {
             assert_eq!(k.name().parse::<ControllerKind>().unwrap(), k);
             assert_eq!(
                 serde_json::to_string(&k).unwrap(),

@@ -23,7 +23,7 @@ pub const ADAPTER_ENV: &str = "VERTIFORMER_ADAPTER";
 /// Shorthand for a GPU-backend error.
 pub(crate) fn backend_error(reason: impl Into<String>) -> Error {
     Error::Backend {
-        backend: "gpu".into(),
+        backend: crate::Backend::Gpu,
         reason: reason.into(),
     }
 }

@@ -491,7 +491,10 @@ mod tests {
         };
         let shape = GemmShape::packed(1, 1, 4, 1, 0, Epilogue::Store);
         let reason = match gemm.record(&mut rec, ops, &shape) {
-            Err(crate::Error::Backend { backend, reason }) if backend == "gpu" => reason,
+            Err(crate::Error::Backend {
+                backend: crate::Backend::Gpu,
+                reason,
+            }) => reason,
             other => panic!("expected a GPU backend error, got {other:?}"),
         };
         println!("oversized binding: {reason}");

@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::named::Named;
 
 /// Metadata key holding the configuration JSON.
 pub const CONFIG_KEY: &str = "vertiformer.config";
@@ -41,6 +42,19 @@ pub enum Preset {
     /// The fixtures' model: D = 64, 4 heads, F = 128, 2 + 2 layers, T = 6, P = 3, S = 16.
     Small,
 }
+
+impl Named for Preset {
+    const WHAT: &'static str = "preset";
+    const ALL: &'static [Preset] = &[Preset::Paper, Preset::Small];
+    fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Small => "small",
+        }
+    }
+}
+
+crate::named!(Preset);
 
 impl Preset {
     /// The configuration of this preset.

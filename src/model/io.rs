@@ -4,9 +4,11 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::model::config::ModelConfig;
 use crate::model::tensors::{Tensor, TensorFile};
+use crate::named::Named;
 
 /// Which prediction the caller wants; it follows from which futures are given.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -22,9 +24,6 @@ pub enum Task {
 }
 
 impl Task {
-    /// All four tasks.
-    pub const ALL: [Task; 4] = [Task::Fkd, Task::Ikd, Task::Bc, Task::All];
-
     /// The task implied by which futures are present.
     pub fn from_presence(actions: bool, poses: bool) -> Task {
         match (actions, poses) {
@@ -44,9 +43,14 @@ impl Task {
     pub fn uses_poses(self) -> bool {
         matches!(self, Task::Ikd | Task::All)
     }
+}
 
+impl Named for Task {
+    const WHAT: &'static str = "task";
+    /// All four tasks.
+    const ALL: &'static [Task] = &[Task::Fkd, Task::Ikd, Task::Bc, Task::All];
     /// Lower-case name (`fkd`, `ikd`, `bc`, `all`), as in the golden files and the CLI.
-    pub fn name(self) -> &'static str {
+    fn name(self) -> &'static str {
         match self {
             Task::Fkd => "fkd",
             Task::Ikd => "ikd",
@@ -56,15 +60,7 @@ impl Task {
     }
 }
 
-impl std::str::FromStr for Task {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Task> {
-        Task::ALL
-            .into_iter()
-            .find(|t| t.name() == s)
-            .ok_or_else(|| Error::input("task", format!("`{s}` is not one of fkd, ikd, bc, all")))
-    }
-}
+crate::named!(Task);
 
 /// The past of a batch of candidates, flattened row-major.
 #[derive(Debug, Clone, Copy)]
@@ -417,10 +413,13 @@ impl Prediction {
     }
 
     /// Metadata written beside the outputs.
-    pub fn metadata(task: Task, backend: &str) -> HashMap<String, String> {
+    pub fn metadata(task: Task, backend: Backend) -> HashMap<String, String> {
         HashMap::from([
             ("vertiformer.task".to_string(), task.name().to_string()),
-            ("vertiformer.backend".to_string(), backend.to_string()),
+            (
+                "vertiformer.backend".to_string(),
+                backend.name().to_string(),
+            ),
         ])
     }
 }

@@ -6,11 +6,13 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::error::{Error, Result};
+use crate::named::Named;
 use crate::planner::cost::{Cost, CostContext};
 use crate::planner::cycle::{Cycle, Residency};
 use crate::planner::engine_rollout::EngineRollout;
 use crate::planner::global::{GlobalPath, Traversability};
 use crate::planner::mppi::{MppiParams, Plan};
+use crate::planner::problem::Problem;
 use crate::planner::rollout::RolloutModel;
 use crate::planner::state::RobotState;
 use crate::world::pose::Pose;
@@ -28,20 +30,19 @@ pub enum Mode {
     Bc,
 }
 
-impl std::str::FromStr for Mode {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Mode> {
-        match s {
-            "fkd" => Ok(Mode::Fkd),
-            "ikd" => Ok(Mode::Ikd),
-            "bc" => Ok(Mode::Bc),
-            _ => Err(Error::input(
-                "mode",
-                format!("`{s}` is not one of fkd, ikd, bc"),
-            )),
+impl Named for Mode {
+    const WHAT: &'static str = "mode";
+    const ALL: &'static [Mode] = &[Mode::Fkd, Mode::Ikd, Mode::Bc];
+    fn name(self) -> &'static str {
+        match self {
+            Mode::Fkd => "fkd",
+            Mode::Ikd => "ikd",
+            Mode::Bc => "bc",
         }
     }
 }
+
+crate::named!(Mode);
 
 /// One decision.
 #[derive(Debug, Clone, PartialEq)]
@@ -100,7 +101,16 @@ impl Driver {
         }
         Ok(Driver {
             mode,
-            planner: Cycle::new(rollout, map, goal, params, cost, residency)?,
+            planner: Cycle::new(
+                rollout,
+                Problem {
+                    map,
+                    goal,
+                    params,
+                    cost,
+                },
+                residency,
+            )?,
             global,
             spacing,
         })

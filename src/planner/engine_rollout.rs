@@ -372,7 +372,7 @@ impl RolloutModel for EngineRollout {
     fn describe(&self) -> String {
         format!(
             "VertiFormer on {} ({})",
-            self.engine.backend_name(),
+            self.engine.backend(),
             self.engine.adapter()
         )
     }

@@ -13,14 +13,16 @@ pub mod engine_rollout;
 pub mod global;
 pub mod kinematic;
 pub mod mppi;
+pub mod problem;
 pub mod pursuit;
+pub mod residency;
 #[cfg(feature = "gpu")]
 pub mod resident;
 pub mod rollout;
 pub mod state;
 
 pub use cost::{Cost, CostContext, CostWeights, TrajectoryCost};
-pub use cycle::{Cycle, Residency};
+pub use cycle::Cycle;
 pub use drive::{Driver, Mode, Step};
 pub use engine_rollout::{DirectStep, EngineRollout, Normaliser};
 pub use global::{GlobalPath, Traversability, TraversabilityGrid};
@@ -28,6 +30,8 @@ pub use kinematic::Kinematic;
 pub use mppi::{
     CycleTiming, Executor, HostLoop, Job, Mppi, MppiParams, Plan, Planner, Rolled, TimingSource,
 };
+pub use problem::Problem;
 pub use pursuit::PurePursuit;
+pub use residency::Residency;
 pub use rollout::{RolloutModel, RolloutTiming};
 pub use state::{HistoryWindow, RobotState};

@@ -11,6 +11,8 @@ use rand_distr::{Distribution, StandardNormal};
 
 use crate::error::{Error, Result};
 use crate::planner::cost::{Cost, CostContext};
+use crate::planner::problem::Problem;
+use crate::planner::residency::Residency;
 use crate::planner::rollout::{RolloutModel, RolloutTiming};
 use crate::planner::state::RobotState;
 use crate::world::pose::Pose;
@@ -360,8 +362,8 @@ pub trait Executor {
     /// The model.
     fn model(&mut self) -> &mut Self::Model;
 
-    /// `"host"` or `"resident"`.
-    fn kind(&self) -> &'static str;
+    /// Where it runs: [`Residency::Host`] or [`Residency::Resident`].
+    fn kind(&self) -> Residency;
 
     /// Checks the executor needs beyond the skeleton's (a history window of the model's size).
     fn check(&self, state: &RobotState) -> Result<()> {
@@ -378,7 +380,7 @@ impl<E: Executor + ?Sized> Executor for Box<E> {
     fn model(&mut self) -> &mut E::Model {
         (**self).model()
     }
-    fn kind(&self) -> &'static str {
+    fn kind(&self) -> Residency {
         (**self).kind()
     }
     fn check(&self, state: &RobotState) -> Result<()> {
@@ -400,8 +402,8 @@ impl<M: RolloutModel> Executor for HostLoop<M> {
     fn model(&mut self) -> &mut M {
         &mut self.model
     }
-    fn kind(&self) -> &'static str {
-        "host"
+    fn kind(&self) -> Residency {
+        Residency::Host
     }
     fn run(&mut self, job: &Job<'_>, poses: &mut Vec<Pose>) -> Result<Rolled> {
         let (k, n) = (job.params.samples, job.params.horizon);
@@ -512,14 +514,8 @@ pub(crate) fn warm_start(kept: &mut [[f32; 2]], new: &[[f32; 2]]) {
 impl<M: RolloutModel> Mppi<HostLoop<M>> {
     /// A planner whose nominal sequence starts at rest (the lower linear limit clamped
     /// to 0, no turning).
-    pub fn new(
-        model: M,
-        map: Arc<ElevationMap>,
-        goal: [f32; 2],
-        params: MppiParams,
-        cost: Cost,
-    ) -> Result<Self> {
-        Mppi::with_executor(HostLoop { model }, map, goal, params, cost)
+    pub fn new(model: M, problem: Problem) -> Result<Self> {
+        Mppi::with_executor(HostLoop { model }, problem)
     }
 }
 
@@ -528,13 +524,13 @@ impl<E: Executor> Mppi<E> {
     /// planner's and the model's buffers against the memory budget ([`crate::budget`]) and the
     /// goal against the map; the nominal sequence starts at rest (the lower linear limit clamped
     /// to 0, no turning).
-    pub fn with_executor(
-        mut exec: E,
-        map: Arc<ElevationMap>,
-        goal: [f32; 2],
-        params: MppiParams,
-        cost: Cost,
-    ) -> Result<Self> {
+    pub fn with_executor(mut exec: E, problem: Problem) -> Result<Self> {
+        let Problem {
+            map,
+            goal,
+            params,
+            cost,
+        } = problem;
         let model = exec.model();
         params.validate(model.chunk())?;
         if let Cost::Builtin(w) = &cost {
@@ -621,8 +617,8 @@ impl<E: Executor + ?Sized> Mppi<E> {
         &self.cost
     }
 
-    /// `"host"` or `"resident"`: where the rollouts run.
-    pub fn kind(&self) -> &'static str {
+    /// Where the rollouts run: [`Residency::Host`] or [`Residency::Resident`].
+    pub fn kind(&self) -> Residency {
         self.exec.kind()
     }
 

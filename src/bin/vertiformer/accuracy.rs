@@ -8,7 +8,8 @@ use vertiformer::Result;
 use vertiformer::collect::Dataset;
 use vertiformer::eval::{Accuracy, Predictor, accuracy};
 
-use crate::{BackendArg, commands};
+use crate::{args, commands};
+use vertiformer::Backend;
 
 /// Arguments of `vertiformer accuracy`.
 #[derive(Args)]
@@ -20,8 +21,8 @@ pub struct AccuracyArgs {
     #[arg(long)]
     data: PathBuf,
     /// Backend of the model.
-    #[arg(long, value_enum, default_value = "cpu")]
-    backend: BackendArg,
+    #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Cpu)]
+    backend: Backend,
     /// One JSON object with a row per predictor instead of the table.
     #[arg(long)]
     json: bool,
@@ -30,7 +31,7 @@ pub struct AccuracyArgs {
 /// Runs `vertiformer accuracy`.
 pub fn run(a: &AccuracyArgs) -> Result<()> {
     let data = Dataset::load(&a.data)?;
-    let engine = commands::engine(a.weights.as_deref(), None, a.backend.into())?;
+    let engine = commands::engine(a.weights.as_deref(), None, a.backend)?;
     let rows = accuracy(
         &data,
         Some(&engine),

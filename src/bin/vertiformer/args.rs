@@ -2,6 +2,8 @@
 //! them, so NaN, infinity and (where it means nothing) zero or negative values are refused by
 //! clap with an error naming the option, before anything runs.
 
+use clap::builder::{PossibleValuesParser, TypedValueParser};
+use vertiformer::Named;
 use vertiformer::planner::MppiParams;
 use vertiformer::planner::global::Traversability;
 
@@ -97,6 +99,13 @@ pub fn nonzero_floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
         Some(i) => Err(format!("component {i} is 0: scales must be non-zero")),
         None => Ok(v),
     }
+}
+
+/// The parser of an option that names a value of a library enum (`--backend`, `--mode`, ...):
+/// the help lists the enum's names and a wrong one is refused, naming the option and the names,
+/// through the enum's own `FromStr`.
+pub fn named<T: Named + Send + Sync>() -> impl TypedValueParser<Value = T> {
+    PossibleValuesParser::new(T::names()).try_map(|s| s.parse::<T>())
 }
 
 #[cfg(test)]

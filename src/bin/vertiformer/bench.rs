@@ -7,9 +7,9 @@ use std::time::Instant;
 
 use clap::Args;
 use vertiformer::model::random;
-use vertiformer::{Futures, Result, Task};
+use vertiformer::{Backend, Futures, Named, Result, Task};
 
-use crate::{BackendArg, TaskArg, commands};
+use crate::{args, commands};
 
 /// Arguments of `vertiformer bench`.
 #[derive(Args)]
@@ -21,11 +21,11 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 1000)]
     batch: usize,
     /// Task.
-    #[arg(long, value_enum, default_value = "fkd")]
-    task: TaskArg,
+    #[arg(long, value_parser = args::named::<Task>(), default_value_t = Task::Fkd)]
+    task: Task,
     /// Backend.
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendArg,
+    #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
+    backend: Backend,
     /// Timed iterations (after warm-up).
     #[arg(long, default_value_t = 10)]
     iters: usize,
@@ -49,9 +49,9 @@ pub struct BenchArgs {
 
 /// Runs the benchmark.
 pub fn run(a: &BenchArgs) -> Result<()> {
-    let engine = commands::engine(a.weights.as_deref(), a.heads, a.backend.into())?;
+    let engine = commands::engine(a.weights.as_deref(), a.heads, a.backend)?;
     let cfg = *engine.config();
-    let task: Task = a.task.into();
+    let task: Task = a.task;
     vertiformer::budget::check(
         "--batch",
         &format!("a forward of {} candidates", a.batch),
@@ -97,7 +97,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     };
     if a.json {
         let obj = serde_json::json!({
-            "backend": engine.backend_name(),
+            "backend": engine.backend().name(),
             "adapter": engine.adapter(),
             "batch": a.batch,
             "task": task.name(),
@@ -117,7 +117,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
             task.name(),
             a.batch,
             cfg.d_model,
-            engine.backend_name(),
+            engine.backend(),
             engine.adapter(),
             times.len()
         );

@@ -7,7 +7,7 @@ use std::time::Instant;
 use vertiformer::model::tensors::{self, TensorFile};
 use vertiformer::model::weights::{HeadsSource, LoadOptions, LoadReport};
 use vertiformer::model::{InputSet, Prediction, Preset, random};
-use vertiformer::{Backend, Engine, Result, Task, Weights};
+use vertiformer::{Backend, Engine, Named, Result, Task, Weights};
 
 /// The bundled default checkpoint: the small model trained on simulated driving
 /// (`weights/MODEL_CARD.md`).
@@ -69,14 +69,14 @@ pub fn infer(
     tensors::write(
         output,
         &pred.tensors(p),
-        Some(Prediction::metadata(task, engine.backend_name())),
+        Some(Prediction::metadata(task, engine.backend())),
     )?;
     println!(
         "{}: batch {batch}, {:.2} ms on {} ({}); wrote pred_poses [{batch},{p},6] and \
          pred_actions [{batch},{p},2] to {}",
         task.name(),
         ms,
-        engine.backend_name(),
+        engine.backend(),
         engine.adapter(),
         output.display()
     );
@@ -95,7 +95,7 @@ pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backen
     let w = Arc::new(w);
     if let Some(b) = backend {
         let engine = Engine::new(w.clone(), b)?;
-        println!("backend: {} on {}", engine.backend_name(), engine.adapter());
+        println!("backend: {} on {}", engine.backend(), engine.adapter());
         if let Some(note) = engine.note() {
             println!("  ({note})");
         }

@@ -13,9 +13,10 @@ use vertiformer::world::Pose;
 use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
 };
-use vertiformer::{Error, Result};
+use vertiformer::{Error, Named, Result};
 
-use crate::{BackendArg, args, commands};
+use crate::{args, commands};
+use vertiformer::Backend;
 
 /// The shipped worlds and ten rock testbeds: the default sweep.
 const DEFAULT_TERRAINS: &str = "world7,world13,world44,world66,rocks:1,rocks:2,rocks:3,rocks:5,rocks:6,rocks:7,rocks:8,rocks:9,rocks:10,rocks:11";
@@ -45,8 +46,8 @@ pub struct EvalArgs {
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Backend of the model controllers.
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendArg,
+    #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
+    backend: Backend,
     /// MPPI candidates K.
     #[arg(long, default_value_t = 1000)]
     samples: usize,
@@ -99,7 +100,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let kinds = a
         .controllers
         .split(',')
-        .map(|s| s.trim().parse::<ControllerKind>())
+        .map(|s| s.trim().parse::<ControllerKind>().map_err(Error::from))
         .collect::<Result<Vec<_>>>()?;
     let opts = TerrainOptions {
         scale: a.scale,
@@ -127,7 +128,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         Some(Arc::new(commands::engine(
             a.weights.as_deref(),
             None,
-            a.backend.into(),
+            a.backend,
         )?))
     } else {
         None

@@ -11,8 +11,9 @@ mod plan;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand, ValueEnum};
-use vertiformer::Backend;
+use clap::{Parser, Subcommand};
+use vertiformer::model::Preset;
+use vertiformer::{Backend, Task};
 
 /// VertiFormer kinodynamic model inference (CPU and GPU).
 #[derive(Parser)]
@@ -20,53 +21,6 @@ use vertiformer::Backend;
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-/// The `--task` values.
-#[derive(Clone, Copy, ValueEnum)]
-enum TaskArg {
-    Fkd,
-    Ikd,
-    Bc,
-    All,
-}
-
-impl From<TaskArg> for vertiformer::Task {
-    fn from(t: TaskArg) -> Self {
-        match t {
-            TaskArg::Fkd => vertiformer::Task::Fkd,
-            TaskArg::Ikd => vertiformer::Task::Ikd,
-            TaskArg::Bc => vertiformer::Task::Bc,
-            TaskArg::All => vertiformer::Task::All,
-        }
-    }
-}
-
-/// The `--backend` values.
-#[derive(Clone, Copy, ValueEnum)]
-enum BackendArg {
-    Auto,
-    Cpu,
-    Gpu,
-}
-
-impl From<BackendArg> for Backend {
-    fn from(b: BackendArg) -> Self {
-        match b {
-            BackendArg::Auto => Backend::Auto,
-            BackendArg::Cpu => Backend::Cpu,
-            BackendArg::Gpu => Backend::Gpu,
-        }
-    }
-}
-
-/// The `--preset` values.
-#[derive(Clone, Copy, ValueEnum)]
-enum PresetArg {
-    /// The paper's model (D = 512, 6 + 4 layers, ~21 M parameters).
-    Paper,
-    /// The fixtures' model (D = 64, 2 + 2 layers).
-    Small,
 }
 
 #[derive(Subcommand)]
@@ -84,11 +38,11 @@ enum Command {
         #[arg(long)]
         output: PathBuf,
         /// Task; default: follows from which future tensors are present.
-        #[arg(long, value_enum)]
-        task: Option<TaskArg>,
+        #[arg(long, value_parser = args::named::<Task>())]
+        task: Option<Task>,
         /// Backend.
-        #[arg(long, value_enum, default_value = "auto")]
-        backend: BackendArg,
+        #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
+        backend: Backend,
         /// Attention heads (overrides the checkpoint's metadata; default 8 without metadata).
         #[arg(long)]
         heads: Option<usize>,
@@ -102,15 +56,15 @@ enum Command {
         #[arg(long)]
         heads: Option<usize>,
         /// Also report which device this backend would run on.
-        #[arg(long, value_enum)]
-        backend: Option<BackendArg>,
+        #[arg(long, value_parser = args::named::<Backend>())]
+        backend: Option<Backend>,
     },
     /// Write a randomly initialised checkpoint (reference names and metadata; not a trained
     /// model) for benchmarks and tests.
     Init {
         /// Model size.
-        #[arg(long, value_enum, default_value = "paper")]
-        preset: PresetArg,
+        #[arg(long, value_parser = args::named::<Preset>(), default_value_t = Preset::Paper)]
+        preset: Preset,
         /// Random seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -187,31 +141,17 @@ fn main() -> ExitCode {
             task,
             backend,
             heads,
-        } => commands::infer(
-            weights.as_deref(),
-            &inputs,
-            &output,
-            task.map(Into::into),
-            backend.into(),
-            heads,
-        ),
+        } => commands::infer(weights.as_deref(), &inputs, &output, task, backend, heads),
         Command::Info {
             weights,
             heads,
             backend,
-        } => commands::info(weights.as_deref(), heads, backend.map(Into::into)),
+        } => commands::info(weights.as_deref(), heads, backend),
         Command::Init {
             preset,
             seed,
             output,
-        } => commands::init(
-            match preset {
-                PresetArg::Paper => vertiformer::model::Preset::Paper,
-                PresetArg::Small => vertiformer::model::Preset::Small,
-            },
-            seed,
-            &output,
-        ),
+        } => commands::init(preset, seed, &output),
         Command::Bench(args) => bench::run(&args),
         Command::Plan(args) => plan::run(&args),
         Command::Eval(args) => eval::run(&args),

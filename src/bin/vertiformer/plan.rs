@@ -16,20 +16,10 @@ use vertiformer::world::terrain::{
     TerrainSpec,
 };
 use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
-use vertiformer::{Error, Result};
+use vertiformer::{Error, Named, Result};
 
-use crate::{BackendArg, args, commands};
-
-/// The `--mode` values.
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum ModeArg {
-    /// Forward kinodynamics inside MPPI.
-    Fkd,
-    /// Inverse kinodynamics along a global A* path.
-    Ikd,
-    /// Behaviour cloning (history only).
-    Bc,
-}
+use crate::{args, commands};
+use vertiformer::Backend;
 
 /// The `--dynamics` values.
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -73,14 +63,14 @@ pub struct PlanArgs {
     #[arg(long, value_parser = args::floats::<2>, allow_hyphen_values = true)]
     goal: Option<[f32; 2]>,
     /// How the model chooses controls.
-    #[arg(long, value_enum, default_value = "fkd")]
-    mode: ModeArg,
+    #[arg(long, value_parser = args::named::<Mode>(), default_value_t = Mode::Fkd)]
+    mode: Mode,
     /// Backend.
-    #[arg(long, value_enum, default_value = "auto")]
-    backend: BackendArg,
+    #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
+    backend: Backend,
     /// Where FKD's MPPI cycle runs: `resident` (the whole cycle on the GPU in one submission),
     /// `host` (a loop around the engine, either backend), `auto` (resident on a GPU backend).
-    #[arg(long, default_value = "auto")]
+    #[arg(long, value_parser = args::named::<Residency>(), default_value_t = Residency::Auto)]
     residency: Residency,
     /// MPPI candidates K.
     #[arg(long, default_value_t = 1000)]
@@ -212,7 +202,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     let engine = Arc::new(commands::engine(
         args.weights.as_deref(),
         args.heads,
-        args.backend.into(),
+        args.backend,
     )?);
     let t = terrain(args)?;
     let mut inputs: Vec<(&str, &std::path::Path)> =
@@ -314,12 +304,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         keep_trajectories: true,
         ..args.tuning.apply(MppiParams::default())
     };
-    let mode = match args.mode {
-        ModeArg::Fkd => Mode::Fkd,
-        ModeArg::Ikd => Mode::Ikd,
-        ModeArg::Bc => Mode::Bc,
-    };
-    let mode_name = ["fkd", "ikd", "bc"][args.mode as usize];
+    let mode = args.mode;
     let mut driver = Driver::new(
         mode,
         rollout,
@@ -339,11 +324,11 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             DynamicsArg::Sim => "driving in the simulator",
             DynamicsArg::Model => "moved by the model's own prediction",
         },
-        mode_name,
+        mode,
         driver.planner().kind(),
         args.samples,
         args.horizon,
-        engine.backend_name(),
+        engine.backend(),
         engine.adapter(),
         start[0],
         start[1],
@@ -380,8 +365,8 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             control: step.control,
             best_cost: step.best_cost,
             cycle_ms: step.ms,
-            backend: engine.backend_name(),
-            mode: mode_name,
+            backend: engine.backend().name(),
+            mode: mode.name(),
             pose: next.pose.to_array(),
             distance_to_goal: dist,
             mppi_ms: step.plan.as_ref().map(|p| p.timing.total_ms),

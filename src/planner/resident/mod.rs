@@ -35,7 +35,6 @@ pub const SHADERS: &[Shader] = &[
     },
 ];
 
-use std::sync::Arc;
 use std::time::Instant;
 
 use crate::error::{Error, Result};
@@ -47,9 +46,10 @@ use crate::gpu::scratch::{ACTION_LD, Scratch, WindowLayout};
 use crate::model::io::Futures;
 use crate::planner::cost::{Cost, CostWeights};
 use crate::planner::engine_rollout::{EngineRollout, Windows};
-use crate::planner::mppi::{Executor, Job, Mppi, MppiParams, Rolled, ms_since};
+use crate::planner::mppi::{Executor, Job, Mppi, Rolled, ms_since};
+use crate::planner::problem::Problem;
 use crate::planner::{CycleTiming, RobotState, RolloutModel, TimingSource};
-use crate::world::{ElevationMap, Pose};
+use crate::world::Pose;
 use kernels::{CycleDims, MppiKernels, STATE_VALUES, WindowPart};
 use patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
 
@@ -150,7 +150,7 @@ fn gpu_model(rollout: &EngineRollout) -> Result<&GpuModel> {
             "rollout",
             format!(
                 "its engine runs on the {} backend; the GPU-resident cycle needs Backend::Gpu",
-                rollout.engine().backend_name()
+                rollout.engine().backend()
             ),
         )
     })
@@ -160,13 +160,8 @@ impl Mppi<Resident> {
     /// A planner over `rollout` (whose engine must run on the GPU with a maximum batch of at
     /// least `params.samples`), the nominal sequence at rest as [`crate::planner::Planner::new`]
     /// starts it. Uploads the map and allocates the cycle's buffers.
-    pub fn new(
-        rollout: EngineRollout,
-        map: Arc<ElevationMap>,
-        goal: [f32; 2],
-        params: MppiParams,
-        cost: Cost,
-    ) -> Result<GpuPlanner> {
+    pub fn new(rollout: EngineRollout, problem: Problem) -> Result<GpuPlanner> {
+        let params = problem.params;
         params.validate(rollout.chunk())?;
         let model = gpu_model(&rollout)?;
         if params.samples > model.max_batch() {
@@ -191,7 +186,7 @@ impl Mppi<Resident> {
         let layout = model.window_layout();
         let bufs = Buffers::new(&gpu, dims, &layout)?;
         let exec = Resident {
-            gpu_map: GpuMap::new(&gpu, &map)?,
+            gpu_map: GpuMap::new(&gpu, &problem.map)?,
             patches: Patches::new(&gpu)?,
             kernels: MppiKernels::new(&gpu)?,
             rollout,
@@ -200,7 +195,7 @@ impl Mppi<Resident> {
             bufs,
             profile: false,
         };
-        Mppi::with_executor(exec, map, goal, params, cost)
+        Mppi::with_executor(exec, problem)
     }
 
     /// Profiling mode: [`crate::planner::Plan::timing`] splits the device time into encode,
@@ -221,8 +216,8 @@ impl Executor for Resident {
         &mut self.rollout
     }
 
-    fn kind(&self) -> &'static str {
-        "resident"
+    fn kind(&self) -> crate::planner::Residency {
+        crate::planner::Residency::Resident
     }
 
     fn check(&self, state: &RobotState) -> Result<()> {
