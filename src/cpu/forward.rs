@@ -10,7 +10,7 @@ use crate::cpu::ops::{AttnShape, Layout, Rows, attention, layer_norm, rms_norm};
 use crate::error::Result;
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::ops::{Epilogue, context_input};
-use crate::model::weights::{Attention, Linear, Weights};
+use crate::model::weights::{Attention, DecoderLayer, EncoderLayer, Linear, Norm, Weights};
 
 /// The encoder's output for a batch of histories, ready for any number of decodes.
 ///
@@ -111,45 +111,62 @@ impl CpuModel {
         Ok((ctx, pred, trace))
     }
 
+    /// The encoder (SPEC §3): embed the history, run the stack over `[context; history]`
+    /// tokens, then derive the decoder's memory from the context tokens.
     fn encode_traced(&self, h: &History<'_>, mut trace: Option<&mut Trace>) -> Context {
         let cfg = self.w.config;
-        let e = &self.w.encoder;
-        let (d, p, t, ff) = (
-            cfg.d_model,
-            cfg.pred_len,
-            cfg.history_len,
-            cfg.dim_feedforward,
-        );
-        let n = p + t;
-        let b = h.batch;
-        let hist_rows = b * t;
+        let (b, n) = (h.batch, cfg.pred_len + cfg.history_len);
+        let mut x = self.encoder_input(h);
+        if let Some(tr) = trace.as_mut() {
+            tr.transformer_in = x.clone();
+        }
+        let mut s = Scratch::new(b * n, cfg.d_model, 3, cfg.dim_feedforward);
+        let layers = &self.w.encoder.layers;
+        let (last, body) = match layers.split_last() {
+            Some((last, body)) => (Some(last), body),
+            None => (None, &layers[..]),
+        };
+        for l in body {
+            self.encoder_layer(&mut x, b, l, &mut s);
+        }
+        // Context rows only from here on.
+        let mut xc = gather_rows(&x, cfg.d_model, n, 0..cfg.pred_len);
+        if let Some(l) = last {
+            self.last_encoder_layer(&x, &mut xc, b, l, &mut s);
+        }
+        if let Some(tr) = trace.as_mut() {
+            tr.transformer_out_ctx = xc.clone();
+        }
+        self.context(xc, b)
+    }
 
-        // Token embeddings [pa | aa | po] of the history steps, then pre_norm and patch_encoder.
+    /// `[B, P+T, D]`: per candidate the shared context tokens, then the history's token
+    /// embeddings `[pa | aa | po]` after `pre_norm`, `patch_encoder`, positional encoding and
+    /// `mid_norm`.
+    fn encoder_input(&self, h: &History<'_>) -> Vec<f32> {
+        let e = &self.w.encoder;
+        let (d, p, t) = (
+            self.w.config.d_model,
+            self.w.config.pred_len,
+            self.w.config.history_len,
+        );
+        let hist_rows = h.batch * t;
         let mut emb = vec![0f32; hist_rows * d];
-        linear(
-            h.patches,
-            hist_rows,
-            &e.img_encoder,
-            &mut emb,
-            d,
-            Epilogue::Store,
-        );
-        linear(
-            h.actions,
-            hist_rows,
-            &e.action_encoder,
-            &mut emb[d / 2..],
-            d,
-            Epilogue::Store,
-        );
-        linear(
-            h.poses,
-            hist_rows,
-            &e.pose_encoder,
-            &mut emb[3 * d / 4..],
-            d,
-            Epilogue::Store,
-        );
+        let embeddings = [
+            (h.patches, &e.img_encoder, 0),
+            (h.actions, &e.action_encoder, d / 2),
+            (h.poses, &e.pose_encoder, 3 * d / 4),
+        ];
+        for (input, encoder, col) in embeddings {
+            linear(
+                input,
+                hist_rows,
+                encoder,
+                &mut emb[col..],
+                d,
+                Epilogue::Store,
+            );
+        }
         rms_norm(&mut emb, d, &e.pre_norm);
         let mut tok = vec![0f32; hist_rows * d];
         linear(
@@ -167,120 +184,92 @@ impl CpuModel {
         rms_norm(&mut tok, d, &e.mid_norm);
 
         // Sequence [context tokens; history tokens] per candidate.
-        let rows = b * n;
-        let mut x = vec![0f32; rows * d];
-        for (bi, seq) in x.chunks_mut(n * d).enumerate() {
+        let mut x = vec![0f32; h.batch * (p + t) * d];
+        for (bi, seq) in x.chunks_mut((p + t) * d).enumerate() {
             seq[..p * d].copy_from_slice(&self.ctx_in);
             seq[p * d..].copy_from_slice(&tok[bi * t * d..(bi + 1) * t * d]);
         }
-        drop((emb, tok));
-        if let Some(tr) = trace.as_mut() {
-            tr.transformer_in = x.clone();
-        }
+        x
+    }
 
-        let mut hbuf = vec![0f32; rows * d];
-        let mut qkv = vec![0f32; rows * 3 * d];
-        let mut att = vec![0f32; rows * d];
-        let mut ffb = vec![0f32; rows * ff];
-        let full = AttnShape {
-            keys: n,
-            d_model: d,
-            heads: cfg.nhead,
-            causal: false,
-        };
+    /// One encoder layer over all `B·(P+T)` rows of `x` (candidate-major), in place.
+    fn encoder_layer(&self, x: &mut [f32], batch: usize, l: &EncoderLayer, s: &mut Scratch) {
+        let (d, n) = (self.w.config.d_model, self.encoder_tokens());
+        let rows = batch * n;
+        let qkv = &mut s.proj;
+        layer_norm(x, &l.norm1, &mut s.norm);
+        let in_proj = &l.self_attn.in_proj;
+        linear(&s.norm, rows, in_proj, qkv, 3 * d, Epilogue::Store);
+        let r = |offset| Rows::candidate_major(qkv, 3 * d, offset, n);
         let seq = Layout::CandidateMajor { per: n };
-        let layers = &e.layers;
-        let (last, body) = match layers.split_last() {
-            Some((last, body)) => (Some(last), body),
-            None => (None, &layers[..]),
-        };
-        for l in body {
-            layer_norm(&x, &l.norm1, &mut hbuf);
-            linear(
-                &hbuf,
-                rows,
-                &l.self_attn.in_proj,
-                &mut qkv,
-                3 * d,
-                Epilogue::Store,
-            );
-            let r = |offset| Rows::candidate_major(&qkv, 3 * d, offset, n);
-            attention(full, seq, 0, r(0), r(d), r(2 * d), &mut att);
-            linear(
-                &att,
-                rows,
-                &l.self_attn.out_proj,
-                &mut x,
-                d,
-                Epilogue::Accumulate,
-            );
-            feed_forward(
-                &mut x,
-                rows,
-                &mut hbuf,
-                &mut ffb,
-                (&l.linear1, &l.linear2),
-                &l.norm2,
-            );
-        }
-
-        // Context rows only from here on.
-        let crows = b * p;
-        let mut xc = gather_rows(&x, d, n, 0..p);
-        if let Some(l) = last {
-            // Keys and values over all tokens; queries, residual and feed-forward for the P
-            // context tokens only (nothing downstream reads the history tokens).
-            layer_norm(&x, &l.norm1, &mut hbuf);
-            let kv = &mut qkv[..rows * 2 * d];
-            kv_projection(&hbuf, rows, &l.self_attn, kv);
-            let hq = gather_rows(&hbuf, d, n, 0..p);
-            let mut q = vec![0f32; crows * d];
-            q_projection(&hq, crows, &l.self_attn, &mut q);
-            let qr = Rows::candidate_major(&q, d, 0, p);
-            let kr = |offset| Rows::candidate_major(kv, 2 * d, offset, n);
-            let ctx_only = Layout::CandidateMajor { per: p };
-            attention(full, ctx_only, 0, qr, kr(0), kr(d), &mut att[..crows * d]);
-            linear(
-                &att,
-                crows,
-                &l.self_attn.out_proj,
-                &mut xc,
-                d,
-                Epilogue::Accumulate,
-            );
-            feed_forward(
-                &mut xc,
-                crows,
-                &mut hbuf,
-                &mut ffb,
-                (&l.linear1, &l.linear2),
-                &l.norm2,
-            );
-        }
-        if let Some(tr) = trace.as_mut() {
-            tr.transformer_out_ctx = xc.clone();
-        }
-        rms_norm(&mut xc, d, &e.post_norm);
-        let mut encoded = vec![0f32; crows * d];
-        linear(
-            &xc,
-            crows,
-            &e.patch_decoder,
-            &mut encoded,
-            d,
-            Epilogue::Store,
+        attention(
+            self.encoder_shape(),
+            seq,
+            0,
+            r(0),
+            r(d),
+            r(2 * d),
+            &mut s.att,
         );
+        let out_proj = &l.self_attn.out_proj;
+        linear(&s.att, rows, out_proj, x, d, Epilogue::Accumulate);
+        s.feed_forward(x, rows, (&l.linear1, &l.linear2), &l.norm2);
+    }
+
+    /// The last encoder layer: keys and values over all tokens of `x`; queries, residual and
+    /// feed-forward for the `P` context tokens `xc` only (nothing downstream reads the history
+    /// tokens).
+    fn last_encoder_layer(
+        &self,
+        x: &[f32],
+        xc: &mut [f32],
+        batch: usize,
+        l: &EncoderLayer,
+        s: &mut Scratch,
+    ) {
+        let (d, p, n) = (
+            self.w.config.d_model,
+            self.w.config.pred_len,
+            self.encoder_tokens(),
+        );
+        let (rows, crows) = (batch * n, batch * p);
+        layer_norm(x, &l.norm1, &mut s.norm);
+        let kv = &mut s.proj[..rows * 2 * d];
+        kv_projection(&s.norm, rows, &l.self_attn, kv);
+        let hq = gather_rows(&s.norm, d, n, 0..p);
+        let q = &mut s.q[..crows * d];
+        q_projection(&hq, crows, &l.self_attn, q);
+        let qr = Rows::candidate_major(q, d, 0, p);
+        let kr = |offset| Rows::candidate_major(kv, 2 * d, offset, n);
+        let ctx_only = Layout::CandidateMajor { per: p };
+        let att = &mut s.att[..crows * d];
+        attention(self.encoder_shape(), ctx_only, 0, qr, kr(0), kr(d), att);
+        let out_proj = &l.self_attn.out_proj;
+        linear(&s.att, crows, out_proj, xc, d, Epilogue::Accumulate);
+        s.feed_forward(xc, crows, (&l.linear1, &l.linear2), &l.norm2);
+    }
+
+    /// The context of the encoder stack's output `xc` (`[B, P, D]`): `post_norm` and
+    /// `patch_decoder` (encoded), `patch_encoder` (memory), and each decoder layer's
+    /// cross-attention keys and values of the memory.
+    fn context(&self, mut xc: Vec<f32>, batch: usize) -> Context {
+        let w = &*self.w;
+        let d = w.config.d_model;
+        let crows = batch * w.config.pred_len;
+        rms_norm(&mut xc, d, &w.encoder.post_norm);
+        let mut encoded = vec![0f32; crows * d];
+        let patch_decoder = &w.encoder.patch_decoder;
+        linear(&xc, crows, patch_decoder, &mut encoded, d, Epilogue::Store);
         let mut memory = vec![0f32; crows * d];
         linear(
             &encoded,
             crows,
-            &self.w.patch_encoder,
+            &w.patch_encoder,
             &mut memory,
             d,
             Epilogue::Store,
         );
-        let cross_kv = self
-            .w
+        let cross_kv = w
             .decoder_layers
             .iter()
             .map(|l| {
@@ -290,17 +279,33 @@ impl CpuModel {
             })
             .collect();
         Context {
-            batch: b,
+            batch,
             encoded,
             memory,
             cross_kv,
         }
     }
 
-    /// The decoder. Rows are **token-major** (row `i·N + b` is token `i` of candidate `b`), so
-    /// the tokens that need work form contiguous row ranges: with causal masks, token 0 attends
-    /// to key 0 alone (its output is value 0 exactly), so neither attention computes queries for
-    /// it, and with a shared context its cross-attention output is one vector for all candidates.
+    /// Tokens per candidate in the encoder: `P` context tokens, then `T` history tokens.
+    fn encoder_tokens(&self) -> usize {
+        self.w.config.pred_len + self.w.config.history_len
+    }
+
+    /// The encoder's full (non-causal) self-attention over `P+T` tokens.
+    fn encoder_shape(&self) -> AttnShape {
+        AttnShape {
+            keys: self.encoder_tokens(),
+            d_model: self.w.config.d_model,
+            heads: self.w.config.nhead,
+            causal: false,
+        }
+    }
+
+    /// The decoder (SPEC §4). Rows are **token-major** (row `i·N + b` is token `i` of candidate
+    /// `b`), so the tokens that need work form contiguous row ranges: with causal masks, token 0
+    /// attends to key 0 alone (its output is value 0 exactly), so neither attention computes
+    /// queries for it, and with a shared context its cross-attention output is one vector for
+    /// all candidates.
     fn decode_traced(
         &self,
         ctx: &Context,
@@ -308,13 +313,32 @@ impl CpuModel {
         batch: usize,
         mut trace: Option<&mut Trace>,
     ) -> Prediction {
-        let w = &*self.w;
-        let cfg = w.config;
-        let (d, p, ff) = (cfg.d_model, cfg.pred_len, cfg.dim_feedforward);
-        let rows = batch * p;
-        let later = batch..rows; // rows of tokens 1..P
+        let cfg = self.w.config;
+        let (d, p) = (cfg.d_model, cfg.pred_len);
+        let mut x = self.decoder_query(f, batch);
+        if let Some(tr) = trace.as_mut() {
+            tr.query = to_candidate_major(&x, batch, p, d);
+        }
+        let mut s = Scratch::new(batch * p, d, 2, cfg.dim_feedforward);
+        for (l, mem_kv) in self.w.decoder_layers.iter().zip(&ctx.cross_kv) {
+            let memory = Memory {
+                kv: mem_kv,
+                shared: ctx.batch == 1,
+            };
+            self.decoder_layer(&mut x, batch, l, memory, &mut s);
+        }
+        if let Some(tr) = trace.as_mut() {
+            tr.decoder_out = to_candidate_major(&x, batch, p, d);
+        }
+        self.heads(x, batch, &mut s.norm)
+    }
 
-        // Query halves: [actions | poses], each pre_norm(encoder(future)) or the mask token.
+    /// `[P, B, D]` (token-major): `patch_encoder` of the query halves `[actions | poses]`, each
+    /// `pre_norm(encoder(future))` or the mask token where that future is unknown.
+    fn decoder_query(&self, f: &Futures<'_>, batch: usize) -> Vec<f32> {
+        let w = &*self.w;
+        let (d, p) = (w.config.d_model, w.config.pred_len);
+        let rows = batch * p;
         let mut qcat = vec![0f32; rows * d];
         let halves = [
             (f.actions, &w.action_encoder, &w.input_mask_actions, 0),
@@ -345,114 +369,116 @@ impl CpuModel {
         }
         let mut x = vec![0f32; rows * d];
         linear(&qcat, rows, &w.patch_encoder, &mut x, d, Epilogue::Store);
-        drop(qcat);
-        if let Some(tr) = trace.as_mut() {
-            tr.query = to_candidate_major(&x, batch, p, d);
-        }
+        x
+    }
 
-        let mut hbuf = vec![0f32; rows * d];
-        let mut kv = vec![0f32; rows * 2 * d];
-        let mut q = vec![0f32; rows * d];
-        let mut att = vec![0f32; rows * d];
-        let mut ffb = vec![0f32; rows * ff];
-        let causal = AttnShape {
-            keys: p,
-            d_model: d,
-            heads: cfg.nhead,
-            causal: true,
-        };
+    /// One decoder layer over the token-major rows `x`, in place: causal self-attention,
+    /// causal cross-attention to the memory, feed-forward.
+    fn decoder_layer(
+        &self,
+        x: &mut [f32],
+        batch: usize,
+        l: &DecoderLayer,
+        memory: Memory<'_>,
+        s: &mut Scratch,
+    ) {
+        let d = self.w.config.d_model;
+        let rows = batch * self.w.config.pred_len;
+        let later = batch..rows; // rows of tokens 1..P
         let layout = Layout::TokenMajor { batch };
-        let shared = ctx.batch == 1;
-        for (l, mem_kv) in w.decoder_layers.iter().zip(&ctx.cross_kv) {
-            // Causal self-attention; queries for tokens 1.. only.
-            layer_norm(&x, &l.norm1, &mut hbuf);
-            kv_projection(&hbuf, rows, &l.self_attn, &mut kv);
-            q_projection(
-                &hbuf[later.start * d..],
-                later.len(),
-                &l.self_attn,
-                &mut q[later.start * d..],
-            );
-            let qr = Rows::token_major(&q, d, 0, batch);
-            let kr = |offset| Rows::token_major(&kv, 2 * d, offset, batch);
-            attention(causal, layout, 0, qr, kr(0), kr(d), &mut att);
+
+        // Causal self-attention; queries for tokens 1.. only.
+        layer_norm(x, &l.norm1, &mut s.norm);
+        kv_projection(&s.norm, rows, &l.self_attn, &mut s.proj);
+        let q = &mut s.q[later.start * d..];
+        q_projection(&s.norm[later.start * d..], later.len(), &l.self_attn, q);
+        let qr = Rows::token_major(&s.q, d, 0, batch);
+        let kr = |offset| Rows::token_major(&s.proj, 2 * d, offset, batch);
+        attention(
+            self.decoder_shape(),
+            layout,
+            0,
+            qr,
+            kr(0),
+            kr(d),
+            &mut s.att,
+        );
+        let out_proj = &l.self_attn.out_proj;
+        linear(&s.att, rows, out_proj, x, d, Epilogue::Accumulate);
+
+        self.cross_attention(x, batch, l, memory, s);
+        s.feed_forward(x, rows, (&l.linear1, &l.linear2), &l.norm3);
+    }
+
+    /// `x += out_proj(causal attention of LN(x) to the memory)`, keys and values cached in the
+    /// context. With a shared memory token 0's output is one row for all candidates.
+    fn cross_attention(
+        &self,
+        x: &mut [f32],
+        batch: usize,
+        l: &DecoderLayer,
+        memory: Memory<'_>,
+        s: &mut Scratch,
+    ) {
+        let (d, p) = (self.w.config.d_model, self.w.config.pred_len);
+        let rows = batch * p;
+        let later = batch..rows; // rows of tokens 1..P
+        let layout = Layout::TokenMajor { batch };
+        let (a, mem_kv) = (&l.cross_attn, memory.kv);
+        layer_norm(x, &l.norm2, &mut s.norm);
+        let q = &mut s.q[later.start * d..];
+        q_projection(&s.norm[later.start * d..], later.len(), a, q);
+        let qr = Rows::token_major(&s.q, d, 0, batch);
+        let kr = |offset| Rows {
+            data: mem_kv,
+            stride: 2 * d,
+            offset,
+            cand_step: if memory.shared { 0 } else { p },
+            tok_step: 1,
+        };
+        let causal = self.decoder_shape();
+        if memory.shared {
+            // Token 0's output is out_proj(value 0 of the one memory): the same row for all.
+            let mut row0 = vec![0f32; d];
             linear(
-                &att,
-                rows,
-                &l.self_attn.out_proj,
-                &mut x,
+                &mem_kv[d..2 * d],
+                1,
+                &a.out_proj,
+                &mut row0,
                 d,
-                Epilogue::Accumulate,
+                Epilogue::Store,
             );
-
-            // Causal cross-attention to the memory (keys and values cached in the context).
-            layer_norm(&x, &l.norm2, &mut hbuf);
-            q_projection(
-                &hbuf[later.start * d..],
-                later.len(),
-                &l.cross_attn,
-                &mut q[later.start * d..],
-            );
-            let qr = Rows::token_major(&q, d, 0, batch);
-            let step = if shared { 0 } else { p };
-            let kr = |offset| Rows {
-                data: mem_kv,
-                stride: 2 * d,
-                offset,
-                cand_step: step,
-                tok_step: 1,
-            };
-            if shared {
-                // Token 0's output is out_proj(value 0 of the one memory): the same row for all.
-                let mut row0 = vec![0f32; d];
-                linear(
-                    &mem_kv[d..2 * d],
-                    1,
-                    &l.cross_attn.out_proj,
-                    &mut row0,
-                    d,
-                    Epilogue::Store,
-                );
-                for xr in x[..batch * d].chunks_mut(d) {
-                    xr.iter_mut().zip(&row0).for_each(|(a, b)| *a += b);
-                }
-                let out = &mut att[later.start * d..];
-                attention(causal, layout, batch, qr, kr(0), kr(d), out);
-                let rest = &mut x[later.start * d..];
-                linear(
-                    &att[later.start * d..],
-                    later.len(),
-                    &l.cross_attn.out_proj,
-                    rest,
-                    d,
-                    Epilogue::Accumulate,
-                );
-            } else {
-                attention(causal, layout, 0, qr, kr(0), kr(d), &mut att);
-                linear(
-                    &att,
-                    rows,
-                    &l.cross_attn.out_proj,
-                    &mut x,
-                    d,
-                    Epilogue::Accumulate,
-                );
+            for xr in x[..batch * d].chunks_mut(d) {
+                xr.iter_mut().zip(&row0).for_each(|(a, b)| *a += b);
             }
+            let out = &mut s.att[later.start * d..];
+            attention(causal, layout, batch, qr, kr(0), kr(d), out);
+            let (att, rest) = (&s.att[later.start * d..], &mut x[later.start * d..]);
+            linear(att, later.len(), &a.out_proj, rest, d, Epilogue::Accumulate);
+        } else {
+            attention(causal, layout, 0, qr, kr(0), kr(d), &mut s.att);
+            linear(&s.att, rows, &a.out_proj, x, d, Epilogue::Accumulate);
+        }
+    }
 
-            feed_forward(
-                &mut x,
-                rows,
-                &mut hbuf,
-                &mut ffb,
-                (&l.linear1, &l.linear2),
-                &l.norm3,
-            );
+    /// The decoder's causal attentions over `P` tokens.
+    fn decoder_shape(&self) -> AttnShape {
+        AttnShape {
+            keys: self.w.config.pred_len,
+            d_model: self.w.config.d_model,
+            heads: self.w.config.nhead,
+            causal: true,
         }
-        if let Some(tr) = trace.as_mut() {
-            tr.decoder_out = to_candidate_major(&x, batch, p, d);
-        }
+    }
+
+    /// The heads: `mid_norm`, `patch_decoder` and `post_norm` of the decoder output `x`
+    /// (token-major, into `z`), then the pose and action decoders into candidate-major
+    /// `[B, P, 6]` and `[B, P, 2]`.
+    fn heads(&self, mut x: Vec<f32>, batch: usize, z: &mut [f32]) -> Prediction {
+        let w = &*self.w;
+        let (d, p) = (w.config.d_model, w.config.pred_len);
+        let rows = batch * p;
         rms_norm(&mut x, d, &w.mid_norm);
-        let z = &mut hbuf;
         linear(&x, rows, &w.patch_decoder, z, d, Epilogue::Store);
         rms_norm(z, d, &w.post_norm);
         let mut poses = vec![0f32; rows * 6];
@@ -467,13 +493,14 @@ impl CpuModel {
                 (&w.pose_decoder, &mut poses, 6),
                 (&w.action_decoder, &mut actions, 2),
             ] {
+                let y = &mut out[i * width..];
                 gemm_nt(
                     zi,
                     d,
                     &head.weight,
                     width,
                     None,
-                    &mut out[i * width..],
+                    y,
                     p * width,
                     Epilogue::Store,
                 );
@@ -487,20 +514,53 @@ impl CpuModel {
     }
 }
 
-/// `x += linear2(GELU(linear1(LN(x))))` over `rows` rows.
-fn feed_forward(
-    x: &mut [f32],
-    rows: usize,
-    hbuf: &mut [f32],
-    ffb: &mut [f32],
-    (l1, l2): (&Linear, &Linear),
-    norm: &crate::model::weights::Norm,
-) {
-    let d = l2.out_features;
-    let h = &mut hbuf[..rows * d];
-    layer_norm(&x[..rows * d], norm, h);
-    linear(h, rows, l1, ffb, l1.out_features, Epilogue::Gelu);
-    linear(ffb, rows, l2, x, d, Epilogue::Accumulate);
+/// One decoder layer's cross-attention keys and values `[B·P, 2D]` (or `[P, 2D]` when shared).
+#[derive(Clone, Copy)]
+struct Memory<'a> {
+    kv: &'a [f32],
+    /// A context of batch 1, broadcast to every candidate.
+    shared: bool,
+}
+
+/// Buffers a stack reuses across its layers, sized for `rows` rows.
+struct Scratch {
+    /// `[rows, D]`: the layer norm of the residual stream (a sublayer's input).
+    norm: Vec<f32>,
+    /// `[rows, k·D]`: projections (`[q | k | v]` in the encoder, `[k | v]` in the decoder).
+    proj: Vec<f32>,
+    /// `[rows, D]`: the decoder's queries.
+    q: Vec<f32>,
+    /// `[rows, D]`: attention outputs before `out_proj`.
+    att: Vec<f32>,
+    /// `[rows, F]`: the feed-forward's hidden layer.
+    ff: Vec<f32>,
+}
+
+impl Scratch {
+    fn new(rows: usize, d: usize, proj_width: usize, ff: usize) -> Self {
+        Scratch {
+            norm: vec![0f32; rows * d],
+            proj: vec![0f32; rows * proj_width * d],
+            q: vec![0f32; rows * d],
+            att: vec![0f32; rows * d],
+            ff: vec![0f32; rows * ff],
+        }
+    }
+
+    /// `x += linear2(GELU(linear1(LN(x))))` over `rows` rows.
+    fn feed_forward(
+        &mut self,
+        x: &mut [f32],
+        rows: usize,
+        (l1, l2): (&Linear, &Linear),
+        norm: &Norm,
+    ) {
+        let d = l2.out_features;
+        let h = &mut self.norm[..rows * d];
+        layer_norm(&x[..rows * d], norm, h);
+        linear(h, rows, l1, &mut self.ff, l1.out_features, Epilogue::Gelu);
+        linear(&self.ff, rows, l2, x, d, Epilogue::Accumulate);
+    }
 }
 
 /// Token-major `[P, B, D]` rows reordered candidate-major `[B, P, D]`.
