@@ -11,7 +11,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput};
-use vertiformer::cpu::gemm::{Mat, gemm_nt};
+use vertiformer::bench_support::{Mat, gelu, gemm_nt};
 use vertiformer::model::ops::Epilogue;
 
 /// (M, K, N, epilogue).
@@ -151,9 +151,7 @@ impl Case {
             );
         }
         if self.epi == Epilogue::Gelu {
-            self.y
-                .iter_mut()
-                .for_each(|v| *v = vertiformer::cpu::ops::gelu(*v));
+            self.y.iter_mut().for_each(|v| *v = gelu(*v));
         }
         black_box(&mut self.y);
     }

@@ -1,21 +1,34 @@
 //! Single-kernel timing for the benches, hidden from the documentation: not part of the API.
 //!
-//! The kernels are crate-private (each is tested against its CPU twin in its own module), but
-//! two benches time one kernel alone, which no public entry point isolates: the GPU GEMM's
-//! GFLOP/s (`benches/gpu_forward.rs`, the figure `benches/gpu-check.sh` reports) and one
+//! The kernels are crate-private (each GPU kernel is tested against its CPU twin in its own
+//! module), but three benches time one kernel alone, which no public entry point isolates:
+//! the CPU GEMM against the `gemm` crate (`benches/gemm.rs`: [`gemm_nt`], [`Mat`] and the
+//! exact [`gelu`], in every build), and with feature `gpu` the GPU GEMM's GFLOP/s
+//! (`benches/gpu_forward.rs`, the figure `benches/gpu-check.sh` reports) and one
 //! patch-cutting dispatch against the one-shot cut (`benches/patches.rs`). This module gives
 //! them exactly that, set up once and run repeatedly, without exposing the kernel types.
 
+pub use crate::cpu::gemm::{Mat, gemm_nt};
+pub use crate::cpu::ops::gelu;
+
+#[cfg(feature = "gpu")]
 use crate::error::Result;
+#[cfg(feature = "gpu")]
 use crate::gpu::Gpu;
+#[cfg(feature = "gpu")]
 use crate::gpu::gemm::{Gemm, GemmOperands, GemmShape, pad4};
+#[cfg(feature = "gpu")]
 use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
+#[cfg(feature = "gpu")]
 use crate::model::ops::Epilogue;
+#[cfg(feature = "gpu")]
 use crate::planner::resident::patch::{GpuMap, PatchOperands, PatchShape, Patches};
+#[cfg(feature = "gpu")]
 use crate::world::{ElevationMap, PatchSpec, Pose};
 
 /// One GEMM `Y = X·Wᵀ + b` of `[M, K]` by `[N, K]` on seeded random inputs in `[-1, 1)`,
 /// resident on the device.
+#[cfg(feature = "gpu")]
 #[derive(Debug)]
 pub struct GemmBench<'a> {
     gpu: &'a Gpu,
@@ -26,6 +39,7 @@ pub struct GemmBench<'a> {
     uniforms: Uniforms,
 }
 
+#[cfg(feature = "gpu")]
 impl<'a> GemmBench<'a> {
     /// Uploads the operands of an `(m, n, k)` product drawn from `seed`, with the kernel
     /// variant that suits the adapter.
@@ -71,6 +85,7 @@ impl<'a> GemmBench<'a> {
 }
 
 /// The patches of a batch of poses cut on the device from a map uploaded once.
+#[cfg(feature = "gpu")]
 #[derive(Debug)]
 pub struct PatchBench<'a> {
     gpu: &'a Gpu,
@@ -84,6 +99,7 @@ pub struct PatchBench<'a> {
     uniforms: Uniforms,
 }
 
+#[cfg(feature = "gpu")]
 impl<'a> PatchBench<'a> {
     /// Uploads `map` and `poses` and allocates the `[B, S, S]` output.
     pub fn new(gpu: &'a Gpu, map: &ElevationMap, poses: &[Pose], spec: PatchSpec) -> Result<Self> {

@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::gpu::{Gpu, GpuContext, GpuModel};
 use crate::model::ModelConfig;
 use crate::model::io::{Futures, History, Prediction};
-use crate::model::weights::{LoadOptions, LoadReport, Weights};
+use crate::model::weights::{LoadOptions, Weights};
 
 /// Candidates per GPU submission unless the caller says otherwise (an MPPI cycle's 1000
 /// samples fit in one); larger batches run in slices.
@@ -101,7 +101,6 @@ pub(crate) fn without_gpu_feature(what: &str) -> Error {
 #[derive(Debug)]
 pub struct Engine {
     weights: Arc<Weights>,
-    report: LoadReport,
     model: Model,
     note: Option<String>,
 }
@@ -109,10 +108,8 @@ pub struct Engine {
 impl Engine {
     /// Loads a checkpoint and prepares the backend.
     pub fn load(path: &Path, opts: LoadOptions, backend: Backend) -> Result<Engine> {
-        let (weights, report) = Weights::load(path, opts)?;
-        let mut engine = Engine::new(Arc::new(weights), backend)?;
-        engine.report = report;
-        Ok(engine)
+        let (weights, _report) = Weights::load(path, opts)?;
+        Engine::new(Arc::new(weights), backend)
     }
 
     /// An engine over already loaded weights (GPU: [`DEFAULT_MAX_BATCH`] per submission).
@@ -139,7 +136,6 @@ impl Engine {
         };
         Ok(Engine {
             weights,
-            report: LoadReport::default(),
             model,
             note,
         })
@@ -163,11 +159,6 @@ impl Engine {
     /// The weights.
     pub fn weights(&self) -> &Arc<Weights> {
         &self.weights
-    }
-
-    /// What the loader did with each tensor of the checkpoint.
-    pub fn load_report(&self) -> &LoadReport {
-        &self.report
     }
 
     /// The backend in use: [`Backend::Cpu`] or [`Backend::Gpu`] (never `Auto`).

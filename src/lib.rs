@@ -14,7 +14,7 @@
 //!    predicted poses and actions. A planner encodes once (batch 1) and decodes its 1000
 //!    candidates against the broadcast context.
 //! 4. The CPU backend ([`cpu`]) runs every Linear of all candidates as one GEMM
-//!    ([`cpu::gemm`]) and the short attentions per candidate ([`cpu::ops`]).
+//!    (`cpu::gemm`) and the short attentions per candidate (`cpu::ops`).
 //! 5. The GPU backend (`gpu`, feature `gpu`) records the same steps as WGSL compute
 //!    dispatches (`shaders/`) into one command encoder per forward, with weights uploaded once
 //!    and activation buffers planned for a maximum batch; the context stays on the device.
@@ -52,7 +52,6 @@
 //! ```
 
 pub mod backend;
-#[cfg(feature = "gpu")]
 #[doc(hidden)]
 pub mod bench_support;
 pub mod budget;

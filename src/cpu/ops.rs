@@ -10,7 +10,8 @@ use crate::model::weights::Norm;
 /// Rows per parallel task for the row-wise operations.
 const ROWS_PER_TASK: usize = 256;
 
-/// Exact GELU: `0.5·x·(1 + erf(x/√2))`, with [`erf`] accurate to 6e-8 absolute.
+/// Exact GELU: `0.5·x·(1 + erf(x/√2))`, with [`erf`] accurate to 6e-8 absolute. Public for
+/// the benches only (through `bench_support`); the crate's API is the model.
 #[inline(always)]
 pub fn gelu(x: f32) -> f32 {
     0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
@@ -18,7 +19,7 @@ pub fn gelu(x: f32) -> f32 {
 
 /// [`gelu`] of 16 values; it vectorises where the caller is compiled for AVX-512.
 #[inline(always)]
-pub fn gelu_lanes(v: &mut [f32; 16]) {
+pub(crate) fn gelu_lanes(v: &mut [f32; 16]) {
     for x in v.iter_mut() {
         *x = gelu(*x);
     }
@@ -60,7 +61,7 @@ const ERF_ONE: f32 = 3.92;
 /// so within about an ulp of the rounded true value). Branch-free (both polynomials are
 /// evaluated and one is selected) so loops over it vectorise; NaN propagates.
 #[inline(always)]
-pub fn erf(v: f32) -> f32 {
+pub(crate) fn erf(v: f32) -> f32 {
     let a = v.abs();
     let s = a * a;
     let mut q = ERF_SMALL[0];
@@ -144,12 +145,12 @@ fn reduce2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
 
 /// Dot product.
 #[inline(always)]
-pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     reduce2(a, b, |x, y| x * y)
 }
 
 /// In-place RMSNorm over rows of `norm.weight.len()` values, row starts `stride` apart.
-pub fn rms_norm(x: &mut [f32], stride: usize, norm: &Norm) {
+pub(crate) fn rms_norm(x: &mut [f32], stride: usize, norm: &Norm) {
     let w = &norm.weight;
     rows_mut(x, stride, w.len(), |row| {
         let ms = dot(row, row) / row.len() as f32;
@@ -159,7 +160,7 @@ pub fn rms_norm(x: &mut [f32], stride: usize, norm: &Norm) {
 }
 
 /// `out = LayerNorm(x)` for contiguous rows of width `norm.weight.len()`.
-pub fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
+pub(crate) fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
     let d = norm.weight.len();
     let (w, b) = (&norm.weight, norm.bias.as_deref());
     let row = |xr: &[f32], o: &mut [f32]| {
@@ -198,7 +199,7 @@ pub fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
 
 /// Shapes of one batched attention call.
 #[derive(Debug, Clone, Copy)]
-pub struct AttnShape {
+pub(crate) struct AttnShape {
     /// Key/value tokens per candidate.
     pub keys: usize,
     /// Model width (all heads).
@@ -214,7 +215,7 @@ pub struct AttnShape {
 /// `b * cand_step + t * tok_step`, starting at column `offset`. `cand_step = 0` shares one
 /// candidate's rows with all candidates (a broadcast context).
 #[derive(Debug, Clone, Copy)]
-pub struct Rows<'a> {
+pub(crate) struct Rows<'a> {
     /// Backing data.
     pub data: &'a [f32],
     /// Distance between row starts.
@@ -229,7 +230,12 @@ pub struct Rows<'a> {
 
 impl<'a> Rows<'a> {
     /// Candidate-major rows: `per` tokens of each candidate in a row.
-    pub fn candidate_major(data: &'a [f32], stride: usize, offset: usize, per: usize) -> Self {
+    pub(crate) fn candidate_major(
+        data: &'a [f32],
+        stride: usize,
+        offset: usize,
+        per: usize,
+    ) -> Self {
         Rows {
             data,
             stride,
@@ -240,7 +246,7 @@ impl<'a> Rows<'a> {
     }
 
     /// Token-major rows: token `t` of all `batch` candidates in a block.
-    pub fn token_major(data: &'a [f32], stride: usize, offset: usize, batch: usize) -> Self {
+    pub(crate) fn token_major(data: &'a [f32], stride: usize, offset: usize, batch: usize) -> Self {
         Rows {
             data,
             stride,
@@ -259,7 +265,7 @@ impl<'a> Rows<'a> {
 
 /// How output rows map to (candidate, query token).
 #[derive(Debug, Clone, Copy)]
-pub enum Layout {
+pub(crate) enum Layout {
     /// Row `r` is token `r % per` of candidate `r / per`.
     CandidateMajor {
         /// Query tokens per candidate.
@@ -285,7 +291,7 @@ impl Layout {
 /// Multi-head scaled dot-product attention: writes `out.len() / d_model` rows of width
 /// `d_model`; `out` row `r` is the output of the query that `layout` assigns to row
 /// `first_row + r` (so a caller can compute a contiguous subset of the rows).
-pub fn attention(
+pub(crate) fn attention(
     s: AttnShape,
     layout: Layout,
     first_row: usize,

@@ -33,7 +33,8 @@ fn gelu_ps(v: core::arch::x86_64::__m512) -> core::arch::x86_64::__m512 {
     unsafe { _mm512_loadu_ps(lanes.as_ptr()) }
 }
 
-/// A matrix operand: `rows × cols` values, row `r` starting at `r * stride`.
+/// A matrix operand: `rows × cols` values, row `r` starting at `r * stride`. Public (with
+/// [`gemm_nt`]) for the benches only, through `bench_support`.
 #[derive(Debug, Clone, Copy)]
 pub struct Mat<'a> {
     /// Backing slice (at least `(rows - 1) * stride + cols` long).
@@ -161,7 +162,14 @@ fn resolve(path: Path, p: &Problem<'_>) -> Path {
 
 /// Applies a [`Linear`] layer to the rows of `x` (contiguous, width `in_features`), writing rows
 /// of width `ldy` in `y`.
-pub fn linear(x: &[f32], rows: usize, l: &Linear, y: &mut [f32], ldy: usize, epilogue: Epilogue) {
+pub(crate) fn linear(
+    x: &[f32],
+    rows: usize,
+    l: &Linear,
+    y: &mut [f32],
+    ldy: usize,
+    epilogue: Epilogue,
+) {
     gemm_nt(
         Mat {
             data: x,
