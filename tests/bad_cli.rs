@@ -6,25 +6,10 @@
 
 mod common;
 
-use std::path::PathBuf;
 use std::process::Command;
 use std::time::Instant;
 
-use common::fixture;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
-}
-
-/// A fresh directory for one test.
-fn dir(test: &str) -> PathBuf {
-    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join("bad_cli")
-        .join(test);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use common::{TempDir, bin, fixture};
 
 /// Runs `cmd`, which must fail within a few seconds; returns its stderr.
 fn fails(cmd: &mut Command) -> String {
@@ -55,7 +40,7 @@ fn plan(d: &std::path::Path, args: &[&str]) -> Command {
 
 #[test]
 fn infer_refuses_to_overwrite_its_inputs_or_weights() {
-    let d = dir("infer_same_file");
+    let d = TempDir::new("bad_cli-infer_same_file");
     let inputs = d.join("inputs.safetensors");
     let weights = d.join("weights.safetensors");
     common::write_golden_inputs(&inputs);
@@ -111,7 +96,7 @@ fn infer_refuses_to_overwrite_its_inputs_or_weights() {
 
 #[test]
 fn plan_refuses_to_draw_over_its_terrain_or_weights() {
-    let d = dir("plan_same_file");
+    let d = TempDir::new("bad_cli-plan_same_file");
     let map = d.join("map.png");
     image::GrayImage::from_fn(40, 30, |x, y| image::Luma([(x * 3 + y) as u8]))
         .save(&map)
@@ -137,7 +122,7 @@ fn plan_refuses_to_draw_over_its_terrain_or_weights() {
     assert_eq!(std::fs::read(&map).unwrap(), before);
 
     // A world JSON and the heightmap its `heightmap` field names are inputs too.
-    let world = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("terrain/verti_bench");
+    let world = common::repo("terrain/verti_bench");
     for f in ["world7.json", "7.bmp"] {
         std::fs::copy(world.join(f), d.join(f)).unwrap();
     }
@@ -158,7 +143,7 @@ fn plan_refuses_to_draw_over_its_terrain_or_weights() {
 
 #[test]
 fn every_float_option_refuses_nan_infinity_and_meaningless_values() {
-    let d = dir("floats");
+    let d = TempDir::new("bad_cli-floats");
     for (option, value) in [
         ("--goal-tolerance", "nan"),
         ("--goal-tolerance", "0"),
@@ -181,7 +166,7 @@ fn every_float_option_refuses_nan_infinity_and_meaningless_values() {
 
 #[test]
 fn start_and_goal_are_checked_up_front() {
-    let d = dir("start_goal");
+    let d = TempDir::new("bad_cli-start_goal");
     let e = fails(&mut plan(&d, &["--start", "0.2,0.2,1e30"]));
     assert!(e.contains("--start") && e.contains("yaw"), "{e}");
     assert!(!e.contains("NaN"), "{e}");
@@ -202,7 +187,7 @@ fn start_and_goal_are_checked_up_front() {
 
 #[test]
 fn runs_that_would_not_fit_in_memory_are_refused_naming_the_argument_and_bytes() {
-    let d = dir("memory");
+    let d = TempDir::new("bad_cli-memory");
     let bytes = |e: &str| e.contains("bytes") && e.contains("memory budget");
     let e = fails(&mut plan(&d, &["--samples", "10000000"]));
     assert!(e.contains("samples") && bytes(&e), "{e}");
@@ -220,7 +205,7 @@ fn runs_that_would_not_fit_in_memory_are_refused_naming_the_argument_and_bytes()
 
 #[test]
 fn horizons_and_cycle_counts_that_would_not_end_are_refused() {
-    let d = dir("endless");
+    let d = TempDir::new("bad_cli-endless");
     let e = fails(&mut plan(&d, &["--horizon", "999999"]));
     assert!(e.contains("horizon") && e.contains("chained"), "{e}");
     let e = fails(&mut plan(&d, &["--cycles", "999999"]));
@@ -259,7 +244,7 @@ fn png_claiming(w: u32, h: u32) -> Vec<u8> {
 
 #[test]
 fn huge_and_non_regular_terrain_files_are_refused_naming_the_file() {
-    let d = dir("terrain_files");
+    let d = TempDir::new("bad_cli-terrain_files");
     std::fs::write(d.join("big.png"), png_claiming(20000, 20000)).unwrap();
     let args = ["--start", "0.1,0.1,0", "--goal", "0.2,0.2", "--terrain"];
     let e = fails(plan(&d, &args).arg("big.png"));

@@ -6,28 +6,14 @@ mod common;
 
 use std::process::Command;
 
-use common::{assert_close, fixture};
+use common::{TempDir, assert_close, bin, fixture};
 use vertiformer::model::TensorFile;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
-}
-
-fn tmp(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("vertiformer-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-/// The golden inputs alone, written once per test process.
-fn golden_inputs() -> std::path::PathBuf {
-    static PATH: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
-    PATH.get_or_init(|| {
-        let path = tmp("golden-inputs.safetensors");
-        common::write_golden_inputs(&path);
-        path
-    })
-    .clone()
+/// The golden inputs alone, written into `dir`.
+fn golden_inputs(dir: &TempDir) -> std::path::PathBuf {
+    let path = dir.join("golden-inputs.safetensors");
+    common::write_golden_inputs(&path);
+    path
 }
 
 fn run_ok(cmd: &mut Command) -> String {
@@ -40,16 +26,18 @@ fn run_ok(cmd: &mut Command) -> String {
 
 #[test]
 fn infer_reproduces_the_goldens_for_every_task() {
+    let dir = TempDir::new("cli-infer");
+    let inputs = golden_inputs(&dir);
     let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
     for task in ["fkd", "ikd", "bc", "all"] {
-        let out = tmp(&format!("pred-{task}.safetensors"));
+        let out = dir.join(format!("pred-{task}.safetensors"));
         run_ok(
             bin()
                 .args(["infer", "--backend", "cpu", "--task", task])
                 .arg("--weights")
                 .arg(fixture("official_small_weights.safetensors"))
                 .arg("--inputs")
-                .arg(golden_inputs())
+                .arg(&inputs)
                 .arg("--output")
                 .arg(&out),
         );
@@ -70,16 +58,18 @@ fn infer_on_the_gpu_reproduces_the_goldens() {
     if common::gpu_or_skip("infer_on_the_gpu_reproduces_the_goldens").is_none() {
         return;
     }
+    let dir = TempDir::new("cli-infer-gpu");
+    let inputs = golden_inputs(&dir);
     let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
     for task in ["fkd", "ikd", "bc", "all"] {
-        let out = tmp(&format!("gpu-pred-{task}.safetensors"));
+        let out = dir.join(format!("gpu-pred-{task}.safetensors"));
         let stdout = run_ok(
             bin()
                 .args(["infer", "--backend", "gpu", "--task", task])
                 .arg("--weights")
                 .arg(fixture("official_small_weights_tied.safetensors"))
                 .arg("--inputs")
-                .arg(golden_inputs())
+                .arg(&inputs)
                 .arg("--output")
                 .arg(&out),
         );
@@ -102,12 +92,13 @@ fn infer_on_the_gpu_reproduces_the_goldens() {
 
 #[test]
 fn infer_without_task_follows_the_futures_present() {
+    let dir = TempDir::new("cli-infer-implied");
     // The golden file holds both futures: the implied task is `all`.
-    let out = tmp("pred-implied.safetensors");
+    let out = dir.join("pred-implied.safetensors");
     let stdout = run_ok(
         bin()
             .args(["infer", "--backend", "cpu", "--inputs"])
-            .arg(golden_inputs())
+            .arg(golden_inputs(&dir))
             .arg("--weights")
             .arg(fixture("official_small_weights_tied.safetensors"))
             .arg("--output")
@@ -144,7 +135,8 @@ fn info_reports_configuration_and_tensor_use() {
 
 #[test]
 fn init_writes_a_loadable_checkpoint_and_bench_prints_json() {
-    let w = tmp("small-init.safetensors");
+    let dir = TempDir::new("cli-init");
+    let w = dir.join("small-init.safetensors");
     let stdout = run_ok(
         bin()
             .args(["init", "--preset", "small", "--seed", "3", "--output"])
@@ -187,7 +179,8 @@ fn init_writes_a_loadable_checkpoint_and_bench_prints_json() {
 
 #[test]
 fn bad_checkpoint_fails_with_a_clear_message() {
-    let bad = tmp("truncated.safetensors");
+    let dir = TempDir::new("cli-truncated");
+    let bad = dir.join("truncated.safetensors");
     let bytes = std::fs::read(fixture("official_small_weights.safetensors")).unwrap();
     std::fs::write(&bad, &bytes[..1000]).unwrap();
     let out = bin()

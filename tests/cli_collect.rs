@@ -3,23 +3,16 @@
 //! arguments are clear errors.
 #![cfg(feature = "cli")]
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
+
+use std::path::Path;
 
 use vertiformer::collect::Dataset;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("vertiformer-collect-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
+use common::{TempDir, bin, repo};
 
 fn collect(out: &Path, seed: &str) -> serde_json::Value {
-    let maps = concat!(env!("CARGO_MANIFEST_DIR"), "/terrain/verti_bench_maps");
+    let maps = repo("terrain/verti_bench_maps");
     let run = bin()
         .args([
             "collect",
@@ -30,7 +23,10 @@ fn collect(out: &Path, seed: &str) -> serde_json::Value {
             "--patch-size",
             "16",
         ])
-        .args(["--terrain", &format!("maps:{maps},rocks,rocks:3")])
+        .args([
+            "--terrain",
+            &format!("maps:{},rocks,rocks:3", maps.display()),
+        ])
         .arg("--out")
         .arg(out)
         .output()
@@ -46,7 +42,7 @@ fn collect(out: &Path, seed: &str) -> serde_json::Value {
 
 #[test]
 fn a_minute_of_data_parses_and_repeats_with_its_seed() {
-    let (a, b) = (tmp_dir("a"), tmp_dir("b"));
+    let (a, b) = (TempDir::new("cli_collect-a"), TempDir::new("cli_collect-b"));
     let report = collect(&a, "5");
     collect(&b, "5");
     let r = &report["report"];
@@ -116,14 +112,53 @@ fn a_minute_of_data_parses_and_repeats_with_its_seed() {
         }
         assert!(r["fkd_error_rate"].as_f64().unwrap() > 0.0, "{r}");
     }
-    for d in [a, b] {
-        std::fs::remove_dir_all(d).unwrap();
-    }
+}
+
+/// The compiled-in training maps (`maps`, the default) are the shipped folder's: with one seed
+/// they collect the same data as `maps:DIR`; and `--terrain` may be repeated as well as
+/// comma-separated.
+#[test]
+fn builtin_maps_and_repeated_terrains_collect_what_the_folder_does() {
+    let (folder, builtin) = (
+        TempDir::new("cli_collect-folder"),
+        TempDir::new("cli_collect-builtin"),
+    );
+    collect(&folder, "7");
+    let run = bin()
+        .args([
+            "collect",
+            "--minutes",
+            "1",
+            "--seed",
+            "7",
+            "--patch-size",
+            "16",
+        ])
+        .args(["--terrain", "maps", "--terrain", "rocks,rocks:3", "--out"])
+        .arg(&builtin)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let (want, got) = (
+        Dataset::load(&folder).unwrap(),
+        Dataset::load(&builtin).unwrap(),
+    );
+    assert!(
+        want.episodes
+            .iter()
+            .any(|e| e.info.terrain.starts_with("maps:")),
+        "seed 7 draws no training map: pick another"
+    );
+    assert!(got == want, "the built-in maps collected other episodes");
 }
 
 #[test]
 fn bad_arguments_are_clear_errors() {
-    let out = tmp_dir("bad");
+    let out = TempDir::new("cli_collect-bad");
     let out = out.to_str().unwrap();
     for (args, says) in [
         (vec!["--terrain", "world7", "--out", out], "test world"),

@@ -2,18 +2,11 @@
 //! files of `--out` parse, shards partition the sweep, and bad arguments are clear errors.
 #![cfg(feature = "cli")]
 
+mod common;
+
 use std::path::PathBuf;
-use std::process::Command;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("vertiformer-eval-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use common::{TempDir, bin};
 
 /// The trials' JSON lines and the summary line of a run.
 fn run(extra: &[&str]) -> (Vec<serde_json::Value>, serde_json::Value) {
@@ -51,7 +44,7 @@ fn run(extra: &[&str]) -> (Vec<serde_json::Value>, serde_json::Value) {
 
 #[test]
 fn a_tiny_sweep_gives_a_line_per_trial_a_summary_and_its_files() {
-    let dir = tmp_dir("tiny");
+    let dir = TempDir::new("cli_eval-tiny");
     let (trials, summary) = run(&["--out", dir.to_str().unwrap()]);
     assert_eq!(trials.len(), 4, "2 pairs × 2 controllers");
     for t in &trials {
@@ -104,7 +97,7 @@ fn shards_partition_the_sweep() {
     assert_eq!(merged, want);
 
     // --merge reads the shards' lines back and gives the whole sweep's table.
-    let dir = tmp_dir("merge");
+    let dir = TempDir::new("cli_eval-merge");
     let files: Vec<PathBuf> = [(&a, "a.jsonl"), (&b, "b.jsonl")]
         .iter()
         .map(|(lines, name)| {
@@ -123,6 +116,20 @@ fn shards_partition_the_sweep() {
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
+    );
+    // The files as repeated options: the same table.
+    let repeated = bin()
+        .args(["eval", "--json", "--merge"])
+        .arg(&files[0])
+        .arg("--merge")
+        .arg(&files[1])
+        .output()
+        .unwrap();
+    assert_eq!(
+        String::from_utf8_lossy(&repeated.stdout),
+        String::from_utf8_lossy(&out.stdout),
+        "{}",
+        String::from_utf8_lossy(&repeated.stderr)
     );
     let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let row = |v: &serde_json::Value, c: &str| {
@@ -160,6 +167,66 @@ fn shards_partition_the_sweep() {
     );
 }
 
+/// `--terrain` and `--controllers` take a comma list, repeats of the option, or both: the same
+/// sweep in the same order.
+#[test]
+fn list_options_take_commas_or_repeats() {
+    let sweep = |lists: &[&str]| {
+        let out = bin()
+            .args([
+                "eval",
+                "--trials",
+                "1",
+                "--time-limit",
+                "3",
+                "--samples",
+                "32",
+            ])
+            .arg("--json")
+            .args(lists)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "{lists:?}: {stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        stdout
+    };
+    let commas = sweep(&[
+        "--terrain",
+        "world7,rocks:1",
+        "--controllers",
+        "pursuit,mppi-kinematic",
+    ]);
+    let repeats = sweep(&[
+        "--terrain",
+        "world7",
+        "--terrain",
+        "rocks:1",
+        "--controllers",
+        "pursuit",
+        "--controllers",
+        "mppi-kinematic",
+    ]);
+    let mixed = sweep(&[
+        "--terrain",
+        "world7",
+        "--terrain",
+        "rocks:1",
+        "--controllers",
+        "pursuit,mppi-kinematic",
+    ]);
+    assert_eq!(
+        commas.lines().count(),
+        5,
+        "2 terrains × 2 controllers: {commas}"
+    );
+    assert_eq!(repeats, commas);
+    assert_eq!(mixed, commas);
+}
+
 #[test]
 fn bad_arguments_are_clear_errors() {
     for (args, says) in [
@@ -181,7 +248,7 @@ fn bad_arguments_are_clear_errors() {
 /// A world whose start lies inside a rock face: a 0.5 m ridge between the crawler's axles.
 #[test]
 fn a_start_inside_a_rock_face_is_a_clear_error() {
-    let dir = tmp_dir("rock-face");
+    let dir = TempDir::new("cli_eval-rock-face");
     // 129 × 129 cells of 1 m at full scale (4.03 m at 1/32): ground at gray 0, a ridge of
     // gray 255 (0.5 m scaled) across columns 23 to 25, around the start at x = −40 m (column
     // 24.5), between the wheels' footprints (columns 17 to 21 and 28 to 32).

@@ -3,18 +3,11 @@
 //! mode runs; bad terrain arguments are clear errors.
 #![cfg(feature = "cli")]
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_vertiformer"))
-}
+use std::process::Output;
 
-fn tmp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("vertiformer-plan-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use common::{TempDir, bin};
 
 fn ok(out: Output) -> (String, String) {
     let stdout = String::from_utf8_lossy(&out.stdout).to_string();
@@ -26,7 +19,7 @@ fn ok(out: Output) -> (String, String) {
 #[test]
 fn plan_with_no_arguments_reaches_the_goal_and_draws_it() {
     // The defaults but the backend (the CPU path) and --json, to read the cycles back.
-    let dir = tmp_dir("default");
+    let dir = TempDir::new("cli_plan-default");
     let (stdout, stderr) = ok(bin()
         .args(["plan", "--backend", "cpu", "--json"])
         .current_dir(&dir)
@@ -53,7 +46,7 @@ fn plan_with_no_arguments_reaches_the_goal_and_draws_it() {
 
 #[test]
 fn json_gives_one_object_per_cycle_in_every_mode() {
-    let dir = tmp_dir("json");
+    let dir = TempDir::new("cli_plan-json");
     for mode in ["fkd", "ikd", "bc"] {
         let out = dir.join(format!("{mode}.png"));
         let (stdout, _) = ok(bin()
@@ -100,7 +93,7 @@ fn json_gives_one_object_per_cycle_in_every_mode() {
 
 #[test]
 fn the_model_dynamics_keep_the_loop_on_the_models_own_prediction() {
-    let dir = tmp_dir("model-dynamics");
+    let dir = TempDir::new("cli_plan-model-dynamics");
     let (stdout, stderr) = ok(bin()
         .args([
             "plan",
@@ -128,7 +121,7 @@ fn the_model_dynamics_keep_the_loop_on_the_models_own_prediction() {
 #[test]
 fn a_simulated_start_the_crawler_cannot_stand_on_is_a_clear_error() {
     // The crawler's wheels would hang off the map 0.05 m from its corner.
-    let dir = tmp_dir("bad-sim-start");
+    let dir = TempDir::new("cli_plan-bad-sim-start");
     let out = bin()
         .args([
             "plan",
@@ -152,7 +145,7 @@ fn a_simulated_start_the_crawler_cannot_stand_on_is_a_clear_error() {
 
 #[test]
 fn bad_terrain_arguments_are_clear_errors() {
-    let dir = tmp_dir("bad");
+    let dir = TempDir::new("cli_plan-bad");
     let fail = |args: &[&str]| {
         let out = bin()
             .arg("plan")

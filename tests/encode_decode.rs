@@ -5,7 +5,7 @@ mod common;
 
 use std::sync::Arc;
 
-use common::{errors, fixture};
+use common::{errors, fixture, wide};
 use vertiformer::cpu::CpuModel;
 use vertiformer::model::weights::LoadOptions;
 use vertiformer::model::{Futures, History, InputSet, TensorFile, Weights};
@@ -56,7 +56,6 @@ fn shared_context_decode_equals_broadcast_history_decode() {
     ] {
         let shared = model.decode(&model.encode(&h1).unwrap(), &f, 4).unwrap();
         let full = model.forward(&h4, &f).unwrap();
-        let wide = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
         // Same function on the same numbers; the GEMM's blocking (and so its summation order)
         // differs with the batch size and the shared path computes token 0's cross-attention
         // output once. Each f32 evaluation is within ~1e-6 relative of the exact value (the

@@ -12,8 +12,7 @@ use std::sync::Arc;
 use vertiformer::cpu::CpuModel;
 use vertiformer::gpu::{Gpu, GpuModel, SHADERS, Shader};
 use vertiformer::model::random;
-use vertiformer::model::weights::LoadOptions;
-use vertiformer::{Backend, Engine, Error, Task, Weights};
+use vertiformer::{Backend, Engine, Error, Task};
 
 /// The reason of an `Error::Backend` from the GPU, or a failure naming what came instead.
 fn gpu_reason<T: std::fmt::Debug>(what: &str, r: vertiformer::Result<T>) -> String {
@@ -27,11 +26,6 @@ fn gpu_reason<T: std::fmt::Debug>(what: &str, r: vertiformer::Result<T>) -> Stri
         }
         other => panic!("{what}: expected a GPU backend error, got {other:?}"),
     }
-}
-
-fn load() -> Arc<Weights> {
-    let path = common::fixture("official_small_weights.safetensors");
-    Arc::new(Weights::load(&path, LoadOptions::default()).unwrap().0)
 }
 
 #[test]
@@ -131,7 +125,7 @@ fn after_a_device_loss_gpu_calls_fail_and_the_cpu_engine_still_runs() {
         return;
     };
     let gpu: Arc<Gpu> = Arc::new(gpu);
-    let w = load();
+    let w = common::small_weights();
     let model = GpuModel::new(w.clone(), gpu.clone(), 2).unwrap();
     let inputs = random::inputs(&w.config, 2, 7);
     let (h, f) = (inputs.history(), inputs.futures(Task::Fkd).unwrap());
@@ -161,7 +155,7 @@ fn after_a_device_loss_gpu_calls_fail_and_the_cpu_engine_still_runs() {
     common::assert_close(
         "GPU forward before the loss against the CPU",
         &before.poses,
-        &cpu.poses.iter().map(|&v| v as f64).collect::<Vec<_>>(),
+        &common::wide(&cpu.poses),
         1e-5,
         f64::INFINITY,
     );

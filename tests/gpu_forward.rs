@@ -14,23 +14,13 @@ mod common;
 
 use std::sync::Arc;
 
-use common::{assert_close, fixture};
+use common::{assert_close, fixture, small_weights, wide};
 use vertiformer::cpu::CpuModel;
 use vertiformer::gpu::{Gpu, GpuModel};
-use vertiformer::model::weights::LoadOptions;
-use vertiformer::model::{History, InputSet, Prediction, Preset, TensorFile, Weights, random};
+use vertiformer::model::{History, InputSet, Prediction, Preset, TensorFile, random};
 use vertiformer::{Named, Task};
 
 const REL: f64 = 1e-5;
-
-fn load() -> Arc<Weights> {
-    let path = fixture("official_small_weights.safetensors");
-    Arc::new(Weights::load(&path, LoadOptions::default()).unwrap().0)
-}
-
-fn f64s(v: &[f32]) -> Vec<f64> {
-    v.iter().map(|&x| x as f64).collect()
-}
 
 /// Asserts the GPU prediction matches the CPU's (relative L2 ≤ 1e-5).
 fn same(what: &str, gpu: &Prediction, cpu: &Prediction) {
@@ -38,14 +28,14 @@ fn same(what: &str, gpu: &Prediction, cpu: &Prediction) {
     assert_close(
         &format!("{what} poses"),
         &gpu.poses,
-        &f64s(&cpu.poses),
+        &wide(&cpu.poses),
         REL,
         f64::INFINITY,
     );
     assert_close(
         &format!("{what} actions"),
         &gpu.actions,
-        &f64s(&cpu.actions),
+        &wide(&cpu.actions),
         REL,
         f64::INFINITY,
     );
@@ -60,7 +50,7 @@ fn gpu_forward_matches_goldens_and_cpu_for_all_tasks() {
     let Some(gpu) = gpu_or_skip("gpu_forward_matches_goldens_and_cpu_for_all_tasks") else {
         return;
     };
-    let w = load();
+    let w = small_weights();
     let cpu = CpuModel::new(w.clone());
     let model = GpuModel::new(w.clone(), gpu, 8).unwrap();
     let g = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
@@ -120,7 +110,7 @@ fn gpu_forward_matches_cpu_at_batch_1_7_and_1000() {
     let Some(gpu) = gpu_or_skip("gpu_forward_matches_cpu_at_batch_1_7_and_1000") else {
         return;
     };
-    let w = load();
+    let w = small_weights();
     let cpu = CpuModel::new(w.clone());
     let model = GpuModel::new(w.clone(), gpu, 1000).unwrap();
     for batch in [1, 7, 1000] {
@@ -158,7 +148,7 @@ fn shared_context_decode_equals_broadcast_decode() {
     let Some(gpu) = gpu_or_skip("shared_context_decode_equals_broadcast_decode") else {
         return;
     };
-    let w = load();
+    let w = small_weights();
     let cpu = CpuModel::new(w.clone());
     let model = GpuModel::new(w.clone(), gpu, 16).unwrap();
     let batch = 7;
@@ -203,7 +193,7 @@ fn batches_larger_than_the_maximum_run_in_slices() {
     let Some(gpu) = gpu_or_skip("batches_larger_than_the_maximum_run_in_slices") else {
         return;
     };
-    let w = load();
+    let w = small_weights();
     let cpu = CpuModel::new(w.clone());
     let model = GpuModel::new(w.clone(), gpu, 3).unwrap();
     let batch = 8;
@@ -251,7 +241,7 @@ fn gpu_forward_matches_cpu_at_paper_size() {
     assert_close(
         "paper context",
         &model.read_memory(&ctx).unwrap(),
-        &f64s(cpu_ctx.memory()),
+        &wide(cpu_ctx.memory()),
         REL,
         f64::INFINITY,
     );

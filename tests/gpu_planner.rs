@@ -93,10 +93,6 @@ fn twin_cost() -> Cost {
     })
 }
 
-fn as_f64(v: &[f32]) -> Vec<f64> {
-    v.iter().map(|&x| x as f64).collect()
-}
-
 /// The bound: costs within 1e-4 relative, the first control within 1e-4; the same best
 /// candidate and the new nominal sequences within 1e-4.
 fn assert_agree(what: &str, gpu: &Plan, cpu: &Plan) {
@@ -104,7 +100,7 @@ fn assert_agree(what: &str, gpu: &Plan, cpu: &Plan) {
     common::assert_close(
         &format!("{what}: costs"),
         &gpu.costs,
-        &as_f64(&cpu.costs),
+        &common::wide(&cpu.costs),
         1e-4,
         f64::INFINITY,
     );
@@ -176,7 +172,7 @@ fn resident_cycle_matches_the_cpu_planner() -> Result<()> {
     common::assert_close(
         "trajectories",
         &flat(gp),
-        &as_f64(&flat(cp)),
+        &common::wide(&flat(cp)),
         1e-4,
         f64::INFINITY,
     );
@@ -212,7 +208,7 @@ fn the_clearance_term_runs_on_the_device() -> Result<()> {
         out
     };
     let (with, without) = (evaluate(&Cost::default()), evaluate(&twin_cost()));
-    common::assert_close("costs", &g.costs, &as_f64(&with), 1e-5, f64::INFINITY);
+    common::assert_close("costs", &g.costs, &common::wide(&with), 1e-5, f64::INFINITY);
     for (i, (a, b)) in g.costs.iter().zip(&with).enumerate() {
         assert!(
             (a - b).abs() <= 1e-4 * b.abs().max(1.0),

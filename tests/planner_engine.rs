@@ -115,16 +115,12 @@ fn chunked_batched_rollout_equals_the_per_candidate_oracle() -> Result<()> {
         want.extend(oracle(&engine, &map, &state, c));
     }
     let got: Vec<f32> = poses.iter().flat_map(|p| p.to_array()).collect();
-    let want: Vec<f64> = want
-        .iter()
-        .flat_map(|p| p.to_array())
-        .map(f64::from)
-        .collect();
+    let want: Vec<f32> = want.iter().flat_map(|p| p.to_array()).collect();
     // Both sides are f32 forwards of the same inputs; they differ only in GEMM blocking
     // (batch 9 vs batch 1 kernels): chunk 0 agrees exactly, each later step about doubles
     // the 1e-7 relative rounding difference (measured: 2e-6 abs at step 5 on poses of
     // magnitude 7), so nine steps stay near 1e-6 relative, well inside 1e-5.
-    common::assert_close("rollout poses", &got, &want, 1e-5, 1e-4);
+    common::assert_close_f32("rollout poses", &got, &want, 1e-5, 1e-4);
     Ok(())
 }
 
@@ -190,8 +186,7 @@ fn ikd_and_bc_ask_the_model_for_actions() -> Result<()> {
         },
     )?;
     let got: Vec<f32> = ikd.actions.iter().flatten().copied().collect();
-    let want: Vec<f64> = pred.actions.iter().map(|&v| v as f64).collect();
-    common::assert_close("ikd actions", &got, &want, 1e-5, 1e-5);
+    common::assert_close_f32("ikd actions", &got, &pred.actions, 1e-5, 1e-5);
     let bc = model.bc(&state)?;
     assert_eq!((bc.actions.len(), bc.poses.len()), (3, 3));
     assert!(bc.poses.iter().all(|p| p.is_finite()));
@@ -227,9 +222,14 @@ fn gpu_and_cpu_planners_agree() -> Result<()> {
         planner.plan(&state)
     };
     let (cpu, gpu) = (plan(Backend::Cpu)?, plan(Backend::Gpu)?);
-    let want: Vec<f64> = cpu.costs.iter().map(|&c| c as f64).collect();
     // The bound: costs within 1e-4 relative, the first control within 1e-4.
-    common::assert_close("candidate costs", &gpu.costs, &want, 1e-4, f64::INFINITY);
+    common::assert_close_f32(
+        "candidate costs",
+        &gpu.costs,
+        &cpu.costs,
+        1e-4,
+        f64::INFINITY,
+    );
     for i in 0..2 {
         assert!(
             (gpu.control[i] - cpu.control[i]).abs() <= 1e-4,

@@ -3,6 +3,8 @@
 //! one the crate compiles, and every entry point the Rust side names exists.
 #![cfg(feature = "gpu")]
 
+mod common;
+
 use vertiformer::gpu::{SHADERS, Shader};
 
 /// The model's shaders and the planner's.
@@ -44,7 +46,7 @@ fn every_shader_parses_and_validates() {
 
 #[test]
 fn every_shader_file_is_compiled_by_the_crate() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    let dir = common::repo("shaders");
     for entry in std::fs::read_dir(&dir).unwrap() {
         let name = entry.unwrap().file_name().into_string().unwrap();
         if name.ends_with(".wgsl") {

@@ -2,6 +2,8 @@
 //! Cargo's target tmp dir), each bad file is an error naming the file and field, Verti-Bench
 //! worlds follow Verti-Bench's pixel convention, and rock testbeds are seeded and bounded.
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,15 +18,7 @@ use vertiformer::world::terrain::{
     load_map, save_safetensors,
 };
 
-/// A fresh directory for one test.
-fn dir(test: &str) -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
-        .join("terrain")
-        .join(test);
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use common::TempDir;
 
 /// A `.npy` file as NumPy writes it: magic, version, little-endian header length, the header
 /// dict padded with spaces to a 64-byte boundary and ended by a newline, then the data.
@@ -66,7 +60,7 @@ fn same(a: &[f32], b: &[f32]) -> bool {
 
 #[test]
 fn npy_round_trips_f32_and_f64_with_scale_offset_and_placement() {
-    let d = dir("npy_round_trip");
+    let d = TempDir::new("terrain-npy_round_trip");
     let v = values();
     let opts = MapOptions {
         resolution: 0.1,
@@ -106,7 +100,7 @@ fn npy_round_trips_f32_and_f64_with_scale_offset_and_placement() {
 
 #[test]
 fn bad_npy_files_are_errors_naming_file_and_field() {
-    let d = dir("npy_bad");
+    let d = TempDir::new("terrain-npy_bad");
     let good = f32_bytes(&[0.0; 6]);
     let full = npy(1, &header("<f4", false, "(2, 3)"), &good);
     let cases: Vec<(&str, Vec<u8>, &str)> = vec![
@@ -170,7 +164,7 @@ fn bad_npy_files_are_errors_naming_file_and_field() {
 
 #[test]
 fn png16_and_png8_load_flipped_with_scale_and_offset() {
-    let d = dir("png");
+    let d = TempDir::new("terrain-png");
     // 3 rows × 4 columns; image row 0 is the top (+y) edge.
     let raw16: Vec<u16> = (0..12).map(|i| i * 5000).collect();
     let img = ImageBuffer::<Luma<u16>, Vec<u16>>::from_raw(4, 3, raw16.clone()).unwrap();
@@ -214,7 +208,7 @@ fn png16_and_png8_load_flipped_with_scale_and_offset() {
 
 #[test]
 fn bad_images_are_errors_naming_the_file() {
-    let d = dir("png_bad");
+    let d = TempDir::new("terrain-png_bad");
     let colour = d.join("colour.png");
     RgbImage::from_raw(2, 2, vec![9, 9, 9, 1, 2, 3, 0, 0, 0, 5, 5, 5])
         .unwrap()
@@ -248,7 +242,7 @@ fn bad_images_are_errors_naming_the_file() {
 
 #[test]
 fn safetensors_round_trips_through_the_writer() {
-    let d = dir("safetensors_round_trip");
+    let d = TempDir::new("terrain-safetensors_round_trip");
     let map = ElevationMap::new(0.05, [-1.25, 3.0], 3, 4, values(), Fill::Min).unwrap();
     let p = d.join("map.safetensors");
     save_safetensors(&map, &p).unwrap();
@@ -288,7 +282,7 @@ fn st_file(
 
 #[test]
 fn safetensors_reads_f64_and_f16_and_defaults_without_metadata() {
-    let d = dir("safetensors_dtypes");
+    let d = TempDir::new("terrain-safetensors_dtypes");
     let v = [0.0f64, 0.25, 0.5, 0.75];
     let p = d.join("f64.safetensors");
     let raw: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
@@ -339,7 +333,7 @@ fn safetensors_reads_f64_and_f16_and_defaults_without_metadata() {
 
 #[test]
 fn bad_safetensors_files_are_errors_naming_file_and_field() {
-    let d = dir("safetensors_bad");
+    let d = TempDir::new("terrain-safetensors_bad");
     let raw = f32_bytes(&[0.0; 8]);
     // (file, tensor name, dtype, shape, metadata, what the error must name)
     type Case<'a> = (
@@ -446,7 +440,7 @@ fn pixel(x: f64, y: f64, length: f64, width: f64, rows: usize, cols: usize) -> (
 
 #[test]
 fn verti_bench_pixels_sit_where_verti_bench_puts_them() {
-    let d = dir("verti_bench_synthetic");
+    let d = TempDir::new("terrain-verti_bench_synthetic");
     let (p, gray) = synthetic_world(&d, 3.0, 2.0);
     let scale = 0.5f32;
     let w = World::load(&p, scale).unwrap();
@@ -481,7 +475,7 @@ fn verti_bench_pixels_sit_where_verti_bench_puts_them() {
 
 #[test]
 fn bad_verti_bench_worlds_are_errors_naming_file_and_field() {
-    let d = dir("verti_bench_bad");
+    let d = TempDir::new("terrain-verti_bench_bad");
     let (p, _) = synthetic_world(&d, 3.0, 3.0);
     let e = World::load(&p, 1.0).unwrap_err().to_string();
     assert!(e.contains("world5.json") && e.contains("square"), "{e}");
@@ -501,9 +495,7 @@ fn bad_verti_bench_worlds_are_errors_naming_file_and_field() {
 }
 
 fn shipped(file: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("terrain/verti_bench")
-        .join(file)
+    common::repo("terrain/verti_bench").join(file)
 }
 
 #[test]
@@ -672,7 +664,7 @@ fn world_with_heightmap(d: &Path, field: &str) -> PathBuf {
 
 #[test]
 fn the_heightmap_field_of_a_world_is_honoured() {
-    let d = dir("verti_bench_heightmap_field");
+    let d = TempDir::new("terrain-verti_bench_heightmap_field");
     // `5.bmp` beside the JSON is all zeros; the field names another image, in a subfolder.
     GrayImage::new(6, 4).save(d.join("5.bmp")).unwrap();
     std::fs::create_dir(d.join("maps")).unwrap();
@@ -699,7 +691,7 @@ fn the_heightmap_field_of_a_world_is_honoured() {
 
 #[test]
 fn bad_heightmap_fields_are_errors_naming_the_json_and_the_field() {
-    let d = dir("verti_bench_heightmap_bad");
+    let d = TempDir::new("terrain-verti_bench_heightmap_bad");
     let sub = d.join("world");
     std::fs::create_dir(&sub).unwrap();
     // A valid image outside the JSON's folder, which must not be reached.
@@ -737,7 +729,7 @@ fn bmp_claiming(w: i32, h: i32) -> Vec<u8> {
 
 #[test]
 fn huge_maps_are_refused_from_their_header_naming_the_file() {
-    let d = dir("huge_maps");
+    let d = TempDir::new("terrain-huge_maps");
     let p = d.join("big.bmp");
     std::fs::write(&p, bmp_claiming(20000, 20000)).unwrap();
     let t0 = Instant::now();
@@ -764,7 +756,7 @@ fn huge_maps_are_refused_from_their_header_naming_the_file() {
 #[cfg(unix)]
 #[test]
 fn terrain_files_that_are_not_regular_files_are_refused() {
-    let d = dir("not_regular");
+    let d = TempDir::new("terrain-not_regular");
     for name in ["zero.npy", "zero.png", "world5.json"] {
         let p = d.join(name);
         std::os::unix::fs::symlink("/dev/zero", &p).unwrap();

@@ -5,7 +5,7 @@
 //! predictions must follow the size of the commanded speed, not only its direction.
 #![cfg(feature = "sim")]
 
-use std::path::Path;
+mod common;
 
 use vertiformer::collect::{CollectOptions, TerrainSource, collect};
 use vertiformer::eval::{Predictor, accuracy};
@@ -13,7 +13,7 @@ use vertiformer::planner::Normaliser;
 use vertiformer::{Backend, Engine, Futures, History, LoadOptions};
 
 fn bundled() -> Engine {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/vertiformer-small.safetensors");
+    let path = common::repo("weights/vertiformer-small.safetensors");
     Engine::load(&path, LoadOptions::default(), Backend::Cpu).unwrap()
 }
 

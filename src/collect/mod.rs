@@ -1,6 +1,6 @@
 //! Training data from the simulator (`vertiformer collect`): episodes of the demonstration
-//! policy ([`policy`]) on training terrain ([`TerrainSource`]: seeded rock testbeds, folders of
-//! Verti-Bench *training* maps, heightmap files; never the Verti-Bench test worlds), run in
+//! policy ([`policy`]) on training terrain ([`TerrainSource`]: seeded rock testbeds, Verti-Bench
+//! *training* maps (compiled in, or a folder of them), heightmap files; never the Verti-Bench test worlds), run in
 //! parallel and gathered in a fixed order into a [`Dataset`] ([`dataset`]).
 //!
 //! Determinism: episode `k` draws its terrain, start and policy from `(seed, k)` alone, and
@@ -20,6 +20,7 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
+use crate::world::terrain::training_maps::TRAINING_MAPS;
 use crate::world::terrain::{
     ElevationMap, Fill, MapOptions, RockTestbed, TerrainOptions, TerrainSpec, load_map,
 };
@@ -44,14 +45,21 @@ pub enum TerrainSource {
     /// Verti-Bench training maps (`maps:DIR`, the `.bmp` files of a folder): per episode one
     /// map, an extent of 4 to 8 m across and 0.1 to 0.8 m of height between gray 0 and 255.
     Maps(Vec<PathBuf>),
+    /// The compiled-in training maps (`maps`: [`TRAINING_MAPS`], the files of
+    /// `terrain/verti_bench_maps/` in the order `maps:DIR` reads them), drawn as [`Self::Maps`].
+    BuiltinMaps,
 }
 
 impl TerrainSource {
     /// Parses one `--terrain` entry: `rocks` (a fresh testbed per episode), `rocks:SEED`,
-    /// `maps:DIR` or a heightmap file. Verti-Bench worlds are refused: they are the test set.
+    /// `maps` (the compiled-in training maps), `maps:DIR` or a heightmap file. Verti-Bench
+    /// worlds are refused: they are the test set.
     pub fn parse(entry: &str, opts: &TerrainOptions) -> Result<TerrainSource> {
         if entry == "rocks" {
             return Ok(TerrainSource::RandomRocks);
+        }
+        if entry == "maps" {
+            return Ok(TerrainSource::BuiltinMaps);
         }
         if let Some(dir) = entry.strip_prefix("maps:") {
             return maps_in(Path::new(dir)).map(TerrainSource::Maps);
@@ -68,7 +76,8 @@ impl TerrainSource {
                 "--terrain",
                 format!(
                     "`{entry}` is a Verti-Bench test world (or not a file): those are for \
-                     evaluation only; collect on `rocks`, `rocks:SEED`, `maps:DIR` or a heightmap file"
+                     evaluation only; collect on `rocks`, `rocks:SEED`, `maps`, `maps:DIR` or a \
+                     heightmap file"
                 ),
             )),
         }
@@ -95,22 +104,32 @@ impl TerrainSource {
             }
             TerrainSource::Maps(files) => {
                 let file = &files[rng.random_range(0..files.len())];
-                let extent = rng.random_range(4.0..8.0f32);
-                let opts = MapOptions {
-                    // 128 samples across `extent`, centred on the origin.
-                    resolution: extent / 127.0,
-                    origin: [-extent / 2.0, -extent / 2.0],
-                    fill: Fill::Min,
-                    height_scale: rng.random_range(0.1..0.8),
-                    height_offset: 0.0,
-                };
+                let opts = training_map_options(rng);
                 let id = file.file_name().map_or_else(
                     || file.display().to_string(),
                     |f| f.to_string_lossy().into_owned(),
                 );
                 (format!("maps:{id}"), Arc::new(load_map(file, &opts)?))
             }
+            TerrainSource::BuiltinMaps => {
+                let m = &TRAINING_MAPS[rng.random_range(0..TRAINING_MAPS.len())];
+                let opts = training_map_options(rng);
+                (format!("maps:{}", m.name), Arc::new(m.load(&opts)?))
+            }
         })
+    }
+}
+
+/// The placement and height range `rng` draws for a training map (after the map itself).
+fn training_map_options(rng: &mut ChaCha8Rng) -> MapOptions {
+    let extent = rng.random_range(4.0..8.0f32);
+    MapOptions {
+        // 128 samples across `extent`, centred on the origin.
+        resolution: extent / 127.0,
+        origin: [-extent / 2.0, -extent / 2.0],
+        fill: Fill::Min,
+        height_scale: rng.random_range(0.1..0.8),
+        height_offset: 0.0,
     }
 }
 
@@ -437,6 +456,34 @@ mod tests {
     }
 
     #[test]
+    fn the_builtin_maps_are_the_shipped_folder_and_collect_the_same_data() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("terrain/verti_bench_maps");
+        let files = maps_in(&dir).unwrap();
+        let names: Vec<String> = files
+            .iter()
+            .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        let builtin: Vec<&str> = TRAINING_MAPS.iter().map(|m| m.name).collect();
+        assert_eq!(names, builtin);
+        for (f, m) in files.iter().zip(&TRAINING_MAPS) {
+            assert!(std::fs::read(f).unwrap() == m.bmp, "{}", m.name);
+        }
+        let with = |source: TerrainSource| CollectOptions {
+            sources: vec![source],
+            ..tiny(5)
+        };
+        let from_folder = collect(&with(TerrainSource::Maps(files)), &|_| {}).unwrap();
+        let from_memory = collect(&with(TerrainSource::BuiltinMaps), &|_| {}).unwrap();
+        assert!(
+            from_folder
+                .episodes
+                .iter()
+                .all(|e| e.info.terrain.starts_with("maps:"))
+        );
+        assert_eq!(from_folder, from_memory);
+    }
+
+    #[test]
     fn test_worlds_and_bad_entries_are_refused_by_name() {
         let o = TerrainOptions {
             scale: 1.0 / 32.0,
@@ -451,6 +498,10 @@ mod tests {
         assert!(matches!(
             TerrainSource::parse("rocks:4", &o).unwrap(),
             TerrainSource::Fixed { .. }
+        ));
+        assert!(matches!(
+            TerrainSource::parse("maps", &o).unwrap(),
+            TerrainSource::BuiltinMaps
         ));
         let bad = CollectOptions {
             seconds: 0.0,

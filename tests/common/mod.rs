@@ -1,13 +1,103 @@
-//! Helpers shared by the integration tests: fixture paths and float comparisons.
+//! The integration tests' toolkit, one place for what every test file needs: the binary
+//! ([`bin`]), paths in the checkout ([`repo`], [`fixture`]), scratch folders with one cleaning
+//! policy ([`TempDir`]), the shared loaders ([`small_weights`], [`small_engine`]) and the float
+//! comparisons ([`errors`], [`assert_close`], [`assert_close_f32`], [`wide`]).
+//!
+//! Each test binary compiles this module (`mod common;`) and uses a subset of it, so the unused
+//! rest would warn in every binary: `dead_code` is allowed for the whole module, once, here.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// The `vertiformer` binary Cargo built for these tests.
+#[cfg(feature = "cli")]
+pub const BIN: &str = env!("CARGO_BIN_EXE_vertiformer");
+
+/// A command running the `vertiformer` binary.
+#[cfg(feature = "cli")]
+pub fn bin() -> std::process::Command {
+    std::process::Command::new(BIN)
+}
+
+/// A path in the checkout (`terrain/verti_bench`, `shaders`, `weights/...`).
+pub fn repo(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
 
 /// A file under `weights/fixtures/`.
 pub fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("weights/fixtures")
-        .join(name)
+    repo("weights/fixtures").join(name)
+}
+
+/// A fresh, empty scratch folder for one test under the system temp dir, unique per test
+/// (its `label`), process and call; removed with its contents on drop, except when the test
+/// is failing (a panic is unwinding) or `KEEP_TEST_DIRS` is set: then it is kept and its path
+/// printed, to look at.
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    /// A new empty folder named after `label` (say `cli_plan-default`).
+    pub fn new(label: &str) -> TempDir {
+        static COUNT: AtomicUsize = AtomicUsize::new(0);
+        let n = COUNT.fetch_add(1, Ordering::Relaxed);
+        let path = std::env::temp_dir().join(format!(
+            "vertiformer-test-{label}-{}-{n}",
+            std::process::id()
+        ));
+        // A folder of an earlier process with the same id: start empty all the same.
+        let _ = std::fs::remove_dir_all(&path);
+        std::fs::create_dir_all(&path).unwrap();
+        TempDir(path)
+    }
+
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
+    /// A path inside the folder.
+    pub fn join(&self, rel: impl AsRef<Path>) -> PathBuf {
+        self.0.join(rel)
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TempDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TempDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() || std::env::var_os("KEEP_TEST_DIRS").is_some() {
+            eprintln!("kept {}", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// The small fixture checkpoint's weights (the reference architecture, re-initialised
+/// parameters).
+pub fn small_weights() -> Arc<vertiformer::model::Weights> {
+    let path = fixture("official_small_weights.safetensors");
+    let opts = vertiformer::model::weights::LoadOptions::default();
+    Arc::new(vertiformer::model::Weights::load(&path, opts).unwrap().0)
 }
 
 /// Writes the golden file's five input tensors alone to `path` (the golden also holds the
@@ -26,6 +116,16 @@ pub fn write_golden_inputs(path: &std::path::Path) {
 mod compare;
 #[allow(unused_imports)] // as `dead_code` above: not every test binary uses every helper
 pub use compare::{assert_close, errors};
+
+/// `v` widened to f64, the reference side of [`assert_close`].
+pub fn wide(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| f64::from(x)).collect()
+}
+
+/// [`assert_close`] against an f32 reference (widened exactly).
+pub fn assert_close_f32(what: &str, got: &[f32], want: &[f32], rel: f64, abs: f64) {
+    assert_close(what, got, &wide(want), rel, abs);
+}
 
 /// A safetensors file split into its header object and data section.
 pub fn header_parts(bytes: &[u8]) -> (serde_json::Map<String, serde_json::Value>, Vec<u8>) {

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use clap::Args;
+use clap::{ArgAction, Args};
 use indicatif::{ProgressBar, ProgressStyle};
 use vertiformer::Result;
 use vertiformer::collect::{CollectOptions, CollectReport, TerrainSource, collect};
@@ -12,21 +12,19 @@ use vertiformer::world::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOpt
 
 use crate::args;
 
-/// The shipped training maps and fresh rock testbeds.
-const DEFAULT_TERRAINS: &str = concat!(
-    "maps:",
-    env!("CARGO_MANIFEST_DIR"),
-    "/terrain/verti_bench_maps,rocks"
-);
+/// The compiled-in training maps and fresh rock testbeds (nothing read from disk, so an
+/// installed binary collects on its defaults wherever it runs).
+const DEFAULT_TERRAINS: &str = "maps,rocks";
 
 /// Arguments of `vertiformer collect`.
 #[derive(Args)]
 pub struct CollectArgs {
-    /// Terrains, comma-separated; each episode picks one: `rocks` (a fresh seeded testbed per
-    /// episode), `rocks:SEED`, `maps:DIR` (a folder of Verti-Bench training BMPs), a heightmap
-    /// file. Verti-Bench test worlds are refused. Default: the shipped training maps and rocks.
-    #[arg(long, default_value = DEFAULT_TERRAINS)]
-    terrain: String,
+    /// Terrains, comma-separated or repeated; each episode picks one: `rocks` (a fresh seeded
+    /// testbed per episode), `rocks:SEED`, `maps` (the 64 Verti-Bench training maps compiled
+    /// in), `maps:DIR` (a folder of Verti-Bench training BMPs), a heightmap file. Verti-Bench
+    /// test worlds are refused. Default: the compiled-in training maps and rocks.
+    #[arg(long, default_value = DEFAULT_TERRAINS, value_delimiter = ',', action = ArgAction::Append)]
+    terrain: Vec<String>,
     /// Simulated minutes to collect in all.
     #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
     minutes: f32,
@@ -51,7 +49,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
     };
     let sources = a
         .terrain
-        .split(',')
+        .iter()
         .map(|s| TerrainSource::parse(s.trim(), &terrain_opts))
         .collect::<Result<Vec<_>>>()?;
     let opts = CollectOptions {
@@ -76,7 +74,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
     let meta = serde_json::json!({
         "seed": a.seed,
         "minutes": a.minutes,
-        "terrain": a.terrain,
+        "terrain": a.terrain.join(","),
         "patch_size": a.patch_size,
         "version": env!("CARGO_PKG_VERSION"),
     });

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use clap::Args;
+use clap::{ArgAction, Args};
 use vertiformer::eval::{ControllerKind, ControllerSettings, TrialResult, run_trial, summarise};
 use vertiformer::planner::MppiParams;
 use vertiformer::render::{Scene, render, save_png};
@@ -24,18 +24,24 @@ const DEFAULT_TERRAINS: &str = "world7,world13,world44,world66,rocks:1,rocks:2,r
 /// Arguments of `vertiformer eval`.
 #[derive(Args)]
 pub struct EvalArgs {
-    /// Terrains, comma-separated: built-in world names, `worldN.json` paths, `rocks:SEED`.
-    #[arg(long, default_value = DEFAULT_TERRAINS)]
-    terrain: String,
+    /// Terrains, comma-separated or repeated: built-in world names, `worldN.json` paths,
+    /// `rocks:SEED`.
+    #[arg(long, default_value = DEFAULT_TERRAINS, value_delimiter = ',', action = ArgAction::Append)]
+    terrain: Vec<String>,
     /// Verti-Bench scale factor.
     #[arg(long, default_value_t = DEFAULT_SCALE, value_parser = args::positive)]
     scale: f32,
     /// Tallest rock of the `rocks:SEED` testbeds (m).
     #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::positive)]
     rock_height: f32,
-    /// Controllers, comma-separated: fkd, ikd, bc, mppi-kinematic, pursuit.
-    #[arg(long, default_value = "fkd,ikd,bc,mppi-kinematic,pursuit")]
-    controllers: String,
+    /// Controllers, comma-separated or repeated: fkd, ikd, bc, mppi-kinematic, pursuit.
+    #[arg(
+        long,
+        default_value = "fkd,ikd,bc,mppi-kinematic,pursuit",
+        value_delimiter = ',',
+        action = ArgAction::Append
+    )]
+    controllers: Vec<String>,
     /// Start/goal pairs per terrain (a rock testbed has one).
     #[arg(long, default_value_t = 10)]
     trials: usize,
@@ -70,9 +76,9 @@ pub struct EvalArgs {
     /// shard `j mod n`. Shards' `--json` lines concatenated give the whole sweep.
     #[arg(long, value_parser = shard)]
     shard: Option<(usize, usize)>,
-    /// Run nothing: read the `--json` output of shards (comma-separated files), and print
-    /// (and with `--out`, write) the table of all their trials.
-    #[arg(long, value_delimiter = ',')]
+    /// Run nothing: read the `--json` output of shards (files, comma-separated or repeated),
+    /// and print (and with `--out`, write) the table of all their trials.
+    #[arg(long, value_delimiter = ',', action = ArgAction::Append)]
     merge: Vec<PathBuf>,
 }
 
@@ -99,7 +105,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     }
     let kinds = a
         .controllers
-        .split(',')
+        .iter()
         .map(|s| s.trim().parse::<ControllerKind>().map_err(Error::from))
         .collect::<Result<Vec<_>>>()?;
     let opts = TerrainOptions {
@@ -110,7 +116,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     };
     let terrains = a
         .terrain
-        .split(',')
+        .iter()
         .map(|s| {
             let t = TerrainSpec::parse(s.trim())?.load(&opts)?;
             let pairs = t.pairs_inside(PAIR_MARGIN);

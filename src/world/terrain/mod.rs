@@ -1,10 +1,12 @@
 //! Terrain: the elevation grid ([`map`]) and where grids come from: files ([`load`]), seeded
-//! rock testbeds ([`rocks`]) and Verti-Bench's benchmark worlds ([`verti_bench`]).
+//! rock testbeds ([`rocks`]), Verti-Bench's benchmark worlds ([`verti_bench`]) and its training
+//! maps, compiled in ([`training_maps`]).
 
 pub mod load;
 pub mod map;
 pub mod rocks;
 pub mod spec;
+pub mod training_maps;
 pub mod verti_bench;
 
 pub use load::{MapOptions, load_map, save_safetensors};
