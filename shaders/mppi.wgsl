@@ -1,11 +1,11 @@
-// The MPPI cycle's own kernels around the model's forward (src/gpu/mppi.rs records them,
-// src/gpu/planner.rs chains them with the encoder, decoder and patch dispatches into one
-// submission). Each is the twin of a CPU step of `Planner<EngineRollout>` (src/planner/mppi.rs,
+// The MPPI cycle's own kernels around the model's forward (src/planner/resident/kernels records
+// them, src/planner/resident/steps.rs chains them with the encoder, decoder and patch dispatches
+// into one submission). Each is the twin of a CPU step of `Planner<EngineRollout>` (src/planner/mppi.rs,
 // src/planner/engine_rollout.rs, src/planner/cost.rs) with the same f32 operations in the same
 // order where the order is not a reduction:
 //
-// - `controls`: u[k, j] = clamp(U[j] + ε[k, j]) (candidate 0 of K > 1 has zero noise already);
-// - `futures`: chunk c's normalised actions (u − mean) / std into the decoder's future rows;
+// - `futures`: chunk c's normalised actions (u − mean) / std into the decoder's future rows (the
+//   candidates' controls are the host's, uploaded each cycle);
 // - `integrate`: de-normalised deltas integrated into absolute poses as `Pose::integrate` does
 //   (body-frame dx, dy rotated by the portable `sincos`, yaw wrapped to (−π, π]), the poses
 //   written into the [K, N, 6] trajectories, dead candidates (a non-finite pose) NaN from there
@@ -41,35 +41,6 @@ fn nan() -> f32 {
 
 fn flat_id(wg: vec3<u32>, lid: u32, grid_x: u32) -> u32 {
     return (wg.y * grid_x + wg.x) * WG + lid;
-}
-
-// ---------------------------------------------------------------------------------------------
-// controls
-
-struct ControlParams {
-    count: u32,
-    n: u32,
-    grid_x: u32,
-    _pad: u32,
-    u_min: vec2<f32>,
-    u_max: vec2<f32>,
-}
-
-@group(0) @binding(0) var<uniform> pc: ControlParams;
-@group(0) @binding(1) var<storage, read> noise: array<f32>;
-@group(0) @binding(2) var<storage, read> nominal: array<f32>;
-@group(0) @binding(3) var<storage, read_write> controls_out: array<f32>;
-
-@compute @workgroup_size(64)
-fn controls(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let id = flat_id(wg, lid, pc.grid_x);
-    if id >= pc.count * 2u {
-        return;
-    }
-    let i = id % 2u;
-    let j = (id / 2u) % pc.n;
-    let u = nominal[j * 2u + i] + noise[id];
-    controls_out[id] = clamp(u, pc.u_min[i], pc.u_max[i]);
 }
 
 // ---------------------------------------------------------------------------------------------

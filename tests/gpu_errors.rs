@@ -10,7 +10,7 @@ mod common;
 use std::sync::Arc;
 
 use vertiformer::cpu::CpuModel;
-use vertiformer::gpu::{Gpu, GpuModel, SHADERS, Shader};
+use vertiformer::gpu::{Gpu, GpuModel, SHADERS, Shader, test_support};
 use vertiformer::model::random;
 use vertiformer::{Backend, Engine, Error, Task};
 
@@ -107,7 +107,7 @@ fn a_failed_call_outside_the_scopes_is_reported_by_the_next_call() {
     let small = gpu.zeroed("small", 4).unwrap();
     // 64 bytes into a 16-byte buffer, straight on the queue: a validation error no scope
     // catches (wgpu's default handler would panic here).
-    gpu.queue.write_buffer(&small, 0, &[0u8; 64]);
+    test_support::write_unchecked(&gpu, &small, &[0u8; 64]);
     let reason = gpu_reason("after a bad write", gpu.zeroed("next", 4));
     assert!(
         reason.contains("an earlier GPU call failed") && reason.contains("write_buffer"),
@@ -131,7 +131,7 @@ fn after_a_device_loss_gpu_calls_fail_and_the_cpu_engine_still_runs() {
     let (h, f) = (inputs.history(), inputs.futures(Task::Fkd).unwrap());
     let before = model.forward(&h, &f).unwrap();
 
-    gpu.device.destroy();
+    test_support::destroy_device(&gpu);
     for attempt in ["first", "second"] {
         let reason = gpu_reason(
             &format!("{attempt} forward after the loss"),

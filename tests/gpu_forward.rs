@@ -16,7 +16,7 @@ use std::sync::Arc;
 
 use common::{assert_close, fixture, small_weights, wide};
 use vertiformer::cpu::CpuModel;
-use vertiformer::gpu::{Gpu, GpuModel};
+use vertiformer::gpu::{Gpu, GpuModel, test_support};
 use vertiformer::model::{History, InputSet, Prediction, Preset, TensorFile, random};
 use vertiformer::{Named, Task};
 
@@ -60,14 +60,14 @@ fn gpu_forward_matches_goldens_and_cpu_for_all_tasks() {
     let ctx = model.encode(&h).unwrap();
     assert_close(
         "context",
-        &model.read_memory(&ctx).unwrap(),
+        &test_support::read_memory(&model, &ctx).unwrap(),
         &f64_of("context"),
         REL,
         1e-4,
     );
     assert_close(
         "encoder.encode",
-        &model.read_encoded(&ctx).unwrap(),
+        &test_support::read_encoded(&model, &ctx).unwrap(),
         &f64_of("encoder.encode"),
         REL,
         1e-4,
@@ -240,7 +240,7 @@ fn gpu_forward_matches_cpu_at_paper_size() {
     let cpu_ctx = cpu.encode(&h).unwrap();
     assert_close(
         "paper context",
-        &model.read_memory(&ctx).unwrap(),
+        &test_support::read_memory(&model, &ctx).unwrap(),
         &wide(cpu_ctx.memory()),
         REL,
         f64::INFINITY,

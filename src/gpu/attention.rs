@@ -21,28 +21,14 @@ pub struct AttnShape {
 }
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, grid};
+use crate::gpu::kernel::{Access, Kernel, Recorder, groups_for, u32_of, values};
+use crate::gpu::rows::RowLayout;
 
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/attention.wgsl");
 
 /// Longest key sequence the kernel holds scores for (`MAX_KEYS` in the shader).
 pub const MAX_KEYS: usize = 64;
-
-/// Invocations per workgroup (`WG` in the shader).
-const WG: u32 = 64;
-
-/// Where one operand's rows are: token `t` of candidate `b` is row `b·rows_per_candidate +
-/// first + t`, starting at `row·stride + offset`.
-#[derive(Debug, Clone, Copy)]
-pub struct Place {
-    /// Distance between row starts.
-    pub stride: usize,
-    /// Column where this operand starts within a row.
-    pub offset: usize,
-    /// Rows per candidate (0: every candidate reads candidate 0's rows).
-    pub rows_per_candidate: usize,
-}
 
 /// The buffers of one attention: queries, keys and values may share one buffer.
 #[derive(Debug, Clone, Copy)]
@@ -57,17 +43,18 @@ pub struct AttnOperands<'a> {
     pub out: &'a wgpu::Buffer,
 }
 
-/// Operand places of one attention.
+/// Where each operand's rows are: token `t` of candidate `b` is row `t` of group `b` (a
+/// layout's `group` is its rows per candidate; 0: every candidate reads candidate 0's rows).
 #[derive(Debug, Clone, Copy)]
 pub struct AttnPlaces {
     /// Queries.
-    pub q: Place,
+    pub q: RowLayout,
     /// Keys.
-    pub k: Place,
+    pub k: RowLayout,
     /// Values.
-    pub v: Place,
+    pub v: RowLayout,
     /// Output.
-    pub out: Place,
+    pub out: RowLayout,
 }
 
 #[repr(C)]
@@ -135,10 +122,8 @@ impl Attention {
                 "attention: unsupported shape {s:?} (1 to {MAX_KEYS} keys, heads dividing the width)"
             )));
         }
-        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
-        let fits = |b: &wgpu::Buffer, p: &Place, tokens: usize| {
-            let last_row = (batch - 1) * p.rows_per_candidate + tokens - 1;
-            len(b) >= last_row * p.stride + p.offset + s.d_model
+        let fits = |b: &wgpu::Buffer, p: &RowLayout, tokens: usize| {
+            values(b) >= p.end((batch - 1, tokens - 1), s.d_model)
         };
         if !fits(ops.q, &at.q, s.queries)
             || !fits(ops.k, &at.k, s.keys)
@@ -149,15 +134,16 @@ impl Attention {
                 "attention: a buffer is too small for {s:?}, batch {batch}, {at:?}"
             )));
         }
-        let op = |p: &Place| Operand {
-            stride: p.stride as u32,
-            off: p.offset as u32,
-            rows: p.rows_per_candidate as u32,
-            _pad: 0,
+        // The shader reads row `b·rows + t` (no first row): move `first` into the offset.
+        let op = |p: &RowLayout| -> Result<Operand> {
+            Ok(Operand {
+                stride: u32_of("attention", p.stride)?,
+                off: u32_of("attention", p.start(0, 0))?,
+                rows: u32_of("attention", p.group)?,
+                _pad: 0,
+            })
         };
-        let invocations = u32::try_from(batch * s.heads * s.queries)
-            .map_err(|_| backend_error("attention: batch too large"))?;
-        let groups = grid(invocations.div_ceil(WG));
+        let groups = groups_for("attention", batch * s.heads * s.queries)?;
         let hd = s.d_model / s.heads;
         let params = Params {
             batch: batch as u32,
@@ -168,10 +154,10 @@ impl Attention {
             causal: s.causal.into(),
             scale: 1.0 / (hd as f32).sqrt(),
             grid_x: groups[0],
-            q: op(&at.q),
-            k: op(&at.k),
-            v: op(&at.v),
-            o: op(&at.out),
+            q: op(&at.q)?,
+            k: op(&at.k)?,
+            v: op(&at.v)?,
+            o: op(&at.out)?,
         };
         rec.dispatch(
             &self.kernel,
@@ -186,22 +172,13 @@ impl Attention {
 mod tests {
     //! The uniform layouts against the WGSL, and the kernel against the CPU's `attention`.
     //!
-    //! Twin tests: the kernels against their CPU twins (`cpu::gemm`, `cpu::ops`) on random inputs
-    //! with odd sizes. Output buffers (and the padding lanes of vec4-read operands) are poisoned
-    //! with NaN before each run, so an element the kernel fails to write, or a padding value it
-    //! wrongly reads, fails the comparison.
-    //!
-    //! Tolerances: the two sides sum in different orders, and the error of an f32 sum of `K`
-    //! terms with a different order is about `ε·sqrt(K)` times the sum of the terms' magnitudes
-    //! (`ε = 1.19e-7`, random-walk rounding). The bounds below are `1e-6·sqrt(K)` (about
-    //! 8ε·sqrt(K)) times that magnitude: loose enough for any summation order, tight enough that a
-    //! wrong index, a dropped bias or a missing term (errors of the order of the values
-    //! themselves) fails.
+    //! Twin tests with NaN-poisoned outputs and the summation-order tolerances of
+    //! `gpu::testing` (`1e-6·sqrt(K)` times the terms' magnitude).
 
     use super::*;
     use crate::cpu::ops::{self, Rows};
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{random, run};
+    use crate::gpu::testing::{gpu_or_skip, random, run};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -243,7 +220,7 @@ mod tests {
 
     #[test]
     fn attention_matches_cpu_including_shared_context() {
-        let Some(gpu) = Gpu::for_test("attention_matches_cpu_including_shared_context") else {
+        let Some(gpu) = gpu_or_skip("attention_matches_cpu_including_shared_context") else {
             return;
         };
         let attn = Attention::new(&gpu).unwrap();
@@ -292,11 +269,7 @@ mod tests {
             let qb = gpu.upload("q", &q).unwrap();
             let kvb = gpu.upload("kv", &kv).unwrap();
             let ob = gpu.upload("out", &vec![f32::NAN; batch * nq * d]).unwrap();
-            let place = |stride, offset, rows_per_candidate| Place {
-                stride,
-                offset,
-                rows_per_candidate,
-            };
+            let place = RowLayout::grouped;
             run(&gpu, |rec| {
                 let ops = AttnOperands {
                     q: &qb,

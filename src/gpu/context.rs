@@ -113,9 +113,9 @@ fn describe(e: &wgpu::Error) -> String {
 pub struct Gpu {
     /// The device. Calls made on it directly bypass the error handling of [`Gpu`]'s helpers;
     /// their errors are recorded by the device's handler and returned by the next checked call.
-    pub device: wgpu::Device,
+    pub(crate) device: wgpu::Device,
     /// Its queue.
-    pub queue: wgpu::Queue,
+    pub(crate) queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
     limits: wgpu::Limits,
     dummy: wgpu::Buffer,
@@ -124,24 +124,12 @@ pub struct Gpu {
 }
 
 impl Gpu {
-    /// The GPU for a test named `name`, or `None` when this machine has no adapter: the test
-    /// then prints that it skipped and why, and passes. With `CI=true` a missing adapter
-    /// panics instead, so a CI that installs a driver (lavapipe) really runs its GPU tests.
-    /// The crate's own GPU tests use it; so may an embedder's.
+    /// The GPU for a test named `name`, or `None` without an adapter: the test support's
+    /// [`crate::gpu::test_support::gpu_or_skip`], kept under this name for the integration
+    /// tests' `common::gpu_or_skip`.
+    #[doc(hidden)]
     pub fn for_test(name: &str) -> Option<Gpu> {
-        match Gpu::new() {
-            Ok(gpu) => {
-                println!("{name}: running on {}", gpu.describe());
-                Some(gpu)
-            }
-            Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
-                panic!("{name}: CI=true and no usable GPU adapter (CI installs lavapipe): {e}")
-            }
-            Err(e) => {
-                eprintln!("SKIPPED {name}: no usable GPU adapter here ({e})");
-                None
-            }
-        }
+        crate::gpu::test_support::gpu_or_skip(name)
     }
 
     /// Opens the adapter named by [`ADAPTER_ENV`] if set, else the most capable one.
@@ -516,7 +504,8 @@ mod tests {
 
     #[test]
     fn naming_an_absent_adapter_is_a_clear_backend_error() {
-        if Gpu::for_test("naming_an_absent_adapter_is_a_clear_backend_error").is_none() {
+        let name = "naming_an_absent_adapter_is_a_clear_backend_error";
+        if crate::gpu::testing::gpu_or_skip(name).is_none() {
             return;
         }
         let err = Gpu::with_adapter(Some("no-such-adapter-anywhere")).unwrap_err();

@@ -7,29 +7,14 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, grid};
+use crate::gpu::kernel::{Access, Kernel, Recorder, groups_for, u32_of, values};
+use crate::gpu::rows::RowLayout;
 
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/embed.wgsl");
 
-/// Invocations per workgroup (`WG` in the shader).
-const WG: u32 = 64;
-
-/// Rows of one side of a copy: row `i` of group `g` is row `g·group + first + i`, its values
-/// start at `row·stride + offset`.
-#[derive(Debug, Clone, Copy)]
-pub struct RowMap {
-    /// Distance between row starts.
-    pub stride: usize,
-    /// Column of the first value.
-    pub offset: usize,
-    /// Rows between groups (0: every group reads the same rows).
-    pub group: usize,
-    /// Row of position 0 within a group.
-    pub first: usize,
-}
-
-/// One row copy: `rows` rows in groups of `per`, `width` values each.
+/// One row copy: `rows` rows in groups of `per`, `width` values each; copied row `i` of group
+/// `g` is row `i` of group `g` of each side's [`RowLayout`].
 #[derive(Debug, Clone, Copy)]
 pub struct CopyShape {
     /// Rows copied.
@@ -39,9 +24,9 @@ pub struct CopyShape {
     /// Rows per group.
     pub per: usize,
     /// Source rows.
-    pub src: RowMap,
+    pub src: RowLayout,
     /// Destination rows.
-    pub dst: RowMap,
+    pub dst: RowLayout,
     /// With an added table: `(stride, first)`: position `i` adds the `width` values at
     /// `(first + i)·stride`.
     pub add: Option<(usize, usize)>,
@@ -117,29 +102,29 @@ impl Embed {
         if s.per == 0 || s.add.is_some() != ops.add.is_some() {
             return Err(backend_error(format!("copy_rows: inconsistent {s:?}")));
         }
-        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
-        let groups = (s.rows - 1) / s.per;
-        let last = (s.rows - 1) % s.per;
-        let end = |m: &RowMap| (groups * m.group + m.first + last) * m.stride + m.offset + s.width;
+        let last = ((s.rows - 1) / s.per, (s.rows - 1) % s.per);
         let add_ok = match (s.add, ops.add) {
             (Some((stride, first)), Some(b)) => {
-                len(b) >= (first + s.per.min(s.rows) - 1) * stride + s.width
+                values(b) >= (first + s.per.min(s.rows) - 1) * stride + s.width
             }
             _ => true,
         };
-        if len(ops.src) < end(&s.src) || len(ops.dst) < end(&s.dst) || !add_ok {
+        if values(ops.src) < s.src.end(last, s.width)
+            || values(ops.dst) < s.dst.end(last, s.width)
+            || !add_ok
+        {
             return Err(backend_error(format!(
                 "copy_rows: a buffer is too small for {s:?}"
             )));
         }
-        let values = u32::try_from(s.rows * s.width)
-            .map_err(|_| backend_error("copy_rows: too many values"))?;
-        let wg = grid(values.div_ceil(WG));
-        let map = |m: &RowMap| Rows {
-            stride: m.stride as u32,
-            off: m.offset as u32,
-            group: m.group as u32,
-            first: m.first as u32,
+        let wg = groups_for("copy_rows", s.rows * s.width)?;
+        let map = |m: &RowLayout| -> Result<Rows> {
+            Ok(Rows {
+                stride: u32_of("copy_rows", m.stride)?,
+                off: u32_of("copy_rows", m.offset)?,
+                group: u32_of("copy_rows", m.group)?,
+                first: u32_of("copy_rows", m.first)?,
+            })
         };
         let (add_stride, add_first) = s.add.unwrap_or((0, 0));
         let params = Params {
@@ -151,8 +136,8 @@ impl Embed {
             add_first: add_first as u32,
             grid_x: wg[0],
             _pad: 0,
-            src: map(&s.src),
-            dst: map(&s.dst),
+            src: map(&s.src)?,
+            dst: map(&s.dst)?,
         };
         let dummy = rec.gpu().dummy().clone();
         rec.dispatch(
@@ -171,7 +156,7 @@ mod tests {
 
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{random, run};
+    use crate::gpu::testing::{gpu_or_skip, random, run};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -211,7 +196,7 @@ mod tests {
 
     #[test]
     fn copy_rows_assembles_broadcasts_and_gathers_exactly() {
-        let Some(gpu) = Gpu::for_test("copy_rows_assembles_broadcasts_and_gathers_exactly") else {
+        let Some(gpu) = gpu_or_skip("copy_rows_assembles_broadcasts_and_gathers_exactly") else {
             return;
         };
         let embed = Embed::new(&gpu).unwrap();
@@ -235,7 +220,7 @@ mod tests {
         let masked = gpu
             .upload("masked", &vec![f32::NAN; batch * p * d])
             .unwrap();
-        let map = |stride, offset, group, first| RowMap {
+        let map = |stride, offset, group, first| RowLayout {
             stride,
             offset,
             group,

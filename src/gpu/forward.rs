@@ -20,10 +20,13 @@ use crate::gpu::embed::Embed;
 use crate::gpu::gemm::Gemm;
 use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
 use crate::gpu::norm::Norm;
-use crate::gpu::scratch::{ACTION_LD, Dims, POSE_LD, Scratch, WindowLayout};
+use crate::gpu::scratch::{
+    ACTION_DIM, ACTION_LD, Dims, OutputLayout, POSE_LD, Scratch, WindowLayout,
+};
 use crate::gpu::weights::GWeights;
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::weights::Weights;
+use crate::world::POSE_DIM;
 
 /// Dispatches one submission may hold: a forward of the paper model records about 150, the
 /// resident MPPI cycle (`planner/resident/`) six encodes and six decodes plus its own kernels.
@@ -70,10 +73,14 @@ impl GpuContext {
 /// The GPU implementation of the model over shared weights.
 #[derive(Debug)]
 pub struct GpuModel {
+    /// The host weights (the configuration and the statistics are read from them).
     pub(super) w: Arc<Weights>,
     gpu: Arc<Gpu>,
+    /// The kernels' pipelines.
     pub(super) k: Kernels,
+    /// The weights on the device.
     pub(super) g: GWeights,
+    /// The configuration's sizes and row strides.
     pub(super) dims: Dims,
     max_batch: usize,
     state: Mutex<State>,
@@ -274,14 +281,16 @@ impl GpuModel {
         f(scratch, cache, uniforms)
     }
 
-    /// Reads a context's `[B, P, D]` decoder memory back to the host.
-    pub fn read_memory(&self, ctx: &GpuContext) -> Result<Vec<f32>> {
+    /// Reads a context's `[B, P, D]` decoder memory back to the host (the tests' view of the
+    /// encoder; see [`crate::gpu::test_support`]).
+    pub(crate) fn read_memory(&self, ctx: &GpuContext) -> Result<Vec<f32>> {
         self.gpu
             .read(&ctx.memory, ctx.batch * self.dims.p * self.dims.d)
     }
 
-    /// Reads a context's `[B, P, D]` encoder output back to the host.
-    pub fn read_encoded(&self, ctx: &GpuContext) -> Result<Vec<f32>> {
+    /// Reads a context's `[B, P, D]` encoder output back to the host (tests only, as
+    /// [`GpuModel::read_memory`]).
+    pub(crate) fn read_encoded(&self, ctx: &GpuContext) -> Result<Vec<f32>> {
         self.gpu
             .read(&ctx.encoded, ctx.batch * self.dims.p * self.dims.d)
     }
@@ -298,10 +307,11 @@ impl GpuModel {
     fn upload_history(&self, sc: &Scratch, h: &History<'_>, s: Slice) {
         let (t, s2) = (self.dims.t, self.w.config.patch_len());
         let rows = s.start * t..(s.start + s.len) * t;
-        let [pp, pa, pd] = self.dims.window().parts(s2);
-        self.write_rows(&sc.patches, h.patches, pp.width, pp.ld, rows.clone());
-        self.write_rows(&sc.actions, h.actions, pa.width, pa.ld, rows.clone());
-        self.write_rows(&sc.poses, h.poses, pd.width, pd.ld, rows);
+        let [pp, pa, pd] = self.dims.window().parts();
+        let [wp, wa, wd] = WindowLayout::widths(s2);
+        self.write_rows(&sc.patches, h.patches, wp, pp.stride, rows.clone());
+        self.write_rows(&sc.actions, h.actions, wa, pa.stride, rows.clone());
+        self.write_rows(&sc.poses, h.poses, wd, pd.stride, rows);
     }
 
     /// Writes slice `s` of the given futures into the scratch inputs, rows padded to 4.
@@ -309,10 +319,10 @@ impl GpuModel {
         let p = self.dims.p;
         let rows = s.start * p..(s.start + s.len) * p;
         if let Some(a) = f.actions {
-            self.write_rows(&sc.future_actions, a, 2, ACTION_LD, rows.clone());
+            self.write_rows(&sc.future_actions, a, ACTION_DIM, ACTION_LD, rows.clone());
         }
         if let Some(po) = f.poses {
-            self.write_rows(&sc.future_poses, po, 6, POSE_LD, rows);
+            self.write_rows(&sc.future_poses, po, POSE_DIM, POSE_LD, rows);
         }
     }
 
@@ -349,12 +359,16 @@ impl GpuModel {
         pred: &mut Prediction,
     ) -> Result<()> {
         let rows = s.len * self.dims.p;
-        encoder.copy_buffer_to_buffer(&sc.out, 0, &sc.staging, 0, 4 * 8 * rows as u64);
+        let out = OutputLayout { rows };
+        encoder.copy_buffer_to_buffer(&sc.out, 0, &sc.staging, 0, 4 * out.len() as u64);
         self.gpu.submit("a forward or decode", encoder)?;
-        let values = self.gpu.map_read(&sc.staging, 8 * rows)?;
+        let values = self.gpu.map_read(&sc.staging, out.len())?;
         let r0 = s.start * self.dims.p;
-        pred.poses[6 * r0..6 * (r0 + rows)].copy_from_slice(&values[..6 * rows]);
-        pred.actions[2 * r0..2 * (r0 + rows)].copy_from_slice(&values[6 * rows..]);
+        let (poses, actions) = (out.poses(), out.actions());
+        let (pw, aw) = (poses.stride, actions.stride);
+        pred.poses[pw * r0..pw * (r0 + rows)].copy_from_slice(&values[poses.offset..][..pw * rows]);
+        pred.actions[aw * r0..aw * (r0 + rows)]
+            .copy_from_slice(&values[actions.offset..][..aw * rows]);
         Ok(())
     }
 }
@@ -362,7 +376,7 @@ impl GpuModel {
 fn empty_prediction(batch: usize, p: usize) -> Prediction {
     Prediction {
         batch,
-        poses: vec![0.0; batch * p * 6],
-        actions: vec![0.0; batch * p * 2],
+        poses: vec![0.0; batch * p * POSE_DIM],
+        actions: vec![0.0; batch * p * ACTION_DIM],
     }
 }

@@ -6,7 +6,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, Style};
+use crate::gpu::kernel::{Access, Kernel, Recorder, Style, u32_of, values};
 use crate::model::ops::Epilogue;
 
 /// The WGSL source.
@@ -165,7 +165,7 @@ impl Gemm {
         if s.ldx < s.k || s.ldw < s.k || s.ldy < s.n {
             return bad(format!("row strides shorter than rows in {s:?}"));
         }
-        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
+        let len = values;
         let k4 = pad4(s.k);
         if len(ops.x) < s.x_off + (s.m - 1) * s.ldx + k4 {
             return bad(format!("X holds {} values, too few for {s:?}", len(ops.x)));
@@ -184,9 +184,7 @@ impl Gemm {
                 len(b)
             ));
         }
-        let u = |v: usize| -> Result<u32> {
-            u32::try_from(v).map_err(|_| backend_error(format!("gemm: {v} exceeds 32 bits")))
-        };
+        let u = |v: usize| u32_of("gemm", v);
         let params = Params {
             m: u(s.m)?,
             n: u(s.n)?,
@@ -221,23 +219,14 @@ impl Gemm {
 mod tests {
     //! The uniform layout against the WGSL, and the kernels against the CPU's `gemm_nt`.
     //!
-    //! Twin tests: the kernels against their CPU twins (`cpu::gemm`, `cpu::ops`) on random inputs
-    //! with odd sizes. Output buffers (and the padding lanes of vec4-read operands) are poisoned
-    //! with NaN before each run, so an element the kernel fails to write, or a padding value it
-    //! wrongly reads, fails the comparison.
-    //!
-    //! Tolerances: the two sides sum in different orders, and the error of an f32 sum of `K`
-    //! terms with a different order is about `ε·sqrt(K)` times the sum of the terms' magnitudes
-    //! (`ε = 1.19e-7`, random-walk rounding). The bounds below are `1e-6·sqrt(K)` (about
-    //! 8ε·sqrt(K)) times that magnitude: loose enough for any summation order, tight enough that a
-    //! wrong index, a dropped bias or a missing term (errors of the order of the values
-    //! themselves) fails.
+    //! Twin tests with NaN-poisoned outputs and the summation-order tolerances of
+    //! `gpu::testing` (`1e-6·sqrt(K)` times the terms' magnitude).
 
     use super::*;
     use crate::cpu::gemm::{Mat, gemm_nt};
     use crate::gpu::kernel::{BindCache, Uniforms};
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{random, run, strided};
+    use crate::gpu::testing::{gpu_or_skip, random, run, strided};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -374,7 +363,7 @@ mod tests {
 
     #[test]
     fn gemm_matches_cpu_on_odd_shapes_for_every_epilogue() {
-        let Some(gpu) = Gpu::for_test("gemm_matches_cpu_on_odd_shapes_for_every_epilogue") else {
+        let Some(gpu) = gpu_or_skip("gemm_matches_cpu_on_odd_shapes_for_every_epilogue") else {
             return;
         };
         let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -413,7 +402,7 @@ mod tests {
 
     #[test]
     fn gemm_gelu_erf_is_accurate_over_the_f32_range() {
-        let Some(gpu) = Gpu::for_test("gemm_gelu_erf_is_accurate_over_the_f32_range") else {
+        let Some(gpu) = gpu_or_skip("gemm_gelu_erf_is_accurate_over_the_f32_range") else {
             return;
         };
         // GELU of each input through a 1×1 product with weight 1: gelu(v) = 0.5·v·(1 + erf(v/√2)).
@@ -468,7 +457,7 @@ mod tests {
     #[test]
     fn a_buffer_over_the_binding_limit_is_an_error_naming_size_and_limit() {
         let name = "a_buffer_over_the_binding_limit_is_an_error_naming_size_and_limit";
-        let Some(gpu) = Gpu::for_test(name) else {
+        let Some(gpu) = gpu_or_skip(name) else {
             return;
         };
         let limits = gpu.limits().clone();

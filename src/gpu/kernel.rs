@@ -444,3 +444,22 @@ pub(crate) fn grid(count: u32) -> [u32; 3] {
         [MAX, count.div_ceil(MAX), 1]
     }
 }
+
+/// Invocations per workgroup of the one-item-per-invocation kernels (`WG` in their shaders:
+/// attention, embed, `norm_rows`, patch and the MPPI kernels).
+pub(crate) const WG: u32 = 64;
+
+/// Values in a buffer of f32.
+pub(crate) fn values(b: &wgpu::Buffer) -> usize {
+    b.size() as usize / 4
+}
+
+/// `v` as a u32 for a uniform of `kernel`.
+pub(crate) fn u32_of(kernel: &str, v: usize) -> Result<u32> {
+    u32::try_from(v).map_err(|_| backend_error(format!("{kernel}: {v} exceeds 32 bits")))
+}
+
+/// Workgroups of [`WG`] invocations for `items` invocations of `kernel`, on [`grid`].
+pub(crate) fn groups_for(kernel: &str, items: usize) -> Result<[u32; 3]> {
+    Ok(grid(u32_of(kernel, items)?.div_ceil(WG)))
+}

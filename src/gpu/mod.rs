@@ -26,7 +26,10 @@ pub(crate) mod kernel;
 pub(crate) mod layout;
 pub(crate) mod norm;
 mod record;
+pub(crate) mod rows;
 pub(crate) mod scratch;
+#[doc(hidden)]
+pub mod test_support;
 #[cfg(test)]
 pub(crate) mod testing;
 mod weights;

@@ -6,7 +6,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, Style, grid};
+use crate::gpu::kernel::{Access, Kernel, Recorder, Style, WG, grid, u32_of, values};
 use crate::model::ops::{LN_EPS, RMS_EPS};
 
 /// The WGSL source.
@@ -20,9 +20,6 @@ fn entry(style: Style) -> &'static str {
         Style::Direct => "norm_rows",
     }
 }
-
-/// Invocations per workgroup of `norm_rows` (`WG` in the shader).
-const ROWS_PER_GROUP: u32 = 64;
 
 /// Which normalisation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -120,7 +117,7 @@ impl Norm {
         if s.rows == 0 {
             return Ok(());
         }
-        let len = |b: &wgpu::Buffer| b.size() as usize / 4;
+        let len = values;
         let last = s.rows - 1;
         if len(ops.x) < s.x_off + last * s.ldx + s.width
             || len(ops.y) < s.y_off + last * s.ldy + s.width
@@ -135,10 +132,10 @@ impl Norm {
                 "norm: buffers too small, rows overlapping or an RMSNorm bias in {s:?}"
             )));
         }
-        let rows = u32::try_from(s.rows).map_err(|_| backend_error("norm: too many rows"))?;
+        let rows = u32_of("norm", s.rows)?;
         let groups = match self.variant {
             Style::Shared => grid(rows),
-            Style::Direct => grid(rows.div_ceil(ROWS_PER_GROUP)),
+            Style::Direct => grid(rows.div_ceil(WG)),
         };
         let params = Params {
             rows,
@@ -174,22 +171,13 @@ mod tests {
     //! The uniform layout against the WGSL, and the kernels against the CPU's `layer_norm` and
     //! `rms_norm`.
     //!
-    //! Twin tests: the kernels against their CPU twins (`cpu::gemm`, `cpu::ops`) on random inputs
-    //! with odd sizes. Output buffers (and the padding lanes of vec4-read operands) are poisoned
-    //! with NaN before each run, so an element the kernel fails to write, or a padding value it
-    //! wrongly reads, fails the comparison.
-    //!
-    //! Tolerances: the two sides sum in different orders, and the error of an f32 sum of `K`
-    //! terms with a different order is about `ε·sqrt(K)` times the sum of the terms' magnitudes
-    //! (`ε = 1.19e-7`, random-walk rounding). The bounds below are `1e-6·sqrt(K)` (about
-    //! 8ε·sqrt(K)) times that magnitude: loose enough for any summation order, tight enough that a
-    //! wrong index, a dropped bias or a missing term (errors of the order of the values
-    //! themselves) fails.
+    //! Twin tests with NaN-poisoned outputs and the summation-order tolerances of
+    //! `gpu::testing` (`1e-6·sqrt(K)` times the terms' magnitude).
 
     use super::*;
     use crate::cpu::ops;
     use crate::gpu::layout::assert_wgsl_layout;
-    use crate::gpu::testing::{random, run, strided};
+    use crate::gpu::testing::{gpu_or_skip, random, run, strided};
     use crate::model::weights;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -220,7 +208,7 @@ mod tests {
 
     #[test]
     fn norms_match_cpu_on_strided_rows() {
-        let Some(gpu) = Gpu::for_test("norms_match_cpu_on_strided_rows") else {
+        let Some(gpu) = gpu_or_skip("norms_match_cpu_on_strided_rows") else {
             return;
         };
         let mut rng = ChaCha8Rng::seed_from_u64(11);

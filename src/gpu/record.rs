@@ -3,13 +3,14 @@
 //! kernels into one [`Recorder`], over the weights and scratch buffers already on the device.
 
 use crate::error::Result;
-use crate::gpu::attention::{AttnOperands, AttnPlaces, AttnShape, Place};
-use crate::gpu::embed::{CopyOperands, CopyShape, RowMap};
+use crate::gpu::attention::{AttnOperands, AttnPlaces, AttnShape};
+use crate::gpu::embed::{CopyOperands, CopyShape};
 use crate::gpu::forward::GpuModel;
 use crate::gpu::gemm::{GemmOperands, GemmShape, pad4};
 use crate::gpu::kernel::Recorder;
 use crate::gpu::norm::{NormKind, NormOperands, NormShape};
-use crate::gpu::scratch::{Dims, Scratch};
+use crate::gpu::rows::RowLayout;
+use crate::gpu::scratch::{Dims, OutputLayout, Scratch};
 use crate::gpu::weights::{GAttn, GLinear, GNorm};
 use crate::model::io::Futures;
 use crate::model::ops::Epilogue;
@@ -124,8 +125,8 @@ impl GpuModel {
         rec: &mut Recorder<'_>,
         shape: AttnShape,
         batch: usize,
-        q: (&wgpu::Buffer, Place),
-        kv: (&wgpu::Buffer, Place, Place),
+        q: (&wgpu::Buffer, RowLayout),
+        kv: (&wgpu::Buffer, RowLayout, RowLayout),
         out: &wgpu::Buffer,
     ) -> Result<()> {
         let ops = AttnOperands {
@@ -436,21 +437,25 @@ impl GpuModel {
         )?;
         // Poses then actions in one output buffer, so one copy reads both back.
         let (pd, ad) = (&g.pose_decoder, &g.action_decoder);
-        self.linear(rec, &sc.qtmp, d, rows, pd, &sc.out, 6, 0, st)?;
-        self.linear(rec, &sc.qtmp, d, rows, ad, &sc.out, 2, 6 * rows, st)
+        let out = OutputLayout { rows };
+        let (po, ao) = (out.poses(), out.actions());
+        self.linear(
+            rec, &sc.qtmp, d, rows, pd, &sc.out, po.stride, po.offset, st,
+        )?;
+        self.linear(
+            rec, &sc.qtmp, d, rows, ad, &sc.out, ao.stride, ao.offset, st,
+        )
     }
 }
 
-fn place(stride: usize, offset: usize, rows_per_candidate: usize) -> Place {
-    Place {
-        stride,
-        offset,
-        rows_per_candidate,
-    }
+/// Operand rows for attention: `rows_per_candidate` rows per candidate (0: shared).
+fn place(stride: usize, offset: usize, rows_per_candidate: usize) -> RowLayout {
+    RowLayout::grouped(stride, offset, rows_per_candidate)
 }
 
-fn rows_of(stride: usize, offset: usize, group: usize, first: usize) -> RowMap {
-    RowMap {
+/// Rows of a copy: group `g`'s row `i` is row `g·group + first + i`.
+fn rows_of(stride: usize, offset: usize, group: usize, first: usize) -> RowLayout {
+    RowLayout {
         stride,
         offset,
         group,

@@ -4,39 +4,73 @@
 use crate::error::Result;
 use crate::gpu::context::Gpu;
 use crate::gpu::gemm::pad4;
+use crate::gpu::rows::RowLayout;
 use crate::model::weights::Weights;
+use crate::world::POSE_DIM;
 
-/// Activation buffers for `max_batch` candidates, reused by every forward.
+/// Activation buffers for `max_batch` candidates, reused by every forward. `B` is the batch,
+/// `T` the history, `N = P + T` the encoder's tokens, `P` the context (and query) tokens, `D`
+/// the model width; rows are `D` wide unless said.
 #[derive(Debug)]
 pub(crate) struct Scratch {
+    /// `[B·T, ld_patch]` history patches ([`WindowLayout`]'s patch rows).
     pub(crate) patches: wgpu::Buffer,
+    /// `[B·T, ACTION_LD]` history actions.
     pub(crate) actions: wgpu::Buffer,
+    /// `[B·T, POSE_LD]` history pose deltas.
     pub(crate) poses: wgpu::Buffer,
+    /// `[B·P, ACTION_LD]` future actions (FKD).
     pub(crate) future_actions: wgpu::Buffer,
+    /// `[B·P, POSE_LD]` future poses (IKD).
     pub(super) future_poses: wgpu::Buffer,
+    /// `[B·T]` patch embeddings.
     pub(super) emb: wgpu::Buffer,
+    /// `[B·T]` normalised patch embeddings.
     pub(super) emb_n: wgpu::Buffer,
+    /// `[B·T]` history tokens.
     pub(super) tok: wgpu::Buffer,
+    /// `[B·N]` encoder input before its norm.
     pub(super) x_pre: wgpu::Buffer,
+    /// `[B·N]` encoder residual stream.
     pub(super) x: wgpu::Buffer,
+    /// `[B·N]` a normalised stream (any layer's norm output).
     pub(super) h: wgpu::Buffer,
+    /// `[B·N, 3D]` self-attention queries, keys and values.
     pub(super) qkv: wgpu::Buffer,
+    /// `[B·N]` attention output.
     pub(super) att: wgpu::Buffer,
+    /// `[B·N, ld_ff]` feed-forward hidden activations.
     pub(super) ff: wgpu::Buffer,
+    /// `[B·P]` the encoder's residual stream of the context rows alone (the last layer runs
+    /// only them).
     pub(super) xc: wgpu::Buffer,
+    /// `[B·P]` the normalised context rows: the last encoder layer's queries.
     pub(super) hq: wgpu::Buffer,
+    /// `[B·P]` the last encoder layer's projected queries, and the decoder's cross-attention
+    /// queries.
     pub(super) q: wgpu::Buffer,
+    /// `[B·P]` encoder output.
     pub(super) encoded: wgpu::Buffer,
+    /// `[B·P]` decoder memory.
     pub(super) memory: wgpu::Buffer,
+    /// Per decoder layer, `[B·P, 2D]`: the cross-attention keys and values of the memory.
     pub(super) cross_kv: Vec<wgpu::Buffer>,
+    /// `[B·P]` a query scratch: an embedded future half before its norm, and the decoder's
+    /// output after its post-norm.
     pub(super) qtmp: wgpu::Buffer,
+    /// `[B·P]` the decoder's query tokens: `[action half | pose half]`, each a normalised
+    /// embedded future or the mask token.
     pub(super) qcat: wgpu::Buffer,
+    /// `[B·P]` decoder residual stream.
     pub(super) xd: wgpu::Buffer,
-    /// `[B·P, 8]`: predicted poses (`B·P·6` values) then actions (`B·P·2`).
+    /// The decoder's predictions, laid out as [`OutputLayout`] says.
     pub(crate) out: wgpu::Buffer,
+    /// Mappable copy of `out` for the readback.
     pub(super) staging: wgpu::Buffer,
 }
 
+/// Values of an action (speed, curvature).
+pub(crate) const ACTION_DIM: usize = 2;
 /// Row stride of an action row in the scratch's windows: 2 values padded to 4.
 pub(crate) const ACTION_LD: usize = 4;
 /// Row stride of a pose or pose-delta row: 6 values padded to 8.
@@ -54,38 +88,22 @@ pub(crate) struct WindowLayout {
     pub(crate) ld_patch: usize,
 }
 
-/// One part of a packed window: its offset (values), row stride and values used per row.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) struct WindowRows {
-    /// Offset of the part's first row in the packed window.
-    pub(crate) offset: usize,
-    /// Row stride.
-    pub(crate) ld: usize,
-    /// Values used per row.
-    pub(crate) width: usize,
-}
-
 impl WindowLayout {
-    /// The patches, actions and deltas of one packed window, in that order.
-    pub(crate) fn parts(&self, patch_values: usize) -> [WindowRows; 3] {
+    /// The rows of the patches, actions and deltas of one packed window, in that order (each
+    /// part's row 0 at its offset, its rows the part's row stride apart); a batch's window
+    /// parts in the scratch have the same strides from offset 0.
+    pub(crate) fn parts(&self) -> [RowLayout; 3] {
         let (t, ld) = (self.t, self.ld_patch);
         [
-            WindowRows {
-                offset: 0,
-                ld,
-                width: patch_values,
-            },
-            WindowRows {
-                offset: t * ld,
-                ld: ACTION_LD,
-                width: 2,
-            },
-            WindowRows {
-                offset: t * (ld + ACTION_LD),
-                ld: POSE_LD,
-                width: 6,
-            },
+            RowLayout::new(ld, 0),
+            RowLayout::new(ACTION_LD, t * ld),
+            RowLayout::new(POSE_LD, t * (ld + ACTION_LD)),
         ]
+    }
+
+    /// Values used per row of each part: `patch_values` (`S²`), 2, [`POSE_DIM`].
+    pub(crate) fn widths(patch_values: usize) -> [usize; 3] {
+        [patch_values, ACTION_DIM, POSE_DIM]
     }
 
     /// Values of one packed window.
@@ -97,14 +115,41 @@ impl WindowLayout {
     /// this layout, padding zero.
     pub(crate) fn pack(&self, patches: &[f32], actions: &[f32], deltas: &[f32]) -> Vec<f32> {
         let mut out = vec![0.0f32; self.len()];
-        let parts = self.parts(patches.len() / self.t.max(1));
-        for (part, src) in parts.iter().zip([patches, actions, deltas]) {
-            let rows = out[part.offset..].chunks_mut(part.ld);
-            for (d, s) in rows.zip(src.chunks(part.width)).take(self.t) {
-                d[..part.width].copy_from_slice(s);
+        let widths = WindowLayout::widths(patches.len() / self.t.max(1));
+        let parts = self.parts().into_iter().zip(widths);
+        for ((part, width), src) in parts.zip([patches, actions, deltas]) {
+            let rows = out[part.offset..].chunks_mut(part.stride);
+            for (d, s) in rows.zip(src.chunks(width)).take(self.t) {
+                d[..width].copy_from_slice(s);
             }
         }
         out
+    }
+}
+
+/// The decoder's output for `rows = B·P` predictions ([`Scratch::out`]): the `[B·P, 6]` pose
+/// deltas, then the `[B·P, 2]` actions, in one buffer so one copy reads both back. The decoder
+/// writes it; the forward's readback and the resident cycle's integrate and slide read it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct OutputLayout {
+    /// Predictions `B·P`.
+    pub(crate) rows: usize,
+}
+
+impl OutputLayout {
+    /// The pose rows: packed from the start.
+    pub(crate) fn poses(&self) -> RowLayout {
+        RowLayout::packed(POSE_DIM)
+    }
+
+    /// The action rows: packed after the poses.
+    pub(crate) fn actions(&self) -> RowLayout {
+        RowLayout::new(ACTION_DIM, POSE_DIM * self.rows)
+    }
+
+    /// Values of the whole output.
+    pub(crate) fn len(&self) -> usize {
+        (POSE_DIM + ACTION_DIM) * self.rows
     }
 }
 
@@ -151,10 +196,10 @@ impl Scratch {
         let z = |name: &str, len: usize| gpu.zeroed(name, len);
         Ok(Scratch {
             patches: z("patches", rows_t * dm.ld_patch)?,
-            actions: z("actions", rows_t * 4)?,
-            poses: z("poses", rows_t * 8)?,
-            future_actions: z("future_actions", rows_c * 4)?,
-            future_poses: z("future_poses", rows_c * 8)?,
+            actions: z("actions", rows_t * ACTION_LD)?,
+            poses: z("poses", rows_t * POSE_LD)?,
+            future_actions: z("future_actions", rows_c * ACTION_LD)?,
+            future_poses: z("future_poses", rows_c * POSE_LD)?,
             emb: z("emb", rows_t * d)?,
             emb_n: z("emb_n", rows_t * d)?,
             tok: z("tok", rows_t * d)?,
@@ -175,8 +220,8 @@ impl Scratch {
             qtmp: z("qtmp", rows_c * d)?,
             qcat: z("qcat", rows_c * d)?,
             xd: z("xd", rows_c * d)?,
-            out: z("out", rows_c * 8)?,
-            staging: gpu.staging(rows_c * 8)?,
+            out: z("out", OutputLayout { rows: rows_c }.len())?,
+            staging: gpu.staging(OutputLayout { rows: rows_c }.len())?,
         })
     }
 
@@ -200,7 +245,8 @@ mod tests {
         let deltas: Vec<f32> = (11..23).map(|v| v as f32).collect();
         let w = layout.pack(&patches, &actions, &deltas);
         assert_eq!(w.len(), 2 * (4 + ACTION_LD + POSE_LD));
-        let [p, a, d] = layout.parts(3);
+        let [p, a, d] = layout.parts();
+        assert_eq!(WindowLayout::widths(3), [3, 2, 6]);
         assert_eq!((p.offset, a.offset, d.offset), (0, 8, 16));
         assert_eq!(
             &w[p.offset..a.offset],

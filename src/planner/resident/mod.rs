@@ -1,20 +1,27 @@
-//! The GPU-resident MPPI cycle over VertiFormer: the candidate controls, the six chunks (future
-//! rows, decode, integration, window slide, patch cuts, encode), the built-in cost, the
-//! importance weights and the weighted update recorded as one chain of dispatches in one
-//! submission, with a single readback of the new nominal sequence and the `K` costs (and the
-//! `[K, N]` trajectories only when asked for).
+//! The GPU-resident MPPI cycle over VertiFormer: the `N/P` chunks (future rows, decode,
+//! integration, window slide, patch cuts, encode), the built-in cost, the importance weights
+//! and the weighted update recorded as one chain of dispatches in one submission, with a single
+//! readback of the new nominal sequence and the `K` costs (and the `[K, N]` trajectories only
+//! when asked for).
 //!
-//! Per cycle the host uploads only the noise (from [`crate::planner::mppi::sample_noise`], so both backends see the
-//! same), the nominal sequence and the robot's normalised batch-1 window; the start pose travels
-//! in the kernels' parameters and the map lives on the device (`GpuMap`, uploaded once).
-//! The chain runs over the engine's own scratch buffers (its lock is held for the cycle) with
-//! the window in the scratch's padded row layout, as [`EngineRollout`] lays it out on the CPU:
-//! history slot `t` = (patch at pose `t`, action into pose `t`, delta into pose `t`), chunk 0
-//! encoded once at batch 1 and decoded with the shared context, dead candidates kept out of the
-//! others' inputs.
+//! Per cycle the host uploads only the candidates' controls (formed once, by the MPPI skeleton,
+//! from [`crate::planner::mppi::sample_noise`], so both executors roll out the same controls)
+//! and the robot's normalised batch-1 window; the start pose travels in the kernels' parameters
+//! and the map lives on the device (`GpuMap`, uploaded once). The chain runs over the engine's
+//! own scratch buffers (its lock is held for the cycle) with the window in the scratch's padded
+//! row layout, as [`EngineRollout`] lays it out on the CPU: history slot `t` = (patch at pose
+//! `t`, action into pose `t`, delta into pose `t`), chunk 0 encoded once at batch 1 and decoded
+//! with the shared context, dead candidates kept out of the others' inputs.
+//!
+//! The files: `layout` (the cycle's sizes, the summary readback, the window parts), `kernels`
+//! (the MPPI kernels), `patch` (the patch and clearance kernels), `steps` (the chain of one
+//! cycle) and `chain` (its submission and readback).
 
+mod chain;
 pub(crate) mod kernels;
+pub(crate) mod layout;
 pub(crate) mod patch;
+mod steps;
 
 /// The planner's shaders (validated without a device by `tests/shaders_validate.rs`).
 pub const SHADERS: &[Shader] = &[
@@ -41,17 +48,18 @@ use crate::error::{Error, Result};
 use crate::gpu::Shader;
 use crate::gpu::context::Gpu;
 use crate::gpu::forward::GpuModel;
-use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
-use crate::gpu::scratch::{ACTION_LD, Scratch, WindowLayout};
+use crate::gpu::scratch::WindowLayout;
 use crate::model::io::Futures;
-use crate::planner::cost::{Cost, CostWeights};
+use crate::planner::cost::Cost;
 use crate::planner::engine_rollout::{EngineRollout, Windows};
 use crate::planner::mppi::{Executor, Job, Mppi, Rolled, ms_since};
 use crate::planner::problem::Problem;
-use crate::planner::{CycleTiming, RobotState, RolloutModel, TimingSource};
-use crate::world::Pose;
-use kernels::{CycleDims, MppiKernels, STATE_VALUES, WindowPart};
-use patch::{GpuMap, PatchOperands, PatchShape, Patches, Strided};
+use crate::planner::{RobotState, RolloutModel};
+use crate::world::{POSE_DIM, Pose};
+use chain::Chain;
+use kernels::MppiKernels;
+use layout::{CycleDims, STATE_VALUES};
+use patch::{GpuMap, Patches};
 
 /// What the decoder is given: the future actions (only which futures are given matters to the
 /// recording; the rows are the scratch's, written by the `futures` kernel).
@@ -60,44 +68,10 @@ const ACTIONS_GIVEN: Futures<'static> = Futures {
     poses: None,
 };
 
-/// Where a recorded step's time goes in profiling mode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Phase {
-    Sample,
-    Encode,
-    Decode,
-    Patches,
-    Other,
-    Cost,
-    Update,
-}
-
-impl Phase {
-    /// Where this phase's time goes in a cycle's timing.
-    fn slot(self, t: &mut CycleTiming) -> &mut f64 {
-        match self {
-            Phase::Sample => &mut t.sample_ms,
-            Phase::Encode => &mut t.rollout.encode_ms,
-            Phase::Decode => &mut t.rollout.decode_ms,
-            Phase::Patches => &mut t.rollout.patches_ms,
-            Phase::Other => &mut t.rollout.other_ms,
-            Phase::Cost => &mut t.cost_ms,
-            Phase::Update => &mut t.update_ms,
-        }
-    }
-}
-
-/// One recorded step of the chain.
-type Step<'a> = (Phase, Box<dyn Fn(&mut Recorder<'_>) -> Result<()> + 'a>);
-
 /// The planner's own device buffers, sized for its `K` and `N`.
 #[derive(Debug)]
 struct Buffers {
-    /// `[K, N, 2]`, uploaded per cycle.
-    noise: wgpu::Buffer,
-    /// `[N, 2]`, uploaded per cycle.
-    nominal: wgpu::Buffer,
-    /// `[K, N, 2]` candidate controls.
+    /// `[K, N, 2]` candidate controls, uploaded per cycle.
     controls: wgpu::Buffer,
     /// The robot's normalised window, batch 1: `[T, ld_patch]` patches, `[T, 4]` actions,
     /// `[T, 8]` deltas (the scratch's padded rows), uploaded per cycle.
@@ -237,10 +211,10 @@ impl Executor for Resident {
         };
         let read_trajectories = job.params.keep_trajectories || builtin.is_none();
         let model = gpu_model(&self.rollout)?;
-        self.upload(model.gpu(), job, &windows)?;
+        self.upload(model.gpu(), job, &windows);
         let host_ms = ms_since(t0);
         let (values, mut timing) = model.with_state(|sc, cache, uniforms| {
-            let steps = self.steps(model, sc, job, builtin)?;
+            let steps = self.steps(model, sc, job, builtin);
             let chain = Chain {
                 gpu: model.gpu(),
                 sc,
@@ -273,288 +247,12 @@ impl Executor for Resident {
 }
 
 impl Resident {
-    /// The per-cycle uploads: noise, nominal, the padded batch-1 window.
-    fn upload(&self, gpu: &Gpu, job: &Job<'_>, w: &Windows) -> Result<()> {
+    /// The per-cycle uploads: the candidates' controls, the padded batch-1 window.
+    fn upload(&self, gpu: &Gpu, job: &Job<'_>, w: &Windows) {
         let window = self.layout.pack(&w.patches, &w.actions, &w.deltas);
         let q = &gpu.queue;
-        q.write_buffer(&self.bufs.noise, 0, bytemuck::cast_slice(job.noise));
-        q.write_buffer(&self.bufs.nominal, 0, bytemuck::cast_slice(job.nominal));
+        q.write_buffer(&self.bufs.controls, 0, bytemuck::cast_slice(job.controls));
         q.write_buffer(&self.bufs.window, 0, bytemuck::cast_slice(&window));
-        Ok(())
-    }
-
-    /// The chain of one cycle, in order.
-    fn steps<'a>(
-        &'a self,
-        m: &'a GpuModel,
-        sc: &'a Scratch,
-        job: &'a Job<'_>,
-        builtin: Option<CostWeights>,
-    ) -> Result<Vec<Step<'a>>> {
-        let d = self.dims;
-        let (b, kn) = (&self.bufs, &self.kernels);
-        let norm = *self.rollout.normaliser();
-        let (frame, spec) = (self.rollout.frame(), *self.rollout.spec());
-        let [pp, pa, pd] = self.layout.parts(spec.values());
-        let (keep, fresh) = (d.keep(), d.fresh());
-        let mut steps: Vec<Step<'a>> = Vec::new();
-        steps.push((
-            Phase::Sample,
-            Box::new(move |rec| {
-                kn.controls(rec, d, job.params, (&b.noise, &b.nominal, &b.controls))
-            }),
-        ));
-        steps.push((
-            Phase::Encode,
-            Box::new(move |rec| m.record_encode(rec, sc, 1)),
-        ));
-        let parts = [
-            WindowPart {
-                window: &sc.patches,
-                ld: pp.ld,
-                width: pp.width,
-                shared_off: pp.offset,
-                incoming: None,
-                zero_dead: false,
-            },
-            WindowPart {
-                window: &sc.actions,
-                ld: pa.ld,
-                width: pa.width,
-                shared_off: pa.offset,
-                incoming: Some((&sc.future_actions, ACTION_LD)),
-                zero_dead: false,
-            },
-            WindowPart {
-                window: &sc.poses,
-                ld: pd.ld,
-                width: pd.width,
-                // The decoder's output rows: `[K·P, 6]` poses first.
-                shared_off: pd.offset,
-                incoming: Some((&sc.out, 6)),
-                zero_dead: true,
-            },
-        ];
-        let chunks = d.n / d.p;
-        for c in 0..chunks {
-            let action_norm = (norm.action_mean, norm.action_std);
-            steps.push((
-                Phase::Other,
-                Box::new(move |rec| {
-                    kn.futures(rec, d, c, action_norm, (&b.controls, &sc.future_actions))
-                }),
-            ));
-            steps.push((
-                Phase::Decode,
-                Box::new(move |rec| m.record_decode(rec, sc, &ACTIONS_GIVEN, d.k, c == 0)),
-            ));
-            steps.push((
-                Phase::Other,
-                Box::new(move |rec| {
-                    let outs = (&b.state, &b.trajectories, &b.cut_at);
-                    kn.integrate(
-                        rec,
-                        d,
-                        c,
-                        (norm.pose_scale, frame, job.state.pose),
-                        &sc.out,
-                        outs,
-                    )
-                }),
-            ));
-            if c + 1 == chunks {
-                break;
-            }
-            steps.push((
-                Phase::Other,
-                Box::new(move |rec| {
-                    parts
-                        .iter()
-                        .try_for_each(|part| kn.slide(rec, d, part, (&b.window, c == 0, &b.state)))
-                }),
-            ));
-            steps.push((
-                Phase::Patches,
-                Box::new(move |rec| {
-                    // Step j of the chunk goes to slot keep + j − (P − fresh) of the window.
-                    (d.p - fresh..d.p).try_for_each(|j| {
-                        let shape = PatchShape {
-                            batch: d.k,
-                            spec,
-                            poses: Strided {
-                                offset: 6 * j,
-                                stride: 6 * d.p,
-                            },
-                            out: Strided::slot(keep + j - (d.p - fresh), d.t, pp.ld),
-                        };
-                        let ops = PatchOperands {
-                            map: &self.gpu_map,
-                            poses: &b.cut_at,
-                            out: &sc.patches,
-                        };
-                        self.patches.record(rec, ops, &shape)
-                    })?;
-                    let stats = (norm.patch_mean, norm.patch_std);
-                    kn.normalise(rec, d, (pp.width, pp.ld), stats, &sc.patches)
-                }),
-            ));
-            steps.push((
-                Phase::Encode,
-                Box::new(move |rec| m.record_encode(rec, sc, d.k)),
-            ));
-        }
-        if let Some(w) = builtin {
-            let (goal, bounds) = (job.goal, job.map.bounds());
-            let costs_off = d.summary().costs_off();
-            steps.push((
-                Phase::Cost,
-                Box::new(move |rec| {
-                    if w.clearance != 0.0 {
-                        let ops = PatchOperands {
-                            map: &self.gpu_map,
-                            poses: &b.trajectories,
-                            out: &b.protrusion,
-                        };
-                        let layout = (Strided::packed(6), Strided::packed(1));
-                        self.patches
-                            .record_clearance(rec, ops, (d.k * d.n, &w.body), layout)?;
-                    }
-                    kn.cost(
-                        rec,
-                        d,
-                        (&w, goal, bounds),
-                        (&b.trajectories, &b.protrusion),
-                        (&b.summary, costs_off),
-                    )
-                }),
-            ));
-            steps.push((
-                Phase::Update,
-                Box::new(move |rec| {
-                    let lambda = job.params.lambda;
-                    kn.weights(rec, d, lambda, (&b.summary, costs_off), &b.weights)?;
-                    let inputs = (&b.controls, &b.weights);
-                    kn.update(
-                        rec,
-                        d,
-                        job.params,
-                        inputs,
-                        (&b.summary, d.summary().nominal_off()),
-                    )
-                }),
-            ));
-        }
-        Ok(steps)
-    }
-}
-
-/// What a cycle's submission needs beside its steps.
-struct Chain<'a> {
-    gpu: &'a Gpu,
-    sc: &'a Scratch,
-    bufs: &'a Buffers,
-    layout: &'a WindowLayout,
-}
-
-impl Chain<'_> {
-    /// The batch-1 window into the scratch's first rows, where the chunk-0 encode reads it.
-    fn copy_window(&self, enc: &mut wgpu::CommandEncoder) {
-        let t = self.layout.t;
-        let parts = self.layout.parts(0);
-        let dsts = [&self.sc.patches, &self.sc.actions, &self.sc.poses];
-        for (part, dst) in parts.iter().zip(dsts) {
-            let (at, values) = (part.offset as u64, (t * part.ld) as u64);
-            enc.copy_buffer_to_buffer(&self.bufs.window, 4 * at, dst, 0, 4 * values);
-        }
-    }
-
-    /// Values read back: the summary, then the trajectories when asked for.
-    fn readback_len(&self, trajectories: bool) -> (u64, u64) {
-        let summary = self.bufs.summary.size();
-        let traj = if trajectories {
-            self.bufs.trajectories.size()
-        } else {
-            0
-        };
-        (summary, traj)
-    }
-
-    fn copy_out(&self, enc: &mut wgpu::CommandEncoder, trajectories: bool) -> usize {
-        let (summary, traj) = self.readback_len(trajectories);
-        let b = self.bufs;
-        enc.copy_buffer_to_buffer(&b.summary, 0, &b.staging, 0, summary);
-        if traj > 0 {
-            enc.copy_buffer_to_buffer(&b.trajectories, 0, &b.staging, summary, traj);
-        }
-        ((summary + traj) / 4) as usize
-    }
-
-    fn encoder(&self) -> wgpu::CommandEncoder {
-        self.gpu
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("mppi cycle"),
-            })
-    }
-
-    /// Records and runs the steps: one submission (or, profiling, one per step, timed) and one
-    /// readback. Returns the values read back and where the time went.
-    fn run(
-        &self,
-        cache: &mut BindCache,
-        uniforms: &mut Uniforms,
-        steps: &[Step<'_>],
-        trajectories: bool,
-        profile: bool,
-    ) -> Result<(Vec<f32>, CycleTiming)> {
-        let t0 = Instant::now();
-        let mut timing = CycleTiming {
-            source: TimingSource::Device,
-            ..CycleTiming::default()
-        };
-        let mut enc = self.encoder();
-        self.copy_window(&mut enc);
-        let mut stamps = None;
-        if profile && self.gpu.has_timestamps() {
-            // Every step in the one submission, timed on the device.
-            let mut rec = Recorder::new(self.gpu, cache, uniforms);
-            for (_, step) in steps {
-                rec.segment();
-                step(&mut rec)?;
-            }
-            stamps = rec.finish_timed(&mut enc)?;
-            timing.source = TimingSource::DeviceTimestamps;
-        } else if profile {
-            self.gpu.submit("the cycle's window copy", enc)?;
-            for (phase, step) in steps {
-                let t = Instant::now();
-                let mut rec = Recorder::new(self.gpu, cache, uniforms);
-                step(&mut rec)?;
-                rec.submit_and_wait()?;
-                *phase.slot(&mut timing) += ms_since(t);
-            }
-            enc = self.encoder();
-            timing.source = TimingSource::DeviceSubmissions;
-        } else {
-            let mut rec = Recorder::new(self.gpu, cache, uniforms);
-            for (_, step) in steps {
-                step(&mut rec)?;
-            }
-            rec.finish(&mut enc);
-        }
-        let t_read = Instant::now();
-        let len = self.copy_out(&mut enc, trajectories);
-        self.gpu.submit("the MPPI cycle", enc)?;
-        let values = self.gpu.map_read(&self.bufs.staging, len)?;
-        match stamps {
-            Some(stamps) => {
-                for ((phase, _), ms) in steps.iter().zip(stamps.read_ms(self.gpu)?) {
-                    *phase.slot(&mut timing) += ms;
-                }
-            }
-            None => timing.rollout.other_ms += ms_since(if profile { t_read } else { t0 }),
-        }
-        Ok((values, timing))
     }
 }
 
@@ -563,17 +261,15 @@ impl Buffers {
         let z = |name: &str, len: usize| gpu.zeroed(name, len);
         let summary = d.summary().values();
         Ok(Buffers {
-            noise: z("mppi noise", d.k * d.n * 2)?,
-            nominal: z("mppi nominal", d.n * 2)?,
             controls: z("mppi controls", d.k * d.n * 2)?,
             window: z("mppi window", layout.len())?,
             state: z("mppi state", d.k * STATE_VALUES)?,
-            cut_at: z("mppi cut poses", d.k * d.p * 6)?,
-            trajectories: z("mppi trajectories", d.k * d.n * 6)?,
+            cut_at: z("mppi cut poses", d.k * d.p * POSE_DIM)?,
+            trajectories: z("mppi trajectories", d.k * d.n * POSE_DIM)?,
             protrusion: z("mppi protrusion", d.k * d.n)?,
             weights: z("mppi weights", d.k)?,
             summary: z("mppi summary", summary)?,
-            staging: gpu.staging(summary + d.k * d.n * 6)?,
+            staging: gpu.staging(summary + d.k * d.n * POSE_DIM)?,
         })
     }
 }
