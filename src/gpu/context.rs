@@ -124,14 +124,6 @@ pub struct Gpu {
 }
 
 impl Gpu {
-    /// The GPU for a test named `name`, or `None` without an adapter: the test support's
-    /// [`crate::gpu::test_support::gpu_or_skip`], kept under this name for the integration
-    /// tests' `common::gpu_or_skip`.
-    #[doc(hidden)]
-    pub fn for_test(name: &str) -> Option<Gpu> {
-        crate::gpu::test_support::gpu_or_skip(name)
-    }
-
     /// Opens the adapter named by [`ADAPTER_ENV`] if set, else the most capable one.
     pub fn new() -> Result<Gpu> {
         let wanted = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());

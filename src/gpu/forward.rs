@@ -74,12 +74,12 @@ impl GpuContext {
 #[derive(Debug)]
 pub struct GpuModel {
     /// The host weights (the configuration and the statistics are read from them).
-    pub(super) w: Arc<Weights>,
+    pub(super) weights: Arc<Weights>,
     gpu: Arc<Gpu>,
     /// The kernels' pipelines.
-    pub(super) k: Kernels,
+    pub(super) kernels: Kernels,
     /// The weights on the device.
-    pub(super) g: GWeights,
+    pub(super) device_weights: GWeights,
     /// The configuration's sizes and row strides.
     pub(super) dims: Dims,
     max_batch: usize,
@@ -125,10 +125,10 @@ impl GpuModel {
             cache: BindCache::default(),
         };
         Ok(GpuModel {
-            w,
+            weights: w,
             gpu,
-            k,
-            g,
+            kernels: k,
+            device_weights: g,
             dims,
             max_batch,
             state: Mutex::new(state),
@@ -137,7 +137,7 @@ impl GpuModel {
 
     /// The weights this model runs.
     pub fn weights(&self) -> &Arc<Weights> {
-        &self.w
+        &self.weights
     }
 
     /// The device.
@@ -166,14 +166,14 @@ impl GpuModel {
 
     /// Encodes a batch of histories into a context on the device (one submit per slice).
     pub fn encode(&self, h: &History<'_>) -> Result<GpuContext> {
-        h.validate(&self.w.config)?;
+        h.validate(&self.weights.config)?;
         let dm = self.dims;
         let rows_c = h.batch * dm.p;
         let ctx = GpuContext {
             batch: h.batch,
             encoded: self.gpu.zeroed("context.encoded", rows_c * dm.d)?,
             memory: self.gpu.zeroed("context.memory", rows_c * dm.d)?,
-            cross_kv: (0..self.w.decoder_layers.len())
+            cross_kv: (0..self.weights.decoder_layers.len())
                 .map(|_| self.gpu.zeroed("context.cross_kv", rows_c * 2 * dm.d))
                 .collect::<Result<_>>()?,
         };
@@ -204,7 +204,7 @@ impl GpuModel {
 
     /// Decodes `batch` candidates against a context of batch 1 (shared) or `batch`.
     pub fn decode(&self, ctx: &GpuContext, f: &Futures<'_>, batch: usize) -> Result<Prediction> {
-        f.validate_decode(&self.w.config, ctx.batch, batch)?;
+        f.validate_decode(&self.weights.config, ctx.batch, batch)?;
         let dm = self.dims;
         let shared = ctx.batch == 1;
         let mut pred = empty_prediction(batch, dm.p);
@@ -238,8 +238,8 @@ impl GpuModel {
 
     /// Encode and decode in one submission per slice (the context is per candidate).
     pub fn forward(&self, h: &History<'_>, f: &Futures<'_>) -> Result<Prediction> {
-        h.validate(&self.w.config)?;
-        f.validate(&self.w.config, h.batch)?;
+        h.validate(&self.weights.config)?;
+        f.validate(&self.weights.config, h.batch)?;
         let mut pred = empty_prediction(h.batch, self.dims.p);
         let mut st = self.lock()?;
         for s in self.slices(h.batch) {
@@ -305,7 +305,7 @@ impl GpuModel {
 
     /// Writes slice `s` of the history into the scratch inputs, rows padded to 4.
     fn upload_history(&self, sc: &Scratch, h: &History<'_>, s: Slice) {
-        let (t, s2) = (self.dims.t, self.w.config.patch_len());
+        let (t, s2) = (self.dims.t, self.weights.config.patch_len());
         let rows = s.start * t..(s.start + s.len) * t;
         let [pp, pa, pd] = self.dims.window().parts();
         let [wp, wa, wd] = WindowLayout::widths(s2);

@@ -49,7 +49,7 @@ impl GpuModel {
             bias: l.b.as_ref(),
             y,
         };
-        self.k.gemm.record(rec, ops, &shape)
+        self.kernels.gemm.record(rec, ops, &shape)
     }
 
     /// Rows `[0, D)` (queries, `part = 0`) or `[D, 3D)` (keys and values, `part = 1`) of an
@@ -84,7 +84,7 @@ impl GpuModel {
             bias: a.in_proj.b.as_ref(),
             y,
         };
-        self.k.gemm.record(rec, ops, &shape)
+        self.kernels.gemm.record(rec, ops, &shape)
     }
 
     /// A norm over `rows` rows: `x` (stride `ldx`, from `x_off`) into `y` (stride `ldy`).
@@ -115,7 +115,7 @@ impl GpuModel {
             bias: n.b.as_ref(),
             y,
         };
-        self.k.norm.record(rec, ops, &shape)
+        self.kernels.norm.record(rec, ops, &shape)
     }
 
     /// `out = attention(q, k, v)` for `batch` candidates; every operand row is `stride` wide.
@@ -141,7 +141,7 @@ impl GpuModel {
             v: kv.2,
             out: place(self.dims.d, 0, shape.queries),
         };
-        self.k.attn.record(rec, shape, batch, ops, &at)
+        self.kernels.attn.record(rec, shape, batch, ops, &at)
     }
 
     /// `x += linear2(GELU(linear1(LN(x))))` over `rows` contiguous rows of width `D`.
@@ -170,7 +170,7 @@ impl GpuModel {
         dst: &wgpu::Buffer,
         shape: CopyShape,
     ) -> Result<()> {
-        self.k
+        self.kernels
             .embed
             .record(rec, CopyOperands { src, add, dst }, &shape)
     }
@@ -183,7 +183,7 @@ impl GpuModel {
         sc: &Scratch,
         b: usize,
     ) -> Result<()> {
-        let g = &self.g;
+        let g = &self.device_weights;
         let Dims { d, p, t, n, .. } = self.dims;
         let (rows_t, rows, crows) = (b * t, b * n, b * p);
 
@@ -333,7 +333,7 @@ impl GpuModel {
         b: usize,
         shared: bool,
     ) -> Result<()> {
-        let g = &self.g;
+        let g = &self.device_weights;
         let Dims { d, p, .. } = self.dims;
         let rows = b * p;
         let st = Epilogue::Store;

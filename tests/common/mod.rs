@@ -145,12 +145,9 @@ pub fn header_join(header: &serde_json::Map<String, serde_json::Value>, data: &[
     out
 }
 
-/// The GPU for a test, or `None` (skipped) without an adapter; with `CI=true` a missing
-/// adapter fails the test ([`vertiformer::gpu::Gpu::for_test`]).
 #[cfg(feature = "gpu")]
-pub fn gpu_or_skip(test: &str) -> Option<vertiformer::gpu::Gpu> {
-    vertiformer::gpu::Gpu::for_test(test)
-}
+#[allow(unused_imports)] // as `dead_code` above: not every test binary uses every helper
+pub use vertiformer::gpu::test_support::gpu_or_skip;
 
 /// The small fixture checkpoint (the reference architecture, re-initialised parameters) on
 /// `backend`, shared as planners take it.
