@@ -5,6 +5,9 @@ use std::path::PathBuf;
 use crate::backend::Backend;
 use crate::named::UnknownName;
 
+/// The name [`Error::Format`] gives the safetensors format.
+pub(crate) const SAFETENSORS: &str = "safetensors";
+
 /// Result alias used throughout the crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
@@ -19,12 +22,15 @@ pub enum Error {
         /// The underlying I/O error.
         source: std::io::Error,
     },
-    /// The bytes are not a valid safetensors file (truncated, corrupt or oversized header,
-    /// offsets outside the data).
-    #[error("{what}: not a valid safetensors file: {reason}")]
+    /// The bytes are not a valid file of their format: a safetensors file (truncated, corrupt
+    /// or oversized header, offsets outside the data), a `.npy` array, an image, a Verti-Bench
+    /// world.
+    #[error("{what}: not a valid {format} file: {reason}")]
     Format {
         /// Which file or buffer.
         what: String,
+        /// The format it should be in (`safetensors`, `NumPy .npy`, `PNG image`, ...).
+        format: &'static str,
         /// What the parser found wrong.
         reason: String,
     },
@@ -207,10 +213,15 @@ impl Error {
         }
     }
 
-    /// Shorthand for [`Error::Format`].
-    pub fn format(what: impl Into<String>, reason: impl Into<String>) -> Self {
+    /// Shorthand for [`Error::Format`]: `what` is not a valid `format` file.
+    pub fn format(
+        format: &'static str,
+        what: impl Into<String>,
+        reason: impl Into<String>,
+    ) -> Self {
         Error::Format {
             what: what.into(),
+            format,
             reason: reason.into(),
         }
     }

@@ -6,9 +6,7 @@ mod common;
 
 use std::sync::Arc;
 
-use vertiformer::planner::{
-    Cost, Driver, EngineRollout, Mode, MppiParams, Residency, Traversability,
-};
+use vertiformer::planner::{Driver, DriverConfig, EngineRollout, Mode, MppiParams, Problem};
 use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec, Pose};
 use vertiformer::{Backend, Error, Result};
 
@@ -45,18 +43,15 @@ fn driver(
         seed: 1,
         ..MppiParams::default()
     };
-    let d = Driver::new(
-        mode,
-        rollout,
-        map.clone(),
-        [0.4, 0.4],
-        [2.6, 0.4],
+    let problem = Problem {
         params,
-        Cost::default(),
-        &Traversability::default(),
-        0.15,
-        Residency::Auto,
-    )?;
+        ..Problem::new(map.clone(), [2.6, 0.4])
+    };
+    let config = DriverConfig {
+        spacing: 0.15,
+        ..DriverConfig::new(mode, [0.4, 0.4])
+    };
+    let d = Driver::new(rollout, problem, &config)?;
     Ok((d, state))
 }
 

@@ -73,7 +73,7 @@ impl Episode {
 
     /// Simulated seconds it spans (3 Hz steps between its poses).
     pub fn seconds(&self) -> f32 {
-        self.len().saturating_sub(1) as f32 / 3.0
+        self.len().saturating_sub(1) as f32 / crate::world::MODEL_HZ
     }
 
     /// Body-frame pose deltas: `[k]` leads from pose `k` to pose `k + 1` (`N − 1` of them).

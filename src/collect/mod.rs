@@ -274,7 +274,11 @@ pub fn collect(opts: &CollectOptions, progress: &(dyn Fn(f32) + Sync)) -> Result
     crate::budget::check(
         "--minutes",
         &format!("{} simulated s of {s2}-value patches", opts.seconds),
-        crate::budget::product(&[(opts.seconds * 3.0).ceil() as usize + 1, s2 + 8, 4]),
+        crate::budget::product(&[
+            (opts.seconds * crate::world::MODEL_HZ).ceil() as usize + 1,
+            s2 + 8,
+            4,
+        ]),
     )?;
     let chunk = 2 * rayon::current_num_threads().max(1);
     let mut episodes = Vec::new();

@@ -15,12 +15,10 @@ use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::model::{Futures, History};
 use crate::planner::Normaliser;
-use crate::world::{DeltaFrame, Pose};
+use crate::world::{DeltaFrame, MODEL_STEP, Pose};
 
 /// Samples per model forward.
 const BATCH: usize = 256;
-/// Seconds per model step (3 Hz).
-const DT: f32 = 1.0 / 3.0;
 
 /// Who predicts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -241,15 +239,27 @@ fn kinematic(windows: &[Window], p: usize) -> Tallies {
             .future_actions
             .iter()
             .map(|u| {
-                let (s, c) = (0.5 * u[1] * DT).sin_cos();
-                [u[0] * DT * c, u[0] * DT * s, 0.0, 0.0, 0.0, u[1] * DT]
+                let (s, c) = (0.5 * u[1] * MODEL_STEP).sin_cos();
+                [
+                    u[0] * MODEL_STEP * c,
+                    u[0] * MODEL_STEP * s,
+                    0.0,
+                    0.0,
+                    0.0,
+                    u[1] * MODEL_STEP,
+                ]
             })
             .collect();
         fkd.poses(&pred, &w.future_deltas);
         let inverse: Vec<[f32; 2]> = w
             .future_deltas
             .iter()
-            .map(|d| [d[0].hypot(d[1]).copysign(d[0]) / DT, d[5] / DT])
+            .map(|d| {
+                [
+                    d[0].hypot(d[1]).copysign(d[0]) / MODEL_STEP,
+                    d[5] / MODEL_STEP,
+                ]
+            })
             .collect();
         ikd.actions(&inverse, &w.future_actions);
     }
@@ -320,12 +330,12 @@ mod tests {
         let mut pose = Pose::planar(0.0, 0.0, 0.0, 0.0);
         let mut poses = vec![pose];
         for _ in 1..n {
-            let mid = pose.yaw + 0.5 * w * DT;
+            let mid = pose.yaw + 0.5 * w * MODEL_STEP;
             pose = Pose::planar(
-                pose.x + v * DT * mid.cos(),
-                pose.y + v * DT * mid.sin(),
+                pose.x + v * MODEL_STEP * mid.cos(),
+                pose.y + v * MODEL_STEP * mid.sin(),
                 0.0,
-                pose.yaw + w * DT,
+                pose.yaw + w * MODEL_STEP,
             );
             poses.push(pose);
         }

@@ -6,8 +6,8 @@ use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::named::Named;
 use crate::planner::{
-    Cost, Driver, EngineRollout, Kinematic, Mode, MppiParams, Planner, Problem, PurePursuit,
-    Residency, RobotState, Traversability,
+    Cost, Driver, DriverConfig, EngineRollout, Kinematic, Mode, MppiParams, Planner, Problem,
+    PurePursuit, PursuitParams, RobotState, Traversability,
 };
 use crate::world::{DeltaFrame, ElevationMap, PatchSpec};
 
@@ -61,28 +61,17 @@ impl Named for ControllerKind {
 
 crate::named!(ControllerKind);
 
-/// What the controllers share.
-#[derive(Debug, Clone)]
+/// What the controllers share (the defaults of each part).
+#[derive(Debug, Clone, Default)]
 pub struct ControllerSettings {
     /// MPPI's parameters (FKD and the kinematic baseline; their seed is the trial's).
     pub mppi: MppiParams,
     /// The global planner's limits (IKD, BC, pursuit).
     pub traversability: Traversability,
-    /// Pure pursuit's speed (m/s), lookahead (m) and turn-rate limit (rad/s).
-    pub pursuit: [f32; 3],
+    /// How pure pursuit drives.
+    pub pursuit: PursuitParams,
     /// The pose-delta scale when the checkpoint has no statistics (the untrained bundled one).
     pub pose_scale: Option<[f32; 6]>,
-}
-
-impl Default for ControllerSettings {
-    fn default() -> Self {
-        ControllerSettings {
-            mppi: MppiParams::default(),
-            traversability: Traversability::default(),
-            pursuit: [0.5, 0.3, 1.0],
-            pose_scale: None,
-        }
-    }
 }
 
 /// A controller of one trial, with what it plans with.
@@ -95,9 +84,6 @@ pub enum Controller {
     /// Pure pursuit.
     Pursuit(PurePursuit),
 }
-
-/// Arc length between IKD's desired poses: what the robot covers per model step at 0.5 m/s.
-const IKD_SPACING: f32 = 0.5 / 3.0;
 
 impl Controller {
     /// The controller `kind` for a trial from `start` (`x, y`) to `goal` on `map`; the model
@@ -125,18 +111,15 @@ impl Controller {
                     ControllerKind::Ikd => Mode::Ikd,
                     _ => Mode::Bc,
                 };
-                Controller::Model(Box::new(Driver::new(
-                    mode,
-                    rollout,
-                    map.clone(),
-                    start,
-                    goal,
-                    s.mppi,
-                    Cost::default(),
-                    &s.traversability,
-                    IKD_SPACING,
-                    Residency::Auto,
-                )?))
+                let problem = Problem {
+                    params: s.mppi,
+                    ..Problem::new(map.clone(), goal)
+                };
+                let config = DriverConfig {
+                    traversability: s.traversability,
+                    ..DriverConfig::new(mode, start)
+                };
+                Controller::Model(Box::new(Driver::new(rollout, problem, &config)?))
             }
             ControllerKind::MppiKinematic => Controller::Kinematic(Box::new(Planner::new(
                 Kinematic::default(),
@@ -149,8 +132,7 @@ impl Controller {
             )?)),
             ControllerKind::Pursuit => {
                 let path = s.traversability.grid(map)?.plan(start, goal)?;
-                let [speed, lookahead, max_angular] = s.pursuit;
-                Controller::Pursuit(PurePursuit::new(path, speed, lookahead, max_angular)?)
+                Controller::Pursuit(PurePursuit::new(path, s.pursuit)?)
             }
         })
     }

@@ -7,9 +7,11 @@
 //! rate and the IKD and BC errors, for the model and baselines.
 
 pub mod accuracy;
+pub mod closed_loop;
 pub mod controller;
 pub mod trial;
 
 pub use accuracy::{Accuracy, Predictor, accuracy};
+pub use closed_loop::ClosedLoop;
 pub use controller::{Controller, ControllerKind, ControllerSettings};
-pub use trial::{Summary, TrialResult, run_trial, summarise};
+pub use trial::{Summary, Trial, TrialResult, run_trial, summarise};

@@ -6,10 +6,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::engine::Engine;
 use crate::error::{Error, Result};
+use crate::eval::closed_loop::ClosedLoop;
 use crate::eval::controller::{Controller, ControllerKind, ControllerSettings};
-use crate::planner::{HistoryWindow, RobotState};
-use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
-use crate::world::{DeltaFrame, ElevationMap, PatchSpec, Pose, cut_patch};
+use crate::sim::{Event, EventRules, Simulator, VehicleParams};
+use crate::world::{ElevationMap, PatchSpec, Pose};
 
 /// History steps and patch side of the baselines' state (the paper's `T` and `S`); the model
 /// controllers take their checkpoint's.
@@ -45,53 +45,62 @@ pub struct TrialResult {
     pub driven: Vec<Pose>,
 }
 
-/// Drives `kind` from `start` to the goal of `rules` on `map` in the simulator until an event
-/// of `rules`. The robot starts at rest facing the goal; each step the controller
-/// plans from the simulated state (its history window: patches cut at the simulated poses, the
-/// executed actions, the simulated pose deltas) and its command runs for one 1/3 s step.
-#[allow(clippy::too_many_arguments)]
+/// One trial: which controller drives from where to the goal of `rules` on which map.
+#[derive(Debug, Clone, Copy)]
+pub struct Trial<'a> {
+    /// The terrain's identifier (`world7`, `rocks:3`, ...), copied into the result.
+    pub terrain: &'a str,
+    /// Which start/goal pair of the terrain, copied into the result.
+    pub pair: usize,
+    /// The terrain.
+    pub map: &'a Arc<ElevationMap>,
+    /// Where the robot starts (`x, y`), at rest facing the goal.
+    pub start: [f32; 2],
+    /// The controller.
+    pub kind: ControllerKind,
+    /// The goal, and what ends the run.
+    pub rules: &'a EventRules,
+}
+
+/// Drives `trial.kind` from `trial.start` to the goal of `trial.rules` in the simulator until
+/// an event of the rules ([`ClosedLoop`]): each step the controller plans from the simulated
+/// state and its command runs for one model step. The model controllers need `engine`.
 pub fn run_trial(
-    terrain: &str,
-    pair: usize,
-    map: &Arc<ElevationMap>,
-    start: [f32; 2],
-    kind: ControllerKind,
+    trial: &Trial<'_>,
     engine: Option<&Arc<Engine>>,
     settings: &ControllerSettings,
-    rules: &EventRules,
 ) -> Result<TrialResult> {
+    let Trial {
+        terrain,
+        pair,
+        map,
+        start,
+        kind,
+        rules,
+    } = *trial;
     let goal = rules
         .goal
         .ok_or_else(|| Error::input("rules.goal", "a trial drives to a goal: none given"))?;
     let yaw = (goal[1] - start[1]).atan2(goal[0] - start[0]);
-    let mut sim = Simulator::new(
+    let sim = Simulator::new(
         map.clone(),
         VehicleParams::default(),
         [start[0], start[1], yaw],
     )?;
-    let mut monitor = EventMonitor::new(rules.clone(), map)?;
     let mut controller = Controller::new(kind, engine, map, start, goal, settings)?;
     let (t, s) = match (kind.uses_model(), engine) {
         (true, Some(e)) => (e.config().history_len, e.config().patch_size),
         _ => BASELINE_WINDOW,
     };
-    let spec = PatchSpec::new(s);
-    let first = sim.state().pose;
-    let mut state = RobotState {
-        pose: first,
-        history: HistoryWindow::at_rest(t, &cut_patch(map, &first, &spec)?),
-    };
-    let mut driven = vec![first];
+    let mut run = ClosedLoop::new(sim, rules.clone(), t, PatchSpec::new(s))?;
     let event = loop {
-        let control = controller.control(&state)?;
-        let s = sim.step(control)?;
-        let patch = cut_patch(map, &s.pose, &spec)?;
-        state = state.advanced(s.pose, control, &patch, DeltaFrame::Body);
-        driven.push(s.pose);
-        if let Some(e) = monitor.check(&s) {
+        let control = controller.control(run.state())?;
+        if let Some(e) = run.step(control)? {
             break e;
         }
     };
+    let time = run.time();
+    let driven = run.into_driven();
     let steps = driven.len() - 1;
     let after = &driven[1..];
     let mean = |f: fn(&Pose) -> f32| after.iter().map(|p| f(p).abs()).sum::<f32>() / steps as f32;
@@ -102,7 +111,7 @@ pub fn run_trial(
         controller: kind,
         event,
         success: event == Event::Goal,
-        time: sim.state().time,
+        time,
         roll_mean: mean(|p| p.roll),
         pitch_mean: mean(|p| p.pitch),
         roll_max: max(|p| p.roll),
@@ -224,16 +233,15 @@ mod tests {
     /// Pure pursuit from (−0.8, −0.6) on a flat 3 m map under `rules`.
     fn pursuit_on_flat(rules: &EventRules) -> Result<TrialResult> {
         let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
-        run_trial(
-            "flat",
-            0,
-            &map,
-            [-0.8, -0.6],
-            ControllerKind::Pursuit,
-            None,
-            &ControllerSettings::default(),
+        let trial = Trial {
+            terrain: "flat",
+            pair: 0,
+            map: &map,
+            start: [-0.8, -0.6],
+            kind: ControllerKind::Pursuit,
             rules,
-        )
+        };
+        run_trial(&trial, None, &ControllerSettings::default())
     }
 
     #[test]
@@ -270,17 +278,15 @@ mod tests {
             },
             ..ControllerSettings::default()
         };
-        let r = run_trial(
-            "flat",
-            0,
-            &map,
-            [-0.8, 0.0],
-            ControllerKind::MppiKinematic,
-            None,
-            &settings,
-            &rules,
-        )
-        .unwrap();
+        let trial = Trial {
+            terrain: "flat",
+            pair: 0,
+            map: &map,
+            start: [-0.8, 0.0],
+            kind: ControllerKind::MppiKinematic,
+            rules: &rules,
+        };
+        let r = run_trial(&trial, None, &settings).unwrap();
         assert_eq!(r.event, Event::Goal, "{r:?}");
     }
 
@@ -305,17 +311,15 @@ mod tests {
             ..ControllerSettings::default()
         };
         for kind in [ControllerKind::Fkd, ControllerKind::Ikd, ControllerKind::Bc] {
-            let r = run_trial(
-                "flat",
-                0,
-                &map,
-                [-0.8, 0.0],
+            let trial = Trial {
+                terrain: "flat",
+                pair: 0,
+                map: &map,
+                start: [-0.8, 0.0],
                 kind,
-                Some(&engine),
-                &settings,
-                &rules,
-            )
-            .unwrap();
+                rules: &rules,
+            };
+            let r = run_trial(&trial, Some(&engine), &settings).unwrap();
             // An untrained model: the run ends, by the 1 s limit at the latest.
             assert!(r.steps >= 1 && r.steps <= 3, "{kind:?}: {r:?}");
             assert_eq!(r.controller, kind);

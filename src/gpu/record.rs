@@ -11,7 +11,7 @@ use crate::gpu::kernel::Recorder;
 use crate::gpu::norm::{NormKind, NormOperands, NormShape};
 use crate::gpu::rows::RowLayout;
 use crate::gpu::scratch::{Dims, OutputLayout, Scratch};
-use crate::gpu::weights::{GAttn, GLinear, GNorm};
+use crate::gpu::weights::{GAttn, GEncLayer, GLinear, GNorm};
 use crate::model::io::Futures;
 use crate::model::ops::Epilogue;
 
@@ -183,62 +183,53 @@ impl GpuModel {
         sc: &Scratch,
         b: usize,
     ) -> Result<()> {
+        self.encoder_input(rec, sc, b)?;
+        let layers = &self.device_weights.enc_layers;
+        let (last, body) = match layers.split_last() {
+            Some((last, body)) => (Some(last), body),
+            None => (None, &layers[..]),
+        };
+        for l in body {
+            self.encoder_layer(rec, sc, b, l)?;
+        }
+        // Context rows only from here on.
+        let Dims { d, p, n, .. } = self.dims;
+        let gather = CopyShape {
+            rows: b * p,
+            width: d,
+            per: p,
+            src: rows_of(d, 0, n, 0),
+            dst: rows_of(d, 0, p, 0),
+            add: None,
+        };
+        self.copy(rec, &sc.x, None, &sc.xc, gather)?;
+        if let Some(l) = last {
+            self.last_encoder_layer(rec, sc, b, l, gather)?;
+        }
+        self.encoder_output(rec, sc, b)
+    }
+
+    /// The encoder's input sequence `x`: token embeddings `[pa | aa | po]`, pre_norm,
+    /// patch_encoder, then `[context tokens; history tokens + positions]` and mid_norm.
+    fn encoder_input(&self, rec: &mut Recorder<'_>, sc: &Scratch, b: usize) -> Result<()> {
         let g = &self.device_weights;
         let Dims { d, p, t, n, .. } = self.dims;
         let (rows_t, rows, crows) = (b * t, b * n, b * p);
-
-        // Token embeddings [pa | aa | po], pre_norm, patch_encoder.
         let st = Epilogue::Store;
-        self.linear(
-            rec,
-            &sc.patches,
-            self.dims.ld_patch,
-            rows_t,
-            &g.img,
-            &sc.emb,
-            d,
-            0,
-            st,
-        )?;
-        self.linear(
-            rec,
-            &sc.actions,
-            4,
-            rows_t,
-            &g.enc_action,
-            &sc.emb,
-            d,
-            d / 2,
-            st,
-        )?;
-        self.linear(
-            rec,
-            &sc.poses,
-            8,
-            rows_t,
-            &g.enc_pose,
-            &sc.emb,
-            d,
-            3 * d / 4,
-            st,
-        )?;
+        let embed = [
+            (&sc.patches, self.dims.ld_patch, &g.img, 0),
+            (&sc.actions, 4, &g.enc_action, d / 2),
+            (&sc.poses, 8, &g.enc_pose, 3 * d / 4),
+        ];
+        for (x, ldx, w, offset) in embed {
+            self.linear(rec, x, ldx, rows_t, w, &sc.emb, d, offset, st)?;
+        }
         let contiguous = (d, 0);
         let rms = NormKind::Rms;
-        let emb_n = &sc.emb_n;
-        self.norm(
-            rec,
-            rms,
-            &sc.emb,
-            contiguous,
-            rows_t,
-            &g.enc_pre_norm,
-            emb_n,
-            contiguous,
-        )?;
+        let (emb, emb_n, pre) = (&sc.emb, &sc.emb_n, &g.enc_pre_norm);
+        self.norm(rec, rms, emb, contiguous, rows_t, pre, emb_n, contiguous)?;
         let pe = &g.enc_patch_encoder;
         self.linear(rec, &sc.emb_n, d, rows_t, pe, &sc.tok, d, 0, st)?;
-
-        // Sequence [context tokens; history tokens + positions], then mid_norm.
         let history = CopyShape {
             rows: rows_t,
             width: d,
@@ -260,59 +251,104 @@ impl GpuModel {
         let mid = &g.enc_mid_norm;
         self.norm(
             rec, rms, &sc.x_pre, contiguous, rows, mid, &sc.x, contiguous,
-        )?;
+        )
+    }
 
-        let full = AttnShape {
+    /// Self-attention over all `N` tokens of the `b` candidates.
+    fn full_attention(&self) -> AttnShape {
+        let Dims { d, n, .. } = self.dims;
+        AttnShape {
             queries: n,
             keys: n,
             d_model: d,
             heads: self.dims.heads,
             causal: false,
-        };
-        let layers = &g.enc_layers;
-        let (last, body) = match layers.split_last() {
-            Some((last, body)) => (Some(last), body),
-            None => (None, &layers[..]),
-        };
-        let ln = NormKind::Layer;
-        for l in body {
-            self.norm(rec, ln, &sc.x, contiguous, rows, &l.n1, &sc.h, contiguous)?;
-            let (qkv, op) = (&l.attn.in_proj, &l.attn.out_proj);
-            self.linear(rec, &sc.h, d, rows, qkv, &sc.qkv, 3 * d, 0, st)?;
-            let r = |offset| place(3 * d, offset, n);
-            let kv = (&sc.qkv, r(d), r(2 * d));
-            self.attention(rec, full, b, (&sc.qkv, r(0)), kv, &sc.att)?;
-            let acc = Epilogue::Accumulate;
-            self.linear(rec, &sc.att, d, rows, op, &sc.x, d, 0, acc)?;
-            self.feed_forward(rec, sc, &sc.x, rows, (&l.l1, &l.l2), &l.n2)?;
         }
+    }
 
-        // Context rows only from here on.
-        let gather = CopyShape {
-            rows: crows,
-            width: d,
-            per: p,
-            src: rows_of(d, 0, n, 0),
-            dst: rows_of(d, 0, p, 0),
-            add: None,
+    /// One encoder layer (all but the last) over every token of `x`, in place.
+    fn encoder_layer(
+        &self,
+        rec: &mut Recorder<'_>,
+        sc: &Scratch,
+        b: usize,
+        l: &GEncLayer,
+    ) -> Result<()> {
+        let Dims { d, n, .. } = self.dims;
+        let (rows, contiguous) = (b * n, (d, 0));
+        self.norm(
+            rec,
+            NormKind::Layer,
+            &sc.x,
+            contiguous,
+            rows,
+            &l.n1,
+            &sc.h,
+            contiguous,
+        )?;
+        let (qkv, op) = (&l.attn.in_proj, &l.attn.out_proj);
+        self.linear(rec, &sc.h, d, rows, qkv, &sc.qkv, 3 * d, 0, Epilogue::Store)?;
+        let r = |offset| place(3 * d, offset, n);
+        let kv = (&sc.qkv, r(d), r(2 * d));
+        self.attention(rec, self.full_attention(), b, (&sc.qkv, r(0)), kv, &sc.att)?;
+        let acc = Epilogue::Accumulate;
+        self.linear(rec, &sc.att, d, rows, op, &sc.x, d, 0, acc)?;
+        self.feed_forward(rec, sc, &sc.x, rows, (&l.l1, &l.l2), &l.n2)
+    }
+
+    /// The last encoder layer: keys and values over all tokens; queries, residual and
+    /// feed-forward for the `P` context tokens only (their rows in `xc`, gathered by `gather`).
+    fn last_encoder_layer(
+        &self,
+        rec: &mut Recorder<'_>,
+        sc: &Scratch,
+        b: usize,
+        l: &GEncLayer,
+        gather: CopyShape,
+    ) -> Result<()> {
+        let Dims { d, p, n, .. } = self.dims;
+        let (rows, crows, contiguous) = (b * n, b * p, (d, 0));
+        self.norm(
+            rec,
+            NormKind::Layer,
+            &sc.x,
+            contiguous,
+            rows,
+            &l.n1,
+            &sc.h,
+            contiguous,
+        )?;
+        self.projection(rec, &sc.h, rows, &l.attn, 1, &sc.qkv)?;
+        self.copy(rec, &sc.h, None, &sc.hq, gather)?;
+        self.projection(rec, &sc.hq, crows, &l.attn, 0, &sc.q)?;
+        let shape = AttnShape {
+            queries: p,
+            ..self.full_attention()
         };
-        self.copy(rec, &sc.x, None, &sc.xc, gather)?;
-        if let Some(l) = last {
-            // Keys and values over all tokens; queries, residual and feed-forward for the P
-            // context tokens only.
-            self.norm(rec, ln, &sc.x, contiguous, rows, &l.n1, &sc.h, contiguous)?;
-            self.projection(rec, &sc.h, rows, &l.attn, 1, &sc.qkv)?;
-            self.copy(rec, &sc.h, None, &sc.hq, gather)?;
-            self.projection(rec, &sc.hq, crows, &l.attn, 0, &sc.q)?;
-            let shape = AttnShape { queries: p, ..full };
-            let kv = (&sc.qkv, place(2 * d, 0, n), place(2 * d, d, n));
-            self.attention(rec, shape, b, (&sc.q, place(d, 0, p)), kv, &sc.att)?;
-            let (op, acc) = (&l.attn.out_proj, Epilogue::Accumulate);
-            self.linear(rec, &sc.att, d, crows, op, &sc.xc, d, 0, acc)?;
-            self.feed_forward(rec, sc, &sc.xc, crows, (&l.l1, &l.l2), &l.n2)?;
-        }
+        let kv = (&sc.qkv, place(2 * d, 0, n), place(2 * d, d, n));
+        self.attention(rec, shape, b, (&sc.q, place(d, 0, p)), kv, &sc.att)?;
+        let (op, acc) = (&l.attn.out_proj, Epilogue::Accumulate);
+        self.linear(rec, &sc.att, d, crows, op, &sc.xc, d, 0, acc)?;
+        self.feed_forward(rec, sc, &sc.xc, crows, (&l.l1, &l.l2), &l.n2)
+    }
+
+    /// The context rows `xc` → post_norm, patch_decoder (`encoded`), patch_encoder (`memory`)
+    /// and every decoder layer's cross-attention keys and values.
+    fn encoder_output(&self, rec: &mut Recorder<'_>, sc: &Scratch, b: usize) -> Result<()> {
+        let g = &self.device_weights;
+        let Dims { d, p, .. } = self.dims;
+        let (crows, contiguous, st) = (b * p, (d, 0), Epilogue::Store);
         let post = &g.enc_post_norm;
-        self.norm(rec, rms, &sc.xc, contiguous, crows, post, &sc.h, contiguous)?;
+        self.norm(
+            rec,
+            NormKind::Rms,
+            &sc.xc,
+            contiguous,
+            crows,
+            post,
+            &sc.h,
+            contiguous,
+        )?;
         let pd = &g.enc_patch_decoder;
         self.linear(rec, &sc.h, d, crows, pd, &sc.encoded, d, 0, st)?;
         let pe = &g.patch_encoder;

@@ -3,7 +3,7 @@
 //! a hole or an overlap between two tensors (naming both), and a data section that is truncated
 //! or padded.
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, SAFETENSORS};
 
 /// Largest header the safetensors format allows (100 MB).
 const MAX_HEADER: usize = 100_000_000;
@@ -31,7 +31,7 @@ fn dtype_bits(dtype: &str) -> Option<usize> {
 /// The header of a whole safetensors file held in `bytes`: its length `n` (the data starts at
 /// `8 + n`) and its JSON; `what` names the file in errors.
 pub fn parse(bytes: &[u8], what: &str) -> Result<(usize, serde_json::Value)> {
-    let bad = |reason: String| Error::format(what, reason);
+    let bad = |reason: String| Error::format(SAFETENSORS, what, reason);
     let len = bytes.len();
     let Some(n) = bytes.get(..8) else {
         return Err(bad(format!(
@@ -59,7 +59,7 @@ pub fn parse(bytes: &[u8], what: &str) -> Result<(usize, serde_json::Value)> {
 
 /// Checks the header of a whole safetensors file held in `bytes`; `what` names the file.
 pub fn check(bytes: &[u8], what: &str) -> Result<()> {
-    let bad = |reason: String| Error::format(what, reason);
+    let bad = |reason: String| Error::format(SAFETENSORS, what, reason);
     let (n, json) = parse(bytes, what)?;
     let serde_json::Value::Object(entries) = json else {
         return Err(bad("header is not a JSON object".into()));

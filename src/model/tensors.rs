@@ -6,7 +6,7 @@ use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, SAFETENSORS};
 use crate::model::header;
 
 /// Largest safetensors file [`TensorFile::read`] accepts: 8 GiB, about 100 times a paper-size
@@ -61,7 +61,7 @@ impl TensorFile {
         header::check(&bytes, &what)?;
         let (entries, metadata) = {
             let st = SafeTensors::deserialize(&bytes)
-                .map_err(|e| Error::format(what.clone(), describe(&e, bytes.len())))?;
+                .map_err(|e| Error::format(SAFETENSORS, what.clone(), describe(&e, bytes.len())))?;
             let mut entries = BTreeMap::new();
             for (name, view) in st.iter() {
                 let start = view.data().as_ptr() as usize - bytes.as_ptr() as usize;
@@ -75,7 +75,7 @@ impl TensorFile {
                 );
             }
             let (_, meta) = SafeTensors::read_metadata(&bytes)
-                .map_err(|e| Error::format(what.clone(), describe(&e, bytes.len())))?;
+                .map_err(|e| Error::format(SAFETENSORS, what.clone(), describe(&e, bytes.len())))?;
             (entries, meta.metadata().clone().unwrap_or_default())
         };
         Ok(TensorFile {
@@ -203,11 +203,11 @@ pub fn to_bytes(
         .map(|(n, bytes, shape)| {
             safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), bytes)
                 .map(|v| (n.clone(), v))
-                .map_err(|e| Error::format(n.clone(), e.to_string()))
+                .map_err(|e| Error::format(SAFETENSORS, n.clone(), e.to_string()))
         })
         .collect::<Result<Vec<_>>>()?;
     let bytes = safetensors::serialize(views, metadata)
-        .map_err(|e| Error::format("output", e.to_string()))?;
+        .map_err(|e| Error::format(SAFETENSORS, "output", e.to_string()))?;
     canonical_header(bytes)
 }
 
@@ -219,10 +219,11 @@ pub fn to_bytes(
 fn canonical_header(mut bytes: Vec<u8>) -> Result<Vec<u8>> {
     let (n, value) = header::parse(&bytes, "output")?;
     // serde_json's map is ordered by key (no `preserve_order` feature in this build).
-    let mut sorted =
-        serde_json::to_vec(&value).map_err(|e| Error::format("output", e.to_string()))?;
+    let mut sorted = serde_json::to_vec(&value)
+        .map_err(|e| Error::format(SAFETENSORS, "output", e.to_string()))?;
     if sorted.len() > n {
         return Err(Error::format(
+            SAFETENSORS,
             "output",
             "safetensors header: sorting its keys changed its length",
         ));

@@ -5,7 +5,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, SAFETENSORS};
 use crate::model::config::{
     CONFIG_KEY, ConfigMetadata, DEFAULT_HEADS, ModelConfig, PosEncoding, STATS_KEY, Stats,
 };
@@ -243,6 +243,7 @@ impl<'a> Reader<'a> {
             let key = strip(original).to_string();
             if let Some(prev) = names.insert(key.clone(), original.to_string()) {
                 return Err(Error::format(
+                    SAFETENSORS,
                     file.what(),
                     format!(
                         "tensors `{prev}` and `{original}` both name `{key}` once prefixes are stripped"

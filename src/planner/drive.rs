@@ -2,21 +2,20 @@
 //! poses a global path asks for, BC from the history alone. A [`Driver`] takes the robot's
 //! state and returns a [`Step`]: the control to execute and the poses the model expects.
 
-use std::sync::Arc;
 use std::time::Instant;
 
 use crate::error::{Error, Result};
 use crate::named::Named;
-use crate::planner::cost::{Cost, CostContext};
+use crate::planner::cost::CostContext;
 use crate::planner::cycle::{Cycle, Residency};
 use crate::planner::engine_rollout::EngineRollout;
 use crate::planner::global::{GlobalPath, Traversability};
-use crate::planner::mppi::{MppiParams, Plan};
+use crate::planner::mppi::Plan;
 use crate::planner::problem::Problem;
 use crate::planner::rollout::RolloutModel;
 use crate::planner::state::RobotState;
+use crate::world::MODEL_STEP;
 use crate::world::pose::Pose;
-use crate::world::terrain::ElevationMap;
 
 /// How the model chooses the control.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -60,6 +59,39 @@ pub struct Step {
     pub ms: f64,
 }
 
+/// Arc length between IKD's desired poses by default: what the robot covers per model step at
+/// 0.5 m/s.
+pub const IKD_SPACING: f32 = 0.5 * MODEL_STEP;
+
+/// How a [`Driver`] drives, beside the [`Problem`] it solves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriverConfig {
+    /// FKD, IKD or BC.
+    pub mode: Mode,
+    /// Where the robot starts (`x, y`): IKD and BC plan their global path from here.
+    pub start: [f32; 2],
+    /// The global planner's limits (IKD, BC).
+    pub traversability: Traversability,
+    /// Arc length between the desired poses IKD asks for (m; [`IKD_SPACING`] by default).
+    pub spacing: f32,
+    /// Where FKD's MPPI cycle runs ([`Residency::Auto`]: resident on the GPU when the engine
+    /// is there).
+    pub residency: Residency,
+}
+
+impl DriverConfig {
+    /// `mode` from `start` with the default limits, spacing and residency.
+    pub fn new(mode: Mode, start: [f32; 2]) -> DriverConfig {
+        DriverConfig {
+            mode,
+            start,
+            traversability: Traversability::default(),
+            spacing: IKD_SPACING,
+            residency: Residency::Auto,
+        }
+    }
+}
+
 /// A driver over VertiFormer in one of the three modes.
 #[derive(Debug)]
 pub struct Driver {
@@ -70,28 +102,25 @@ pub struct Driver {
 }
 
 impl Driver {
-    /// A driver towards `goal`. IKD and BC plan a global path from `start` first (over the
-    /// `traversability` grid of the map: [`Error::Unreachable`] or [`Error::Untraversable`]
-    /// when the grid holds none, where an FKD driver, which needs no path, may still drive);
-    /// `spacing` is the arc length between the desired poses IKD asks for (the distance per
-    /// model step, e.g. 0.5 m/s at 3 Hz ≈ 0.17 m). `residency` says where FKD's MPPI cycle
-    /// runs ([`Residency::Auto`]: resident on the GPU when the engine is there).
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        mode: Mode,
-        rollout: EngineRollout,
-        map: Arc<ElevationMap>,
-        start: [f32; 2],
-        goal: [f32; 2],
-        params: MppiParams,
-        cost: Cost,
-        traversability: &Traversability,
-        spacing: f32,
-        residency: Residency,
-    ) -> Result<Driver> {
+    /// A driver towards `problem.goal` as `config` says. IKD and BC plan a global path from
+    /// `config.start` first (over the traversability grid of the map: [`Error::Unreachable`]
+    /// or [`Error::Untraversable`] when the grid holds none, where an FKD driver, which needs
+    /// no path, may still drive).
+    pub fn new(rollout: EngineRollout, problem: Problem, config: &DriverConfig) -> Result<Driver> {
+        let DriverConfig {
+            mode,
+            start,
+            traversability,
+            spacing,
+            residency,
+        } = *config;
         let global = match mode {
             Mode::Fkd => None,
-            Mode::Ikd | Mode::Bc => Some(traversability.grid(&map)?.plan(start, goal)?),
+            Mode::Ikd | Mode::Bc => Some(
+                traversability
+                    .grid(&problem.map)?
+                    .plan(start, problem.goal)?,
+            ),
         };
         if !(spacing.is_finite() && spacing > 0.0) {
             return Err(Error::input(
@@ -101,16 +130,7 @@ impl Driver {
         }
         Ok(Driver {
             mode,
-            planner: Cycle::new(
-                rollout,
-                Problem {
-                    map,
-                    goal,
-                    params,
-                    cost,
-                },
-                residency,
-            )?,
+            planner: Cycle::new(rollout, problem, residency)?,
             global,
             spacing,
         })

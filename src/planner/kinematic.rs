@@ -20,7 +20,9 @@ pub struct Kinematic {
 impl Default for Kinematic {
     /// The model's step of 1/3 s (3 Hz, SPEC §6).
     fn default() -> Self {
-        Kinematic { dt: 1.0 / 3.0 }
+        Kinematic {
+            dt: crate::world::MODEL_STEP,
+        }
     }
 }
 

@@ -23,7 +23,7 @@ pub mod state;
 
 pub use cost::{Cost, CostContext, CostWeights, TrajectoryCost};
 pub use cycle::Cycle;
-pub use drive::{Driver, Mode, Step};
+pub use drive::{Driver, DriverConfig, IKD_SPACING, Mode, Step};
 pub use engine_rollout::{DirectStep, EngineRollout, Normaliser};
 pub use global::{GlobalPath, Traversability, TraversabilityGrid};
 pub use kinematic::Kinematic;
@@ -31,7 +31,7 @@ pub use mppi::{
     CycleTiming, Executor, HostLoop, Job, Mppi, MppiParams, Plan, Planner, Rolled, TimingSource,
 };
 pub use problem::Problem;
-pub use pursuit::PurePursuit;
+pub use pursuit::{PurePursuit, PursuitParams};
 pub use residency::Residency;
 pub use rollout::{RolloutModel, RolloutTiming};
 pub use state::{HistoryWindow, RobotState};

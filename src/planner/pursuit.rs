@@ -7,6 +7,28 @@ use crate::error::{Error, Result};
 use crate::planner::global::GlobalPath;
 use crate::world::pose::Pose;
 
+/// How pure pursuit drives: its speed, how far ahead it aims and how fast it may turn.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PursuitParams {
+    /// Constant forward speed (m/s).
+    pub speed: f32,
+    /// Arc length ahead of the robot's closest path point that it steers towards (m).
+    pub lookahead: f32,
+    /// Largest turn rate commanded (rad/s).
+    pub max_angular: f32,
+}
+
+impl Default for PursuitParams {
+    /// The evaluation's baseline: 0.5 m/s, 0.3 m ahead, at most 1 rad/s.
+    fn default() -> Self {
+        PursuitParams {
+            speed: 0.5,
+            lookahead: 0.3,
+            max_angular: 1.0,
+        }
+    }
+}
+
 /// A pure-pursuit controller over one path.
 #[derive(Debug, Clone)]
 pub struct PurePursuit {
@@ -17,9 +39,13 @@ pub struct PurePursuit {
 }
 
 impl PurePursuit {
-    /// Follows `path` at `speed` (m/s), aiming `lookahead` metres of arc length ahead, turning
-    /// at most `max_angular` rad/s. Errors name the argument that is not finite and positive.
-    pub fn new(path: GlobalPath, speed: f32, lookahead: f32, max_angular: f32) -> Result<Self> {
+    /// Follows `path` as `params` say. Errors name the field that is not finite and positive.
+    pub fn new(path: GlobalPath, params: PursuitParams) -> Result<Self> {
+        let PursuitParams {
+            speed,
+            lookahead,
+            max_angular,
+        } = params;
         for (name, v) in [
             ("speed", speed),
             ("lookahead", lookahead),
@@ -70,13 +96,21 @@ impl PurePursuit {
 mod tests {
     use super::*;
 
+    fn params(speed: f32, lookahead: f32, max_angular: f32) -> PursuitParams {
+        PursuitParams {
+            speed,
+            lookahead,
+            max_angular,
+        }
+    }
+
     fn line() -> GlobalPath {
         GlobalPath::from_waypoints(vec![[0.0, 0.0], [4.0, 0.0]], 0.2).unwrap()
     }
 
     #[test]
     fn on_the_path_and_heading_along_it_it_drives_straight() {
-        let pp = PurePursuit::new(line(), 0.5, 0.4, 1.0).unwrap();
+        let pp = PurePursuit::new(line(), params(0.5, 0.4, 1.0)).unwrap();
         let [v, w] = pp.control(&Pose::planar(1.0, 0.0, 0.0, 0.0)).unwrap();
         assert_eq!(v, 0.5);
         assert!(w.abs() < 1e-6, "{w}");
@@ -84,7 +118,7 @@ mod tests {
 
     #[test]
     fn left_of_the_path_it_turns_right_and_right_of_it_left() {
-        let pp = PurePursuit::new(line(), 0.5, 0.4, 1.0).unwrap();
+        let pp = PurePursuit::new(line(), params(0.5, 0.4, 1.0)).unwrap();
         let [_, left] = pp.control(&Pose::planar(1.0, 0.1, 0.0, 0.0)).unwrap();
         let [_, right] = pp.control(&Pose::planar(1.0, -0.1, 0.0, 0.0)).unwrap();
         assert!(left < 0.0 && right > 0.0, "{left} {right}");
@@ -99,7 +133,7 @@ mod tests {
     fn a_unicycle_following_it_reaches_the_goal() {
         let path =
             GlobalPath::from_waypoints(vec![[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]], 0.2).unwrap();
-        let pp = PurePursuit::new(path, 0.5, 0.3, 1.5).unwrap();
+        let pp = PurePursuit::new(path, params(0.5, 0.3, 1.5)).unwrap();
         let mut p = Pose::planar(0.0, -0.2, 0.0, 0.3);
         let dt = 1.0 / 30.0;
         for _ in 0..2000 {
@@ -119,12 +153,12 @@ mod tests {
 
     #[test]
     fn bad_arguments_are_named() {
-        let e = PurePursuit::new(line(), f32::NAN, 0.4, 1.0).unwrap_err();
+        let e = PurePursuit::new(line(), params(f32::NAN, 0.4, 1.0)).unwrap_err();
         assert!(
             matches!(e, Error::Input { ref name, .. } if name == "speed"),
             "{e:?}"
         );
-        let e = PurePursuit::new(line(), 0.5, 0.0, 1.0).unwrap_err();
+        let e = PurePursuit::new(line(), params(0.5, 0.0, 1.0)).unwrap_err();
         assert!(
             matches!(e, Error::Input { ref name, .. } if name == "lookahead"),
             "{e:?}"

@@ -239,7 +239,10 @@ mod tests {
         };
         // Driving across the map: nothing fires, wherever a goal might have been.
         for k in 0..5 {
-            assert_eq!(m.check(&at(0.1 + 0.2 * k as f32, k as f32 / 3.0)), None);
+            assert_eq!(
+                m.check(&at(0.1 + 0.2 * k as f32, k as f32 / crate::world::MODEL_HZ)),
+                None
+            );
         }
         // Standing still: stuck, as with a goal.
         let events: Vec<_> = (0..4).map(|k| m.check(&at(0.9, 2.0 + k as f32))).collect();

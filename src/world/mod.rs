@@ -13,6 +13,10 @@ pub mod terrain;
 /// planner's horizon is spaced and the simulator advances per command (SPEC §6).
 pub const MODEL_STEP: f32 = 1.0 / 3.0;
 
+/// Model steps per second, `1 / MODEL_STEP`: what a count of steps is divided by to give
+/// seconds (exactly as written before it had a name).
+pub const MODEL_HZ: f32 = 3.0;
+
 pub use angle::{sincos, wrap_angle};
 pub use clearance::{Body, protrusion};
 pub use patch::{PatchSpec, cut_patch, cut_patches};

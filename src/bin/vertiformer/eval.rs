@@ -5,14 +5,16 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use clap::{ArgAction, Args};
-use vertiformer::eval::{ControllerKind, ControllerSettings, TrialResult, run_trial, summarise};
+use vertiformer::eval::{
+    ControllerKind, ControllerSettings, Trial, TrialResult, run_trial, summarise,
+};
 use vertiformer::planner::MppiParams;
 use vertiformer::render::{Scene, render, save_png};
 use vertiformer::sim::EventRules;
-use vertiformer::world::Pose;
 use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
 };
+use vertiformer::world::{ElevationMap, Pose};
 use vertiformer::{Error, Named, Result};
 
 use crate::{args, commands};
@@ -94,6 +96,34 @@ fn shard(s: &str) -> std::result::Result<(usize, usize), String> {
     Ok((i, n))
 }
 
+/// A loaded terrain of the sweep: its identifier, its map (shared by its trials) and its
+/// start/goal pairs.
+type SweepTerrain = (String, Arc<ElevationMap>, Vec<([f32; 2], [f32; 2])>);
+
+/// The `--terrain` list loaded, each with at least one start/goal pair.
+fn terrains(a: &EvalArgs) -> Result<Vec<SweepTerrain>> {
+    let opts = TerrainOptions {
+        scale: a.scale,
+        resolution: 0.02,
+        seed: a.seed,
+        rock_height: a.rock_height,
+    };
+    a.terrain
+        .iter()
+        .map(|s| {
+            let t = TerrainSpec::parse(s.trim())?.load(&opts)?;
+            let pairs = t.pairs_inside(PAIR_MARGIN);
+            if pairs.is_empty() {
+                return Err(Error::input(
+                    "--terrain",
+                    format!("{} has no start/goal pair", t.name),
+                ));
+            }
+            Ok((t.id, Arc::new(t.map), pairs))
+        })
+        .collect()
+}
+
 /// Runs `vertiformer eval`.
 pub fn run(a: &EvalArgs) -> Result<()> {
     if !a.merge.is_empty() {
@@ -108,28 +138,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         .iter()
         .map(|s| s.trim().parse::<ControllerKind>().map_err(Error::from))
         .collect::<Result<Vec<_>>>()?;
-    let opts = TerrainOptions {
-        scale: a.scale,
-        resolution: 0.02,
-        seed: a.seed,
-        rock_height: a.rock_height,
-    };
-    let terrains = a
-        .terrain
-        .iter()
-        .map(|s| {
-            let t = TerrainSpec::parse(s.trim())?.load(&opts)?;
-            let pairs = t.pairs_inside(PAIR_MARGIN);
-            if pairs.is_empty() {
-                return Err(Error::input(
-                    "--terrain",
-                    format!("{} has no start/goal pair", t.name),
-                ));
-            }
-            // Its identifier, its map (shared by its trials) and its pairs.
-            Ok((t.id, Arc::new(t.map), pairs))
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let terrains = terrains(a)?;
     let engine = if kinds.iter().any(|k| k.uses_model()) {
         Some(Arc::new(commands::engine(
             a.weights.as_deref(),
@@ -184,44 +193,60 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             goal: Some(pair.1),
             ..rules.clone()
         };
-        let r = run_trial(id, pi, map, pair.0, kind, engine.as_ref(), &s, &trial_rules)
+        let trial = Trial {
+            terrain: id,
+            pair: pi,
+            map,
+            start: pair.0,
+            kind,
+            rules: &trial_rules,
+        };
+        let r = run_trial(&trial, engine.as_ref(), &s)
             .inspect_err(|_| eprintln!("trial {id} pair {pi} {} failed:", kind.name()))?;
-        if a.json {
-            println!("{}", serde_json::to_string(&r).expect("serialisable"));
-        } else {
-            eprintln!(
-                "{:<10} pair {pi:2} {:<15} {:<9} {:5.1} s, |roll| {:.3}, |pitch| {:.3}",
-                r.terrain,
-                r.controller.name(),
-                r.event.name(),
-                r.time,
-                r.roll_mean,
-                r.pitch_mean
-            );
-        }
-        if let Some(dir) = &a.out {
-            let start = r.driven[0];
-            let scene = Scene {
-                map,
-                candidates: None,
-                driven: &r.driven,
-                from: *r.driven.last().unwrap_or(&start),
-                chosen: &[] as &[Pose],
-                waypoints: &[],
-                start,
-                goal: pair.1,
-                title: Some(r.event.name()),
-            };
-            let file = dir.join(format!(
-                "{}-{pi}-{}.png",
-                r.terrain.replace(':', "_"),
-                r.controller.name()
-            ));
-            save_png(&render(&scene, 600)?, &file)?;
-        }
+        show(a, &r, map, pair.1)?;
         results.push(r);
     }
     report(a, &results)
+}
+
+/// Prints trial `r` (a JSON line or a text line) and, with `--out`, draws it.
+fn show(a: &EvalArgs, r: &TrialResult, map: &ElevationMap, goal: [f32; 2]) -> Result<()> {
+    if a.json {
+        println!("{}", serde_json::to_string(r).expect("serialisable"));
+    } else {
+        eprintln!(
+            "{:<10} pair {:2} {:<15} {:<9} {:5.1} s, |roll| {:.3}, |pitch| {:.3}",
+            r.terrain,
+            r.pair,
+            r.controller.name(),
+            r.event.name(),
+            r.time,
+            r.roll_mean,
+            r.pitch_mean
+        );
+    }
+    let Some(dir) = &a.out else {
+        return Ok(());
+    };
+    let start = r.driven[0];
+    let scene = Scene {
+        map,
+        candidates: None,
+        driven: &r.driven,
+        from: *r.driven.last().unwrap_or(&start),
+        chosen: &[] as &[Pose],
+        waypoints: &[],
+        start,
+        goal,
+        title: Some(r.event.name()),
+    };
+    let file = dir.join(format!(
+        "{}-{}-{}.png",
+        r.terrain.replace(':', "_"),
+        r.pair,
+        r.controller.name()
+    ));
+    save_png(&render(&scene, 600)?, &file)
 }
 
 /// Prints the table of `results` (or, with `--json`, its summary line) and writes `summary.md`

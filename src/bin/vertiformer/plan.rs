@@ -6,17 +6,18 @@ use std::sync::Arc;
 
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use vertiformer::planner::cycle::Residency;
-use vertiformer::planner::drive::{Driver, Mode, Step};
-use vertiformer::planner::{Cost, EngineRollout, MppiParams, RobotState};
+use vertiformer::eval::ClosedLoop;
+use vertiformer::planner::{
+    Driver, DriverConfig, EngineRollout, Mode, MppiParams, Problem, Residency, RobotState, Step,
+};
 use vertiformer::render::{Scene, picture_size, render, save_png};
-use vertiformer::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
+use vertiformer::sim::{Event, EventRules, Simulator, VehicleParams};
 use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, DEFAULT_WORLD, PAIR_MARGIN, Terrain, TerrainOptions,
     TerrainSpec,
 };
-use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
-use vertiformer::{Error, Named, Result};
+use vertiformer::world::{DeltaFrame, ElevationMap, MODEL_HZ, PatchSpec, Pose};
+use vertiformer::{Engine, Error, Named, Result};
 
 use crate::{args, commands};
 use vertiformer::Backend;
@@ -30,12 +31,93 @@ enum DynamicsArg {
     Model,
 }
 
-/// What moves the robot between cycles.
+/// What moves the robot between cycles, and the robot's state.
 enum Dynamics {
-    /// The simulator and the events it is watched for.
-    Sim(Box<Simulator>, EventMonitor),
+    /// The simulator, watched for events.
+    Sim(Box<ClosedLoop>),
     /// The model's first predicted pose.
-    Model,
+    Model {
+        /// The state the next cycle plans from.
+        state: RobotState,
+        /// The poses reached, the start first.
+        driven: Vec<Pose>,
+    },
+}
+
+/// Why a run stopped before its last cycle.
+#[derive(Clone, Copy)]
+enum Stop {
+    /// The simulator's event.
+    Event(Event),
+    /// The model's predicted pose came within the goal tolerance.
+    Arrived,
+    /// The model's predicted pose left the map.
+    LeftMap,
+}
+
+impl Stop {
+    /// The simulator's event, if that is what stopped the run.
+    fn event(self) -> Option<Event> {
+        match self {
+            Stop::Event(e) => Some(e),
+            Stop::Arrived | Stop::LeftMap => None,
+        }
+    }
+
+    /// What is said when the run stops after `cycles` cycles.
+    fn message(self, cycles: usize) -> String {
+        match self {
+            Stop::Event(e) => format!(
+                "{e} after {cycles} cycles ({:.1} s simulated)",
+                cycles as f32 / MODEL_HZ
+            ),
+            Stop::Arrived => format!("reached the goal after {cycles} cycles"),
+            Stop::LeftMap => "stopped: the predicted pose left the map".to_string(),
+        }
+    }
+}
+
+impl Dynamics {
+    /// What the next cycle plans from.
+    fn state(&self) -> &RobotState {
+        match self {
+            Dynamics::Sim(run) => run.state(),
+            Dynamics::Model { state, .. } => state,
+        }
+    }
+
+    /// The poses reached so far, the start first.
+    fn driven(&self) -> &[Pose] {
+        match self {
+            Dynamics::Sim(run) => run.driven(),
+            Dynamics::Model { driven, .. } => driven,
+        }
+    }
+
+    /// Executes `step`'s control for one model step; why the run stops there, if it does.
+    fn advance(
+        &mut self,
+        driver: &mut Driver,
+        step: &Step,
+        goal: [f32; 2],
+        tolerance: f32,
+    ) -> Result<Option<Stop>> {
+        match self {
+            Dynamics::Sim(run) => Ok(run.step(step.control)?.map(Stop::Event)),
+            Dynamics::Model { state, driven } => {
+                *state = driver.advance(state, step)?;
+                driven.push(state.pose);
+                let p = state.pose;
+                Ok(if (p.x - goal[0]).hypot(p.y - goal[1]) < tolerance {
+                    Some(Stop::Arrived)
+                } else if !driver.planner().map().contains(p.x, p.y) {
+                    Some(Stop::LeftMap)
+                } else {
+                    None
+                })
+            }
+        }
+    }
 }
 
 /// Arguments of `vertiformer plan`.
@@ -197,20 +279,10 @@ impl CycleLine<'_> {
     }
 }
 
-/// Runs `vertiformer plan`.
-pub fn run(args: &PlanArgs) -> Result<()> {
-    let engine = Arc::new(commands::engine(
-        args.weights.as_deref(),
-        args.heads,
-        args.backend,
-    )?);
-    let t = terrain(args)?;
-    let mut inputs: Vec<(&str, &std::path::Path)> =
-        t.files.iter().map(|f| ("--terrain", f.as_path())).collect();
-    if let Some(w) = &args.weights {
-        inputs.push(("--weights", w));
-    }
-    vertiformer::files::refuse_same_file("--out", &args.out, &inputs)?;
+/// The run's start `x, y, yaw`, its goal `x, y` and the name of where the start came from
+/// (for errors): the options, else the terrain's first pair, facing the goal. Both checked to
+/// lie on the map, the yaw to be in radians.
+fn ends(args: &PlanArgs, t: &Terrain) -> Result<([f32; 3], [f32; 2], &'static str)> {
     let (start, goal) = match (
         args.start,
         args.goal,
@@ -229,20 +301,15 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             ));
         }
     };
-    let (start_arg, goal_arg) = match (args.start, args.goal) {
-        (Some(_), Some(_)) => ("--start", "--goal"),
-        (s, g) => (
-            if s.is_some() {
-                "--start"
-            } else {
-                "--start (the terrain's)"
-            },
-            if g.is_some() {
-                "--goal"
-            } else {
-                "--goal (the terrain's)"
-            },
-        ),
+    let start_arg = if args.start.is_some() {
+        "--start"
+    } else {
+        "--start (the terrain's)"
+    };
+    let goal_arg = if args.goal.is_some() {
+        "--goal"
+    } else {
+        "--goal (the terrain's)"
     };
     t.map.check_contains(start_arg, start[0], start[1])?;
     if start[2].abs() > MAX_YAW {
@@ -255,68 +322,154 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         ));
     }
     t.map.check_contains(goal_arg, goal[0], goal[1])?;
-    // The picture's size is checked before the cycles run, not after.
-    picture_size(&t.map, args.width)?;
-    let map = Arc::new(t.map);
+    Ok((start, goal, start_arg))
+}
+
+/// The engine's rollout with the delta scale `--pose-scale` gives, else the checkpoint's (a
+/// note when it has none).
+fn rollout(args: &PlanArgs, engine: &Arc<Engine>) -> Result<EngineRollout> {
     let spec = PatchSpec::new(engine.config().patch_size);
-    let mut rollout = EngineRollout::new(engine.clone(), spec, DeltaFrame::Body)?;
-    let scale = match args.pose_scale {
-        Some(s) => Some(s),
-        None => {
-            if engine.weights().stats.pose_diff_max.is_none() {
-                eprintln!(
-                    "note: the checkpoint has no vertiformer.stats pose_diff_max: deltas are taken in metres and radians as predicted (pass --pose-scale)"
-                );
-            }
-            None
-        }
-    };
-    if let Some(s) = scale {
-        rollout = rollout.with_pose_scale(s);
+    let rollout = EngineRollout::new(engine.clone(), spec, DeltaFrame::Body)?;
+    if let Some(s) = args.pose_scale {
+        return Ok(rollout.with_pose_scale(s));
     }
-    let mut dynamics = match args.dynamics {
+    if engine.weights().stats.pose_diff_max.is_none() {
+        eprintln!(
+            "note: the checkpoint has no vertiformer.stats pose_diff_max: deltas are taken in metres and radians as predicted (pass --pose-scale)"
+        );
+    }
+    Ok(rollout)
+}
+
+/// The robot at rest at `start`, moved as `--dynamics` says.
+fn dynamics(
+    args: &PlanArgs,
+    engine: &Engine,
+    rollout: &EngineRollout,
+    map: &Arc<ElevationMap>,
+    (start, goal, start_arg): ([f32; 3], [f32; 2], &str),
+) -> Result<Dynamics> {
+    Ok(match args.dynamics {
         DynamicsArg::Sim => {
             let sim = Simulator::new(map.clone(), VehicleParams::default(), start)
                 .map_err(|e| Error::input(start_arg, format!("the simulated crawler: {e}")))?;
             let rules = EventRules {
                 goal_tolerance: args.goal_tolerance,
                 // The run's length: the last cycle's step ends it as a timeout.
-                time_limit: args.cycles as f32 / 3.0 - 1e-3,
+                time_limit: args.cycles as f32 / MODEL_HZ - 1e-3,
                 ..EventRules::new(goal)
             };
-            let monitor = EventMonitor::new(rules, &map)?;
-            Dynamics::Sim(Box::new(sim), monitor)
+            let cfg = engine.config();
+            let spec = PatchSpec::new(cfg.patch_size);
+            Dynamics::Sim(Box::new(ClosedLoop::new(
+                sim,
+                rules,
+                cfg.history_len,
+                spec,
+            )?))
         }
-        DynamicsArg::Model => Dynamics::Model,
-    };
-    let first = match &dynamics {
-        Dynamics::Sim(sim, _) => sim.state().pose,
-        Dynamics::Model => {
+        DynamicsArg::Model => {
             let z = map.height_at(start[0], start[1], 0.0);
-            Pose::planar(start[0], start[1], z, start[2])
+            let state =
+                rollout.state_at_rest(map, Pose::planar(start[0], start[1], z, start[2]))?;
+            let driven = vec![state.pose];
+            Dynamics::Model { state, driven }
         }
+    })
+}
+
+/// A progress bar over the cycles, unless the output is JSON or a single cycle.
+fn progress(args: &PlanArgs) -> Option<ProgressBar> {
+    (!args.json && args.cycles > 1).then(|| {
+        let b = ProgressBar::new(args.cycles as u64);
+        b.set_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} cycles, {elapsed} ({eta} left)")
+                .expect("a valid template"),
+        );
+        b
+    })
+}
+
+/// Prints what cycle `cycle` did (`step`, reaching `pose`), as a JSON line or a text line.
+fn report(
+    args: &PlanArgs,
+    backend: Backend,
+    (cycle, step, pose): (usize, &Step, Pose),
+    goal: [f32; 2],
+    stop: Option<Stop>,
+    bar: Option<&ProgressBar>,
+) -> Result<()> {
+    let dist = (pose.x - goal[0]).hypot(pose.y - goal[1]);
+    let line = CycleLine {
+        cycle,
+        control: step.control,
+        best_cost: step.best_cost,
+        cycle_ms: step.ms,
+        backend: backend.name(),
+        mode: args.mode.name(),
+        pose: pose.to_array(),
+        distance_to_goal: dist,
+        mppi_ms: step.plan.as_ref().map(|p| p.timing.total_ms),
+        effective_samples: step.plan.as_ref().map(|p| p.effective_samples),
+        dynamics: match args.dynamics {
+            DynamicsArg::Sim => "sim",
+            DynamicsArg::Model => "model",
+        },
+        event: stop.and_then(Stop::event).map(Event::name),
     };
-    let mut state: RobotState = rollout.state_at_rest(&map, first)?;
-    let params = MppiParams {
-        samples: args.samples,
-        horizon: args.horizon,
-        seed: args.seed,
-        keep_trajectories: true,
-        ..args.tuning.apply(MppiParams::default())
+    line.check()?;
+    if args.json {
+        println!("{}", serde_json::to_string(&line).expect("serialisable"));
+        return Ok(());
+    }
+    let msg = format!(
+        "cycle {cycle:3}: control ({:+.3} m/s, {:+.3} rad/s), best cost {:10.3}, \
+         {:8.1} ms, at ({:+.2}, {:+.2}), {dist:.2} m to go",
+        step.control[0], step.control[1], step.best_cost, step.ms, pose.x, pose.y
+    );
+    match bar {
+        Some(b) if !b.is_hidden() => b.println(msg),
+        _ => println!("{msg}"),
+    }
+    Ok(())
+}
+
+/// Runs `vertiformer plan`.
+pub fn run(args: &PlanArgs) -> Result<()> {
+    let engine = Arc::new(commands::engine(
+        args.weights.as_deref(),
+        args.heads,
+        args.backend,
+    )?);
+    let t = terrain(args)?;
+    let mut inputs: Vec<(&str, &std::path::Path)> =
+        t.files.iter().map(|f| ("--terrain", f.as_path())).collect();
+    if let Some(w) = &args.weights {
+        inputs.push(("--weights", w));
+    }
+    vertiformer::files::refuse_same_file("--out", &args.out, &inputs)?;
+    let (start, goal, start_arg) = ends(args, &t)?;
+    // The picture's size is checked before the cycles run, not after.
+    picture_size(&t.map, args.width)?;
+    let map = Arc::new(t.map);
+    let rollout = rollout(args, &engine)?;
+    let mut dynamics = dynamics(args, &engine, &rollout, &map, (start, goal, start_arg))?;
+    let problem = Problem {
+        params: MppiParams {
+            samples: args.samples,
+            horizon: args.horizon,
+            seed: args.seed,
+            keep_trajectories: true,
+            ..args.tuning.apply(MppiParams::default())
+        },
+        ..Problem::new(map.clone(), goal)
     };
-    let mode = args.mode;
-    let mut driver = Driver::new(
-        mode,
-        rollout,
-        map.clone(),
-        [start[0], start[1]],
-        goal,
-        params,
-        Cost::default(),
-        &args.limits.traversability(),
-        0.5 / 3.0,
-        args.residency,
-    )?;
+    let config = DriverConfig {
+        traversability: args.limits.traversability(),
+        residency: args.residency,
+        ..DriverConfig::new(args.mode, [start[0], start[1]])
+    };
+    let mut driver = Driver::new(rollout, problem, &config)?;
     eprintln!(
         "planning on {} ({}): {} mode ({} cycle), K = {}, N = {}, {} on {}, from ({:.2}, {:.2}) to ({:.2}, {:.2})",
         t.name,
@@ -324,7 +477,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             DynamicsArg::Sim => "driving in the simulator",
             DynamicsArg::Model => "moved by the model's own prediction",
         },
-        mode,
+        args.mode,
         driver.planner().kind(),
         args.samples,
         args.horizon,
@@ -335,112 +488,66 @@ pub fn run(args: &PlanArgs) -> Result<()> {
         goal[0],
         goal[1]
     );
-    let bar = (!args.json && args.cycles > 1).then(|| {
-        let b = ProgressBar::new(args.cycles as u64);
-        b.set_style(
-            ProgressStyle::with_template("{bar:30} {pos}/{len} cycles, {elapsed} ({eta} left)")
-                .expect("a valid template"),
-        );
-        b
-    });
-    let mut driven = vec![state.pose];
+    let bar = progress(args);
     let mut last: Option<(Pose, Step)> = None;
-    let mut event = None;
+    let mut stop = None;
     for cycle in 0..args.cycles {
-        let step = driver.step(&state)?;
-        let next = match &mut dynamics {
-            Dynamics::Sim(sim, monitor) => {
-                let s = sim.step(step.control)?;
-                event = monitor.check(&s);
-                driver
-                    .planner()
-                    .model()
-                    .advance(&map, &state, step.control, s.pose)?
-            }
-            Dynamics::Model => driver.advance(&state, &step)?,
-        };
-        let dist = (next.pose.x - goal[0]).hypot(next.pose.y - goal[1]);
-        let line = CycleLine {
-            cycle,
-            control: step.control,
-            best_cost: step.best_cost,
-            cycle_ms: step.ms,
-            backend: engine.backend().name(),
-            mode: mode.name(),
-            pose: next.pose.to_array(),
-            distance_to_goal: dist,
-            mppi_ms: step.plan.as_ref().map(|p| p.timing.total_ms),
-            effective_samples: step.plan.as_ref().map(|p| p.effective_samples),
-            dynamics: match args.dynamics {
-                DynamicsArg::Sim => "sim",
-                DynamicsArg::Model => "model",
-            },
-            event: event.map(Event::name),
-        };
-        line.check()?;
-        if args.json {
-            println!("{}", serde_json::to_string(&line).expect("serialisable"));
-        } else {
-            let msg = format!(
-                "cycle {cycle:3}: control ({:+.3} m/s, {:+.3} rad/s), best cost {:10.3}, \
-                 {:8.1} ms, at ({:+.2}, {:+.2}), {dist:.2} m to go",
-                step.control[0], step.control[1], step.best_cost, step.ms, next.pose.x, next.pose.y
-            );
-            match &bar {
-                Some(b) if !b.is_hidden() => b.println(msg),
-                _ => println!("{msg}"),
-            }
-        }
+        let from = dynamics.state().pose;
+        let step = driver.step(dynamics.state())?;
+        stop = dynamics.advance(&mut driver, &step, goal, args.goal_tolerance)?;
+        let reached = (cycle, &step, dynamics.state().pose);
+        report(args, engine.backend(), reached, goal, stop, bar.as_ref())?;
         if let Some(b) = &bar {
             b.inc(1);
         }
-        last = Some((state.pose, step));
-        state = next;
-        driven.push(state.pose);
-        if let Some(e) = event {
-            eprintln!(
-                "{e} after {} cycles ({:.1} s simulated)",
-                cycle + 1,
-                (cycle + 1) as f32 / 3.0
-            );
+        last = Some((from, step));
+        if let Some(s) = stop {
+            eprintln!("{}", s.message(cycle + 1));
             break;
-        }
-        if matches!(dynamics, Dynamics::Model) {
-            if dist < args.goal_tolerance {
-                eprintln!("reached the goal after {} cycles", cycle + 1);
-                break;
-            }
-            if !map.contains(state.pose.x, state.pose.y) {
-                eprintln!("stopped: the predicted pose left the map");
-                break;
-            }
         }
     }
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    let candidates = last
-        .as_ref()
-        .and_then(|(_, s)| s.plan.as_ref())
-        .and_then(|p| {
-            p.candidates
-                .as_ref()
-                .map(|(_, poses)| (poses.as_slice(), args.horizon, p.costs.as_slice()))
-        });
+    picture(
+        args,
+        &map,
+        &driver,
+        dynamics.driven(),
+        last.as_ref(),
+        (goal, stop),
+    )
+}
+
+/// Draws the run: the last cycle's candidates and chosen sequence, the poses driven, the
+/// global path; titled with the event that ended it.
+fn picture(
+    args: &PlanArgs,
+    map: &ElevationMap,
+    driver: &Driver,
+    driven: &[Pose],
+    last: Option<&(Pose, Step)>,
+    (goal, stop): ([f32; 2], Option<Stop>),
+) -> Result<()> {
+    let candidates = last.and_then(|(_, s)| s.plan.as_ref()).and_then(|p| {
+        p.candidates
+            .as_ref()
+            .map(|(_, poses)| (poses.as_slice(), args.horizon, p.costs.as_slice()))
+    });
     let waypoints = driver
         .global_path()
         .map(|g| g.waypoints().to_vec())
         .unwrap_or_default();
     let scene = Scene {
-        map: &map,
+        map,
         candidates,
-        driven: &driven,
-        from: last.as_ref().map_or(driven[0], |(p, _)| *p),
-        chosen: last.as_ref().map_or(&[][..], |(_, s)| &s.expected),
+        driven,
+        from: last.map_or(driven[0], |(p, _)| *p),
+        chosen: last.map_or(&[][..], |(_, s)| &s.expected),
         waypoints: &waypoints,
         start: driven[0],
         goal,
-        title: event.map(Event::name),
+        title: stop.and_then(Stop::event).map(Event::name),
     };
     save_png(&render(&scene, args.width)?, &args.out)?;
     eprintln!("wrote {}", args.out.display());

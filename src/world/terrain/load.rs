@@ -188,8 +188,8 @@ pub fn save_safetensors(map: &ElevationMap, path: &Path) -> Result<()> {
 /// is the map's highest-y row.
 pub fn load_image(path: &Path, opts: &MapOptions) -> Result<ElevationMap> {
     let what = path.display().to_string();
-    let format = ImageFormat::from_path(path)
-        .map_err(|e| Error::input(&what, format!("not an image file: {e}")))?;
+    let format =
+        ImageFormat::from_path(path).map_err(|e| Error::format(IMAGE, &what, e.to_string()))?;
     let bytes = read(path)?;
     let (shape, values) = decode_gray(&bytes, format, &what)?;
     build_map(&what, shape, values, opts)
@@ -203,7 +203,7 @@ pub(crate) fn decode_gray(
     what: &str,
 ) -> Result<([usize; 2], Vec<f64>)> {
     let bad = |e: image::ImageError| {
-        Error::input(what, format!("cannot decode the {format:?} image: {e}"))
+        Error::format(IMAGE, what, format!("cannot decode it as {format:?}: {e}"))
     };
     let reader = || ImageReader::with_format(std::io::Cursor::new(bytes), format);
     // The header's dimensions first: a small file can claim billions of pixels.
@@ -308,12 +308,16 @@ fn read(path: &Path) -> Result<Vec<u8>> {
     crate::files::read_regular(path, MAX_MAP_FILE_BYTES)
 }
 
+/// The names [`Error::Format`] gives the map formats read here (beside safetensors).
+const NPY: &str = "NumPy .npy";
+const IMAGE: &str = "PNG or BMP image";
+
 /// The magic string that opens every `.npy` file.
 const NPY_MAGIC: &[u8] = b"\x93NUMPY";
 
 /// Parses a `.npy` file into its 2-D shape and values (widened to f64).
 fn parse_npy(bytes: &[u8], what: &str) -> Result<([usize; 2], Vec<f64>)> {
-    let bad = |reason: String| Error::input(what, reason);
+    let bad = |reason: String| Error::format(NPY, what, reason);
     if bytes.len() < NPY_MAGIC.len() + 2 || &bytes[..NPY_MAGIC.len()] != NPY_MAGIC {
         return Err(bad("not a NumPy .npy file (bad magic)".into()));
     }

@@ -271,7 +271,7 @@ fn heightmap<'j>(
 
 fn parse_json(bytes: &[u8], what: &str) -> Result<WorldJson> {
     serde_json::from_slice(bytes)
-        .map_err(|e| Error::input(what, format!("not a Verti-Bench world file: {e}")))
+        .map_err(|e| Error::format("Verti-Bench world", what, e.to_string()))
 }
 
 /// The scaled world from its parsed JSON and heightmap bytes; errors name the file and field at
