@@ -16,7 +16,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use vertiformer::gpu::Gpu;
 use vertiformer::model::{Preset, random};
 use vertiformer::planner::resident::GpuPlanner;
-use vertiformer::planner::{Cost, CycleTiming, EngineRollout, MppiParams, Planner, Problem};
+use vertiformer::planner::{CycleTiming, EngineRollout, MppiParams, Planner, Problem};
 use vertiformer::world::terrain::RockTestbed;
 use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
 use vertiformer::{Backend, Engine};
@@ -77,18 +77,12 @@ fn cycle(c: &mut Criterion) {
             let engine = Arc::new(Engine::with_max_batch(w.clone(), backend, 1000).unwrap());
             let model = EngineRollout::new(engine, PatchSpec::new(16), DeltaFrame::Body).unwrap();
             let state = model.state_at_rest(&map, start).unwrap();
-            let m = map.clone();
+            let problem = Problem {
+                params,
+                ..Problem::new(map.clone(), goal)
+            };
             let mut case = if name == "resident" {
-                let mut p = GpuPlanner::new(
-                    model,
-                    Problem {
-                        map: m,
-                        goal,
-                        params,
-                        cost: Cost::default(),
-                    },
-                )
-                .unwrap();
+                let mut p = GpuPlanner::new(model, problem).unwrap();
                 p.set_profiling(true);
                 let profiled = p.plan(&state).unwrap().timing;
                 p.set_profiling(false);
@@ -98,16 +92,7 @@ fn cycle(c: &mut Criterion) {
                 breakdown(&format!("{name} {size} (profiled cycle)"), &profiled, mean);
                 p.boxed()
             } else {
-                let mut p = Planner::new(
-                    model,
-                    Problem {
-                        map: m,
-                        goal,
-                        params,
-                        cost: Cost::default(),
-                    },
-                )
-                .unwrap();
+                let mut p = Planner::new(model, problem).unwrap();
                 let one = p.plan(&state).unwrap().timing;
                 let t = Instant::now();
                 (0..3).for_each(|_| drop(p.plan(&state).unwrap()));

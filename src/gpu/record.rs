@@ -266,6 +266,18 @@ impl GpuModel {
         }
     }
 
+    /// `h = LN1(x)` over the first `rows` rows: an encoder layer's attention input.
+    fn first_layer_norm(
+        &self,
+        rec: &mut Recorder<'_>,
+        sc: &Scratch,
+        rows: usize,
+        l: &GEncLayer,
+    ) -> Result<()> {
+        let c = (self.dims.d, 0);
+        self.norm(rec, NormKind::Layer, &sc.x, c, rows, &l.n1, &sc.h, c)
+    }
+
     /// One encoder layer (all but the last) over every token of `x`, in place.
     fn encoder_layer(
         &self,
@@ -275,17 +287,8 @@ impl GpuModel {
         l: &GEncLayer,
     ) -> Result<()> {
         let Dims { d, n, .. } = self.dims;
-        let (rows, contiguous) = (b * n, (d, 0));
-        self.norm(
-            rec,
-            NormKind::Layer,
-            &sc.x,
-            contiguous,
-            rows,
-            &l.n1,
-            &sc.h,
-            contiguous,
-        )?;
+        let rows = b * n;
+        self.first_layer_norm(rec, sc, rows, l)?;
         let (qkv, op) = (&l.attn.in_proj, &l.attn.out_proj);
         self.linear(rec, &sc.h, d, rows, qkv, &sc.qkv, 3 * d, 0, Epilogue::Store)?;
         let r = |offset| place(3 * d, offset, n);
@@ -307,17 +310,8 @@ impl GpuModel {
         gather: CopyShape,
     ) -> Result<()> {
         let Dims { d, p, n, .. } = self.dims;
-        let (rows, crows, contiguous) = (b * n, b * p, (d, 0));
-        self.norm(
-            rec,
-            NormKind::Layer,
-            &sc.x,
-            contiguous,
-            rows,
-            &l.n1,
-            &sc.h,
-            contiguous,
-        )?;
+        let (rows, crows) = (b * n, b * p);
+        self.first_layer_norm(rec, sc, rows, l)?;
         self.projection(rec, &sc.h, rows, &l.attn, 1, &sc.qkv)?;
         self.copy(rec, &sc.h, None, &sc.hq, gather)?;
         self.projection(rec, &sc.hq, crows, &l.attn, 0, &sc.q)?;
