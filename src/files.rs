@@ -1,7 +1,12 @@
 //! Files in and out, safely: every output is written to a temporary file in its own folder and
 //! renamed into place ([`write_atomic`]), so a failure (a full disk, a crash, an error while
-//! encoding) never leaves a half-written file behind; an output that is the same file as one of
-//! a command's inputs is refused before anything is computed ([`refuse_same_file`]); and
+//! encoding) never leaves a half-written file behind.
+//!
+//! The one rule for outputs: an output replaces nothing but a regular file (never a device, a
+//! FIFO, a socket, a directory, nor a link to one of them: [`write_atomic`] refuses them) and
+//! never one of the run's inputs; a command checks each output before any work starts
+//! ([`check_output`], [`check_output_dir`]: what it may replace, that it is none of the inputs
+//! ([`refuse_same_file`]), that its folder exists and takes a new file). And
 //! [`read_regular`] reads only regular files up to a size cap, so a FIFO, a device such as
 //! `/dev/zero` or a directory is an error naming the file instead of an endless read.
 
@@ -23,19 +28,18 @@ fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
 /// over `path`. Readers see the old file or the whole new one, never a part; on any error the
 /// temporary file is removed and `path` is left as it was. An existing file's permissions are
 /// kept; when `path` is a symbolic link, the file it points to is replaced (as a plain write
-/// would), not the link.
+/// would), not the link. Anything but a regular file at `path` (through links) is refused,
+/// left as it was.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let target = match std::fs::symlink_metadata(path) {
         Ok(m) if m.file_type().is_symlink() => std::fs::canonicalize(path).unwrap_or(path.into()),
         _ => path.to_path_buf(),
     };
+    replaceable(&path.display().to_string(), path)?;
     let name = target
         .file_name()
         .ok_or_else(|| Error::input(path.display().to_string(), "is not a file name"))?;
-    let dir = match target.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
+    let dir = folder_of(&target);
     static COUNTER: AtomicU64 = AtomicU64::new(0);
     let tmp = dir.join(format!(
         ".{}.tmp-{}-{}",
@@ -59,6 +63,95 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         let _ = std::fs::remove_file(&tmp);
     }
     result.map_err(io_error(path))
+}
+
+/// Errors (naming `name`) unless `path` is nothing yet or, through links, a regular file: the
+/// only thing an output may replace.
+fn replaceable(name: &str, path: &Path) -> Result<()> {
+    match std::fs::metadata(path) {
+        Ok(m) if !m.is_file() => Err(Error::input(
+            name,
+            format!(
+                "{} is {}: an output replaces only a regular file (write it elsewhere)",
+                path.display(),
+                kind(&m.file_type())
+            ),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// The folder a file path lies in (`.` for a bare name).
+fn folder_of(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// Checks, before any work, that the output `path` (named `name`, e.g. `--out`) can be written
+/// under the rule for outputs: it is nothing yet or a regular file, none of `inputs` (each
+/// named, e.g. `("--weights", path)`), and its folder exists and takes a new file (a probe file
+/// is created there and removed). Errors name the option and the path.
+pub fn check_output(name: &str, path: &Path, inputs: &[(&str, &Path)]) -> Result<()> {
+    replaceable(name, path)?;
+    refuse_same_file(name, path, inputs)?;
+    let dir = folder_of(path);
+    if !dir.is_dir() {
+        return Err(Error::input(
+            name,
+            format!(
+                "{}: the folder {} does not exist",
+                path.display(),
+                dir.display()
+            ),
+        ));
+    }
+    static PROBE: AtomicU64 = AtomicU64::new(0);
+    let probe = dir.join(format!(
+        ".vertiformer-probe-{}-{}",
+        std::process::id(),
+        PROBE.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&probe)
+        .map_err(|e| {
+            Error::input(
+                name,
+                format!("{}: cannot write in {}: {e}", path.display(), dir.display()),
+            )
+        })?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Checks, before any work, the output folder `dir` (named `name`) and the `files` a command
+/// will write in it: `dir` is a directory (created when missing, with its parents) and each
+/// file passes [`check_output`] against `inputs`.
+pub fn check_output_dir(
+    name: &str,
+    dir: &Path,
+    files: &[&str],
+    inputs: &[(&str, &Path)],
+) -> Result<()> {
+    if let Ok(m) = std::fs::metadata(dir)
+        && !m.is_dir()
+    {
+        return Err(Error::input(
+            name,
+            format!(
+                "{} is {}, not a folder",
+                dir.display(),
+                kind(&m.file_type())
+            ),
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(io_error(dir))?;
+    files
+        .iter()
+        .try_for_each(|f| check_output(name, &dir.join(f), inputs))
 }
 
 /// Whether `a` and `b` name the same existing file (through links, hard links, `..` or
@@ -142,6 +235,29 @@ pub fn read_regular(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
     Ok(bytes)
 }
 
+/// The first `max_bytes` bytes of a regular file (all of it when shorter) and its length: what
+/// a reader checks before reading a whole file. A directory, FIFO, socket or device is an error
+/// naming the file, as for [`read_regular`].
+pub fn read_head(path: &Path, max_bytes: u64) -> Result<(Vec<u8>, u64)> {
+    // Checked before opening: opening a FIFO blocks until something writes to it.
+    let meta = std::fs::metadata(path).map_err(io_error(path))?;
+    if !meta.is_file() {
+        return Err(Error::input(
+            path.display().to_string(),
+            format!(
+                "is not a regular file (it is {}): only regular files are read",
+                kind(&meta.file_type())
+            ),
+        ));
+    }
+    let file = std::fs::File::open(path).map_err(io_error(path))?;
+    let mut head = Vec::new();
+    file.take(max_bytes)
+        .read_to_end(&mut head)
+        .map_err(io_error(path))?;
+    Ok((head, meta.len()))
+}
+
 /// A file type in words, for errors.
 fn kind(t: &std::fs::FileType) -> &'static str {
     #[cfg(unix)]
@@ -216,6 +332,64 @@ mod tests {
             "{e}"
         );
         refuse_same_file("--output", &d.join("new.bin"), &[("--inputs", &p)]).unwrap();
+    }
+
+    #[test]
+    fn outputs_replace_only_regular_files_and_are_checked_up_front() {
+        let d = dir("outputs");
+        let input = d.join("in.bin");
+        std::fs::write(&input, b"in").unwrap();
+        let inputs = [("--inputs", input.as_path())];
+        // A new file and an existing regular file pass; the probe leaves nothing behind.
+        check_output("--out", &d.join("new.bin"), &inputs).unwrap();
+        std::fs::write(d.join("old.bin"), b"old").unwrap();
+        check_output("--out", &d.join("old.bin"), &inputs).unwrap();
+        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 2);
+        // The input itself, a missing folder, a directory.
+        let e = check_output("--out", &input, &inputs)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--out") && e.contains("--inputs"), "{e}");
+        let e = check_output("--out", &d.join("no/x.bin"), &inputs)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--out") && e.contains("does not exist"), "{e}");
+        let e = check_output("--out", &d, &inputs).unwrap_err().to_string();
+        assert!(e.contains("a directory"), "{e}");
+        // A FIFO, directly and through a link: refused by the check and by the write, and
+        // left a FIFO.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::FileTypeExt;
+            let fifo = d.join("fifo");
+            let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+            if made.is_ok_and(|s| s.success()) {
+                let link = d.join("link");
+                std::os::unix::fs::symlink(&fifo, &link).unwrap();
+                for p in [&fifo, &link] {
+                    let e = check_output("--out", p, &[]).unwrap_err().to_string();
+                    assert!(e.contains("a pipe") && e.contains("--out"), "{e}");
+                    let e = write_atomic(p, b"x").unwrap_err().to_string();
+                    assert!(e.contains("a pipe"), "{e}");
+                }
+                let t = std::fs::symlink_metadata(&fifo).unwrap().file_type();
+                assert!(t.is_fifo());
+            }
+        }
+        // An output folder: created, its files checked; a file in its place is refused.
+        let out = d.join("run");
+        check_output_dir("--out", &out, &["summary.json"], &inputs).unwrap();
+        assert!(out.is_dir());
+        let e = check_output_dir("--out", &input, &["summary.json"], &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not a folder"), "{e}");
+        std::fs::write(out.join("summary.json"), b"{}").unwrap();
+        let merged = out.join("summary.json");
+        let e = check_output_dir("--out", &out, &["summary.json"], &[("--merge", &merged)])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--merge"), "{e}");
     }
 
     #[test]

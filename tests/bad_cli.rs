@@ -259,3 +259,36 @@ fn huge_and_non_regular_terrain_files_are_refused_naming_the_file() {
         );
     }
 }
+
+#[test]
+fn collect_sizes_that_overflow_or_never_end_are_refused_at_once() {
+    let d = TempDir::new("bad_cli-collect_sizes");
+    let out = d.join("data");
+    let cases = [
+        (["--patch-size", "18446744073709551615"], "--patch-size"),
+        (["--patch-size", "4294967296"], "--patch-size"),
+        (["--minutes", "1e18"], "--minutes"),
+        (["--minutes", "1e17"], "--minutes"),
+    ];
+    for (args, option) in cases {
+        let e = fails(
+            bin()
+                .args(["collect", "--terrain", "rocks"])
+                .args(args)
+                .arg("--out")
+                .arg(&out),
+        );
+        assert!(e.contains(option), "{args:?}: {e}");
+        assert!(!e.contains("panicked"), "{args:?}: {e}");
+    }
+    // A patch size within the cap whose data would not fit: refused by the budget, naming both
+    // options, before anything is simulated.
+    let e = fails(
+        bin()
+            .args(["collect", "--terrain", "rocks", "--patch-size", "1000"])
+            .args(["--minutes", "0.2", "--out"])
+            .arg(&out)
+            .env("VERTIFORMER_MEMORY_BUDGET", "1G"),
+    );
+    assert!(e.contains("--patch-size") && e.contains("budget"), "{e}");
+}

@@ -216,6 +216,87 @@ fn metadata_contradicting_shapes_is_an_error() {
 }
 
 #[test]
+fn misspelt_metadata_fields_and_keys_are_errors_naming_the_closest_known_one() {
+    let cases = [
+        (
+            "vertiformer.config",
+            r#"{"nheads": 4}"#,
+            "vertiformer.config.nheads",
+            "nhead",
+        ),
+        (
+            "vertiformer.config",
+            r#"{"d_modle": 64}"#,
+            "vertiformer.config.d_modle",
+            "d_model",
+        ),
+        (
+            "vertiformer.stats",
+            r#"{"pose_diff_mx": [1, 1, 1, 1, 1, 1]}"#,
+            "vertiformer.stats.pose_diff_mx",
+            "pose_diff_max",
+        ),
+        (
+            "vertiformer.confg",
+            r#"{"nhead": 4}"#,
+            "vertiformer.confg",
+            "vertiformer.config",
+        ),
+    ];
+    for (key, json, field_named, closest) in cases {
+        let mut raw = Raw::weights();
+        raw.metadata.remove("vertiformer.config");
+        raw.metadata.insert(key.into(), json.into());
+        let e = raw.load().unwrap_err();
+        let m = message(&e);
+        assert!(
+            matches!(&e, Error::Config { field, .. } if field == field_named),
+            "{key} {json}: {e:?}"
+        );
+        assert!(m.contains(&format!("did you mean `{closest}`")), "{m}");
+    }
+}
+
+#[test]
+fn statistics_outside_what_f32_normalisation_survives_are_errors() {
+    let cases = [
+        (
+            r#"{"pose_diff_max": [1e-45, 1, 1, 1, 1, 1]}"#,
+            "pose_diff_max[0]",
+        ),
+        (
+            r#"{"pose_diff_max": [1, 1, -0.2, 1, 1, 1]}"#,
+            "pose_diff_max[2]",
+        ),
+        (
+            r#"{"pose_diff_max": [1, 1, 1, 1, 1, 1e30]}"#,
+            "pose_diff_max[5]",
+        ),
+        (r#"{"action_std": [1, 0]}"#, "action_std[1]"),
+        (r#"{"action_mean": [1e30, 0]}"#, "action_mean[0]"),
+        (r#"{"patch_std": 0}"#, "patch_std[0]"),
+    ];
+    for (json, field_named) in cases {
+        let mut raw = Raw::weights();
+        raw.metadata.insert("vertiformer.stats".into(), json.into());
+        let e = raw.load().unwrap_err();
+        let want = format!("vertiformer.stats.{field_named}");
+        assert!(
+            matches!(&e, Error::Config { field, .. } if *field == want),
+            "{json}: {e:?}"
+        );
+        message(&e);
+    }
+    // The bundled model's statistics pass (its scales reach 1.8e3).
+    let mut raw = Raw::weights();
+    raw.metadata.insert(
+        "vertiformer.stats".into(),
+        r#"{"pose_diff_max": [1074.3, 421.2, 171.6, 1029.9, 1453.4, 1724.1], "action_mean": [0.38, 0.0026], "action_std": [1102.3, 1838.4], "patch_mean": -0.233, "patch_std": 0.0557}"#.into(),
+    );
+    raw.load().unwrap();
+}
+
+#[test]
 fn unknown_tensors_and_metadata_are_a_warning_not_an_error() {
     let mut raw = Raw::weights();
     raw.tensors
@@ -722,4 +803,41 @@ fn header_faults_name_the_tensors_at_fault() {
         &TensorFile::from_bytes(header_join(&header, &data[..data.len() - 8]), "cut").unwrap_err(),
     );
     assert!(m.contains("truncated"), "{m}");
+}
+
+#[test]
+fn a_checkpoint_is_judged_by_its_header_before_its_body_is_read() {
+    // Sparse files of zeros just under the 8 GiB cap: a header length of 0, then a header
+    // claiming a tensor far past the end. Reading either whole would take 8 GB; the header
+    // alone refuses them (the time bound catches a whole read, not a performance target).
+    let d = common::TempDir::new("bad_inputs-sparse");
+    let size = (8u64 << 30) - 4096;
+    let zeros = d.join("zeros.safetensors");
+    std::fs::File::create(&zeros)
+        .unwrap()
+        .set_len(size)
+        .unwrap();
+    let claims = d.join("claims.safetensors");
+    let header = br#"{"x":{"dtype":"F32","shape":[4],"data_offsets":[0,16]}}"#;
+    let mut head = (header.len() as u64).to_le_bytes().to_vec();
+    head.extend_from_slice(header);
+    std::fs::write(&claims, &head).unwrap();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&claims)
+        .unwrap()
+        .set_len(size)
+        .unwrap();
+    for (path, says) in [(&zeros, "not valid JSON"), (&claims, "")] {
+        let t0 = std::time::Instant::now();
+        let e = TensorFile::read(path).unwrap_err();
+        let m = message(&e);
+        assert!(matches!(e, Error::Format { .. }), "{e:?}");
+        assert!(m.contains(says), "{m}");
+        assert!(
+            t0.elapsed().as_secs() < 2,
+            "{:?}: read the body?",
+            t0.elapsed()
+        );
+    }
 }

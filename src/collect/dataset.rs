@@ -24,7 +24,7 @@ use crate::world::{DeltaFrame, Pose};
 /// Metadata key of a shard's episode list.
 pub const EPISODES_KEY: &str = "vertiformer.episodes";
 /// Episodes per shard.
-const EPISODES_PER_SHARD: usize = 32;
+pub(crate) const EPISODES_PER_SHARD: usize = 32;
 /// The quantile of |pose delta| that sets `pose_diff_max`: a robust maximum, so that the few
 /// steps of a rollover do not set the scale of every other step.
 const POSE_SCALE_QUANTILE: f64 = 0.999;
@@ -112,6 +112,30 @@ pub struct Window {
     pub future_deltas: Vec<[f32; 6]>,
 }
 
+/// Errors when `dir` holds what `collect` writes (shards, `stats.json`, `report.json`): a
+/// dataset is written into an empty or new folder, never mixed into or over an old one. A
+/// folder that does not exist yet passes.
+pub fn refuse_existing(dir: &Path) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    let old = entries.flatten().find(|f| {
+        let name = f.file_name();
+        let name = name.to_string_lossy();
+        name.ends_with(".safetensors") || name == "stats.json" || name == "report.json"
+    });
+    match old {
+        Some(old) => Err(Error::input(
+            dir.display().to_string(),
+            format!(
+                "already holds a dataset ({}): choose an empty folder",
+                old.file_name().to_string_lossy()
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
 impl Dataset {
     /// Poses in all episodes.
     pub fn steps(&self) -> usize {
@@ -191,26 +215,14 @@ impl Dataset {
     }
 
     /// Writes the set into `dir` (created if needed) as shards and `stats.json`; a folder that
-    /// already holds a dataset is refused rather than mixed into.
+    /// already holds a dataset is refused rather than mixed into ([`refuse_existing`]).
     pub fn write(&self, dir: &Path, extra_metadata: &[(&str, String)]) -> Result<Vec<PathBuf>> {
         let io = |source| Error::Io {
             path: dir.to_path_buf(),
             source,
         };
         std::fs::create_dir_all(dir).map_err(io)?;
-        if let Some(old) = std::fs::read_dir(dir).map_err(io)?.flatten().find(|f| {
-            let name = f.file_name();
-            let name = name.to_string_lossy();
-            name.ends_with(".safetensors") || name == "stats.json"
-        }) {
-            return Err(Error::input(
-                dir.display().to_string(),
-                format!(
-                    "already holds a dataset ({}): choose an empty folder",
-                    old.file_name().to_string_lossy()
-                ),
-            ));
-        }
+        refuse_existing(dir)?;
         let stats = serde_json::to_string(&self.stats()?).expect("serialisable");
         let s = self.patch_size;
         let mut written = Vec::new();

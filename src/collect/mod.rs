@@ -270,17 +270,15 @@ const EDGE_MARGIN: f32 = 0.3;
 /// target and dropped.
 pub fn collect(opts: &CollectOptions, progress: &(dyn Fn(f32) + Sync)) -> Result<Dataset> {
     validate(opts)?;
-    let s2 = opts.patch_size * opts.patch_size;
-    crate::budget::check(
-        "--minutes",
-        &format!("{} simulated s of {s2}-value patches", opts.seconds),
-        crate::budget::product(&[
-            (opts.seconds * crate::world::MODEL_HZ).ceil() as usize + 1,
-            s2 + 8,
-            4,
-        ]),
-    )?;
     let chunk = 2 * rayon::current_num_threads().max(1);
+    crate::budget::check(
+        "--minutes/--patch-size",
+        &format!(
+            "{} simulated s of {}×{} patches",
+            opts.seconds, opts.patch_size, opts.patch_size
+        ),
+        collect_bytes(opts, chunk),
+    )?;
     let mut episodes = Vec::new();
     let mut seconds = 0.0;
     let mut next = 0u64;
@@ -317,6 +315,32 @@ pub fn collect(opts: &CollectOptions, progress: &(dyn Fn(f32) + Sync)) -> Result
     })
 }
 
+/// The most simulated seconds one collection may hold: 1e6 s (278 h), far past the 16 h the
+/// model was trained on; a larger figure is a typo that would never end.
+pub const MAX_SECONDS: f32 = 1e6;
+/// The largest patch side `collect` cuts: 1024 cells (4 MB a step), 64 times the model's.
+pub const MAX_PATCH_SIZE: usize = 1024;
+
+/// An upper estimate of the bytes a collection holds at its peak: the episodes kept (up to the
+/// target plus the last one's overshoot), the episodes of the last parallel round that are
+/// computed and dropped (`chunk` of them, each up to the longest episode), and while writing
+/// one shard both its tensors and their serialised bytes; each step a patch, a pose and an
+/// action in f32. Saturating: an estimate that overflows is over any budget.
+pub fn collect_bytes(opts: &CollectOptions, chunk: usize) -> u64 {
+    let hz = f64::from(crate::world::MODEL_HZ);
+    let longest = f64::from(opts.episode_seconds[1]);
+    let step_count = |seconds: f64| (seconds * hz).ceil().min(u64::MAX as f64) as u64 + 1;
+    let held = step_count(f64::from(opts.seconds) + longest)
+        .saturating_add((chunk as u64).saturating_mul(step_count(longest)));
+    let shard = (dataset::EPISODES_PER_SHARD as u64)
+        .saturating_mul(step_count(longest))
+        .min(held);
+    let s2 = (opts.patch_size as u64).saturating_mul(opts.patch_size as u64);
+    let step_bytes = s2.saturating_add(8).saturating_mul(4);
+    held.saturating_add(shard.saturating_mul(2))
+        .saturating_mul(step_bytes)
+}
+
 fn validate(opts: &CollectOptions) -> Result<()> {
     if opts.sources.is_empty() {
         return Err(Error::input("--terrain", "names no terrain"));
@@ -325,6 +349,25 @@ fn validate(opts: &CollectOptions) -> Result<()> {
         return Err(Error::input(
             "--minutes",
             format!("{} s is not a positive duration", opts.seconds),
+        ));
+    }
+    if opts.seconds > MAX_SECONDS {
+        return Err(Error::input(
+            "--minutes",
+            format!(
+                "{} min is more than the {} min one collection holds",
+                opts.seconds / 60.0,
+                MAX_SECONDS / 60.0
+            ),
+        ));
+    }
+    if opts.patch_size > MAX_PATCH_SIZE {
+        return Err(Error::input(
+            "--patch-size",
+            format!(
+                "{} is more than {MAX_PATCH_SIZE} cells a side",
+                opts.patch_size
+            ),
         ));
     }
     let [lo, hi] = opts.episode_seconds;

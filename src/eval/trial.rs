@@ -121,6 +121,49 @@ pub fn run_trial(
     })
 }
 
+/// The longest trial a result may report (s): a day of simulated driving, far past any time
+/// limit; a larger time is not a trial of ours.
+const MAX_TRIAL_SECONDS: f32 = 86_400.0;
+
+impl TrialResult {
+    /// Whether the numbers can be those of a trial (as `eval --merge` reads them back): a time
+    /// in `[0, MAX_TRIAL_SECONDS]`, angles finite in `[0, π]` with each mean at most its max,
+    /// `success` exactly when the event is the goal, a terrain name. The error names the field.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if self.terrain.is_empty() {
+            return Err("field `terrain` is empty".into());
+        }
+        if !(0.0..=MAX_TRIAL_SECONDS).contains(&self.time) {
+            return Err(format!(
+                "field `time` = {} is not a trial's time (0 to {MAX_TRIAL_SECONDS} s)",
+                self.time
+            ));
+        }
+        let pi = std::f32::consts::PI;
+        for (name, v) in [
+            ("roll_mean", self.roll_mean),
+            ("pitch_mean", self.pitch_mean),
+            ("roll_max", self.roll_max),
+            ("pitch_max", self.pitch_max),
+        ] {
+            if !(0.0..=pi).contains(&v) {
+                return Err(format!("field `{name}` = {v} is not an |angle| in [0, π]"));
+            }
+        }
+        if self.roll_mean > self.roll_max || self.pitch_mean > self.pitch_max {
+            return Err("a mean |roll| or |pitch| exceeds its max".into());
+        }
+        if self.success != (self.event == Event::Goal) {
+            return Err(format!(
+                "field `success` = {} with event `{}`: a trial succeeds exactly when it reaches the goal",
+                self.success,
+                self.event.name()
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// One controller's row of the table.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {

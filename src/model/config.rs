@@ -228,10 +228,23 @@ pub enum PosEncoding {
 }
 
 impl ConfigMetadata {
-    /// Parses the metadata JSON.
+    /// The fields `vertiformer.config` may hold.
+    pub const FIELDS: &'static [&'static str] = &[
+        "d_model",
+        "nhead",
+        "dim_feedforward",
+        "encoder_layers",
+        "decoder_layers",
+        "history_len",
+        "pred_len",
+        "patch_size",
+        "pos_encoding",
+    ];
+
+    /// Parses the metadata JSON strictly: a field not in [`Self::FIELDS`] is an error naming
+    /// it and the closest known field (a misspelt `nheads` must not silently run 8 heads).
     pub fn parse(json: &str) -> Result<Self> {
-        serde_json::from_str(json)
-            .map_err(|e| Error::config(CONFIG_KEY, format!("not a valid JSON object: {e}")))
+        strict(CONFIG_KEY, json, Self::FIELDS)
     }
 
     /// Checks that every field present agrees with the configuration derived from shapes.
@@ -290,10 +303,145 @@ pub struct Stats {
     pub patch_std: Option<f32>,
 }
 
+/// The largest magnitude a statistic may have, and the smallest a scale may have: normalised
+/// values `(x - mean) / scale` of robot-sized data stay far inside f32's range (and a delta
+/// scaled back up stays finite) only between these.
+pub const STATS_LIMIT: f32 = 1e6;
+const MIN_SCALE: f32 = 1.0 / STATS_LIMIT;
+
 impl Stats {
-    /// Parses the metadata JSON.
+    /// The fields `vertiformer.stats` may hold.
+    pub const FIELDS: &'static [&'static str] = &[
+        "pose_diff_max",
+        "action_mean",
+        "action_std",
+        "patch_mean",
+        "patch_std",
+    ];
+
+    /// Parses the metadata JSON strictly (an unknown field is an error naming it and the
+    /// closest known one) and checks the values ([`Stats::validate`]).
     pub fn parse(json: &str) -> Result<Self> {
-        serde_json::from_str(json)
-            .map_err(|e| Error::config(STATS_KEY, format!("not a valid JSON object: {e}")))
+        let stats: Stats = strict(STATS_KEY, json, Self::FIELDS)?;
+        stats.validate()?;
+        Ok(stats)
     }
+
+    /// Every statistic finite; the scales (`pose_diff_max`, `action_std`, `patch_std`, which
+    /// divide) in `[1e-6, 1e6]`, the means within ±1e6 ([`STATS_LIMIT`]). Errors name the
+    /// field and component.
+    pub fn validate(&self) -> Result<()> {
+        let scales = [
+            ("pose_diff_max", self.pose_diff_max.as_ref().map(|v| &v[..])),
+            ("action_std", self.action_std.as_ref().map(|v| &v[..])),
+            (
+                "patch_std",
+                self.patch_std.as_ref().map(std::slice::from_ref),
+            ),
+        ];
+        let means = [
+            ("action_mean", self.action_mean.as_ref().map(|v| &v[..])),
+            (
+                "patch_mean",
+                self.patch_mean.as_ref().map(std::slice::from_ref),
+            ),
+        ];
+        let bad = |name: &str, i: usize, v: f32, want: &str| {
+            Error::config(
+                format!("{STATS_KEY}.{name}[{i}]"),
+                format!("{v} is not {want}"),
+            )
+        };
+        for (name, values) in scales {
+            for (i, &v) in values.unwrap_or_default().iter().enumerate() {
+                if !(MIN_SCALE..=STATS_LIMIT).contains(&v) {
+                    return Err(bad(name, i, v, "a scale in [1e-6, 1e6]"));
+                }
+            }
+        }
+        for (name, values) in means {
+            for (i, &v) in values.unwrap_or_default().iter().enumerate() {
+                if !(-STATS_LIMIT..=STATS_LIMIT).contains(&v) {
+                    return Err(bad(name, i, v, "a finite mean within ±1e6"));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The `vertiformer.*` metadata keys a checkpoint may carry: the configuration, the
+/// statistics, how it was trained, and a note.
+pub const CHECKPOINT_KEYS: &[&str] = &[
+    CONFIG_KEY,
+    STATS_KEY,
+    "vertiformer.training",
+    "vertiformer.note",
+];
+
+/// Errors on a metadata key in our namespace (`vertiformer.`) that a checkpoint does not carry
+/// ([`CHECKPOINT_KEYS`]), naming it and the closest known key: a misspelt
+/// `vertiformer.confg` must not load as a checkpoint without a configuration. Keys of other
+/// namespaces are the writer's own and pass.
+pub fn check_namespace<'a>(keys: impl IntoIterator<Item = &'a str>) -> Result<()> {
+    match keys
+        .into_iter()
+        .find(|k| k.starts_with("vertiformer.") && !CHECKPOINT_KEYS.contains(k))
+    {
+        Some(k) => Err(Error::config(
+            k,
+            format!(
+                "unknown metadata key of a checkpoint (did you mean `{}`? the keys are {})",
+                closest(k, CHECKPOINT_KEYS),
+                CHECKPOINT_KEYS.join(", ")
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Parses the metadata object `key` into `T`, refusing a field not in `fields` with an error
+/// naming it and the closest of `fields`.
+fn strict<T: serde::de::DeserializeOwned>(key: &str, json: &str, fields: &[&str]) -> Result<T> {
+    let value: serde_json::Value = serde_json::from_str(json)
+        .map_err(|e| Error::config(key, format!("not valid JSON: {e}")))?;
+    let serde_json::Value::Object(map) = &value else {
+        return Err(Error::config(key, "not a JSON object"));
+    };
+    if let Some(unknown) = map.keys().find(|k| !fields.contains(&k.as_str())) {
+        return Err(Error::config(
+            format!("{key}.{unknown}"),
+            format!(
+                "unknown field (did you mean `{}`? the fields are {})",
+                closest(unknown, fields),
+                fields.join(", ")
+            ),
+        ));
+    }
+    serde_json::from_value(value).map_err(|e| Error::config(key, format!("{e}")))
+}
+
+/// The entry of `known` fewest single-character edits away from `name` (the first of a tie).
+fn closest<'a>(name: &str, known: &[&'a str]) -> &'a str {
+    let distance = |a: &str, b: &str| {
+        let b: Vec<char> = b.chars().collect();
+        let mut row: Vec<usize> = (0..=b.len()).collect();
+        for (i, ca) in a.chars().enumerate() {
+            let mut diagonal = row[0];
+            row[0] = i + 1;
+            for (j, &cb) in b.iter().enumerate() {
+                let next = (diagonal + usize::from(ca != cb))
+                    .min(row[j] + 1)
+                    .min(row[j + 1] + 1);
+                diagonal = row[j + 1];
+                row[j + 1] = next;
+            }
+        }
+        row[b.len()]
+    };
+    known
+        .iter()
+        .copied()
+        .min_by_key(|k| distance(name, k))
+        .unwrap_or_default()
 }

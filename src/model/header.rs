@@ -31,8 +31,14 @@ fn dtype_bits(dtype: &str) -> Option<usize> {
 /// The header of a whole safetensors file held in `bytes`: its length `n` (the data starts at
 /// `8 + n`) and its JSON; `what` names the file in errors.
 pub fn parse(bytes: &[u8], what: &str) -> Result<(usize, serde_json::Value)> {
+    parse_head(bytes, bytes.len() as u64, what)
+}
+
+/// [`parse`] from the file's first bytes `head` alone (at least its `8 + n` header bytes, or
+/// the whole file when shorter) and its length `len`.
+fn parse_head(head: &[u8], len: u64, what: &str) -> Result<(usize, serde_json::Value)> {
+    let bytes = head;
     let bad = |reason: String| Error::format(SAFETENSORS, what, reason);
-    let len = bytes.len();
     let Some(n) = bytes.get(..8) else {
         return Err(bad(format!(
             "file is {len} bytes, too short for the 8-byte header length"
@@ -59,8 +65,18 @@ pub fn parse(bytes: &[u8], what: &str) -> Result<(usize, serde_json::Value)> {
 
 /// Checks the header of a whole safetensors file held in `bytes`; `what` names the file.
 pub fn check(bytes: &[u8], what: &str) -> Result<()> {
+    check_head(bytes, bytes.len() as u64, what)
+}
+
+/// The most bytes of a file [`check_head`] needs: the length field and the largest header.
+pub const HEAD_BYTES: u64 = 8 + MAX_HEADER as u64;
+
+/// [`check`] from the file's first bytes `head` (at least [`HEAD_BYTES`] of them, or the whole
+/// file when shorter) and its length `len`: a file is judged by its header before its body is
+/// read.
+pub fn check_head(head: &[u8], len: u64, what: &str) -> Result<()> {
     let bad = |reason: String| Error::format(SAFETENSORS, what, reason);
-    let (n, json) = parse(bytes, what)?;
+    let (n, json) = parse_head(head, len, what)?;
     let serde_json::Value::Object(entries) = json else {
         return Err(bad("header is not a JSON object".into()));
     };
@@ -72,7 +88,9 @@ pub fn check(bytes: &[u8], what: &str) -> Result<()> {
         }
         declared.push(check_entry(name, entry).map_err(|r| bad(format!("tensor `{name}`: {r}")))?);
     }
-    check_layout(declared, bytes.len() - 8 - n).map_err(bad)
+    let data = usize::try_from(len - 8 - n as u64)
+        .map_err(|_| bad(format!("{len} bytes do not fit in memory here")))?;
+    check_layout(declared, data).map_err(bad)
 }
 
 /// `__metadata__` must map strings to strings.

@@ -51,8 +51,14 @@ impl TensorFile {
     /// Reads and validates a file. Only a regular file of at most [`MAX_FILE_BYTES`] is read:
     /// a device (`/dev/zero`), a pipe or a directory is refused before anything is allocated.
     pub fn read(path: &Path) -> Result<Self> {
+        let what = path.display().to_string();
+        // The header first: a file whose header is bad is refused before its body is read.
+        let (head, len) = crate::files::read_head(path, header::HEAD_BYTES)?;
+        if len <= MAX_FILE_BYTES {
+            header::check_head(&head, len, &what)?;
+        }
         let bytes = crate::files::read_regular(path, MAX_FILE_BYTES)?;
-        Self::from_bytes(bytes, path.display().to_string())
+        Self::from_bytes(bytes, what)
     }
 
     /// Validates an in-memory file; `what` names it in errors.

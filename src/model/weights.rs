@@ -389,6 +389,7 @@ impl Weights {
     pub fn from_file(file: &TensorFile, opts: LoadOptions) -> Result<(Weights, LoadReport)> {
         let mut r = Reader::new(file)?;
         let mut report = LoadReport::default();
+        crate::model::config::check_namespace(file.metadata().keys().map(String::as_str))?;
         let meta = match file.metadata().get(CONFIG_KEY) {
             Some(json) => ConfigMetadata::parse(json)?,
             None => ConfigMetadata::default(),

@@ -1,14 +1,14 @@
 //! The `collect` subcommand: training data from the simulator (episodes of the demonstration
 //! policy on rock testbeds and Verti-Bench training maps) as safetensors shards.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::{ArgAction, Args};
 use indicatif::{ProgressBar, ProgressStyle};
-use vertiformer::Result;
 use vertiformer::collect::{CollectOptions, CollectReport, TerrainSource, collect};
 use vertiformer::world::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
+use vertiformer::{Error, Result};
 
 use crate::args;
 
@@ -39,6 +39,27 @@ pub struct CollectArgs {
     out: PathBuf,
 }
 
+/// The output folder, checked before any work: not one of the `maps:` folders read, holding
+/// no dataset, and writable.
+fn check_out(a: &CollectArgs) -> Result<()> {
+    for entry in &a.terrain {
+        if let Some(dir) = entry.trim().strip_prefix("maps:")
+            && vertiformer::files::same_file(&a.out, Path::new(dir))
+        {
+            return Err(Error::input(
+                "--out",
+                format!(
+                    "{} is the folder of --terrain {entry}: a dataset is never written into \
+                     the maps it is made from (choose another folder)",
+                    a.out.display()
+                ),
+            ));
+        }
+    }
+    vertiformer::collect::dataset::refuse_existing(&a.out)?;
+    vertiformer::files::check_output_dir("--out", &a.out, &["report.json", "stats.json"], &[])
+}
+
 /// Runs `vertiformer collect`.
 pub fn run(a: &CollectArgs) -> Result<()> {
     let terrain_opts = TerrainOptions {
@@ -52,6 +73,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
         .iter()
         .map(|s| TerrainSource::parse(s.trim(), &terrain_opts))
         .collect::<Result<Vec<_>>>()?;
+    check_out(a)?;
     let opts = CollectOptions {
         sources,
         seconds: a.minutes * 60.0,

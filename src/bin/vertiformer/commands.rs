@@ -55,7 +55,7 @@ pub fn infer(
 ) -> Result<()> {
     let mut read = vec![("--inputs", inputs)];
     read.extend(weights.map(|w| ("--weights", w)));
-    vertiformer::files::refuse_same_file("--output", output, &read)?;
+    vertiformer::files::check_output("--output", output, &read)?;
     let engine = engine(weights, heads, backend)?;
     let set = InputSet::read(inputs)?;
     let batch = set.validate(engine.config())?;
@@ -143,6 +143,7 @@ pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backen
 
 /// `vertiformer init`.
 pub fn init(preset: Preset, seed: u64, output: &Path) -> Result<()> {
+    vertiformer::files::check_output("--output", output, &[])?;
     let cfg = preset.config();
     let ck = random::checkpoint(&cfg, seed);
     tensors::write(output, &ck.tensors, Some(ck.metadata))?;

@@ -127,6 +127,11 @@ fn terrains(a: &EvalArgs) -> Result<Vec<SweepTerrain>> {
 /// Runs `vertiformer eval`.
 pub fn run(a: &EvalArgs) -> Result<()> {
     if !a.merge.is_empty() {
+        if let Some(dir) = &a.out {
+            let inputs: Vec<(&str, &std::path::Path)> =
+                a.merge.iter().map(|m| ("--merge", m.as_path())).collect();
+            vertiformer::files::check_output_dir("--out", dir, &SUMMARY_FILES, &inputs)?;
+        }
         let results = merged(&a.merge)?;
         return report(a, &results);
     }
@@ -138,6 +143,8 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         .iter()
         .map(|s| s.trim().parse::<ControllerKind>().map_err(Error::from))
         .collect::<Result<Vec<_>>>()?;
+    once("--controllers", &a.controllers)?;
+    once("--terrain", &a.terrain)?;
     let terrains = terrains(a)?;
     let engine = if kinds.iter().any(|k| k.uses_model()) {
         Some(Arc::new(commands::engine(
@@ -156,12 +163,6 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         traversability: a.limits.traversability(),
         ..ControllerSettings::default()
     };
-    if let Some(dir) = &a.out {
-        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-            path: dir.clone(),
-            source,
-        })?;
-    }
     let mut jobs = Vec::new();
     for (ti, (_, _, pairs)) in terrains.iter().enumerate() {
         for (pi, &pair) in pairs.iter().take(a.trials).enumerate() {
@@ -169,6 +170,15 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                 jobs.push((ti, pi, pair, k));
             }
         }
+    }
+    if let Some(dir) = &a.out {
+        let pictures: Vec<String> = jobs
+            .iter()
+            .map(|&(ti, pi, _, k)| picture_name(&terrains[ti].0, pi, k))
+            .collect();
+        let mut files: Vec<&str> = SUMMARY_FILES.to_vec();
+        files.extend(pictures.iter().map(String::as_str));
+        vertiformer::files::check_output_dir("--out", dir, &files, &[])?;
     }
     let rules = EventRules {
         time_limit: a.time_limit,
@@ -240,13 +250,29 @@ fn show(a: &EvalArgs, r: &TrialResult, map: &ElevationMap, goal: [f32; 2]) -> Re
         goal,
         title: Some(r.event.name()),
     };
-    let file = dir.join(format!(
-        "{}-{}-{}.png",
-        r.terrain.replace(':', "_"),
-        r.pair,
-        r.controller.name()
-    ));
+    let file = dir.join(picture_name(&r.terrain, r.pair, r.controller));
     save_png(&render(&scene, 600)?, &file)
+}
+
+/// The files `--out` holds beside the pictures.
+const SUMMARY_FILES: [&str; 2] = ["summary.md", "summary.json"];
+
+/// The picture of a trial in `--out`.
+fn picture_name(terrain: &str, pair: usize, kind: ControllerKind) -> String {
+    format!("{}-{pair}-{}.png", terrain.replace(':', "_"), kind.name())
+}
+
+/// Errors naming `option` when one of its `values` is given twice (a trial would run, and be
+/// counted, twice).
+fn once(option: &str, values: &[String]) -> Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    match values.iter().map(|v| v.trim()).find(|v| !seen.insert(*v)) {
+        Some(v) => Err(Error::input(
+            option,
+            format!("`{v}` is listed twice: each is run once"),
+        )),
+        None => Ok(()),
+    }
 }
 
 /// Prints the table of `results` (or, with `--json`, its summary line) and writes `summary.md`
@@ -260,10 +286,6 @@ fn report(a: &EvalArgs, results: &[TrialResult]) -> Result<()> {
         print!("{table}");
     }
     if let Some(dir) = &a.out {
-        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-            path: dir.clone(),
-            source,
-        })?;
         vertiformer::files::write_atomic(&dir.join("summary.md"), table.as_bytes())?;
         let json = serde_json::to_vec_pretty(
             &serde_json::json!({ "summary": summary, "trials": results }),
@@ -278,10 +300,20 @@ fn report(a: &EvalArgs, results: &[TrialResult]) -> Result<()> {
 /// and line: unreadable, not a trial, an unknown controller, a trial listed twice.
 fn merged(files: &[PathBuf]) -> Result<Vec<TrialResult>> {
     let mut results: Vec<TrialResult> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
     for path in files {
         let what = |line: usize| format!("--merge {}:{line}", path.display());
         let bytes = vertiformer::files::read_regular(path, 1 << 30)?;
-        for (i, line) in String::from_utf8_lossy(&bytes).lines().enumerate() {
+        let text = std::str::from_utf8(&bytes).map_err(|e| {
+            Error::input(
+                format!("--merge {}", path.display()),
+                format!("not UTF-8 text: {e}"),
+            )
+        })?;
+        for (i, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
             let value: serde_json::Value = serde_json::from_str(line)
                 .map_err(|e| Error::input(what(i + 1), format!("not JSON: {e}")))?;
             if value.get("summary").is_some() {
@@ -289,10 +321,8 @@ fn merged(files: &[PathBuf]) -> Result<Vec<TrialResult>> {
             }
             let t: TrialResult = serde_json::from_value(value)
                 .map_err(|e| Error::input(what(i + 1), format!("not a trial: {e}")))?;
-            if results
-                .iter()
-                .any(|r| r.terrain == t.terrain && r.pair == t.pair && r.controller == t.controller)
-            {
+            t.check().map_err(|e| Error::input(what(i + 1), e))?;
+            if !seen.insert((t.terrain.clone(), t.pair, t.controller)) {
                 return Err(Error::input(
                     what(i + 1),
                     format!(

@@ -447,7 +447,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     if let Some(w) = &args.weights {
         inputs.push(("--weights", w));
     }
-    vertiformer::files::refuse_same_file("--out", &args.out, &inputs)?;
+    vertiformer::files::check_output("--out", &args.out, &inputs)?;
     let (start, goal, start_arg) = ends(args, &t)?;
     // The picture's size is checked before the cycles run, not after.
     picture_size(&t.map, args.width)?;
