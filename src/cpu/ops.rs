@@ -10,7 +10,7 @@ use crate::model::weights::Norm;
 /// Rows per parallel task for the row-wise operations.
 const ROWS_PER_TASK: usize = 256;
 
-/// Exact GELU: `0.5·x·(1 + erf(x/√2))`, with [`erf`] accurate to 6e-8 absolute. Public for
+/// Exact GELU: `0.5·x·(1 + erf(x/√2))`, with the crate's `erf` accurate to 6e-8 absolute. Public for
 /// the benches only (through `bench_support`); the crate's API is the model.
 #[inline(always)]
 pub fn gelu(x: f32) -> f32 {

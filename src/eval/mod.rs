@@ -3,7 +3,7 @@
 //! model, and two baselines without a learned model: MPPI over the kinematic model and pure
 //! pursuit), one trial per (terrain, start/goal pair, controller), and the per-trial and
 //! per-controller metrics: success, traversal time, mean and max |roll| and |pitch|, the event.
-//! And the open-loop counterpart on held-out driving data ([`accuracy`]): the paper's FKD error
+//! And the open-loop counterpart on held-out driving data ([`mod@accuracy`]): the paper's FKD error
 //! rate and the IKD and BC errors, for the model and baselines.
 
 pub mod accuracy;

@@ -195,7 +195,7 @@ fn describe(e: &safetensors::SafeTensorError, len: usize) -> String {
 }
 
 /// Serialises f32 tensors with optional `__metadata__` into safetensors bytes. Equal inputs give
-/// equal bytes: the header's keys are sorted ([`canonical_header`]).
+/// equal bytes: the header's keys are sorted (`canonical_header`).
 pub fn to_bytes(
     tensors: &[(String, Tensor)],
     metadata: Option<HashMap<String, String>>,

@@ -25,7 +25,7 @@ pub struct CostContext<'a> {
 /// The built-in cost: `Σ_j (goal·d_j + roll·|roll_j| + pitch·|pitch_j| + clearance·max(0, c_j −
 /// free_height) + off_map·[off map]_j) + terminal·d_N`, with `d_j` the planar distance of pose
 /// `j` to the goal and `c_j` how far the terrain rises into the chassis there
-/// ([`protrusion`](crate::world::clearance::protrusion) of `body`; metres, radians).
+/// ([`protrusion`] of `body`; metres, radians).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CostWeights {
     /// Per step, per metre of distance to the goal (running term).

@@ -21,7 +21,7 @@ pub type Cycle = Mppi<Box<dyn Executor<Model = EngineRollout>>>;
 
 impl Cycle {
     /// A planner as [`Planner::new`] builds one, its executor where `residency` says. A custom
-    /// cost ([`Cost::Custom`]) in a resident cycle runs on the CPU over read-back trajectories.
+    /// cost ([`Cost::Custom`](crate::planner::Cost::Custom)) in a resident cycle runs on the CPU over read-back trajectories.
     pub fn new(rollout: EngineRollout, problem: Problem, residency: Residency) -> Result<Cycle> {
         let resident = match residency {
             Residency::Auto => fits_resident(&rollout, &problem.params),
