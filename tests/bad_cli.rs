@@ -292,3 +292,102 @@ fn collect_sizes_that_overflow_or_never_end_are_refused_at_once() {
     );
     assert!(e.contains("--patch-size") && e.contains("budget"), "{e}");
 }
+
+#[test]
+fn absurd_finite_values_are_refused_naming_what_the_user_gave() {
+    let d = TempDir::new("bad_cli-absurd");
+    // A world whose numbers are finite but far beyond any terrain, beside a valid heightmap.
+    let world = |name: &str, terrain: serde_json::Value, start: [f64; 3]| {
+        std::fs::copy(common::repo("terrain/verti_bench/7.bmp"), d.join("7.bmp")).unwrap();
+        let json = serde_json::json!({
+            "world": 7, "difficulty": "low", "heightmap": "7.bmp", "terrain": terrain,
+            "positions": [{"start": start, "goal": [1.0, 1.0, 0.0]}],
+        });
+        let p = d.join(name);
+        std::fs::write(&p, json.to_string()).unwrap();
+        p.display().to_string()
+    };
+    let terrain = |max_height: f64| serde_json::json!({"length": 32.0, "width": 32.0, "min_height": 0.0, "max_height": max_height});
+    let high = world("high.json", terrain(1e308), [0.0, 0.0, 0.0]);
+    let far = world("far.json", terrain(3.0), [1e308, 0.0, 0.0]);
+    // Bitmaps the decoder would take: an RLE flag on raw data, a pixel offset of 0.
+    let bmp = std::fs::read(common::repo("terrain/verti_bench/7.bmp")).unwrap();
+    let mut rle = bmp.clone();
+    rle[30..34].copy_from_slice(&1u32.to_le_bytes());
+    std::fs::write(d.join("rle.bmp"), rle).unwrap();
+    let mut offset = bmp;
+    offset[10..14].copy_from_slice(&0u32.to_le_bytes());
+    std::fs::write(d.join("offset.bmp"), offset).unwrap();
+    fn on_file(f: &'static str) -> Vec<&'static str> {
+        vec!["--terrain", f, "--start", "0.5,0.5,0", "--goal", "1,1"]
+    }
+    let cases: Vec<(Vec<&str>, &[&str])> = vec![
+        (vec!["--rock-height", "1e30"], &["--rock-height"]),
+        (vec!["--width", "0"], &["width"]),
+        (vec!["--scale", "1e30"], &["scale"]),
+        (vec!["--cycles", "0"], &["--cycles"]),
+        (vec!["--min-speed", "5"], &["--min-speed"]),
+        (vec!["--samples", "-1"], &["--samples"]),
+        (vec!["--horizon", "-18"], &["--horizon"]),
+        (
+            vec!["--terrain", high.as_str()],
+            &["high.json", "terrain.max_height"],
+        ),
+        (
+            vec!["--terrain", far.as_str()],
+            &["far.json", "positions[0].start"],
+        ),
+        (on_file("rle.bmp"), &["rle.bmp", "compression"]),
+        (on_file("offset.bmp"), &["offset.bmp", "offset"]),
+    ];
+    for (args, named) in cases {
+        let e = fails(&mut plan(&d, &args));
+        for n in named {
+            assert!(e.contains(n), "{args:?}: {n} not in {e}");
+        }
+        assert!(!e.contains("poses") && !e.contains("NaN"), "{args:?}: {e}");
+    }
+}
+
+#[test]
+fn collect_names_a_missing_file_as_missing_not_as_a_test_world() {
+    let d = TempDir::new("bad_cli-collect_missing");
+    let e = fails(
+        bin()
+            .args([
+                "collect",
+                "--terrain",
+                "missing.npy",
+                "--minutes",
+                "0.1",
+                "--out",
+            ])
+            .arg(d.join("data")),
+    );
+    assert!(e.contains("missing.npy") && e.contains("no file"), "{e}");
+    assert!(!e.contains("test world"), "{e}");
+    // A test world is refused by name and by content, and allowed with the flag.
+    let e = fails(
+        bin()
+            .args([
+                "collect",
+                "--terrain",
+                "world7",
+                "--minutes",
+                "0.1",
+                "--out",
+            ])
+            .arg(d.join("data")),
+    );
+    assert!(e.contains("--allow-test-worlds"), "{e}");
+    let renamed = d.join("renamed.bmp");
+    std::fs::copy(common::repo("terrain/verti_bench/13.bmp"), &renamed).unwrap();
+    let e = fails(
+        bin()
+            .args(["collect", "--minutes", "0.1", "--terrain"])
+            .arg(&renamed)
+            .arg("--out")
+            .arg(d.join("data")),
+    );
+    assert!(e.contains("world13"), "{e}");
+}

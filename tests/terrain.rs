@@ -697,15 +697,20 @@ fn bad_heightmap_fields_are_errors_naming_the_json_and_the_field() {
     // A valid image outside the JSON's folder, which must not be reached.
     GrayImage::new(6, 4).save(d.join("outside.bmp")).unwrap();
     std::fs::write(sub.join("corrupt.bmp"), b"BM this is not a bitmap").unwrap();
+    // Links inside the folder that lead out of it: to a valid image, and to a system file.
+    std::os::unix::fs::symlink(d.join("outside.bmp"), sub.join("link.bmp")).unwrap();
+    std::os::unix::fs::symlink("/etc/passwd", sub.join("passwd.bmp")).unwrap();
     let outside = d.join("outside.bmp").display().to_string();
     for (field, why) in [
         ("missing.bmp", "missing.bmp"),
         ("../outside.bmp", "leaves the JSON's folder"),
         ("sub/../../outside.bmp", "leaves the JSON's folder"),
         (outside.as_str(), "absolute path"),
-        ("corrupt.bmp", "cannot decode"),
+        ("corrupt.bmp", "not a valid PNG or BMP image"),
         ("heights.txt", "not a .bmp or .png"),
         (".", "names no file"),
+        ("link.bmp", "through a link"),
+        ("passwd.bmp", "through a link"),
     ] {
         let p = world_with_heightmap(&sub, field);
         let e = World::load(&p, 1.0).unwrap_err().to_string();
@@ -768,10 +773,12 @@ fn terrain_files_that_are_not_regular_files_are_refused() {
         assert!(e.contains(name) && e.contains("not a regular file"), "{e}");
     }
     std::fs::remove_file(d.join("world5.json")).unwrap();
+    // As a world's heightmap the link is refused before it is opened: it leads out of the
+    // JSON's folder.
     let p = world_with_heightmap(&d, "zero.png");
     let e = World::load(&p, 1.0).unwrap_err().to_string();
     assert!(
-        e.contains("`heightmap`") && e.contains("not a regular file"),
+        e.contains("`heightmap`") && e.contains("through a link"),
         "{e}"
     );
 }

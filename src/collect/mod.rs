@@ -21,6 +21,7 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
 use crate::world::terrain::training_maps::TRAINING_MAPS;
+use crate::world::terrain::verti_bench::BUILTIN_WORLDS;
 use crate::world::terrain::{
     ElevationMap, Fill, MapOptions, RockTestbed, TerrainOptions, TerrainSpec, load_map,
 };
@@ -52,9 +53,14 @@ pub enum TerrainSource {
 
 impl TerrainSource {
     /// Parses one `--terrain` entry: `rocks` (a fresh testbed per episode), `rocks:SEED`,
-    /// `maps` (the compiled-in training maps), `maps:DIR` or a heightmap file. Verti-Bench
-    /// worlds are refused: they are the test set.
-    pub fn parse(entry: &str, opts: &TerrainOptions) -> Result<TerrainSource> {
+    /// `maps` (the compiled-in training maps), `maps:DIR` or a heightmap file, or with
+    /// `test_worlds` a Verti-Bench world (built-in or `worldN.json`).
+    ///
+    /// The rule for test worlds: they are for evaluation, so data to *train* on never comes
+    /// from them. Unless `test_worlds` says the data is for evaluation (`collect
+    /// --allow-test-worlds`), a Verti-Bench world is refused, and so is a heightmap file or a
+    /// map of a `maps:` folder whose bytes are a test world's heightmap, whatever it is called.
+    pub fn parse(entry: &str, opts: &TerrainOptions, test_worlds: bool) -> Result<TerrainSource> {
         if entry == "rocks" {
             return Ok(TerrainSource::RandomRocks);
         }
@@ -62,25 +68,41 @@ impl TerrainSource {
             return Ok(TerrainSource::BuiltinMaps);
         }
         if let Some(dir) = entry.strip_prefix("maps:") {
-            return maps_in(Path::new(dir)).map(TerrainSource::Maps);
-        }
-        match TerrainSpec::parse(entry)? {
-            spec @ (TerrainSpec::Rocks(_) | TerrainSpec::Heightmap(_)) => {
-                let t = spec.load(opts)?;
-                Ok(TerrainSource::Fixed {
-                    id: t.id,
-                    map: Arc::new(t.map),
-                })
+            let files = maps_in(Path::new(dir))?;
+            if !test_worlds {
+                for f in &files {
+                    refuse_test_world(entry, f)?;
+                }
             }
-            TerrainSpec::Builtin(_) | TerrainSpec::World(_) => Err(Error::input(
-                "--terrain",
-                format!(
-                    "`{entry}` is a Verti-Bench test world (or not a file): those are for \
-                     evaluation only; collect on `rocks`, `rocks:SEED`, `maps`, `maps:DIR` or a \
-                     heightmap file"
-                ),
-            )),
+            return Ok(TerrainSource::Maps(files));
         }
+        let spec = TerrainSpec::parse(entry)?;
+        match &spec {
+            TerrainSpec::Heightmap(path) if !test_worlds => refuse_test_world(entry, path)?,
+            TerrainSpec::Builtin(name)
+                if !BUILTIN_WORLDS
+                    .iter()
+                    .any(|w| w == name || w.strip_prefix("world") == Some(name)) =>
+            {
+                return Err(Error::input(
+                    "--terrain",
+                    format!(
+                        "`{entry}` is no file, no `rocks`/`maps` source and no built-in world \
+                         ({})",
+                        BUILTIN_WORLDS.join(", ")
+                    ),
+                ));
+            }
+            TerrainSpec::Builtin(_) | TerrainSpec::World(_) if !test_worlds => {
+                return Err(test_world_refused(entry, "it is a Verti-Bench test world"));
+            }
+            _ => {}
+        }
+        let t = spec.load(opts)?;
+        Ok(TerrainSource::Fixed {
+            id: t.id,
+            map: Arc::new(t.map),
+        })
     }
 
     /// The map episode `rng` draws from this source, with its identifier.
@@ -130,6 +152,33 @@ fn training_map_options(rng: &mut ChaCha8Rng) -> MapOptions {
         fill: Fill::Min,
         height_scale: rng.random_range(0.1..0.8),
         height_offset: 0.0,
+    }
+}
+
+/// The error for a test world in training data (`why` it is one).
+fn test_world_refused(entry: &str, why: &str) -> Error {
+    Error::input(
+        "--terrain",
+        format!(
+            "`{entry}`: {why}; test worlds are for evaluation, so training data never comes \
+             from them (collect on `rocks`, `rocks:SEED`, `maps`, `maps:DIR` or a heightmap \
+             file, or pass --allow-test-worlds to collect evaluation data on it)"
+        ),
+    )
+}
+
+/// Errors when the image `file` of `entry` is a test world's heightmap (byte for byte).
+fn refuse_test_world(entry: &str, file: &Path) -> Result<()> {
+    let bytes = crate::files::read_regular(file, crate::world::terrain::load::MAX_MAP_FILE_BYTES)?;
+    match crate::world::terrain::verti_bench::test_world_of(&bytes) {
+        Some(world) => Err(test_world_refused(
+            entry,
+            &format!(
+                "{} is the heightmap of the test world {world}",
+                file.display()
+            ),
+        )),
+        None => Ok(()),
     }
 }
 
@@ -531,24 +580,48 @@ mod tests {
     }
 
     #[test]
-    fn test_worlds_and_bad_entries_are_refused_by_name() {
+    fn test_worlds_are_refused_by_content_unless_allowed_and_bad_entries_are_named() {
         let o = TerrainOptions {
             scale: 1.0 / 32.0,
             resolution: 0.02,
             seed: 0,
             rock_height: crate::world::terrain::DEFAULT_ROCK_HEIGHT,
         };
-        let e = TerrainSource::parse("world7", &o).unwrap_err();
-        assert!(e.to_string().contains("test world"), "{e}");
-        let e = TerrainSource::parse("maps:/nonexistent/dir", &o).unwrap_err();
-        assert!(e.to_string().contains("maps:/nonexistent/dir"), "{e}");
+        let e = TerrainSource::parse("world7", &o, false).unwrap_err();
+        assert!(e.to_string().contains("--allow-test-worlds"), "{e}");
         assert!(matches!(
-            TerrainSource::parse("rocks:4", &o).unwrap(),
+            TerrainSource::parse("world7", &o, true).unwrap(),
+            TerrainSource::Fixed { .. }
+        ));
+        let e = TerrainSource::parse("maps:/nonexistent/dir", &o, false).unwrap_err();
+        assert!(e.to_string().contains("maps:/nonexistent/dir"), "{e}");
+        let e = TerrainSource::parse("missing.npy", &o, false).unwrap_err();
+        assert!(
+            e.to_string().contains("no file") && !e.to_string().contains("test world"),
+            "{e}"
+        );
+        assert!(matches!(
+            TerrainSource::parse("rocks:4", &o, false).unwrap(),
             TerrainSource::Fixed { .. }
         ));
         assert!(matches!(
-            TerrainSource::parse("maps", &o).unwrap(),
+            TerrainSource::parse("maps", &o, false).unwrap(),
             TerrainSource::BuiltinMaps
+        ));
+        // The test worlds' own folder: its BMPs are recognised by their bytes.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("terrain/verti_bench");
+        let entry = format!("maps:{}", dir.display());
+        let e = TerrainSource::parse(&entry, &o, false).unwrap_err();
+        assert!(e.to_string().contains("heightmap of the test world"), "{e}");
+        let copy =
+            std::env::temp_dir().join(format!("vertiformer-renamed-{}.bmp", std::process::id()));
+        std::fs::copy(dir.join("7.bmp"), &copy).unwrap();
+        let e = TerrainSource::parse(copy.to_str().unwrap(), &o, false).unwrap_err();
+        std::fs::remove_file(&copy).unwrap();
+        assert!(e.to_string().contains("world7"), "{e}");
+        assert!(matches!(
+            TerrainSource::parse(&entry, &o, true).unwrap(),
+            TerrainSource::Maps(_)
         ));
         let bad = CollectOptions {
             seconds: 0.0,

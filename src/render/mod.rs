@@ -210,6 +210,8 @@ fn robust_range(map: &ElevationMap) -> (f32, f32) {
 /// squared) is far more than any screen or print shows; a larger request is a typo that would
 /// take gigabytes and minutes to draw.
 pub const MAX_PICTURE_SIDE: u32 = 16384;
+/// The narrowest picture drawn (px); a narrower width is refused, not widened.
+pub const MIN_PICTURE_WIDTH: u32 = 16;
 
 /// Where the map and the panel lie in a picture.
 struct Frame {
@@ -229,7 +231,12 @@ impl Frame {
         let [bx0, by0, bx1, by1] = map.bounds();
         let margin = 0.08 * (bx1 - bx0).max(by1 - by0);
         let (x0, y0, x1, y1) = (bx0 - margin, by0 - margin, bx1 + margin, by1 + margin);
-        let width = width.max(16);
+        if width < MIN_PICTURE_WIDTH {
+            return Err(Error::input(
+                "width",
+                format!("{width} px is narrower than the {MIN_PICTURE_WIDTH} px a picture needs"),
+            ));
+        }
         let px_per_m = width as f32 / (x1 - x0);
         let map_height = ((y1 - y0) * px_per_m).round().max(1.0);
         let height = map_height + panel::height(map, width, px_per_m) as f32;

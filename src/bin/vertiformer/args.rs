@@ -14,7 +14,7 @@ pub struct MppiTuning {
     #[arg(long, default_value_t = MppiParams::default().lambda, value_parser = non_negative)]
     lambda: f32,
     /// Lowest commanded speed MPPI samples (m/s; negative allows reversing).
-    #[arg(long, default_value_t = MppiParams::default().u_min[0], allow_hyphen_values = true, value_parser = finite)]
+    #[arg(long, default_value_t = MppiParams::default().u_min[0], allow_hyphen_values = true, value_parser = min_speed)]
     min_speed: f32,
 }
 
@@ -26,6 +26,17 @@ impl MppiTuning {
             u_min: [self.min_speed, params.u_min[1]],
             ..params
         }
+    }
+}
+
+/// A speed floor below MPPI's top speed (`u_max[0]`, 1 m/s).
+fn min_speed(s: &str) -> Result<f32, String> {
+    let v = finite(s)?;
+    let top = MppiParams::default().u_max[0];
+    if v < top {
+        Ok(v)
+    } else {
+        Err(format!("{v} m/s is not below the top speed of {top} m/s"))
     }
 }
 
@@ -72,6 +83,19 @@ pub fn positive(s: &str) -> Result<f32, String> {
         Ok(v)
     } else {
         Err(format!("{v} is not positive"))
+    }
+}
+
+/// The tallest rock a testbed may have (m): ten times the crawler's length; taller is a typo.
+pub const MAX_ROCK_HEIGHT: f32 = 10.0;
+
+/// A rock height: positive and at most [`MAX_ROCK_HEIGHT`].
+pub fn rock_height(s: &str) -> Result<f32, String> {
+    let v = positive(s)?;
+    if v <= MAX_ROCK_HEIGHT {
+        Ok(v)
+    } else {
+        Err(format!("{v} m is taller than {MAX_ROCK_HEIGHT} m"))
     }
 }
 

@@ -18,7 +18,7 @@ pub struct BenchArgs {
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Candidates per forward.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, allow_hyphen_values = true)]
     batch: usize,
     /// Task.
     #[arg(long, value_parser = args::named::<Task>(), default_value_t = Task::Fkd)]
@@ -27,20 +27,20 @@ pub struct BenchArgs {
     #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
     backend: Backend,
     /// Timed iterations (after warm-up).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, allow_hyphen_values = true)]
     iters: usize,
     /// Untimed warm-up iterations.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, allow_hyphen_values = true)]
     warmup: usize,
     /// Time the decoder only, against one context encoded for batch 1 and shared by all
     /// candidates (what a planner does in its first chunk).
     #[arg(long)]
     shared_context: bool,
     /// Attention heads override.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     heads: Option<usize>,
     /// Random seed of the inputs.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
     seed: u64,
     /// Print one JSON object instead of text.
     #[arg(long)]

@@ -22,17 +22,22 @@ pub struct CollectArgs {
     /// Terrains, comma-separated or repeated; each episode picks one: `rocks` (a fresh seeded
     /// testbed per episode), `rocks:SEED`, `maps` (the 64 Verti-Bench training maps compiled
     /// in), `maps:DIR` (a folder of Verti-Bench training BMPs), a heightmap file. Verti-Bench
-    /// test worlds are refused. Default: the compiled-in training maps and rocks.
+    /// test worlds are refused (see --allow-test-worlds). Default: the compiled-in training maps
+    /// and rocks.
     #[arg(long, default_value = DEFAULT_TERRAINS, value_delimiter = ',', action = ArgAction::Append)]
     terrain: Vec<String>,
+    /// Collect on Verti-Bench test worlds too (built-in names, `worldN.json`, their heightmaps
+    /// in files or `maps:` folders): for evaluation data only, never to train on.
+    #[arg(long)]
+    allow_test_worlds: bool,
     /// Simulated minutes to collect in all.
     #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
     minutes: f32,
     /// Seed of every draw (terrain, start, policy).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
     seed: u64,
     /// Patch side S (the model's patch_size).
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, allow_hyphen_values = true)]
     patch_size: usize,
     /// Output folder (created; refused if it already holds a dataset).
     #[arg(long)]
@@ -71,7 +76,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
     let sources = a
         .terrain
         .iter()
-        .map(|s| TerrainSource::parse(s.trim(), &terrain_opts))
+        .map(|s| TerrainSource::parse(s.trim(), &terrain_opts, a.allow_test_worlds))
         .collect::<Result<Vec<_>>>()?;
     check_out(a)?;
     let opts = CollectOptions {
@@ -98,6 +103,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
         "minutes": a.minutes,
         "terrain": a.terrain.join(","),
         "patch_size": a.patch_size,
+        "allow_test_worlds": a.allow_test_worlds,
         "version": env!("CARGO_PKG_VERSION"),
     });
     let files = set.write(&a.out, &[("vertiformer.collect", meta.to_string())])?;

@@ -34,7 +34,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = DEFAULT_SCALE, value_parser = args::positive)]
     scale: f32,
     /// Tallest rock of the `rocks:SEED` testbeds (m).
-    #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::positive)]
+    #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::rock_height)]
     rock_height: f32,
     /// Controllers, comma-separated or repeated: fkd, ikd, bc, mppi-kinematic, pursuit.
     #[arg(
@@ -45,10 +45,10 @@ pub struct EvalArgs {
     )]
     controllers: Vec<String>,
     /// Start/goal pairs per terrain (a rock testbed has one).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, allow_hyphen_values = true)]
     trials: usize,
     /// Seed of the MPPI noise (each trial adds its index).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
     seed: u64,
     /// Checkpoint for the model controllers. Default: the bundled trained small model.
     #[arg(long)]
@@ -57,7 +57,7 @@ pub struct EvalArgs {
     #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
     backend: Backend,
     /// MPPI candidates K.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, allow_hyphen_values = true)]
     samples: usize,
     /// MPPI's temperature and speed floor.
     #[command(flatten)]

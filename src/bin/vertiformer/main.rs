@@ -44,7 +44,7 @@ enum Command {
         #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
         backend: Backend,
         /// Attention heads (overrides the checkpoint's metadata; default 8 without metadata).
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         heads: Option<usize>,
     },
     /// Print a checkpoint's configuration, parameter count and which tensors were used.
@@ -53,7 +53,7 @@ enum Command {
         #[arg(long)]
         weights: Option<PathBuf>,
         /// Attention heads override.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true)]
         heads: Option<usize>,
         /// Also report which device this backend would run on.
         #[arg(long, value_parser = args::named::<Backend>())]
@@ -66,7 +66,7 @@ enum Command {
         #[arg(long, value_parser = args::named::<Preset>(), default_value_t = Preset::Paper)]
         preset: Preset,
         /// Random seed.
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
         seed: u64,
         /// Output file.
         #[arg(long)]

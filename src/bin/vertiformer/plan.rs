@@ -155,10 +155,10 @@ pub struct PlanArgs {
     #[arg(long, value_parser = args::named::<Residency>(), default_value_t = Residency::Auto)]
     residency: Residency,
     /// MPPI candidates K.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, allow_hyphen_values = true)]
     samples: usize,
     /// Horizon N in model steps (a multiple of P, at most 180).
-    #[arg(long, default_value_t = 18)]
+    #[arg(long, default_value_t = 18, allow_hyphen_values = true)]
     horizon: usize,
     /// What moves the robot: `sim` (the rigid-body simulator: each cycle's first control runs
     /// for one 1/3 s step and the next cycle plans from the simulated state) or `model` (the
@@ -166,16 +166,16 @@ pub struct PlanArgs {
     #[arg(long, value_enum, default_value = "sim")]
     dynamics: DynamicsArg,
     /// Planning cycles (stops early at an event; at most 3600).
-    #[arg(long, default_value_t = 180, value_parser = cycles)]
+    #[arg(long, default_value_t = 180, value_parser = cycles, allow_hyphen_values = true)]
     cycles: usize,
     /// MPPI's temperature and speed floor.
     #[command(flatten)]
     tuning: args::MppiTuning,
     /// Tallest rock of a `rocks` testbed (m).
-    #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::positive)]
+    #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::rock_height)]
     rock_height: f32,
     /// Seed of the MPPI noise (and of `rocks` without its own).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
     seed: u64,
     /// Distance to the goal that counts as arrived (m).
     #[arg(long, default_value_t = 0.15, value_parser = args::positive, allow_hyphen_values = true)]
@@ -184,7 +184,7 @@ pub struct PlanArgs {
     #[arg(long, default_value = "plan.png")]
     out: PathBuf,
     /// Picture width in pixels.
-    #[arg(long, default_value_t = 900)]
+    #[arg(long, default_value_t = 900, allow_hyphen_values = true)]
     width: u32,
     /// One JSON object per cycle on stdout instead of text.
     #[arg(long)]
@@ -198,7 +198,7 @@ pub struct PlanArgs {
     #[arg(long, value_parser = args::nonzero_floats::<6>, allow_hyphen_values = true)]
     pose_scale: Option<[f32; 6]>,
     /// Attention heads override.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     heads: Option<usize>,
 }
 
@@ -208,6 +208,9 @@ const MAX_CYCLES: usize = 3600;
 
 fn cycles(s: &str) -> std::result::Result<usize, String> {
     let n: usize = s.parse().map_err(|e| format!("`{s}`: {e}"))?;
+    if n == 0 {
+        return Err("0 cycles plan nothing: give at least 1".into());
+    }
     if n <= MAX_CYCLES {
         Ok(n)
     } else {

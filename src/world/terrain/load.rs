@@ -195,6 +195,38 @@ pub fn load_image(path: &Path, opts: &MapOptions) -> Result<ElevationMap> {
     build_map(&what, shape, values, opts)
 }
 
+/// What the BMP decoder does not check itself: the pixel data must start after the headers
+/// and inside the file, and the bitmap must be uncompressed (BI_RGB or BI_BITFIELDS), as
+/// Verti-Bench's are; an RLE flag on raw data decoded into a plausible-looking map.
+fn check_bmp_header(bytes: &[u8]) -> std::result::Result<(), String> {
+    let u32_at = |i: usize| {
+        bytes
+            .get(i..i + 4)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")))
+    };
+    let (Some(offset), Some(dib)) = (u32_at(10), u32_at(14)) else {
+        return Err("truncated BMP header".into());
+    };
+    let headers = 14u64 + u64::from(dib);
+    if u64::from(offset) < headers || u64::from(offset) > bytes.len() as u64 {
+        return Err(format!(
+            "BMP pixel data offset {offset} is not between the end of the headers ({headers}) \
+             and the end of the {}-byte file",
+            bytes.len()
+        ));
+    }
+    if dib >= 40 {
+        let compression = u32_at(30).ok_or("truncated BMP header")?;
+        if !matches!(compression, 0 | 3) {
+            return Err(format!(
+                "BMP compression {compression} (RLE or embedded JPEG/PNG): only uncompressed \
+                 bitmaps are read; save it uncompressed"
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Decodes a grayscale image into `[rows, cols]` and row-major values in `[0, 1]`, map row 0
 /// being the image's bottom row. `what` names the image in errors.
 pub(crate) fn decode_gray(
@@ -205,6 +237,9 @@ pub(crate) fn decode_gray(
     let bad = |e: image::ImageError| {
         Error::format(IMAGE, what, format!("cannot decode it as {format:?}: {e}"))
     };
+    if format == ImageFormat::Bmp {
+        check_bmp_header(bytes).map_err(|why| Error::format(IMAGE, what, why))?;
+    }
     let reader = || ImageReader::with_format(std::io::Cursor::new(bytes), format);
     // The header's dimensions first: a small file can claim billions of pixels.
     let (w, h) = reader().into_dimensions().map_err(bad)?;

@@ -36,6 +36,14 @@ impl std::str::FromStr for Fill {
     }
 }
 
+/// The farthest a map reaches from the world origin (m): 100 km, where f32 still resolves a
+/// centimetre; farther, poses and patches lose the precision a planner needs.
+pub const MAX_COORDINATE: f32 = 1e5;
+/// The largest |height| a map holds (m): 10 km, above any terrain a wheeled robot drives.
+pub const MAX_HEIGHT: f32 = 1e4;
+/// The coarsest cell (m): 1 km.
+pub const MAX_RESOLUTION: f32 = 1e3;
+
 /// A regular elevation grid in the world frame (x forward/east, y left/north, z up; metres).
 ///
 /// Cell `(r, c)` (row `r`, column `c`) holds `heights[r * cols + c]` and its centre lies at
@@ -72,8 +80,20 @@ impl ElevationMap {
                 format!("{resolution} m/cell is not positive"),
             ));
         }
-        if !origin.iter().all(|v| v.is_finite()) {
-            return Err(Error::input("origin", format!("{origin:?} is not finite")));
+        if resolution > MAX_RESOLUTION {
+            return Err(Error::input(
+                "resolution",
+                format!("{resolution} m/cell is more than {MAX_RESOLUTION}"),
+            ));
+        }
+        if !origin
+            .iter()
+            .all(|v| v.is_finite() && v.abs() <= MAX_COORDINATE)
+        {
+            return Err(Error::input(
+                "origin",
+                format!("{origin:?} is not within ±{MAX_COORDINATE} m"),
+            ));
         }
         if rows < 2 || cols < 2 {
             return Err(Error::input(
@@ -94,8 +114,32 @@ impl ElevationMap {
                 value: heights[i],
             });
         }
+        if let Some(i) = heights.iter().position(|h| h.abs() > MAX_HEIGHT) {
+            return Err(Error::input(
+                "heights",
+                format!(
+                    "cell ({}, {}) is {} m high: more than the ±{MAX_HEIGHT} m a map holds",
+                    i / cols,
+                    i % cols,
+                    heights[i]
+                ),
+            ));
+        }
+        let far = [
+            origin[0] + resolution * (cols - 1) as f32,
+            origin[1] + resolution * (rows - 1) as f32,
+        ];
+        if !far.iter().all(|v| v.abs() <= MAX_COORDINATE) {
+            return Err(Error::input(
+                "resolution",
+                format!(
+                    "{rows}×{cols} cells of {resolution} m from {origin:?} reach {far:?}: beyond \
+                     ±{MAX_COORDINATE} m"
+                ),
+            ));
+        }
         if let Fill::Value(v) = fill
-            && !v.is_finite()
+            && !(v.is_finite() && v.abs() <= MAX_HEIGHT)
         {
             return Err(Error::input("fill", format!("height {v} is not finite")));
         }

@@ -10,7 +10,7 @@ pub mod training_maps;
 pub mod verti_bench;
 
 pub use load::{MapOptions, load_map, save_safetensors};
-pub use map::{ElevationMap, Fill};
+pub use map::{ElevationMap, Fill, MAX_COORDINATE, MAX_HEIGHT};
 pub use rocks::RockTestbed;
 pub use spec::{DEFAULT_ROCK_HEIGHT, PAIR_MARGIN, Terrain, TerrainOptions, TerrainSpec};
 pub use verti_bench::{DEFAULT_SCALE, DEFAULT_WORLD, Difficulty, World};

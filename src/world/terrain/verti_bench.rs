@@ -17,7 +17,7 @@ use serde::Deserialize;
 use crate::error::{Error, Result};
 use crate::files::read_regular;
 use crate::world::terrain::load::{MAX_MAP_FILE_BYTES, MapOptions, build_map, decode_gray};
-use crate::world::terrain::map::{ElevationMap, Fill};
+use crate::world::terrain::map::{ElevationMap, Fill, MAX_COORDINATE, MAX_HEIGHT};
 
 /// The scale that brings the full-size worlds (129 m across, up to 16 m high) to the paper's
 /// testbed (about 4 m, up to 0.5 m).
@@ -54,6 +54,16 @@ macro_rules! builtin {
             )),
         }
     };
+}
+
+/// The largest scale a world is drawn at: 1000 (Verti-Bench's own is 1, the testbed's 1/32).
+pub const MAX_SCALE: f32 = 1e3;
+
+/// The name of the compiled-in test world whose heightmap image `bytes` are (byte for byte),
+/// if any: how `collect` recognises a test world that comes as a plain image or inside a
+/// folder of maps, whatever its file is called.
+pub fn test_world_of(bytes: &[u8]) -> Option<&'static str> {
+    BUILTIN.iter().find(|b| b.bmp == bytes).map(|b| b.name)
 }
 
 /// The compiled-in worlds, from low to high difficulty.
@@ -232,7 +242,9 @@ fn heightmap<'j>(
                      name, no `world` field to find its N.bmp)",
                 )
             })?;
-        return Ok((folder.join(format!("{number}.bmp")), ImageFormat::Bmp, None));
+        let path = folder.join(format!("{number}.bmp"));
+        inside(folder, &path).map_err(|why| Error::input(what, why))?;
+        return Ok((path, ImageFormat::Bmp, None));
     };
     let bad = |why: &str| Error::input(what, format!("field `heightmap` = `{field}`: {why}"));
     let rel = Path::new(field);
@@ -266,7 +278,25 @@ fn heightmap<'j>(
         Some("png") => ImageFormat::Png,
         _ => return Err(bad("is not a .bmp or .png image")),
     };
-    Ok((folder.join(rel), format, Some(field)))
+    let path = folder.join(rel);
+    inside(folder, &path).map_err(|why| bad(&why))?;
+    Ok((path, format, Some(field)))
+}
+
+/// Errors when `path`, resolved through its links, lies outside the resolved `folder`: a lexical
+/// check of the name is not enough, a link inside the folder may point anywhere. A path that
+/// does not resolve (a missing file) passes here and fails where it is read.
+fn inside(folder: &Path, path: &Path) -> std::result::Result<(), String> {
+    match (std::fs::canonicalize(path), std::fs::canonicalize(folder)) {
+        (Ok(real), Ok(real_folder)) if !real.starts_with(&real_folder) => Err(format!(
+            "{} resolves to {} through a link, outside the JSON's folder {}: the heightmap \
+             must lie in it",
+            path.display(),
+            real.display(),
+            real_folder.display()
+        )),
+        _ => Ok(()),
+    }
 }
 
 fn parse_json(bytes: &[u8], what: &str) -> Result<WorldJson> {
@@ -283,8 +313,11 @@ fn build(
     what: &str,
     scale: f32,
 ) -> Result<World> {
-    if !(scale.is_finite() && scale > 0.0) {
-        return Err(Error::input("scale", format!("{scale} is not positive")));
+    if !(scale.is_finite() && scale > 0.0 && scale <= MAX_SCALE) {
+        return Err(Error::input(
+            "scale",
+            format!("{scale} is not a scale in (0, {MAX_SCALE}]"),
+        ));
     }
     let t = &json.terrain;
     for (field, v) in [("terrain.length", t.length), ("terrain.width", t.width)] {
@@ -307,8 +340,40 @@ fn build(
     if json.positions.is_empty() {
         return Err(Error::input(what, "`positions` holds no start/goal pair"));
     }
-    let ([rows, cols], gray) = decode_gray(bmp, format, bmp_what)?;
+    // Scaled, every length and height must stay within what a map holds.
     let s = f64::from(scale);
+    let limits = [
+        ("terrain.length", t.length, MAX_COORDINATE),
+        ("terrain.width", t.width, MAX_COORDINATE),
+        ("terrain.min_height", t.min_height, MAX_HEIGHT),
+        ("terrain.max_height", t.max_height, MAX_HEIGHT),
+    ];
+    for (field, v, limit) in limits {
+        if (v * s).abs() > f64::from(limit) {
+            return Err(Error::input(
+                what,
+                format!(
+                    "`{field}` = {v} is {} m at scale {scale}: beyond ±{limit} m",
+                    v * s
+                ),
+            ));
+        }
+    }
+    for (i, p) in json.positions.iter().enumerate() {
+        for (end, v) in [("start", p.start), ("goal", p.goal)] {
+            let (x, y) = (v[0] * s, v[1] * s);
+            if !(x.abs() <= t.length * s && y.abs() <= t.width * s) {
+                return Err(Error::input(
+                    what,
+                    format!(
+                        "`positions[{i}].{end}` = ({}, {}) lies off the terrain (±{} × ±{})",
+                        v[0], v[1], t.length, t.width
+                    ),
+                ));
+            }
+        }
+    }
+    let ([rows, cols], gray) = decode_gray(bmp, format, bmp_what)?;
     let (dx, dy) = (2.0 * t.length / cols as f64, 2.0 * t.width / rows as f64);
     if (dx - dy).abs() > 1e-6 * dx {
         return Err(Error::input(

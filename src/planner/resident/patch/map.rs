@@ -3,6 +3,7 @@
 
 use crate::error::{Error, Result};
 use crate::gpu::context::{Gpu, backend_error};
+use crate::world::terrain::MAX_HEIGHT;
 use crate::world::{ElevationMap, Fill};
 
 /// What an unknown (NaN) cell is uploaded as: WGSL may assume there is no NaN, so the shader
@@ -26,9 +27,13 @@ pub struct GpuMap {
     pub(super) fill: Option<f32>,
 }
 
+// Every height a map holds reads as known on the device.
+const _: () = assert!(-MAX_HEIGHT > UNKNOWN_BELOW);
+
 impl GpuMap {
-    /// Uploads `map` after checking that its heights fit one storage binding of the device and
-    /// lie above the unknown sentinel.
+    /// Uploads `map` after checking that its heights fit one storage binding of the device
+    /// (every known height lies above the unknown sentinel: a map holds at most
+    /// ±[`MAX_HEIGHT`] m).
     pub fn new(gpu: &Gpu, map: &ElevationMap) -> Result<GpuMap> {
         let bytes = 4 * map.heights().len() as u64;
         let limit = max_binding(gpu);
@@ -48,17 +53,6 @@ impl GpuMap {
                 "too many rows or columns for the GPU",
             ));
         };
-        if let Some(i) = map.heights().iter().position(|&h| h < UNKNOWN_BELOW) {
-            return Err(Error::input(
-                "heights",
-                format!(
-                    "cell [{}, {}] holds {}, below the GPU's unknown marker {UNKNOWN_BELOW:e}",
-                    i / map.cols(),
-                    i % map.cols(),
-                    map.heights()[i]
-                ),
-            ));
-        }
         let data: Vec<f32> = map
             .heights()
             .iter()

@@ -405,7 +405,4 @@ fn bad_cuts_are_refused() {
     bad[2].x = f32::NAN;
     let e = kernel.cut(&gpu, &gmap, &bad, &spec).unwrap_err();
     assert!(e.to_string().contains("poses"), "{e}");
-    let deep = ElevationMap::new(1.0, [0.0; 2], 2, 2, vec![0.0, -1e31, 0.0, 0.0], Fill::Min);
-    let e = GpuMap::new(&gpu, &deep.unwrap()).unwrap_err();
-    assert!(e.to_string().contains("heights"), "{e}");
 }
