@@ -212,7 +212,8 @@ fn metadata_contradicting_shapes_is_an_error() {
         matches!(&e, Error::Config { field, .. } if field == "dim_feedforward"),
         "{e:?}"
     );
-    message(&e);
+    // The message names the tensor whose shape disagrees.
+    assert!(message(&e).contains("layers.0.linear1.weight"), "{e}");
 }
 
 #[test]

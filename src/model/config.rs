@@ -249,22 +249,58 @@ impl ConfigMetadata {
 
     /// Checks that every field present agrees with the configuration derived from shapes.
     pub fn check_against(&self, cfg: &ModelConfig) -> Result<()> {
+        // Each field, the metadata's value, the shapes' value and the tensor that gives it.
         let pairs = [
-            ("d_model", self.d_model, cfg.d_model),
-            ("dim_feedforward", self.dim_feedforward, cfg.dim_feedforward),
-            ("encoder_layers", self.encoder_layers, cfg.encoder_layers),
-            ("decoder_layers", self.decoder_layers, cfg.decoder_layers),
-            ("history_len", self.history_len, cfg.history_len),
-            ("pred_len", self.pred_len, cfg.pred_len),
-            ("patch_size", self.patch_size, cfg.patch_size),
+            (
+                "d_model",
+                self.d_model,
+                cfg.d_model,
+                "encoder.ctx_token [1, P, D]",
+            ),
+            (
+                "dim_feedforward",
+                self.dim_feedforward,
+                cfg.dim_feedforward,
+                "encoder.transformer_encoder.layers.0.linear1.weight [F, D]",
+            ),
+            (
+                "encoder_layers",
+                self.encoder_layers,
+                cfg.encoder_layers,
+                "the encoder.transformer_encoder.layers.N tensors",
+            ),
+            (
+                "decoder_layers",
+                self.decoder_layers,
+                cfg.decoder_layers,
+                "the transformer_decoder.layers.N tensors",
+            ),
+            (
+                "history_len",
+                self.history_len,
+                cfg.history_len,
+                "encoder.pos.pe [1, P+T, D]",
+            ),
+            (
+                "pred_len",
+                self.pred_len,
+                cfg.pred_len,
+                "encoder.ctx_token [1, P, D]",
+            ),
+            (
+                "patch_size",
+                self.patch_size,
+                cfg.patch_size,
+                "encoder.img_encoder.weight [D/2, S²]",
+            ),
         ];
-        for (field, meta, shape) in pairs {
+        for (field, meta, shape, tensor) in pairs {
             if let Some(m) = meta
                 && m != shape
             {
                 return Err(Error::config(
                     field,
-                    format!("{CONFIG_KEY} says {m} but the tensor shapes give {shape}"),
+                    format!("{CONFIG_KEY} says {m} but {tensor} gives {shape}"),
                 ));
             }
         }
