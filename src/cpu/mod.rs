@@ -1,14 +1,17 @@
 //! The CPU path: plain Rust over a tuned GEMM. It is the fallback when no GPU adapter exists
-//! and the oracle the GPU path is tested against.
-
+//! and the oracle the GPU path is tested against. Its kernels run with the instruction-set
+//! family the CPU reports ([`isa`]).
 //!
 //! Only the model ([`CpuModel`], [`Context`], [`Trace`]) is public. The GEMM (`gemm`) and the
 //! row-wise operations (`ops`: norms, exact GELU and erf, attention) are the crate's: the GPU
 //! kernels are tested against them, and the benches reach the GEMM and GELU through the hidden
 //! `bench_support` module.
 
+#[macro_use]
+pub mod isa;
 mod forward;
 pub(crate) mod gemm;
 pub(crate) mod ops;
 
 pub use forward::{Context, CpuModel, Trace};
+pub use isa::Isa;

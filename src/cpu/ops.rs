@@ -152,35 +152,66 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
 /// In-place RMSNorm over rows of `norm.weight.len()` values, row starts `stride` apart.
 pub(crate) fn rms_norm(x: &mut [f32], stride: usize, norm: &Norm) {
     let w = &norm.weight;
-    rows_mut(x, stride, w.len(), |row| {
-        let ms = dot(row, row) / row.len() as f32;
-        let inv = 1.0 / (ms + RMS_EPS).sqrt();
-        row.iter_mut().zip(w).for_each(|(v, g)| *v = *v * inv * g);
-    });
+    rows_mut(x, stride, w.len(), |row| rms_row(row, w));
 }
+
+/// One row of [`rms_norm`].
+#[inline(always)]
+fn rms_row_generic(row: &mut [f32], w: &[f32]) {
+    let ms = dot(row, row) / row.len() as f32;
+    let inv = 1.0 / (ms + RMS_EPS).sqrt();
+    row.iter_mut().zip(w).for_each(|(v, g)| *v = *v * inv * g);
+}
+
+crate::cpu::isa::isa_dispatch!(
+    /// [`rms_row_generic`] for the CPU's family.
+    fn rms_row(row: &mut [f32], w: &[f32]) => rms_row_generic
+);
+
+/// One row of [`layer_norm`]: `o = (x − mean)/sqrt(var + ε)·w (+ b)`.
+#[inline(always)]
+fn layer_row_generic(xr: &[f32], o: &mut [f32], w: &[f32], b: Option<&[f32]>) {
+    let n = w.len() as f32;
+    let mean = reduce2(xr, xr, |v, _| v) / n;
+    let var = reduce2(xr, xr, |v, _| (v - mean) * (v - mean)) / n;
+    let inv = 1.0 / (var + LN_EPS).sqrt();
+    match b {
+        Some(b) => {
+            for (((o, v), g), bi) in o.iter_mut().zip(xr).zip(w).zip(b) {
+                *o = (v - mean) * inv * g + bi;
+            }
+        }
+        None => {
+            for ((o, v), g) in o.iter_mut().zip(xr).zip(w) {
+                *o = (v - mean) * inv * g;
+            }
+        }
+    }
+}
+
+crate::cpu::isa::isa_dispatch!(
+    /// [`layer_row_generic`] for the CPU's family.
+    fn layer_row(xr: &[f32], o: &mut [f32], w: &[f32], b: Option<&[f32]>) => layer_row_generic
+);
+
+/// [`gelu`] of the first `n` values of each of `m` rows `ldy` apart.
+#[inline(always)]
+fn gelu_rows_generic(y: &mut [f32], ldy: usize, m: usize, n: usize) {
+    for row in y.chunks_mut(ldy).take(m) {
+        row[..n].iter_mut().for_each(|v| *v = gelu(*v));
+    }
+}
+
+crate::cpu::isa::isa_dispatch!(
+    /// [`gelu_rows_generic`] for the CPU's family: the GELU epilogue of the portable GEMM.
+    pub(crate) fn gelu_rows(y: &mut [f32], ldy: usize, m: usize, n: usize) => gelu_rows_generic
+);
 
 /// `out = LayerNorm(x)` for contiguous rows of width `norm.weight.len()`.
 pub(crate) fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
     let d = norm.weight.len();
     let (w, b) = (&norm.weight, norm.bias.as_deref());
-    let row = |xr: &[f32], o: &mut [f32]| {
-        let n = d as f32;
-        let mean = reduce2(xr, xr, |v, _| v) / n;
-        let var = reduce2(xr, xr, |v, _| (v - mean) * (v - mean)) / n;
-        let inv = 1.0 / (var + LN_EPS).sqrt();
-        match b {
-            Some(b) => {
-                for (((o, v), g), bi) in o.iter_mut().zip(xr).zip(w).zip(b) {
-                    *o = (v - mean) * inv * g + bi;
-                }
-            }
-            None => {
-                for ((o, v), g) in o.iter_mut().zip(xr).zip(w) {
-                    *o = (v - mean) * inv * g;
-                }
-            }
-        }
-    };
+    let row = |xr: &[f32], o: &mut [f32]| layer_row(xr, o, w, b);
     let out = &mut out[..x.len()];
     if x.len() >= 2 * ROWS_PER_TASK * d {
         out.par_chunks_mut(ROWS_PER_TASK * d)
@@ -326,22 +357,11 @@ struct Job<'a> {
     v: Rows<'a>,
 }
 
-/// [`attention`] for one run of rows on this thread, compiled for AVX-512 where the CPU has it
-/// (the dot products and weighted sums are the attention's whole cost).
-fn attend_rows(job: Job<'_>, first_row: usize, out: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F, checked just above.
-        return unsafe { attend_rows_avx512(job, first_row, out) };
-    }
-    attend_rows_generic(job, first_row, out)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn attend_rows_avx512(job: Job<'_>, first_row: usize, out: &mut [f32]) {
-    attend_rows_generic(job, first_row, out)
-}
+crate::cpu::isa::isa_dispatch!(
+    /// [`attention`] for one run of rows on this thread, compiled for the CPU's family (the
+    /// dot products and weighted sums are the attention's whole cost).
+    fn attend_rows(job: Job<'_>, first_row: usize, out: &mut [f32]) => attend_rows_generic
+);
 
 #[inline(always)]
 fn attend_rows_generic(job: Job<'_>, first_row: usize, out: &mut [f32]) {
@@ -387,6 +407,81 @@ fn attend_rows_generic(job: Job<'_>, first_row: usize, out: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `len` values spread over ±4 with a few exact zeros, NaN-free.
+    fn values(len: usize, seed: u32) -> Vec<f32> {
+        (0..len)
+            .map(|i| {
+                let h = (i as u32).wrapping_mul(2_654_435_761).wrapping_add(seed);
+                if h.is_multiple_of(17) {
+                    0.0
+                } else {
+                    (h % 10_007) as f32 / 1250.0 - 4.0
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn dispatched_row_kernels_equal_the_portable_code_bit_for_bit() {
+        // The dispatched kernels are the portable code compiled for the CPU's family: with no
+        // contraction of separate multiplies and adds, the results must be identical on every
+        // width, tails included. (Run under VERTIFORMER_CPU_KERNELS=portable this compares the
+        // portable code with itself; CI runs both.)
+        println!("kernels: {}", crate::cpu::isa::Isa::detected());
+        for d in [1, 3, 15, 16, 17, 33, 64, 127, 128, 129, 512] {
+            let w = values(d, 1);
+            let b = values(d, 2);
+            let x = values(3 * d, 3);
+            let (mut got, mut want) = (x.clone(), x.clone());
+            for (g, r) in got.chunks_mut(d).zip(want.chunks_mut(d)) {
+                rms_row(g, &w);
+                rms_row_generic(r, &w);
+            }
+            assert_eq!(bits(&got), bits(&want), "rms d={d}");
+            for bias in [None, Some(&b[..])] {
+                let (mut got, mut want) = (vec![0.0; 3 * d], vec![0.0; 3 * d]);
+                for ((xr, g), r) in x.chunks(d).zip(got.chunks_mut(d)).zip(want.chunks_mut(d)) {
+                    layer_row(xr, g, &w, bias);
+                    layer_row_generic(xr, r, &w, bias);
+                }
+                assert_eq!(bits(&got), bits(&want), "layer d={d}");
+            }
+            let (mut got, mut want) = (x.clone(), x.clone());
+            gelu_rows(&mut got, d, 2, d - d / 3);
+            gelu_rows_generic(&mut want, d, 2, d - d / 3);
+            assert_eq!(bits(&got), bits(&want), "gelu d={d}");
+        }
+    }
+
+    #[test]
+    fn dispatched_attention_equals_the_portable_code_bit_for_bit() {
+        for (keys, d, heads, causal) in [(9, 64, 4, false), (3, 32, 8, true), (24, 128, 4, false)] {
+            let batch = 3;
+            let qkv = values(batch * keys * 3 * d, 7);
+            let rows = |offset| Rows::candidate_major(&qkv, 3 * d, offset, keys);
+            let job = Job {
+                s: AttnShape {
+                    keys,
+                    d_model: d,
+                    heads,
+                    causal,
+                },
+                layout: Layout::CandidateMajor { per: keys },
+                q: rows(0),
+                k: rows(d),
+                v: rows(2 * d),
+            };
+            let (mut got, mut want) = (vec![0.0; batch * keys * d], vec![0.0; batch * keys * d]);
+            attend_rows(job, 0, &mut got);
+            attend_rows_generic(job, 0, &mut want);
+            assert_eq!(bits(&got), bits(&want), "keys {keys} d {d}");
+        }
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
 
     #[test]
     fn gelu_matches_the_erf_definition_in_f64() {

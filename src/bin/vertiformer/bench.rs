@@ -95,9 +95,11 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     } else {
         "forward"
     };
+    let kernel = commands::kernel(&engine);
     if a.json {
         let obj = serde_json::json!({
             "backend": engine.backend().name(),
+            "kernel": kernel,
             "adapter": engine.adapter(),
             "batch": a.batch,
             "task": task.name(),
@@ -112,7 +114,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         println!("{obj}");
     } else {
         println!(
-            "{} {what}, batch {}, {} on {} ({}): median {median:.3} ms, min {min:.3} ms, \
+            "{} {what}, batch {}, {} on {} ({}, {kernel} kernels): median {median:.3} ms, min {min:.3} ms, \
              max {max:.3} ms over {} runs; {gflop:.2} GFLOP per call, {gflops:.1} GFLOP/s",
             task.name(),
             a.batch,

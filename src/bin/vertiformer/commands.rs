@@ -89,6 +89,15 @@ pub fn infer(
     Ok(())
 }
 
+/// The kernel family `engine` runs: the CPU's instruction-set family on the CPU backend
+/// (`avx512`, `avx2`, `portable`), `wgsl` on the GPU.
+pub fn kernel(engine: &Engine) -> &'static str {
+    match engine.backend() {
+        Backend::Gpu => "wgsl",
+        _ => vertiformer::cpu::Isa::detected().name(),
+    }
+}
+
 /// `vertiformer info`.
 pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backend>) -> Result<()> {
     let (w, report) = load_weights(weights, heads)?;
@@ -100,6 +109,16 @@ pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backen
             println!("  ({note})");
         }
     }
+    let features: Vec<String> = vertiformer::cpu::Isa::features()
+        .iter()
+        .map(|(f, has)| format!("{f} {}", if *has { "yes" } else { "no" }))
+        .collect();
+    println!(
+        "CPU kernels: {} (CPU features: {}; {} caps them)",
+        vertiformer::cpu::Isa::detected(),
+        features.join(", "),
+        vertiformer::cpu::isa::KERNELS_ENV
+    );
     let c = w.config;
     let heads_from = match report.heads_source {
         Some(HeadsSource::Override) => "--heads",

@@ -2,7 +2,7 @@
 //! with the bias and GELU applied around it.
 
 use super::Problem;
-use crate::cpu::ops::gelu;
+use crate::cpu::ops::gelu_rows;
 use crate::model::ops::Epilogue;
 
 /// Products below this many multiply-adds run on the calling thread.
@@ -59,8 +59,6 @@ pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
         );
     }
     if p.epilogue == Epilogue::Gelu {
-        for row in y.chunks_mut(ldy).take(m) {
-            row[..n].iter_mut().for_each(|v| *v = gelu(*v));
-        }
+        gelu_rows(y, ldy, m, n);
     }
 }

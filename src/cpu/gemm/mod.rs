@@ -1,11 +1,13 @@
 //! The CPU path's one matrix product: `Y = epilogue(X·Wᵀ + b)` with PyTorch's `[out, in]` weight
 //! layout, strided rows, and fused epilogues (store, GELU, accumulate into `Y`).
 //!
-//! Three implementations, picked per call:
-//! - on x86-64 with AVX-512F, `dot` for few rows of `X` (batch-1 inference streams each weight
-//!   row once and forms all dot products from it) or few output columns, and `packed` (a
-//!   BLIS-style packed product with a 14×32 register tile) for everything else;
-//! - everywhere else, `fallback`, a wrapper of the `gemm` crate (NEON on aarch64, AVX2, …).
+//! Four implementations, picked per call from the kernel family ([`crate::cpu::isa`]):
+//! - with AVX-512F, `dot` for few rows of `X` (batch-1 inference streams each weight row once
+//!   and forms all dot products from it) or few output columns, and `packed` (a BLIS-style
+//!   packed product with a 14×32 register tile) for everything else;
+//! - with AVX2 and FMA, `packed_avx2` (the same scheme with a 6×16 tile) for products of at
+//!   least a tile's rows and half a tile's columns, `fallback` for the rest;
+//! - everywhere else, `fallback`, a wrapper of the `gemm` crate (NEON on aarch64, …).
 
 use crate::model::ops::Epilogue;
 use crate::model::weights::Linear;
@@ -15,6 +17,8 @@ mod dot;
 mod fallback;
 #[cfg(target_arch = "x86_64")]
 mod packed;
+#[cfg(target_arch = "x86_64")]
+mod packed_avx2;
 #[cfg(test)]
 mod tests;
 
@@ -55,6 +59,13 @@ const SMALL_M: usize = 64;
 #[cfg(target_arch = "x86_64")]
 const SMALL_N: usize = 12;
 
+/// The AVX2 packed path takes products of at least one register tile of rows and half its
+/// columns; thinner ones (batch-1 tokens, the 6-wide output heads) go to the `gemm` crate.
+#[cfg(target_arch = "x86_64")]
+const AVX2_MIN_M: usize = 6;
+#[cfg(target_arch = "x86_64")]
+const AVX2_MIN_N: usize = 8;
+
 /// Which implementation computes a product; tests force each one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Path {
@@ -68,6 +79,9 @@ enum Path {
     /// AVX-512 packed product (likewise).
     #[cfg_attr(not(test), allow(dead_code))]
     Packed,
+    /// AVX2+FMA packed product (tests only force it on CPUs that have AVX2 and FMA).
+    #[cfg_attr(not(test), allow(dead_code))]
+    PackedAvx2,
 }
 
 /// The product's operands once validated; `y` rows start `ldy` apart.
@@ -141,20 +155,41 @@ fn gemm_nt_on(
         Path::Dot => dot::gemm_nt(&p, y, ldy),
         #[cfg(target_arch = "x86_64")]
         Path::Packed => packed::gemm_nt(&p, y, ldy),
+        #[cfg(target_arch = "x86_64")]
+        Path::PackedAvx2 => packed_avx2::gemm_nt(&p, y, ldy),
         _ => unreachable!("resolve returns an implementation this CPU has"),
     }
 }
 
 /// The implementation `path` stands for on this CPU and shape.
 fn resolve(path: Path, p: &Problem<'_>) -> Path {
+    // The packed products need a depth; an empty one is the bias alone.
+    if p.k == 0 {
+        match path {
+            Path::Packed => return Path::Dot,
+            Path::PackedAvx2 => return Path::Fallback,
+            _ => {}
+        }
+    }
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        return match path {
-            Path::Auto if p.x.rows <= SMALL_M || p.n <= SMALL_N || p.k == 0 => Path::Dot,
-            Path::Auto => Path::Packed,
-            Path::Packed if p.k == 0 => Path::Dot,
-            other => other,
-        };
+    match crate::cpu::isa::Isa::detected() {
+        crate::cpu::isa::Isa::Avx512 => {
+            return match path {
+                Path::Auto if p.x.rows <= SMALL_M || p.n <= SMALL_N || p.k == 0 => Path::Dot,
+                Path::Auto => Path::Packed,
+                other => other,
+            };
+        }
+        crate::cpu::isa::Isa::Avx2 => {
+            return match path {
+                Path::Auto if p.x.rows >= AVX2_MIN_M && p.n >= AVX2_MIN_N && p.k > 0 => {
+                    Path::PackedAvx2
+                }
+                Path::Auto => Path::Fallback,
+                other => other,
+            };
+        }
+        crate::cpu::isa::Isa::Portable => {}
     }
     let _ = p;
     Path::Fallback

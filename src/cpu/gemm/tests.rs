@@ -24,8 +24,14 @@ fn data(len: usize, seed: u32) -> Vec<f32> {
 fn paths() -> Vec<Path> {
     let mut p = vec![Path::Auto, Path::Fallback];
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        p.extend([Path::Dot, Path::Packed]);
+    {
+        use crate::cpu::isa::Isa;
+        if Isa::supported() >= Isa::Avx2 {
+            p.push(Path::PackedAvx2);
+        }
+        if Isa::supported() >= Isa::Avx512 {
+            p.extend([Path::Dot, Path::Packed]);
+        }
     }
     p
 }

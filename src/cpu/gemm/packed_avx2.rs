@@ -1,0 +1,253 @@
+//! The packed path for AVX2 with FMA (x86-64 CPUs without AVX-512): a BLIS-style product with a
+//! 6×16 register tile.
+//!
+//! `W` (stored `[n, k]`) is packed once per call into 16-column panels, `[kk][16]` each; every
+//! task packs its block of [`MC`] rows of `X` into 6-row panels, `[kk][6]`, one [`KC`]-deep
+//! slice at a time, and sweeps its columns of `W` with it. The microkernel keeps 6×2
+//! accumulators in ymm registers (12 of 16), broadcasting one packed `X` value per row against
+//! two 8-float `W` vectors, and applies the epilogue (bias, accumulate, GELU) as it stores the
+//! tile; a partial tile goes through a small buffer, so any M, N, K works without copies of `Y`.
+
+use core::arch::x86_64::*;
+use std::cell::Cell;
+use std::ops::Range;
+
+use rayon::prelude::*;
+
+use super::{Problem, SharedOut};
+use crate::model::ops::Epilogue;
+
+/// Rows of the register tile.
+const MR: usize = 6;
+/// Columns of the register tile (two ymm vectors).
+const NR: usize = 16;
+/// Depth of one pass: a packed 6-row panel of `X` (`KC·MR` floats, 6 KiB) and a `W`
+/// micro-panel (`KC·NR`, 16 KiB) stay in L1 together.
+const KC: usize = 256;
+/// Rows per task: the packed `X` block (`MC × KC`, 96 KiB) stays in L2.
+const MC: usize = MR * 16;
+/// Products below this many multiply-adds run on the calling thread.
+const PARALLEL_WORK: usize = 1 << 20;
+/// Tasks per thread that the split along N aims for when there are few row blocks.
+const TASKS_PER_THREAD: usize = 3;
+
+thread_local! {
+    /// Packed-`W` buffer of the calling thread, kept between calls (taken while in use).
+    static W_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+    /// Packed-`X` buffer of each worker.
+    static X_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+}
+
+/// Runs `f` on a 32-byte aligned slice of `len` floats from the thread-local `buf`.
+fn with_buf<R>(
+    buf: &'static std::thread::LocalKey<Cell<Vec<f32>>>,
+    len: usize,
+    f: impl FnOnce(&mut [f32]) -> R,
+) -> R {
+    let mut v = buf.take();
+    if v.len() < len + 8 {
+        v = vec![0.0; len + 8];
+    }
+    let off = v.as_ptr().align_offset(32);
+    let r = f(&mut v[off..off + len]);
+    buf.set(v);
+    r
+}
+
+/// `y = epilogue(x·wᵀ + b)` by packed panels; needs AVX2 and FMA, and `k > 0`.
+pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
+    let (m, n, k) = (p.x.rows, p.n, p.k);
+    let panels = n.div_ceil(NR);
+    let threads = rayon::current_num_threads();
+    let parallel = threads > 1 && m * n * k >= PARALLEL_WORK;
+    let out = SharedOut(y.as_mut_ptr());
+    with_buf(&W_BUF, panels * k * NR, |pw| {
+        let pack = |(j, panel): (usize, &mut [f32])| pack_w_panel(p, j, panel);
+        if parallel {
+            pw.par_chunks_mut(k * NR).enumerate().for_each(pack);
+        } else {
+            pw.chunks_mut(k * NR).enumerate().for_each(pack);
+        }
+        let pw = &*pw;
+        let mblocks = m.div_ceil(MC);
+        let nsplit = if parallel {
+            (TASKS_PER_THREAD * threads)
+                .div_ceil(mblocks)
+                .clamp(1, panels.div_ceil(4))
+        } else {
+            1
+        };
+        let per = panels.div_ceil(nsplit);
+        let ntiles = panels.div_ceil(per);
+        let task = |t: usize| {
+            let (mb, nt) = (t / ntiles, t % ntiles);
+            let rows = mb * MC..m.min((mb + 1) * MC);
+            let cols = nt * per..panels.min((nt + 1) * per);
+            // SAFETY: the dispatch checked AVX2 and FMA; `gemm_nt_on` checked the bounds; tasks
+            // cover disjoint (rows, panels) tiles of y.
+            unsafe { block(p, pw, rows, cols, out, ldy) }
+        };
+        if parallel {
+            (0..mblocks * ntiles).into_par_iter().for_each(task);
+        } else {
+            (0..mblocks * ntiles).for_each(task);
+        }
+    });
+}
+
+/// How one `KC` pass finishes its tiles.
+#[derive(Clone, Copy)]
+struct Finish<'a> {
+    /// Bias of the tile's columns, added by the first pass only.
+    bias: Option<&'a [f32]>,
+    /// Add the value in `y` (later passes, or the `Accumulate` epilogue).
+    load_y: bool,
+    /// Apply GELU (last pass of the `Gelu` epilogue).
+    gelu: bool,
+}
+
+/// Rows `rows` (at most `MC`) by panels `panels` of `y`, all of `k`.
+///
+/// # Safety
+/// AVX2 and FMA present; bounds as checked by `gemm_nt_on`; `pw` holds every packed panel; no
+/// other thread writes this tile of `y`.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn block(
+    p: &Problem<'_>,
+    pw: &[f32],
+    rows: Range<usize>,
+    panels: Range<usize>,
+    out: SharedOut,
+    ldy: usize,
+) {
+    let (n, k) = (p.n, p.k);
+    let mpanels = rows.len().div_ceil(MR);
+    with_buf(&X_BUF, mpanels * KC * MR, |px| {
+        for k0 in (0..k).step_by(KC) {
+            let kc = KC.min(k - k0);
+            let fin = Finish {
+                bias: p.bias.filter(|_| k0 == 0),
+                load_y: k0 > 0 || p.epilogue == Epilogue::Accumulate,
+                gelu: k0 + kc == k && p.epilogue == Epilogue::Gelu,
+            };
+            for (ip, dst) in px.chunks_mut(KC * MR).take(mpanels).enumerate() {
+                let r0 = rows.start + ip * MR;
+                pack_x_panel(p, r0, MR.min(rows.end - r0), k0, kc, dst);
+            }
+            for jp in panels.clone() {
+                let b = pw[jp * k * NR + k0 * NR..].as_ptr();
+                let cols = NR.min(n - jp * NR);
+                let fin = Finish {
+                    bias: fin.bias.map(|b| &b[jp * NR..]),
+                    ..fin
+                };
+                for ip in 0..mpanels {
+                    let r0 = rows.start + ip * MR;
+                    let a = px[ip * KC * MR..].as_ptr();
+                    // SAFETY: a and b hold kc packed steps; the tile (r0.., jp·NR..) of
+                    // mr × cols outputs lies in y and belongs to this task.
+                    unsafe {
+                        let c = out.0.add(r0 * ldy + jp * NR);
+                        tile(kc, a, b, c, ldy, MR.min(rows.end - r0), cols, fin);
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// One 6×16 tile: `c[i][j] (+)= Σ_kk a[kk][i] · b[kk][j]`, finished by `fin`, for `i < rows`,
+/// `j < cols`.
+///
+/// # Safety
+/// AVX2 and FMA present; `a` holds `kc·MR` and `b` (32-byte aligned) `kc·NR` floats; `rows ×
+/// cols` outputs `ldy` apart from `c` are writable.
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    c: *mut f32,
+    ldy: usize,
+    rows: usize,
+    cols: usize,
+    fin: Finish<'_>,
+) {
+    let mut acc = [[_mm256_setzero_ps(); 2]; MR];
+    for kk in 0..kc {
+        // SAFETY: kk < kc, within the packed panels by the contract.
+        let (b0, b1) = unsafe {
+            (
+                _mm256_load_ps(b.add(kk * NR)),
+                _mm256_load_ps(b.add(kk * NR + 8)),
+            )
+        };
+        for (i, row) in acc.iter_mut().enumerate() {
+            // SAFETY: as above.
+            let av = _mm256_broadcast_ss(unsafe { &*a.add(kk * MR + i) });
+            row[0] = _mm256_fmadd_ps(av, b0, row[0]);
+            row[1] = _mm256_fmadd_ps(av, b1, row[1]);
+        }
+    }
+    // The tile in lanes, finished in place: the bias, the prior `y`, GELU; then stored.
+    let mut t = [[0f32; NR]; MR];
+    for (i, row) in acc.iter().enumerate() {
+        // SAFETY: t[i] holds 16 floats.
+        unsafe {
+            _mm256_storeu_ps(t[i].as_mut_ptr(), row[0]);
+            _mm256_storeu_ps(t[i].as_mut_ptr().add(8), row[1]);
+        }
+    }
+    let bias = fin.bias.map(|b| {
+        assert!(b.len() >= cols, "bias shorter than the tile");
+        &b[..cols]
+    });
+    for (i, ti) in t.iter_mut().enumerate().take(rows) {
+        // SAFETY: row i < rows of the tile, its first `cols` values.
+        let d = unsafe { std::slice::from_raw_parts_mut(c.add(i * ldy), cols) };
+        let v = &mut ti[..cols];
+        if let Some(b) = bias {
+            v.iter_mut().zip(b).for_each(|(v, b)| *v += b);
+        }
+        if fin.load_y {
+            v.iter_mut().zip(d.iter()).for_each(|(v, y)| *v += y);
+        }
+        if fin.gelu {
+            v.iter_mut().for_each(|v| *v = crate::cpu::ops::gelu(*v));
+        }
+        d.copy_from_slice(v);
+    }
+}
+
+/// Packs columns `j·NR..` of `W` (rows of `w`, zero past `n`) into `panel`: `[kk][NR]`.
+fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
+    let (n, k) = (p.n, p.k);
+    for c in 0..NR {
+        let col = j * NR + c;
+        if col < n {
+            let src = &p.w[col * k..col * k + k];
+            for (kk, v) in src.iter().enumerate() {
+                panel[kk * NR + c] = *v;
+            }
+        } else {
+            (0..k).for_each(|kk| panel[kk * NR + c] = 0.0);
+        }
+    }
+}
+
+/// Packs rows `r0..r0 + mr` (zero up to [`MR`]), columns `k0..k0 + kc` of `X` into `dst`:
+/// `[kk][MR]`.
+fn pack_x_panel(p: &Problem<'_>, r0: usize, mr: usize, k0: usize, kc: usize, dst: &mut [f32]) {
+    let x = p.x;
+    for i in 0..MR {
+        if i < mr {
+            let start = (r0 + i) * x.stride + k0;
+            for (kk, v) in x.data[start..start + kc].iter().enumerate() {
+                dst[kk * MR + i] = *v;
+            }
+        } else {
+            (0..kc).for_each(|kk| dst[kk * MR + i] = 0.0);
+        }
+    }
+}
