@@ -1,0 +1,180 @@
+"""Side-by-side timing of the CPU path against the trainer's PyTorch model and ONNX Runtime.
+
+One run, interleaved round by round so that the machine's drift hits every engine alike: ours
+(`vertiformer bench --backend cpu --json`), PyTorch f32 eager, PyTorch bf16 autocast and ONNX
+Runtime (CPU provider, all graph optimisations, no spinning threads), at batch 1 and 1000, the
+bundled and the paper size, FKD (future actions given), plus the model work of one planning
+cycle (one decode of K candidates against a batch-1 context and N/P - 1 forwards at batch K).
+Prints the medians, the ratios, the CPU and the kernel family ours ran.
+
+Run by `benches/reference/run.sh`, which makes the virtual environment (outside the
+repository; never in CI). Usage: python run.py --bin target/release/vertiformer [--rounds 2]
+"""
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(os.path.dirname(HERE))
+sys.path.insert(0, os.path.join(ROOT, "weights"))
+from vertiformer_torch import load_reference  # noqa: E402
+
+
+def cpu_name() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def inputs(cfg: dict, batch: int, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    t, p, s = cfg["history_len"], cfg["pred_len"], cfg["patch_size"]
+    r = lambda *shape: torch.rand(*shape, generator=g) * 2 - 1  # noqa: E731
+    return r(batch, t, s, s), r(batch, t, 2), r(batch, t, 6), r(batch, p, 2)
+
+
+def median_ms(f, iters: int, warmup: int) -> float:
+    for _ in range(warmup):
+        f()
+    times = []
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        f()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def ours(bin_path: str, weights: str, batch: int, iters: int, shared: bool = False) -> dict:
+    cmd = [bin_path, "bench", "--backend", "cpu", "--weights", weights, "--batch", str(batch),
+           "--iters", str(iters), "--json"]
+    if shared:
+        cmd.append("--shared-context")
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def export_onnx(model, cfg: dict, path: str, batch: int):
+    """The FKD graph at a fixed batch. The decoder's masks are declared causal for the export
+    (`tgt_is_causal`, `memory_is_causal`: they are, by construction), or `torch.export` stops at
+    PyTorch's data-dependent check of whether they are."""
+    names = ["patches", "actions", "poses", "future_actions"]
+    dec = model.transformer_decoder
+    plain = dec.forward
+    dec.forward = lambda *args, **kw: plain(*args, **kw, tgt_is_causal=True,
+                                            memory_is_causal=True)
+    try:
+        torch.onnx.export(model, inputs(cfg, batch), path, dynamo=True, opset_version=23,
+                          input_names=names)
+    finally:
+        dec.forward = plain
+
+
+def onnx_session(path: str, threads: int):
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # Spinning worker threads would keep cores busy into the engine timed after this one.
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--bin", required=True, help="the vertiformer binary")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--samples", type=int, default=1000, help="K of the planning cycle")
+    ap.add_argument("--horizon", type=int, default=18, help="N of the planning cycle")
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    os.environ["RAYON_NUM_THREADS"] = str(a.threads)
+    tmp = tempfile.mkdtemp(prefix="vertiformer-reference-")
+    paper = os.path.join(tmp, "paper.safetensors")
+    subprocess.run([a.bin, "init", "--preset", "paper", "--output", paper], check=True,
+                   capture_output=True)
+    sizes = {"bundled": os.path.join(ROOT, "weights", "vertiformer-small.safetensors"),
+             "paper": paper}
+    models, sessions = {}, {}
+    for name, path in sizes.items():
+        m = load_reference(path)
+        models[name] = m
+        for batch in (1, 1000):
+            onnx_path = os.path.join(tmp, f"{name}-{batch}.onnx")
+            export_onnx(m, m.cfg, onnx_path, batch)
+            sessions[name, batch] = onnx_session(onnx_path, a.threads)
+    info = subprocess.run([a.bin, "info"], capture_output=True, text=True).stdout
+    kernels = next((l for l in info.splitlines() if l.startswith("CPU kernels")), "?")
+
+    rows = {}  # (size, what) -> engine -> [ms per round]
+    def record(size, what, engine, ms):
+        rows.setdefault((size, what), {}).setdefault(engine, []).append(ms)
+
+    for rnd in range(a.rounds):
+        for size, path in sizes.items():
+            model = models[size]
+            cfg = model.cfg
+            for batch in (1, 1000):
+                sess = sessions[size, batch]
+                iters, warm = (50, 5) if batch == 1 else (5, 2)
+                what = f"batch {batch}"
+                record(size, what, "ours", ours(a.bin, path, batch, iters)["median_ms"])
+                x = inputs(cfg, batch)
+                with torch.inference_mode():
+                    record(size, what, "torch f32", median_ms(lambda: model(*x), iters, warm))
+                    with torch.autocast("cpu", dtype=torch.bfloat16):
+                        record(size, what, "torch bf16",
+                               median_ms(lambda: model(*x), iters, warm))
+                feed = {k: v.numpy() for k, v in
+                        zip(["patches", "actions", "poses", "future_actions"], x)}
+                record(size, what, "onnxruntime",
+                       median_ms(lambda: sess.run(None, feed), iters, warm))
+            # The model work of one planning cycle: one shared-context decode at K and
+            # N/P - 1 forwards at K.
+            k, chunks = a.samples, a.horizon // cfg["pred_len"]
+            dec = ours(a.bin, path, k, 3, shared=True)["median_ms"]
+            fwd = ours(a.bin, path, k, 3)["median_ms"]
+            record(size, "cycle model work", "ours", dec + (chunks - 1) * fwd)
+            x1, xk = inputs(cfg, 1), inputs(cfg, k)
+            with torch.inference_mode():
+                def cycle():
+                    mem = model.patch_encoder(model.encoder(*x1[:3]))
+                    qa = model.action_query(xk[3])
+                    qp = model.input_mask_poses.expand(k, -1, -1)
+                    model.decode(mem.expand(k, -1, -1), qa, qp)
+                    for _ in range(chunks - 1):
+                        model(*xk)
+                record(size, "cycle model work", "torch f32", median_ms(cycle, 2, 1))
+
+    print(f"CPU: {cpu_name()}, {a.threads} threads; ours: {kernels}")
+    print(f"torch {torch.__version__}, onnxruntime "
+          f"{__import__('onnxruntime').__version__}; {a.rounds} interleaved rounds, medians\n")
+    engines = ["ours", "torch f32", "torch bf16", "onnxruntime"]
+    print("| size | what | " + " | ".join(engines) + " | ours vs torch f32 | ours vs ORT |")
+    print("|---|---|" + "---|" * (len(engines) + 2))
+    for (size, what), by in rows.items():
+        med = {e: statistics.median(v) for e, v in by.items()}
+        cells = [f"{med[e]:.2f} ms" if e in med else "—" for e in engines]
+        vs = lambda e: f"{med[e] / med['ours']:.2f}×" if e in med else "—"  # noqa: E731
+        print(f"| {size} | {what} | " + " | ".join(cells) + f" | {vs('torch f32')} | "
+              f"{vs('onnxruntime')} |")
+
+
+if __name__ == "__main__":
+    main()
