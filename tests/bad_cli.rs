@@ -7,27 +7,8 @@
 mod common;
 
 use std::process::Command;
-use std::time::Instant;
 
-use common::{TempDir, bin, fixture};
-
-/// Runs `cmd`, which must fail within a few seconds; returns its stderr.
-fn fails(cmd: &mut Command) -> String {
-    let t0 = Instant::now();
-    let out = cmd.output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(
-        !out.status.success(),
-        "succeeded: {}\n{stderr}",
-        String::from_utf8_lossy(&out.stdout)
-    );
-    assert!(
-        t0.elapsed().as_secs() < 20,
-        "took {:?} to fail: {stderr}",
-        t0.elapsed()
-    );
-    stderr
-}
+use common::{TempDir, bin, fails, fixture};
 
 /// `vertiformer plan --backend cpu ARGS` in `d`.
 fn plan(d: &std::path::Path, args: &[&str]) -> Command {

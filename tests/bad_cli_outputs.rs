@@ -12,21 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Instant;
 
-use common::{TempDir, bin, fixture};
-
-/// Runs `cmd`, which must fail within 20 s; returns its stderr.
-fn fails(cmd: &mut Command) -> String {
-    let t0 = Instant::now();
-    let out = cmd.output().unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(
-        !out.status.success(),
-        "succeeded: {}\n{stderr}",
-        String::from_utf8_lossy(&out.stdout)
-    );
-    assert!(t0.elapsed().as_secs() < 20, "took {:?}", t0.elapsed());
-    stderr
-}
+use common::{TempDir, bin, fails, fixture};
 
 /// Runs `cmd`, which must succeed.
 fn succeeds(cmd: &mut Command) -> Output {

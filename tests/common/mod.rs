@@ -15,6 +15,25 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 #[cfg(feature = "cli")]
 pub const BIN: &str = env!("CARGO_BIN_EXE_vertiformer");
 
+/// Runs `cmd`, which must fail within 20 s (a refusal, not work); returns its stderr.
+#[cfg(feature = "cli")]
+pub fn fails(cmd: &mut std::process::Command) -> String {
+    let t0 = std::time::Instant::now();
+    let out = cmd.output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        !out.status.success(),
+        "succeeded: {}\n{stderr}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(
+        t0.elapsed().as_secs() < 20,
+        "took {:?} to fail: {stderr}",
+        t0.elapsed()
+    );
+    stderr
+}
+
 /// A command running the `vertiformer` binary.
 #[cfg(feature = "cli")]
 pub fn bin() -> std::process::Command {

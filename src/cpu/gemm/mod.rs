@@ -8,10 +8,14 @@
 //! - with AVX2 and FMA, `packed_avx2` (the same scheme with a 6×16 tile) for products of at
 //!   least a tile's rows and half a tile's columns, `fallback` for the rest;
 //! - everywhere else, `fallback`, a wrapper of the `gemm` crate (NEON on aarch64, …).
+//!
+//! The two packed kernels share their driver (buffers, task split, pass finish: `blocked`).
 
 use crate::model::ops::Epilogue;
 use crate::model::weights::Linear;
 
+#[cfg(target_arch = "x86_64")]
+mod blocked;
 #[cfg(target_arch = "x86_64")]
 mod dot;
 mod fallback;

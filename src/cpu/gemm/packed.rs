@@ -9,13 +9,10 @@
 //! with masked stores, so any M, N, K works without copies of `Y`.
 
 use core::arch::x86_64::*;
-use std::cell::Cell;
 use std::ops::Range;
 
-use rayon::prelude::*;
-
+use super::blocked::{self, Finish, PackedKernel, X_BUF, with_buf};
 use super::{Problem, SharedOut, gelu_ps};
-use crate::model::ops::Epilogue;
 
 /// Rows of the register tile.
 const MR: usize = 14;
@@ -30,89 +27,36 @@ const KC: usize = 512;
 const MC: usize = MR * 12;
 /// `W` panels swept per row panel: their `KC` slices (`NCP·KC·NR` floats, 1 MiB) stay in L2.
 const NCP: usize = 16;
-/// Products below this many multiply-adds run on the calling thread.
-const PARALLEL_WORK: usize = 1 << 20;
-/// Tasks per thread that the split along N aims for when there are few row blocks.
-const TASKS_PER_THREAD: usize = 3;
-
-thread_local! {
-    /// Packed-`W` buffer of the calling thread, kept between calls (taken while in use, so a
-    /// nested call on the same thread allocates its own).
-    static W_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
-    /// Packed-`X` buffer of each worker.
-    static X_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
-}
-
-/// Runs `f` on a 64-byte aligned slice of `len` floats from the thread-local `buf`.
-fn with_buf<R>(
-    buf: &'static std::thread::LocalKey<Cell<Vec<f32>>>,
-    len: usize,
-    f: impl FnOnce(&mut [f32]) -> R,
-) -> R {
-    let mut v = buf.take();
-    if v.len() < len + MRP {
-        v = vec![0.0; len + MRP];
-    }
-    let off = v.as_ptr().align_offset(64);
-    let r = f(&mut v[off..off + len]);
-    buf.set(v);
-    r
-}
 
 /// `y = epilogue(x·wᵀ + b)` by packed panels; needs AVX-512F and `k > 0`.
 pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
-    let (m, n, k) = (p.x.rows, p.n, p.k);
-    let panels = n.div_ceil(NR);
-    let threads = rayon::current_num_threads();
-    let parallel = threads > 1 && m * n * k >= PARALLEL_WORK;
-    let out = SharedOut(y.as_mut_ptr());
-    with_buf(&W_BUF, panels * k * NR, |pw| {
-        let pack = |(j, panel): (usize, &mut [f32])| {
-            // SAFETY: the caller checked AVX-512F; `gemm_nt_on` checked w holds n·k values;
-            // `panel` holds k·NR floats.
-            unsafe { pack_w_panel(p, j, panel) }
-        };
-        if parallel {
-            pw.par_chunks_mut(k * NR).enumerate().for_each(pack);
-        } else {
-            pw.chunks_mut(k * NR).enumerate().for_each(pack);
-        }
-        let pw = &*pw;
-        // Few row blocks (M of a few hundred): split the columns too, so each thread gets work.
-        let mblocks = m.div_ceil(MC);
-        let nsplit = if parallel {
-            (TASKS_PER_THREAD * threads)
-                .div_ceil(mblocks)
-                .clamp(1, panels.div_ceil(4))
-        } else {
-            1
-        };
-        let per = panels.div_ceil(nsplit);
-        let ntiles = panels.div_ceil(per);
-        let task = |t: usize| {
-            let (mb, nt) = (t / ntiles, t % ntiles);
-            let rows = mb * MC..m.min((mb + 1) * MC);
-            let cols = nt * per..panels.min((nt + 1) * per);
-            // SAFETY: as above; tasks cover disjoint (rows, panels) tiles of y.
-            unsafe { block(p, pw, rows, cols, out, ldy) }
-        };
-        if parallel {
-            (0..mblocks * ntiles).into_par_iter().for_each(task);
-        } else {
-            (0..mblocks * ntiles).for_each(task);
-        }
-    });
+    // SAFETY: the dispatch checked the CPU features; the caller checked `k > 0` and the bounds.
+    unsafe { blocked::gemm_nt::<Avx512>(p, y, ldy) }
 }
 
-/// How one `KC` pass finishes its tiles.
-#[derive(Clone, Copy)]
-struct Finish<'a> {
-    /// Bias of the tile's columns, added by the first pass only.
-    bias: Option<&'a [f32]>,
-    /// Add the value in `y` (later passes, or the `Accumulate` epilogue).
-    load_y: bool,
-    /// Apply GELU (last pass of the `Gelu` epilogue).
-    gelu: bool,
+/// This kernel, for the shared driver.
+struct Avx512;
+
+impl PackedKernel for Avx512 {
+    const NR: usize = NR;
+    const MC: usize = MC;
+
+    unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
+        // SAFETY: forwarded from the caller.
+        unsafe { pack_w_panel(p, j, panel) }
+    }
+
+    unsafe fn block(
+        p: &Problem<'_>,
+        pw: &[f32],
+        rows: Range<usize>,
+        panels: Range<usize>,
+        out: SharedOut,
+        ldy: usize,
+    ) {
+        // SAFETY: forwarded from the caller.
+        unsafe { block(p, pw, rows, panels, out, ldy) }
+    }
 }
 
 /// Rows `rows` (at most `MC`) by panels `panels` of `y`, all of `k`.
@@ -134,11 +78,7 @@ unsafe fn block(
     with_buf(&X_BUF, mpanels * KC * MRP, |px| {
         for k0 in (0..k).step_by(KC) {
             let kc = KC.min(k - k0);
-            let fin = Finish {
-                bias: p.bias.filter(|_| k0 == 0),
-                load_y: k0 > 0 || p.epilogue == Epilogue::Accumulate,
-                gelu: k0 + kc == k && p.epilogue == Epilogue::Gelu,
-            };
+            let fin = Finish::of(p, k0, kc);
             for (ip, dst) in px.chunks_mut(KC * MRP).take(mpanels).enumerate() {
                 let r0 = rows.start + ip * MR;
                 // SAFETY: rows r0..r0+mr of x hold columns k0..k0+kc; dst holds kc·MRP.

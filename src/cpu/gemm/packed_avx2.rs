@@ -5,17 +5,15 @@
 //! task packs its block of [`MC`] rows of `X` into 6-row panels, `[kk][6]`, one [`KC`]-deep
 //! slice at a time, and sweeps its columns of `W` with it. The microkernel keeps 6×2
 //! accumulators in ymm registers (12 of 16), broadcasting one packed `X` value per row against
-//! two 8-float `W` vectors, and applies the epilogue (bias, accumulate, GELU) as it stores the
-//! tile; a partial tile goes through a small buffer, so any M, N, K works without copies of `Y`.
+//! two 8-float `W` vectors, and finishes the tile (bias, accumulate, GELU) in a small buffer
+//! before storing its live part, so any M, N, K works without copies of `Y`. The driver is
+//! `blocked`'s, shared with the AVX-512 kernel.
 
 use core::arch::x86_64::*;
-use std::cell::Cell;
 use std::ops::Range;
 
-use rayon::prelude::*;
-
+use super::blocked::{self, Finish, PackedKernel, X_BUF, with_buf};
 use super::{Problem, SharedOut};
-use crate::model::ops::Epilogue;
 
 /// Rows of the register tile.
 const MR: usize = 6;
@@ -26,84 +24,35 @@ const NR: usize = 16;
 const KC: usize = 256;
 /// Rows per task: the packed `X` block (`MC × KC`, 96 KiB) stays in L2.
 const MC: usize = MR * 16;
-/// Products below this many multiply-adds run on the calling thread.
-const PARALLEL_WORK: usize = 1 << 20;
-/// Tasks per thread that the split along N aims for when there are few row blocks.
-const TASKS_PER_THREAD: usize = 3;
 
-thread_local! {
-    /// Packed-`W` buffer of the calling thread, kept between calls (taken while in use).
-    static W_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
-    /// Packed-`X` buffer of each worker.
-    static X_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
-}
-
-/// Runs `f` on a 32-byte aligned slice of `len` floats from the thread-local `buf`.
-fn with_buf<R>(
-    buf: &'static std::thread::LocalKey<Cell<Vec<f32>>>,
-    len: usize,
-    f: impl FnOnce(&mut [f32]) -> R,
-) -> R {
-    let mut v = buf.take();
-    if v.len() < len + 8 {
-        v = vec![0.0; len + 8];
-    }
-    let off = v.as_ptr().align_offset(32);
-    let r = f(&mut v[off..off + len]);
-    buf.set(v);
-    r
-}
-
-/// `y = epilogue(x·wᵀ + b)` by packed panels; needs AVX2 and FMA, and `k > 0`.
+/// `y = epilogue(x·wᵀ + b)` by packed panels; needs AVX2 and FMA and `k > 0`.
 pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
-    let (m, n, k) = (p.x.rows, p.n, p.k);
-    let panels = n.div_ceil(NR);
-    let threads = rayon::current_num_threads();
-    let parallel = threads > 1 && m * n * k >= PARALLEL_WORK;
-    let out = SharedOut(y.as_mut_ptr());
-    with_buf(&W_BUF, panels * k * NR, |pw| {
-        let pack = |(j, panel): (usize, &mut [f32])| pack_w_panel(p, j, panel);
-        if parallel {
-            pw.par_chunks_mut(k * NR).enumerate().for_each(pack);
-        } else {
-            pw.chunks_mut(k * NR).enumerate().for_each(pack);
-        }
-        let pw = &*pw;
-        let mblocks = m.div_ceil(MC);
-        let nsplit = if parallel {
-            (TASKS_PER_THREAD * threads)
-                .div_ceil(mblocks)
-                .clamp(1, panels.div_ceil(4))
-        } else {
-            1
-        };
-        let per = panels.div_ceil(nsplit);
-        let ntiles = panels.div_ceil(per);
-        let task = |t: usize| {
-            let (mb, nt) = (t / ntiles, t % ntiles);
-            let rows = mb * MC..m.min((mb + 1) * MC);
-            let cols = nt * per..panels.min((nt + 1) * per);
-            // SAFETY: the dispatch checked AVX2 and FMA; `gemm_nt_on` checked the bounds; tasks
-            // cover disjoint (rows, panels) tiles of y.
-            unsafe { block(p, pw, rows, cols, out, ldy) }
-        };
-        if parallel {
-            (0..mblocks * ntiles).into_par_iter().for_each(task);
-        } else {
-            (0..mblocks * ntiles).for_each(task);
-        }
-    });
+    // SAFETY: the dispatch checked the CPU features; the caller checked `k > 0` and the bounds.
+    unsafe { blocked::gemm_nt::<Avx2>(p, y, ldy) }
 }
 
-/// How one `KC` pass finishes its tiles.
-#[derive(Clone, Copy)]
-struct Finish<'a> {
-    /// Bias of the tile's columns, added by the first pass only.
-    bias: Option<&'a [f32]>,
-    /// Add the value in `y` (later passes, or the `Accumulate` epilogue).
-    load_y: bool,
-    /// Apply GELU (last pass of the `Gelu` epilogue).
-    gelu: bool,
+/// This kernel, for the shared driver.
+struct Avx2;
+
+impl PackedKernel for Avx2 {
+    const NR: usize = NR;
+    const MC: usize = MC;
+
+    unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
+        pack_w_panel(p, j, panel)
+    }
+
+    unsafe fn block(
+        p: &Problem<'_>,
+        pw: &[f32],
+        rows: Range<usize>,
+        panels: Range<usize>,
+        out: SharedOut,
+        ldy: usize,
+    ) {
+        // SAFETY: forwarded from the caller.
+        unsafe { block(p, pw, rows, panels, out, ldy) }
+    }
 }
 
 /// Rows `rows` (at most `MC`) by panels `panels` of `y`, all of `k`.
@@ -125,11 +74,7 @@ unsafe fn block(
     with_buf(&X_BUF, mpanels * KC * MR, |px| {
         for k0 in (0..k).step_by(KC) {
             let kc = KC.min(k - k0);
-            let fin = Finish {
-                bias: p.bias.filter(|_| k0 == 0),
-                load_y: k0 > 0 || p.epilogue == Epilogue::Accumulate,
-                gelu: k0 + kc == k && p.epilogue == Epilogue::Gelu,
-            };
+            let fin = Finish::of(p, k0, kc);
             for (ip, dst) in px.chunks_mut(KC * MR).take(mpanels).enumerate() {
                 let r0 = rows.start + ip * MR;
                 pack_x_panel(p, r0, MR.min(rows.end - r0), k0, kc, dst);
