@@ -77,6 +77,28 @@ fn json_gives_one_object_per_cycle_in_every_mode() {
             assert_eq!(v["control"].as_array().unwrap().len(), 2);
             assert!(v["best_cost"].as_f64().unwrap().is_finite());
             assert!(v["cycle_ms"].as_f64().unwrap() > 0.0);
+            // FKD reports where its MPPI cycle's time went, and the phases fit in the cycle.
+            if mode == "fkd" {
+                let b = &v["breakdown"];
+                let phases: f64 = [
+                    "sample_ms",
+                    "encode_ms",
+                    "decode_ms",
+                    "patches_ms",
+                    "other_ms",
+                    "cost_ms",
+                    "update_ms",
+                ]
+                .iter()
+                .map(|k| b[k].as_f64().unwrap_or_else(|| panic!("{k}: {v}")))
+                .sum();
+                assert!(
+                    phases > 0.0 && phases <= v["mppi_ms"].as_f64().unwrap() * 1.01,
+                    "{v}"
+                );
+            } else {
+                assert!(v["breakdown"].is_null(), "{mode}: {v}");
+            }
             // It drives in the simulator by default; the run of 2 cycles ends in an event.
             assert_eq!(v["dynamics"], "sim", "{mode}");
             let last = i + 1 == lines.len();

@@ -251,11 +251,40 @@ struct CycleLine<'a> {
     mppi_ms: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     effective_samples: Option<f32>,
+    /// Where the MPPI cycle's time went (FKD).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    breakdown: Option<Breakdown>,
     /// `sim` (`pose` is the simulated one) or `model` (the model's prediction).
     dynamics: &'a str,
     /// The event that ended the run after this cycle (`goal`, `rollover`, `stuck`, `off_map`,
     /// `timeout`), else null.
     event: Option<&'a str>,
+}
+
+/// An MPPI cycle's time by phase (ms), as `plan --json` reports it.
+#[derive(serde::Serialize)]
+struct Breakdown {
+    sample_ms: f64,
+    encode_ms: f64,
+    decode_ms: f64,
+    patches_ms: f64,
+    other_ms: f64,
+    cost_ms: f64,
+    update_ms: f64,
+}
+
+impl Breakdown {
+    fn of(t: &vertiformer::planner::CycleTiming) -> Breakdown {
+        Breakdown {
+            sample_ms: t.sample_ms,
+            encode_ms: t.rollout.encode_ms,
+            decode_ms: t.rollout.decode_ms,
+            patches_ms: t.rollout.patches_ms,
+            other_ms: t.rollout.other_ms,
+            cost_ms: t.cost_ms,
+            update_ms: t.update_ms,
+        }
+    }
 }
 
 impl CycleLine<'_> {
@@ -414,6 +443,7 @@ fn report(
         distance_to_goal: dist,
         mppi_ms: step.plan.as_ref().map(|p| p.timing.total_ms),
         effective_samples: step.plan.as_ref().map(|p| p.effective_samples),
+        breakdown: step.plan.as_ref().map(|p| Breakdown::of(&p.timing)),
         dynamics: match args.dynamics {
             DynamicsArg::Sim => "sim",
             DynamicsArg::Model => "model",
