@@ -74,6 +74,15 @@ pub fn check(name: &str, what: &str, bytes: u64) -> Result<()> {
     ))
 }
 
+/// The peak resident memory of this process so far (`VmHWM` of `/proc/self/status`, Linux),
+/// or `None` where the system does not say: what the memory estimates are checked against.
+pub fn peak_rss() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 /// `a · b · …` in u64, saturating (an estimate that overflows is over any budget).
 pub(crate) fn product(factors: &[usize]) -> u64 {
     factors

@@ -181,3 +181,51 @@ fn bad_arguments_are_clear_errors() {
         .unwrap();
     assert!(String::from_utf8_lossy(&run.stderr).contains("/no/such/data"));
 }
+
+/// The memory estimate `collect` checks against the budget is an upper bound of what the run
+/// holds, and a tight one: within 1.5× of the peak resident memory the run reports (Linux's
+/// VmHWM). 10 simulated minutes of 128×128 patches (66 kB a step, about 120 MB of data, 10 s
+/// here) so that the data, not the binary, is most of the peak; two threads, as the estimate
+/// counts the episodes of one parallel round.
+#[cfg(target_os = "linux")]
+#[test]
+fn the_memory_estimate_bounds_the_measured_peak_within_one_and_a_half() {
+    let dir = TempDir::new("cli_collect-peak");
+    let run = bin()
+        .args([
+            "collect",
+            "--terrain",
+            "rocks",
+            "--minutes",
+            "10",
+            "--seed",
+            "1",
+        ])
+        .args(["--patch-size", "128", "--out"])
+        .arg(dir.join("data"))
+        .env("RAYON_NUM_THREADS", "2")
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let line: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&run.stdout).trim()).unwrap();
+    let estimate = line["memory_estimate_bytes"].as_f64().unwrap();
+    let peak = line["peak_rss_bytes"].as_f64().unwrap();
+    println!(
+        "estimate {:.0} MB, peak {:.0} MB",
+        estimate / 1e6,
+        peak / 1e6
+    );
+    assert!(
+        peak <= estimate,
+        "the peak {peak} is over the estimate {estimate}"
+    );
+    assert!(
+        estimate <= 1.5 * peak,
+        "the estimate {estimate} is over 1.5× the peak {peak}"
+    );
+}

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::model::config::{STATS_KEY, Stats};
-use crate::model::tensors::{self, Tensor, TensorFile};
+use crate::model::tensors::{self, TensorFile, TensorRef};
 use crate::sim::Event;
 use crate::world::{DeltaFrame, Pose};
 
@@ -136,6 +136,47 @@ pub fn refuse_existing(dir: &Path) -> Result<()> {
     }
 }
 
+/// An episode's tensor names, shapes and flattened poses and actions, for writing a shard.
+struct Flat {
+    names: [String; 3],
+    shapes: ([usize; 2], [usize; 2], [usize; 3]),
+    poses: Vec<f32>,
+    actions: Vec<f32>,
+}
+
+impl Flat {
+    fn of(e: &Episode, patch_size: usize) -> Flat {
+        let (n, name) = (e.len(), &e.info.name);
+        Flat {
+            names: ["poses", "actions", "patches"].map(|t| format!("{name}.{t}")),
+            shapes: ([n, 6], [n, 2], [n, patch_size, patch_size]),
+            poses: e.poses.iter().flat_map(|p| p.to_array()).collect(),
+            actions: e.actions.iter().flatten().copied().collect(),
+        }
+    }
+
+    /// The episode's three tensors, the patches borrowed from `e`.
+    fn refs<'a>(&'a self, e: &'a Episode) -> [TensorRef<'a>; 3] {
+        [
+            TensorRef {
+                name: &self.names[0],
+                shape: &self.shapes.0,
+                data: &self.poses,
+            },
+            TensorRef {
+                name: &self.names[1],
+                shape: &self.shapes.1,
+                data: &self.actions,
+            },
+            TensorRef {
+                name: &self.names[2],
+                shape: &self.shapes.2,
+                data: &e.patches,
+            },
+        ]
+    }
+}
+
 impl Dataset {
     /// Poses in all episodes.
     pub fn steps(&self) -> usize {
@@ -227,19 +268,14 @@ impl Dataset {
         let s = self.patch_size;
         let mut written = Vec::new();
         for (k, chunk) in self.episodes.chunks(EPISODES_PER_SHARD).enumerate() {
-            let mut tensors = Vec::new();
-            for e in chunk {
-                let n = e.len();
-                let name = &e.info.name;
-                let poses = e.poses.iter().flat_map(|p| p.to_array()).collect();
-                let actions = e.actions.iter().flatten().copied().collect();
-                tensors.push((format!("{name}.poses"), Tensor::new(vec![n, 6], poses)));
-                tensors.push((format!("{name}.actions"), Tensor::new(vec![n, 2], actions)));
-                tensors.push((
-                    format!("{name}.patches"),
-                    Tensor::new(vec![n, s, s], e.patches.clone()),
-                ));
-            }
+            // Poses and actions are small and flattened; the patches are borrowed, so the
+            // shard's bytes are the only copy of them.
+            let flat: Vec<Flat> = chunk.iter().map(|e| Flat::of(e, s)).collect();
+            let tensors: Vec<TensorRef<'_>> = flat
+                .iter()
+                .zip(chunk)
+                .flat_map(|(f, e)| f.refs(e))
+                .collect();
             let infos: Vec<&EpisodeInfo> = chunk.iter().map(|e| &e.info).collect();
             let mut meta = HashMap::from([
                 (
@@ -252,7 +288,8 @@ impl Dataset {
                 meta.insert(key.to_string(), value.clone());
             }
             let path = dir.join(format!("shard-{k:05}.safetensors"));
-            tensors::write(&path, &tensors, Some(meta))?;
+            let bytes = tensors::refs_to_bytes(&tensors, Some(meta))?;
+            crate::files::write_atomic(&path, &bytes)?;
             written.push(path);
         }
         let path = dir.join("stats.json");

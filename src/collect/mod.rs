@@ -319,7 +319,7 @@ const EDGE_MARGIN: f32 = 0.3;
 /// target and dropped.
 pub fn collect(opts: &CollectOptions, progress: &(dyn Fn(f32) + Sync)) -> Result<Dataset> {
     validate(opts)?;
-    let chunk = 2 * rayon::current_num_threads().max(1);
+    let chunk = round_size();
     crate::budget::check(
         "--minutes/--patch-size",
         &format!(
@@ -370,24 +370,44 @@ pub const MAX_SECONDS: f32 = 1e6;
 /// The largest patch side `collect` cuts: 1024 cells (4 MB a step), 64 times the model's.
 pub const MAX_PATCH_SIZE: usize = 1024;
 
-/// An upper estimate of the bytes a collection holds at its peak: the episodes kept (up to the
-/// target plus the last one's overshoot), the episodes of the last parallel round that are
-/// computed and dropped (`chunk` of them, each up to the longest episode), and while writing
-/// one shard both its tensors and their serialised bytes; each step a patch, a pose and an
-/// action in f32. Saturating: an estimate that overflows is over any budget.
+/// Episodes run in parallel per round: two per thread.
+fn round_size() -> usize {
+    2 * rayon::current_num_threads().max(1)
+}
+
+/// [`collect_bytes`] of `opts` on this machine's thread pool: what `collect` checks against the
+/// memory budget before it starts.
+pub fn memory_estimate(opts: &CollectOptions) -> u64 {
+    collect_bytes(opts, round_size())
+}
+
+/// What the process holds besides the data (m): the binary, the compiled-in maps, the thread
+/// pool's stacks and the allocator's own (14 MB measured for a tiny run), with room.
+const BASELINE_BYTES: u64 = 24 << 20;
+
+/// An upper estimate of the bytes a collection holds at its peak, the larger of two moments:
+/// during the last parallel round, the episodes kept so far (under the target) and the round's
+/// `chunk` episodes (each up to the longest); while writing, the episodes kept (up to the target
+/// plus the last one's overshoot) and one shard's serialised bytes (the patches are borrowed,
+/// not copied). Each step is a patch, a pose and an action in f32; [`BASELINE_BYTES`] on top.
+/// Saturating: an estimate that overflows is over any budget. `tests/cli_collect.rs` checks it
+/// against the measured peak.
 pub fn collect_bytes(opts: &CollectOptions, chunk: usize) -> u64 {
     let hz = f64::from(crate::world::MODEL_HZ);
     let longest = f64::from(opts.episode_seconds[1]);
     let step_count = |seconds: f64| (seconds * hz).ceil().min(u64::MAX as f64) as u64 + 1;
-    let held = step_count(f64::from(opts.seconds) + longest)
-        .saturating_add((chunk as u64).saturating_mul(step_count(longest)));
+    let target = step_count(f64::from(opts.seconds));
+    let round = target.saturating_add((chunk as u64).saturating_mul(step_count(longest)));
+    let kept = target.saturating_add(step_count(longest));
     let shard = (dataset::EPISODES_PER_SHARD as u64)
         .saturating_mul(step_count(longest))
-        .min(held);
+        .min(kept);
+    let steps = round.max(kept.saturating_add(shard));
     let s2 = (opts.patch_size as u64).saturating_mul(opts.patch_size as u64);
     let step_bytes = s2.saturating_add(8).saturating_mul(4);
-    held.saturating_add(shard.saturating_mul(2))
+    steps
         .saturating_mul(step_bytes)
+        .saturating_add(BASELINE_BYTES)
 }
 
 fn validate(opts: &CollectOptions) -> Result<()> {
@@ -476,9 +496,12 @@ fn run_episode(opts: &CollectOptions, k: u64) -> Result<Option<Episode>> {
     };
     let mut monitor = EventMonitor::new(rules, &map)?;
     let spec = PatchSpec::new(opts.patch_size);
-    let mut poses: Vec<Pose> = Vec::new();
-    let mut actions = Vec::new();
-    let mut patches = Vec::new();
+    // Room for the planned duration up front: growing by doubling would copy the patches
+    // (both copies resident at once) and leave up to twice the room they need.
+    let steps = (duration * crate::world::MODEL_HZ).ceil() as usize + 2;
+    let mut poses: Vec<Pose> = Vec::with_capacity(steps);
+    let mut actions = Vec::with_capacity(steps);
+    let mut patches = Vec::with_capacity(steps * spec.values());
     let mut pose = sim.state().pose;
     let event = loop {
         let u = policy.action(&pose);

@@ -200,16 +200,40 @@ pub fn to_bytes(
     tensors: &[(String, Tensor)],
     metadata: Option<HashMap<String, String>>,
 ) -> Result<Vec<u8>> {
-    let raw: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+    let views: Vec<TensorRef<'_>> = tensors
         .iter()
-        .map(|(n, t)| (n.clone(), bytemuck_f32(&t.data), t.shape.clone()))
+        .map(|(n, t)| TensorRef {
+            name: n,
+            shape: &t.shape,
+            data: &t.data,
+        })
         .collect();
-    let views = raw
+    refs_to_bytes(&views, metadata)
+}
+
+/// A tensor to serialise, borrowed: its name, shape and f32 values.
+#[derive(Debug, Clone, Copy)]
+pub struct TensorRef<'a> {
+    /// The tensor's name in the file.
+    pub name: &'a str,
+    /// Its shape.
+    pub shape: &'a [usize],
+    /// Its values, row-major.
+    pub data: &'a [f32],
+}
+
+/// [`to_bytes`] of borrowed tensors: the file's bytes are the only copy of the values made
+/// (a dataset shard is written without cloning its patches).
+pub fn refs_to_bytes(
+    tensors: &[TensorRef<'_>],
+    metadata: Option<HashMap<String, String>>,
+) -> Result<Vec<u8>> {
+    let views = tensors
         .iter()
-        .map(|(n, bytes, shape)| {
-            safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), bytes)
-                .map(|v| (n.clone(), v))
-                .map_err(|e| Error::format(SAFETENSORS, n.clone(), e.to_string()))
+        .map(|t| {
+            safetensors::tensor::TensorView::new(Dtype::F32, t.shape.to_vec(), le_bytes(t.data))
+                .map(|v| (t.name.to_string(), v))
+                .map_err(|e| Error::format(SAFETENSORS, t.name, e.to_string()))
         })
         .collect::<Result<Vec<_>>>()?;
     let bytes = safetensors::serialize(views, metadata)
@@ -250,8 +274,14 @@ pub fn write(
     crate::files::write_atomic(path, &bytes)
 }
 
-fn bytemuck_f32(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+/// The little-endian bytes of `v` (safetensors' byte order), borrowed: f32 in memory is
+/// little-endian on every target this crate builds for.
+fn le_bytes(v: &[f32]) -> &[u8] {
+    const _: () = assert!(
+        cfg!(target_endian = "little"),
+        "safetensors stores little-endian"
+    );
+    bytemuck::cast_slice(v)
 }
 
 #[cfg(test)]

@@ -107,7 +107,12 @@ pub fn run(a: &CollectArgs) -> Result<()> {
         "version": env!("CARGO_PKG_VERSION"),
     });
     let files = set.write(&a.out, &[("vertiformer.collect", meta.to_string())])?;
-    let json = serde_json::json!({ "report": report, "wall_s": wall });
+    let json = serde_json::json!({
+        "report": report,
+        "wall_s": wall,
+        "memory_estimate_bytes": vertiformer::collect::memory_estimate(&opts),
+        "peak_rss_bytes": vertiformer::budget::peak_rss(),
+    });
     let pretty = serde_json::to_vec_pretty(&json).expect("serialisable");
     vertiformer::files::write_atomic(&a.out.join("report.json"), &pretty)?;
     eprintln!(
