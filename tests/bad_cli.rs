@@ -299,6 +299,19 @@ fn absurd_finite_values_are_refused_naming_what_the_user_gave() {
     let mut offset = bmp;
     offset[10..14].copy_from_slice(&0u32.to_le_bytes());
     std::fs::write(d.join("offset.bmp"), offset).unwrap();
+    // Heightmap files with finite but absurd numbers: a height of 3.4e38, an origin of 1e30.
+    let map_file = |name: &str, heights: Vec<f32>, origin: &str| {
+        use vertiformer::model::tensors::{Tensor, write};
+        use vertiformer::world::terrain::load::{HEIGHTS_TENSOR, ORIGIN_KEY};
+        let meta = std::collections::HashMap::from([(ORIGIN_KEY.to_string(), origin.to_string())]);
+        let t = vec![(HEIGHTS_TENSOR.to_string(), Tensor::new(vec![4, 4], heights))];
+        write(&d.join(name), &t, Some(meta)).unwrap();
+    };
+    let mut tall = vec![0.0; 16];
+    tall[5] = 3.4e38;
+    map_file("tall.safetensors", tall, "[0, 0]");
+    map_file("far.safetensors", vec![0.0; 16], "[1e30, 0]");
+    map_file("flat.safetensors", vec![0.0; 16], "[0, 0]");
     fn on_file(f: &'static str) -> Vec<&'static str> {
         vec!["--terrain", f, "--start", "0.5,0.5,0", "--goal", "1,1"]
     }
@@ -319,6 +332,15 @@ fn absurd_finite_values_are_refused_naming_what_the_user_gave() {
             &["far.json", "positions[0].start"],
         ),
         (on_file("rle.bmp"), &["rle.bmp", "compression"]),
+        (
+            on_file("tall.safetensors"),
+            &["tall.safetensors", "heights"],
+        ),
+        (on_file("far.safetensors"), &["far.safetensors", "origin"]),
+        (
+            [on_file("flat.safetensors"), vec!["--resolution", "1e30"]].concat(),
+            &["flat.safetensors", "resolution"],
+        ),
         (on_file("offset.bmp"), &["offset.bmp", "offset"]),
     ];
     for (args, named) in cases {
