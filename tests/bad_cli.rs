@@ -319,6 +319,11 @@ fn absurd_finite_values_are_refused_naming_what_the_user_gave() {
         (vec!["--rock-height", "1e30"], &["--rock-height"]),
         (vec!["--width", "0"], &["width"]),
         (vec!["--scale", "1e30"], &["scale"]),
+        (vec!["--scale", "1e-45"], &["scale"]),
+        (
+            [on_file("flat.safetensors"), vec!["--resolution", "1e-45"]].concat(),
+            &["flat.safetensors", "resolution"],
+        ),
         (vec!["--cycles", "0"], &["--cycles"]),
         (vec!["--min-speed", "5"], &["--min-speed"]),
         (vec!["--samples", "-1"], &["--samples"]),

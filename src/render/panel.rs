@@ -124,7 +124,9 @@ impl Item {
             Item::Candidates => {
                 m.text_width(CANDIDATES) + m.cost_ramp() + m.text_width(WORST) + 2 * m.space()
             }
-            Item::ScaleBar { px, label } => px + m.bar_space() + m.text_width(label),
+            Item::ScaleBar { px, label } => px
+                .saturating_add(m.bar_space())
+                .saturating_add(m.text_width(label)),
             Item::ColourBar { lo, hi } => {
                 m.text_width(lo) + m.colour_bar() + m.text_width(hi) + 2 * m.bar_space()
             }

@@ -43,6 +43,9 @@ pub const MAX_COORDINATE: f32 = 1e5;
 pub const MAX_HEIGHT: f32 = 1e4;
 /// The coarsest cell (m): 1 km.
 pub const MAX_RESOLUTION: f32 = 1e3;
+/// The finest cell (m): 0.1 mm, a thousandth of the robot's wheel; finer, a map of at most
+/// 16384 cells a side is smaller than the robot and its picture's scale overflows.
+pub const MIN_RESOLUTION: f32 = 1e-4;
 
 /// A regular elevation grid in the world frame (x forward/east, y left/north, z up; metres).
 ///
@@ -80,10 +83,10 @@ impl ElevationMap {
                 format!("{resolution} m/cell is not positive"),
             ));
         }
-        if resolution > MAX_RESOLUTION {
+        if !(MIN_RESOLUTION..=MAX_RESOLUTION).contains(&resolution) {
             return Err(Error::input(
                 "resolution",
-                format!("{resolution} m/cell is more than {MAX_RESOLUTION}"),
+                format!("{resolution} m/cell is not between {MIN_RESOLUTION} and {MAX_RESOLUTION}"),
             ));
         }
         if !origin

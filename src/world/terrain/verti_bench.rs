@@ -58,6 +58,8 @@ macro_rules! builtin {
 
 /// The largest scale a world is drawn at: 1000 (Verti-Bench's own is 1, the testbed's 1/32).
 pub const MAX_SCALE: f32 = 1e3;
+/// The smallest: 1e-4 (a world's 32 m then spans 3 mm).
+pub const MIN_SCALE: f32 = 1e-4;
 
 /// The name of the compiled-in test world whose heightmap image `bytes` are (byte for byte),
 /// if any: how `collect` recognises a test world that comes as a plain image or inside a
@@ -313,10 +315,10 @@ fn build(
     what: &str,
     scale: f32,
 ) -> Result<World> {
-    if !(scale.is_finite() && scale > 0.0 && scale <= MAX_SCALE) {
+    if !(MIN_SCALE..=MAX_SCALE).contains(&scale) {
         return Err(Error::input(
             "scale",
-            format!("{scale} is not a scale in (0, {MAX_SCALE}]"),
+            format!("{scale} is not a scale in [{MIN_SCALE}, {MAX_SCALE}]"),
         ));
     }
     let t = &json.terrain;
