@@ -21,11 +21,11 @@ thread_local! {
     /// nested call on the same thread allocates its own).
     static W_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
     /// Packed-`X` buffer of each worker.
-    pub(super) static X_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+    static X_BUF: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
 }
 
 /// Runs `f` on a 64-byte aligned slice of `len` floats from the thread-local `buf`.
-pub(super) fn with_buf<R>(
+fn with_buf<R>(
     buf: &'static std::thread::LocalKey<Cell<Vec<f32>>>,
     len: usize,
     f: impl FnOnce(&mut [f32]) -> R,
@@ -62,12 +62,20 @@ impl<'a> Finish<'a> {
     }
 }
 
-/// A packed GEMM kernel: its `W` panel width and how it packs a panel and computes a block.
+/// A packed GEMM kernel: its tile and blocking sizes, how it packs panels, and its tile.
 pub(super) trait PackedKernel {
+    /// Rows of the register tile.
+    const MR: usize;
+    /// Floats per depth step in a packed `X` panel (`MR`, or more for alignment).
+    const XP: usize;
     /// Columns of a packed `W` panel (the register tile's width).
     const NR: usize;
+    /// Depth of one pass.
+    const KC: usize;
     /// Rows of `y` per task.
     const MC: usize;
+    /// `W` panels swept per row panel before the next row panel.
+    const NCP: usize;
 
     /// Packs columns `j·NR..` of `W` into `panel` (`k·NR` floats).
     ///
@@ -75,19 +83,88 @@ pub(super) trait PackedKernel {
     /// The kernel's CPU features are present; `gemm_nt_on` checked the bounds.
     unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]);
 
-    /// Rows `rows` by panels `panels` of `y`, all of `k`.
+    /// Packs rows `r0..r0 + mr` (zero up to `MR`), depths `k0..k0 + kc` of `X` into `dst`
+    /// (`kc·XP` floats).
     ///
     /// # Safety
-    /// As [`Self::pack_w_panel`]; `pw` holds every packed panel; no other thread writes this
-    /// tile of `y`.
-    unsafe fn block(
+    /// As [`Self::pack_w_panel`].
+    unsafe fn pack_x_panel(
         p: &Problem<'_>,
-        pw: &[f32],
-        rows: Range<usize>,
-        panels: Range<usize>,
-        out: SharedOut,
-        ldy: usize,
+        r0: usize,
+        mr: usize,
+        k0: usize,
+        kc: usize,
+        dst: &mut [f32],
     );
+
+    /// One tile: `c[i][j] (+)= Σ_kk a[kk][i] · b[kk][j]`, finished by `fin`, for `i < rows`,
+    /// `j < cols`.
+    ///
+    /// # Safety
+    /// As [`Self::pack_w_panel`]; `a` holds `kc·XP` and `b` (64-byte aligned) `kc·NR` floats;
+    /// `rows × cols` outputs `ldy` apart from `c` are writable.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile(
+        kc: usize,
+        a: *const f32,
+        b: *const f32,
+        c: *mut f32,
+        ldy: usize,
+        rows: usize,
+        cols: usize,
+        fin: Finish<'_>,
+    );
+}
+
+/// Rows `rows` (at most `K::MC`) by panels `panels` of `y`, all of `k`: per depth pass, the
+/// rows packed into panels, then `W` panels `NCP` at a time (their slices stay in L2), each
+/// row panel (in L1) meeting every one of them.
+///
+/// # Safety
+/// `K`'s CPU features are present; bounds as checked by `gemm_nt_on`; `pw` holds every packed
+/// panel; no other thread writes this tile of `y`.
+unsafe fn block<K: PackedKernel>(
+    p: &Problem<'_>,
+    pw: &[f32],
+    rows: Range<usize>,
+    panels: Range<usize>,
+    out: SharedOut,
+    ldy: usize,
+) {
+    let (n, k) = (p.n, p.k);
+    let (mr, nr, kcap, xp) = (K::MR, K::NR, K::KC, K::XP);
+    let mpanels = rows.len().div_ceil(mr);
+    with_buf(&X_BUF, mpanels * kcap * xp, |px| {
+        for k0 in (0..k).step_by(kcap) {
+            let kc = kcap.min(k - k0);
+            let fin = Finish::of(p, k0, kc);
+            for (ip, dst) in px.chunks_mut(kcap * xp).take(mpanels).enumerate() {
+                let r0 = rows.start + ip * mr;
+                // SAFETY: rows r0..r0+mr of x hold depths k0..k0+kc; dst holds kc·XP.
+                unsafe { K::pack_x_panel(p, r0, mr.min(rows.end - r0), k0, kc, dst) };
+            }
+            for nb in panels.clone().step_by(K::NCP) {
+                for ip in 0..mpanels {
+                    let r0 = rows.start + ip * mr;
+                    let a = px[ip * kcap * xp..].as_ptr();
+                    for jp in nb..panels.end.min(nb + K::NCP) {
+                        let b = pw[jp * k * nr + k0 * nr..].as_ptr();
+                        let cols = nr.min(n - jp * nr);
+                        let fin = Finish {
+                            bias: fin.bias.map(|b| &b[jp * nr..]),
+                            ..fin
+                        };
+                        // SAFETY: a and b hold kc packed steps; the tile (r0.., jp·NR..) of
+                        // mr × cols outputs lies in y and belongs to this task.
+                        unsafe {
+                            let c = out.0.add(r0 * ldy + jp * nr);
+                            K::tile(kc, a, b, c, ldy, mr.min(rows.end - r0), cols, fin);
+                        }
+                    }
+                }
+            }
+        }
+    });
 }
 
 /// `y = epilogue(x·wᵀ + b)` with kernel `K`: `W` packed once (in parallel for large products),
@@ -127,7 +204,7 @@ pub(super) unsafe fn gemm_nt<K: PackedKernel>(p: &Problem<'_>, y: &mut [f32], ld
             let rows = mb * K::MC..m.min((mb + 1) * K::MC);
             let cols = nt * per..panels.min((nt + 1) * per);
             // SAFETY: as above; tasks cover disjoint (rows, panels) tiles of y.
-            unsafe { K::block(p, pw, rows, cols, out, ldy) }
+            unsafe { block::<K>(p, pw, rows, cols, out, ldy) }
         };
         if parallel {
             (0..mblocks * ntiles).into_par_iter().for_each(task);

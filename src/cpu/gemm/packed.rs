@@ -9,10 +9,9 @@
 //! with masked stores, so any M, N, K works without copies of `Y`.
 
 use core::arch::x86_64::*;
-use std::ops::Range;
 
-use super::blocked::{self, Finish, PackedKernel, X_BUF, with_buf};
-use super::{Problem, SharedOut, gelu_ps};
+use super::blocked::{self, Finish, PackedKernel};
+use super::{Problem, gelu_ps};
 
 /// Rows of the register tile.
 const MR: usize = 14;
@@ -38,76 +37,43 @@ pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
 struct Avx512;
 
 impl PackedKernel for Avx512 {
+    const MR: usize = MR;
+    const XP: usize = MRP;
     const NR: usize = NR;
+    const KC: usize = KC;
     const MC: usize = MC;
+    const NCP: usize = NCP;
 
     unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
         // SAFETY: forwarded from the caller.
         unsafe { pack_w_panel(p, j, panel) }
     }
 
-    unsafe fn block(
+    unsafe fn pack_x_panel(
         p: &Problem<'_>,
-        pw: &[f32],
-        rows: Range<usize>,
-        panels: Range<usize>,
-        out: SharedOut,
-        ldy: usize,
+        r0: usize,
+        mr: usize,
+        k0: usize,
+        kc: usize,
+        dst: &mut [f32],
     ) {
         // SAFETY: forwarded from the caller.
-        unsafe { block(p, pw, rows, panels, out, ldy) }
+        unsafe { pack_x_panel(p, r0, mr, k0, kc, dst) }
     }
-}
 
-/// Rows `rows` (at most `MC`) by panels `panels` of `y`, all of `k`.
-///
-/// # Safety
-/// AVX-512F present; bounds as checked by `gemm_nt_on`; `pw` holds every packed panel; no other
-/// thread writes this tile of `y`.
-#[target_feature(enable = "avx512f")]
-unsafe fn block(
-    p: &Problem<'_>,
-    pw: &[f32],
-    rows: Range<usize>,
-    panels: Range<usize>,
-    out: SharedOut,
-    ldy: usize,
-) {
-    let (n, k) = (p.n, p.k);
-    let mpanels = rows.len().div_ceil(MR);
-    with_buf(&X_BUF, mpanels * KC * MRP, |px| {
-        for k0 in (0..k).step_by(KC) {
-            let kc = KC.min(k - k0);
-            let fin = Finish::of(p, k0, kc);
-            for (ip, dst) in px.chunks_mut(KC * MRP).take(mpanels).enumerate() {
-                let r0 = rows.start + ip * MR;
-                // SAFETY: rows r0..r0+mr of x hold columns k0..k0+kc; dst holds kc·MRP.
-                unsafe { pack_x_panel(p, r0, MR.min(rows.end - r0), k0, kc, dst) };
-            }
-            // Panels of W a few at a time (their KC slices, NCP·KC·NR floats, stay in L2); for
-            // each, one packed row panel of X (in L1) meets every W micro-panel (from L2).
-            for nb in panels.clone().step_by(NCP) {
-                for ip in 0..mpanels {
-                    let r0 = rows.start + ip * MR;
-                    let a = px[ip * KC * MRP..].as_ptr();
-                    for jp in nb..panels.end.min(nb + NCP) {
-                        let b = pw[jp * k * NR + k0 * NR..].as_ptr();
-                        let cols = NR.min(n - jp * NR);
-                        let fin = Finish {
-                            bias: fin.bias.map(|b| &b[jp * NR..]),
-                            ..fin
-                        };
-                        // SAFETY: a and b hold kc packed steps; the tile (r0.., jp·NR..) of
-                        // mr × cols outputs lies in y and belongs to this task.
-                        unsafe {
-                            let c = out.0.add(r0 * ldy + jp * NR);
-                            tile(kc, a, b, c, ldy, MR.min(rows.end - r0), cols, fin);
-                        }
-                    }
-                }
-            }
-        }
-    });
+    unsafe fn tile(
+        kc: usize,
+        a: *const f32,
+        b: *const f32,
+        c: *mut f32,
+        ldy: usize,
+        rows: usize,
+        cols: usize,
+        fin: Finish<'_>,
+    ) {
+        // SAFETY: forwarded from the caller.
+        unsafe { tile(kc, a, b, c, ldy, rows, cols, fin) }
+    }
 }
 
 /// One 14×32 tile: `c[i][j] (+)= Σ_kk a[kk][i] · b[kk][j]`, finished by `fin`, for `i < rows`,

@@ -10,10 +10,9 @@
 //! `blocked`'s, shared with the AVX-512 kernel.
 
 use core::arch::x86_64::*;
-use std::ops::Range;
 
-use super::blocked::{self, Finish, PackedKernel, X_BUF, with_buf};
-use super::{Problem, SharedOut};
+use super::Problem;
+use super::blocked::{self, Finish, PackedKernel};
 
 /// Rows of the register tile.
 const MR: usize = 6;
@@ -35,70 +34,41 @@ pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
 struct Avx2;
 
 impl PackedKernel for Avx2 {
+    const MR: usize = MR;
+    const XP: usize = MR;
     const NR: usize = NR;
+    const KC: usize = KC;
     const MC: usize = MC;
+    const NCP: usize = 1;
 
     unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
         pack_w_panel(p, j, panel)
     }
 
-    unsafe fn block(
+    unsafe fn pack_x_panel(
         p: &Problem<'_>,
-        pw: &[f32],
-        rows: Range<usize>,
-        panels: Range<usize>,
-        out: SharedOut,
+        r0: usize,
+        mr: usize,
+        k0: usize,
+        kc: usize,
+        dst: &mut [f32],
+    ) {
+        pack_x_panel(p, r0, mr, k0, kc, dst)
+    }
+
+    unsafe fn tile(
+        kc: usize,
+        a: *const f32,
+        b: *const f32,
+        c: *mut f32,
         ldy: usize,
+        rows: usize,
+        cols: usize,
+        fin: Finish<'_>,
     ) {
         // SAFETY: forwarded from the caller.
-        unsafe { block(p, pw, rows, panels, out, ldy) }
+        unsafe { tile(kc, a, b, c, ldy, rows, cols, fin) }
     }
-}
-
-/// Rows `rows` (at most `MC`) by panels `panels` of `y`, all of `k`.
-///
-/// # Safety
-/// AVX2 and FMA present; bounds as checked by `gemm_nt_on`; `pw` holds every packed panel; no
-/// other thread writes this tile of `y`.
-#[target_feature(enable = "avx2,fma")]
-unsafe fn block(
-    p: &Problem<'_>,
-    pw: &[f32],
-    rows: Range<usize>,
-    panels: Range<usize>,
-    out: SharedOut,
-    ldy: usize,
-) {
-    let (n, k) = (p.n, p.k);
-    let mpanels = rows.len().div_ceil(MR);
-    with_buf(&X_BUF, mpanels * KC * MR, |px| {
-        for k0 in (0..k).step_by(KC) {
-            let kc = KC.min(k - k0);
-            let fin = Finish::of(p, k0, kc);
-            for (ip, dst) in px.chunks_mut(KC * MR).take(mpanels).enumerate() {
-                let r0 = rows.start + ip * MR;
-                pack_x_panel(p, r0, MR.min(rows.end - r0), k0, kc, dst);
-            }
-            for jp in panels.clone() {
-                let b = pw[jp * k * NR + k0 * NR..].as_ptr();
-                let cols = NR.min(n - jp * NR);
-                let fin = Finish {
-                    bias: fin.bias.map(|b| &b[jp * NR..]),
-                    ..fin
-                };
-                for ip in 0..mpanels {
-                    let r0 = rows.start + ip * MR;
-                    let a = px[ip * KC * MR..].as_ptr();
-                    // SAFETY: a and b hold kc packed steps; the tile (r0.., jp·NR..) of
-                    // mr × cols outputs lies in y and belongs to this task.
-                    unsafe {
-                        let c = out.0.add(r0 * ldy + jp * NR);
-                        tile(kc, a, b, c, ldy, MR.min(rows.end - r0), cols, fin);
-                    }
-                }
-            }
-        }
-    });
 }
 
 /// One 6×16 tile: `c[i][j] (+)= Σ_kk a[kk][i] · b[kk][j]`, finished by `fin`, for `i < rows`,
