@@ -197,25 +197,7 @@ pub fn refuse_same_file(output_name: &str, output: &Path, inputs: &[(&str, &Path
 /// (`/dev/zero`, `/dev/stdin`) is an error naming the file, and so is a larger file (the read
 /// stops after `max_bytes + 1` bytes even if the file grows meanwhile).
 pub fn read_regular(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
-    let not_regular = |meta: &std::fs::Metadata| {
-        Error::input(
-            path.display().to_string(),
-            format!(
-                "is not a regular file (it is {}): only regular files are read",
-                kind(&meta.file_type())
-            ),
-        )
-    };
-    // Checked before opening too: opening a FIFO blocks until something writes to it.
-    let meta = std::fs::metadata(path).map_err(io_error(path))?;
-    if !meta.is_file() {
-        return Err(not_regular(&meta));
-    }
-    let file = std::fs::File::open(path).map_err(io_error(path))?;
-    let meta = file.metadata().map_err(io_error(path))?;
-    if !meta.is_file() {
-        return Err(not_regular(&meta));
-    }
+    let (file, meta) = open_regular(path)?;
     let too_big = |len: u64| {
         Error::input(
             path.display().to_string(),
@@ -239,23 +221,37 @@ pub fn read_regular(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
 /// a reader checks before reading a whole file. A directory, FIFO, socket or device is an error
 /// naming the file, as for [`read_regular`].
 pub fn read_head(path: &Path, max_bytes: u64) -> Result<(Vec<u8>, u64)> {
-    // Checked before opening: opening a FIFO blocks until something writes to it.
-    let meta = std::fs::metadata(path).map_err(io_error(path))?;
-    if !meta.is_file() {
-        return Err(Error::input(
-            path.display().to_string(),
-            format!(
-                "is not a regular file (it is {}): only regular files are read",
-                kind(&meta.file_type())
-            ),
-        ));
-    }
-    let file = std::fs::File::open(path).map_err(io_error(path))?;
+    let (file, meta) = open_regular(path)?;
     let mut head = Vec::new();
     file.take(max_bytes)
         .read_to_end(&mut head)
         .map_err(io_error(path))?;
     Ok((head, meta.len()))
+}
+
+/// Opens `path` for reading if it is a regular file, with its metadata: checked before opening
+/// (opening a FIFO blocks until something writes to it) and again on the open file (the path
+/// may have changed in between). Anything else is an error naming the file and what it is.
+fn open_regular(path: &Path) -> Result<(std::fs::File, std::fs::Metadata)> {
+    let not_regular = |meta: &std::fs::Metadata| {
+        Error::input(
+            path.display().to_string(),
+            format!(
+                "is not a regular file (it is {}): only regular files are read",
+                kind(&meta.file_type())
+            ),
+        )
+    };
+    let meta = std::fs::metadata(path).map_err(io_error(path))?;
+    if !meta.is_file() {
+        return Err(not_regular(&meta));
+    }
+    let file = std::fs::File::open(path).map_err(io_error(path))?;
+    let meta = file.metadata().map_err(io_error(path))?;
+    if !meta.is_file() {
+        return Err(not_regular(&meta));
+    }
+    Ok((file, meta))
 }
 
 /// A file type in words, for errors.

@@ -21,7 +21,7 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
 use crate::world::terrain::training_maps::TRAINING_MAPS;
-use crate::world::terrain::verti_bench::BUILTIN_WORLDS;
+use crate::world::terrain::verti_bench::{self, BUILTIN_WORLDS};
 use crate::world::terrain::{
     ElevationMap, Fill, MapOptions, RockTestbed, TerrainOptions, TerrainSpec, load_map,
 };
@@ -79,11 +79,7 @@ impl TerrainSource {
         let spec = TerrainSpec::parse(entry)?;
         match &spec {
             TerrainSpec::Heightmap(path) if !test_worlds => refuse_test_world(entry, path)?,
-            TerrainSpec::Builtin(name)
-                if !BUILTIN_WORLDS
-                    .iter()
-                    .any(|w| w == name || w.strip_prefix("world") == Some(name)) =>
-            {
+            TerrainSpec::Builtin(name) if !verti_bench::is_builtin(name) => {
                 return Err(Error::input(
                     "--terrain",
                     format!(
@@ -170,7 +166,7 @@ fn test_world_refused(entry: &str, why: &str) -> Error {
 /// Errors when the image `file` of `entry` is a test world's heightmap (byte for byte).
 fn refuse_test_world(entry: &str, file: &Path) -> Result<()> {
     let bytes = crate::files::read_regular(file, crate::world::terrain::load::MAX_MAP_FILE_BYTES)?;
-    match crate::world::terrain::verti_bench::test_world_of(&bytes) {
+    match verti_bench::test_world_of(&bytes) {
         Some(world) => Err(test_world_refused(
             entry,
             &format!(
@@ -381,7 +377,7 @@ pub fn memory_estimate(opts: &CollectOptions) -> u64 {
     collect_bytes(opts, round_size())
 }
 
-/// What the process holds besides the data (m): the binary, the compiled-in maps, the thread
+/// What the process holds besides the data (bytes): the binary, the compiled-in maps, the thread
 /// pool's stacks and the allocator's own (14 MB measured for a tiny run), with room.
 const BASELINE_BYTES: u64 = 24 << 20;
 

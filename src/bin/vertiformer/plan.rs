@@ -376,7 +376,6 @@ fn rollout(args: &PlanArgs, engine: &Arc<Engine>) -> Result<EngineRollout> {
 /// The robot at rest at `start`, moved as `--dynamics` says.
 fn dynamics(
     args: &PlanArgs,
-    engine: &Engine,
     rollout: &EngineRollout,
     map: &Arc<ElevationMap>,
     (start, goal, start_arg): ([f32; 3], [f32; 2], &str),
@@ -391,7 +390,7 @@ fn dynamics(
                 time_limit: args.cycles as f32 / MODEL_HZ - 1e-3,
                 ..EventRules::new(goal)
             };
-            let cfg = engine.config();
+            let cfg = rollout.engine().config();
             let spec = PatchSpec::new(cfg.patch_size);
             Dynamics::Sim(Box::new(ClosedLoop::new(
                 sim,
@@ -486,7 +485,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     picture_size(&t.map, args.width)?;
     let map = Arc::new(t.map);
     let rollout = rollout(args, &engine)?;
-    let mut dynamics = dynamics(args, &engine, &rollout, &map, (start, goal, start_arg))?;
+    let mut dynamics = dynamics(args, &rollout, &map, (start, goal, start_arg))?;
     let problem = Problem {
         params: MppiParams {
             samples: args.samples,

@@ -44,11 +44,28 @@ impl PackedKernel for Avx512 {
     const MC: usize = MC;
     const NCP: usize = NCP;
 
+    /// Packs columns `j·NR..` of `W` (rows of `w`, zero past `n`) into `panel`: `[kk][NR]`.
+    ///
+    /// # Safety
+    /// AVX-512F present; `w` holds `n·k` values; `panel` holds `k·NR` floats.
+    #[target_feature(enable = "avx512f")]
     unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
-        // SAFETY: forwarded from the caller.
-        unsafe { pack_w_panel(p, j, panel) }
+        let (n, k) = (p.n, p.k);
+        for half in 0..NR / 16 {
+            let c0 = j * NR + half * 16;
+            let live = n.saturating_sub(c0).min(16);
+            let src = |r: usize| p.w[(c0 + r) * k..].as_ptr();
+            // SAFETY: rows c0 + r < n of w, columns < k; stores within the panel.
+            unsafe { pack16(src, live, k, panel[half * 16..].as_mut_ptr(), NR) };
+        }
     }
 
+    /// Packs rows `r0..r0 + mr` (zero up to [`MRP`]), columns `k0..k0 + kc` of `X` into `dst`:
+    /// `[kk][MRP]`.
+    ///
+    /// # Safety
+    /// AVX-512F present; those rows and columns lie in `x`; `dst` holds `kc·MRP` floats.
+    #[target_feature(enable = "avx512f")]
     unsafe fn pack_x_panel(
         p: &Problem<'_>,
         r0: usize,
@@ -57,10 +74,20 @@ impl PackedKernel for Avx512 {
         kc: usize,
         dst: &mut [f32],
     ) {
+        let x = p.x;
+        let src = |r: usize| x.data[(r0 + r) * x.stride + k0..].as_ptr();
         // SAFETY: forwarded from the caller.
-        unsafe { pack_x_panel(p, r0, mr, k0, kc, dst) }
+        unsafe { pack16(src, mr, kc, dst.as_mut_ptr(), MRP) };
     }
 
+    /// One 14×32 tile: `c[i][j] (+)= Σ_kk a[kk][i] · b[kk][j]`, finished by `fin`, for `i < rows`,
+    /// `j < cols`.
+    ///
+    /// # Safety
+    /// AVX-512F present; `a` holds `kc·MRP` and `b` (64-byte aligned) `kc·NR` floats; `rows × cols`
+    /// outputs `ldy` apart from `c` are writable.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
     unsafe fn tile(
         kc: usize,
         a: *const f32,
@@ -71,74 +98,56 @@ impl PackedKernel for Avx512 {
         cols: usize,
         fin: Finish<'_>,
     ) {
-        // SAFETY: forwarded from the caller.
-        unsafe { tile(kc, a, b, c, ldy, rows, cols, fin) }
-    }
-}
-
-/// One 14×32 tile: `c[i][j] (+)= Σ_kk a[kk][i] · b[kk][j]`, finished by `fin`, for `i < rows`,
-/// `j < cols`.
-///
-/// # Safety
-/// AVX-512F present; `a` holds `kc·MRP` and `b` (64-byte aligned) `kc·NR` floats; `rows × cols`
-/// outputs `ldy` apart from `c` are writable.
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn tile(
-    kc: usize,
-    a: *const f32,
-    b: *const f32,
-    c: *mut f32,
-    ldy: usize,
-    rows: usize,
-    cols: usize,
-    fin: Finish<'_>,
-) {
-    // The tile's lines of y are usually in L3 or further (rows are N floats apart): fetch them
-    // now, for writing, so they arrive while the FMAs run instead of stalling the stores.
-    for i in 0..rows {
-        let d = c.wrapping_add(i * ldy);
-        _mm_prefetch::<_MM_HINT_ET0>(d.cast());
-        _mm_prefetch::<_MM_HINT_ET0>(d.wrapping_add(cols - 1).cast());
-    }
-    let mut acc = [[_mm512_setzero_ps(); 2]; MR];
-    for kk in 0..kc {
-        // SAFETY: kk < kc, within the packed panels by the contract.
-        let (b0, b1) = unsafe {
-            (
-                _mm512_load_ps(b.add(kk * NR)),
-                _mm512_load_ps(b.add(kk * NR + 16)),
-            )
-        };
-        for (i, row) in acc.iter_mut().enumerate() {
-            // SAFETY: as above.
-            let av = _mm512_set1_ps(unsafe { *a.add(kk * MRP + i) });
-            row[0] = _mm512_fmadd_ps(av, b0, row[0]);
-            row[1] = _mm512_fmadd_ps(av, b1, row[1]);
+        // The tile's lines of y are usually in L3 or further (rows are N floats apart): fetch them
+        // now, for writing, so they arrive while the FMAs run instead of stalling the stores.
+        for i in 0..rows {
+            let d = c.wrapping_add(i * ldy);
+            _mm_prefetch::<_MM_HINT_ET0>(d.cast());
+            _mm_prefetch::<_MM_HINT_ET0>(d.wrapping_add(cols - 1).cast());
         }
-    }
-    let masks = [lane_mask(cols), lane_mask(cols.saturating_sub(16))];
-    let mut bias = [_mm512_setzero_ps(); 2];
-    if let Some(b) = fin.bias {
-        assert!(b.len() >= cols, "bias shorter than the tile");
-        for h in 0..2 {
-            // SAFETY: masked to the `cols` entries of b, which has at least that many.
-            bias[h] = unsafe { _mm512_maskz_loadu_ps(masks[h], b.as_ptr().wrapping_add(16 * h)) };
+        let mut acc = [[_mm512_setzero_ps(); 2]; MR];
+        for kk in 0..kc {
+            // SAFETY: kk < kc, within the packed panels by the contract.
+            let (b0, b1) = unsafe {
+                (
+                    _mm512_load_ps(b.add(kk * NR)),
+                    _mm512_load_ps(b.add(kk * NR + 16)),
+                )
+            };
+            for (i, row) in acc.iter_mut().enumerate() {
+                // SAFETY: as above.
+                let av = _mm512_set1_ps(unsafe { *a.add(kk * MRP + i) });
+                row[0] = _mm512_fmadd_ps(av, b0, row[0]);
+                row[1] = _mm512_fmadd_ps(av, b1, row[1]);
+            }
         }
-    }
-    for (i, row) in acc.iter().enumerate().take(rows) {
-        // SAFETY: row i < rows of the tile, masked to its cols columns.
-        unsafe {
-            let d = c.add(i * ldy);
+        let masks = [lane_mask(cols), lane_mask(cols.saturating_sub(16))];
+        let mut bias = [_mm512_setzero_ps(); 2];
+        if let Some(b) = fin.bias {
+            assert!(b.len() >= cols, "bias shorter than the tile");
             for h in 0..2 {
-                let mut v = _mm512_add_ps(row[h], bias[h]);
-                if fin.load_y {
-                    v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(masks[h], d.wrapping_add(16 * h)));
+                // SAFETY: masked to the `cols` entries of b, which has at least that many.
+                bias[h] =
+                    unsafe { _mm512_maskz_loadu_ps(masks[h], b.as_ptr().wrapping_add(16 * h)) };
+            }
+        }
+        for (i, row) in acc.iter().enumerate().take(rows) {
+            // SAFETY: row i < rows of the tile, masked to its cols columns.
+            unsafe {
+                let d = c.add(i * ldy);
+                for h in 0..2 {
+                    let mut v = _mm512_add_ps(row[h], bias[h]);
+                    if fin.load_y {
+                        v = _mm512_add_ps(
+                            v,
+                            _mm512_maskz_loadu_ps(masks[h], d.wrapping_add(16 * h)),
+                        );
+                    }
+                    if fin.gelu {
+                        v = gelu_ps(v);
+                    }
+                    _mm512_mask_storeu_ps(d.wrapping_add(16 * h), masks[h], v);
                 }
-                if fin.gelu {
-                    v = gelu_ps(v);
-                }
-                _mm512_mask_storeu_ps(d.wrapping_add(16 * h), masks[h], v);
             }
         }
     }
@@ -148,42 +157,6 @@ unsafe fn tile(
 #[inline]
 fn lane_mask(len: usize) -> __mmask16 {
     if len >= 16 { !0 } else { (1u16 << len) - 1 }
-}
-
-/// Packs columns `j·NR..` of `W` (rows of `w`, zero past `n`) into `panel`: `[kk][NR]`.
-///
-/// # Safety
-/// AVX-512F present; `w` holds `n·k` values; `panel` holds `k·NR` floats.
-#[target_feature(enable = "avx512f")]
-unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
-    let (n, k) = (p.n, p.k);
-    for half in 0..NR / 16 {
-        let c0 = j * NR + half * 16;
-        let live = n.saturating_sub(c0).min(16);
-        let src = |r: usize| p.w[(c0 + r) * k..].as_ptr();
-        // SAFETY: rows c0 + r < n of w, columns < k; stores within the panel.
-        unsafe { pack16(src, live, k, panel[half * 16..].as_mut_ptr(), NR) };
-    }
-}
-
-/// Packs rows `r0..r0 + mr` (zero up to [`MRP`]), columns `k0..k0 + kc` of `X` into `dst`:
-/// `[kk][MRP]`.
-///
-/// # Safety
-/// AVX-512F present; those rows and columns lie in `x`; `dst` holds `kc·MRP` floats.
-#[target_feature(enable = "avx512f")]
-unsafe fn pack_x_panel(
-    p: &Problem<'_>,
-    r0: usize,
-    mr: usize,
-    k0: usize,
-    kc: usize,
-    dst: &mut [f32],
-) {
-    let x = p.x;
-    let src = |r: usize| x.data[(r0 + r) * x.stride + k0..].as_ptr();
-    // SAFETY: forwarded from the caller.
-    unsafe { pack16(src, mr, kc, dst.as_mut_ptr(), MRP) };
 }
 
 /// Transposes `live` source rows (the rest zero) of `len` values into `len` rows of 16 floats,

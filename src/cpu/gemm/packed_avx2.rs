@@ -41,10 +41,24 @@ impl PackedKernel for Avx2 {
     const MC: usize = MC;
     const NCP: usize = 1;
 
+    /// Packs columns `j·NR..` of `W` (rows of `w`, zero past `n`) into `panel`: `[kk][NR]`.
     unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
-        pack_w_panel(p, j, panel)
+        let (n, k) = (p.n, p.k);
+        for c in 0..NR {
+            let col = j * NR + c;
+            if col < n {
+                let src = &p.w[col * k..col * k + k];
+                for (kk, v) in src.iter().enumerate() {
+                    panel[kk * NR + c] = *v;
+                }
+            } else {
+                (0..k).for_each(|kk| panel[kk * NR + c] = 0.0);
+            }
+        }
     }
 
+    /// Packs rows `r0..r0 + mr` (zero up to [`MR`]), columns `k0..k0 + kc` of `X` into `dst`:
+    /// `[kk][MR]`.
     unsafe fn pack_x_panel(
         p: &Problem<'_>,
         r0: usize,
@@ -53,9 +67,27 @@ impl PackedKernel for Avx2 {
         kc: usize,
         dst: &mut [f32],
     ) {
-        pack_x_panel(p, r0, mr, k0, kc, dst)
+        let x = p.x;
+        for i in 0..MR {
+            if i < mr {
+                let start = (r0 + i) * x.stride + k0;
+                for (kk, v) in x.data[start..start + kc].iter().enumerate() {
+                    dst[kk * MR + i] = *v;
+                }
+            } else {
+                (0..kc).for_each(|kk| dst[kk * MR + i] = 0.0);
+            }
+        }
     }
 
+    /// One 6×16 tile: `c[i][j] (+)= Σ_kk a[kk][i] · b[kk][j]`, finished by `fin`, for `i < rows`,
+    /// `j < cols`.
+    ///
+    /// # Safety
+    /// AVX2 and FMA present; `a` holds `kc·MR` and `b` (32-byte aligned) `kc·NR` floats; `rows ×
+    /// cols` outputs `ldy` apart from `c` are writable.
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
     unsafe fn tile(
         kc: usize,
         a: *const f32,
@@ -66,103 +98,49 @@ impl PackedKernel for Avx2 {
         cols: usize,
         fin: Finish<'_>,
     ) {
-        // SAFETY: forwarded from the caller.
-        unsafe { tile(kc, a, b, c, ldy, rows, cols, fin) }
-    }
-}
-
-/// One 6×16 tile: `c[i][j] (+)= Σ_kk a[kk][i] · b[kk][j]`, finished by `fin`, for `i < rows`,
-/// `j < cols`.
-///
-/// # Safety
-/// AVX2 and FMA present; `a` holds `kc·MR` and `b` (32-byte aligned) `kc·NR` floats; `rows ×
-/// cols` outputs `ldy` apart from `c` are writable.
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn tile(
-    kc: usize,
-    a: *const f32,
-    b: *const f32,
-    c: *mut f32,
-    ldy: usize,
-    rows: usize,
-    cols: usize,
-    fin: Finish<'_>,
-) {
-    let mut acc = [[_mm256_setzero_ps(); 2]; MR];
-    for kk in 0..kc {
-        // SAFETY: kk < kc, within the packed panels by the contract.
-        let (b0, b1) = unsafe {
-            (
-                _mm256_load_ps(b.add(kk * NR)),
-                _mm256_load_ps(b.add(kk * NR + 8)),
-            )
-        };
-        for (i, row) in acc.iter_mut().enumerate() {
-            // SAFETY: as above.
-            let av = _mm256_broadcast_ss(unsafe { &*a.add(kk * MR + i) });
-            row[0] = _mm256_fmadd_ps(av, b0, row[0]);
-            row[1] = _mm256_fmadd_ps(av, b1, row[1]);
-        }
-    }
-    // The tile in lanes, finished in place: the bias, the prior `y`, GELU; then stored.
-    let mut t = [[0f32; NR]; MR];
-    for (i, row) in acc.iter().enumerate() {
-        // SAFETY: t[i] holds 16 floats.
-        unsafe {
-            _mm256_storeu_ps(t[i].as_mut_ptr(), row[0]);
-            _mm256_storeu_ps(t[i].as_mut_ptr().add(8), row[1]);
-        }
-    }
-    let bias = fin.bias.map(|b| {
-        assert!(b.len() >= cols, "bias shorter than the tile");
-        &b[..cols]
-    });
-    for (i, ti) in t.iter_mut().enumerate().take(rows) {
-        // SAFETY: row i < rows of the tile, its first `cols` values.
-        let d = unsafe { std::slice::from_raw_parts_mut(c.add(i * ldy), cols) };
-        let v = &mut ti[..cols];
-        if let Some(b) = bias {
-            v.iter_mut().zip(b).for_each(|(v, b)| *v += b);
-        }
-        if fin.load_y {
-            v.iter_mut().zip(d.iter()).for_each(|(v, y)| *v += y);
-        }
-        if fin.gelu {
-            v.iter_mut().for_each(|v| *v = crate::cpu::ops::gelu(*v));
-        }
-        d.copy_from_slice(v);
-    }
-}
-
-/// Packs columns `j·NR..` of `W` (rows of `w`, zero past `n`) into `panel`: `[kk][NR]`.
-fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
-    let (n, k) = (p.n, p.k);
-    for c in 0..NR {
-        let col = j * NR + c;
-        if col < n {
-            let src = &p.w[col * k..col * k + k];
-            for (kk, v) in src.iter().enumerate() {
-                panel[kk * NR + c] = *v;
+        let mut acc = [[_mm256_setzero_ps(); 2]; MR];
+        for kk in 0..kc {
+            // SAFETY: kk < kc, within the packed panels by the contract.
+            let (b0, b1) = unsafe {
+                (
+                    _mm256_load_ps(b.add(kk * NR)),
+                    _mm256_load_ps(b.add(kk * NR + 8)),
+                )
+            };
+            for (i, row) in acc.iter_mut().enumerate() {
+                // SAFETY: as above.
+                let av = _mm256_broadcast_ss(unsafe { &*a.add(kk * MR + i) });
+                row[0] = _mm256_fmadd_ps(av, b0, row[0]);
+                row[1] = _mm256_fmadd_ps(av, b1, row[1]);
             }
-        } else {
-            (0..k).for_each(|kk| panel[kk * NR + c] = 0.0);
         }
-    }
-}
-
-/// Packs rows `r0..r0 + mr` (zero up to [`MR`]), columns `k0..k0 + kc` of `X` into `dst`:
-/// `[kk][MR]`.
-fn pack_x_panel(p: &Problem<'_>, r0: usize, mr: usize, k0: usize, kc: usize, dst: &mut [f32]) {
-    let x = p.x;
-    for i in 0..MR {
-        if i < mr {
-            let start = (r0 + i) * x.stride + k0;
-            for (kk, v) in x.data[start..start + kc].iter().enumerate() {
-                dst[kk * MR + i] = *v;
+        // The tile in lanes, finished in place: the bias, the prior `y`, GELU; then stored.
+        let mut t = [[0f32; NR]; MR];
+        for (i, row) in acc.iter().enumerate() {
+            // SAFETY: t[i] holds 16 floats.
+            unsafe {
+                _mm256_storeu_ps(t[i].as_mut_ptr(), row[0]);
+                _mm256_storeu_ps(t[i].as_mut_ptr().add(8), row[1]);
             }
-        } else {
-            (0..kc).for_each(|kk| dst[kk * MR + i] = 0.0);
+        }
+        let bias = fin.bias.map(|b| {
+            assert!(b.len() >= cols, "bias shorter than the tile");
+            &b[..cols]
+        });
+        for (i, ti) in t.iter_mut().enumerate().take(rows) {
+            // SAFETY: row i < rows of the tile, its first `cols` values.
+            let d = unsafe { std::slice::from_raw_parts_mut(c.add(i * ldy), cols) };
+            let v = &mut ti[..cols];
+            if let Some(b) = bias {
+                v.iter_mut().zip(b).for_each(|(v, b)| *v += b);
+            }
+            if fin.load_y {
+                v.iter_mut().zip(d.iter()).for_each(|(v, y)| *v += y);
+            }
+            if fin.gelu {
+                v.iter_mut().for_each(|v| *v = crate::cpu::ops::gelu(*v));
+            }
+            d.copy_from_slice(v);
         }
     }
 }

@@ -61,6 +61,18 @@ pub const MAX_SCALE: f32 = 1e3;
 /// The smallest: 1e-4 (a world's 32 m then spans 3 mm).
 pub const MIN_SCALE: f32 = 1e-4;
 
+/// The compiled-in world `name` (`world7` or `7`).
+fn find_builtin(name: &str) -> Option<&'static Builtin> {
+    BUILTIN
+        .iter()
+        .find(|b| b.name == name || b.name.strip_prefix("world") == Some(name))
+}
+
+/// Whether `name` names a compiled-in world (`world7` or `7`).
+pub fn is_builtin(name: &str) -> bool {
+    find_builtin(name).is_some()
+}
+
 /// The name of the compiled-in test world whose heightmap image `bytes` are (byte for byte),
 /// if any: how `collect` recognises a test world that comes as a plain image or inside a
 /// folder of maps, whatever its file is called.
@@ -191,18 +203,15 @@ impl World {
 
     /// A compiled-in world by name (`world7` or `7`; see [`BUILTIN_WORLDS`]), scaled by `scale`.
     pub fn builtin(name: &str, scale: f32) -> Result<World> {
-        let b = BUILTIN
-            .iter()
-            .find(|b| b.name == name || b.name.strip_prefix("world") == Some(name))
-            .ok_or_else(|| {
-                Error::input(
-                    "world",
-                    format!(
-                        "`{name}` is not a built-in world (built in: {})",
-                        BUILTIN_WORLDS.join(", ")
-                    ),
-                )
-            })?;
+        let b = find_builtin(name).ok_or_else(|| {
+            Error::input(
+                "world",
+                format!(
+                    "`{name}` is not a built-in world (built in: {})",
+                    BUILTIN_WORLDS.join(", ")
+                ),
+            )
+        })?;
         let json_what = format!("built-in {}.json", b.name);
         let parsed = parse_json(b.json, &json_what)?;
         let bmp_what = format!("built-in {}.bmp", b.name);
