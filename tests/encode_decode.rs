@@ -77,3 +77,79 @@ fn shared_context_decode_equals_broadcast_history_decode() {
         }
     }
 }
+
+#[test]
+fn a_batch_run_in_candidate_blocks_equals_its_candidates_run_alone() {
+    // 600 distinct candidates: the forward splits them into blocks over the threads (and runs
+    // `forward_traced` as one block); every candidate's prediction must not depend on which
+    // block it landed in, nor on its neighbours.
+    let model = CpuModel::new(common::small_weights());
+    let cfg = model.weights().config;
+    let b = 600;
+    let (t, p, ss) = (
+        cfg.history_len,
+        cfg.pred_len,
+        cfg.patch_size * cfg.patch_size,
+    );
+    let mut state = 0x9e37_79b9_u32;
+    let mut values = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (state >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
+            })
+            .collect()
+    };
+    let (patches, actions, poses, fa) = (
+        values(b * t * ss),
+        values(b * t * 2),
+        values(b * t * 6),
+        values(b * p * 2),
+    );
+    let h = History {
+        batch: b,
+        patches: &patches,
+        actions: &actions,
+        poses: &poses,
+    };
+    let f = Futures {
+        actions: Some(&fa),
+        poses: None,
+    };
+    let full = model.forward(&h, &f).unwrap();
+    let (_, traced, _) = model.forward_traced(&h, &f).unwrap();
+    // As above: two f32 evaluations of one function with different GEMM blockings.
+    let close = |what: &str, a: &[f32], b: &[f32]| {
+        let (rel, max) = errors(a, &wide(b));
+        assert!(rel < 5e-6 && max < 1e-5, "{what}: rel {rel:e} max {max:e}");
+    };
+    close("one block", &full.poses, &traced.poses);
+    for i in [0, 1, 199, 200, 201, 399, 400, 401, 599] {
+        fn one(v: &[f32], b: usize, i: usize) -> &[f32] {
+            let n = v.len() / b;
+            &v[i * n..(i + 1) * n]
+        }
+        let one = |v| one(v, b, i);
+        let hi = History {
+            batch: 1,
+            patches: one(&patches),
+            actions: one(&actions),
+            poses: one(&poses),
+        };
+        let fi = Futures {
+            actions: Some(one(&fa)),
+            poses: None,
+        };
+        let alone = model.forward(&hi, &fi).unwrap();
+        close(
+            &format!("candidate {i} poses"),
+            one(&full.poses),
+            &alone.poses,
+        );
+        close(
+            &format!("candidate {i} actions"),
+            one(&full.actions),
+            &alone.actions,
+        );
+    }
+}

@@ -1,9 +1,18 @@
 //! The VertiFormer forward on the CPU (SPEC §3–4), split into **encode** (history → context) and
 //! **decode** (context + futures → predictions) so a planner encodes once and decodes for many
-//! candidates. Rows of all candidates go through each Linear as one GEMM; attention runs per
-//! candidate and head.
+//! candidates.
+//!
+//! A batch runs in **candidate blocks** sized so that a block's activations stay in the cache
+//! (a batch-1000 layer's buffers are tens of MB, and streaming them from memory between
+//! operations cost as much as the products): the threads take blocks, and within a block the
+//! rows of all its candidates go through each Linear as one GEMM; attention runs per candidate
+//! and head. A batch too small to split runs as one block with the threads inside each GEMM.
 
+use std::cell::Cell;
+use std::ops::Range;
 use std::sync::Arc;
+
+use rayon::prelude::*;
 
 use crate::cpu::gemm::{Mat, gemm_nt, linear};
 use crate::cpu::ops::{AttnShape, Layout, Rows, attention, layer_norm, rms_norm};
@@ -28,6 +37,68 @@ pub struct Context {
 }
 
 impl Context {
+    /// A zeroed context for `batch` candidates of `p` tokens of width `d`, `layers` decoder
+    /// layers.
+    fn zeroed(batch: usize, p: usize, d: usize, layers: usize) -> Self {
+        let rows = batch * p;
+        Context {
+            batch,
+            encoded: vec![0.0; rows * d],
+            memory: vec![0.0; rows * d],
+            cross_kv: vec![vec![0.0; rows * 2 * d]; layers],
+        }
+    }
+
+    /// The context's buffers cut into the candidate blocks `blocks` (consecutive from 0).
+    fn split_mut(&mut self, blocks: &[Range<usize>]) -> Vec<ContextMut<'_>> {
+        let per = self.encoded.len() / self.batch.max(1);
+        let mut encoded = &mut self.encoded[..];
+        let mut memory = &mut self.memory[..];
+        let mut kv: Vec<&mut [f32]> = self.cross_kv.iter_mut().map(|v| &mut v[..]).collect();
+        blocks
+            .iter()
+            .map(|r| {
+                let n = r.len() * per;
+                let (e, rest) = std::mem::take(&mut encoded).split_at_mut(n);
+                encoded = rest;
+                let (m, rest) = std::mem::take(&mut memory).split_at_mut(n);
+                memory = rest;
+                let cross_kv = kv
+                    .iter_mut()
+                    .map(|l| {
+                        let (a, rest) = std::mem::take(l).split_at_mut(2 * n);
+                        *l = rest;
+                        a
+                    })
+                    .collect();
+                ContextMut {
+                    encoded: e,
+                    memory: m,
+                    cross_kv,
+                }
+            })
+            .collect()
+    }
+
+    /// Each decoder layer's memory for the candidates `r` of a decode (all of a shared context).
+    fn memories(&self, r: &Range<usize>) -> Vec<Memory<'_>> {
+        let shared = self.batch == 1;
+        self.cross_kv
+            .iter()
+            .map(|kv| {
+                let per = kv.len() / self.batch;
+                Memory {
+                    kv: if shared {
+                        kv
+                    } else {
+                        &kv[r.start * per..r.end * per]
+                    },
+                    shared,
+                }
+            })
+            .collect()
+    }
+
     /// Number of candidates the context was encoded for.
     pub fn batch(&self) -> usize {
         self.batch
@@ -41,6 +112,73 @@ impl Context {
     /// `[B, P, D]` decoder memory.
     pub fn memory(&self) -> &[f32] {
         &self.memory
+    }
+}
+
+/// One candidate block's part of a [`Context`] being encoded.
+struct ContextMut<'a> {
+    encoded: &'a mut [f32],
+    memory: &'a mut [f32],
+    cross_kv: Vec<&'a mut [f32]>,
+}
+
+/// Activation floats a candidate block aims at (4 MiB: a block's buffers stay in L2 and L3
+/// between the operations of a layer).
+const BLOCK_FLOATS: usize = 1 << 20;
+
+/// The candidate blocks of a batch whose candidates each need `floats` floats of activations:
+/// as many as [`BLOCK_FLOATS`] asks for, at least one per thread, of near-equal sizes.
+fn blocks(batch: usize, floats: usize) -> Vec<Range<usize>> {
+    let per = (BLOCK_FLOATS / floats.max(1)).max(1);
+    let n = batch
+        .div_ceil(per)
+        .max(crate::cpu::threads().min(batch))
+        .max(1);
+    (0..n).map(|i| i * batch / n..(i + 1) * batch / n).collect()
+}
+
+/// Runs `f` on every item: on this thread when there is one (its kernels then use the
+/// threads), else spread over the threads (one block each at a time).
+fn for_each_block<T: Send>(items: Vec<T>, f: impl Fn(T) + Sync + Send) {
+    if items.len() == 1 {
+        items.into_iter().for_each(f);
+    } else {
+        items.into_par_iter().for_each(f);
+    }
+}
+
+/// A zeroed prediction for `batch` candidates of `p` steps.
+fn zeroed_prediction(batch: usize, p: usize) -> Prediction {
+    Prediction {
+        batch,
+        poses: vec![0.0; batch * p * 6],
+        actions: vec![0.0; batch * p * 2],
+    }
+}
+
+/// The candidates `r` of a history.
+fn sub_history<'a>(h: &History<'a>, r: &Range<usize>) -> History<'a> {
+    let per = |v: &'a [f32]| {
+        let n = v.len() / h.batch;
+        &v[r.start * n..r.end * n]
+    };
+    History {
+        batch: r.len(),
+        patches: per(h.patches),
+        actions: per(h.actions),
+        poses: per(h.poses),
+    }
+}
+
+/// The candidates `r` of a batch's futures.
+fn sub_futures<'a>(f: &Futures<'a>, batch: usize, r: &Range<usize>) -> Futures<'a> {
+    let per = |v: &'a [f32]| {
+        let n = v.len() / batch;
+        &v[r.start * n..r.end * n]
+    };
+    Futures {
+        actions: f.actions.map(per),
+        poses: f.poses.map(per),
     }
 }
 
@@ -82,13 +220,41 @@ impl CpuModel {
     /// Encodes a batch of histories into context tokens.
     pub fn encode(&self, h: &History<'_>) -> Result<Context> {
         h.validate(&self.w.config)?;
-        Ok(self.encode_traced(h, None))
+        let cfg = self.w.config;
+        let mut ctx = self.empty_context(h.batch);
+        let floats = self.encoder_tokens() * Scratch::floats_per_row(3, &cfg);
+        let blocks = blocks(h.batch, floats);
+        let parts = ctx.split_mut(&blocks);
+        let items: Vec<_> = blocks.iter().zip(parts).collect();
+        for_each_block(items, |(r, out)| {
+            self.encode_traced(&sub_history(h, r), out, None)
+        });
+        Ok(ctx)
     }
 
     /// Decodes `batch` candidates against a context of batch 1 (broadcast) or `batch`.
     pub fn decode(&self, ctx: &Context, f: &Futures<'_>, batch: usize) -> Result<Prediction> {
-        f.validate_decode(&self.w.config, ctx.batch, batch)?;
-        Ok(self.decode_traced(ctx, f, batch, None))
+        let cfg = self.w.config;
+        f.validate_decode(&cfg, ctx.batch, batch)?;
+        let mut pred = zeroed_prediction(batch, cfg.pred_len);
+        let floats = cfg.pred_len * Scratch::floats_per_row(2, &cfg);
+        let blocks = blocks(batch, floats);
+        let (pp, pa) = (cfg.pred_len * 6, cfg.pred_len * 2);
+        let mut rest_p = &mut pred.poses[..];
+        let mut rest_a = &mut pred.actions[..];
+        let mut items = Vec::with_capacity(blocks.len());
+        for r in &blocks {
+            let (p, tail) = std::mem::take(&mut rest_p).split_at_mut(r.len() * pp);
+            rest_p = tail;
+            let (a, tail) = std::mem::take(&mut rest_a).split_at_mut(r.len() * pa);
+            rest_a = tail;
+            items.push((r, p, a));
+        }
+        for_each_block(items, |(r, poses, actions)| {
+            let fr = sub_futures(f, batch, r);
+            self.decode_traced(&ctx.memories(r), &fr, r.len(), (poses, actions), None);
+        });
+        Ok(pred)
     }
 
     /// Encode and decode in one call (the context is per candidate).
@@ -106,44 +272,71 @@ impl CpuModel {
         h.validate(&self.w.config)?;
         f.validate(&self.w.config, h.batch)?;
         let mut trace = Trace::default();
-        let ctx = self.encode_traced(h, Some(&mut trace));
-        let pred = self.decode_traced(&ctx, f, h.batch, Some(&mut trace));
+        let mut ctx = self.empty_context(h.batch);
+        let whole = 0..h.batch;
+        let out = ctx.split_mut(std::slice::from_ref(&whole)).remove(0);
+        self.encode_traced(h, out, Some(&mut trace));
+        let mut pred = zeroed_prediction(h.batch, self.w.config.pred_len);
+        let out = (&mut pred.poses[..], &mut pred.actions[..]);
+        let memories = ctx.memories(&whole);
+        self.decode_traced(&memories, f, h.batch, out, Some(&mut trace));
         Ok((ctx, pred, trace))
     }
 
-    /// The encoder (SPEC §3): embed the history, run the stack over `[context; history]`
-    /// tokens, then derive the decoder's memory from the context tokens.
-    fn encode_traced(&self, h: &History<'_>, mut trace: Option<&mut Trace>) -> Context {
+    /// A zeroed context for `batch` candidates.
+    fn empty_context(&self, batch: usize) -> Context {
+        let cfg = self.w.config;
+        let layers = self.w.decoder_layers.len();
+        Context::zeroed(batch, cfg.pred_len, cfg.d_model, layers)
+    }
+
+    /// The encoder (SPEC §3) for one block of candidates: embed the history, run the stack over
+    /// `[context; history]` tokens, then derive the decoder's memory from the context tokens.
+    fn encode_traced(&self, h: &History<'_>, out: ContextMut<'_>, trace: Option<&mut Trace>) {
+        with_scratch(|s| self.encode_block(h, out, trace, s));
+    }
+
+    fn encode_block(
+        &self,
+        h: &History<'_>,
+        out: ContextMut<'_>,
+        mut trace: Option<&mut Trace>,
+        s: &mut Scratch,
+    ) {
         let cfg = self.w.config;
         let (b, n) = (h.batch, cfg.pred_len + cfg.history_len);
-        let mut x = self.encoder_input(h);
+        s.size(b * n, 3, &cfg);
+        let mut x = std::mem::take(&mut s.stream);
+        self.encoder_input(h, &mut x, s);
         if let Some(tr) = trace.as_mut() {
             tr.transformer_in = x.clone();
         }
-        let mut s = Scratch::new(b * n, cfg.d_model, 3, cfg.dim_feedforward);
         let layers = &self.w.encoder.layers;
         let (last, body) = match layers.split_last() {
             Some((last, body)) => (Some(last), body),
             None => (None, &layers[..]),
         };
         for l in body {
-            self.encoder_layer(&mut x, b, l, &mut s);
+            self.encoder_layer(&mut x, b, l, s);
         }
         // Context rows only from here on.
-        let mut xc = gather_rows(&x, cfg.d_model, n, 0..cfg.pred_len);
+        let mut xc = std::mem::take(&mut s.context_rows);
+        gather_rows(&x, cfg.d_model, n, 0..cfg.pred_len, &mut xc);
         if let Some(l) = last {
-            self.last_encoder_layer(&x, &mut xc, b, l, &mut s);
+            self.last_encoder_layer(&x, &mut xc, b, l, s);
         }
         if let Some(tr) = trace.as_mut() {
             tr.transformer_out_ctx = xc.clone();
         }
-        self.context(xc, b)
+        self.context(&mut xc, b, out);
+        s.stream = x;
+        s.context_rows = xc;
     }
 
-    /// `[B, P+T, D]`: per candidate the shared context tokens, then the history's token
+    /// `x` (`[B, P+T, D]`): per candidate the shared context tokens, then the history's token
     /// embeddings `[pa | aa | po]` after `pre_norm`, `patch_encoder`, positional encoding and
     /// `mid_norm`.
-    fn encoder_input(&self, h: &History<'_>) -> Vec<f32> {
+    fn encoder_input(&self, h: &History<'_>, x: &mut [f32], s: &mut Scratch) {
         let e = &self.w.encoder;
         let (d, p, t) = (
             self.w.config.d_model,
@@ -151,7 +344,7 @@ impl CpuModel {
             self.w.config.history_len,
         );
         let hist_rows = h.batch * t;
-        let mut emb = vec![0f32; hist_rows * d];
+        let emb = &mut s.norm[..hist_rows * d];
         let embeddings = [
             (h.patches, &e.img_encoder, 0),
             (h.actions, &e.action_encoder, d / 2),
@@ -167,29 +360,20 @@ impl CpuModel {
                 Epilogue::Store,
             );
         }
-        rms_norm(&mut emb, d, &e.pre_norm);
-        let mut tok = vec![0f32; hist_rows * d];
-        linear(
-            &emb,
-            hist_rows,
-            &e.patch_encoder,
-            &mut tok,
-            d,
-            Epilogue::Store,
-        );
+        rms_norm(emb, d, &e.pre_norm);
+        let tok = &mut s.att[..hist_rows * d];
+        linear(emb, hist_rows, &e.patch_encoder, tok, d, Epilogue::Store);
         for (i, row) in tok.chunks_mut(d).enumerate() {
             let pe = &e.pos[(p + i % t) * d..(p + i % t + 1) * d];
             row.iter_mut().zip(pe).for_each(|(x, pe)| *x += pe);
         }
-        rms_norm(&mut tok, d, &e.mid_norm);
+        rms_norm(tok, d, &e.mid_norm);
 
         // Sequence [context tokens; history tokens] per candidate.
-        let mut x = vec![0f32; h.batch * (p + t) * d];
         for (bi, seq) in x.chunks_mut((p + t) * d).enumerate() {
             seq[..p * d].copy_from_slice(&self.ctx_in);
             seq[p * d..].copy_from_slice(&tok[bi * t * d..(bi + 1) * t * d]);
         }
-        x
     }
 
     /// One encoder layer over all `B·(P+T)` rows of `x` (candidate-major), in place.
@@ -236,9 +420,11 @@ impl CpuModel {
         layer_norm(x, &l.norm1, &mut s.norm);
         let kv = &mut s.proj[..rows * 2 * d];
         kv_projection(&s.norm, rows, &l.self_attn, kv);
-        let hq = gather_rows(&s.norm, d, n, 0..p);
+        let mut hq = std::mem::take(&mut s.gather);
+        gather_rows(&s.norm, d, n, 0..p, &mut hq);
         let q = &mut s.q[..crows * d];
         q_projection(&hq, crows, &l.self_attn, q);
+        s.gather = hq;
         let qr = Rows::candidate_major(q, d, 0, p);
         let kr = |offset| Rows::candidate_major(kv, 2 * d, offset, n);
         let ctx_only = Layout::CandidateMajor { per: p };
@@ -249,40 +435,27 @@ impl CpuModel {
         s.feed_forward(xc, crows, (&l.linear1, &l.linear2), &l.norm2);
     }
 
-    /// The context of the encoder stack's output `xc` (`[B, P, D]`): `post_norm` and
-    /// `patch_decoder` (encoded), `patch_encoder` (memory), and each decoder layer's
-    /// cross-attention keys and values of the memory.
-    fn context(&self, mut xc: Vec<f32>, batch: usize) -> Context {
+    /// The context of the encoder stack's output `xc` (`[B, P, D]`, normalised in place) into
+    /// `out`: `post_norm` and `patch_decoder` (encoded), `patch_encoder` (memory), and each
+    /// decoder layer's cross-attention keys and values of the memory.
+    fn context(&self, xc: &mut [f32], batch: usize, out: ContextMut<'_>) {
         let w = &*self.w;
         let d = w.config.d_model;
         let crows = batch * w.config.pred_len;
-        rms_norm(&mut xc, d, &w.encoder.post_norm);
-        let mut encoded = vec![0f32; crows * d];
+        rms_norm(xc, d, &w.encoder.post_norm);
         let patch_decoder = &w.encoder.patch_decoder;
-        linear(&xc, crows, patch_decoder, &mut encoded, d, Epilogue::Store);
-        let mut memory = vec![0f32; crows * d];
+        linear(xc, crows, patch_decoder, out.encoded, d, Epilogue::Store);
+        let patch_encoder = &w.patch_encoder;
         linear(
-            &encoded,
+            out.encoded,
             crows,
-            &w.patch_encoder,
-            &mut memory,
+            patch_encoder,
+            out.memory,
             d,
             Epilogue::Store,
         );
-        let cross_kv = w
-            .decoder_layers
-            .iter()
-            .map(|l| {
-                let mut kv = vec![0f32; crows * 2 * d];
-                kv_projection(&memory, crows, &l.cross_attn, &mut kv);
-                kv
-            })
-            .collect();
-        Context {
-            batch,
-            encoded,
-            memory,
-            cross_kv,
+        for (l, kv) in w.decoder_layers.iter().zip(out.cross_kv) {
+            kv_projection(out.memory, crows, &l.cross_attn, kv);
         }
     }
 
@@ -308,38 +481,49 @@ impl CpuModel {
     /// all candidates.
     fn decode_traced(
         &self,
-        ctx: &Context,
+        memories: &[Memory<'_>],
         f: &Futures<'_>,
         batch: usize,
+        out: (&mut [f32], &mut [f32]),
+        trace: Option<&mut Trace>,
+    ) {
+        with_scratch(|s| self.decode_block(memories, f, batch, out, trace, s));
+    }
+
+    fn decode_block(
+        &self,
+        memories: &[Memory<'_>],
+        f: &Futures<'_>,
+        batch: usize,
+        out: (&mut [f32], &mut [f32]),
         mut trace: Option<&mut Trace>,
-    ) -> Prediction {
+        s: &mut Scratch,
+    ) {
         let cfg = self.w.config;
         let (d, p) = (cfg.d_model, cfg.pred_len);
-        let mut x = self.decoder_query(f, batch);
+        s.size(batch * p, 2, &cfg);
+        let mut x = std::mem::take(&mut s.stream);
+        self.decoder_query(f, batch, &mut x, s);
         if let Some(tr) = trace.as_mut() {
             tr.query = to_candidate_major(&x, batch, p, d);
         }
-        let mut s = Scratch::new(batch * p, d, 2, cfg.dim_feedforward);
-        for (l, mem_kv) in self.w.decoder_layers.iter().zip(&ctx.cross_kv) {
-            let memory = Memory {
-                kv: mem_kv,
-                shared: ctx.batch == 1,
-            };
-            self.decoder_layer(&mut x, batch, l, memory, &mut s);
+        for (l, memory) in self.w.decoder_layers.iter().zip(memories) {
+            self.decoder_layer(&mut x, batch, l, *memory, s);
         }
         if let Some(tr) = trace.as_mut() {
             tr.decoder_out = to_candidate_major(&x, batch, p, d);
         }
-        self.heads(x, batch, &mut s.norm)
+        self.heads(&mut x, batch, &mut s.norm, out);
+        s.stream = x;
     }
 
     /// `[P, B, D]` (token-major): `patch_encoder` of the query halves `[actions | poses]`, each
     /// `pre_norm(encoder(future))` or the mask token where that future is unknown.
-    fn decoder_query(&self, f: &Futures<'_>, batch: usize) -> Vec<f32> {
+    fn decoder_query(&self, f: &Futures<'_>, batch: usize, x: &mut [f32], s: &mut Scratch) {
         let w = &*self.w;
         let (d, p) = (w.config.d_model, w.config.pred_len);
         let rows = batch * p;
-        let mut qcat = vec![0f32; rows * d];
+        let qcat = &mut s.norm[..rows * d];
         let halves = [
             (f.actions, &w.action_encoder, &w.input_mask_actions, 0),
             (f.poses, &w.pose_encoder, &w.input_mask_poses, d / 2),
@@ -367,9 +551,7 @@ impl CpuModel {
                 }
             }
         }
-        let mut x = vec![0f32; rows * d];
-        linear(&qcat, rows, &w.patch_encoder, &mut x, d, Epilogue::Store);
-        x
+        linear(qcat, rows, &w.patch_encoder, x, d, Epilogue::Store);
     }
 
     /// One decoder layer over the token-major rows `x`, in place: causal self-attention,
@@ -474,15 +656,19 @@ impl CpuModel {
     /// The heads: `mid_norm`, `patch_decoder` and `post_norm` of the decoder output `x`
     /// (token-major, into `z`), then the pose and action decoders into candidate-major
     /// `[B, P, 6]` and `[B, P, 2]`.
-    fn heads(&self, mut x: Vec<f32>, batch: usize, z: &mut [f32]) -> Prediction {
+    fn heads(
+        &self,
+        x: &mut [f32],
+        batch: usize,
+        z: &mut [f32],
+        (poses, actions): (&mut [f32], &mut [f32]),
+    ) {
         let w = &*self.w;
         let (d, p) = (w.config.d_model, w.config.pred_len);
         let rows = batch * p;
-        rms_norm(&mut x, d, &w.mid_norm);
-        linear(&x, rows, &w.patch_decoder, z, d, Epilogue::Store);
+        rms_norm(x, d, &w.mid_norm);
+        linear(x, rows, &w.patch_decoder, z, d, Epilogue::Store);
         rms_norm(z, d, &w.post_norm);
-        let mut poses = vec![0f32; rows * 6];
-        let mut actions = vec![0f32; rows * 2];
         for i in 0..p {
             let zi = Mat {
                 data: &z[i * batch * d..],
@@ -490,8 +676,8 @@ impl CpuModel {
                 stride: d,
             };
             for (head, out, width) in [
-                (&w.pose_decoder, &mut poses, 6),
-                (&w.action_decoder, &mut actions, 2),
+                (&w.pose_decoder, &mut *poses, 6),
+                (&w.action_decoder, &mut *actions, 2),
             ] {
                 let y = &mut out[i * width..];
                 gemm_nt(
@@ -506,11 +692,6 @@ impl CpuModel {
                 );
             }
         }
-        Prediction {
-            batch,
-            poses,
-            actions,
-        }
     }
 }
 
@@ -522,8 +703,25 @@ struct Memory<'a> {
     shared: bool,
 }
 
-/// Buffers a stack reuses across its layers, sized for `rows` rows.
+thread_local! {
+    /// The calling thread's [`Scratch`], kept between blocks and calls (its buffers grow to the
+    /// largest block the thread has run; blocks are bounded by [`BLOCK_FLOATS`]).
+    static SCRATCH: Cell<Scratch> = Cell::new(Scratch::default());
+}
+
+/// Runs `f` with this thread's scratch buffers.
+fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
+    let mut s = SCRATCH.take();
+    let r = f(&mut s);
+    SCRATCH.set(s);
+    r
+}
+
+/// Buffers a block reuses across its layers, sized by [`Scratch::size`] for its rows.
+#[derive(Default)]
 struct Scratch {
+    /// `[rows, D]`: the residual stream.
+    stream: Vec<f32>,
     /// `[rows, D]`: the layer norm of the residual stream (a sublayer's input).
     norm: Vec<f32>,
     /// `[rows, k·D]`: projections (`[q | k | v]` in the encoder, `[k | v]` in the decoder).
@@ -534,17 +732,29 @@ struct Scratch {
     att: Vec<f32>,
     /// `[rows, F]`: the feed-forward's hidden layer.
     ff: Vec<f32>,
+    /// `[B·P, D]`: the encoder's context rows from its last layer on.
+    context_rows: Vec<f32>,
+    /// `[B·P, D]`: rows gathered for the last encoder layer's queries.
+    gather: Vec<f32>,
 }
 
 impl Scratch {
-    fn new(rows: usize, d: usize, proj_width: usize, ff: usize) -> Self {
-        Scratch {
-            norm: vec![0f32; rows * d],
-            proj: vec![0f32; rows * proj_width * d],
-            q: vec![0f32; rows * d],
-            att: vec![0f32; rows * d],
-            ff: vec![0f32; rows * ff],
-        }
+    /// Floats per row of a stack whose projections are `proj_width`·D wide.
+    fn floats_per_row(proj_width: usize, cfg: &crate::model::config::ModelConfig) -> usize {
+        (4 + proj_width) * cfg.d_model + cfg.dim_feedforward
+    }
+
+    /// Sizes the buffers for `rows` rows of a stack with `proj_width`·D wide projections
+    /// (growing an allocation only past the largest size seen).
+    fn size(&mut self, rows: usize, proj_width: usize, cfg: &crate::model::config::ModelConfig) {
+        let d = cfg.d_model;
+        let fit = |v: &mut Vec<f32>, n: usize| v.resize(n, 0.0);
+        fit(&mut self.stream, rows * d);
+        fit(&mut self.norm, rows * d);
+        fit(&mut self.proj, rows * proj_width * d);
+        fit(&mut self.q, rows * d);
+        fit(&mut self.att, rows * d);
+        fit(&mut self.ff, rows * cfg.dim_feedforward);
     }
 
     /// `x += linear2(GELU(linear1(LN(x))))` over `rows` rows.
@@ -574,12 +784,12 @@ fn to_candidate_major(x: &[f32], batch: usize, p: usize, d: usize) -> Vec<f32> {
     out
 }
 
-/// Rows `range` of every `per`-row candidate block of `x` (width `d`), contiguous.
-fn gather_rows(x: &[f32], d: usize, per: usize, range: std::ops::Range<usize>) -> Vec<f32> {
-    x.chunks(per * d)
-        .flat_map(|seq| &seq[range.start * d..range.end * d])
-        .copied()
-        .collect()
+/// Rows `range` of every `per`-row candidate block of `x` (width `d`), contiguous, into `out`.
+fn gather_rows(x: &[f32], d: usize, per: usize, range: Range<usize>, out: &mut Vec<f32>) {
+    out.clear();
+    for seq in x.chunks(per * d) {
+        out.extend_from_slice(&seq[range.start * d..range.end * d]);
+    }
 }
 
 /// Keys and values `[rows, 2D]` of an attention's input (rows `D..3D` of `in_proj`).

@@ -15,3 +15,14 @@ pub(crate) mod ops;
 
 pub use forward::{Context, CpuModel, Trace};
 pub use isa::Isa;
+
+/// Threads a kernel called here may spread its work over: all of rayon's pool, or one on a
+/// pool worker (an outer parallel loop, such as the forward's candidate blocks, already keeps
+/// every thread busy; splitting inside it again only adds hand-offs).
+pub(crate) fn threads() -> usize {
+    if rayon::current_thread_index().is_some() {
+        1
+    } else {
+        rayon::current_num_threads()
+    }
+}

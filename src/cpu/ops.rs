@@ -85,7 +85,7 @@ pub(crate) fn erf(v: f32) -> f32 {
     }
 }
 
-/// `exp(−x)` for `x` in `[0, 16]`: `2^−k · e^−r` with `r` reduced to `|r| ≤ ln2/2` (Cody-Waite
+/// `exp(−x)` for `x` in `[0, 87.3]`: `2^−k · e^−r` with `r` reduced to `|r| ≤ ln2/2` (Cody-Waite
 /// split of ln 2) and a degree-7 Taylor polynomial (truncation below 6e-9 relative).
 #[inline(always)]
 fn exp_neg(x: f32) -> f32 {
@@ -112,7 +112,7 @@ fn exp_neg(x: f32) -> f32 {
 /// in parallel for large batches.
 fn rows_mut(x: &mut [f32], stride: usize, width: usize, f: impl Fn(&mut [f32]) + Sync) {
     let rows = x.len().div_ceil(stride);
-    if rows >= 2 * ROWS_PER_TASK {
+    if rows >= 2 * ROWS_PER_TASK && crate::cpu::threads() > 1 {
         x.par_chunks_mut(stride * ROWS_PER_TASK)
             .for_each(|block| block.chunks_mut(stride).for_each(|r| f(&mut r[..width])));
     } else {
@@ -213,7 +213,7 @@ pub(crate) fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
     let (w, b) = (&norm.weight, norm.bias.as_deref());
     let row = |xr: &[f32], o: &mut [f32]| layer_row(xr, o, w, b);
     let out = &mut out[..x.len()];
-    if x.len() >= 2 * ROWS_PER_TASK * d {
+    if x.len() >= 2 * ROWS_PER_TASK * d && crate::cpu::threads() > 1 {
         out.par_chunks_mut(ROWS_PER_TASK * d)
             .zip(x.par_chunks(ROWS_PER_TASK * d))
             .for_each(|(o, xb)| {
@@ -336,7 +336,7 @@ pub(crate) fn attention(
     let block = |(n, chunk): (usize, &mut [f32])| {
         attend_rows(job, first_row + n * ROWS_PER_TASK, chunk);
     };
-    if out.len() >= 2 * ROWS_PER_TASK * d {
+    if out.len() >= 2 * ROWS_PER_TASK * d && crate::cpu::threads() > 1 {
         out.par_chunks_mut(ROWS_PER_TASK * d)
             .enumerate()
             .for_each(block);
@@ -363,12 +363,98 @@ crate::cpu::isa::isa_dispatch!(
     fn attend_rows(job: Job<'_>, first_row: usize, out: &mut [f32]) => attend_rows_generic
 );
 
+/// Lanes of the attention's partial sums: a query's dot product with a key is summed 16 lanes
+/// at a time and then across the lanes; a head's output is accumulated 16 columns at a time.
+const ATT_LANES: usize = 16;
+
+/// `Σ a_i·b_i`: [`ATT_LANES`] partial sums over whole chunks (one multiply and add per vector),
+/// then across the lanes and over the tail.
+#[inline(always)]
+fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; ATT_LANES];
+    let (ca, cb) = (a.chunks_exact(ATT_LANES), b.chunks_exact(ATT_LANES));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..ATT_LANES {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `out[i] = Σ_j p_j · rows_j[col + i]`, accumulated [`ATT_LANES`] columns at a time in
+/// registers (one store per chunk).
+#[inline(always)]
+fn weighted_sum(p: &[f32], rows: &[&[f32]], col: usize, out: &mut [f32]) {
+    let w = out.len();
+    let whole = w - w % ATT_LANES;
+    for c in (0..whole).step_by(ATT_LANES) {
+        let mut acc = [0f32; ATT_LANES];
+        for (pj, r) in p.iter().zip(rows) {
+            let r = &r[col + c..col + c + ATT_LANES];
+            for l in 0..ATT_LANES {
+                acc[l] += pj * r[l];
+            }
+        }
+        out[c..c + ATT_LANES].copy_from_slice(&acc);
+    }
+    for c in whole..w {
+        out[c] = p
+            .iter()
+            .zip(rows)
+            .fold(0.0, |a, (pj, r)| a + pj * r[col + c]);
+    }
+}
+
+/// `v = exp(v − max v) / Σ exp(v − max v)` in place (NaN propagates to every value); up to
+/// [`ATT_LANES`] values in one vector.
+#[inline(always)]
+fn softmax(v: &mut [f32]) {
+    let n = v.len();
+    if n <= ATT_LANES {
+        let mut x = [f32::NEG_INFINITY; ATT_LANES];
+        x[..n].copy_from_slice(v);
+        let max = x.iter().fold(f32::NEG_INFINITY, |m, a| m.max(*a));
+        let mut e = [0f32; ATT_LANES];
+        for l in 0..ATT_LANES {
+            e[l] = if l < n {
+                exp_neg_clamped(max - x[l])
+            } else {
+                0.0
+            };
+        }
+        let inv = 1.0 / e.iter().sum::<f32>();
+        for (o, e) in v.iter_mut().zip(e) {
+            *o = e * inv;
+        }
+    } else {
+        let max = v.iter().fold(f32::NEG_INFINITY, |m, a| m.max(*a));
+        v.iter_mut().for_each(|a| *a = exp_neg_clamped(max - *a));
+        let inv = 1.0 / v.iter().sum::<f32>();
+        v.iter_mut().for_each(|a| *a *= inv);
+    }
+}
+
+/// `exp(−x)` for `x ≥ 0`; past 87 (where `exp(−x)` < 1.7e-38, nothing next to the softmax's
+/// largest term, which is 1) it is `exp(−87)`. NaN stays NaN.
+#[inline(always)]
+fn exp_neg_clamped(x: f32) -> f32 {
+    exp_neg(if x > 87.0 { 87.0 } else { x })
+}
+
 #[inline(always)]
 fn attend_rows_generic(job: Job<'_>, first_row: usize, out: &mut [f32]) {
     let Job { s, layout, q, k, v } = job;
     let (d, hd) = (s.d_model, s.d_model / s.heads);
     let scale = 1.0 / (hd as f32).sqrt();
     let mut scores = vec![0f32; s.keys];
+    let mut keys: Vec<&[f32]> = vec![&[]; s.keys];
+    let mut values: Vec<&[f32]> = vec![&[]; s.keys];
     for (r, o) in out.chunks_mut(d).enumerate() {
         let (b, i) = layout.locate(first_row + r);
         if s.causal && i == 0 {
@@ -380,26 +466,19 @@ fn attend_rows_generic(job: Job<'_>, first_row: usize, out: &mut [f32]) {
         } else {
             s.keys
         };
+        for j in 0..nk {
+            keys[j] = &k.get(b, j)[..d];
+            values[j] = &v.get(b, j)[..d];
+        }
         let qi = &q.get(b, i)[..d];
         for h in 0..s.heads {
             let c = h * hd;
-            let mut max = f32::NEG_INFINITY;
-            for (j, sc) in scores[..nk].iter_mut().enumerate() {
-                *sc = dot(&qi[c..c + hd], &k.get(b, j)[c..c + hd]) * scale;
-                max = max.max(*sc);
+            let qh = &qi[c..c + hd];
+            for (sc, kj) in scores.iter_mut().zip(&keys[..nk]) {
+                *sc = dot_lanes(qh, &kj[c..c + hd]) * scale;
             }
-            let mut sum = 0f32;
-            for sc in &mut scores[..nk] {
-                *sc = (*sc - max).exp();
-                sum += *sc;
-            }
-            let oh = &mut o[c..c + hd];
-            oh.fill(0.0);
-            for (j, sc) in scores[..nk].iter().enumerate() {
-                let p = sc / sum;
-                let vj = &v.get(b, j)[c..c + hd];
-                oh.iter_mut().zip(vj).for_each(|(acc, x)| *acc += p * x);
-            }
+            softmax(&mut scores[..nk]);
+            weighted_sum(&scores[..nk], &values[..nk], c, &mut o[c..c + hd]);
         }
     }
 }

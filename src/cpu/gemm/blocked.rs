@@ -175,7 +175,7 @@ unsafe fn block<K: PackedKernel>(
 pub(super) unsafe fn gemm_nt<K: PackedKernel>(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
     let (m, n, k) = (p.x.rows, p.n, p.k);
     let panels = n.div_ceil(K::NR);
-    let threads = rayon::current_num_threads();
+    let threads = crate::cpu::threads();
     let parallel = threads > 1 && m * n * k >= PARALLEL_WORK;
     let out = SharedOut(y.as_mut_ptr());
     with_buf(&W_BUF, panels * k * K::NR, |pw| {

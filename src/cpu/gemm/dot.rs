@@ -25,7 +25,7 @@ pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
     let (m, n) = (p.x.rows, p.n);
     let out = SharedOut(y.as_mut_ptr());
     let work = m * n * p.k.max(1);
-    let threads = rayon::current_num_threads();
+    let threads = crate::cpu::threads();
     let tasks = (work / TASK_WORK).clamp(1, TASKS_PER_THREAD * threads);
     let run = |rows: Range<usize>, cols: Range<usize>| {
         // SAFETY: the caller checked that this CPU has AVX-512F; `gemm_nt_on` checked the

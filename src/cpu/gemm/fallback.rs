@@ -27,8 +27,9 @@ pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
         }
         (_, None) => false,
     };
-    let parallelism = if m * n * k >= PARALLEL_WORK && rayon::current_num_threads() > 1 {
-        gemm::Parallelism::Rayon(rayon::current_num_threads())
+    let threads = crate::cpu::threads();
+    let parallelism = if m * n * k >= PARALLEL_WORK && threads > 1 {
+        gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None
     };
