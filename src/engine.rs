@@ -9,9 +9,9 @@ use crate::cpu::{self, CpuModel};
 use crate::error::{Error, Result};
 #[cfg(feature = "gpu")]
 use crate::gpu::{Gpu, GpuContext, GpuModel};
-use crate::model::ModelConfig;
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::weights::{LoadOptions, Weights};
+use crate::model::{ModelConfig, Precision};
 
 /// Candidates per GPU submission unless the caller says otherwise (an MPPI cycle's 1000
 /// samples fit in one); larger batches run in slices.
@@ -141,6 +141,34 @@ impl Engine {
         })
     }
 
+    /// An engine whose products run in `precision`. bf16 is a CPU precision: it needs the CPU
+    /// backend (`auto` then means the CPU) and a CPU with AVX512-BF16; the GPU path is f32.
+    pub fn with_precision(
+        weights: Arc<Weights>,
+        backend: Backend,
+        precision: Precision,
+    ) -> Result<Engine> {
+        if precision == Precision::F32 {
+            return Engine::new(weights, backend);
+        }
+        let note = match backend {
+            Backend::Gpu => {
+                return Err(Error::input(
+                    "--precision",
+                    format!("{precision} runs on the CPU backend only; the GPU path is f32"),
+                ));
+            }
+            Backend::Auto => Some(format!("{precision} runs on the CPU backend")),
+            Backend::Cpu => None,
+        };
+        let model = Model::Cpu(CpuModel::with_precision(weights.clone(), precision)?);
+        Ok(Engine {
+            weights,
+            model,
+            note,
+        })
+    }
+
     /// The GPU model when this engine runs on the GPU (for the resident planning cycle,
     /// [`crate::planner::resident::GpuPlanner`]).
     #[cfg(feature = "gpu")]
@@ -176,6 +204,15 @@ impl Engine {
             Model::Cpu(_) => format!("CPU, {} threads", rayon::current_num_threads()),
             #[cfg(feature = "gpu")]
             Model::Gpu(m) => m.gpu().describe(),
+        }
+    }
+
+    /// The arithmetic of the products (f32 on the GPU).
+    pub fn precision(&self) -> Precision {
+        match &self.model {
+            Model::Cpu(m) => m.precision(),
+            #[cfg(feature = "gpu")]
+            Model::Gpu(_) => Precision::F32,
         }
     }
 

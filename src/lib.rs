@@ -77,5 +77,5 @@ pub mod world;
 
 pub use engine::{Backend, Engine};
 pub use error::{Error, Result};
-pub use model::{Futures, History, LoadOptions, ModelConfig, Prediction, Task, Weights};
+pub use model::{Futures, History, LoadOptions, ModelConfig, Precision, Prediction, Task, Weights};
 pub use named::Named;

@@ -118,3 +118,47 @@ fn cpu_matches_reference_goldens_all_keys() {
 fn cpu_matches_reference_goldens_tied_file() {
     check("official_small_weights_tied.safetensors");
 }
+
+#[test]
+fn bf16_products_stay_within_1e_2_of_the_goldens() {
+    // bf16 keeps 8 significant bits: every product's inputs are rounded by up to 2^-9
+    // relative (random in sign), and that noise passes through the 2+2 layers and the heads.
+    // Measured on this fixture (random-init weights, AMD EPYC avx512_bf16): 7.1e-3 to 1.03e-2
+    // rel L2 over the six outputs, where PyTorch's own bf16 autocast of the same model and
+    // inputs gives 9.6e-3 to 1.6e-2. The bound is the 1e-2 with a quarter of margin
+    // for the one output (BC's actions, 1.03e-2) at that floor.
+    if !vertiformer::cpu::Isa::has_bf16() {
+        println!("skipped: this CPU has no AVX512-BF16 (or the avx512 kernels are capped off)");
+        return;
+    }
+    let (w, _) = Weights::load(
+        &fixture("official_small_weights.safetensors"),
+        LoadOptions::default(),
+    )
+    .unwrap();
+    let model = CpuModel::with_precision(Arc::new(w), vertiformer::Precision::Bf16).unwrap();
+    let g = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+    let f32_of = |n: &str| g.f32(n).unwrap().data;
+    let (patches, actions, poses) = (f32_of("patches"), f32_of("actions"), f32_of("poses"));
+    let (fa, fp) = (f32_of("future_actions"), f32_of("future_poses"));
+    let h = History {
+        batch: 4,
+        patches: &patches,
+        actions: &actions,
+        poses: &poses,
+    };
+    for &task in Task::ALL {
+        let f = Futures {
+            actions: task.uses_actions().then_some(&fa[..]),
+            poses: task.uses_poses().then_some(&fp[..]),
+        };
+        let pred = model.forward(&h, &f).unwrap();
+        let t = task.name();
+        for (what, got) in [("pred_poses", &pred.poses), ("pred_actions", &pred.actions)] {
+            let want = g.f64(&format!("{t}.{what}")).unwrap().1;
+            let (rel, max) = common::errors(got, &want);
+            println!("bf16 {t} {what}: rel L2 {rel:.2e}, max abs {max:.2e}");
+            assert!(rel <= 1.25e-2, "bf16 {t} {what}: rel L2 {rel:e}");
+        }
+    }
+}

@@ -155,6 +155,61 @@ fn mppi_on_vertiformer_is_deterministic_and_finite() -> Result<()> {
 }
 
 #[test]
+fn the_bf16_planner_commands_what_the_f32_planner_commands() -> Result<()> {
+    if !vertiformer::cpu::Isa::has_bf16() {
+        println!("skipped: this CPU has no AVX512-BF16 (or the avx512 kernels are capped off)");
+        return Ok(());
+    }
+    let map = Arc::new(rough_map());
+    let plan = |precision| -> Result<_> {
+        // The trained model: a random-init one predicts noise, under which MPPI's weights are
+        // flat and its mean moves with any perturbation.
+        let path = common::repo("weights/vertiformer-small.safetensors");
+        let (weights, _) = vertiformer::Weights::load(&path, Default::default())?;
+        let engine = Arc::new(Engine::with_precision(
+            Arc::new(weights),
+            Backend::Cpu,
+            precision,
+        )?);
+        let model = EngineRollout::new(engine, PatchSpec::new(16), DeltaFrame::Body)?;
+        let state = model.state_at_rest(&map, Pose::planar(0.5, 1.0, 0.0, 0.0))?;
+        let params = MppiParams {
+            samples: 256,
+            seed: 9,
+            ..MppiParams::default()
+        };
+        let problem = Problem {
+            map: map.clone(),
+            goal: [2.5, 1.0],
+            params,
+            cost: Cost::default(),
+        };
+        Planner::new(model, problem)?.plan(&state)
+    };
+    let (a, b) = (
+        plan(vertiformer::Precision::F32)?,
+        plan(vertiformer::Precision::Bf16)?,
+    );
+    // The same noise, costs within bf16's few 1e-3 of the predictions: MPPI's weighted mean
+    // moves by a small part of the sampling spread (0.3 m/s and 0.3 rad/s by default).
+    let d = [
+        (a.control[0] - b.control[0]).abs(),
+        (a.control[1] - b.control[1]).abs(),
+    ];
+    println!(
+        "first control f32 {:?} bf16 {:?}: |difference| {d:?}",
+        a.control, b.control
+    );
+    assert!(
+        d[0] <= 0.03 && d[1] <= 0.03,
+        "{:?} vs {:?}",
+        a.control,
+        b.control
+    );
+    Ok(())
+}
+
+#[test]
 fn ikd_and_bc_ask_the_model_for_actions() -> Result<()> {
     let engine = engine(Backend::Cpu)?;
     let map = rough_map();

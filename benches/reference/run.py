@@ -1,8 +1,8 @@
 """Side-by-side timing of the CPU path against the trainer's PyTorch model and ONNX Runtime.
 
 One run, interleaved round by round so that the machine's drift hits every engine alike: ours
-(`vertiformer bench --backend cpu --json`), PyTorch f32 eager, PyTorch bf16 autocast and ONNX
-Runtime (CPU provider, all graph optimisations, no spinning threads), at batch 1 and 1000, the
+(`vertiformer bench --backend cpu --json`, f32 and, where the CPU has AVX512-BF16, bf16),
+PyTorch f32 eager, PyTorch bf16 autocast and ONNX Runtime (CPU provider, all graph optimisations, no spinning threads), at batch 1 and 1000, the
 bundled and the paper size, FKD (future actions given), plus the model work of one planning
 cycle (one decode of K candidates against a batch-1 context and N/P - 1 forwards at batch K).
 Prints the medians, the ratios, the CPU and the kernel family ours ran.
@@ -58,9 +58,10 @@ def median_ms(f, iters: int, warmup: int) -> float:
     return statistics.median(times)
 
 
-def ours(bin_path: str, weights: str, batch: int, iters: int, shared: bool = False) -> dict:
+def ours(bin_path: str, weights: str, batch: int, iters: int, shared: bool = False,
+         precision: str = "f32") -> dict:
     cmd = [bin_path, "bench", "--backend", "cpu", "--weights", weights, "--batch", str(batch),
-           "--iters", str(iters), "--json"]
+           "--iters", str(iters), "--precision", precision, "--json"]
     if shared:
         cmd.append("--shared-context")
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
@@ -121,6 +122,11 @@ def main():
             sessions[name, batch] = onnx_session(onnx_path, a.threads)
     info = subprocess.run([a.bin, "info"], capture_output=True, text=True).stdout
     kernels = next((l for l in info.splitlines() if l.startswith("CPU kernels")), "?")
+    # Our bf16 products need AVX512-BF16; elsewhere the column stays empty.
+    probe = subprocess.run([a.bin, "bench", "--backend", "cpu", "--batch", "1", "--iters", "1",
+                            "--precision", "bf16", "--json"], capture_output=True, text=True)
+    precisions = ["f32", "bf16"] if probe.returncode == 0 else ["f32"]
+    label = {"f32": "ours", "bf16": "ours bf16"}
 
     rows = {}  # (size, what) -> engine -> [ms per round]
     def record(size, what, engine, ms):
@@ -134,7 +140,9 @@ def main():
                 sess = sessions[size, batch]
                 iters, warm = (50, 5) if batch == 1 else (5, 2)
                 what = f"batch {batch}"
-                record(size, what, "ours", ours(a.bin, path, batch, iters)["median_ms"])
+                for pr in precisions:
+                    record(size, what, label[pr],
+                           ours(a.bin, path, batch, iters, precision=pr)["median_ms"])
                 x = inputs(cfg, batch)
                 with torch.inference_mode():
                     record(size, what, "torch f32", median_ms(lambda: model(*x), iters, warm))
@@ -148,9 +156,10 @@ def main():
             # The model work of one planning cycle: one shared-context decode at K and
             # N/P - 1 forwards at K.
             k, chunks = a.samples, a.horizon // cfg["pred_len"]
-            dec = ours(a.bin, path, k, 3, shared=True)["median_ms"]
-            fwd = ours(a.bin, path, k, 3)["median_ms"]
-            record(size, "cycle model work", "ours", dec + (chunks - 1) * fwd)
+            for pr in precisions:
+                dec = ours(a.bin, path, k, 3, shared=True, precision=pr)["median_ms"]
+                fwd = ours(a.bin, path, k, 3, precision=pr)["median_ms"]
+                record(size, "cycle model work", label[pr], dec + (chunks - 1) * fwd)
             x1, xk = inputs(cfg, 1), inputs(cfg, k)
             with torch.inference_mode():
                 def cycle():
@@ -161,19 +170,24 @@ def main():
                     for _ in range(chunks - 1):
                         model(*xk)
                 record(size, "cycle model work", "torch f32", median_ms(cycle, 2, 1))
+                with torch.autocast("cpu", dtype=torch.bfloat16):
+                    record(size, "cycle model work", "torch bf16", median_ms(cycle, 2, 1))
 
     print(f"CPU: {cpu_name()}, {a.threads} threads; ours: {kernels}")
     print(f"torch {torch.__version__}, onnxruntime "
           f"{__import__('onnxruntime').__version__}; {a.rounds} interleaved rounds, medians\n")
-    engines = ["ours", "torch f32", "torch bf16", "onnxruntime"]
-    print("| size | what | " + " | ".join(engines) + " | ours vs torch f32 | ours vs ORT |")
-    print("|---|---|" + "---|" * (len(engines) + 2))
+    engines = ["ours", "ours bf16", "torch f32", "torch bf16", "onnxruntime"]
+    print("| size | what | " + " | ".join(engines) +
+          " | ours vs torch f32 | ours vs ORT | ours bf16 vs torch bf16 |")
+    print("|---|---|" + "---|" * (len(engines) + 3))
     for (size, what), by in rows.items():
         med = {e: statistics.median(v) for e, v in by.items()}
         cells = [f"{med[e]:.2f} ms" if e in med else "—" for e in engines]
-        vs = lambda e: f"{med[e] / med['ours']:.2f}×" if e in med else "—"  # noqa: E731
+
+        def vs(peer, mine="ours"):
+            return f"{med[peer] / med[mine]:.2f}×" if peer in med and mine in med else "—"
         print(f"| {size} | {what} | " + " | ".join(cells) + f" | {vs('torch f32')} | "
-              f"{vs('onnxruntime')} |")
+              f"{vs('onnxruntime')} | {vs('torch bf16', 'ours bf16')} |")
 
 
 if __name__ == "__main__":

@@ -14,11 +14,13 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use crate::cpu::gemm::{Mat, gemm_nt, linear};
+use crate::cpu::bf16::Bf16Weights;
+use crate::cpu::gemm::{Mat, gemm_nt, gemm_nt_bf16};
 use crate::cpu::ops::{AttnShape, Layout, Rows, attention, layer_norm, rms_norm};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::ops::{Epilogue, context_input};
+use crate::model::precision::Precision;
 use crate::model::weights::{Attention, DecoderLayer, EncoderLayer, Linear, Norm, Weights};
 
 /// The encoder's output for a batch of histories, ready for any number of decodes.
@@ -202,14 +204,50 @@ pub struct CpuModel {
     /// `[P, D]`: the context tokens after `pre_norm`, `patch_encoder`, positional encoding
     /// ([`context_input`]) and `mid_norm`: the same for every candidate, so computed once here.
     ctx_in: Vec<f32>,
+    /// The bf16 products (empty in f32).
+    bf16: Bf16Weights,
+    precision: Precision,
 }
 
 impl CpuModel {
-    /// Prepares the model (precomputes the candidate-independent context-token input).
+    /// Prepares the model in f32 (precomputes the candidate-independent context-token input).
     pub fn new(w: Arc<Weights>) -> Self {
         let mut ctx_in = context_input(&w);
         rms_norm(&mut ctx_in, w.config.d_model, &w.encoder.mid_norm);
-        CpuModel { w, ctx_in }
+        CpuModel {
+            w,
+            ctx_in,
+            bf16: Bf16Weights::default(),
+            precision: Precision::F32,
+        }
+    }
+
+    /// Prepares the model in `precision`; bf16 packs the large products' weights in bf16,
+    /// and needs a CPU with AVX512-BF16 (an error naming `--precision` elsewhere).
+    pub fn with_precision(w: Arc<Weights>, precision: Precision) -> Result<Self> {
+        let mut m = CpuModel::new(w);
+        if precision == Precision::Bf16 {
+            // The keys are addresses inside `m.w`, which the model holds (and never moves:
+            // it is behind the Arc) for as long as the table.
+            m.bf16 = Bf16Weights::of(&m.w).ok_or_else(|| {
+                Error::input(
+                    "--precision",
+                    format!(
+                        "bf16 needs a CPU with AVX512-BF16 running the avx512 kernels; this \
+                         one runs {} kernels (CPU features: {}); use --precision f32",
+                        crate::cpu::Isa::detected(),
+                        crate::cpu::Isa::feature_list()
+                    ),
+                )
+            })?;
+            m.precision = precision;
+        }
+        Ok(m)
+    }
+
+    /// The arithmetic of the products.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// The weights this model runs.
@@ -351,7 +389,7 @@ impl CpuModel {
             (h.poses, &e.pose_encoder, 3 * d / 4),
         ];
         for (input, encoder, col) in embeddings {
-            linear(
+            self.linear(
                 input,
                 hist_rows,
                 encoder,
@@ -362,7 +400,7 @@ impl CpuModel {
         }
         rms_norm(emb, d, &e.pre_norm);
         let tok = &mut s.att[..hist_rows * d];
-        linear(emb, hist_rows, &e.patch_encoder, tok, d, Epilogue::Store);
+        self.linear(emb, hist_rows, &e.patch_encoder, tok, d, Epilogue::Store);
         for (i, row) in tok.chunks_mut(d).enumerate() {
             let pe = &e.pos[(p + i % t) * d..(p + i % t + 1) * d];
             row.iter_mut().zip(pe).for_each(|(x, pe)| *x += pe);
@@ -383,7 +421,7 @@ impl CpuModel {
         let qkv = &mut s.proj;
         layer_norm(x, &l.norm1, &mut s.norm);
         let in_proj = &l.self_attn.in_proj;
-        linear(&s.norm, rows, in_proj, qkv, 3 * d, Epilogue::Store);
+        self.linear(&s.norm, rows, in_proj, qkv, 3 * d, Epilogue::Store);
         let r = |offset| Rows::candidate_major(qkv, 3 * d, offset, n);
         let seq = Layout::CandidateMajor { per: n };
         attention(
@@ -396,8 +434,8 @@ impl CpuModel {
             &mut s.att,
         );
         let out_proj = &l.self_attn.out_proj;
-        linear(&s.att, rows, out_proj, x, d, Epilogue::Accumulate);
-        s.feed_forward(x, rows, (&l.linear1, &l.linear2), &l.norm2);
+        self.linear(&s.att, rows, out_proj, x, d, Epilogue::Accumulate);
+        self.feed_forward(s, x, rows, (&l.linear1, &l.linear2), &l.norm2);
     }
 
     /// The last encoder layer: keys and values over all tokens of `x`; queries, residual and
@@ -419,11 +457,11 @@ impl CpuModel {
         let (rows, crows) = (batch * n, batch * p);
         layer_norm(x, &l.norm1, &mut s.norm);
         let kv = &mut s.proj[..rows * 2 * d];
-        kv_projection(&s.norm, rows, &l.self_attn, kv);
+        self.kv_projection(&s.norm, rows, &l.self_attn, kv);
         let mut hq = std::mem::take(&mut s.gather);
         gather_rows(&s.norm, d, n, 0..p, &mut hq);
         let q = &mut s.q[..crows * d];
-        q_projection(&hq, crows, &l.self_attn, q);
+        self.q_projection(&hq, crows, &l.self_attn, q);
         s.gather = hq;
         let qr = Rows::candidate_major(q, d, 0, p);
         let kr = |offset| Rows::candidate_major(kv, 2 * d, offset, n);
@@ -431,8 +469,8 @@ impl CpuModel {
         let att = &mut s.att[..crows * d];
         attention(self.encoder_shape(), ctx_only, 0, qr, kr(0), kr(d), att);
         let out_proj = &l.self_attn.out_proj;
-        linear(&s.att, crows, out_proj, xc, d, Epilogue::Accumulate);
-        s.feed_forward(xc, crows, (&l.linear1, &l.linear2), &l.norm2);
+        self.linear(&s.att, crows, out_proj, xc, d, Epilogue::Accumulate);
+        self.feed_forward(s, xc, crows, (&l.linear1, &l.linear2), &l.norm2);
     }
 
     /// The context of the encoder stack's output `xc` (`[B, P, D]`, normalised in place) into
@@ -444,9 +482,9 @@ impl CpuModel {
         let crows = batch * w.config.pred_len;
         rms_norm(xc, d, &w.encoder.post_norm);
         let patch_decoder = &w.encoder.patch_decoder;
-        linear(xc, crows, patch_decoder, out.encoded, d, Epilogue::Store);
+        self.linear(xc, crows, patch_decoder, out.encoded, d, Epilogue::Store);
         let patch_encoder = &w.patch_encoder;
-        linear(
+        self.linear(
             out.encoded,
             crows,
             patch_encoder,
@@ -455,7 +493,7 @@ impl CpuModel {
             Epilogue::Store,
         );
         for (l, kv) in w.decoder_layers.iter().zip(out.cross_kv) {
-            kv_projection(out.memory, crows, &l.cross_attn, kv);
+            self.kv_projection(out.memory, crows, &l.cross_attn, kv);
         }
     }
 
@@ -539,7 +577,7 @@ impl CpuModel {
                             stride: p * width,
                         };
                         let y = &mut qcat[i * batch * d + col..];
-                        gemm_nt(x, width, &enc.weight, d / 2, None, y, d, Epilogue::Store);
+                        self.gemm(x, width, &enc.weight, d / 2, None, y, d, Epilogue::Store);
                     }
                     rms_norm(&mut qcat[col..], d, &w.pre_norm);
                 }
@@ -551,7 +589,7 @@ impl CpuModel {
                 }
             }
         }
-        linear(qcat, rows, &w.patch_encoder, x, d, Epilogue::Store);
+        self.linear(qcat, rows, &w.patch_encoder, x, d, Epilogue::Store);
     }
 
     /// One decoder layer over the token-major rows `x`, in place: causal self-attention,
@@ -571,9 +609,9 @@ impl CpuModel {
 
         // Causal self-attention; queries for tokens 1.. only.
         layer_norm(x, &l.norm1, &mut s.norm);
-        kv_projection(&s.norm, rows, &l.self_attn, &mut s.proj);
+        self.kv_projection(&s.norm, rows, &l.self_attn, &mut s.proj);
         let q = &mut s.q[later.start * d..];
-        q_projection(&s.norm[later.start * d..], later.len(), &l.self_attn, q);
+        self.q_projection(&s.norm[later.start * d..], later.len(), &l.self_attn, q);
         let qr = Rows::token_major(&s.q, d, 0, batch);
         let kr = |offset| Rows::token_major(&s.proj, 2 * d, offset, batch);
         attention(
@@ -586,10 +624,10 @@ impl CpuModel {
             &mut s.att,
         );
         let out_proj = &l.self_attn.out_proj;
-        linear(&s.att, rows, out_proj, x, d, Epilogue::Accumulate);
+        self.linear(&s.att, rows, out_proj, x, d, Epilogue::Accumulate);
 
         self.cross_attention(x, batch, l, memory, s);
-        s.feed_forward(x, rows, (&l.linear1, &l.linear2), &l.norm3);
+        self.feed_forward(s, x, rows, (&l.linear1, &l.linear2), &l.norm3);
     }
 
     /// `x += out_proj(causal attention of LN(x) to the memory)`, keys and values cached in the
@@ -609,7 +647,7 @@ impl CpuModel {
         let (a, mem_kv) = (&l.cross_attn, memory.kv);
         layer_norm(x, &l.norm2, &mut s.norm);
         let q = &mut s.q[later.start * d..];
-        q_projection(&s.norm[later.start * d..], later.len(), a, q);
+        self.q_projection(&s.norm[later.start * d..], later.len(), a, q);
         let qr = Rows::token_major(&s.q, d, 0, batch);
         let kr = |offset| Rows {
             data: mem_kv,
@@ -622,7 +660,7 @@ impl CpuModel {
         if memory.shared {
             // Token 0's output is out_proj(value 0 of the one memory): the same row for all.
             let mut row0 = vec![0f32; d];
-            linear(
+            self.linear(
                 &mem_kv[d..2 * d],
                 1,
                 &a.out_proj,
@@ -636,10 +674,10 @@ impl CpuModel {
             let out = &mut s.att[later.start * d..];
             attention(causal, layout, batch, qr, kr(0), kr(d), out);
             let (att, rest) = (&s.att[later.start * d..], &mut x[later.start * d..]);
-            linear(att, later.len(), &a.out_proj, rest, d, Epilogue::Accumulate);
+            self.linear(att, later.len(), &a.out_proj, rest, d, Epilogue::Accumulate);
         } else {
             attention(causal, layout, 0, qr, kr(0), kr(d), &mut s.att);
-            linear(&s.att, rows, &a.out_proj, x, d, Epilogue::Accumulate);
+            self.linear(&s.att, rows, &a.out_proj, x, d, Epilogue::Accumulate);
         }
     }
 
@@ -667,7 +705,7 @@ impl CpuModel {
         let (d, p) = (w.config.d_model, w.config.pred_len);
         let rows = batch * p;
         rms_norm(x, d, &w.mid_norm);
-        linear(x, rows, &w.patch_decoder, z, d, Epilogue::Store);
+        self.linear(x, rows, &w.patch_decoder, z, d, Epilogue::Store);
         rms_norm(z, d, &w.post_norm);
         for i in 0..p {
             let zi = Mat {
@@ -680,7 +718,7 @@ impl CpuModel {
                 (&w.action_decoder, &mut *actions, 2),
             ] {
                 let y = &mut out[i * width..];
-                gemm_nt(
+                self.gemm(
                     zi,
                     d,
                     &head.weight,
@@ -756,21 +794,6 @@ impl Scratch {
         fit(&mut self.att, rows * d);
         fit(&mut self.ff, rows * cfg.dim_feedforward);
     }
-
-    /// `x += linear2(GELU(linear1(LN(x))))` over `rows` rows.
-    fn feed_forward(
-        &mut self,
-        x: &mut [f32],
-        rows: usize,
-        (l1, l2): (&Linear, &Linear),
-        norm: &Norm,
-    ) {
-        let d = l2.out_features;
-        let h = &mut self.norm[..rows * d];
-        layer_norm(&x[..rows * d], norm, h);
-        linear(h, rows, l1, &mut self.ff, l1.out_features, Epilogue::Gelu);
-        linear(&self.ff, rows, l2, x, d, Epilogue::Accumulate);
-    }
 }
 
 /// Token-major `[P, B, D]` rows reordered candidate-major `[B, P, D]`.
@@ -792,44 +815,102 @@ fn gather_rows(x: &[f32], d: usize, per: usize, range: Range<usize>, out: &mut V
     }
 }
 
-/// Keys and values `[rows, 2D]` of an attention's input (rows `D..3D` of `in_proj`).
-fn kv_projection(x: &[f32], rows: usize, a: &Attention, out: &mut [f32]) {
-    let d = a.out_proj.out_features;
-    let bias = a.in_proj.bias.as_deref().map(|b| &b[d..]);
-    let xm = Mat {
-        data: x,
-        rows,
-        stride: d,
-    };
-    gemm_nt(
-        xm,
-        d,
-        &a.in_proj.weight[d * d..],
-        2 * d,
-        bias,
-        out,
-        2 * d,
-        Epilogue::Store,
-    );
-}
+impl CpuModel {
+    /// A [`Linear`] applied to the rows of `x` (contiguous, width `in_features`) into rows of
+    /// width `ldy` of `y`.
+    fn linear(
+        &self,
+        x: &[f32],
+        rows: usize,
+        l: &Linear,
+        y: &mut [f32],
+        ldy: usize,
+        epilogue: Epilogue,
+    ) {
+        let xm = Mat {
+            data: x,
+            rows,
+            stride: l.in_features,
+        };
+        let (k, n) = (l.in_features, l.out_features);
+        self.gemm(xm, k, &l.weight, n, l.bias.as_deref(), y, ldy, epilogue);
+    }
 
-/// Queries `[rows, D]` of an attention's input (rows `0..D` of `in_proj`).
-fn q_projection(x: &[f32], rows: usize, a: &Attention, out: &mut [f32]) {
-    let d = a.out_proj.out_features;
-    let bias = a.in_proj.bias.as_deref().map(|b| &b[..d]);
-    let xm = Mat {
-        data: x,
-        rows,
-        stride: d,
-    };
-    gemm_nt(
-        xm,
-        d,
-        &a.in_proj.weight[..d * d],
-        d,
-        bias,
-        out,
-        d,
-        Epilogue::Store,
-    );
+    /// `y = epilogue(x·wᵀ + bias)` over `w` (`n` rows of `k`): the bf16 product where the
+    /// model runs bf16 and prepared this `w`, else f32.
+    #[allow(clippy::too_many_arguments)]
+    fn gemm(
+        &self,
+        x: Mat<'_>,
+        k: usize,
+        w: &[f32],
+        n: usize,
+        bias: Option<&[f32]>,
+        y: &mut [f32],
+        ldy: usize,
+        epilogue: Epilogue,
+    ) {
+        match self.bf16.get(w, n, k) {
+            Some(packed) => gemm_nt_bf16(x, packed, bias, y, ldy, epilogue),
+            None => gemm_nt(x, k, w, n, bias, y, ldy, epilogue),
+        }
+    }
+
+    /// `x += linear2(GELU(linear1(LN(x))))` over `rows` rows.
+    fn feed_forward(
+        &self,
+        s: &mut Scratch,
+        x: &mut [f32],
+        rows: usize,
+        (l1, l2): (&Linear, &Linear),
+        norm: &Norm,
+    ) {
+        let d = l2.out_features;
+        let h = &mut s.norm[..rows * d];
+        layer_norm(&x[..rows * d], norm, h);
+        self.linear(h, rows, l1, &mut s.ff, l1.out_features, Epilogue::Gelu);
+        self.linear(&s.ff, rows, l2, x, d, Epilogue::Accumulate);
+    }
+
+    /// Keys and values `[rows, 2D]` of an attention's input (rows `D..3D` of `in_proj`).
+    fn kv_projection(&self, x: &[f32], rows: usize, a: &Attention, out: &mut [f32]) {
+        let d = a.out_proj.out_features;
+        let bias = a.in_proj.bias.as_deref().map(|b| &b[d..]);
+        let xm = Mat {
+            data: x,
+            rows,
+            stride: d,
+        };
+        self.gemm(
+            xm,
+            d,
+            &a.in_proj.weight[d * d..],
+            2 * d,
+            bias,
+            out,
+            2 * d,
+            Epilogue::Store,
+        );
+    }
+
+    /// Queries `[rows, D]` of an attention's input (rows `0..D` of `in_proj`).
+    fn q_projection(&self, x: &[f32], rows: usize, a: &Attention, out: &mut [f32]) {
+        let d = a.out_proj.out_features;
+        let bias = a.in_proj.bias.as_deref().map(|b| &b[..d]);
+        let xm = Mat {
+            data: x,
+            rows,
+            stride: d,
+        };
+        self.gemm(
+            xm,
+            d,
+            &a.in_proj.weight[..d * d],
+            d,
+            bias,
+            out,
+            d,
+            Epilogue::Store,
+        );
+    }
 }

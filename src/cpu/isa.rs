@@ -73,6 +73,26 @@ impl Isa {
         })
     }
 
+    /// Whether the bf16 products can run: the AVX-512 family is in use and the CPU reports
+    /// AVX512-BF16 (`vdpbf16ps`).
+    pub fn has_bf16() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            Isa::detected() == Isa::Avx512 && std::arch::is_x86_feature_detected!("avx512bf16")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        false
+    }
+
+    /// [`Isa::features`] as `avx2 yes, fma yes, …`.
+    pub fn feature_list() -> String {
+        let f: Vec<String> = Isa::features()
+            .iter()
+            .map(|(f, has)| format!("{f} {}", if *has { "yes" } else { "no" }))
+            .collect();
+        f.join(", ")
+    }
+
     /// The CPU features the dispatch looks at, as `name: yes/no` pairs (for `info`).
     pub fn features() -> Vec<(&'static str, bool)> {
         #[cfg(target_arch = "x86_64")]

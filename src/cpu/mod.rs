@@ -9,6 +9,7 @@
 
 #[macro_use]
 pub mod isa;
+mod bf16;
 mod forward;
 pub(crate) mod gemm;
 pub(crate) mod ops;

@@ -5,11 +5,13 @@ pub mod config;
 mod header;
 pub mod io;
 pub mod ops;
+pub mod precision;
 pub mod random;
 pub mod tensors;
 pub mod weights;
 
 pub use config::{MacCount, ModelConfig, Preset, Stats};
 pub use io::{Futures, History, InputSet, Prediction, Task};
+pub use precision::Precision;
 pub use tensors::{Tensor, TensorFile};
 pub use weights::{LoadOptions, LoadReport, Weights};

@@ -9,7 +9,7 @@ use vertiformer::collect::Dataset;
 use vertiformer::eval::{Accuracy, Predictor, accuracy};
 
 use crate::{args, commands};
-use vertiformer::Backend;
+use vertiformer::{Backend, Precision};
 
 /// Arguments of `vertiformer accuracy`.
 #[derive(Args)]
@@ -31,7 +31,7 @@ pub struct AccuracyArgs {
 /// Runs `vertiformer accuracy`.
 pub fn run(a: &AccuracyArgs) -> Result<()> {
     let data = Dataset::load(&a.data)?;
-    let engine = commands::engine(a.weights.as_deref(), None, a.backend)?;
+    let engine = commands::engine(a.weights.as_deref(), None, (a.backend, Precision::F32))?;
     let rows = accuracy(
         &data,
         Some(&engine),

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use clap::Args;
 use vertiformer::model::random;
-use vertiformer::{Backend, Futures, Named, Result, Task};
+use vertiformer::{Backend, Futures, Named, Precision, Result, Task};
 
 use crate::{args, commands};
 
@@ -39,6 +39,9 @@ pub struct BenchArgs {
     /// Attention heads override.
     #[arg(long, allow_hyphen_values = true)]
     heads: Option<usize>,
+    /// Arithmetic of the products: `f32`, or `bf16` (CPU backend, a CPU with AVX512-BF16).
+    #[arg(long, value_parser = args::named::<Precision>(), default_value_t = Precision::F32)]
+    precision: Precision,
     /// Random seed of the inputs.
     #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
     seed: u64,
@@ -49,7 +52,7 @@ pub struct BenchArgs {
 
 /// Runs the benchmark.
 pub fn run(a: &BenchArgs) -> Result<()> {
-    let engine = commands::engine(a.weights.as_deref(), a.heads, a.backend)?;
+    let engine = commands::engine(a.weights.as_deref(), a.heads, (a.backend, a.precision))?;
     let cfg = *engine.config();
     let task: Task = a.task;
     vertiformer::budget::check(
@@ -100,6 +103,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         let obj = serde_json::json!({
             "backend": engine.backend().name(),
             "kernel": kernel,
+            "precision": engine.precision().name(),
             "adapter": engine.adapter(),
             "batch": a.batch,
             "task": task.name(),

@@ -7,7 +7,7 @@ use std::time::Instant;
 use vertiformer::model::tensors::{self, TensorFile};
 use vertiformer::model::weights::{HeadsSource, LoadOptions, LoadReport};
 use vertiformer::model::{InputSet, Prediction, Preset, random};
-use vertiformer::{Backend, Engine, Named, Result, Task, Weights};
+use vertiformer::{Backend, Engine, Named, Precision, Result, Task, Weights};
 
 /// The bundled default checkpoint: the small model trained on simulated driving
 /// (`weights/MODEL_CARD.md`).
@@ -32,12 +32,16 @@ pub fn load_weights(path: Option<&Path>, heads: Option<usize>) -> Result<(Weight
 }
 
 /// Loads the weights and builds an engine, printing load warnings and backend notes.
-pub fn engine(path: Option<&Path>, heads: Option<usize>, backend: Backend) -> Result<Engine> {
+pub fn engine(
+    path: Option<&Path>,
+    heads: Option<usize>,
+    (backend, precision): (Backend, Precision),
+) -> Result<Engine> {
     let (weights, report) = load_weights(path, heads)?;
     for w in report.warnings() {
         eprintln!("warning: {w}");
     }
-    let engine = Engine::new(Arc::new(weights), backend)?;
+    let engine = Engine::with_precision(Arc::new(weights), backend, precision)?;
     if let Some(note) = engine.note() {
         eprintln!("note: {note}");
     }
@@ -50,7 +54,7 @@ pub fn infer(
     inputs: &Path,
     output: &Path,
     task: Option<Task>,
-    backend: Backend,
+    backend: (Backend, Precision),
     heads: Option<usize>,
 ) -> Result<()> {
     let mut read = vec![("--inputs", inputs)];
@@ -90,10 +94,11 @@ pub fn infer(
 }
 
 /// The kernel family `engine` runs: the CPU's instruction-set family on the CPU backend
-/// (`avx512`, `avx2`, `portable`), `wgsl` on the GPU.
+/// (`avx512`, `avx2`, `portable`; `avx512-bf16` for bf16 products), `wgsl` on the GPU.
 pub fn kernel(engine: &Engine) -> &'static str {
-    match engine.backend() {
-        Backend::Gpu => "wgsl",
+    match (engine.backend(), engine.precision()) {
+        (Backend::Gpu, _) => "wgsl",
+        (_, Precision::Bf16) => "avx512-bf16",
         _ => vertiformer::cpu::Isa::detected().name(),
     }
 }

@@ -15,7 +15,7 @@ use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
 };
 use vertiformer::world::{ElevationMap, Pose};
-use vertiformer::{Error, Named, Result};
+use vertiformer::{Error, Named, Precision, Result};
 
 use crate::{args, commands};
 use vertiformer::Backend;
@@ -56,6 +56,9 @@ pub struct EvalArgs {
     /// Backend of the model controllers.
     #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
     backend: Backend,
+    /// Arithmetic of the products: `f32`, or `bf16` (CPU backend, a CPU with AVX512-BF16).
+    #[arg(long, value_parser = args::named::<Precision>(), default_value_t = Precision::F32)]
+    precision: Precision,
     /// MPPI candidates K.
     #[arg(long, default_value_t = 1000, allow_hyphen_values = true)]
     samples: usize,
@@ -150,7 +153,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         Some(Arc::new(commands::engine(
             a.weights.as_deref(),
             None,
-            a.backend,
+            (a.backend, a.precision),
         )?))
     } else {
         None

@@ -13,7 +13,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use vertiformer::model::Preset;
-use vertiformer::{Backend, Task};
+use vertiformer::{Backend, Precision, Task};
 
 /// VertiFormer kinodynamic model inference (CPU and GPU).
 #[derive(Parser)]
@@ -46,6 +46,9 @@ enum Command {
         /// Attention heads (overrides the checkpoint's metadata; default 8 without metadata).
         #[arg(long, allow_hyphen_values = true)]
         heads: Option<usize>,
+        /// Arithmetic of the products: `f32`, or `bf16` (CPU backend, a CPU with AVX512-BF16).
+        #[arg(long, value_parser = args::named::<Precision>(), default_value_t = Precision::F32)]
+        precision: Precision,
     },
     /// Print a checkpoint's configuration, parameter count and which tensors were used.
     Info {
@@ -141,7 +144,15 @@ fn main() -> ExitCode {
             task,
             backend,
             heads,
-        } => commands::infer(weights.as_deref(), &inputs, &output, task, backend, heads),
+            precision,
+        } => commands::infer(
+            weights.as_deref(),
+            &inputs,
+            &output,
+            task,
+            (backend, precision),
+            heads,
+        ),
         Command::Info {
             weights,
             heads,

@@ -17,7 +17,7 @@ use vertiformer::world::terrain::{
     TerrainSpec,
 };
 use vertiformer::world::{DeltaFrame, ElevationMap, MODEL_HZ, PatchSpec, Pose};
-use vertiformer::{Engine, Error, Named, Result};
+use vertiformer::{Engine, Error, Named, Precision, Result};
 
 use crate::{args, commands};
 use vertiformer::Backend;
@@ -150,6 +150,9 @@ pub struct PlanArgs {
     /// Backend.
     #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
     backend: Backend,
+    /// Arithmetic of the products: `f32`, or `bf16` (CPU backend, a CPU with AVX512-BF16).
+    #[arg(long, value_parser = args::named::<Precision>(), default_value_t = Precision::F32)]
+    precision: Precision,
     /// Where FKD's MPPI cycle runs: `resident` (the whole cycle on the GPU in one submission),
     /// `host` (a loop around the engine, either backend), `auto` (resident on a GPU backend).
     #[arg(long, value_parser = args::named::<Residency>(), default_value_t = Residency::Auto)]
@@ -471,7 +474,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
     let engine = Arc::new(commands::engine(
         args.weights.as_deref(),
         args.heads,
-        args.backend,
+        (args.backend, args.precision),
     )?);
     let t = terrain(args)?;
     let mut inputs: Vec<(&str, &std::path::Path)> =

@@ -52,12 +52,12 @@ pub(super) struct Finish<'a> {
 }
 
 impl<'a> Finish<'a> {
-    /// The finish of the pass over depths `k0..k0 + kc` of `p`.
-    pub fn of(p: &Problem<'a>, k0: usize, kc: usize) -> Finish<'a> {
+    /// The finish of the pass over depth steps `k0..k0 + kc` of the `depth` of `p`.
+    pub fn of(p: &Problem<'a>, depth: usize, k0: usize, kc: usize) -> Finish<'a> {
         Finish {
             bias: p.bias.filter(|_| k0 == 0),
             load_y: k0 > 0 || p.epilogue == Epilogue::Accumulate,
-            gelu: k0 + kc == p.k && p.epilogue == Epilogue::Gelu,
+            gelu: k0 + kc == depth && p.epilogue == Epilogue::Gelu,
         }
     }
 }
@@ -77,13 +77,19 @@ pub(super) trait PackedKernel {
     /// `W` panels swept per row panel before the next row panel.
     const NCP: usize;
 
-    /// Packs columns `j·NR..` of `W` into `panel` (`k·NR` floats).
+    /// Depth steps of a product over `k` (one per `k`, or per pair of `k` for pairwise dot
+    /// products).
+    fn depth(k: usize) -> usize {
+        k
+    }
+
+    /// Packs columns `j·NR..` of `W` into `panel` (`depth·NR` floats).
     ///
     /// # Safety
     /// The kernel's CPU features are present; `gemm_nt_on` checked the bounds.
     unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]);
 
-    /// Packs rows `r0..r0 + mr` (zero up to `MR`), depths `k0..k0 + kc` of `X` into `dst`
+    /// Packs rows `r0..r0 + mr` (zero up to `MR`), depth steps `k0..k0 + kc` of `X` into `dst`
     /// (`kc·XP` floats).
     ///
     /// # Safety
@@ -131,13 +137,13 @@ unsafe fn block<K: PackedKernel>(
     out: SharedOut,
     ldy: usize,
 ) {
-    let (n, k) = (p.n, p.k);
+    let (n, k) = (p.n, K::depth(p.k));
     let (mr, nr, kcap, xp) = (K::MR, K::NR, K::KC, K::XP);
     let mpanels = rows.len().div_ceil(mr);
     with_buf(&X_BUF, mpanels * kcap * xp, |px| {
         for k0 in (0..k).step_by(kcap) {
             let kc = kcap.min(k - k0);
-            let fin = Finish::of(p, k0, kc);
+            let fin = Finish::of(p, k, k0, kc);
             for (ip, dst) in px.chunks_mut(kcap * xp).take(mpanels).enumerate() {
                 let r0 = rows.start + ip * mr;
                 // SAFETY: rows r0..r0+mr of x hold depths k0..k0+kc; dst holds kc·XP.
@@ -168,19 +174,17 @@ unsafe fn block<K: PackedKernel>(
 }
 
 /// `y = epilogue(x·wᵀ + b)` with kernel `K`: `W` packed once (in parallel for large products),
-/// then tasks of row blocks by column panels, split along N too when there are few row blocks.
+/// then [`gemm_nt_packed`].
 ///
 /// # Safety
 /// `K`'s CPU features are present; `k > 0`; `gemm_nt_on` checked the bounds.
 pub(super) unsafe fn gemm_nt<K: PackedKernel>(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
-    let (m, n, k) = (p.x.rows, p.n, p.k);
+    let (m, n, k) = (p.x.rows, p.n, K::depth(p.k));
     let panels = n.div_ceil(K::NR);
-    let threads = crate::cpu::threads();
-    let parallel = threads > 1 && m * n * k >= PARALLEL_WORK;
-    let out = SharedOut(y.as_mut_ptr());
+    let parallel = crate::cpu::threads() > 1 && m * n * p.k >= PARALLEL_WORK;
     with_buf(&W_BUF, panels * k * K::NR, |pw| {
         let pack = |(j, panel): (usize, &mut [f32])| {
-            // SAFETY: forwarded from the caller; `panel` holds k·NR floats.
+            // SAFETY: forwarded from the caller; `panel` holds depth·NR floats.
             unsafe { K::pack_w_panel(p, j, panel) }
         };
         if parallel {
@@ -188,28 +192,93 @@ pub(super) unsafe fn gemm_nt<K: PackedKernel>(p: &Problem<'_>, y: &mut [f32], ld
         } else {
             pw.chunks_mut(k * K::NR).enumerate().for_each(pack);
         }
-        let pw = &*pw;
-        let mblocks = m.div_ceil(K::MC);
-        let nsplit = if parallel {
-            (TASKS_PER_THREAD * threads)
-                .div_ceil(mblocks)
-                .clamp(1, panels.div_ceil(4))
-        } else {
-            1
-        };
-        let per = panels.div_ceil(nsplit);
-        let ntiles = panels.div_ceil(per);
-        let task = |t: usize| {
-            let (mb, nt) = (t / ntiles, t % ntiles);
-            let rows = mb * K::MC..m.min((mb + 1) * K::MC);
-            let cols = nt * per..panels.min((nt + 1) * per);
-            // SAFETY: as above; tasks cover disjoint (rows, panels) tiles of y.
-            unsafe { block::<K>(p, pw, rows, cols, out, ldy) }
-        };
-        if parallel {
-            (0..mblocks * ntiles).into_par_iter().for_each(task);
-        } else {
-            (0..mblocks * ntiles).for_each(task);
-        }
+        // SAFETY: forwarded; `pw` holds every panel.
+        unsafe { gemm_nt_packed::<K>(p, pw, y, ldy) }
     });
+}
+
+/// Packs all of `W` (`n` rows of `k`) for kernel `K`, once, into a buffer whose panels start
+/// 64-byte aligned; [`gemm_nt_packed`] reads it.
+///
+/// # Safety
+/// `K`'s CPU features are present; `w` holds `n·k` values; `k > 0`.
+pub(super) unsafe fn pack_all<K: PackedKernel>(p: &Problem<'_>) -> Aligned {
+    let len = p.n.div_ceil(K::NR) * K::depth(p.k) * K::NR;
+    let mut buf = Aligned::zeroed(len);
+    for (j, panel) in buf.as_mut().chunks_mut(K::depth(p.k) * K::NR).enumerate() {
+        // SAFETY: forwarded; `panel` holds depth·NR floats.
+        unsafe { K::pack_w_panel(p, j, panel) };
+    }
+    buf
+}
+
+/// Floats whose start is 64-byte aligned (packed panels, read with aligned loads).
+#[derive(Debug, Clone)]
+pub(crate) struct Aligned {
+    data: Vec<f32>,
+    off: usize,
+    len: usize,
+}
+
+impl Aligned {
+    fn zeroed(len: usize) -> Aligned {
+        let data = vec![0f32; len + 16];
+        let off = data.as_ptr().align_offset(64);
+        Aligned { data, off, len }
+    }
+
+    /// The floats.
+    pub(super) fn as_slice(&self) -> &[f32] {
+        &self.data[self.off..self.off + self.len]
+    }
+
+    fn as_mut(&mut self) -> &mut [f32] {
+        &mut self.data[self.off..self.off + self.len]
+    }
+}
+
+/// `y = epilogue(x·wᵀ + b)` with kernel `K` over `W` packed in `pw` (every panel, 64-byte
+/// aligned): tasks of row blocks by column panels, split along N too when there are few row
+/// blocks.
+///
+/// # Safety
+/// `K`'s CPU features are present; `k > 0`; `gemm_nt_on` checked the bounds; `pw` holds
+/// `K`'s packing of all of `W`.
+pub(super) unsafe fn gemm_nt_packed<K: PackedKernel>(
+    p: &Problem<'_>,
+    pw: &[f32],
+    y: &mut [f32],
+    ldy: usize,
+) {
+    let (m, n) = (p.x.rows, p.n);
+    let panels = n.div_ceil(K::NR);
+    assert!(
+        pw.len() >= panels * K::depth(p.k) * K::NR,
+        "packed W too short"
+    );
+    let threads = crate::cpu::threads();
+    let parallel = threads > 1 && m * n * p.k >= PARALLEL_WORK;
+    let out = SharedOut(y.as_mut_ptr());
+    let mblocks = m.div_ceil(K::MC);
+    let nsplit = if parallel {
+        (TASKS_PER_THREAD * threads)
+            .div_ceil(mblocks)
+            .clamp(1, panels.div_ceil(4))
+    } else {
+        1
+    };
+    let per = panels.div_ceil(nsplit);
+    let ntiles = panels.div_ceil(per);
+    let task = |t: usize| {
+        let (mb, nt) = (t / ntiles, t % ntiles);
+        let rows = mb * K::MC..m.min((mb + 1) * K::MC);
+        let cols = nt * per..panels.min((nt + 1) * per);
+        // SAFETY: as above; tasks cover disjoint (rows, panels) tiles of y.
+        unsafe { block::<K>(p, pw, rows, cols, out, ldy) }
+    };
+    if parallel {
+        (0..mblocks * ntiles).into_par_iter().for_each(task);
+    } else {
+        (0..mblocks * ntiles).for_each(task);
+    }
 }

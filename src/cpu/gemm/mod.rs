@@ -9,10 +9,11 @@
 //!   least a tile's rows and half a tile's columns, `fallback` for the rest;
 //! - everywhere else, `fallback`, a wrapper of the `gemm` crate (NEON on aarch64, …).
 //!
-//! The two packed kernels share their driver (buffers, task split, pass finish: `blocked`).
+//! The packed kernels share their driver (buffers, task split, pass finish: `blocked`). With
+//! AVX512-BF16, `packed_bf16` runs the bf16 products of [`crate::Precision::Bf16`] over
+//! weights packed once ([`PackedBf16`], [`gemm_nt_bf16`]).
 
 use crate::model::ops::Epilogue;
-use crate::model::weights::Linear;
 
 #[cfg(target_arch = "x86_64")]
 mod blocked;
@@ -23,6 +24,8 @@ mod fallback;
 mod packed;
 #[cfg(target_arch = "x86_64")]
 mod packed_avx2;
+#[cfg(target_arch = "x86_64")]
+mod packed_bf16;
 #[cfg(test)]
 mod tests;
 
@@ -69,6 +72,88 @@ const SMALL_N: usize = 12;
 const AVX2_MIN_M: usize = 6;
 #[cfg(target_arch = "x86_64")]
 const AVX2_MIN_N: usize = 8;
+
+#[cfg(target_arch = "x86_64")]
+pub(crate) use packed_bf16::PackedBf16;
+
+/// Weights packed for the bf16 product; none exist off x86-64.
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Debug, Clone)]
+pub(crate) enum PackedBf16 {}
+
+#[cfg(not(target_arch = "x86_64"))]
+impl PackedBf16 {
+    /// Never: this target has no bf16 kernel.
+    pub(crate) fn new(_w: &[f32], _n: usize, _k: usize) -> Option<PackedBf16> {
+        None
+    }
+
+    /// Depth (uninhabited).
+    pub(crate) fn k(&self) -> usize {
+        match *self {}
+    }
+}
+
+/// `y = epilogue(x·Wᵀ + bias)` as [`gemm_nt`] with bf16 operands: `w` holds `W` rounded and
+/// packed, and the rows of `x` are rounded to bf16 as they are packed; f32 accumulation.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm_nt_bf16(
+    x: Mat<'_>,
+    w: &PackedBf16,
+    bias: Option<&[f32]>,
+    y: &mut [f32],
+    ldy: usize,
+    epilogue: Epilogue,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let (n, k) = (w.n(), w.k());
+        if x.rows == 0 {
+            return;
+        }
+        check(x, k, n * k, n, bias, y, ldy);
+        let p = Problem {
+            x,
+            k,
+            w: &[],
+            n,
+            bias,
+            epilogue,
+        };
+        packed_bf16::gemm_nt(&p, w, y, ldy);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (x, bias, y, ldy, epilogue);
+        match *w {}
+    }
+}
+
+/// Panics unless the operands hold an `m × n` product over `k` (`w_len` weights).
+fn check(
+    x: Mat<'_>,
+    k: usize,
+    w_len: usize,
+    n: usize,
+    bias: Option<&[f32]>,
+    y: &[f32],
+    ldy: usize,
+) {
+    let m = x.rows;
+    assert!(
+        x.stride >= k && ldy >= n,
+        "gemm_nt: row strides shorter than rows"
+    );
+    assert!(
+        x.data.len() >= (m - 1) * x.stride + k,
+        "gemm_nt: x too short"
+    );
+    assert!(y.len() >= (m - 1) * ldy + n, "gemm_nt: y too short");
+    assert!(w_len >= n * k, "gemm_nt: w too short");
+    if let Some(b) = bias {
+        assert!(b.len() >= n, "gemm_nt: bias too short");
+    }
+}
 
 /// Which implementation computes a product; tests force each one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -128,23 +213,10 @@ fn gemm_nt_on(
     epilogue: Epilogue,
     path: Path,
 ) {
-    let m = x.rows;
-    if m == 0 || n == 0 {
+    if x.rows == 0 || n == 0 {
         return;
     }
-    assert!(
-        x.stride >= k && ldy >= n,
-        "gemm_nt: row strides shorter than rows"
-    );
-    assert!(
-        x.data.len() >= (m - 1) * x.stride + k,
-        "gemm_nt: x too short"
-    );
-    assert!(y.len() >= (m - 1) * ldy + n, "gemm_nt: y too short");
-    assert!(w.len() >= n * k, "gemm_nt: w too short");
-    if let Some(b) = bias {
-        assert!(b.len() >= n, "gemm_nt: bias too short");
-    }
+    check(x, k, w.len(), n, bias, y, ldy);
     let p = Problem {
         x,
         k,
@@ -197,32 +269,6 @@ fn resolve(path: Path, p: &Problem<'_>) -> Path {
     }
     let _ = p;
     Path::Fallback
-}
-
-/// Applies a [`Linear`] layer to the rows of `x` (contiguous, width `in_features`), writing rows
-/// of width `ldy` in `y`.
-pub(crate) fn linear(
-    x: &[f32],
-    rows: usize,
-    l: &Linear,
-    y: &mut [f32],
-    ldy: usize,
-    epilogue: Epilogue,
-) {
-    gemm_nt(
-        Mat {
-            data: x,
-            rows,
-            stride: l.in_features,
-        },
-        l.in_features,
-        &l.weight,
-        l.out_features,
-        l.bias.as_deref(),
-        y,
-        ldy,
-        epilogue,
-    );
 }
 
 /// A raw pointer to `y` that parallel tasks share; each writes a disjoint set of elements.

@@ -14,11 +14,11 @@ use super::blocked::{self, Finish, PackedKernel};
 use super::{Problem, gelu_ps};
 
 /// Rows of the register tile.
-const MR: usize = 14;
+pub(super) const MR: usize = 14;
 /// Floats per `kk` in a packed `X` panel (a 64-byte line; rows `MR..MRP` are padding).
-const MRP: usize = 16;
+pub(super) const MRP: usize = 16;
 /// Columns of the register tile (two zmm vectors).
-const NR: usize = 32;
+pub(super) const NR: usize = 32;
 /// Depth of one pass (K = 512 takes one: no second visit of the tile, epilogue at once). A packed
 /// 14-row panel of `X`, `KC·MRP` floats (32 KiB), stays in L1 while the `W` panels stream past.
 const KC: usize = 512;
@@ -98,13 +98,7 @@ impl PackedKernel for Avx512 {
         cols: usize,
         fin: Finish<'_>,
     ) {
-        // The tile's lines of y are usually in L3 or further (rows are N floats apart): fetch them
-        // now, for writing, so they arrive while the FMAs run instead of stalling the stores.
-        for i in 0..rows {
-            let d = c.wrapping_add(i * ldy);
-            _mm_prefetch::<_MM_HINT_ET0>(d.cast());
-            _mm_prefetch::<_MM_HINT_ET0>(d.wrapping_add(cols - 1).cast());
-        }
+        prefetch_tile(c, ldy, rows, cols);
         let mut acc = [[_mm512_setzero_ps(); 2]; MR];
         for kk in 0..kc {
             // SAFETY: kk < kc, within the packed panels by the contract.
@@ -121,33 +115,62 @@ impl PackedKernel for Avx512 {
                 row[1] = _mm512_fmadd_ps(av, b1, row[1]);
             }
         }
-        let masks = [lane_mask(cols), lane_mask(cols.saturating_sub(16))];
-        let mut bias = [_mm512_setzero_ps(); 2];
-        if let Some(b) = fin.bias {
-            assert!(b.len() >= cols, "bias shorter than the tile");
-            for h in 0..2 {
-                // SAFETY: masked to the `cols` entries of b, which has at least that many.
-                bias[h] =
-                    unsafe { _mm512_maskz_loadu_ps(masks[h], b.as_ptr().wrapping_add(16 * h)) };
-            }
+        // SAFETY: forwarded from the caller.
+        unsafe { store_tile(&acc, c, ldy, rows, cols, fin) }
+    }
+}
+
+/// Fetches the lines of a tile's `rows × cols` outputs `ldy` apart from `c` for writing: they
+/// may be in L3 or further (rows are N floats apart), and arrive while the products run
+/// instead of stalling the stores.
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) fn prefetch_tile(c: *mut f32, ldy: usize, rows: usize, cols: usize) {
+    for i in 0..rows {
+        let d = c.wrapping_add(i * ldy);
+        _mm_prefetch::<_MM_HINT_ET0>(d.cast());
+        _mm_prefetch::<_MM_HINT_ET0>(d.wrapping_add(cols - 1).cast());
+    }
+}
+
+/// Finishes a 14×32 register tile into `rows × cols` outputs `ldy` apart from `c`: bias
+/// (first pass), the values in `y` (later passes, or accumulate), GELU (last pass of the GELU
+/// epilogue), masked stores.
+///
+/// # Safety
+/// AVX-512F present; those outputs are writable; `fin.bias` holds at least `cols` values.
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) unsafe fn store_tile(
+    acc: &[[__m512; 2]; MR],
+    c: *mut f32,
+    ldy: usize,
+    rows: usize,
+    cols: usize,
+    fin: Finish<'_>,
+) {
+    let masks = [lane_mask(cols), lane_mask(cols.saturating_sub(16))];
+    let mut bias = [_mm512_setzero_ps(); 2];
+    if let Some(b) = fin.bias {
+        assert!(b.len() >= cols, "bias shorter than the tile");
+        for h in 0..2 {
+            // SAFETY: masked to the `cols` entries of b, which has at least that many.
+            bias[h] = unsafe { _mm512_maskz_loadu_ps(masks[h], b.as_ptr().wrapping_add(16 * h)) };
         }
-        for (i, row) in acc.iter().enumerate().take(rows) {
-            // SAFETY: row i < rows of the tile, masked to its cols columns.
-            unsafe {
-                let d = c.add(i * ldy);
-                for h in 0..2 {
-                    let mut v = _mm512_add_ps(row[h], bias[h]);
-                    if fin.load_y {
-                        v = _mm512_add_ps(
-                            v,
-                            _mm512_maskz_loadu_ps(masks[h], d.wrapping_add(16 * h)),
-                        );
-                    }
-                    if fin.gelu {
-                        v = gelu_ps(v);
-                    }
-                    _mm512_mask_storeu_ps(d.wrapping_add(16 * h), masks[h], v);
+    }
+    for (i, row) in acc.iter().enumerate().take(rows) {
+        // SAFETY: row i < rows of the tile, masked to its cols columns.
+        unsafe {
+            let d = c.add(i * ldy);
+            for h in 0..2 {
+                let mut v = _mm512_add_ps(row[h], bias[h]);
+                if fin.load_y {
+                    v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(masks[h], d.wrapping_add(16 * h)));
                 }
+                if fin.gelu {
+                    v = gelu_ps(v);
+                }
+                _mm512_mask_storeu_ps(d.wrapping_add(16 * h), masks[h], v);
             }
         }
     }
@@ -155,7 +178,7 @@ impl PackedKernel for Avx512 {
 
 /// Mask of the first `min(len, 16)` lanes.
 #[inline]
-fn lane_mask(len: usize) -> __mmask16 {
+pub(super) fn lane_mask(len: usize) -> __mmask16 {
     if len >= 16 { !0 } else { (1u16 << len) - 1 }
 }
 
@@ -196,7 +219,7 @@ unsafe fn pack16(
 /// The transpose of a 16×16 block held as 16 rows.
 #[target_feature(enable = "avx512f")]
 #[inline]
-fn transpose16(r: [__m512; 16]) -> [__m512; 16] {
+pub(super) fn transpose16(r: [__m512; 16]) -> [__m512; 16] {
     // Interleave pairs of rows (32-bit), then pairs of pairs (64-bit): u[4q + c] holds rows
     // 4q..4q+4 of column 4L + c in 128-bit lane L.
     let t: [__m512; 16] = std::array::from_fn(|i| {

@@ -178,3 +178,72 @@ fn auto_picks_an_implementation_this_cpu_has() {
     assert_ne!(resolve(Path::Auto, &p), Path::Auto);
     assert_eq!(resolve(Path::Fallback, &p), Path::Fallback);
 }
+
+/// `v` rounded to the nearest bf16 (ties to even), as `vcvtne2ps2bf16` rounds.
+fn bf16_round(v: f32) -> f32 {
+    let b = v.to_bits();
+    f32::from_bits((b + 0x7fff + ((b >> 16) & 1)) & 0xffff_0000)
+}
+
+#[test]
+fn the_bf16_product_is_the_f32_product_of_bf16_rounded_operands() {
+    if !crate::cpu::Isa::has_bf16() {
+        println!("skipped: this CPU has no AVX512-BF16 (or the avx512 kernels are capped off)");
+        return;
+    }
+    // Odd depths (a pair half empty), tails of the 14×32 tile, passes of 256 pairs, strides.
+    for &(m, n, k, xpad, ypad) in &[
+        (1, 1, 1, 0, 0),
+        (3, 40, 7, 2, 1),
+        (14, 32, 32, 0, 0),
+        (15, 33, 33, 1, 3),
+        (29, 96, 513, 0, 0),
+        (200, 70, 128, 5, 0),
+        (9, 1536, 512, 0, 0),
+    ] {
+        let (ldx, ldy) = (k + xpad, n + ypad);
+        let x = data(m * ldx, 7);
+        let w = data(n * k, 8);
+        let b = data(n, 9);
+        let y0 = data(m * ldy, 10);
+        let packed = PackedBf16::new(&w, n, k).expect("the CPU has bf16");
+        for epi in [Epilogue::Store, Epilogue::Gelu, Epilogue::Accumulate] {
+            let mut y = y0.clone();
+            let mat = Mat {
+                data: &x,
+                rows: m,
+                stride: ldx,
+            };
+            gemm_nt_bf16(mat, &packed, Some(&b), &mut y, ldy, epi);
+            for r in 0..m {
+                for c in 0..ldy {
+                    let (got, prior) = (y[r * ldy + c], y0[r * ldy + c]);
+                    if c >= n {
+                        assert_eq!(got, prior, "{m}x{n}x{k}: padding ({r}, {c})");
+                        continue;
+                    }
+                    // The exact product of the rounded operands, then f32 accumulation as in
+                    // `check` (each product of two bf16 values is exact in f32).
+                    let terms = (0..k).map(|i| {
+                        bf16_round(x[r * ldx + i]) as f64 * bf16_round(w[c * k + i]) as f64
+                    });
+                    let v = terms.clone().sum::<f64>() + b[c] as f64;
+                    let mut scale = terms.map(f64::abs).sum::<f64>() + (b[c] as f64).abs();
+                    let want = match epi {
+                        Epilogue::Store => v,
+                        Epilogue::Gelu => 0.5 * v * (1.0 + libm::erf(v / std::f64::consts::SQRT_2)),
+                        Epilogue::Accumulate => {
+                            scale += (prior as f64).abs();
+                            prior as f64 + v
+                        }
+                    };
+                    let tol = 1e-6 * ((k + 1) as f64).sqrt() * scale * 1.2 + 1e-7 * want.abs();
+                    assert!(
+                        (got as f64 - want).abs() <= tol,
+                        "bf16 {epi:?} {m}x{n}x{k} ({r}, {c}): {got} vs {want} (tol {tol:e})"
+                    );
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,28 @@
+//! The arithmetic a model runs in: `f32` everywhere, or `bf16` products (weights stored and
+//! activations rounded to bfloat16 at the matrix products' inputs, accumulated in f32; norms,
+//! softmax and GELU stay f32) where the CPU has bf16 dot-product instructions.
+
+use crate::named::Named;
+
+/// The arithmetic of the matrix products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// f32 throughout: the reference arithmetic, the oracle of the parity tests.
+    #[default]
+    F32,
+    /// bf16 operands with f32 accumulation in the large products (CPU backend, AVX512-BF16).
+    Bf16,
+}
+
+impl Named for Precision {
+    const WHAT: &'static str = "precisions";
+    const ALL: &'static [Precision] = &[Precision::F32, Precision::Bf16];
+    fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+}
+
+crate::named!(Precision);
