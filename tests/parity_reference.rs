@@ -20,6 +20,46 @@ use vertiformer::{Named, Task};
 const REL: f64 = 1e-5;
 const ABS: f64 = 1e-4;
 
+/// The reference's golden file: its inputs (batch 4) and its float64 outputs.
+struct Golden {
+    file: TensorFile,
+    inputs: [Vec<f32>; 5],
+}
+
+impl Golden {
+    fn read() -> Golden {
+        let file = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+        let names = [
+            "patches",
+            "actions",
+            "poses",
+            "future_actions",
+            "future_poses",
+        ];
+        let inputs = names.map(|n| file.f32(n).unwrap().data);
+        Golden { file, inputs }
+    }
+
+    fn history(&self) -> History<'_> {
+        let [patches, actions, poses, _, _] = &self.inputs;
+        History {
+            batch: 4,
+            patches,
+            actions,
+            poses,
+        }
+    }
+
+    /// The futures `task` is given.
+    fn futures(&self, task: Task) -> Futures<'_> {
+        let [_, _, _, fa, fp] = &self.inputs;
+        Futures {
+            actions: task.uses_actions().then_some(&fa[..]),
+            poses: task.uses_poses().then_some(&fp[..]),
+        }
+    }
+}
+
 fn check(weights_file: &str) {
     let (w, report) = Weights::load(&fixture(weights_file), LoadOptions::default()).unwrap();
     assert!(
@@ -29,23 +69,12 @@ fn check(weights_file: &str) {
     );
     assert_eq!(w.config.nhead, 4, "head count from metadata");
     let model = CpuModel::new(Arc::new(w));
-    let g = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
-    let f32_of = |n: &str| g.f32(n).unwrap().data;
-    let f64_of = |n: &str| g.f64(n).unwrap().1;
-    let (patches, actions, poses) = (f32_of("patches"), f32_of("actions"), f32_of("poses"));
-    let (fa, fp) = (f32_of("future_actions"), f32_of("future_poses"));
-    let h = History {
-        batch: 4,
-        patches: &patches,
-        actions: &actions,
-        poses: &poses,
-    };
+    let golden = Golden::read();
+    let f64_of = |n: &str| golden.file.f64(n).unwrap().1;
+    let h = golden.history();
     let (d, p, n) = (64, 3, 9);
     for &task in Task::ALL {
-        let f = Futures {
-            actions: task.uses_actions().then_some(&fa[..]),
-            poses: task.uses_poses().then_some(&fp[..]),
-        };
+        let f = golden.futures(task);
         let (ctx, pred, trace) = model.forward_traced(&h, &f).unwrap();
         let t = task.name();
         let tag = |what: &str| format!("{weights_file} {t} {what}");
@@ -137,25 +166,14 @@ fn bf16_products_stay_within_1e_2_of_the_goldens() {
     )
     .unwrap();
     let model = CpuModel::with_precision(Arc::new(w), vertiformer::Precision::Bf16).unwrap();
-    let g = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
-    let f32_of = |n: &str| g.f32(n).unwrap().data;
-    let (patches, actions, poses) = (f32_of("patches"), f32_of("actions"), f32_of("poses"));
-    let (fa, fp) = (f32_of("future_actions"), f32_of("future_poses"));
-    let h = History {
-        batch: 4,
-        patches: &patches,
-        actions: &actions,
-        poses: &poses,
-    };
+    let golden = Golden::read();
+    let h = golden.history();
     for &task in Task::ALL {
-        let f = Futures {
-            actions: task.uses_actions().then_some(&fa[..]),
-            poses: task.uses_poses().then_some(&fp[..]),
-        };
+        let f = golden.futures(task);
         let pred = model.forward(&h, &f).unwrap();
         let t = task.name();
         for (what, got) in [("pred_poses", &pred.poses), ("pred_actions", &pred.actions)] {
-            let want = g.f64(&format!("{t}.{what}")).unwrap().1;
+            let want = golden.file.f64(&format!("{t}.{what}")).unwrap().1;
             let (rel, max) = common::errors(got, &want);
             println!("bf16 {t} {what}: rel L2 {rel:.2e}, max abs {max:.2e}");
             assert!(rel <= 1.25e-2, "bf16 {t} {what}: rel L2 {rel:e}");

@@ -66,17 +66,7 @@ fn check(path: Path, m: usize, n: usize, k: usize, xpad: usize, ypad: usize, bia
                 }
                 let terms = (0..k).map(|i| x[r * ldx + i] as f64 * w[c * k + i] as f64);
                 let bc = b.map_or(0.0, |b| b[c] as f64);
-                let v = terms.clone().sum::<f64>() + bc;
-                let mut scale = terms.map(f64::abs).sum::<f64>() + bc.abs();
-                let want = match epi {
-                    Epilogue::Store => v,
-                    Epilogue::Gelu => 0.5 * v * (1.0 + libm::erf(v / std::f64::consts::SQRT_2)),
-                    Epilogue::Accumulate => {
-                        scale += (prior as f64).abs();
-                        prior as f64 + v
-                    }
-                };
-                let tol = 1e-6 * ((k + 1) as f64).sqrt() * scale * 1.2 + 1e-7 * want.abs();
+                let (want, tol) = expected(terms, bc, prior, epi, k);
                 assert!(
                     (got as f64 - want).abs() <= tol,
                     "{path:?} {epi:?} {m}x{n}x{k} ({r}, {c}): {got} vs {want} (tol {tol:e})"
@@ -84,6 +74,29 @@ fn check(path: Path, m: usize, n: usize, k: usize, xpad: usize, ypad: usize, bia
             }
         }
     }
+}
+
+/// The exact output for the products `terms` (of `k` inputs), bias `bias` and the prior value
+/// `prior` of `y` under `epi`, and the tolerance of an f32 evaluation (the module's comment).
+fn expected(
+    terms: impl Iterator<Item = f64> + Clone,
+    bias: f64,
+    prior: f32,
+    epi: Epilogue,
+    k: usize,
+) -> (f64, f64) {
+    let v = terms.clone().sum::<f64>() + bias;
+    let mut scale = terms.map(f64::abs).sum::<f64>() + bias.abs();
+    let want = match epi {
+        Epilogue::Store => v,
+        Epilogue::Gelu => 0.5 * v * (1.0 + libm::erf(v / std::f64::consts::SQRT_2)),
+        Epilogue::Accumulate => {
+            scale += (prior as f64).abs();
+            prior as f64 + v
+        }
+    };
+    let tol = 1e-6 * ((k + 1) as f64).sqrt() * scale * 1.2 + 1e-7 * want.abs();
+    (want, tol)
 }
 
 /// Row counts around the register tiles (9-row dot tiles, 14-row packed tiles, 168-row blocks),
@@ -227,17 +240,7 @@ fn the_bf16_product_is_the_f32_product_of_bf16_rounded_operands() {
                     let terms = (0..k).map(|i| {
                         bf16_round(x[r * ldx + i]) as f64 * bf16_round(w[c * k + i]) as f64
                     });
-                    let v = terms.clone().sum::<f64>() + b[c] as f64;
-                    let mut scale = terms.map(f64::abs).sum::<f64>() + (b[c] as f64).abs();
-                    let want = match epi {
-                        Epilogue::Store => v,
-                        Epilogue::Gelu => 0.5 * v * (1.0 + libm::erf(v / std::f64::consts::SQRT_2)),
-                        Epilogue::Accumulate => {
-                            scale += (prior as f64).abs();
-                            prior as f64 + v
-                        }
-                    };
-                    let tol = 1e-6 * ((k + 1) as f64).sqrt() * scale * 1.2 + 1e-7 * want.abs();
+                    let (want, tol) = expected(terms, b[c] as f64, prior, epi, k);
                     assert!(
                         (got as f64 - want).abs() <= tol,
                         "bf16 {epi:?} {m}x{n}x{k} ({r}, {c}): {got} vs {want} (tol {tol:e})"
