@@ -385,7 +385,7 @@ const BASELINE_BYTES: u64 = 24 << 20;
 /// during the last parallel round, the episodes kept so far (under the target) and the round's
 /// `chunk` episodes (each up to the longest); while writing, the episodes kept (up to the target
 /// plus the last one's overshoot) and one shard's serialised bytes (the patches are borrowed,
-/// not copied). Each step is a patch, a pose and an action in f32; [`BASELINE_BYTES`] on top.
+/// not copied). Each step is a patch, a pose and an action in f32; `BASELINE_BYTES` on top.
 /// Saturating: an estimate that overflows is over any budget. `tests/cli_collect.rs` checks it
 /// against the measured peak.
 pub fn collect_bytes(opts: &CollectOptions, chunk: usize) -> u64 {
