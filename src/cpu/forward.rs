@@ -53,31 +53,23 @@ impl Context {
 
     /// The context's buffers cut into the candidate blocks `blocks` (consecutive from 0).
     fn split_mut(&mut self, blocks: &[Range<usize>]) -> Vec<ContextMut<'_>> {
-        let per = self.encoded.len() / self.batch.max(1);
-        let mut encoded = &mut self.encoded[..];
-        let mut memory = &mut self.memory[..];
-        let mut kv: Vec<&mut [f32]> = self.cross_kv.iter_mut().map(|v| &mut v[..]).collect();
+        let batch = self.batch;
+        let mut encoded = split_blocks(&mut self.encoded, batch, blocks).into_iter();
+        let mut memory = split_blocks(&mut self.memory, batch, blocks).into_iter();
+        let mut kv: Vec<_> = self
+            .cross_kv
+            .iter_mut()
+            .map(|l| split_blocks(l, batch, blocks).into_iter())
+            .collect();
         blocks
             .iter()
-            .map(|r| {
-                let n = r.len() * per;
-                let (e, rest) = std::mem::take(&mut encoded).split_at_mut(n);
-                encoded = rest;
-                let (m, rest) = std::mem::take(&mut memory).split_at_mut(n);
-                memory = rest;
-                let cross_kv = kv
+            .map(|_| ContextMut {
+                encoded: encoded.next().expect("one part per block"),
+                memory: memory.next().expect("one part per block"),
+                cross_kv: kv
                     .iter_mut()
-                    .map(|l| {
-                        let (a, rest) = std::mem::take(l).split_at_mut(2 * n);
-                        *l = rest;
-                        a
-                    })
-                    .collect();
-                ContextMut {
-                    encoded: e,
-                    memory: m,
-                    cross_kv,
-                }
+                    .map(|l| l.next().expect("one part per block"))
+                    .collect(),
             })
             .collect()
     }
@@ -137,6 +129,21 @@ fn blocks(batch: usize, floats: usize) -> Vec<Range<usize>> {
         .max(crate::cpu::threads().min(batch))
         .max(1);
     (0..n).map(|i| i * batch / n..(i + 1) * batch / n).collect()
+}
+
+/// A candidate-major buffer of `batch` candidates cut into the parts of the consecutive
+/// candidate blocks `blocks`.
+fn split_blocks<'a>(v: &'a mut [f32], batch: usize, blocks: &[Range<usize>]) -> Vec<&'a mut [f32]> {
+    let per = v.len() / batch.max(1);
+    let mut rest = v;
+    blocks
+        .iter()
+        .map(|r| {
+            let (part, tail) = std::mem::take(&mut rest).split_at_mut(r.len() * per);
+            rest = tail;
+            part
+        })
+        .collect()
 }
 
 /// Runs `f` on every item: on this thread when there is one (its kernels then use the
@@ -277,18 +284,10 @@ impl CpuModel {
         let mut pred = zeroed_prediction(batch, cfg.pred_len);
         let floats = cfg.pred_len * Scratch::floats_per_row(2, &cfg);
         let blocks = blocks(batch, floats);
-        let (pp, pa) = (cfg.pred_len * 6, cfg.pred_len * 2);
-        let mut rest_p = &mut pred.poses[..];
-        let mut rest_a = &mut pred.actions[..];
-        let mut items = Vec::with_capacity(blocks.len());
-        for r in &blocks {
-            let (p, tail) = std::mem::take(&mut rest_p).split_at_mut(r.len() * pp);
-            rest_p = tail;
-            let (a, tail) = std::mem::take(&mut rest_a).split_at_mut(r.len() * pa);
-            rest_a = tail;
-            items.push((r, p, a));
-        }
-        for_each_block(items, |(r, poses, actions)| {
+        let poses = split_blocks(&mut pred.poses, batch, &blocks);
+        let actions = split_blocks(&mut pred.actions, batch, &blocks);
+        let items: Vec<_> = blocks.iter().zip(poses).zip(actions).collect();
+        for_each_block(items, |((r, poses), actions)| {
             let fr = sub_futures(f, batch, r);
             self.decode_traced(&ctx.memories(r), &fr, r.len(), (poses, actions), None);
         });

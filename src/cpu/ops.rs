@@ -120,8 +120,10 @@ fn rows_mut(x: &mut [f32], stride: usize, width: usize, f: impl Fn(&mut [f32]) +
     }
 }
 
-/// Independent partial sums in the reductions below: they let the compiler keep the lanes in
-/// vector registers (a plain `iter().sum()` is a serial chain), with a fixed summation order.
+/// Independent partial sums in the reductions below (and the attention's vectors: a head's
+/// output is accumulated, and a short softmax taken, 16 lanes at a time): they let the
+/// compiler keep the lanes in vector registers (a plain `iter().sum()` is a serial chain),
+/// with a fixed summation order.
 const LANES: usize = 16;
 
 /// `Σ f(a_i, b_i)` with [`LANES`] partial sums.
@@ -363,45 +365,21 @@ crate::cpu::isa::isa_dispatch!(
     fn attend_rows(job: Job<'_>, first_row: usize, out: &mut [f32]) => attend_rows_generic
 );
 
-/// Lanes of the attention's partial sums: a query's dot product with a key is summed 16 lanes
-/// at a time and then across the lanes; a head's output is accumulated 16 columns at a time.
-const ATT_LANES: usize = 16;
-
-/// `Σ a_i·b_i`: [`ATT_LANES`] partial sums over whole chunks (one multiply and add per vector),
-/// then across the lanes and over the tail.
-#[inline(always)]
-fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; ATT_LANES];
-    let (ca, cb) = (a.chunks_exact(ATT_LANES), b.chunks_exact(ATT_LANES));
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        for l in 0..ATT_LANES {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    acc.iter().sum::<f32>() + tail
-}
-
-/// `out[i] = Σ_j p_j · rows_j[col + i]`, accumulated [`ATT_LANES`] columns at a time in
+/// `out[i] = Σ_j p_j · rows_j[col + i]`, accumulated [`LANES`] columns at a time in
 /// registers (one store per chunk).
 #[inline(always)]
 fn weighted_sum(p: &[f32], rows: &[&[f32]], col: usize, out: &mut [f32]) {
     let w = out.len();
-    let whole = w - w % ATT_LANES;
-    for c in (0..whole).step_by(ATT_LANES) {
-        let mut acc = [0f32; ATT_LANES];
+    let whole = w - w % LANES;
+    for c in (0..whole).step_by(LANES) {
+        let mut acc = [0f32; LANES];
         for (pj, r) in p.iter().zip(rows) {
-            let r = &r[col + c..col + c + ATT_LANES];
-            for l in 0..ATT_LANES {
+            let r = &r[col + c..col + c + LANES];
+            for l in 0..LANES {
                 acc[l] += pj * r[l];
             }
         }
-        out[c..c + ATT_LANES].copy_from_slice(&acc);
+        out[c..c + LANES].copy_from_slice(&acc);
     }
     for c in whole..w {
         out[c] = p
@@ -412,16 +390,16 @@ fn weighted_sum(p: &[f32], rows: &[&[f32]], col: usize, out: &mut [f32]) {
 }
 
 /// `v = exp(v − max v) / Σ exp(v − max v)` in place (NaN propagates to every value); up to
-/// [`ATT_LANES`] values in one vector.
+/// [`LANES`] values in one vector.
 #[inline(always)]
 fn softmax(v: &mut [f32]) {
     let n = v.len();
-    if n <= ATT_LANES {
-        let mut x = [f32::NEG_INFINITY; ATT_LANES];
+    if n <= LANES {
+        let mut x = [f32::NEG_INFINITY; LANES];
         x[..n].copy_from_slice(v);
         let max = x.iter().fold(f32::NEG_INFINITY, |m, a| m.max(*a));
-        let mut e = [0f32; ATT_LANES];
-        for l in 0..ATT_LANES {
+        let mut e = [0f32; LANES];
+        for l in 0..LANES {
             e[l] = if l < n {
                 exp_neg_clamped(max - x[l])
             } else {
@@ -475,7 +453,7 @@ fn attend_rows_generic(job: Job<'_>, first_row: usize, out: &mut [f32]) {
             let c = h * hd;
             let qh = &qi[c..c + hd];
             for (sc, kj) in scores.iter_mut().zip(&keys[..nk]) {
-                *sc = dot_lanes(qh, &kj[c..c + hd]) * scale;
+                *sc = dot(qh, &kj[c..c + hd]) * scale;
             }
             softmax(&mut scores[..nk]);
             weighted_sum(&scores[..nk], &values[..nk], c, &mut o[c..c + hd]);

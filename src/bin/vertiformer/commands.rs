@@ -114,14 +114,10 @@ pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backen
             println!("  ({note})");
         }
     }
-    let features: Vec<String> = vertiformer::cpu::Isa::features()
-        .iter()
-        .map(|(f, has)| format!("{f} {}", if *has { "yes" } else { "no" }))
-        .collect();
     println!(
         "CPU kernels: {} (CPU features: {}; {} caps them)",
         vertiformer::cpu::Isa::detected(),
-        features.join(", "),
+        vertiformer::cpu::Isa::feature_list(),
         vertiformer::cpu::isa::KERNELS_ENV
     );
     let c = w.config;

@@ -50,13 +50,11 @@ impl PackedKernel for Avx512 {
     /// AVX-512F present; `w` holds `n·k` values; `panel` holds `k·NR` floats.
     #[target_feature(enable = "avx512f")]
     unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
-        let (n, k) = (p.n, p.k);
-        for half in 0..NR / 16 {
-            let c0 = j * NR + half * 16;
-            let live = n.saturating_sub(c0).min(16);
-            let src = |r: usize| p.w[(c0 + r) * k..].as_ptr();
-            // SAFETY: rows c0 + r < n of w, columns < k; stores within the panel.
-            unsafe { pack16(src, live, k, panel[half * 16..].as_mut_ptr(), NR) };
+        // SAFETY: forwarded; `pack16` reads `live` rows of `k` values and writes `k` rows.
+        unsafe {
+            for_w_halves(p, j, panel, |src, live, k, dst| {
+                pack16(src, live, k, dst, NR)
+            })
         }
     }
 
@@ -173,6 +171,28 @@ pub(super) unsafe fn store_tile(
                 _mm512_mask_storeu_ps(d.wrapping_add(16 * h), masks[h], v);
             }
         }
+    }
+}
+
+/// Runs `pack(src, live, k, dst)` on each 16-column half of `W` panel `j`: `src(r)` the `W` row
+/// of column `c0 + r` (`live` of them before `n`), `dst` the half's first float in `panel`.
+///
+/// # Safety
+/// `w` holds `n·k` values; `pack` reads at most `k` values of the `live` rows and writes
+/// within `panel` from `dst`.
+#[inline(always)]
+pub(super) unsafe fn for_w_halves(
+    p: &Problem<'_>,
+    j: usize,
+    panel: &mut [f32],
+    pack: impl Fn(&dyn Fn(usize) -> *const f32, usize, usize, *mut f32),
+) {
+    let (n, k) = (p.n, p.k);
+    for half in 0..NR / 16 {
+        let c0 = j * NR + half * 16;
+        let live = n.saturating_sub(c0).min(16);
+        let src = |r: usize| p.w[(c0 + r) * k..].as_ptr();
+        pack(&src, live, k, panel[half * 16..].as_mut_ptr());
     }
 }
 

@@ -10,7 +10,7 @@
 use core::arch::x86_64::*;
 
 use super::blocked::{self, Aligned, Finish, PackedKernel};
-use super::packed::{MR, MRP, NR, lane_mask, prefetch_tile, store_tile, transpose16};
+use super::packed::{MR, MRP, NR, for_w_halves, lane_mask, prefetch_tile, store_tile, transpose16};
 use super::{Mat, Problem};
 use crate::model::ops::Epilogue;
 
@@ -91,13 +91,12 @@ impl PackedKernel for Bf16 {
     /// AVX-512F and AVX512-BF16 present; `w` holds `n·k` values; `panel` holds `⌈k/2⌉·NR`.
     #[target_feature(enable = "avx512f,avx512bf16")]
     unsafe fn pack_w_panel(p: &Problem<'_>, j: usize, panel: &mut [f32]) {
-        let (n, k) = (p.n, p.k);
-        for half in 0..NR / 16 {
-            let c0 = j * NR + half * 16;
-            let live = n.saturating_sub(c0).min(16);
-            let src = |r: usize| p.w[(c0 + r) * k..].as_ptr();
-            // SAFETY: rows c0 + r < n of w hold k values; stores within the panel.
-            unsafe { pack_pairs16(src, live, k, panel[half * 16..].as_mut_ptr(), NR) };
+        // SAFETY: forwarded; `pack_pairs16` reads `live` rows of `k` values and writes
+        // ⌈k/2⌉ rows.
+        unsafe {
+            for_w_halves(p, j, panel, |src, live, k, dst| {
+                pack_pairs16(src, live, k, dst, NR)
+            })
         }
     }
 
