@@ -1,0 +1,215 @@
+//! How the CPU forward cuts a batch: the [`Context`] an encode returns and a decode reads, the
+//! candidate blocks a batch runs in (sized so that a block's activations stay in the cache; the
+//! threads take blocks), each block's views of the inputs and outputs, and the row reorders
+//! between candidate-major and token-major layouts.
+
+use std::ops::Range;
+
+use rayon::prelude::*;
+
+use crate::model::io::{Futures, History, Prediction};
+
+/// The encoder's output for a batch of histories, ready for any number of decodes.
+///
+/// A context of batch 1 is broadcast by [`CpuModel::decode`](super::CpuModel::decode) to any batch without copying.
+#[derive(Debug, Clone)]
+pub struct Context {
+    batch: usize,
+    /// `[B, P, D]`: the encoder output after its `patch_decoder` (reference: `encoder.encode`).
+    encoded: Vec<f32>,
+    /// `[B, P, D]`: the decoder memory `patch_encoder(encoded)` (reference: `context`).
+    memory: Vec<f32>,
+    /// Per decoder layer, `[B·P, 2D]`: the cross-attention keys and values of the memory, which
+    /// depend on the context only and so are computed once per encode.
+    cross_kv: Vec<Vec<f32>>,
+}
+
+impl Context {
+    /// A zeroed context for `batch` candidates of `p` tokens of width `d`, `layers` decoder
+    /// layers.
+    pub(super) fn zeroed(batch: usize, p: usize, d: usize, layers: usize) -> Self {
+        let rows = batch * p;
+        Context {
+            batch,
+            encoded: vec![0.0; rows * d],
+            memory: vec![0.0; rows * d],
+            cross_kv: vec![vec![0.0; rows * 2 * d]; layers],
+        }
+    }
+
+    /// The context's buffers cut into the candidate blocks `blocks` (consecutive from 0).
+    pub(super) fn split_mut(&mut self, blocks: &[Range<usize>]) -> Vec<ContextMut<'_>> {
+        let batch = self.batch;
+        let mut encoded = split_blocks(&mut self.encoded, batch, blocks).into_iter();
+        let mut memory = split_blocks(&mut self.memory, batch, blocks).into_iter();
+        let mut kv: Vec<_> = self
+            .cross_kv
+            .iter_mut()
+            .map(|l| split_blocks(l, batch, blocks).into_iter())
+            .collect();
+        blocks
+            .iter()
+            .map(|_| ContextMut {
+                encoded: encoded.next().expect("one part per block"),
+                memory: memory.next().expect("one part per block"),
+                cross_kv: kv
+                    .iter_mut()
+                    .map(|l| l.next().expect("one part per block"))
+                    .collect(),
+            })
+            .collect()
+    }
+
+    /// Each decoder layer's memory for the candidates `r` of a decode (all of a shared context).
+    pub(super) fn memories(&self, r: &Range<usize>) -> Vec<Memory<'_>> {
+        let shared = self.batch == 1;
+        self.cross_kv
+            .iter()
+            .map(|kv| {
+                let per = kv.len() / self.batch;
+                Memory {
+                    kv: if shared {
+                        kv
+                    } else {
+                        &kv[r.start * per..r.end * per]
+                    },
+                    shared,
+                }
+            })
+            .collect()
+    }
+
+    /// Number of candidates the context was encoded for.
+    pub fn batch(&self) -> usize {
+        self.batch
+    }
+
+    /// `[B, P, D]` encoder output (before the top-level `patch_encoder`).
+    pub fn encoded(&self) -> &[f32] {
+        &self.encoded
+    }
+
+    /// `[B, P, D]` decoder memory.
+    pub fn memory(&self) -> &[f32] {
+        &self.memory
+    }
+}
+
+/// One candidate block's part of a [`Context`] being encoded.
+pub(super) struct ContextMut<'a> {
+    pub(super) encoded: &'a mut [f32],
+    pub(super) memory: &'a mut [f32],
+    pub(super) cross_kv: Vec<&'a mut [f32]>,
+}
+
+/// Activation floats a candidate block aims at (4 MiB: a block's buffers stay in L2 and L3
+/// between the operations of a layer).
+const BLOCK_FLOATS: usize = 1 << 20;
+
+/// The candidate blocks of a batch whose candidates each need `floats` floats of activations:
+/// as many as [`BLOCK_FLOATS`] asks for, at least one per thread, of near-equal sizes.
+pub(super) fn blocks(batch: usize, floats: usize) -> Vec<Range<usize>> {
+    let per = (BLOCK_FLOATS / floats.max(1)).max(1);
+    let n = batch
+        .div_ceil(per)
+        .max(crate::cpu::threads().min(batch))
+        .max(1);
+    (0..n).map(|i| i * batch / n..(i + 1) * batch / n).collect()
+}
+
+/// A candidate-major buffer of `batch` candidates cut into the parts of the consecutive
+/// candidate blocks `blocks`.
+pub(super) fn split_blocks<'a>(
+    v: &'a mut [f32],
+    batch: usize,
+    blocks: &[Range<usize>],
+) -> Vec<&'a mut [f32]> {
+    let per = v.len() / batch.max(1);
+    let mut rest = v;
+    blocks
+        .iter()
+        .map(|r| {
+            let (part, tail) = std::mem::take(&mut rest).split_at_mut(r.len() * per);
+            rest = tail;
+            part
+        })
+        .collect()
+}
+
+/// Runs `f` on every item: on this thread when there is one (its kernels then use the
+/// threads), else spread over the threads (one block each at a time).
+pub(super) fn for_each_block<T: Send>(items: Vec<T>, f: impl Fn(T) + Sync + Send) {
+    if items.len() == 1 {
+        items.into_iter().for_each(f);
+    } else {
+        items.into_par_iter().for_each(f);
+    }
+}
+
+/// A zeroed prediction for `batch` candidates of `p` steps.
+pub(super) fn zeroed_prediction(batch: usize, p: usize) -> Prediction {
+    Prediction {
+        batch,
+        poses: vec![0.0; batch * p * 6],
+        actions: vec![0.0; batch * p * 2],
+    }
+}
+
+/// The candidates `r` of a history.
+pub(super) fn sub_history<'a>(h: &History<'a>, r: &Range<usize>) -> History<'a> {
+    let per = |v: &'a [f32]| {
+        let n = v.len() / h.batch;
+        &v[r.start * n..r.end * n]
+    };
+    History {
+        batch: r.len(),
+        patches: per(h.patches),
+        actions: per(h.actions),
+        poses: per(h.poses),
+    }
+}
+
+/// The candidates `r` of a batch's futures.
+pub(super) fn sub_futures<'a>(f: &Futures<'a>, batch: usize, r: &Range<usize>) -> Futures<'a> {
+    let per = |v: &'a [f32]| {
+        let n = v.len() / batch;
+        &v[r.start * n..r.end * n]
+    };
+    Futures {
+        actions: f.actions.map(per),
+        poses: f.poses.map(per),
+    }
+}
+
+/// One decoder layer's cross-attention keys and values `[B·P, 2D]` (or `[P, 2D]` when shared).
+#[derive(Clone, Copy)]
+pub(super) struct Memory<'a> {
+    pub(super) kv: &'a [f32],
+    /// A context of batch 1, broadcast to every candidate.
+    pub(super) shared: bool,
+}
+
+/// Token-major `[P, B, D]` rows reordered candidate-major `[B, P, D]`.
+pub(super) fn to_candidate_major(x: &[f32], batch: usize, p: usize, d: usize) -> Vec<f32> {
+    let mut out = vec![0f32; x.len()];
+    for i in 0..p {
+        for b in 0..batch {
+            out[(b * p + i) * d..][..d].copy_from_slice(&x[(i * batch + b) * d..][..d]);
+        }
+    }
+    out
+}
+
+/// Rows `range` of every `per`-row candidate block of `x` (width `d`), contiguous, into `out`.
+pub(super) fn gather_rows(
+    x: &[f32],
+    d: usize,
+    per: usize,
+    range: Range<usize>,
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    for seq in x.chunks(per * d) {
+        out.extend_from_slice(&seq[range.start * d..range.end * d]);
+    }
+}
