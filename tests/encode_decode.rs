@@ -153,3 +153,59 @@ fn a_batch_run_in_candidate_blocks_equals_its_candidates_run_alone() {
         );
     }
 }
+
+#[test]
+fn a_context_in_a_dropped_contexts_buffer_equals_a_fresh_one() {
+    // Encodes reuse the buffers of dropped contexts without clearing them: every value must be
+    // written again, whatever the earlier context's batch. One model encodes a larger and then
+    // a smaller batch into reused buffers; a fresh model encodes the smaller one into new ones.
+    let weights = common::small_weights();
+    let cfg = weights.config;
+    let ss = cfg.patch_size * cfg.patch_size;
+    let t = cfg.history_len;
+    let inputs = |b: usize, seed: u32| {
+        let mut state = seed;
+        let mut values = |n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|_| {
+                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (state >> 8) as f32 / (1u32 << 24) as f32 * 4.0 - 2.0
+                })
+                .collect()
+        };
+        (values(b * t * ss), values(b * t * 2), values(b * t * 6))
+    };
+    fn history(b: usize, v: &(Vec<f32>, Vec<f32>, Vec<f32>)) -> History<'_> {
+        History {
+            batch: b,
+            patches: &v.0,
+            actions: &v.1,
+            poses: &v.2,
+        }
+    }
+    let reused = CpuModel::new(Arc::clone(&weights));
+    let (big, small) = (inputs(300, 7), inputs(37, 11));
+    for (b, v) in [(300, &big), (37, &small), (300, &big)] {
+        drop(reused.encode(&history(b, v)).unwrap());
+    }
+    let again = reused.encode(&history(37, &small)).unwrap();
+    let fresh = CpuModel::new(weights).encode(&history(37, &small)).unwrap();
+    assert_eq!(again.batch(), 37);
+    assert_eq!(again.encoded(), fresh.encoded(), "encoded");
+    assert_eq!(again.memory(), fresh.memory(), "memory");
+    let f = Futures {
+        actions: None,
+        poses: None,
+    };
+    let (a, b) = (
+        reused.decode(&again, &f, 37).unwrap(),
+        CpuModel::new(common::small_weights())
+            .decode(&fresh, &f, 37)
+            .unwrap(),
+    );
+    assert_eq!(a.poses, b.poses, "poses decoded from the reused context");
+    assert_eq!(
+        a.actions, b.actions,
+        "actions decoded from the reused context"
+    );
+}

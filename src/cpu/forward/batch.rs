@@ -4,6 +4,7 @@
 //! between candidate-major and token-major layouts.
 
 use std::ops::Range;
+use std::sync::{Arc, Mutex};
 
 use rayon::prelude::*;
 
@@ -11,40 +12,60 @@ use crate::model::io::{Futures, History, Prediction};
 
 /// The encoder's output for a batch of histories, ready for any number of decodes.
 ///
-/// A context of batch 1 is broadcast by [`CpuModel::decode`](super::CpuModel::decode) to any batch without copying.
+/// A context of batch 1 is broadcast by [`CpuModel::decode`](super::CpuModel::decode) to any
+/// batch without copying. Its floats live in one buffer that goes back to its model's
+/// [`Spare`] buffers when the context is dropped, so that the next encode (a planner's next
+/// chunk or cycle) reuses it instead of faulting in fresh pages.
 #[derive(Debug, Clone)]
 pub struct Context {
     batch: usize,
-    /// `[B, P, D]`: the encoder output after its `patch_decoder` (reference: `encoder.encode`).
-    encoded: Vec<f32>,
-    /// `[B, P, D]`: the decoder memory `patch_encoder(encoded)` (reference: `context`).
-    memory: Vec<f32>,
-    /// Per decoder layer, `[B·P, 2D]`: the cross-attention keys and values of the memory, which
-    /// depend on the context only and so are computed once per encode.
-    cross_kv: Vec<Vec<f32>>,
+    /// Floats per candidate of one `[B, P, D]` part.
+    part: usize,
+    /// `[encoded | memory | cross_kv of each decoder layer]`: `encoded` `[B, P, D]` is the
+    /// encoder output after its `patch_decoder` (reference: `encoder.encode`); `memory`
+    /// `[B, P, D]` the decoder memory `patch_encoder(encoded)` (reference: `context`); each
+    /// layer's `[B·P, 2D]` the cross-attention keys and values of the memory, which depend on
+    /// the context only and so are computed once per encode.
+    data: Vec<f32>,
+    spare: Arc<Spare>,
 }
 
 impl Context {
-    /// A zeroed context for `batch` candidates of `p` tokens of width `d`, `layers` decoder
-    /// layers.
-    pub(super) fn zeroed(batch: usize, p: usize, d: usize, layers: usize) -> Self {
-        let rows = batch * p;
+    /// A context for `batch` candidates of `p` tokens of width `d`, `layers` decoder layers,
+    /// over a buffer from `spare` (its values are stale until the encode writes every one).
+    pub(super) fn reusing(
+        spare: &Arc<Spare>,
+        batch: usize,
+        p: usize,
+        d: usize,
+        layers: usize,
+    ) -> Self {
+        let part = p * d;
+        let len = batch * part * (2 + 2 * layers);
+        let mut data = spare.take(len);
+        data.resize(len, 0.0);
         Context {
             batch,
-            encoded: vec![0.0; rows * d],
-            memory: vec![0.0; rows * d],
-            cross_kv: vec![vec![0.0; rows * 2 * d]; layers],
+            part,
+            data,
+            spare: Arc::clone(spare),
         }
+    }
+
+    /// Floats of the `encoded` and `memory` parts.
+    fn part_len(&self) -> usize {
+        self.batch * self.part
     }
 
     /// The context's buffers cut into the candidate blocks `blocks` (consecutive from 0).
     pub(super) fn split_mut(&mut self, blocks: &[Range<usize>]) -> Vec<ContextMut<'_>> {
-        let batch = self.batch;
-        let mut encoded = split_blocks(&mut self.encoded, batch, blocks).into_iter();
-        let mut memory = split_blocks(&mut self.memory, batch, blocks).into_iter();
-        let mut kv: Vec<_> = self
-            .cross_kv
-            .iter_mut()
+        let (batch, n) = (self.batch, self.part_len());
+        let (encoded, rest) = self.data.split_at_mut(n);
+        let (memory, kv) = rest.split_at_mut(n);
+        let mut encoded = split_blocks(encoded, batch, blocks).into_iter();
+        let mut memory = split_blocks(memory, batch, blocks).into_iter();
+        let mut kv: Vec<_> = kv
+            .chunks_mut(2 * n)
             .map(|l| split_blocks(l, batch, blocks).into_iter())
             .collect();
         blocks
@@ -63,18 +84,16 @@ impl Context {
     /// Each decoder layer's memory for the candidates `r` of a decode (all of a shared context).
     pub(super) fn memories(&self, r: &Range<usize>) -> Vec<Memory<'_>> {
         let shared = self.batch == 1;
-        self.cross_kv
-            .iter()
-            .map(|kv| {
-                let per = kv.len() / self.batch;
-                Memory {
-                    kv: if shared {
-                        kv
-                    } else {
-                        &kv[r.start * per..r.end * per]
-                    },
-                    shared,
-                }
+        let per = 2 * self.part;
+        self.data[2 * self.part_len()..]
+            .chunks(2 * self.part_len())
+            .map(|kv| Memory {
+                kv: if shared {
+                    kv
+                } else {
+                    &kv[r.start * per..r.end * per]
+                },
+                shared,
             })
             .collect()
     }
@@ -86,12 +105,61 @@ impl Context {
 
     /// `[B, P, D]` encoder output (before the top-level `patch_encoder`).
     pub fn encoded(&self) -> &[f32] {
-        &self.encoded
+        &self.data[..self.part_len()]
     }
 
     /// `[B, P, D]` decoder memory.
     pub fn memory(&self) -> &[f32] {
-        &self.memory
+        &self.data[self.part_len()..2 * self.part_len()]
+    }
+}
+
+impl Drop for Context {
+    fn drop(&mut self) {
+        self.spare.give(std::mem::take(&mut self.data));
+    }
+}
+
+/// Buffers of dropped contexts, kept for the next encodes of the same model (at most
+/// [`Spare::KEEP`], so a model holds at most that many contexts' memory beyond the live ones).
+#[derive(Default)]
+pub(super) struct Spare(Mutex<Vec<Vec<f32>>>);
+
+impl Spare {
+    /// Buffers kept: a planner holds one shared and one per-candidate context at a time.
+    const KEEP: usize = 2;
+
+    /// The kept buffer that fits `len` floats best (the largest if none fits), or a new one.
+    fn take(&self, len: usize) -> Vec<f32> {
+        let mut kept = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        let fits = |v: &Vec<f32>| v.capacity() >= len;
+        let best = (0..kept.len())
+            .filter(|&i| fits(&kept[i]))
+            .min_by_key(|&i| kept[i].capacity())
+            .or_else(|| (0..kept.len()).max_by_key(|&i| kept[i].capacity()));
+        best.map(|i| kept.swap_remove(i)).unwrap_or_default()
+    }
+
+    /// Keeps `v` for a later [`Spare::take`], in place of the smallest kept buffer when full.
+    fn give(&self, v: Vec<f32>) {
+        if v.capacity() == 0 {
+            return;
+        }
+        let mut kept = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        if kept.len() < Self::KEEP {
+            kept.push(v);
+        } else if let Some(i) = (0..kept.len()).min_by_key(|&i| kept[i].capacity()) {
+            if kept[i].capacity() < v.capacity() {
+                kept[i] = v;
+            }
+        }
+    }
+}
+
+impl std::fmt::Debug for Spare {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let kept = self.0.lock().map(|k| k.len()).unwrap_or(0);
+        write!(f, "Spare({kept} buffers)")
     }
 }
 

@@ -20,7 +20,9 @@ mod scratch;
 use std::sync::Arc;
 
 pub use batch::Context;
-use batch::{blocks, for_each_block, split_blocks, sub_futures, sub_history, zeroed_prediction};
+use batch::{
+    Spare, blocks, for_each_block, split_blocks, sub_futures, sub_history, zeroed_prediction,
+};
 use scratch::Scratch;
 
 use crate::cpu::bf16::Bf16Weights;
@@ -55,6 +57,8 @@ pub struct CpuModel {
     /// The bf16 products (empty in f32).
     bf16: Bf16Weights,
     precision: Precision,
+    /// Buffers of dropped contexts (shared by this model's clones).
+    spare: Arc<Spare>,
 }
 
 impl CpuModel {
@@ -67,6 +71,7 @@ impl CpuModel {
             ctx_in,
             bf16: Bf16Weights::default(),
             precision: Precision::F32,
+            spare: Arc::default(),
         }
     }
 
@@ -161,11 +166,11 @@ impl CpuModel {
         Ok((ctx, pred, trace))
     }
 
-    /// A zeroed context for `batch` candidates.
+    /// A context for `batch` candidates, its buffer reused from a dropped one where possible.
     fn empty_context(&self, batch: usize) -> Context {
         let cfg = self.w.config;
         let layers = self.w.decoder_layers.len();
-        Context::zeroed(batch, cfg.pred_len, cfg.d_model, layers)
+        Context::reusing(&self.spare, batch, cfg.pred_len, cfg.d_model, layers)
     }
 }
 
