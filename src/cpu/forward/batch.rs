@@ -148,10 +148,10 @@ impl Spare {
         let mut kept = self.0.lock().unwrap_or_else(|e| e.into_inner());
         if kept.len() < Self::KEEP {
             kept.push(v);
-        } else if let Some(i) = (0..kept.len()).min_by_key(|&i| kept[i].capacity()) {
-            if kept[i].capacity() < v.capacity() {
-                kept[i] = v;
-            }
+        } else if let Some(i) = (0..kept.len()).min_by_key(|&i| kept[i].capacity())
+            && kept[i].capacity() < v.capacity()
+        {
+            kept[i] = v;
         }
     }
 }
