@@ -9,6 +9,9 @@
 
 #[macro_use]
 pub mod isa;
+pub(crate) mod attention;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 mod bf16;
 mod forward;
 pub(crate) mod gemm;

@@ -1,6 +1,6 @@
-//! Row-wise building blocks of SPEC §2 on the CPU: RMSNorm, LayerNorm, exact GELU, and the
-//! short-sequence multi-head attention (optionally causal, keys and values possibly shared by
-//! all candidates). Each works on a batch of rows and spreads large batches over the threads.
+//! Row-wise building blocks of SPEC §2 on the CPU: RMSNorm, LayerNorm, exact GELU and erf, the
+//! exponential and the lane-parallel sums the attention (`attention`) shares. Each works on a
+//! batch of rows and spreads large batches over the threads.
 
 use rayon::prelude::*;
 
@@ -8,7 +8,7 @@ use crate::model::ops::{LN_EPS, RMS_EPS};
 use crate::model::weights::Norm;
 
 /// Rows per parallel task for the row-wise operations.
-const ROWS_PER_TASK: usize = 256;
+pub(crate) const ROWS_PER_TASK: usize = 256;
 
 /// Exact GELU: `0.5·x·(1 + erf(x/√2))`, with the crate's `erf` accurate to 6e-8 absolute. Public for
 /// the benches only (through `bench_support`); the crate's API is the model.
@@ -87,11 +87,19 @@ pub(crate) fn erf(v: f32) -> f32 {
 
 /// `exp(−x)` for `x` in `[0, 87.3]`: `2^−k · e^−r` with `r` reduced to `|r| ≤ ln2/2` (Cody-Waite
 /// split of ln 2) and a degree-7 Taylor polynomial (truncation below 6e-9 relative).
+///
+/// `k` is rounded (to even) by adding and subtracting `1.5·2^23`, which leaves it as an integer
+/// in the low mantissa bits of the sum: integer arithmetic on those bits makes `2^−k`, and all
+/// of it vectorises (a float-to-int cast would not: Rust's saturating `as` runs lane by lane).
 #[inline(always)]
-fn exp_neg(x: f32) -> f32 {
+pub(crate) fn exp_neg(x: f32) -> f32 {
     const LN2_HI: f32 = 0.693_145_75;
     const LN2_LO: f32 = 1.428_606_8e-6;
-    let k = (x * std::f32::consts::LOG2_E).round();
+    const ROUND: f32 = 12_582_912.0; // 1.5·2^23
+    let shifted = x * std::f32::consts::LOG2_E + ROUND;
+    let k = shifted - ROUND;
+    // k ∈ [0, 126] here, so 127 − k is a normal float's biased exponent.
+    let bias = 127u32.wrapping_sub(shifted.to_bits().wrapping_sub(ROUND.to_bits()));
     let r = (-x).mul_add(1.0, k * LN2_HI) + k * LN2_LO; // −x + k·ln2, |r| ≤ 0.35
     let mut p: f32 = 1.0 / 5040.0;
     for c in [
@@ -105,7 +113,7 @@ fn exp_neg(x: f32) -> f32 {
     ] {
         p = p.mul_add(r, c);
     }
-    p * f32::from_bits(((127 - k as i32) as u32) << 23)
+    p * f32::from_bits(bias << 23)
 }
 
 /// Runs `f` on each row (`width` values at the start of every `stride`-long chunk) of `x`,
@@ -124,7 +132,7 @@ fn rows_mut(x: &mut [f32], stride: usize, width: usize, f: impl Fn(&mut [f32]) +
 /// output is accumulated, and a short softmax taken, 16 lanes at a time): they let the
 /// compiler keep the lanes in vector registers (a plain `iter().sum()` is a serial chain),
 /// with a fixed summation order.
-const LANES: usize = 16;
+pub(crate) const LANES: usize = 16;
 
 /// `Σ f(a_i, b_i)` with [`LANES`] partial sums.
 #[inline(always)]
@@ -230,243 +238,12 @@ pub(crate) fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
     }
 }
 
-/// Shapes of one batched attention call.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct AttnShape {
-    /// Key/value tokens per candidate.
-    pub keys: usize,
-    /// Model width (all heads).
-    pub d_model: usize,
-    /// Number of heads.
-    pub heads: usize,
-    /// Query `i` sees keys `j ≤ i` only. Query 0 then sees key 0 alone, so its output is value
-    /// 0 exactly and its query row is never read (callers may leave it uncomputed).
-    pub causal: bool,
-}
-
-/// An operand stored as rows of `stride` floats: token `t` of candidate `b` is row
-/// `b * cand_step + t * tok_step`, starting at column `offset`. `cand_step = 0` shares one
-/// candidate's rows with all candidates (a broadcast context).
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Rows<'a> {
-    /// Backing data.
-    pub data: &'a [f32],
-    /// Distance between row starts.
-    pub stride: usize,
-    /// Column where this operand starts within a row.
-    pub offset: usize,
-    /// Row distance between candidates.
-    pub cand_step: usize,
-    /// Row distance between tokens.
-    pub tok_step: usize,
-}
-
-impl<'a> Rows<'a> {
-    /// Candidate-major rows: `per` tokens of each candidate in a row.
-    pub(crate) fn candidate_major(
-        data: &'a [f32],
-        stride: usize,
-        offset: usize,
-        per: usize,
-    ) -> Self {
-        Rows {
-            data,
-            stride,
-            offset,
-            cand_step: per,
-            tok_step: 1,
-        }
-    }
-
-    /// Token-major rows: token `t` of all `batch` candidates in a block.
-    pub(crate) fn token_major(data: &'a [f32], stride: usize, offset: usize, batch: usize) -> Self {
-        Rows {
-            data,
-            stride,
-            offset,
-            cand_step: 1,
-            tok_step: batch,
-        }
-    }
-
-    #[inline]
-    fn get(&self, b: usize, t: usize) -> &'a [f32] {
-        let r = b * self.cand_step + t * self.tok_step;
-        &self.data[r * self.stride + self.offset..]
-    }
-}
-
-/// How output rows map to (candidate, query token).
-#[derive(Debug, Clone, Copy)]
-pub(crate) enum Layout {
-    /// Row `r` is token `r % per` of candidate `r / per`.
-    CandidateMajor {
-        /// Query tokens per candidate.
-        per: usize,
-    },
-    /// Row `r` is token `r / batch` of candidate `r % batch`.
-    TokenMajor {
-        /// Candidates.
-        batch: usize,
-    },
-}
-
-impl Layout {
-    #[inline]
-    fn locate(self, r: usize) -> (usize, usize) {
-        match self {
-            Layout::CandidateMajor { per } => (r / per, r % per),
-            Layout::TokenMajor { batch } => (r % batch, r / batch),
-        }
-    }
-}
-
-/// Multi-head scaled dot-product attention: writes `out.len() / d_model` rows of width
-/// `d_model`; `out` row `r` is the output of the query that `layout` assigns to row
-/// `first_row + r` (so a caller can compute a contiguous subset of the rows).
-pub(crate) fn attention(
-    s: AttnShape,
-    layout: Layout,
-    first_row: usize,
-    q: Rows<'_>,
-    k: Rows<'_>,
-    v: Rows<'_>,
-    out: &mut [f32],
-) {
-    let d = s.d_model;
-    let job = Job { s, layout, q, k, v };
-    let block = |(n, chunk): (usize, &mut [f32])| {
-        attend_rows(job, first_row + n * ROWS_PER_TASK, chunk);
-    };
-    if out.len() >= 2 * ROWS_PER_TASK * d && crate::cpu::threads() > 1 {
-        out.par_chunks_mut(ROWS_PER_TASK * d)
-            .enumerate()
-            .for_each(block);
-    } else {
-        out.chunks_mut(ROWS_PER_TASK * d)
-            .enumerate()
-            .for_each(block);
-    }
-}
-
-/// The operands of one [`attention`] call.
-#[derive(Clone, Copy)]
-struct Job<'a> {
-    s: AttnShape,
-    layout: Layout,
-    q: Rows<'a>,
-    k: Rows<'a>,
-    v: Rows<'a>,
-}
-
-crate::cpu::isa::isa_dispatch!(
-    /// [`attention`] for one run of rows on this thread, compiled for the CPU's family (the
-    /// dot products and weighted sums are the attention's whole cost).
-    fn attend_rows(job: Job<'_>, first_row: usize, out: &mut [f32]) => attend_rows_generic
-);
-
-/// `out[i] = Σ_j p_j · rows_j[col + i]`, accumulated [`LANES`] columns at a time in
-/// registers (one store per chunk).
-#[inline(always)]
-fn weighted_sum(p: &[f32], rows: &[&[f32]], col: usize, out: &mut [f32]) {
-    let w = out.len();
-    let whole = w - w % LANES;
-    for c in (0..whole).step_by(LANES) {
-        let mut acc = [0f32; LANES];
-        for (pj, r) in p.iter().zip(rows) {
-            let r = &r[col + c..col + c + LANES];
-            for l in 0..LANES {
-                acc[l] += pj * r[l];
-            }
-        }
-        out[c..c + LANES].copy_from_slice(&acc);
-    }
-    for c in whole..w {
-        out[c] = p
-            .iter()
-            .zip(rows)
-            .fold(0.0, |a, (pj, r)| a + pj * r[col + c]);
-    }
-}
-
-/// `v = exp(v − max v) / Σ exp(v − max v)` in place (NaN propagates to every value); up to
-/// [`LANES`] values in one vector.
-#[inline(always)]
-fn softmax(v: &mut [f32]) {
-    let n = v.len();
-    if n <= LANES {
-        let mut x = [f32::NEG_INFINITY; LANES];
-        x[..n].copy_from_slice(v);
-        let max = x.iter().fold(f32::NEG_INFINITY, |m, a| m.max(*a));
-        let mut e = [0f32; LANES];
-        for l in 0..LANES {
-            e[l] = if l < n {
-                exp_neg_clamped(max - x[l])
-            } else {
-                0.0
-            };
-        }
-        let inv = 1.0 / e.iter().sum::<f32>();
-        for (o, e) in v.iter_mut().zip(e) {
-            *o = e * inv;
-        }
-    } else {
-        let max = v.iter().fold(f32::NEG_INFINITY, |m, a| m.max(*a));
-        v.iter_mut().for_each(|a| *a = exp_neg_clamped(max - *a));
-        let inv = 1.0 / v.iter().sum::<f32>();
-        v.iter_mut().for_each(|a| *a *= inv);
-    }
-}
-
-/// `exp(−x)` for `x ≥ 0`; past 87 (where `exp(−x)` < 1.7e-38, nothing next to the softmax's
-/// largest term, which is 1) it is `exp(−87)`. NaN stays NaN.
-#[inline(always)]
-fn exp_neg_clamped(x: f32) -> f32 {
-    exp_neg(if x > 87.0 { 87.0 } else { x })
-}
-
-#[inline(always)]
-fn attend_rows_generic(job: Job<'_>, first_row: usize, out: &mut [f32]) {
-    let Job { s, layout, q, k, v } = job;
-    let (d, hd) = (s.d_model, s.d_model / s.heads);
-    let scale = 1.0 / (hd as f32).sqrt();
-    let mut scores = vec![0f32; s.keys];
-    let mut keys: Vec<&[f32]> = vec![&[]; s.keys];
-    let mut values: Vec<&[f32]> = vec![&[]; s.keys];
-    for (r, o) in out.chunks_mut(d).enumerate() {
-        let (b, i) = layout.locate(first_row + r);
-        if s.causal && i == 0 {
-            o.copy_from_slice(&v.get(b, 0)[..d]);
-            continue;
-        }
-        let nk = if s.causal {
-            (i + 1).min(s.keys)
-        } else {
-            s.keys
-        };
-        for j in 0..nk {
-            keys[j] = &k.get(b, j)[..d];
-            values[j] = &v.get(b, j)[..d];
-        }
-        let qi = &q.get(b, i)[..d];
-        for h in 0..s.heads {
-            let c = h * hd;
-            let qh = &qi[c..c + hd];
-            for (sc, kj) in scores.iter_mut().zip(&keys[..nk]) {
-                *sc = dot(qh, &kj[c..c + hd]) * scale;
-            }
-            softmax(&mut scores[..nk]);
-            weighted_sum(&scores[..nk], &values[..nk], c, &mut o[c..c + hd]);
-        }
-    }
-}
-
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// `len` values spread over ±4 with a few exact zeros, NaN-free.
-    fn values(len: usize, seed: u32) -> Vec<f32> {
+    pub(crate) fn values(len: usize, seed: u32) -> Vec<f32> {
         (0..len)
             .map(|i| {
                 let h = (i as u32).wrapping_mul(2_654_435_761).wrapping_add(seed);
@@ -511,32 +288,7 @@ mod tests {
         }
     }
 
-    #[test]
-    fn dispatched_attention_equals_the_portable_code_bit_for_bit() {
-        for (keys, d, heads, causal) in [(9, 64, 4, false), (3, 32, 8, true), (24, 128, 4, false)] {
-            let batch = 3;
-            let qkv = values(batch * keys * 3 * d, 7);
-            let rows = |offset| Rows::candidate_major(&qkv, 3 * d, offset, keys);
-            let job = Job {
-                s: AttnShape {
-                    keys,
-                    d_model: d,
-                    heads,
-                    causal,
-                },
-                layout: Layout::CandidateMajor { per: keys },
-                q: rows(0),
-                k: rows(d),
-                v: rows(2 * d),
-            };
-            let (mut got, mut want) = (vec![0.0; batch * keys * d], vec![0.0; batch * keys * d]);
-            attend_rows(job, 0, &mut got);
-            attend_rows_generic(job, 0, &mut want);
-            assert_eq!(bits(&got), bits(&want), "keys {keys} d {d}");
-        }
-    }
-
-    fn bits(v: &[f32]) -> Vec<u32> {
+    pub(crate) fn bits(v: &[f32]) -> Vec<u32> {
         v.iter().map(|x| x.to_bits()).collect()
     }
 
@@ -621,88 +373,6 @@ mod tests {
                 let want_rms = row[i] / (ms + f32::EPSILON as f64).sqrt() * g;
                 assert!((ln[r * 6 + i] as f64 - want_ln).abs() < 1e-5);
                 assert!((rms[r * 6 + i] as f64 - want_rms).abs() < 1e-5);
-            }
-        }
-    }
-
-    #[test]
-    fn causal_attention_first_query_copies_first_value() {
-        // With a causal mask, query 0 sees key 0 only: its output is value 0 exactly.
-        let (d, heads, n) = (4, 2, 3);
-        let qkv: Vec<f32> = (0..n * 3 * d).map(|i| (i as f32 * 0.7).cos()).collect();
-        let shape = AttnShape {
-            keys: n,
-            d_model: d,
-            heads,
-            causal: true,
-        };
-        let layout = Layout::CandidateMajor { per: n };
-        let run = |qkv: &[f32]| {
-            let r = |offset| Rows::candidate_major(qkv, 3 * d, offset, n);
-            let mut out = vec![0f32; n * d];
-            attention(shape, layout, 0, r(0), r(d), r(2 * d), &mut out);
-            out
-        };
-        let out = run(&qkv);
-        assert_eq!(&out[..d], &qkv[2 * d..3 * d]);
-        // Query 1 mixes values 0 and 1 only: changing value 2 leaves it unchanged.
-        let mut qkv2 = qkv.clone();
-        qkv2[2 * 3 * d + 2 * d] += 10.0;
-        let out2 = run(&qkv2);
-        assert_eq!(&out[..2 * d], &out2[..2 * d]);
-        assert_ne!(out[2 * d], out2[2 * d]);
-    }
-
-    #[test]
-    fn token_major_and_candidate_major_layouts_agree() {
-        // Two candidates, three tokens: the same numbers stored both ways give the same rows.
-        let (d, heads, n, b) = (4, 2, 3, 2);
-        let cm: Vec<f32> = (0..b * n * 3 * d)
-            .map(|i| (i as f32 * 0.31).sin())
-            .collect();
-        let mut tm = vec![0f32; cm.len()];
-        for c in 0..b {
-            for t in 0..n {
-                let (src, dst) = ((c * n + t) * 3 * d, (t * b + c) * 3 * d);
-                tm[dst..dst + 3 * d].copy_from_slice(&cm[src..src + 3 * d]);
-            }
-        }
-        for causal in [false, true] {
-            let shape = AttnShape {
-                keys: n,
-                d_model: d,
-                heads,
-                causal,
-            };
-            let mut out_cm = vec![0f32; b * n * d];
-            let r = |o| Rows::candidate_major(&cm, 3 * d, o, n);
-            attention(
-                shape,
-                Layout::CandidateMajor { per: n },
-                0,
-                r(0),
-                r(d),
-                r(2 * d),
-                &mut out_cm,
-            );
-            let mut out_tm = vec![0f32; b * n * d];
-            let r = |o| Rows::token_major(&tm, 3 * d, o, b);
-            attention(
-                shape,
-                Layout::TokenMajor { batch: b },
-                0,
-                r(0),
-                r(d),
-                r(2 * d),
-                &mut out_tm,
-            );
-            for c in 0..b {
-                for t in 0..n {
-                    assert_eq!(
-                        out_cm[(c * n + t) * d..][..d],
-                        out_tm[(t * b + c) * d..][..d]
-                    );
-                }
             }
         }
     }

@@ -176,7 +176,7 @@ mod tests {
     //! `gpu::testing` (`1e-6·sqrt(K)` times the terms' magnitude).
 
     use super::*;
-    use crate::cpu::ops::{self, Rows};
+    use crate::cpu::attention::{self as cpu_attention, Rows};
     use crate::gpu::layout::assert_wgsl_layout;
     use crate::gpu::testing::{gpu_or_skip, random, run};
     use rand::SeedableRng;
@@ -243,7 +243,7 @@ mod tests {
                 heads,
                 causal,
             };
-            let cpu_shape = ops::AttnShape {
+            let cpu_shape = cpu_attention::AttnShape {
                 keys: nk,
                 d_model: d,
                 heads,
@@ -257,9 +257,9 @@ mod tests {
             let per_kv = if shared { 0 } else { nk };
             let rows = |data, stride, offset, per| Rows::candidate_major(data, stride, offset, per);
             let mut want = vec![0f32; batch * nq * d];
-            ops::attention(
+            cpu_attention::attention(
                 cpu_shape,
-                ops::Layout::CandidateMajor { per: nq },
+                cpu_attention::Layout::CandidateMajor { per: nq },
                 0,
                 rows(&q, d + 2, 1, nq),
                 rows(&kv, 2 * d + 1, 0, per_kv),

@@ -4,8 +4,9 @@
 use super::batch::{Memory, to_candidate_major};
 use super::scratch::{Scratch, with_scratch};
 use super::{CpuModel, Trace};
+use crate::cpu::attention::{AttnShape, Layout, Rows, attention};
 use crate::cpu::gemm::Mat;
-use crate::cpu::ops::{AttnShape, Layout, Rows, attention, layer_norm, rms_norm};
+use crate::cpu::ops::{layer_norm, rms_norm};
 use crate::model::io::Futures;
 use crate::model::ops::Epilogue;
 use crate::model::weights::DecoderLayer;

@@ -5,7 +5,8 @@
 use super::batch::{ContextMut, gather_rows};
 use super::scratch::{Scratch, with_scratch};
 use super::{CpuModel, Trace};
-use crate::cpu::ops::{AttnShape, Layout, Rows, attention, layer_norm, rms_norm};
+use crate::cpu::attention::{AttnShape, Layout, Rows, attention};
+use crate::cpu::ops::{layer_norm, rms_norm};
 use crate::model::io::History;
 use crate::model::ops::Epilogue;
 use crate::model::weights::EncoderLayer;
