@@ -12,10 +12,10 @@ pub mod isa;
 pub(crate) mod attention;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
-mod bf16;
 mod forward;
 pub(crate) mod gemm;
 pub(crate) mod ops;
+mod packed_weights;
 
 pub use forward::{Context, CpuModel, Trace};
 pub use isa::Isa;

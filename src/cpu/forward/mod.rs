@@ -25,9 +25,9 @@ use batch::{
 };
 use scratch::Scratch;
 
-use crate::cpu::bf16::Bf16Weights;
-use crate::cpu::gemm::{Mat, gemm_nt, gemm_nt_bf16};
+use crate::cpu::gemm::{Mat, gemm_nt, gemm_nt_bf16, gemm_nt_prepacked, packs};
 use crate::cpu::ops::{layer_norm, rms_norm};
+use crate::cpu::packed_weights::{Bf16Weights, F32Panels};
 use crate::error::{Error, Result};
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::ops::{Epilogue, context_input};
@@ -56,6 +56,8 @@ pub struct CpuModel {
     ctx_in: Vec<f32>,
     /// The bf16 products (empty in f32).
     bf16: Bf16Weights,
+    /// The f32 products' packed weights, made on first use.
+    f32_panels: F32Panels,
     precision: Precision,
     /// Buffers of dropped contexts (shared by this model's clones).
     spare: Arc<Spare>,
@@ -66,10 +68,13 @@ impl CpuModel {
     pub fn new(w: Arc<Weights>) -> Self {
         let mut ctx_in = context_input(&w);
         rms_norm(&mut ctx_in, w.config.d_model, &w.encoder.mid_norm);
+        // The keys are addresses inside the weights, which sit behind the Arc and never move.
+        let f32_panels = F32Panels::of(&w);
         CpuModel {
             w,
             ctx_in,
             bf16: Bf16Weights::default(),
+            f32_panels,
             precision: Precision::F32,
             spare: Arc::default(),
         }
@@ -196,7 +201,8 @@ impl CpuModel {
     }
 
     /// `y = epilogue(x·wᵀ + bias)` over `w` (`n` rows of `k`): the bf16 product where the
-    /// model runs bf16 and prepared this `w`, else f32.
+    /// model runs bf16 and prepared this `w`, else f32 (over `w` packed once where the packed
+    /// kernel runs it).
     #[allow(clippy::too_many_arguments)]
     fn gemm(
         &self,
@@ -209,10 +215,16 @@ impl CpuModel {
         ldy: usize,
         epilogue: Epilogue,
     ) {
-        match self.bf16.get(w, n, k) {
-            Some(packed) => gemm_nt_bf16(x, packed, bias, y, ldy, epilogue),
-            None => gemm_nt(x, k, w, n, bias, y, ldy, epilogue),
+        if let Some(packed) = self.bf16.get(w, n, k) {
+            return gemm_nt_bf16(x, packed, bias, y, ldy, epilogue);
         }
+        // Only a product that runs the packed kernel packs W (batch-1 ones never do).
+        if packs(x.rows, n, k)
+            && let Some(packed) = self.f32_panels.get(w, n, k)
+        {
+            return gemm_nt_prepacked(x, w, packed, bias, y, ldy, epilogue);
+        }
+        gemm_nt(x, k, w, n, bias, y, ldy, epilogue)
     }
 
     /// `x += linear2(GELU(linear1(LN(x))))` over `rows` rows.

@@ -26,6 +26,8 @@ mod packed;
 mod packed_avx2;
 #[cfg(target_arch = "x86_64")]
 mod packed_bf16;
+#[cfg(target_arch = "x86_64")]
+mod prepacked;
 #[cfg(test)]
 mod tests;
 
@@ -75,6 +77,42 @@ const AVX2_MIN_N: usize = 8;
 
 #[cfg(target_arch = "x86_64")]
 pub(crate) use packed_bf16::PackedBf16;
+#[cfg(target_arch = "x86_64")]
+pub(crate) use prepacked::{PackedF32, gemm_nt_prepacked, packs};
+
+/// No f32 packed kernel exists off x86-64, so nothing is packed ahead.
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Debug, Clone)]
+pub(crate) enum PackedF32 {}
+
+#[cfg(not(target_arch = "x86_64"))]
+impl PackedF32 {
+    /// Never: this target has no f32 packed kernel.
+    pub(crate) fn new(_w: &[f32], _n: usize, _k: usize) -> Option<PackedF32> {
+        None
+    }
+}
+
+/// Never on this target (no packed kernel runs).
+#[cfg(not(target_arch = "x86_64"))]
+pub(crate) fn packs(_m: usize, _n: usize, _k: usize) -> bool {
+    false
+}
+
+/// Unreachable on this target ([`PackedF32`] is uninhabited).
+#[cfg(not(target_arch = "x86_64"))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm_nt_prepacked(
+    _x: Mat<'_>,
+    _w: &[f32],
+    packed: &PackedF32,
+    _bias: Option<&[f32]>,
+    _y: &mut [f32],
+    _ldy: usize,
+    _epilogue: Epilogue,
+) {
+    match *packed {}
+}
 
 /// Weights packed for the bf16 product; none exist off x86-64.
 #[cfg(not(target_arch = "x86_64"))]

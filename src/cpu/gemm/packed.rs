@@ -35,7 +35,7 @@ pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
 }
 
 /// This kernel, for the shared driver.
-struct Avx512;
+pub(super) struct Avx512;
 
 impl PackedKernel for Avx512 {
     const MR: usize = MR;

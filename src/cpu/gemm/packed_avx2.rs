@@ -31,7 +31,7 @@ pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
 }
 
 /// This kernel, for the shared driver.
-struct Avx2;
+pub(super) struct Avx2;
 
 impl PackedKernel for Avx2 {
     const MR: usize = MR;

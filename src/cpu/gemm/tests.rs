@@ -250,3 +250,42 @@ fn the_bf16_product_is_the_f32_product_of_bf16_rounded_operands() {
         }
     }
 }
+
+#[test]
+fn a_product_over_prepacked_weights_equals_the_one_that_packs_them() {
+    // The same kernel over the same panels, packed ahead or per call: identical bits, on
+    // shapes that take the packed kernel (and one that does not, which ignores the panels).
+    for (m, n, k, ldx) in [
+        (300, 384, 128, 128),
+        (97, 33, 70, 75),
+        (129, 512, 17, 17),
+        (3, 64, 64, 64),
+    ] {
+        let (x, w, b) = (data(m * ldx, 1), data(n * k, 2), data(n, 3));
+        let Some(packed) = PackedF32::new(&w, n, k) else {
+            println!("skipped: this CPU runs no f32 packed kernel");
+            return;
+        };
+        #[cfg(target_arch = "x86_64")]
+        {
+            use crate::cpu::isa::Isa;
+            let packed_kernel = match Isa::detected() {
+                Isa::Avx512 => m > SMALL_M,
+                _ => m >= AVX2_MIN_M,
+            };
+            assert_eq!(packs(m, n, k), packed_kernel, "m {m}");
+        }
+        let mat = Mat {
+            data: &x,
+            rows: m,
+            stride: ldx,
+        };
+        for epi in [Epilogue::Store, Epilogue::Gelu, Epilogue::Accumulate] {
+            let (mut got, mut want) = (data(m * n, 4), data(m * n, 4));
+            gemm_nt_prepacked(mat, &w, &packed, Some(&b), &mut got, n, epi);
+            gemm_nt(mat, k, &w, n, Some(&b), &mut want, n, epi);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert!(bits(&got) == bits(&want), "m {m} n {n} k {k} {epi:?}");
+        }
+    }
+}
