@@ -20,13 +20,49 @@ mod packed_weights;
 pub use forward::{Context, CpuModel, Trace};
 pub use isa::Isa;
 
-/// Threads a kernel called here may spread its work over: all of rayon's pool, or one on a
-/// pool worker (an outer parallel loop, such as the forward's candidate blocks, already keeps
-/// every thread busy; splitting inside it again only adds hand-offs).
+thread_local! {
+    /// Set while this pool worker runs a forward's own work ([`on_pool`]): its kernels may
+    /// split over the pool even though they run on a worker.
+    static ROOT: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Threads a kernel called here may spread its work over: all of rayon's pool off the pool
+/// or at the root of a forward ([`on_pool`]), else one (on a worker of an outer parallel loop,
+/// such as the forward's candidate blocks or a sweep's episodes, every thread is already busy:
+/// splitting inside it again only adds hand-offs).
 pub(crate) fn threads() -> usize {
-    if rayon::current_thread_index().is_some() {
-        1
-    } else {
+    if rayon::current_thread_index().is_none() || ROOT.get() {
         rayon::current_num_threads()
+    } else {
+        1
     }
+}
+
+/// Runs `f` (a forward's encode or decode) on a pool worker as the root of its kernels'
+/// parallel work, so that each kernel's tasks fork and join among the workers instead of the
+/// calling thread handing every kernel to the pool and sleeping until it is done (at batch 1,
+/// some sixty hand-offs per forward). On a worker already (an outer parallel loop), runs `f`
+/// there as it is.
+pub(crate) fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() {
+        return f();
+    }
+    rayon::scope(|_| with_root(true, f))
+}
+
+/// Runs `f` as one task of an outer parallel loop: its kernels stay on this thread.
+pub(crate) fn as_task<R>(f: impl FnOnce() -> R) -> R {
+    with_root(false, f)
+}
+
+/// Runs `f` with [`ROOT`] set to `root`, restoring it afterwards (on unwinding too).
+fn with_root<R>(root: bool, f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            ROOT.set(self.0);
+        }
+    }
+    let _restore = Restore(ROOT.replace(root));
+    f()
 }

@@ -210,7 +210,9 @@ pub(super) fn for_each_block<T: Send>(items: Vec<T>, f: impl Fn(T) + Sync + Send
     if items.len() == 1 {
         items.into_iter().for_each(f);
     } else {
-        items.into_par_iter().for_each(f);
+        items
+            .into_par_iter()
+            .for_each(|item| crate::cpu::as_task(|| f(item)));
     }
 }
 

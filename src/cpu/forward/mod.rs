@@ -119,11 +119,13 @@ impl CpuModel {
         let cfg = self.w.config;
         let mut ctx = self.empty_context(h.batch);
         let floats = self.encoder_tokens() * Scratch::floats_per_row(3, &cfg);
-        let blocks = blocks(h.batch, floats);
-        let parts = ctx.split_mut(&blocks);
-        let items: Vec<_> = blocks.iter().zip(parts).collect();
-        for_each_block(items, |(r, out)| {
-            self.encode_traced(&sub_history(h, r), out, None)
+        crate::cpu::on_pool(|| {
+            let blocks = blocks(h.batch, floats);
+            let parts = ctx.split_mut(&blocks);
+            let items: Vec<_> = blocks.iter().zip(parts).collect();
+            for_each_block(items, |(r, out)| {
+                self.encode_traced(&sub_history(h, r), out, None)
+            });
         });
         Ok(ctx)
     }
@@ -134,13 +136,15 @@ impl CpuModel {
         f.validate_decode(&cfg, ctx.batch(), batch)?;
         let mut pred = zeroed_prediction(batch, cfg.pred_len);
         let floats = cfg.pred_len * Scratch::floats_per_row(2, &cfg);
-        let blocks = blocks(batch, floats);
-        let poses = split_blocks(&mut pred.poses, batch, &blocks);
-        let actions = split_blocks(&mut pred.actions, batch, &blocks);
-        let items: Vec<_> = blocks.iter().zip(poses).zip(actions).collect();
-        for_each_block(items, |((r, poses), actions)| {
-            let fr = sub_futures(f, batch, r);
-            self.decode_traced(&ctx.memories(r), &fr, r.len(), (poses, actions), None);
+        crate::cpu::on_pool(|| {
+            let blocks = blocks(batch, floats);
+            let poses = split_blocks(&mut pred.poses, batch, &blocks);
+            let actions = split_blocks(&mut pred.actions, batch, &blocks);
+            let items: Vec<_> = blocks.iter().zip(poses).zip(actions).collect();
+            for_each_block(items, |((r, poses), actions)| {
+                let fr = sub_futures(f, batch, r);
+                self.decode_traced(&ctx.memories(r), &fr, r.len(), (poses, actions), None);
+            });
         });
         Ok(pred)
     }
