@@ -40,19 +40,21 @@ impl CpuModel {
         let cfg = self.w.config;
         let (d, p) = (cfg.d_model, cfg.pred_len);
         s.size(batch * p, 2, &cfg);
-        let mut x = std::mem::take(&mut s.stream);
-        self.decoder_query(f, batch, &mut x, s);
+        let rows = batch * p;
+        let mut stream = std::mem::take(&mut s.stream);
+        let x = &mut stream[..rows * d];
+        self.decoder_query(f, batch, x, s);
         if let Some(tr) = trace.as_mut() {
-            tr.query = to_candidate_major(&x, batch, p, d);
+            tr.query = to_candidate_major(x, batch, p, d);
         }
         for (l, memory) in self.w.decoder_layers.iter().zip(memories) {
-            self.decoder_layer(&mut x, batch, l, *memory, s);
+            self.decoder_layer(x, batch, l, *memory, s);
         }
         if let Some(tr) = trace.as_mut() {
-            tr.decoder_out = to_candidate_major(&x, batch, p, d);
+            tr.decoder_out = to_candidate_major(x, batch, p, d);
         }
-        self.heads(&mut x, batch, &mut s.norm, out);
-        s.stream = x;
+        self.heads(x, batch, &mut s.norm[..rows * d], out);
+        s.stream = stream;
     }
 
     /// `[P, B, D]` (token-major): `patch_encoder` of the query halves `[actions | poses]`, each
@@ -121,7 +123,7 @@ impl CpuModel {
             qr,
             kr(0),
             kr(d),
-            &mut s.att,
+            &mut s.att[..rows * d],
         );
         let out_proj = &l.self_attn.out_proj;
         self.linear(&s.att, rows, out_proj, x, d, Epilogue::Accumulate);
@@ -171,12 +173,12 @@ impl CpuModel {
             for xr in x[..batch * d].chunks_mut(d) {
                 xr.iter_mut().zip(&row0).for_each(|(a, b)| *a += b);
             }
-            let out = &mut s.att[later.start * d..];
+            let out = &mut s.att[later.start * d..rows * d];
             attention(causal, layout, batch, qr, kr(0), kr(d), out);
             let (att, rest) = (&s.att[later.start * d..], &mut x[later.start * d..]);
             self.linear(att, later.len(), &a.out_proj, rest, d, Epilogue::Accumulate);
         } else {
-            attention(causal, layout, 0, qr, kr(0), kr(d), &mut s.att);
+            attention(causal, layout, 0, qr, kr(0), kr(d), &mut s.att[..rows * d]);
             self.linear(&s.att, rows, &a.out_proj, x, d, Epilogue::Accumulate);
         }
     }

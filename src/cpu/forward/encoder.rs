@@ -33,10 +33,11 @@ impl CpuModel {
         let cfg = self.w.config;
         let (b, n) = (h.batch, cfg.pred_len + cfg.history_len);
         s.size(b * n, 3, &cfg);
-        let mut x = std::mem::take(&mut s.stream);
-        self.encoder_input(h, &mut x, s);
+        let mut stream = std::mem::take(&mut s.stream);
+        let x = &mut stream[..b * n * cfg.d_model];
+        self.encoder_input(h, x, s);
         if let Some(tr) = trace.as_mut() {
-            tr.transformer_in = x.clone();
+            tr.transformer_in = x.to_vec();
         }
         let layers = &self.w.encoder.layers;
         let (last, body) = match layers.split_last() {
@@ -44,19 +45,19 @@ impl CpuModel {
             None => (None, &layers[..]),
         };
         for l in body {
-            self.encoder_layer(&mut x, b, l, s);
+            self.encoder_layer(x, b, l, s);
         }
         // Context rows only from here on.
         let mut xc = std::mem::take(&mut s.context_rows);
-        gather_rows(&x, cfg.d_model, n, 0..cfg.pred_len, &mut xc);
+        gather_rows(x, cfg.d_model, n, 0..cfg.pred_len, &mut xc);
         if let Some(l) = last {
-            self.last_encoder_layer(&x, &mut xc, b, l, s);
+            self.last_encoder_layer(x, &mut xc, b, l, s);
         }
         if let Some(tr) = trace.as_mut() {
             tr.transformer_out_ctx = xc.clone();
         }
         self.context(&mut xc, b, out);
-        s.stream = x;
+        s.stream = stream;
         s.context_rows = xc;
     }
 
@@ -107,7 +108,7 @@ impl CpuModel {
     fn encoder_layer(&self, x: &mut [f32], batch: usize, l: &EncoderLayer, s: &mut Scratch) {
         let (d, n) = (self.w.config.d_model, self.encoder_tokens());
         let rows = batch * n;
-        let qkv = &mut s.proj;
+        let qkv = &mut s.proj[..rows * 3 * d];
         layer_norm(x, &l.norm1, &mut s.norm);
         let in_proj = &l.self_attn.in_proj;
         self.linear(&s.norm, rows, in_proj, qkv, 3 * d, Epilogue::Store);
@@ -120,7 +121,7 @@ impl CpuModel {
             r(0),
             r(d),
             r(2 * d),
-            &mut s.att,
+            &mut s.att[..rows * d],
         );
         let out_proj = &l.self_attn.out_proj;
         self.linear(&s.att, rows, out_proj, x, d, Epilogue::Accumulate);

@@ -46,11 +46,16 @@ impl Scratch {
         (4 + proj_width) * cfg.d_model + cfg.dim_feedforward
     }
 
-    /// Sizes the buffers for `rows` rows of a stack with `proj_width`·D wide projections
-    /// (growing an allocation only past the largest size seen).
+    /// Grows the buffers to hold `rows` rows of a stack with `proj_width`·D wide projections.
+    /// They never shrink (a shorter block, such as a decode's after an encode's, would have
+    /// them zeroed again on the next longer one): callers take the rows they use.
     pub(super) fn size(&mut self, rows: usize, proj_width: usize, cfg: &ModelConfig) {
         let d = cfg.d_model;
-        let fit = |v: &mut Vec<f32>, n: usize| v.resize(n, 0.0);
+        let fit = |v: &mut Vec<f32>, n: usize| {
+            if v.len() < n {
+                v.resize(n, 0.0);
+            }
+        };
         fit(&mut self.stream, rows * d);
         fit(&mut self.norm, rows * d);
         fit(&mut self.proj, rows * proj_width * d);
