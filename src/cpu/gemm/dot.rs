@@ -3,7 +3,8 @@
 //! `NW` rows of `w` (up to 16 accumulators: 4×4, 3×4, 2×8, 1×8) loads each 16-float slice of
 //! those rows once per step; the 16 accumulators are then reduced together by a shuffle tree
 //! (15 adds, 30 shuffles) instead of one horizontal sum each. A block of 16 weight rows is
-//! streamed from memory once and re-read from L1/L2 by every chunk of rows of `x`.
+//! streamed from memory once and re-read from L1/L2 by every chunk of rows of `x`; the first
+//! chunk prefetches the next block as it streams this one, so that memory and compute overlap.
 
 use core::arch::x86_64::*;
 use std::ops::Range;
@@ -65,12 +66,15 @@ unsafe fn block(
         let cs = c0..cols.end.min(c0 + N_BLOCK);
         let mut r = rows.start;
         while r < rows.end {
+            // The first strip streams the block from memory: it prefetches the next block's
+            // rows as it goes (the others read this block from the cache).
+            let ahead = r == rows.start && cs.end < cols.end;
             // SAFETY (all three): forwarded from the caller; the tile's rows end by rows.end.
             r += match rows.end - r {
-                4.. => unsafe { strip::<4, 4>(p, r, cs.clone(), out, ldy) },
-                3 => unsafe { strip::<3, 4>(p, r, cs.clone(), out, ldy) },
-                2 => unsafe { strip::<2, 8>(p, r, cs.clone(), out, ldy) },
-                _ => unsafe { strip::<1, 8>(p, r, cs.clone(), out, ldy) },
+                4.. => unsafe { strip::<4, 4>(p, r, cs.clone(), out, ldy, ahead) },
+                3 => unsafe { strip::<3, 4>(p, r, cs.clone(), out, ldy, ahead) },
+                2 => unsafe { strip::<2, 8>(p, r, cs.clone(), out, ldy, ahead) },
+                _ => unsafe { strip::<1, 8>(p, r, cs.clone(), out, ldy, ahead) },
             };
         }
     }
@@ -91,6 +95,7 @@ unsafe fn strip<const MB: usize, const NW: usize>(
     cols: Range<usize>,
     out: SharedOut,
     ldy: usize,
+    ahead: bool,
 ) -> usize {
     let (n, k, ldx) = (p.n, p.k, p.x.stride);
     let x = p.x.data[r0 * ldx..].as_ptr();
@@ -107,7 +112,8 @@ unsafe fn strip<const MB: usize, const NW: usize>(
         let w = p.w[base * k..].as_ptr();
         // SAFETY: rows r0..r0+MB of x and base..base+NW of w (or row base alone, ldw = 0) hold
         // k values each.
-        let d = unsafe { dots::<MB, NW>(x, ldx, w, ldw, k) };
+        let pf = if ahead && ldw == k { N_BLOCK * k } else { 0 };
+        let d = unsafe { dots::<MB, NW>(x, ldx, w, ldw, k, pf) };
         // Lane i·NW + j of d is output (r0 + i, base + j): for each row, a masked store at
         // address y[r0 + i][base] - i·NW puts its lanes in place.
         let live = lane_range(c - base, next.min(cols.end) - base);
@@ -157,6 +163,8 @@ unsafe fn finish_lanes(p: &Problem<'_>, d: __m512, mask: __mmask16, col0: usize,
 }
 
 /// Lane `i·NW + j` is `Σ_kk x[i·ldx + kk] · w[j·ldw + kk]` for `i < MB`, `j < NW` (`MB·NW ≤ 16`).
+/// With `pf > 0`, each step also prefetches the weights `pf` floats past the ones it loads
+/// (the next block's rows: streaming them while this block computes overlaps the two).
 ///
 /// # Safety
 /// AVX-512F present; `x` points at `MB` rows `ldx` apart and `w` at `NW` rows `ldw` apart, each
@@ -169,6 +177,7 @@ unsafe fn dots<const MB: usize, const NW: usize>(
     w: *const f32,
     ldw: usize,
     k: usize,
+    pf: usize,
 ) -> __m512 {
     const { assert!(MB * NW <= 16) };
     let mut acc = [[_mm512_setzero_ps(); NW]; MB];
@@ -186,7 +195,7 @@ unsafe fn dots<const MB: usize, const NW: usize>(
     // Masked-off lanes are neither read nor faulted, and load as zero.
     // SAFETY (all three steps): the lanes in each mask are columns 0..k of every row, in bounds
     // by the contract.
-    unsafe { step(&mut acc, x, ldx, w, ldw, lane_range(sh, end.min(16))) };
+    unsafe { step(&mut acc, x, ldx, w, ldw, lane_range(sh, end.min(16)), pf) };
     let mut kk = 16;
     while kk + 16 <= end {
         unsafe {
@@ -197,6 +206,7 @@ unsafe fn dots<const MB: usize, const NW: usize>(
                 w.wrapping_add(kk),
                 ldw,
                 !0,
+                pf,
             )
         };
         kk += 16;
@@ -211,6 +221,7 @@ unsafe fn dots<const MB: usize, const NW: usize>(
                 w.wrapping_add(kk),
                 ldw,
                 mask,
+                pf,
             )
         };
     }
@@ -227,7 +238,8 @@ unsafe fn dots<const MB: usize, const NW: usize>(
     reduce16(slots)
 }
 
-/// One 16-lane slice (lanes in `mask`) of every row into the accumulators.
+/// One 16-lane slice (lanes in `mask`) of every row into the accumulators, prefetching `pf`
+/// floats ahead of each weight load when `pf > 0`.
 ///
 /// # Safety
 /// AVX-512F present; the lanes in `mask` of `MB` rows `ldx` apart from `x` and `NW` rows `ldw`
@@ -241,11 +253,16 @@ unsafe fn step<const MB: usize, const NW: usize>(
     w: *const f32,
     ldw: usize,
     mask: __mmask16,
+    pf: usize,
 ) {
     let mut wv = [_mm512_setzero_ps(); NW];
     for (j, v) in wv.iter_mut().enumerate() {
         // SAFETY: guaranteed by the caller.
         *v = unsafe { _mm512_maskz_loadu_ps(mask, w.wrapping_add(j * ldw)) };
+        if pf > 0 {
+            // A prefetch never faults, wherever it points.
+            _mm_prefetch::<_MM_HINT_T0>(w.wrapping_add(j * ldw + pf) as *const i8);
+        }
     }
     for (i, row) in acc.iter_mut().enumerate() {
         // SAFETY: guaranteed by the caller.
