@@ -66,3 +66,34 @@ fn with_root<R>(root: bool, f: impl FnOnce() -> R) -> R {
     let _restore = Restore(ROOT.replace(root));
     f()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rayon::prelude::*;
+
+    #[test]
+    fn a_forwards_root_splits_its_kernels_and_its_tasks_do_not() {
+        let pool = rayon::current_num_threads();
+        // Off the pool: every thread.
+        assert_eq!(threads(), pool);
+        on_pool(|| {
+            assert!(rayon::current_thread_index().is_some(), "runs on a worker");
+            assert_eq!(threads(), pool, "the root's kernels split");
+            as_task(|| assert_eq!(threads(), 1, "a task's kernels stay on its thread"));
+            assert_eq!(threads(), pool, "restored after the task");
+            // Nested on the pool already: runs in place, still the root.
+            on_pool(|| assert_eq!(threads(), pool));
+        });
+        // A worker of someone else's parallel loop is not a root.
+        (0..4)
+            .into_par_iter()
+            .for_each(|_| assert_eq!(threads(), 1));
+        // The flag comes back after a panic inside a task.
+        on_pool(|| {
+            let caught = std::panic::catch_unwind(|| as_task(|| panic!("in a task")));
+            assert!(caught.is_err());
+            assert_eq!(threads(), pool, "restored on unwinding");
+        });
+    }
+}
