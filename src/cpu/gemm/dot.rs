@@ -23,29 +23,39 @@ const TASKS_PER_THREAD: usize = 2;
 
 /// `y = epilogue(x·wᵀ + b)` by dot products; needs AVX-512F.
 pub(super) fn gemm_nt(p: &Problem<'_>, y: &mut [f32], ldy: usize) {
+    split(p, y, N_BLOCK, |rows, cols, out| {
+        // SAFETY: the caller checked that this CPU has AVX-512F; `gemm_nt_on` checked the
+        // bounds of x, w, bias and y for rows < m and cols < n; tasks get disjoint ranges.
+        unsafe { block(p, rows, cols, out, ldy) }
+    });
+}
+
+/// Runs `run(rows, cols, out)` over tasks that split the product's outputs: along N (in
+/// multiples of `n_block`) when there are few rows, else along M; one task for small work.
+pub(super) fn split(
+    p: &Problem<'_>,
+    y: &mut [f32],
+    n_block: usize,
+    run: impl Fn(Range<usize>, Range<usize>, SharedOut) + Sync,
+) {
     let (m, n) = (p.x.rows, p.n);
     let out = SharedOut(y.as_mut_ptr());
     let work = m * n * p.k.max(1);
     let threads = crate::cpu::threads();
     let tasks = (work / TASK_WORK).clamp(1, TASKS_PER_THREAD * threads);
-    let run = |rows: Range<usize>, cols: Range<usize>| {
-        // SAFETY: the caller checked that this CPU has AVX-512F; `gemm_nt_on` checked the
-        // bounds of x, w, bias and y for rows < m and cols < n; tasks get disjoint ranges.
-        unsafe { block(p, rows, cols, out, ldy) }
-    };
     if tasks == 1 {
-        run(0..m, 0..n);
+        run(0..m, 0..n, out);
     } else if m <= n {
         // Few rows: every task streams its own share of the weights.
-        let per = n.div_ceil(tasks).next_multiple_of(N_BLOCK);
+        let per = n.div_ceil(tasks).next_multiple_of(n_block);
         (0..n.div_ceil(per))
             .into_par_iter()
-            .for_each(|t| run(0..m, t * per..n.min((t + 1) * per)));
+            .for_each(|t| run(0..m, t * per..n.min((t + 1) * per), out));
     } else {
         let per = m.div_ceil(tasks);
         (0..m.div_ceil(per))
             .into_par_iter()
-            .for_each(|t| run(t * per..m.min((t + 1) * per), 0..n));
+            .for_each(|t| run(t * per..m.min((t + 1) * per), 0..n, out));
     }
 }
 
@@ -132,7 +142,7 @@ unsafe fn strip<const MB: usize, const NW: usize>(
 }
 
 /// Mask of lanes `start..end` (`end ≤ 16`).
-fn lane_range(start: usize, end: usize) -> __mmask16 {
+pub(super) fn lane_range(start: usize, end: usize) -> __mmask16 {
     (((1u32 << end) - 1) & !((1u32 << start) - 1)) as __mmask16
 }
 

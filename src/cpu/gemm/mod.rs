@@ -19,6 +19,8 @@ use crate::model::ops::Epilogue;
 mod blocked;
 #[cfg(target_arch = "x86_64")]
 mod dot;
+#[cfg(target_arch = "x86_64")]
+mod dot_avx2;
 mod fallback;
 #[cfg(target_arch = "x86_64")]
 mod packed;
@@ -68,10 +70,10 @@ const SMALL_M: usize = 64;
 #[cfg(target_arch = "x86_64")]
 const SMALL_N: usize = 12;
 
-/// The AVX2 packed path takes products of at least one register tile of rows and half its
-/// columns; thinner ones (batch-1 tokens, the 6-wide output heads) go to the `gemm` crate.
+/// On AVX2, `X` with fewer rows than this, or `W` with fewer than [`AVX2_MIN_N`] rows, takes
+/// the dot-product path (batch-1 tokens, the 6-wide output heads); the packed path the rest.
 #[cfg(target_arch = "x86_64")]
-const AVX2_MIN_M: usize = 6;
+const AVX2_MIN_M: usize = 16;
 #[cfg(target_arch = "x86_64")]
 const AVX2_MIN_N: usize = 8;
 
@@ -209,6 +211,9 @@ enum Path {
     /// AVX2+FMA packed product (tests only force it on CPUs that have AVX2 and FMA).
     #[cfg_attr(not(test), allow(dead_code))]
     PackedAvx2,
+    /// AVX2+FMA dot products (likewise).
+    #[cfg_attr(not(test), allow(dead_code))]
+    DotAvx2,
 }
 
 /// The product's operands once validated; `y` rows start `ldy` apart.
@@ -271,6 +276,8 @@ fn gemm_nt_on(
         Path::Packed => packed::gemm_nt(&p, y, ldy),
         #[cfg(target_arch = "x86_64")]
         Path::PackedAvx2 => packed_avx2::gemm_nt(&p, y, ldy),
+        #[cfg(target_arch = "x86_64")]
+        Path::DotAvx2 => dot_avx2::gemm_nt(&p, y, ldy),
         _ => unreachable!("resolve returns an implementation this CPU has"),
     }
 }
@@ -281,7 +288,7 @@ fn resolve(path: Path, p: &Problem<'_>) -> Path {
     if p.k == 0 {
         match path {
             Path::Packed => return Path::Dot,
-            Path::PackedAvx2 => return Path::Fallback,
+            Path::PackedAvx2 => return Path::DotAvx2,
             _ => {}
         }
     }
@@ -299,7 +306,7 @@ fn resolve(path: Path, p: &Problem<'_>) -> Path {
                 Path::Auto if p.x.rows >= AVX2_MIN_M && p.n >= AVX2_MIN_N && p.k > 0 => {
                     Path::PackedAvx2
                 }
-                Path::Auto => Path::Fallback,
+                Path::Auto => Path::DotAvx2,
                 other => other,
             };
         }

@@ -27,7 +27,7 @@ fn paths() -> Vec<Path> {
     {
         use crate::cpu::isa::Isa;
         if Isa::supported() >= Isa::Avx2 {
-            p.push(Path::PackedAvx2);
+            p.extend([Path::PackedAvx2, Path::DotAvx2]);
         }
         if Isa::supported() >= Isa::Avx512 {
             p.extend([Path::Dot, Path::Packed]);
