@@ -92,14 +92,7 @@ fn a_batch_run_in_candidate_blocks_equals_its_candidates_run_alone() {
         cfg.patch_size * cfg.patch_size,
     );
     let mut state = 0x9e37_79b9_u32;
-    let mut values = |n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|_| {
-                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                (state >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0
-            })
-            .collect()
-    };
+    let mut values = |n: usize| uniform(&mut state, n, 1.0);
     let (patches, actions, poses, fa) = (
         values(b * t * ss),
         values(b * t * 2),
@@ -165,14 +158,7 @@ fn a_context_in_a_dropped_contexts_buffer_equals_a_fresh_one() {
     let t = cfg.history_len;
     let inputs = |b: usize, seed: u32| {
         let mut state = seed;
-        let mut values = |n: usize| -> Vec<f32> {
-            (0..n)
-                .map(|_| {
-                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                    (state >> 8) as f32 / (1u32 << 24) as f32 * 4.0 - 2.0
-                })
-                .collect()
-        };
+        let mut values = |n: usize| uniform(&mut state, n, 2.0);
         (values(b * t * ss), values(b * t * 2), values(b * t * 6))
     };
     fn history(b: usize, v: &(Vec<f32>, Vec<f32>, Vec<f32>)) -> History<'_> {
@@ -208,4 +194,14 @@ fn a_context_in_a_dropped_contexts_buffer_equals_a_fresh_one() {
         a.actions, b.actions,
         "actions decoded from the reused context"
     );
+}
+
+/// `n` values in `[-half, half)` from a linear congruential generator at `state`.
+fn uniform(state: &mut u32, n: usize, half: f32) -> Vec<f32> {
+    (0..n)
+        .map(|_| {
+            *state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            ((*state >> 8) as f32 / (1u32 << 24) as f32 * 2.0 - 1.0) * half
+        })
+        .collect()
 }

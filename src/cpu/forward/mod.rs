@@ -249,43 +249,33 @@ impl CpuModel {
 
     /// Keys and values `[rows, 2D]` of an attention's input (rows `D..3D` of `in_proj`).
     fn kv_projection(&self, x: &[f32], rows: usize, a: &Attention, out: &mut [f32]) {
-        let d = a.out_proj.out_features;
-        let bias = a.in_proj.bias.as_deref().map(|b| &b[d..]);
-        let xm = Mat {
-            data: x,
-            rows,
-            stride: d,
-        };
-        self.gemm(
-            xm,
-            d,
-            &a.in_proj.weight[d * d..],
-            2 * d,
-            bias,
-            out,
-            2 * d,
-            Epilogue::Store,
-        );
+        self.projection(x, rows, a, 1..3, out);
     }
 
     /// Queries `[rows, D]` of an attention's input (rows `0..D` of `in_proj`).
     fn q_projection(&self, x: &[f32], rows: usize, a: &Attention, out: &mut [f32]) {
+        self.projection(x, rows, a, 0..1, out);
+    }
+
+    /// The parts `parts` (in `D`-row units: 0 queries, 1 keys, 2 values) of `in_proj` applied
+    /// to `rows` rows of `x`, into rows as wide as those parts.
+    fn projection(
+        &self,
+        x: &[f32],
+        rows: usize,
+        a: &Attention,
+        parts: std::ops::Range<usize>,
+        out: &mut [f32],
+    ) {
         let d = a.out_proj.out_features;
-        let bias = a.in_proj.bias.as_deref().map(|b| &b[..d]);
+        let (from, n) = (parts.start * d, parts.len() * d);
+        let bias = a.in_proj.bias.as_deref().map(|b| &b[from..from + n]);
         let xm = Mat {
             data: x,
             rows,
             stride: d,
         };
-        self.gemm(
-            xm,
-            d,
-            &a.in_proj.weight[..d * d],
-            d,
-            bias,
-            out,
-            d,
-            Epilogue::Store,
-        );
+        let w = &a.in_proj.weight[from * d..(from + n) * d];
+        self.gemm(xm, d, w, n, bias, out, n, Epilogue::Store);
     }
 }

@@ -90,11 +90,23 @@ unsafe fn block(
     }
 }
 
-/// Outputs rows `r0..r0 + MB`, columns `cols`, `NW` at a time. Returns `MB`.
-///
-/// A short last group is computed as the `NW` columns ending at `n` (those before `cols` are
-/// dropped), or, when `n < NW`, one column at a time with every weight row of the tile aliasing
-/// it.
+/// The tile a strip computes from output column `c` on with `nw`-wide tiles over `W` of `n`
+/// rows of `k`: `(base, ldw, next)`, tile columns `base..base + nw` (weight rows `ldw` apart)
+/// of which columns `c..next` are written. A short last group is the `nw` columns ending at
+/// `n` (those before `c` dropped), or, when `n < nw`, one column with every weight row of the
+/// tile aliasing it (`ldw = 0`).
+pub(super) fn column_group(c: usize, n: usize, nw: usize, k: usize) -> (usize, usize, usize) {
+    if c + nw <= n {
+        (c, k, c + nw)
+    } else if n >= nw {
+        (n - nw, k, n)
+    } else {
+        (c, 0, c + 1)
+    }
+}
+
+/// Outputs rows `r0..r0 + MB`, columns `cols`, `NW` at a time ([`column_group`]). Returns
+/// `MB`.
 ///
 /// # Safety
 /// As [`block`], for rows `r0..r0 + MB`.
@@ -111,14 +123,7 @@ unsafe fn strip<const MB: usize, const NW: usize>(
     let x = p.x.data[r0 * ldx..].as_ptr();
     let mut c = cols.start;
     while c < cols.end {
-        // Tile columns base..base + NW (weight rows ldw apart), written from column c on.
-        let (base, ldw, next) = if c + NW <= n {
-            (c, k, c + NW)
-        } else if n >= NW {
-            (n - NW, k, n)
-        } else {
-            (c, 0, c + 1)
-        };
+        let (base, ldw, next) = column_group(c, n, NW, k);
         let w = p.w[base * k..].as_ptr();
         // SAFETY: rows r0..r0+MB of x and base..base+NW of w (or row base alone, ldw = 0) hold
         // k values each.

@@ -8,7 +8,7 @@
 use core::arch::x86_64::*;
 use std::ops::Range;
 
-use super::dot::{lane_range, split};
+use super::dot::{column_group, lane_range, split};
 use super::{Problem, SharedOut};
 use crate::model::ops::Epilogue;
 
@@ -52,8 +52,7 @@ unsafe fn block(
     }
 }
 
-/// Outputs rows `r0..r0 + MB`, columns `cols`, `NW` at a time (a short last group as in
-/// `dot::strip`: the `NW` columns ending at `n`, or one column aliased when `n < NW`).
+/// Outputs rows `r0..r0 + MB`, columns `cols`, `NW` at a time (`dot::column_group`).
 /// Returns `MB`.
 ///
 /// # Safety
@@ -71,13 +70,7 @@ unsafe fn strip<const MB: usize, const NW: usize>(
     let x = p.x.data[r0 * ldx..].as_ptr();
     let mut c = cols.start;
     while c < cols.end {
-        let (base, ldw, next) = if c + NW <= n {
-            (c, k, c + NW)
-        } else if n >= NW {
-            (n - NW, k, n)
-        } else {
-            (c, 0, c + 1)
-        };
+        let (base, ldw, next) = column_group(c, n, NW, k);
         let w = p.w[base * k..].as_ptr();
         let pf = if ahead && ldw == k { N_BLOCK * k } else { 0 };
         // SAFETY: rows r0..r0+MB of x and base..base+NW of w (or row base alone) hold k values.

@@ -227,6 +227,26 @@ struct Problem<'a> {
     epilogue: Epilogue,
 }
 
+impl<'a> Problem<'a> {
+    /// The product of `m` rows of no `X` by `W` = `w` (`n` rows of `k`): what packing `W`
+    /// reads, and what choosing a path for that shape looks at.
+    #[cfg(target_arch = "x86_64")]
+    fn of_w(w: &'a [f32], n: usize, k: usize, m: usize) -> Problem<'a> {
+        Problem {
+            x: Mat {
+                data: &[],
+                rows: m,
+                stride: k,
+            },
+            k,
+            w,
+            n,
+            bias: None,
+            epilogue: Epilogue::Store,
+        }
+    }
+}
+
 /// `y[r, 0..n] = epilogue(x[r, 0..k] · w[0..n, 0..k]ᵀ + bias)` for `r < x.rows`, where `w` is
 /// row-major `[n, k]` and row `r` of `y` starts at `r * ldy`.
 #[allow(clippy::too_many_arguments)]

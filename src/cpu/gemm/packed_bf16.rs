@@ -9,10 +9,9 @@
 
 use core::arch::x86_64::*;
 
+use super::Problem;
 use super::blocked::{self, Aligned, Finish, PackedKernel};
 use super::packed::{MR, MRP, NR, for_w_halves, lane_mask, prefetch_tile, store_tile, transpose16};
-use super::{Mat, Problem};
-use crate::model::ops::Epilogue;
 
 /// Pairs of depth steps in one pass (K = 512 in one pass, as the f32 kernel).
 const KC: usize = 256;
@@ -33,18 +32,7 @@ impl PackedBf16 {
             return None;
         }
         assert!(w.len() >= n * k, "PackedBf16: w too short");
-        let p = Problem {
-            x: Mat {
-                data: &[],
-                rows: 0,
-                stride: k,
-            },
-            k,
-            w,
-            n,
-            bias: None,
-            epilogue: Epilogue::Store,
-        };
+        let p = Problem::of_w(w, n, k, 0);
         // SAFETY: `has_bf16` checked AVX-512F and AVX512-BF16; `w` holds n·k values; k > 0.
         let panels = unsafe { blocked::pack_all::<Bf16>(&p) };
         Some(PackedBf16 { n, k, panels })

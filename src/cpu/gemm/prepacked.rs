@@ -25,18 +25,7 @@ impl PackedF32 {
             return None;
         }
         assert!(w.len() >= n * k, "PackedF32: w too short");
-        let p = Problem {
-            x: Mat {
-                data: &[],
-                rows: 0,
-                stride: k,
-            },
-            k,
-            w,
-            n,
-            bias: None,
-            epilogue: Epilogue::Store,
-        };
+        let p = Problem::of_w(w, n, k, 0);
         // SAFETY (both): `detected` reports a family only where the CPU has its features; `w`
         // holds n·k values; k > 0.
         let (path, panels) = match Isa::detected() {
@@ -55,18 +44,7 @@ impl PackedF32 {
 /// Whether an `m`-row product of `W` (`n` rows of `k`) runs on a packed kernel (and so would
 /// read a [`PackedF32`]).
 pub(crate) fn packs(m: usize, n: usize, k: usize) -> bool {
-    let p = Problem {
-        x: Mat {
-            data: &[],
-            rows: m,
-            stride: k,
-        },
-        k,
-        w: &[],
-        n,
-        bias: None,
-        epilogue: Epilogue::Store,
-    };
+    let p = Problem::of_w(&[], n, k, m);
     matches!(resolve(Path::Auto, &p), Path::Packed | Path::PackedAvx2)
 }
 
