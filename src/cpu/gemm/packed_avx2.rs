@@ -114,7 +114,48 @@ impl PackedKernel for Avx2 {
                 row[1] = _mm256_fmadd_ps(av, b1, row[1]);
             }
         }
-        // The tile in lanes, finished in place: the bias, the prior `y`, GELU; then stored.
+        if cols == NR {
+            // A whole-width tile: finished in registers (the same additions in the same
+            // order as below) and stored with two vector stores per row.
+            let bias = fin.bias.map(|b| {
+                assert!(b.len() >= NR, "bias shorter than the tile");
+                // SAFETY: b holds NR floats.
+                unsafe {
+                    (
+                        _mm256_loadu_ps(b.as_ptr()),
+                        _mm256_loadu_ps(b.as_ptr().add(8)),
+                    )
+                }
+            });
+            for (i, row) in acc.iter().enumerate().take(rows) {
+                // SAFETY: row i < rows of the tile holds NR writable outputs from c + i·ldy.
+                unsafe {
+                    let d = c.add(i * ldy);
+                    let (mut v0, mut v1) = (row[0], row[1]);
+                    if let Some((b0, b1)) = bias {
+                        v0 = _mm256_add_ps(v0, b0);
+                        v1 = _mm256_add_ps(v1, b1);
+                    }
+                    if fin.load_y {
+                        v0 = _mm256_add_ps(v0, _mm256_loadu_ps(d));
+                        v1 = _mm256_add_ps(v1, _mm256_loadu_ps(d.add(8)));
+                    }
+                    if fin.gelu {
+                        let mut lanes = [0f32; NR];
+                        _mm256_storeu_ps(lanes.as_mut_ptr(), v0);
+                        _mm256_storeu_ps(lanes.as_mut_ptr().add(8), v1);
+                        crate::cpu::ops::gelu_lanes(&mut lanes);
+                        v0 = _mm256_loadu_ps(lanes.as_ptr());
+                        v1 = _mm256_loadu_ps(lanes.as_ptr().add(8));
+                    }
+                    _mm256_storeu_ps(d, v0);
+                    _mm256_storeu_ps(d.add(8), v1);
+                }
+            }
+            return;
+        }
+        // A partial tile in lanes, finished in place: the bias, the prior `y`, GELU; then the
+        // live part stored.
         let mut t = [[0f32; NR]; MR];
         for (i, row) in acc.iter().enumerate() {
             // SAFETY: t[i] holds 16 floats.
