@@ -14,7 +14,7 @@ use crate::model::io::{Futures, History, Prediction};
 ///
 /// A context of batch 1 is broadcast by [`CpuModel::decode`](super::CpuModel::decode) to any
 /// batch without copying. Its floats live in one buffer that goes back to its model's
-/// [`Spare`] buffers when the context is dropped, so that the next encode (a planner's next
+/// spare buffers when the context is dropped, so that the next encode (a planner's next
 /// chunk or cycle) reuses it instead of faulting in fresh pages.
 #[derive(Debug, Clone)]
 pub struct Context {
