@@ -170,14 +170,24 @@ pub(super) struct ContextMut<'a> {
     pub(super) cross_kv: Vec<&'a mut [f32]>,
 }
 
-/// Activation floats a candidate block aims at (4 MiB: a block's buffers stay in L2 and L3
-/// between the operations of a layer).
-const BLOCK_FLOATS: usize = 1 << 20;
+/// Activation floats a candidate block aims at (2 MiB: a block's buffers stay in L2 and L3
+/// between the operations of a layer). Bundled model, batch 1000, AMD EPYC (avx2 avx512_bf16
+/// avx512f), three interleaved rounds: 83–87 ms at 2 MiB, 97–109 at 4 MiB, 118–157 at 8 MiB.
+const BLOCK_FLOATS: usize = 1 << 19;
 
-/// The candidate blocks of a batch whose candidates each need `floats` floats of activations:
-/// as many as [`BLOCK_FLOATS`] asks for, at least one per thread, of near-equal sizes.
-pub(super) fn blocks(batch: usize, floats: usize) -> Vec<Range<usize>> {
-    let per = (BLOCK_FLOATS / floats.max(1)).max(1);
+/// Rows a block keeps at least, however wide its rows: one row block of the packed GEMM
+/// (14 × 12), below which each product streams its weights for too few rows (paper size,
+/// 2 MiB alone would leave 90 rows per block: 1.43–1.66 s at batch 1000 against 1.35–1.51 s
+/// with 4 MiB blocks of 180).
+const MIN_BLOCK_ROWS: usize = 168;
+
+/// The candidate blocks of a batch whose candidates each need `floats` floats of activations
+/// over `rows` rows: as many as [`BLOCK_FLOATS`] asks for but of at least [`MIN_BLOCK_ROWS`]
+/// rows, at least one per thread, of near-equal sizes.
+pub(super) fn blocks(batch: usize, floats: usize, rows: usize) -> Vec<Range<usize>> {
+    let per = (BLOCK_FLOATS / floats.max(1))
+        .max(MIN_BLOCK_ROWS.div_ceil(rows.max(1)))
+        .max(1);
     let n = batch
         .div_ceil(per)
         .max(crate::cpu::threads().min(batch))

@@ -120,7 +120,7 @@ impl CpuModel {
         let mut ctx = self.empty_context(h.batch);
         let floats = self.encoder_tokens() * Scratch::floats_per_row(3, &cfg);
         crate::cpu::on_pool(|| {
-            let blocks = blocks(h.batch, floats);
+            let blocks = blocks(h.batch, floats, self.encoder_tokens());
             let parts = ctx.split_mut(&blocks);
             let items: Vec<_> = blocks.iter().zip(parts).collect();
             for_each_block(items, |(r, out)| {
@@ -137,7 +137,7 @@ impl CpuModel {
         let mut pred = zeroed_prediction(batch, cfg.pred_len);
         let floats = cfg.pred_len * Scratch::floats_per_row(2, &cfg);
         crate::cpu::on_pool(|| {
-            let blocks = blocks(batch, floats);
+            let blocks = blocks(batch, floats, cfg.pred_len);
             let poses = split_blocks(&mut pred.poses, batch, &blocks);
             let actions = split_blocks(&mut pred.actions, batch, &blocks);
             let items: Vec<_> = blocks.iter().zip(poses).zip(actions).collect();
