@@ -85,10 +85,17 @@ mod tests {
             // Nested on the pool already: runs in place, still the root.
             on_pool(|| assert_eq!(threads(), pool));
         });
-        // A worker of someone else's parallel loop is not a root.
-        (0..4)
-            .into_par_iter()
-            .for_each(|_| assert_eq!(threads(), 1));
+        // A worker of someone else's parallel loop is not a root (a pool of its own: a worker
+        // of the global pool waiting inside another test's forward may steal these tasks).
+        let other = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        other.install(|| {
+            (0..4)
+                .into_par_iter()
+                .for_each(|_| assert_eq!(threads(), 1))
+        });
         // The flag comes back after a panic inside a task.
         on_pool(|| {
             let caught = std::panic::catch_unwind(|| as_task(|| panic!("in a task")));
