@@ -46,11 +46,13 @@ pub(super) unsafe fn attend_candidates(job: Job<'_>, first_cand: usize, out: &mu
         let nq = o.len() / d;
         for g in (0..nq).step_by(LANES) {
             let lanes = LANES.min(nq - g);
-            let rows: Vec<&[f32]> = (0..lanes).map(|l| &q.get(b, g + l)[..d]).collect();
+            // The group's query rows (no allocation per candidate: one array on the stack).
+            let rows: [Option<&[f32]>; LANES] =
+                std::array::from_fn(|l| (l < lanes).then(|| &q.get(b, g + l)[..d]));
             for h in 0..s.heads {
                 let c0 = h * hd;
                 for cb in (0..hd).step_by(LANES) {
-                    let block = std::array::from_fn(|l| match rows.get(l) {
+                    let block = std::array::from_fn(|l| match rows[l] {
                         // SAFETY: c0 + cb + 16 ≤ d, the row's length.
                         Some(r) => unsafe { _mm512_loadu_ps(r[c0 + cb..].as_ptr()) },
                         None => _mm512_setzero_ps(),

@@ -54,24 +54,41 @@ fn check(path: Path, m: usize, n: usize, k: usize, xpad: usize, ypad: usize, bia
             stride: ldx,
         };
         gemm_nt_on(mat, k, &w, n, b, &mut y, ldy, epi, path);
-        for r in 0..m {
-            for c in 0..ldy {
-                let (got, prior) = (y[r * ldy + c], y0[r * ldy + c]);
-                if c >= n {
-                    assert_eq!(
-                        got, prior,
-                        "{path:?} {epi:?} {m}x{n}x{k}: padding ({r}, {c})"
-                    );
-                    continue;
-                }
-                let terms = (0..k).map(|i| x[r * ldx + i] as f64 * w[c * k + i] as f64);
-                let bc = b.map_or(0.0, |b| b[c] as f64);
-                let (want, tol) = expected(terms, bc, prior, epi, k);
-                assert!(
-                    (got as f64 - want).abs() <= tol,
-                    "{path:?} {epi:?} {m}x{n}x{k} ({r}, {c}): {got} vs {want} (tol {tol:e})"
-                );
+        let (x, w) = (&x, &w);
+        check_outputs(
+            &format!("{path:?}"),
+            (m, n, k, ldy),
+            (&y0, &y),
+            epi,
+            |c| b.map_or(0.0, |b| b[c] as f64),
+            |r, c| (0..k).map(move |i| x[r * ldx + i] as f64 * w[c * k + i] as f64),
+        );
+    }
+}
+
+/// Checks every value of an `m × n` product over `k` in `y` (rows `ldy` apart, `y0` before
+/// it): the padding past `n` left alone, each output within [`expected`] of the exact
+/// products `terms(r, c)` plus `bias(c)`.
+fn check_outputs<T: Iterator<Item = f64> + Clone>(
+    what: &str,
+    (m, n, k, ldy): (usize, usize, usize, usize),
+    (y0, y): (&[f32], &[f32]),
+    epi: Epilogue,
+    bias: impl Fn(usize) -> f64,
+    terms: impl Fn(usize, usize) -> T,
+) {
+    for r in 0..m {
+        for c in 0..ldy {
+            let (got, prior) = (y[r * ldy + c], y0[r * ldy + c]);
+            if c >= n {
+                assert_eq!(got, prior, "{what} {epi:?} {m}x{n}x{k}: padding ({r}, {c})");
+                continue;
             }
+            let (want, tol) = expected(terms(r, c), bias(c), prior, epi, k);
+            assert!(
+                (got as f64 - want).abs() <= tol,
+                "{what} {epi:?} {m}x{n}x{k} ({r}, {c}): {got} vs {want} (tol {tol:e})"
+            );
         }
     }
 }
@@ -228,25 +245,21 @@ fn the_bf16_product_is_the_f32_product_of_bf16_rounded_operands() {
                 stride: ldx,
             };
             gemm_nt_bf16(mat, &packed, Some(&b), &mut y, ldy, epi);
-            for r in 0..m {
-                for c in 0..ldy {
-                    let (got, prior) = (y[r * ldy + c], y0[r * ldy + c]);
-                    if c >= n {
-                        assert_eq!(got, prior, "{m}x{n}x{k}: padding ({r}, {c})");
-                        continue;
-                    }
-                    // The exact product of the rounded operands, then f32 accumulation as in
-                    // `check` (each product of two bf16 values is exact in f32).
-                    let terms = (0..k).map(|i| {
+            // The exact product of the rounded operands, then f32 accumulation as in `check`
+            // (each product of two bf16 values is exact in f32).
+            let (x, w) = (&x, &w);
+            check_outputs(
+                "bf16",
+                (m, n, k, ldy),
+                (&y0, &y),
+                epi,
+                |c| b[c] as f64,
+                |r, c| {
+                    (0..k).map(move |i| {
                         bf16_round(x[r * ldx + i]) as f64 * bf16_round(w[c * k + i]) as f64
-                    });
-                    let (want, tol) = expected(terms, b[c] as f64, prior, epi, k);
-                    assert!(
-                        (got as f64 - want).abs() <= tol,
-                        "bf16 {epi:?} {m}x{n}x{k} ({r}, {c}): {got} vs {want} (tol {tol:e})"
-                    );
-                }
-            }
+                    })
+                },
+            );
         }
     }
 }
