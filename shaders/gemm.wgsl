@@ -37,45 +37,38 @@ struct Params {
 const EPILOGUE_GELU: u32 = 1u;
 const EPILOGUE_ACCUMULATE: u32 = 2u;
 
-// erf(a) for |a| < 1: a + a·Q(a²), Q a near-minimax polynomial of erf(s)/s − 1 in s = a².
-const ERF_SMALL = array<f32, 9>(
-    1.0589380963210715e-06, -1.3909339941164944e-05, 0.00011956562229897827,
-    -0.0008542637806385756, 0.005223783664405346, -0.026866132393479347,
-    0.11283791065216064, -0.37612637877464294, 0.12837916612625122,
+// erf(a) for a = |v| < 3.92: a degree-7 polynomial in t = a − ERF_CENTRE[i] on the interval
+// [i/2, (i + 1)/2) that holds a (the last ends at 3.92); ERF_COEF[8k + i] is the coefficient of
+// tᵏ on interval i. The table of `erf` in src/cpu/gelu.rs (the CPU path), so that both paths
+// compute one function: polynomials only, no division, no exponential.
+const ERF_CENTRE = array<f32, 8>(0.25, 0.75, 1.25, 1.75, 2.25, 2.75, 3.25, 3.71);
+const ERF_COEF = array<f32, 64>(
+    0.2763264, 0.71115565, 0.92290014, 0.9866717, 0.9985373, 0.9998994, 0.9999957, 0.9999998,
+    1.0600141, 0.64293104, 0.23652112, 0.052774996, 0.0071423193, 0.0005862773, 2.9189012e-5, 1.1879054e-6,
+    -0.26500285, -0.48220068, -0.2956532, -0.09235813, -0.016072553, -0.0016134542, -9.630745e-5, -5.481247e-8,
+    -0.30917057, 0.02679096, 0.16753562, 0.090157375, 0.0217245, 0.0027603807, 0.00019581261, 1.0504673e-5,
+    0.12693122, 0.15075648, -0.006085709, -0.048043896, -0.019011604, -0.0032197344, -0.0002401497, -0.00021538061,
+    0.08003863, -0.05328867, -0.047179084, 0.0066188257, 0.010660414, 0.0027562797, 0.00031362948, 2.3559165e-5,
+    -0.039310906, -0.027322728, 0.020174518, 0.008485948, -0.00348033, -0.002015056, -0.00069451035, 0.0025322202,
+    -0.015824044, 0.018479401, 0.0036831382, -0.0059361206, -0.00072449347, 0.00063590583, 0.00017359096, 2.0962223e-5,
 );
-// erfc(a) for 1 ≤ a < 3.92: exp(−a²)·R(v), R a near-minimax polynomial of erfc(a)·exp(a²) in
-// v = (1/a − ERF_C)·ERF_H, which maps 1/a ∈ [1/3.92, 1] onto [−1, 1].
-const ERF_LARGE = array<f32, 10>(
-    3.344772039781674e-06, -2.4245794065791415e-06, -2.6373865694040433e-05,
-    0.00011796150647569448, -0.00033194717252627015, 0.0004360991297289729,
-    0.0022734461817890406, -0.02386753261089325, 0.14205391705036163, 0.3069270849227905,
-);
-const ERF_C: f32 = 0.6275510191917419;
-const ERF_H: f32 = 2.684931516647339;
 // Past this, 1 − erf(a) < 3.4e-8: erf rounds to ±1 within the error budget.
 const ERF_ONE: f32 = 3.92;
 
-// erf with an absolute error below 5e-8 over all f32 (checked against f64 in
-// tests/gpu_kernels.rs), written for f32 with fma-based Horner steps.
+// erf with an absolute error below 6e-8 over all f32 (checked against f64 in src/gpu/gemm.rs),
+// Horner steps in fma.
 fn erf(v: f32) -> f32 {
     let a = abs(v);
-    if a < 1.0 {
-        let s = a * a;
-        var q = ERF_SMALL[0];
-        for (var i = 1u; i < 9u; i++) {
-            q = fma(q, s, ERF_SMALL[i]);
-        }
-        return fma(v, q, v);
+    if !(a < ERF_ONE) {
+        return sign(v);
     }
-    if a < ERF_ONE {
-        let t = (1.0 / a - ERF_C) * ERF_H;
-        var r = ERF_LARGE[0];
-        for (var i = 1u; i < 10u; i++) {
-            r = fma(r, t, ERF_LARGE[i]);
-        }
-        return sign(v) * (1.0 - r * exp(-a * a));
+    let i = min(u32(a + a), 7u);
+    let t = a - ERF_CENTRE[i];
+    var p = ERF_COEF[56u + i];
+    for (var k = 6i; k >= 0i; k--) {
+        p = fma(p, t, ERF_COEF[u32(k) * 8u + i]);
     }
-    return sign(v);
+    return sign(v) * abs(p);
 }
 
 // Exact GELU: 0.5·v·(1 + erf(v/√2)), as the CPU path computes it.

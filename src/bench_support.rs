@@ -8,8 +8,8 @@
 //! patch-cutting dispatch against the one-shot cut (`benches/patches.rs`). This module gives
 //! them exactly that, set up once and run repeatedly, without exposing the kernel types.
 
+pub use crate::cpu::gelu::gelu;
 pub use crate::cpu::gemm::{Mat, gemm_nt};
-pub use crate::cpu::ops::gelu;
 
 #[cfg(feature = "gpu")]
 use crate::error::Result;

@@ -3,7 +3,7 @@
 //! family the CPU reports ([`isa`]).
 //!
 //! Only the model ([`CpuModel`], [`Context`], [`Trace`]) is public. The GEMM (`gemm`) and the
-//! row-wise operations (`ops`: norms, exact GELU and erf, attention) are the crate's: the GPU
+//! row-wise operations (`ops`: norms; `gelu`: exact GELU and erf; `attention`) are the crate's: the GPU
 //! kernels are tested against them, and the benches reach the GEMM and GELU through the hidden
 //! `bench_support` module.
 
@@ -13,6 +13,7 @@ pub(crate) mod attention;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 mod forward;
+pub(crate) mod gelu;
 pub(crate) mod gemm;
 pub(crate) mod ops;
 mod packed_weights;

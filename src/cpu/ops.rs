@@ -1,4 +1,4 @@
-//! Row-wise building blocks of SPEC §2 on the CPU: RMSNorm, LayerNorm, exact GELU and erf, the
+//! Row-wise building blocks of SPEC §2 on the CPU: RMSNorm, LayerNorm, the
 //! exponential and the lane-parallel sums the attention (`attention`) shares. Each works on a
 //! batch of rows and spreads large batches over the threads.
 
@@ -9,81 +9,6 @@ use crate::model::weights::Norm;
 
 /// Rows per parallel task for the row-wise operations.
 pub(crate) const ROWS_PER_TASK: usize = 256;
-
-/// Exact GELU: `0.5·x·(1 + erf(x/√2))`, with the crate's `erf` accurate to 6e-8 absolute. Public for
-/// the benches only (through `bench_support`); the crate's API is the model.
-#[inline(always)]
-pub fn gelu(x: f32) -> f32 {
-    0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
-}
-
-/// [`gelu`] of 16 values; it vectorises where the caller is compiled for AVX-512.
-#[inline(always)]
-pub(crate) fn gelu_lanes(v: &mut [f32; 16]) {
-    for x in v.iter_mut() {
-        *x = gelu(*x);
-    }
-}
-
-// erf(a) for |a| < 1: a + a·Q(a²), Q a near-minimax polynomial of erf(s)/s − 1 in s = a².
-// The same coefficients as `erf` in shaders/gemm.wgsl, so both paths compute one function.
-const ERF_SMALL: [f32; 9] = [
-    1.058_938_1e-6,
-    -1.390_934e-5,
-    1.195_656_2e-4,
-    -8.542_638e-4,
-    5.223_783_7e-3,
-    -2.686_613_2e-2,
-    1.128_379_1e-1,
-    -3.761_263_8e-1,
-    1.283_791_7e-1,
-];
-// erfc(a) for 1 ≤ a < 3.92: exp(−a²)·R(v), R a near-minimax polynomial of erfc(a)·exp(a²) in
-// v = (1/a − ERF_C)·ERF_H, which maps 1/a ∈ [1/3.92, 1] onto [−1, 1].
-const ERF_LARGE: [f32; 10] = [
-    3.344_772e-6,
-    -2.424_579_4e-6,
-    -2.637_386_6e-5,
-    1.179_615_1e-4,
-    -3.319_471_7e-4,
-    4.360_991_3e-4,
-    2.273_446_2e-3,
-    -2.386_753_3e-2,
-    1.420_539_2e-1,
-    3.069_270_8e-1,
-];
-const ERF_C: f32 = 0.627_551;
-const ERF_H: f32 = 2.684_931_5;
-// Past this, 1 − erf(a) < 3.4e-8: erf rounds to ±1 within the error budget.
-const ERF_ONE: f32 = 3.92;
-
-/// erf with an absolute error below 6e-8 over all f32 (one f32 ulp of values in `[0.5, 1)`,
-/// so within about an ulp of the rounded true value). Branch-free (both polynomials are
-/// evaluated and one is selected) so loops over it vectorise; NaN propagates.
-#[inline(always)]
-pub(crate) fn erf(v: f32) -> f32 {
-    let a = v.abs();
-    let s = a * a;
-    let mut q = ERF_SMALL[0];
-    for &c in &ERF_SMALL[1..] {
-        q = q.mul_add(s, c);
-    }
-    let small = v.mul_add(q, v);
-    let al = a.clamp(1.0, ERF_ONE);
-    let t = (1.0 / al - ERF_C) * ERF_H;
-    let mut r = ERF_LARGE[0];
-    for &c in &ERF_LARGE[1..] {
-        r = r.mul_add(t, c);
-    }
-    let large = (1.0 - r * exp_neg(al * al)).copysign(v);
-    if a < 1.0 || a.is_nan() {
-        small
-    } else if a < ERF_ONE {
-        large
-    } else {
-        1.0f32.copysign(v)
-    }
-}
 
 /// `exp(−x)` for `x` in `[0, 87.3]`: `2^−k · e^−r` with `r` reduced to `|r| ≤ ln2/2` (Cody-Waite
 /// split of ln 2) and a degree-7 Taylor polynomial (truncation below 6e-9 relative).
@@ -204,19 +129,6 @@ crate::cpu::isa::isa_dispatch!(
     fn layer_row(xr: &[f32], o: &mut [f32], w: &[f32], b: Option<&[f32]>) => layer_row_generic
 );
 
-/// [`gelu`] of the first `n` values of each of `m` rows `ldy` apart.
-#[inline(always)]
-fn gelu_rows_generic(y: &mut [f32], ldy: usize, m: usize, n: usize) {
-    for row in y.chunks_mut(ldy).take(m) {
-        row[..n].iter_mut().for_each(|v| *v = gelu(*v));
-    }
-}
-
-crate::cpu::isa::isa_dispatch!(
-    /// [`gelu_rows_generic`] for the CPU's family: the GELU epilogue of the portable GEMM.
-    pub(crate) fn gelu_rows(y: &mut [f32], ldy: usize, m: usize, n: usize) => gelu_rows_generic
-);
-
 /// `out = LayerNorm(x)` for contiguous rows of width `norm.weight.len()`.
 pub(crate) fn layer_norm(x: &[f32], norm: &Norm, out: &mut [f32]) {
     let d = norm.weight.len();
@@ -281,66 +193,11 @@ pub(crate) mod tests {
                 }
                 assert_eq!(bits(&got), bits(&want), "layer d={d}");
             }
-            let (mut got, mut want) = (x.clone(), x.clone());
-            gelu_rows(&mut got, d, 2, d - d / 3);
-            gelu_rows_generic(&mut want, d, 2, d - d / 3);
-            assert_eq!(bits(&got), bits(&want), "gelu d={d}");
         }
     }
 
     pub(crate) fn bits(v: &[f32]) -> Vec<u32> {
         v.iter().map(|x| x.to_bits()).collect()
-    }
-
-    #[test]
-    fn gelu_matches_the_erf_definition_in_f64() {
-        for i in -400..=400 {
-            let x = i as f32 * 0.025;
-            let want = 0.5 * x as f64 * (1.0 + libm::erf(x as f64 / std::f64::consts::SQRT_2));
-            let got = gelu(x) as f64;
-            assert!(
-                (got - want).abs() <= 2e-7 * want.abs().max(1.0),
-                "x={x}: {got} vs {want}"
-            );
-        }
-    }
-
-    #[test]
-    fn erf_is_within_one_ulp_of_the_f64_erf_everywhere() {
-        let mut worst = (0f64, 0f32);
-        let mut check = |x: f32| {
-            let e = (erf(x) as f64 - libm::erf(x as f64)).abs();
-            if e > worst.0 {
-                worst = (e, x);
-            }
-        };
-        // Every 2^-12 over [-8, 8] (all branches and their seams), then a log sweep.
-        for i in -32768..=32768 {
-            check(i as f32 / 4096.0);
-        }
-        for i in 0..2000 {
-            let x = 1e-30f32 * 1.05f32.powi(i);
-            check(x);
-            check(-x);
-        }
-        for x in [
-            0.0,
-            -0.0,
-            1.0,
-            -1.0,
-            3.92,
-            -3.92,
-            f32::MAX,
-            f32::MIN,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-        ] {
-            check(x);
-        }
-        // 6e-8 = one f32 ulp in [0.5, 1): rounding the result alone costs half of that.
-        println!("worst erf error {:e} at {}", worst.0, worst.1);
-        assert!(worst.0 < 6e-8, "erf error {:e} at {}", worst.0, worst.1);
-        assert!(erf(f32::NAN).is_nan());
     }
 
     #[test]

@@ -11,7 +11,8 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::{Problem, SharedOut, gelu_ps};
+use super::{Problem, SharedOut};
+use crate::cpu::gelu::gelu_512;
 use crate::model::ops::Epilogue;
 
 /// Weight rows swept by every chunk of rows before moving on (the widest tile).
@@ -171,7 +172,7 @@ unsafe fn finish_lanes(p: &Problem<'_>, d: __m512, mask: __mmask16, col0: usize,
         v = _mm512_add_ps(v, unsafe { _mm512_maskz_loadu_ps(mask, dst) });
     }
     if p.epilogue == Epilogue::Gelu {
-        v = gelu_ps(v);
+        v = gelu_512(v);
     }
     // SAFETY: guaranteed by the caller.
     unsafe { _mm512_mask_storeu_ps(dst, mask, v) };

@@ -108,7 +108,7 @@ unsafe fn finish(p: &Problem<'_>, d: f32, col: usize, dst: *mut f32) {
         v += unsafe { *dst };
     }
     if p.epilogue == Epilogue::Gelu {
-        v = crate::cpu::ops::gelu(v);
+        v = crate::cpu::gelu::gelu(v);
     }
     // SAFETY: guaranteed by the caller.
     unsafe { *dst = v };

@@ -2,7 +2,7 @@
 //! with the bias and GELU applied around it.
 
 use super::Problem;
-use crate::cpu::ops::gelu_rows;
+use crate::cpu::gelu::gelu_rows;
 use crate::model::ops::Epilogue;
 
 /// Products below this many multiply-adds run on the calling thread.

@@ -33,21 +33,6 @@ mod prepacked;
 #[cfg(test)]
 mod tests;
 
-/// Exact GELU ([`crate::cpu::ops::gelu`]) of the 16 lanes of `v`, vectorised: the AVX-512
-/// kernels apply it to a tile row before storing it.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[inline]
-fn gelu_ps(v: core::arch::x86_64::__m512) -> core::arch::x86_64::__m512 {
-    use core::arch::x86_64::{_mm512_loadu_ps, _mm512_storeu_ps};
-    let mut lanes = [0f32; 16];
-    // SAFETY: `lanes` holds 16 floats, the width of one unaligned zmm store and load.
-    unsafe { _mm512_storeu_ps(lanes.as_mut_ptr(), v) };
-    crate::cpu::ops::gelu_lanes(&mut lanes);
-    // SAFETY: as above.
-    unsafe { _mm512_loadu_ps(lanes.as_ptr()) }
-}
-
 /// A matrix operand: `rows × cols` values, row `r` starting at `r * stride`. Public (with
 /// [`gemm_nt`]) for the benches only, through `bench_support`.
 #[derive(Debug, Clone, Copy)]

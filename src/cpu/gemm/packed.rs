@@ -10,9 +10,10 @@
 
 use core::arch::x86_64::*;
 
+use super::Problem;
 use super::blocked::{self, Finish, PackedKernel};
-use super::{Problem, gelu_ps};
 pub(super) use crate::cpu::avx512::{lane_mask, transpose16};
+use crate::cpu::gelu::gelu_512;
 
 /// Rows of the register tile.
 pub(super) const MR: usize = 14;
@@ -167,7 +168,7 @@ pub(super) unsafe fn store_tile(
                     v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(masks[h], d.wrapping_add(16 * h)));
                 }
                 if fin.gelu {
-                    v = gelu_ps(v);
+                    v = gelu_512(v);
                 }
                 _mm512_mask_storeu_ps(d.wrapping_add(16 * h), masks[h], v);
             }

@@ -13,6 +13,7 @@ use core::arch::x86_64::*;
 
 use super::Problem;
 use super::blocked::{self, Finish, PackedKernel};
+use crate::cpu::gelu::gelu_256;
 
 /// Rows of the register tile.
 const MR: usize = 6;
@@ -141,12 +142,8 @@ impl PackedKernel for Avx2 {
                         v1 = _mm256_add_ps(v1, _mm256_loadu_ps(d.add(8)));
                     }
                     if fin.gelu {
-                        let mut lanes = [0f32; NR];
-                        _mm256_storeu_ps(lanes.as_mut_ptr(), v0);
-                        _mm256_storeu_ps(lanes.as_mut_ptr().add(8), v1);
-                        crate::cpu::ops::gelu_lanes(&mut lanes);
-                        v0 = _mm256_loadu_ps(lanes.as_ptr());
-                        v1 = _mm256_loadu_ps(lanes.as_ptr().add(8));
+                        v0 = gelu_256(v0);
+                        v1 = gelu_256(v1);
                     }
                     _mm256_storeu_ps(d, v0);
                     _mm256_storeu_ps(d.add(8), v1);
@@ -179,7 +176,7 @@ impl PackedKernel for Avx2 {
                 v.iter_mut().zip(d.iter()).for_each(|(v, y)| *v += y);
             }
             if fin.gelu {
-                v.iter_mut().for_each(|v| *v = crate::cpu::ops::gelu(*v));
+                crate::cpu::gelu::gelu_slice(v);
             }
             d.copy_from_slice(v);
         }
