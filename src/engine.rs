@@ -54,14 +54,28 @@ impl Model {
     /// The GPU model for [`Backend::Gpu`]: on the adapter [`Gpu::new`] picks, software ones
     /// included.
     fn gpu(weights: &Arc<Weights>, max_batch: usize) -> Result<Model> {
-        let gpu = Arc::new(Gpu::new()?);
+        Model::on(weights, Arc::new(Gpu::new()?), max_batch)
+    }
+
+    /// The GPU model on an opened device.
+    fn on(weights: &Arc<Weights>, gpu: Arc<Gpu>, max_batch: usize) -> Result<Model> {
         let model = GpuModel::new(weights.clone(), gpu, max_batch)?;
         Ok(Model::Gpu(Box::new(model)))
     }
 
     /// The GPU model for [`Backend::Auto`]: on a hardware adapter only, or why not.
     fn hardware_gpu(weights: &Arc<Weights>, max_batch: usize) -> Result<Model, String> {
-        let gpu = Gpu::new().map_err(|e| e.to_string())?;
+        Model::if_hardware(weights, Gpu::new(), max_batch)
+    }
+
+    /// The GPU model on `gpu` (the outcome of opening a device) if it is a hardware adapter,
+    /// or why not.
+    fn if_hardware(
+        weights: &Arc<Weights>,
+        gpu: Result<Gpu>,
+        max_batch: usize,
+    ) -> Result<Model, String> {
+        let gpu = gpu.map_err(|e| e.to_string())?;
         if gpu.is_cpu() {
             return Err(format!(
                 "the only GPU adapter is {}, a software one; the CPU path is faster \
@@ -69,8 +83,7 @@ impl Model {
                 gpu.describe()
             ));
         }
-        let model = GpuModel::new(weights.clone(), Arc::new(gpu), max_batch);
-        Ok(Model::Gpu(Box::new(model.map_err(|e| e.to_string())?)))
+        Model::on(weights, Arc::new(gpu), max_batch).map_err(|e| e.to_string())
     }
 }
 
@@ -123,22 +136,58 @@ impl Engine {
         backend: Backend,
         max_batch: usize,
     ) -> Result<Engine> {
-        let (model, note) = match backend {
-            Backend::Cpu => (Model::Cpu(CpuModel::new(weights.clone())), None),
-            Backend::Gpu => (Model::gpu(&weights, max_batch)?, None),
-            Backend::Auto => match Model::hardware_gpu(&weights, max_batch) {
-                Ok(m) => (m, None),
-                Err(why) => (
-                    Model::Cpu(CpuModel::new(weights.clone())),
-                    Some(format!("auto backend uses the CPU: {why}")),
-                ),
-            },
-        };
-        Ok(Engine {
+        match backend {
+            Backend::Cpu => Ok(Engine::cpu(weights, None)),
+            Backend::Gpu => Ok(Engine {
+                model: Model::gpu(&weights, max_batch)?,
+                weights,
+                note: None,
+            }),
+            Backend::Auto => Ok(Engine::auto(
+                Model::hardware_gpu(&weights, max_batch),
+                weights,
+            )),
+        }
+    }
+
+    /// An engine on the CPU, with a note.
+    fn cpu(weights: Arc<Weights>, note: Option<String>) -> Engine {
+        Engine {
+            model: Model::Cpu(CpuModel::new(weights.clone())),
             weights,
-            model,
             note,
+        }
+    }
+
+    /// The engine [`Backend::Auto`] makes of the GPU model it was offered, or of why none.
+    fn auto(gpu: Result<Model, String>, weights: Arc<Weights>) -> Engine {
+        match gpu {
+            Ok(model) => Engine {
+                weights,
+                model,
+                note: None,
+            },
+            Err(why) => Engine::cpu(weights, Some(format!("auto backend uses the CPU: {why}"))),
+        }
+    }
+
+    /// An engine on a device opened by the caller (its adapter, style and class as
+    /// [`crate::gpu::GpuOptions`] set them), `max_batch` candidates per submission.
+    #[cfg(feature = "gpu")]
+    pub fn on_gpu(weights: Arc<Weights>, gpu: Arc<Gpu>, max_batch: usize) -> Result<Engine> {
+        Ok(Engine {
+            model: Model::on(&weights, gpu, max_batch)?,
+            weights,
+            note: None,
         })
+    }
+
+    /// What [`Backend::Auto`] makes of `gpu`, the outcome of opening a device: the GPU where
+    /// it is a hardware adapter (and the model fits it), else the CPU with a note saying why.
+    /// [`Engine::new`] with `Auto` is this over [`Gpu::new`].
+    #[cfg(feature = "gpu")]
+    pub fn auto_with(weights: Arc<Weights>, gpu: Result<Gpu>, max_batch: usize) -> Engine {
+        Engine::auto(Model::if_hardware(&weights, gpu, max_batch), weights)
     }
 
     /// An engine whose products run in `precision`. bf16 is a CPU precision: it needs the CPU
@@ -198,7 +247,16 @@ impl Engine {
         }
     }
 
-    /// The device the forward runs on, in words.
+    /// The GPU kernels' style, on the GPU backend.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_style(&self) -> Option<crate::gpu::Style> {
+        match &self.model {
+            Model::Gpu(m) => Some(m.gpu().style()),
+            Model::Cpu(_) => None,
+        }
+    }
+
+    /// The device the forward runs on, in words (on the GPU with the kernels' style).
     pub fn adapter(&self) -> String {
         match &self.model {
             Model::Cpu(_) => format!("CPU, {} threads", rayon::current_num_threads()),

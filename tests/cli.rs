@@ -61,10 +61,15 @@ fn infer_on_the_gpu_reproduces_the_goldens() {
     let dir = TempDir::new("cli-infer-gpu");
     let inputs = golden_inputs(&dir);
     let golden = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
-    for task in ["fkd", "ikd", "bc", "all"] {
-        let out = dir.join(format!("gpu-pred-{task}.safetensors"));
+    // Both kernel styles, forced as a user forces them: the shared one is a discrete GPU's.
+    let runs = ["shared", "direct"]
+        .into_iter()
+        .flat_map(|style| ["fkd", "ikd", "bc", "all"].map(|task| (style, task)));
+    for (style, task) in runs {
+        let out = dir.join(format!("gpu-pred-{style}-{task}.safetensors"));
         let stdout = run_ok(
             bin()
+                .env(vertiformer::gpu::STYLE_ENV, style)
                 .args(["infer", "--backend", "gpu", "--task", task])
                 .arg("--weights")
                 .arg(fixture("official_small_weights_tied.safetensors"))
@@ -74,13 +79,14 @@ fn infer_on_the_gpu_reproduces_the_goldens() {
                 .arg(&out),
         );
         assert!(stdout.contains(" on gpu ("), "{stdout}");
+        assert!(stdout.contains(&format!("{style} kernels")), "{stdout}");
         let pred = TensorFile::read(&out).unwrap();
         for name in ["pred_poses", "pred_actions"] {
             let got = pred.f32(name).unwrap();
             let (_, want) = golden.f64(&format!("{task}.{name}")).unwrap();
             // Same bound and reasoning as tests/parity_reference.rs: f32 against float64.
             assert_close(
-                &format!("cli gpu {task} {name}"),
+                &format!("cli gpu {style} {task} {name}"),
                 &got.data,
                 &want,
                 1e-5,
@@ -88,6 +94,43 @@ fn infer_on_the_gpu_reproduces_the_goldens() {
             );
         }
     }
+}
+
+#[test]
+#[cfg(feature = "gpu")]
+fn the_gpu_style_is_reported_and_a_bad_one_refused() {
+    if common::gpu_or_skip("the_gpu_style_is_reported_and_a_bad_one_refused").is_none() {
+        return;
+    }
+    let bench = |style: &str| {
+        bin()
+            .env(vertiformer::gpu::STYLE_ENV, style)
+            .args([
+                "bench",
+                "--backend",
+                "gpu",
+                "--batch",
+                "2",
+                "--iters",
+                "1",
+                "--json",
+            ])
+            .output()
+            .unwrap()
+    };
+    let out = bench("shared");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(json["gpu_style"], "shared", "{json}");
+    assert!(stderr.contains("shared kernels"), "{stderr}");
+    let out = bench("tiled");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains(vertiformer::gpu::STYLE_ENV) && stderr.contains("tiled"),
+        "{stderr}"
+    );
 }
 
 #[test]

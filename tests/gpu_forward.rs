@@ -1,7 +1,9 @@
 //! The whole GPU forward against the CPU path (the oracle) and the reference goldens on the
 //! small fixture checkpoint, all four tasks: batch 4 (the goldens' inputs), 1, 7 and 1000 (seeded
 //! random inputs), the shared-context decode (a batch-1 context served to every candidate), and
-//! batches split into slices of the model's maximum batch.
+//! batches split into slices of the model's maximum batch; at paper size in both kernel styles
+//! (the shared style is what a discrete GPU runs, forced here on the CI's software adapter); and
+//! the automatic backend's choice for each adapter class.
 //!
 //! Tolerance: relative L2 ≤ 1e-5 as for the CPU path against the goldens (tests/parity_reference.rs):
 //! both sides are f32 evaluations of the same operations that differ only in summation order
@@ -16,9 +18,9 @@ use std::sync::Arc;
 
 use common::{assert_close, fixture, small_weights, wide};
 use vertiformer::cpu::CpuModel;
-use vertiformer::gpu::{Gpu, GpuModel, test_support};
+use vertiformer::gpu::{AdapterClass, Gpu, GpuModel, GpuOptions, Style, test_support};
 use vertiformer::model::{History, InputSet, Prediction, Preset, TensorFile, random};
-use vertiformer::{Named, Task};
+use vertiformer::{Backend, Engine, Named, Task};
 
 const REL: f64 = 1e-5;
 
@@ -230,6 +232,25 @@ fn gpu_forward_matches_cpu_at_paper_size() {
     let Some(gpu) = gpu_or_skip("gpu_forward_matches_cpu_at_paper_size") else {
         return;
     };
+    paper_size_parity(gpu);
+}
+
+#[test]
+fn gpu_forward_matches_cpu_at_paper_size_in_both_styles() {
+    // Whatever style the adapter's class gets by default, the other one runs here too: on
+    // lavapipe this is the shared style of a discrete GPU, end to end.
+    for style in [Style::Shared, Style::Direct] {
+        let name = format!("gpu_forward_matches_cpu_at_paper_size_in_both_styles ({style})");
+        let Some(gpu) = common::gpu_with_or_skip(&name, &common::in_style(style)) else {
+            return;
+        };
+        assert_eq!(gpu.style(), style);
+        paper_size_parity(Arc::new(gpu));
+    }
+}
+
+/// The paper-size forward, decode and context on `gpu` against the CPU path, every task.
+fn paper_size_parity(gpu: Arc<Gpu>) {
     // A checkpoint as `vertiformer init --preset paper --seed 21` writes it.
     let w = Arc::new(random::weights(&Preset::Paper.config(), 21).unwrap());
     let cpu = CpuModel::new(w.clone());
@@ -259,4 +280,72 @@ fn gpu_forward_matches_cpu_at_paper_size() {
             &cpu.decode(&cpu_ctx, &f, 2).unwrap(),
         );
     }
+}
+
+#[test]
+fn the_automatic_backend_takes_a_hardware_adapter_and_leaves_a_software_one() {
+    let Some(real) = common::gpu_or_skip("the_automatic_backend_takes_a_hardware_adapter") else {
+        return;
+    };
+    let w = small_weights();
+    let cpu = CpuModel::new(w.clone());
+    let inputs = random::inputs(&w.config, 3, 5);
+    let (h, f) = (inputs.history(), inputs.futures(Task::Fkd).unwrap());
+    let want = cpu.forward(&h, &f).unwrap();
+    // Taken for a discrete GPU, the CI's adapter gets what one gets: the GPU backend, the
+    // shared style, no note; and the forward it runs matches the CPU's.
+    let opts = GpuOptions {
+        class: Some(AdapterClass::DiscreteGpu),
+        ..GpuOptions::from_env().unwrap()
+    };
+    let engine = Engine::auto_with(w.clone(), Gpu::open(&opts), 8);
+    assert_eq!(engine.backend(), Backend::Gpu, "{:?}", engine.note());
+    assert_eq!(engine.gpu_style(), Some(Style::Shared));
+    assert!(engine.note().is_none());
+    assert!(
+        engine.adapter().contains("taken for DiscreteGpu"),
+        "{}",
+        engine.adapter()
+    );
+    same(
+        "auto on a discrete GPU",
+        &engine.forward(&h, &f).unwrap(),
+        &want,
+    );
+    // An integrated GPU too.
+    let opts = GpuOptions {
+        class: Some(AdapterClass::IntegratedGpu),
+        ..GpuOptions::from_env().unwrap()
+    };
+    let engine = Engine::auto_with(w.clone(), Gpu::open(&opts), 8);
+    assert_eq!(engine.backend(), Backend::Gpu);
+    // A software adapter leaves the forward to the CPU, saying why.
+    let opts = GpuOptions {
+        class: Some(AdapterClass::Cpu),
+        ..GpuOptions::from_env().unwrap()
+    };
+    let engine = Engine::auto_with(w.clone(), Gpu::open(&opts), 8);
+    assert_eq!(engine.backend(), Backend::Cpu);
+    let note = engine.note().unwrap();
+    assert!(
+        note.contains("software") && note.contains("--backend gpu"),
+        "{note}"
+    );
+    assert_eq!(engine.gpu_style(), None);
+    // As does a device that fails to open, with the reason.
+    let none = GpuOptions {
+        adapter: Some("no-such-adapter-anywhere".into()),
+        ..GpuOptions::default()
+    };
+    let engine = Engine::auto_with(w.clone(), Gpu::open(&none), 8);
+    assert_eq!(engine.backend(), Backend::Cpu);
+    assert!(engine.note().unwrap().contains("no-such-adapter-anywhere"));
+    // And the class it really reports decides `Backend::Auto` itself.
+    let auto = Engine::with_max_batch(w, Backend::Auto, 8).unwrap();
+    let want_backend = if real.is_cpu() {
+        Backend::Cpu
+    } else {
+        Backend::Gpu
+    };
+    assert_eq!(auto.backend(), want_backend);
 }

@@ -22,6 +22,8 @@ mod common;
 
 use std::sync::Arc;
 
+use vertiformer::gpu::{GpuOptions, Style};
+use vertiformer::planner::TimingSource;
 use vertiformer::planner::resident::GpuPlanner;
 use vertiformer::planner::{
     Cost, CostContext, CostWeights, EngineRollout, MppiParams, Plan, Planner, Problem, RobotState,
@@ -57,12 +59,31 @@ fn rollout(backend: Backend) -> Result<EngineRollout> {
     EngineRollout::new(engine(backend)?, PatchSpec::new(16), DeltaFrame::Body)
 }
 
+/// The GPU rollout on a device opened for a test (`None` where there is none, as
+/// `gpu_or_skip`).
+fn rollout_on(test: &str, opts: &GpuOptions) -> Option<Result<EngineRollout>> {
+    let gpu = common::gpu_with_or_skip(test, opts)?;
+    Some(
+        common::small_engine_on(gpu)
+            .and_then(|e| EngineRollout::new(e, PatchSpec::new(16), DeltaFrame::Body)),
+    )
+}
+
 fn start(map: &ElevationMap, model: &EngineRollout) -> Result<RobotState> {
     model.state_at_rest(map, Pose::planar(0.5, 1.0, 0.05, 0.2))
 }
 
 /// The CPU and the resident planner over the same map, goal, parameters and cost.
 fn planners(params: MppiParams, cost: Cost) -> Result<(Planner<EngineRollout>, GpuPlanner)> {
+    planners_on(params, cost, rollout(Backend::Gpu)?)
+}
+
+/// [`planners`] with the resident one over `gpu_rollout`.
+fn planners_on(
+    params: MppiParams,
+    cost: Cost,
+    gpu_rollout: EngineRollout,
+) -> Result<(Planner<EngineRollout>, GpuPlanner)> {
     let map = rough_map();
     let cpu = Planner::new(
         rollout(Backend::Cpu)?,
@@ -74,7 +95,7 @@ fn planners(params: MppiParams, cost: Cost) -> Result<(Planner<EngineRollout>, G
         },
     )?;
     let gpu = GpuPlanner::new(
-        rollout(Backend::Gpu)?,
+        gpu_rollout,
         Problem {
             map,
             goal: GOAL,
@@ -146,11 +167,30 @@ fn resident_cycle_matches_the_cpu_planner() -> Result<()> {
     let Some(_gpu) = common::gpu_or_skip("resident_cycle_matches_the_cpu_planner") else {
         return Ok(());
     };
+    resident_cycle_parity(rollout(Backend::Gpu)?)
+}
+
+#[test]
+fn resident_cycle_matches_the_cpu_planner_in_both_styles() -> Result<()> {
+    // The shared style is a discrete GPU's: forced here on the CI's software adapter.
+    for style in [Style::Shared, Style::Direct] {
+        let test = format!("resident_cycle_matches_the_cpu_planner_in_both_styles ({style})");
+        let Some(rollout) = rollout_on(&test, &common::in_style(style)) else {
+            return Ok(());
+        };
+        resident_cycle_parity(rollout?)?;
+    }
+    Ok(())
+}
+
+/// One resident cycle at K = 100 over `gpu_rollout` against the CPU planner: costs, first
+/// control, kept trajectories.
+fn resident_cycle_parity(gpu_rollout: EngineRollout) -> Result<()> {
     let p = MppiParams {
         keep_trajectories: true,
         ..params(100)
     };
-    let (mut cpu, mut gpu) = planners(p, twin_cost())?;
+    let (mut cpu, mut gpu) = planners_on(p, twin_cost(), gpu_rollout)?;
     let state = start(cpu.map(), gpu.model())?;
     let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
     assert_agree("K = 100", &g, &c);
@@ -370,10 +410,39 @@ fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
     else {
         return Ok(());
     };
+    let want = if gpu.has_timestamps() {
+        TimingSource::DeviceTimestamps
+    } else {
+        TimingSource::DeviceSubmissions
+    };
+    profiled_cycle(|| rollout(Backend::Gpu), want)
+}
+
+#[test]
+fn profiling_without_timestamps_submits_the_parts_apart() -> Result<()> {
+    // The branch an adapter without timestamp queries takes, run on one that has them.
+    let opts = GpuOptions {
+        without_timestamps: true,
+        ..GpuOptions::from_env()?
+    };
+    let test = "profiling_without_timestamps_submits_the_parts_apart";
+    if common::gpu_with_or_skip(test, &opts).is_none() {
+        return Ok(());
+    }
+    let make = || rollout_on(test, &opts).expect("a device opened once already");
+    profiled_cycle(make, TimingSource::DeviceSubmissions)
+}
+
+/// Two resident planners over rollouts from `make`, one profiled: the same plan, every part
+/// timed, the profiled timing from `want`.
+fn profiled_cycle(
+    mut make: impl FnMut() -> Result<EngineRollout>,
+    want: TimingSource,
+) -> Result<()> {
     let map = rough_map();
-    let make = || {
+    let mut planner = || {
         GpuPlanner::new(
-            rollout(Backend::Gpu)?,
+            make()?,
             Problem {
                 map: map.clone(),
                 goal: GOAL,
@@ -382,7 +451,7 @@ fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
             },
         )
     };
-    let (mut one, mut split) = (make()?, make()?);
+    let (mut one, mut split) = (planner()?, planner()?);
     split.set_profiling(true);
     let state = start(&map, one.model())?;
     let (a, b) = (one.plan(&state)?, split.plan(&state)?);
@@ -395,17 +464,11 @@ fn profiling_splits_the_cycle_and_gives_the_same_plan() -> Result<()> {
     assert!(r.encode_ms > 0.0 && r.decode_ms > 0.0 && r.patches_ms > 0.0);
     assert!(b.timing.cost_ms > 0.0 && b.timing.update_ms > 0.0);
     assert!(a.timing.total_ms > 0.0);
-    // Where the adapter writes timestamps, the profiled cycle is the one submission that runs.
-    use vertiformer::planner::TimingSource;
+    // Unprofiled, the cycle is the one submission that runs.
     assert_eq!(a.timing.source, TimingSource::Device);
-    let want = if gpu.has_timestamps() {
-        TimingSource::DeviceTimestamps
-    } else {
-        TimingSource::DeviceSubmissions
-    };
     println!(
         "profiled on {}: {:?}, encode {:.3} ms, decode {:.3} ms, patches {:.3} ms, other {:.3} ms",
-        gpu.describe(),
+        one.model().engine().adapter(),
         b.timing.source,
         r.encode_ms,
         r.decode_ms,

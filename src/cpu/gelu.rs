@@ -111,7 +111,7 @@ pub(crate) fn erf(v: f32) -> f32 {
     if v.is_nan() { v } else { r.copysign(v) }
 }
 
-/// Exact GELU: `0.5·x·(1 + erf(x/√2))`, with [`erf`] accurate to 6e-8 absolute. Public for the
+/// Exact GELU: `0.5·x·(1 + erf(x/√2))`, with the crate's erf accurate to 6e-8 absolute. Public for the
 /// benches only (through `bench_support`); the crate's API is the model.
 #[inline(always)]
 pub fn gelu(x: f32) -> f32 {

@@ -1,7 +1,8 @@
 //! The wgpu device the GPU path runs on: instance, adapter selection (a GPU before a CPU
-//! adapter, or the one named by `VERTIFORMER_ADAPTER`), device creation with the adapter's best
-//! limits, the check of those limits against what a model needs, buffer helpers (upload,
-//! zeroed allocation, readback) and the device's error handling.
+//! adapter, or the one named by `VERTIFORMER_ADAPTER`), the kernels' style for its class
+//! (forced by `VERTIFORMER_GPU_STYLE`), device creation with the adapter's best limits, the
+//! check of those limits against what a model needs, buffer helpers (upload, zeroed
+//! allocation, readback) and the device's error handling.
 //!
 //! wgpu reports a failed call (a shader that does not validate, a buffer over the device's
 //! limits, an out-of-memory device) not by a return value but to an error scope, or else to an
@@ -15,10 +16,51 @@
 use std::sync::{Arc, Mutex, PoisonError, mpsc};
 
 use crate::error::{Error, Result};
+pub use crate::gpu::kernel::Style;
 
 /// Environment variable naming the adapter to use: a case-insensitive substring of its name
 /// (for example `llvmpipe` or `nvidia`).
 pub const ADAPTER_ENV: &str = "VERTIFORMER_ADAPTER";
+
+/// Environment variable that forces the kernels' style on any adapter: `shared` (what a GPU
+/// runs) or `direct` (what a CPU adapter runs).
+pub const STYLE_ENV: &str = "VERTIFORMER_GPU_STYLE";
+
+/// How to open the device: which adapter, and what to take it for.
+#[derive(Debug, Clone, Default)]
+pub struct GpuOptions {
+    /// A case-insensitive substring of the adapter's name; `None`: the most capable adapter.
+    pub adapter: Option<String>,
+    /// The kernels' style; `None`: the one that suits the adapter's class
+    /// ([`Style::for_class`]).
+    pub style: Option<Style>,
+    /// The class the adapter is taken for instead of the one it reports: runs what a hardware
+    /// GPU gets (the automatic backend's choice, its style) on a software adapter, for tests.
+    pub class: Option<wgpu::DeviceType>,
+    /// Leave timestamp queries off where the adapter has them: profiled runs then take the
+    /// path of an adapter without them.
+    pub without_timestamps: bool,
+}
+
+impl GpuOptions {
+    /// The options the environment sets: the adapter ([`ADAPTER_ENV`]) and the style
+    /// ([`STYLE_ENV`]; a value other than `shared` or `direct` is an error naming the variable).
+    pub fn from_env() -> Result<GpuOptions> {
+        let var = |name: &str| std::env::var(name).ok().filter(|s| !s.is_empty());
+        let style = match var(STYLE_ENV) {
+            Some(v) => Some(
+                v.parse::<Style>()
+                    .map_err(|e| Error::input(STYLE_ENV, e.to_string()))?,
+            ),
+            None => None,
+        };
+        Ok(GpuOptions {
+            adapter: var(ADAPTER_ENV),
+            style,
+            ..GpuOptions::default()
+        })
+    }
+}
 
 /// Shorthand for a GPU-backend error.
 pub(crate) fn backend_error(reason: impl Into<String>) -> Error {
@@ -121,18 +163,20 @@ pub struct Gpu {
     dummy: wgpu::Buffer,
     health: Arc<Health>,
     timestamps: bool,
+    class: wgpu::DeviceType,
+    style: Style,
 }
 
 impl Gpu {
-    /// Opens the adapter named by [`ADAPTER_ENV`] if set, else the most capable one.
+    /// Opens the device as the environment says ([`GpuOptions::from_env`]).
     pub fn new() -> Result<Gpu> {
-        let wanted = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());
-        Gpu::with_adapter(wanted.as_deref())
+        Gpu::open(&GpuOptions::from_env()?)
     }
 
-    /// Opens the adapter whose name contains `name` (case-insensitive), or with `None` the most
-    /// capable one: a discrete or integrated GPU before a CPU adapter.
-    pub fn with_adapter(name: Option<&str>) -> Result<Gpu> {
+    /// Opens the adapter whose name contains `opts.adapter` (case-insensitive), or without one
+    /// the most capable: a discrete or integrated GPU before a CPU adapter.
+    pub fn open(opts: &GpuOptions) -> Result<Gpu> {
+        let name = opts.adapter.as_deref();
         let instance =
             wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
@@ -177,7 +221,10 @@ impl Gpu {
         let info = chosen.get_info();
         let limits = chosen.limits();
         // Timestamp queries split a profiled cycle inside its one submission; optional.
-        let features = chosen.features() & wgpu::Features::TIMESTAMP_QUERY;
+        let mut features = chosen.features() & wgpu::Features::TIMESTAMP_QUERY;
+        if opts.without_timestamps {
+            features = wgpu::Features::empty();
+        }
         let (device, queue) = pollster::block_on(chosen.request_device(&wgpu::DeviceDescriptor {
             label: Some("vertiformer"),
             required_features: features,
@@ -207,23 +254,38 @@ impl Gpu {
         let gpu = Gpu {
             device,
             queue,
-            info,
             limits,
             dummy,
             health,
             timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
+            class: opts.class.unwrap_or(info.device_type),
+            style: opts
+                .style
+                .unwrap_or_else(|| Style::for_class(opts.class.unwrap_or(info.device_type))),
+            info,
         };
         gpu.alive()?;
         Ok(gpu)
     }
 
-    /// The adapter in words: name, graphics API and class, e.g.
-    /// `llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan, Cpu)`.
+    /// The adapter in words: name, graphics API, class (and the class it is taken for, where
+    /// [`GpuOptions::class`] set one) and the kernels' style, e.g.
+    /// `llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan, Cpu), direct kernels`.
     pub fn describe(&self) -> String {
+        let taken = if self.class == self.info.device_type {
+            String::new()
+        } else {
+            format!(" taken for {:?}", self.class)
+        };
         format!(
-            "{} ({:?}, {:?})",
-            self.info.name, self.info.backend, self.info.device_type
+            "{} ({:?}, {:?}{taken}), {} kernels",
+            self.info.name, self.info.backend, self.info.device_type, self.style
         )
+    }
+
+    /// The style the kernels run in: [`GpuOptions::style`], else the class's.
+    pub fn style(&self) -> Style {
+        self.style
     }
 
     /// The adapter's information.
@@ -241,9 +303,9 @@ impl Gpu {
         &self.dummy
     }
 
-    /// Whether the adapter is a CPU implementation (lavapipe, WARP, ...).
+    /// Whether the adapter is (taken for) a CPU implementation (lavapipe, WARP, ...).
     pub fn is_cpu(&self) -> bool {
-        self.info.device_type == wgpu::DeviceType::Cpu
+        self.class == wgpu::DeviceType::Cpu
     }
 
     /// Checks the device's limits against what a workload needs.
@@ -500,7 +562,11 @@ mod tests {
         if crate::gpu::testing::gpu_or_skip(name).is_none() {
             return;
         }
-        let err = Gpu::with_adapter(Some("no-such-adapter-anywhere")).unwrap_err();
+        let opts = GpuOptions {
+            adapter: Some("no-such-adapter-anywhere".into()),
+            ..GpuOptions::default()
+        };
+        let err = Gpu::open(&opts).unwrap_err();
         let msg = err.to_string();
         assert!(
             msg.contains("no-such-adapter-anywhere") && msg.contains("found"),

@@ -121,9 +121,9 @@ pub struct Gemm {
 }
 
 impl Gemm {
-    /// The style that suits the adapter ([`Style::for_gpu`]).
+    /// In the device's style ([`Gpu::style`]).
     pub fn new(gpu: &Gpu) -> Result<Gemm> {
-        Gemm::with_variant(gpu, Style::for_gpu(gpu))
+        Gemm::with_variant(gpu, gpu.style())
     }
 
     /// A chosen variant.

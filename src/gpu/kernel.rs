@@ -20,15 +20,28 @@ pub enum Style {
 }
 
 impl Style {
-    /// The style that suits an adapter class.
-    pub fn for_gpu(gpu: &Gpu) -> Style {
-        if gpu.is_cpu() {
+    /// The style that suits an adapter class: direct on a CPU adapter, shared on the rest.
+    pub fn for_class(class: wgpu::DeviceType) -> Style {
+        if class == wgpu::DeviceType::Cpu {
             Style::Direct
         } else {
             Style::Shared
         }
     }
 }
+
+impl crate::named::Named for Style {
+    const WHAT: &'static str = "GPU kernel styles";
+    const ALL: &'static [Style] = &[Style::Shared, Style::Direct];
+    fn name(self) -> &'static str {
+        match self {
+            Style::Shared => "shared",
+            Style::Direct => "direct",
+        }
+    }
+}
+
+crate::named!(Style);
 
 /// How a kernel accesses one of its storage buffers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

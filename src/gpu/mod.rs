@@ -34,8 +34,11 @@ pub mod test_support;
 pub(crate) mod testing;
 mod weights;
 
-pub use context::{ADAPTER_ENV, Gpu, Needs};
+pub use context::{ADAPTER_ENV, Gpu, GpuOptions, Needs, STYLE_ENV, Style};
 pub use forward::{GpuContext, GpuModel};
+/// An adapter's class as wgpu reports it (discrete, integrated, virtual, CPU, other), for
+/// [`GpuOptions::class`].
+pub use wgpu::DeviceType as AdapterClass;
 
 /// A shader file and the entry points the kernels use.
 #[derive(Debug, Clone, Copy)]

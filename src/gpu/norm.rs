@@ -86,9 +86,9 @@ pub struct Norm {
 }
 
 impl Norm {
-    /// The style that suits the adapter ([`Style::for_gpu`]).
+    /// In the device's style ([`Gpu::style`]).
     pub fn new(gpu: &Gpu) -> Result<Norm> {
-        Norm::with_variant(gpu, Style::for_gpu(gpu))
+        Norm::with_variant(gpu, gpu.style())
     }
 
     /// A chosen variant.
@@ -212,7 +212,16 @@ mod tests {
             return;
         };
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let shapes = [(1, 1), (7, 33), (9001, 64), (30, 512), (5, 130)];
+        // 70 000 rows: more workgroups than one grid dimension holds (65 535) in the shared
+        // style, so its grid folds onto two dimensions.
+        let shapes = [
+            (1, 1),
+            (7, 33),
+            (9001, 64),
+            (30, 512),
+            (5, 130),
+            (70_000, 5),
+        ];
         let variants = [Style::Shared, Style::Direct];
         let cases = variants.into_iter().flat_map(|v| shapes.map(|s| (v, s)));
         for (variant, (rows, width)) in cases {

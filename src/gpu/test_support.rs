@@ -4,14 +4,21 @@
 //! the API; the crate's unit tests reach it through `gpu::testing`.
 
 use crate::error::Result;
-use crate::gpu::context::Gpu;
+use crate::gpu::context::{Gpu, GpuOptions};
 use crate::gpu::forward::{GpuContext, GpuModel};
 
 /// The GPU for a test named `name`, or `None` when this machine has no adapter: the test then
 /// prints that it skipped and why, and passes. With `CI=true` a missing adapter panics
 /// instead, so a CI that installs a driver (lavapipe) really runs its GPU tests.
 pub fn gpu_or_skip(name: &str) -> Option<Gpu> {
-    match Gpu::new() {
+    let opts = GpuOptions::from_env().expect("the GPU variables of the environment");
+    gpu_with_or_skip(name, &opts)
+}
+
+/// [`gpu_or_skip`] with the device opened as `opts` say (a forced style or class, timestamps
+/// left off).
+pub fn gpu_with_or_skip(name: &str, opts: &GpuOptions) -> Option<Gpu> {
+    match Gpu::open(opts) {
         Ok(gpu) => {
             println!("{name}: running on {}", gpu.describe());
             Some(gpu)

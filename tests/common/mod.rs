@@ -166,7 +166,29 @@ pub fn header_join(header: &serde_json::Map<String, serde_json::Value>, data: &[
 
 #[cfg(feature = "gpu")]
 #[allow(unused_imports)] // as `dead_code` above: not every test binary uses every helper
-pub use vertiformer::gpu::test_support::gpu_or_skip;
+pub use vertiformer::gpu::test_support::{gpu_or_skip, gpu_with_or_skip};
+
+/// The GPU options of the environment (the adapter) with the kernels' style forced to
+/// `style`.
+#[cfg(feature = "gpu")]
+pub fn in_style(style: vertiformer::gpu::Style) -> vertiformer::gpu::GpuOptions {
+    vertiformer::gpu::GpuOptions {
+        style: Some(style),
+        ..vertiformer::gpu::GpuOptions::from_env().unwrap()
+    }
+}
+
+/// The small fixture checkpoint on an opened device, shared as planners take it.
+#[cfg(feature = "gpu")]
+pub fn small_engine_on(
+    gpu: vertiformer::gpu::Gpu,
+) -> vertiformer::Result<std::sync::Arc<vertiformer::Engine>> {
+    Ok(std::sync::Arc::new(vertiformer::Engine::on_gpu(
+        small_weights(),
+        std::sync::Arc::new(gpu),
+        vertiformer::engine::DEFAULT_MAX_BATCH,
+    )?))
+}
 
 /// The small fixture checkpoint (the reference architecture, re-initialised parameters) on
 /// `backend`, shared as planners take it.

@@ -103,6 +103,7 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         let obj = serde_json::json!({
             "backend": engine.backend().name(),
             "kernel": kernel,
+            "gpu_style": commands::gpu_style(&engine).map(|(s, _)| s),
             "precision": engine.precision().name(),
             "adapter": engine.adapter(),
             "batch": a.batch,

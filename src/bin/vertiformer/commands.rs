@@ -45,7 +45,27 @@ pub fn engine(
     if let Some(note) = engine.note() {
         eprintln!("note: {note}");
     }
+    if let Some((_, env)) = gpu_style(&engine) {
+        eprintln!(
+            "note: GPU on {} ({env} forces the kernel style)",
+            engine.adapter()
+        );
+    }
     Ok(engine)
+}
+
+/// The GPU kernels' style (`shared`, `direct`) on the GPU backend, with the environment
+/// variable that forces it.
+pub fn gpu_style(engine: &Engine) -> Option<(&'static str, &'static str)> {
+    #[cfg(feature = "gpu")]
+    return engine
+        .gpu_style()
+        .map(|s| (s.name(), vertiformer::gpu::STYLE_ENV));
+    #[cfg(not(feature = "gpu"))]
+    {
+        let _ = engine;
+        None
+    }
 }
 
 /// `vertiformer infer`.
@@ -110,6 +130,9 @@ pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backen
     if let Some(b) = backend {
         let engine = Engine::new(w.clone(), b)?;
         println!("backend: {} on {}", engine.backend(), engine.adapter());
+        if let Some((style, env)) = gpu_style(&engine) {
+            println!("  GPU kernel style: {style} ({env} forces `shared` or `direct`)");
+        }
         if let Some(note) = engine.note() {
             println!("  ({note})");
         }
