@@ -256,6 +256,20 @@ impl Engine {
         }
     }
 
+    /// A forward on the GPU backend with every dispatch timed ([`GpuModel::profile_forward`]);
+    /// `None` on the CPU.
+    #[cfg(feature = "gpu")]
+    pub fn profile_gpu_forward(
+        &self,
+        h: &History<'_>,
+        f: &Futures<'_>,
+    ) -> Result<Option<crate::gpu::ForwardProfile>> {
+        match &self.model {
+            Model::Gpu(m) => m.profile_forward(h, f).map(Some),
+            Model::Cpu(_) => Ok(None),
+        }
+    }
+
     /// The device the forward runs on, in words (on the GPU with the kernels' style).
     pub fn adapter(&self) -> String {
         match &self.model {

@@ -123,6 +123,13 @@ fn the_gpu_style_is_reported_and_a_bad_one_refused() {
     assert!(out.status.success(), "{stderr}");
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(json["gpu_style"], "shared", "{json}");
+    // One more forward, every dispatch timed: the count, and device time by kernel class
+    // (lavapipe writes timestamps).
+    assert!(json["dispatches"].as_u64().unwrap() > 10, "{json}");
+    let by = json["breakdown"].as_object().expect("a breakdown");
+    for class in ["gemm", "attention", "norm"] {
+        assert!(by[class].as_f64().unwrap() > 0.0, "{json}");
+    }
     assert!(stderr.contains("shared kernels"), "{stderr}");
     let out = bench("tiled");
     let stderr = String::from_utf8_lossy(&out.stderr);

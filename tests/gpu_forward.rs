@@ -349,3 +349,34 @@ fn the_automatic_backend_takes_a_hardware_adapter_and_leaves_a_software_one() {
     };
     assert_eq!(auto.backend(), want_backend);
 }
+
+#[test]
+fn a_profiled_forward_counts_and_times_every_dispatch() {
+    let Some(gpu) = gpu_or_skip("a_profiled_forward_counts_and_times_every_dispatch") else {
+        return;
+    };
+    let timestamps = gpu.has_timestamps();
+    let w = small_weights();
+    let model = GpuModel::new(w.clone(), gpu, 4).unwrap();
+    let profile = |batch: usize| {
+        let inputs = random::inputs(&w.config, batch, 9);
+        let f = inputs.futures(Task::Fkd).unwrap();
+        model.profile_forward(&inputs.history(), &f).unwrap()
+    };
+    // Batch 8 runs as two slices of the maximum batch 4, each the dispatches of one.
+    let (one, two) = (profile(4), profile(8));
+    assert!(one.dispatches > 10, "{one:?}");
+    assert_eq!(two.dispatches, 2 * one.dispatches);
+    match (&one.by_class, timestamps) {
+        (Some(by), true) => {
+            let classes: Vec<&str> = by.iter().map(|(c, _)| *c).collect();
+            for class in ["gemm", "attention", "norm", "copy"] {
+                assert!(classes.contains(&class), "{by:?}");
+            }
+            assert!(by.iter().all(|(c, ms)| *c != "other" && *ms >= 0.0), "{by:?}");
+            assert!(by.iter().map(|(_, ms)| ms).sum::<f64>() > 0.0, "{by:?}");
+        }
+        (None, false) => {}
+        other => panic!("timestamps {timestamps} but {other:?}"),
+    }
+}

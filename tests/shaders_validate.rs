@@ -57,3 +57,15 @@ fn every_shader_file_is_compiled_by_the_crate() {
         }
     }
 }
+
+#[test]
+fn every_entry_point_has_a_kernel_class() {
+    // Per-kernel timings sum by class; an entry point the classes do not know would be
+    // counted as `other`.
+    for shader in all() {
+        for entry in shader.entry_points {
+            let class = vertiformer::gpu::kernel_class(entry);
+            assert_ne!(class, "other", "{}: entry point {entry}", shader.file);
+        }
+    }
+}

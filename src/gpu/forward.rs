@@ -260,6 +260,47 @@ impl GpuModel {
         Ok(pred)
     }
 
+    /// [`GpuModel::forward`] with every dispatch timed on the device (each in a compute pass of
+    /// its own, so the sum exceeds an untimed forward by the passes' overhead): the dispatch
+    /// count and, where the adapter has timestamp queries, the device time by kernel class
+    /// ([`crate::gpu::kernel_class`]), summed over the slices.
+    pub fn profile_forward(&self, h: &History<'_>, f: &Futures<'_>) -> Result<ForwardProfile> {
+        h.validate(&self.weights.config)?;
+        f.validate(&self.weights.config, h.batch)?;
+        let mut pred = empty_prediction(h.batch, self.dims.p);
+        let mut profile = ForwardProfile {
+            dispatches: 0,
+            by_class: self.gpu.has_timestamps().then(Vec::new),
+        };
+        let mut st = self.lock()?;
+        for s in self.slices(h.batch) {
+            self.upload_history(&st.scratch, h, s);
+            self.upload_futures(&st.scratch, f, s);
+            let State {
+                scratch,
+                uniforms,
+                cache,
+            } = &mut *st;
+            let mut rec = Recorder::new(&self.gpu, cache, uniforms);
+            self.record_encode(&mut rec, scratch, s.len)?;
+            self.record_decode(&mut rec, scratch, f, s.len, false)?;
+            profile.dispatches += rec.dispatches();
+            let mut encoder = self.encoder();
+            let timed = rec.finish_each_timed(&mut encoder)?;
+            self.read_prediction(encoder, scratch, s, &mut pred)?;
+            if let (Some((t, names)), Some(by)) = (timed, profile.by_class.as_mut()) {
+                for (name, ms) in names.iter().zip(t.read_ms(&self.gpu)?) {
+                    let class = crate::gpu::kernel::class_of(name);
+                    match by.iter_mut().find(|(c, _)| *c == class) {
+                        Some((_, total)) => *total += ms,
+                        None => by.push((class, ms)),
+                    }
+                }
+            }
+        }
+        Ok(profile)
+    }
+
     /// The scratch's history-window layout, which the resident planner writes its window in.
     pub(crate) fn window_layout(&self) -> WindowLayout {
         self.dims.window()
@@ -371,6 +412,16 @@ impl GpuModel {
             .copy_from_slice(&values[actions.offset..][..aw * rows]);
         Ok(())
     }
+}
+
+/// What [`GpuModel::profile_forward`] measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForwardProfile {
+    /// Dispatches in the forward's one submission.
+    pub dispatches: usize,
+    /// Device milliseconds per kernel class, in the order each class first ran; `None` where
+    /// the adapter has no timestamp queries.
+    pub by_class: Option<Vec<(&'static str, f64)>>,
 }
 
 fn empty_prediction(batch: usize, p: usize) -> Prediction {

@@ -268,6 +268,8 @@ impl BindCache {
 /// One recorded dispatch.
 #[derive(Debug)]
 struct Dispatch {
+    /// The kernel's entry point, for per-dispatch timings.
+    kernel: &'static str,
     pipeline: wgpu::ComputePipeline,
     bind: wgpu::BindGroup,
     offset: u32,
@@ -334,6 +336,23 @@ impl<'a> Recorder<'a> {
         self.gpu
     }
 
+    /// Dispatches recorded so far.
+    pub fn dispatches(&self) -> usize {
+        self.dispatches.len()
+    }
+
+    /// Like [`Recorder::finish_timed`] with every dispatch a segment of its own: the device
+    /// time of each, beside its kernel's entry point (in dispatch order). `None` without
+    /// timestamp queries.
+    pub fn finish_each_timed(
+        mut self,
+        encoder: &mut wgpu::CommandEncoder,
+    ) -> Result<Option<(Timestamps, Vec<&'static str>)>> {
+        self.segments = (0..self.dispatches.len()).collect();
+        let names = self.dispatches.iter().map(|d| d.kernel).collect();
+        Ok(self.finish_timed(encoder)?.map(|t| (t, names)))
+    }
+
     /// Records `kernel` over `buffers` (bindings 1, 2, ...) with `params` on `groups`.
     pub(crate) fn dispatch(
         &mut self,
@@ -365,6 +384,7 @@ impl<'a> Recorder<'a> {
         let offset = self.uniforms.push(params)?;
         let bind = self.cache.get(self.gpu, kernel, self.uniforms, buffers)?;
         self.dispatches.push(Dispatch {
+            kernel: kernel.name,
             pipeline: kernel.pipeline.clone(),
             bind,
             offset,
@@ -455,6 +475,23 @@ pub(crate) fn grid(count: u32) -> [u32; 3] {
         [count, 1, 1]
     } else {
         [MAX, count.div_ceil(MAX), 1]
+    }
+}
+
+/// The class a kernel's entry point belongs to in per-kernel timings: `gemm`, `attention`,
+/// `norm`, `copy` (rows moved between buffers), `patch` (patch cutting), `mppi` (the resident
+/// planner's futures, integration, cost and update), or `other` for an entry point this list
+/// does not know (a test checks that every shader's entry points are known).
+pub fn class_of(entry: &str) -> &'static str {
+    match entry {
+        "gemm_tiled" | "gemm_direct" => "gemm",
+        "attention" => "attention",
+        "norm" | "norm_rows" => "norm",
+        "copy_rows" => "copy",
+        "cut_patches" => "patch",
+        "futures" | "integrate" | "slide" | "normalise" | "cost" | "clearance" | "weights"
+        | "update" => "mppi",
+        _ => "other",
     }
 }
 

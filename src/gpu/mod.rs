@@ -35,7 +35,8 @@ pub(crate) mod testing;
 mod weights;
 
 pub use context::{ADAPTER_ENV, Gpu, GpuOptions, Needs, STYLE_ENV, Style};
-pub use forward::{GpuContext, GpuModel};
+pub use forward::{ForwardProfile, GpuContext, GpuModel};
+pub use kernel::class_of as kernel_class;
 /// An adapter's class as wgpu reports it (discrete, integrated, virtual, CPU, other), for
 /// [`GpuOptions::class`].
 pub use wgpu::DeviceType as AdapterClass;

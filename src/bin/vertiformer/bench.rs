@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use clap::Args;
 use vertiformer::model::random;
-use vertiformer::{Backend, Futures, Named, Precision, Result, Task};
+use vertiformer::{Backend, Engine, Futures, History, Named, Precision, Result, Task};
 
 use crate::{args, commands};
 
@@ -99,6 +99,11 @@ pub fn run(a: &BenchArgs) -> Result<()> {
         "forward"
     };
     let kernel = commands::kernel(&engine);
+    let profile = if a.shared_context {
+        None
+    } else {
+        gpu_profile(&engine, &history, &futures)?
+    };
     if a.json {
         let obj = serde_json::json!({
             "backend": engine.backend().name(),
@@ -115,6 +120,8 @@ pub fn run(a: &BenchArgs) -> Result<()> {
             "max_ms": max,
             "gflop_per_forward": gflop,
             "gflop_per_s": gflops,
+            "dispatches": profile.as_ref().map(|p| p.0),
+            "breakdown": profile.as_ref().and_then(|p| p.1.clone()),
         });
         println!("{obj}");
     } else {
@@ -128,6 +135,37 @@ pub fn run(a: &BenchArgs) -> Result<()> {
             engine.adapter(),
             times.len()
         );
+        if let Some((dispatches, by)) = &profile {
+            let by = by
+                .as_ref()
+                .map_or("no timestamp queries".into(), |b| b.to_string());
+            println!("  one forward: {dispatches} dispatches; device ms by kernel class: {by}");
+        }
     }
     Ok(())
+}
+
+/// A forward's dispatch count and its device milliseconds by kernel class (an object; `None`
+/// where the adapter has no timestamp queries).
+type Profile = (usize, Option<serde_json::Value>);
+
+/// On the GPU backend, one more forward with every dispatch timed
+/// ([`vertiformer::gpu::GpuModel::profile_forward`]); `None` on the CPU.
+fn gpu_profile(engine: &Engine, h: &History<'_>, f: &Futures<'_>) -> Result<Option<Profile>> {
+    #[cfg(feature = "gpu")]
+    {
+        let Some(p) = engine.profile_gpu_forward(h, f)? else {
+            return Ok(None);
+        };
+        let by = p.by_class.map(|v| {
+            let m = v.into_iter().map(|(c, ms)| (c.to_string(), ms.into()));
+            serde_json::Value::Object(m.collect())
+        });
+        Ok(Some((p.dispatches, by)))
+    }
+    #[cfg(not(feature = "gpu"))]
+    {
+        let _ = (engine, h, f);
+        Ok(None)
+    }
 }
