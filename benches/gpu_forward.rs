@@ -88,7 +88,7 @@ fn gemm(c: &mut Criterion, gpu: &Gpu) {
     for n in [512usize, 1536] {
         let mut kernel = GemmBench::new(gpu, (M, n, K), 3).unwrap();
         let variant = kernel.variant();
-        let mut once = || kernel.run().unwrap();
+        let mut once = || kernel.run(1).unwrap();
         let flop = 2 * (M * n * K) as u64;
         g.throughput(Throughput::Elements(flop));
         // Every timed run, warm-up included, for one GFLOP/s figure per size.

@@ -4,7 +4,7 @@
 //! module), but three benches time one kernel alone, which no public entry point isolates:
 //! the CPU GEMM against the `gemm` crate (`benches/gemm.rs`: [`gemm_nt`], [`Mat`] and the
 //! exact [`gelu`], in every build), and with feature `gpu` the GPU GEMM's GFLOP/s
-//! (`benches/gpu_forward.rs`, the figure `benches/gpu-check.sh` reports) and one
+//! (`benches/gpu_forward.rs` and `vertiformer bench --gemm`, which `benches/gpu-check/run.sh` runs) and one
 //! patch-cutting dispatch against the one-shot cut (`benches/patches.rs`). This module gives
 //! them exactly that, set up once and run repeatedly, without exposing the kernel types.
 
@@ -60,17 +60,21 @@ impl<'a> GemmBench<'a> {
             buffers,
             shape: GemmShape::packed(m, n, k, n, 0, Epilogue::Store),
             cache: BindCache::default(),
-            uniforms: Uniforms::new(gpu, 1)?,
+            uniforms: Uniforms::new(gpu, GemmBench::MAX_PER_SUBMIT)?,
         })
     }
+
+    /// The most products [`GemmBench::run`] records into one submission.
+    pub const MAX_PER_SUBMIT: usize = 64;
 
     /// The kernel variant in use (`Shared` or `Direct`).
     pub fn variant(&self) -> String {
         format!("{:?}", self.kernel.variant())
     }
 
-    /// One dispatch, submitted and waited for.
-    pub fn run(&mut self) -> Result<()> {
+    /// `per_submit` products (at most [`GemmBench::MAX_PER_SUBMIT`]) in one submission, as a
+    /// forward chains them, submitted and waited for.
+    pub fn run(&mut self, per_submit: usize) -> Result<()> {
         let [x, w, b, y] = &self.buffers;
         let ops = GemmOperands {
             x,
@@ -79,7 +83,9 @@ impl<'a> GemmBench<'a> {
             y,
         };
         let mut rec = Recorder::new(self.gpu, &mut self.cache, &mut self.uniforms);
-        self.kernel.record(&mut rec, ops, &self.shape)?;
+        for _ in 0..per_submit.min(GemmBench::MAX_PER_SUBMIT) {
+            self.kernel.record(&mut rec, ops, &self.shape)?;
+        }
         rec.submit_and_wait()
     }
 }
@@ -112,9 +118,12 @@ impl<'a> PatchBench<'a> {
             pose_buf: gpu.upload("poses", bytemuck::cast_slice(poses))?,
             out: gpu.zeroed("patches", poses.len() * spec.values())?,
             cache: BindCache::default(),
-            uniforms: Uniforms::new(gpu, 1)?,
+            uniforms: Uniforms::new(gpu, GemmBench::MAX_PER_SUBMIT)?,
         })
     }
+
+    /// The most products [`GemmBench::run`] records into one submission.
+    pub const MAX_PER_SUBMIT: usize = 64;
 
     /// One dispatch into the resident output, submitted and waited for (what the planner's
     /// chain pays per cut).

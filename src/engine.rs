@@ -270,6 +270,15 @@ impl Engine {
         }
     }
 
+    /// The GPU adapter's report ([`Gpu::report`]), on the GPU backend.
+    #[cfg(feature = "gpu")]
+    pub fn gpu_report(&self) -> Option<String> {
+        match &self.model {
+            Model::Gpu(m) => Some(m.gpu().report()),
+            Model::Cpu(_) => None,
+        }
+    }
+
     /// The device the forward runs on, in words (on the GPU with the kernels' style).
     pub fn adapter(&self) -> String {
         match &self.model {

@@ -131,6 +131,32 @@ fn the_gpu_style_is_reported_and_a_bad_one_refused() {
         assert!(by[class].as_f64().unwrap() > 0.0, "{json}");
     }
     assert!(stderr.contains("shared kernels"), "{stderr}");
+    // One GEMM alone, several per submission.
+    let out = bin()
+        .args([
+            "bench",
+            "--backend",
+            "gpu",
+            "--gemm",
+            "64,40,24",
+            "--per-submit",
+            "3",
+        ])
+        .args(["--iters", "2", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (json["m"].as_u64(), json["n"].as_u64(), json["k"].as_u64()),
+        (Some(64), Some(40), Some(24))
+    );
+    assert_eq!(json["per_submit"], 3);
+    assert!(json["gflop_per_s"].as_f64().unwrap() > 0.0, "{json}");
     let out = bench("tiled");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());

@@ -373,7 +373,10 @@ fn a_profiled_forward_counts_and_times_every_dispatch() {
             for class in ["gemm", "attention", "norm", "copy"] {
                 assert!(classes.contains(&class), "{by:?}");
             }
-            assert!(by.iter().all(|(c, ms)| *c != "other" && *ms >= 0.0), "{by:?}");
+            assert!(
+                by.iter().all(|(c, ms)| *c != "other" && *ms >= 0.0),
+                "{by:?}"
+            );
             assert!(by.iter().map(|(_, ms)| ms).sum::<f64>() > 0.0, "{by:?}");
         }
         (None, false) => {}

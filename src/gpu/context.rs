@@ -165,6 +165,8 @@ pub struct Gpu {
     timestamps: bool,
     class: wgpu::DeviceType,
     style: Style,
+    /// Everything the adapter offers (the device asks for timestamp queries alone).
+    adapter_features: wgpu::Features,
 }
 
 impl Gpu {
@@ -220,6 +222,7 @@ impl Gpu {
         };
         let info = chosen.get_info();
         let limits = chosen.limits();
+        let adapter_features = chosen.features();
         // Timestamp queries split a profiled cycle inside its one submission; optional.
         let mut features = chosen.features() & wgpu::Features::TIMESTAMP_QUERY;
         if opts.without_timestamps {
@@ -263,6 +266,7 @@ impl Gpu {
                 .style
                 .unwrap_or_else(|| Style::for_class(opts.class.unwrap_or(info.device_type))),
             info,
+            adapter_features,
         };
         gpu.alive()?;
         Ok(gpu)
@@ -281,6 +285,39 @@ impl Gpu {
             "{} ({:?}, {:?}{taken}), {} kernels",
             self.info.name, self.info.backend, self.info.device_type, self.style
         )
+    }
+
+    /// What a GPU check wants to know of the adapter, one item a line: name and driver, class
+    /// and API, the kernels' style, subgroup sizes, the compute limits the kernels depend on
+    /// and every feature the adapter offers.
+    pub fn report(&self) -> String {
+        let (i, l) = (&self.info, &self.limits);
+        let mut features: Vec<String> = self
+            .adapter_features
+            .iter_names()
+            .map(|(name, _)| name.to_lowercase())
+            .collect();
+        features.sort();
+        [
+            format!("adapter: {}", self.describe()),
+            format!("driver: {} ({})", i.driver, i.driver_info),
+            format!(
+                "subgroup sizes: {}..={}",
+                i.subgroup_min_size, i.subgroup_max_size
+            ),
+            format!(
+                "limits: storage binding {} B, buffer {} B, workgroup storage {} B, \
+                 {} invocations per workgroup, {} workgroups per dimension",
+                l.max_storage_buffer_binding_size,
+                l.max_buffer_size,
+                l.max_compute_workgroup_storage_size,
+                l.max_compute_invocations_per_workgroup,
+                l.max_compute_workgroups_per_dimension
+            ),
+            format!("timestamps used: {}", self.timestamps),
+            format!("adapter features: {}", features.join(", ")),
+        ]
+        .join("\n")
     }
 
     /// The style the kernels run in: [`GpuOptions::style`], else the class's.

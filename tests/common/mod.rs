@@ -40,9 +40,14 @@ pub fn bin() -> std::process::Command {
     std::process::Command::new(BIN)
 }
 
-/// A path in the checkout (`terrain/verti_bench`, `shaders`, `weights/...`).
+/// A path in the checkout (`terrain/verti_bench`, `shaders`, `weights/...`): the one the test
+/// was built in, or `VERTIFORMER_REPO` where a prepared test executable runs in a copy of the
+/// checkout elsewhere (`benches/gpu-check/run.sh` on a borrowed GPU machine).
 pub fn repo(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+    match std::env::var_os("VERTIFORMER_REPO") {
+        Some(root) => PathBuf::from(root).join(rel),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join(rel),
+    }
 }
 
 /// A file under `weights/fixtures/`.

@@ -48,10 +48,32 @@ pub struct BenchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    /// Time one GPU GEMM `Y = X·Wᵀ + b` of shape `M,N,K` instead of the forward (GPU backend).
+    #[arg(long, value_name = "M,N,K", value_parser = parse_gemm)]
+    gemm: Option<(usize, usize, usize)>,
+    /// With `--gemm`: products per submission (as a forward chains them), 1 to 64.
+    #[arg(long, default_value_t = 20, allow_hyphen_values = true)]
+    per_submit: usize,
+}
+
+/// `M,N,K`, each at least 1.
+fn parse_gemm(s: &str) -> std::result::Result<(usize, usize, usize), String> {
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|d| d.trim().parse::<usize>().ok().filter(|&d| d > 0))
+        .collect::<Option<_>>()
+        .ok_or_else(|| format!("`{s}` is not M,N,K (three positive integers)"))?;
+    match v[..] {
+        [m, n, k] => Ok((m, n, k)),
+        _ => Err(format!("`{s}` is not M,N,K (three positive integers)")),
+    }
 }
 
 /// Runs the benchmark.
 pub fn run(a: &BenchArgs) -> Result<()> {
+    if let Some(shape) = a.gemm {
+        return gemm(a, shape);
+    }
     let engine = commands::engine(a.weights.as_deref(), a.heads, (a.backend, a.precision))?;
     let cfg = *engine.config();
     let task: Task = a.task;
@@ -167,5 +189,81 @@ fn gpu_profile(engine: &Engine, h: &History<'_>, f: &Futures<'_>) -> Result<Opti
     {
         let _ = (engine, h, f);
         Ok(None)
+    }
+}
+
+/// `bench --gemm M,N,K`: `--per-submit` GPU products per submission, `--iters` submissions
+/// after `--warmup`; the median time per product and its GFLOP/s.
+fn gemm(a: &BenchArgs, (m, n, k): (usize, usize, usize)) -> Result<()> {
+    if a.backend != Backend::Gpu {
+        return Err(vertiformer::Error::input(
+            "--gemm",
+            "times the GPU GEMM: pass --backend gpu",
+        ));
+    }
+    #[cfg(feature = "gpu")]
+    {
+        use vertiformer::bench_support::GemmBench;
+        if !(1..=GemmBench::MAX_PER_SUBMIT).contains(&a.per_submit) {
+            return Err(vertiformer::Error::input(
+                "--per-submit",
+                format!(
+                    "{} is not in 1..={}",
+                    a.per_submit,
+                    GemmBench::MAX_PER_SUBMIT
+                ),
+            ));
+        }
+        vertiformer::budget::check(
+            "--gemm",
+            &format!("a {m}×{k} by {n}×{k} product"),
+            4 * (m * k + n * k + m * n) as u64,
+        )?;
+        let gpu = vertiformer::gpu::Gpu::new()?;
+        let mut bench = GemmBench::new(&gpu, (m, n, k), a.seed)?;
+        for _ in 0..a.warmup {
+            bench.run(a.per_submit)?;
+        }
+        let mut times = (0..a.iters.max(1))
+            .map(|_| {
+                let start = Instant::now();
+                bench.run(a.per_submit)?;
+                Ok(start.elapsed().as_secs_f64() * 1e3 / a.per_submit as f64)
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        times.sort_by(f64::total_cmp);
+        let median = times[times.len() / 2];
+        let gflops = 2.0 * (m * n * k) as f64 / (median / 1e3) / 1e9;
+        if a.json {
+            let obj = serde_json::json!({
+                "backend": "gpu",
+                "what": "gemm",
+                "adapter": gpu.describe(),
+                "gpu_style": gpu.style().name(),
+                "m": m, "n": n, "k": k,
+                "per_submit": a.per_submit,
+                "iters": times.len(),
+                "median_ms": median,
+                "gflop_per_s": gflops,
+            });
+            println!("{obj}");
+        } else {
+            println!(
+                "gemm {m}×{n}×{k} on {}: median {median:.3} ms per product ({} per submission, \
+                 {} submissions), {gflops:.1} GFLOP/s",
+                gpu.describe(),
+                a.per_submit,
+                times.len()
+            );
+        }
+        Ok(())
+    }
+    #[cfg(not(feature = "gpu"))]
+    {
+        let _ = (m, n, k);
+        Err(vertiformer::Error::input(
+            "--gemm",
+            "times the GPU GEMM, and vertiformer was built without the `gpu` feature",
+        ))
     }
 }

@@ -133,6 +133,12 @@ pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backen
         if let Some((style, env)) = gpu_style(&engine) {
             println!("  GPU kernel style: {style} ({env} forces `shared` or `direct`)");
         }
+        #[cfg(feature = "gpu")]
+        if let Some(report) = engine.gpu_report() {
+            for line in report.lines().skip(1) {
+                println!("  {line}");
+            }
+        }
         if let Some(note) = engine.note() {
             println!("  ({note})");
         }
