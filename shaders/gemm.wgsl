@@ -9,9 +9,10 @@
 // Epilogues: 0 store, 1 exact-erf GELU, 2 accumulate into Y (residual connection); the bias
 // (optional) is added before the epilogue.
 //
-// Two kernels share this file: `gemm_tiled` stages 64×64 tiles through workgroup memory (for
-// GPUs), `gemm_direct` reads global memory without barriers (for CPU adapters such as lavapipe,
-// where barriers are expensive). Each invocation of either computes a 4×4 block of outputs.
+// Three kernels share this file: `gemm_large` (128×128 tiles, 8×8 outputs per invocation) and
+// `gemm_tiled` (64×64, 4×4) stage tiles through workgroup memory (for GPUs: the large tile where
+// its grid fills the device, the small one where it would not); `gemm_direct` reads global
+// memory without barriers (for CPU adapters such as lavapipe, where barriers are expensive).
 
 struct Params {
     m: u32,
@@ -111,13 +112,30 @@ fn w_at(col: u32, kv: u32) -> vec4<f32> {
     return w[p.w_off + min(col, p.n - 1u) * p.ldw + kv];
 }
 
-// ---- gemm_tiled: 16×16 invocations, a 64×64 output tile, k staged 16 at a time ----
+// ---- The tiled kernels (for GPUs): 16×16 invocations over a square output tile ----
+//
+// Each stage stages a depth slice of the tile's X rows and W rows in workgroup memory k-major
+// (`[depth][row]`, rows packed four to a vec4), so the inner loop reads one vec4 of X rows and
+// one of W columns per depth and invocation: the X read is the same for the 16 invocations of a
+// row of the workgroup (a broadcast), the W read 16 consecutive vec4s (no bank conflicts), and
+// every multiply-add is an `fma` of a broadcast X value by a W vec4. Staging writes scalars
+// transposed at consecutive addresses (again conflict-free). Two buffers per operand: the next
+// stage is read from global memory into registers while this one is computed, so one barrier
+// per stage suffices.
 
-const TILE: u32 = 64u;
-const TILE_KV: u32 = 4u; // vec4s of k per stage
+// gemm_tiled: a 64×64 tile, 4×4 outputs per invocation (rows 4·ty.., columns 4·tx..), depth
+// staged 16 at a time (one vec4 of each operand per invocation per stage).
+const T64_KV: u32 = 4u; // vec4s of depth per stage
+var<workgroup> xs: array<array<vec4<f32>, 16>, 32>; // [buffer·16 + depth][row / 4]
+var<workgroup> ws: array<array<vec4<f32>, 16>, 32>;
 
-var<workgroup> xs: array<vec4<f32>, 256>; // TILE rows × TILE_KV
-var<workgroup> ws: array<vec4<f32>, 256>;
+// Stages vec4 `v` of depths 4·kv.. of tile row `row` at depth slot `d0` of buffer rows.
+fn stage64(d0: u32, row: u32, xv: vec4<f32>, wv: vec4<f32>) {
+    for (var j = 0u; j < 4u; j++) {
+        xs[d0 + j][row / 4u][row % 4u] = xv[j];
+        ws[d0 + j][row / 4u][row % 4u] = wv[j];
+    }
+}
 
 @compute @workgroup_size(16, 16)
 fn gemm_tiled(
@@ -125,40 +143,124 @@ fn gemm_tiled(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(local_invocation_index) li: u32,
 ) {
-    let row0 = wg.y * TILE;
-    let col0 = wg.x * TILE;
+    let row0 = wg.y * 64u;
+    let col0 = wg.x * 64u;
     let kvecs = (p.k + 3u) / 4u;
-    // The vec4 this invocation stages per operand: tile row li / 4, k vec4 li % 4.
-    let stage_row = li / TILE_KV;
-    let stage_kv = li % TILE_KV;
+    let stages = (kvecs + T64_KV - 1u) / T64_KV;
+    // This invocation stages tile row li % 64, depth vec4 li / 64 of each stage.
+    let srow = li % 64u;
+    let skv = li / 64u;
+    var xv = vec4<f32>(0.0);
+    var wv = vec4<f32>(0.0);
+    if skv < kvecs {
+        xv = mask_k(x_at(row0 + srow, skv), skv);
+        wv = mask_k(w_at(col0 + srow, skv), skv);
+    }
+    stage64(4u * skv, srow, xv, wv);
+    workgroupBarrier();
     var acc: array<vec4<f32>, 4>;
-    for (var kt = 0u; kt < kvecs; kt += TILE_KV) {
-        let kv = kt + stage_kv;
-        var xv = vec4<f32>(0.0);
-        var wv = vec4<f32>(0.0);
-        if kv < kvecs {
-            xv = mask_k(x_at(row0 + stage_row, kv), kv);
-            wv = mask_k(w_at(col0 + stage_row, kv), kv);
-        }
-        xs[li] = xv;
-        ws[li] = wv;
-        workgroupBarrier();
-        for (var j = 0u; j < TILE_KV; j++) {
-            let w0 = ws[(lid.x) * TILE_KV + j];
-            let w1 = ws[(lid.x + 16u) * TILE_KV + j];
-            let w2 = ws[(lid.x + 32u) * TILE_KV + j];
-            let w3 = ws[(lid.x + 48u) * TILE_KV + j];
-            for (var r = 0u; r < 4u; r++) {
-                let xr = xs[(lid.y + 16u * r) * TILE_KV + j];
-                acc[r] += vec4<f32>(dot(xr, w0), dot(xr, w1), dot(xr, w2), dot(xr, w3));
+    for (var t = 0u; t < stages; t++) {
+        let cur = (t % 2u) * 16u;
+        let next = t + 1u < stages;
+        if next {
+            let kv = (t + 1u) * T64_KV + skv;
+            xv = vec4<f32>(0.0);
+            wv = vec4<f32>(0.0);
+            if kv < kvecs {
+                xv = mask_k(x_at(row0 + srow, kv), kv);
+                wv = mask_k(w_at(col0 + srow, kv), kv);
             }
+        }
+        for (var d = 0u; d < 16u; d++) {
+            let a = xs[cur + d][lid.y];
+            let b = ws[cur + d][lid.x];
+            for (var i = 0u; i < 4u; i++) {
+                acc[i] = fma(vec4<f32>(a[i]), b, acc[i]);
+            }
+        }
+        if next {
+            stage64(16u - cur + 4u * skv, srow, xv, wv);
         }
         workgroupBarrier();
     }
-    for (var r = 0u; r < 4u; r++) {
-        let row = row0 + lid.y + 16u * r;
+    for (var i = 0u; i < 4u; i++) {
         for (var c = 0u; c < 4u; c++) {
-            store(row, col0 + lid.x + 16u * c, acc[r][c]);
+            store(row0 + 4u * lid.y + i, col0 + 4u * lid.x + c, acc[i][c]);
+        }
+    }
+}
+
+// gemm_large: a 128×128 tile, 8×8 outputs per invocation (rows 4·ty.. and 64 + 4·ty..,
+// columns 4·tx.. and 64 + 4·tx..), depth staged 8 at a time (one vec4 of each operand per
+// invocation per stage): 64 fma per 4 workgroup-memory reads. For products whose grid of
+// 128×128 tiles fills the device.
+var<workgroup> xl: array<array<vec4<f32>, 32>, 16>; // [buffer·8 + depth][row / 4]
+var<workgroup> wl: array<array<vec4<f32>, 32>, 16>;
+
+fn stage128(d0: u32, row: u32, xv: vec4<f32>, wv: vec4<f32>) {
+    for (var j = 0u; j < 4u; j++) {
+        xl[d0 + j][row / 4u][row % 4u] = xv[j];
+        wl[d0 + j][row / 4u][row % 4u] = wv[j];
+    }
+}
+
+@compute @workgroup_size(16, 16)
+fn gemm_large(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let row0 = wg.y * 128u;
+    let col0 = wg.x * 128u;
+    let kvecs = (p.k + 3u) / 4u;
+    let stages = (kvecs + 1u) / 2u;
+    // This invocation stages tile row li % 128, depth vec4 li / 128 of each stage.
+    let srow = li % 128u;
+    let skv = li / 128u;
+    var xv = vec4<f32>(0.0);
+    var wv = vec4<f32>(0.0);
+    if skv < kvecs {
+        xv = mask_k(x_at(row0 + srow, skv), skv);
+        wv = mask_k(w_at(col0 + srow, skv), skv);
+    }
+    stage128(4u * skv, srow, xv, wv);
+    workgroupBarrier();
+    var acc: array<vec4<f32>, 16>; // [2·row + half]
+    for (var t = 0u; t < stages; t++) {
+        let cur = (t % 2u) * 8u;
+        let next = t + 1u < stages;
+        if next {
+            let kv = (t + 1u) * 2u + skv;
+            xv = vec4<f32>(0.0);
+            wv = vec4<f32>(0.0);
+            if kv < kvecs {
+                xv = mask_k(x_at(row0 + srow, kv), kv);
+                wv = mask_k(w_at(col0 + srow, kv), kv);
+            }
+        }
+        for (var d = 0u; d < 8u; d++) {
+            let a0 = xl[cur + d][lid.y];
+            let a1 = xl[cur + d][16u + lid.y];
+            let b0 = wl[cur + d][lid.x];
+            let b1 = wl[cur + d][16u + lid.x];
+            for (var i = 0u; i < 4u; i++) {
+                acc[2u * i] = fma(vec4<f32>(a0[i]), b0, acc[2u * i]);
+                acc[2u * i + 1u] = fma(vec4<f32>(a0[i]), b1, acc[2u * i + 1u]);
+                acc[8u + 2u * i] = fma(vec4<f32>(a1[i]), b0, acc[8u + 2u * i]);
+                acc[9u + 2u * i] = fma(vec4<f32>(a1[i]), b1, acc[9u + 2u * i]);
+            }
+        }
+        if next {
+            stage128(8u - cur + 4u * skv, srow, xv, wv);
+        }
+        workgroupBarrier();
+    }
+    for (var i = 0u; i < 8u; i++) {
+        let row = row0 + 4u * lid.y + (i % 4u) + 64u * (i / 4u);
+        for (var h = 0u; h < 2u; h++) {
+            for (var c = 0u; c < 4u; c++) {
+                store(row, col0 + 4u * lid.x + 64u * h + c, acc[2u * i + h][c]);
+            }
         }
     }
 }

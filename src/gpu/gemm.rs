@@ -1,6 +1,7 @@
 //! The GPU matrix product `Y = epilogue(X·Wᵀ + b)` (`shaders/gemm.wgsl`): PyTorch's `[out, in]`
 //! weight layout, strided rows and column offsets, fused bias, exact GELU and residual
-//! accumulation. Two kernels: workgroup-memory tiles for GPUs, barrier-free for CPU adapters.
+//! accumulation. Workgroup-memory tiles for GPUs (128×128 where the grid fills the device,
+//! 64×64 where it would not), barrier-free 32×32 tiles for CPU adapters.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -12,21 +13,15 @@ use crate::model::ops::Epilogue;
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/gemm.wgsl");
 
-/// The entry point of a style: `gemm_tiled` stages 64×64 tiles through workgroup memory,
-/// `gemm_direct` reads 32×32 tiles straight from memory without barriers.
-fn entry(style: Style) -> &'static str {
-    match style {
-        Style::Shared => "gemm_tiled",
-        Style::Direct => "gemm_direct",
-    }
-}
+/// Products whose grid of 128×128 tiles has at least this many workgroups take the large tile
+/// (`gemm_large`); smaller ones the 64×64 tile, four times as many workgroups. Two resident
+/// workgroups of 256 invocations on each of an H100's 132 multiprocessors need 264: below that
+/// the large tile would leave part of the device idle.
+const LARGE_MIN_WORKGROUPS: u32 = 256;
 
-/// Output tile side of a style's workgroup.
-fn tile(style: Style) -> u32 {
-    match style {
-        Style::Shared => 64,
-        Style::Direct => 32,
-    }
+/// Which tiled kernel a product of `m × n` outputs takes in the shared style.
+fn large_tile(m: u32, n: u32) -> bool {
+    m.div_ceil(128) * n.div_ceil(128) >= LARGE_MIN_WORKGROUPS
 }
 
 /// One product's shape and operand layout. Strides and offsets of `X` and `W` are in f32
@@ -113,11 +108,18 @@ struct Params {
     has_bias: u32,
 }
 
-/// The GEMM pipeline.
+/// The GEMM pipelines of a style: the shared style's 64×64 (`gemm_tiled`) and 128×128
+/// (`gemm_large`) tiled kernels, or the direct style's `gemm_direct` (32×32 tiles).
 #[derive(Debug)]
 pub struct Gemm {
+    /// `gemm_tiled` or `gemm_direct`.
     kernel: Kernel,
+    /// `gemm_large` (shared style only).
+    large: Option<Kernel>,
     variant: Style,
+    /// Tests: take the large (`true`) or the small tile whatever the grid.
+    #[cfg(test)]
+    force_large: Option<bool>,
 }
 
 impl Gemm {
@@ -129,15 +131,40 @@ impl Gemm {
     /// A chosen variant.
     pub fn with_variant(gpu: &Gpu, variant: Style) -> Result<Gemm> {
         use Access::{Read, ReadWrite};
-        let kernel = Kernel::new(
-            gpu,
-            "gemm.wgsl",
-            SOURCE,
-            entry(variant),
-            &[Read, Read, Read, ReadWrite],
-            std::mem::size_of::<Params>() as u64,
-        )?;
-        Ok(Gemm { kernel, variant })
+        let compile = |entry| {
+            Kernel::new(
+                gpu,
+                "gemm.wgsl",
+                SOURCE,
+                entry,
+                &[Read, Read, Read, ReadWrite],
+                std::mem::size_of::<Params>() as u64,
+            )
+        };
+        let (kernel, large) = match variant {
+            Style::Shared => (compile("gemm_tiled")?, Some(compile("gemm_large")?)),
+            Style::Direct => (compile("gemm_direct")?, None),
+        };
+        Ok(Gemm {
+            kernel,
+            large,
+            variant,
+            #[cfg(test)]
+            force_large: None,
+        })
+    }
+
+    /// The kernel and output tile side of a product of `m × n` outputs.
+    fn pick(&self, m: u32, n: u32) -> (&Kernel, u32) {
+        #[cfg(test)]
+        let wants_large = self.force_large.unwrap_or_else(|| large_tile(m, n));
+        #[cfg(not(test))]
+        let wants_large = large_tile(m, n);
+        match &self.large {
+            Some(large) if wants_large => (large, 128),
+            Some(_) => (&self.kernel, 64),
+            None => (&self.kernel, 32),
+        }
     }
 
     /// The variant in use.
@@ -156,7 +183,7 @@ impl Gemm {
         if s.m == 0 || s.n == 0 {
             return Ok(());
         }
-        let bad = |what: String| Err(backend_error(format!("gemm {}: {what}", self.kernel.name)));
+        let bad = |what: String| Err(backend_error(format!("gemm ({:?}): {what}", self.variant)));
         if [s.ldx, s.x_off, s.ldw, s.w_off].iter().any(|v| v % 4 != 0) {
             return bad(format!(
                 "X and W strides and offsets must be multiples of 4, got {s:?}"
@@ -203,11 +230,11 @@ impl Gemm {
             },
             has_bias: ops.bias.is_some().into(),
         };
-        let tile = tile(self.variant);
+        let (kernel, tile) = self.pick(params.m, params.n);
         let groups = [params.n.div_ceil(tile), params.m.div_ceil(tile), 1];
         let dummy = rec.gpu().dummy().clone();
         rec.dispatch(
-            &self.kernel,
+            kernel,
             bytemuck::bytes_of(&params),
             &[ops.x, ops.w, ops.bias.unwrap_or(&dummy), ops.y],
             groups,
@@ -323,8 +350,9 @@ mod tests {
         let got = gpu.read(&yb, y0.len()).unwrap();
 
         let tag = format!(
-            "{:?} m={m} n={n} k={k} {:?} bias={}",
+            "{:?} (large tile {:?}) m={m} n={n} k={k} {:?} bias={}",
             gemm.variant(),
+            gemm.force_large,
             c.epilogue,
             c.bias
         );
@@ -367,8 +395,14 @@ mod tests {
             return;
         };
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        for variant in [Style::Shared, Style::Direct] {
-            let gemm = Gemm::with_variant(&gpu, variant).unwrap();
+        // The shared style twice: forced to its small and to its large tile.
+        for (variant, large) in [
+            (Style::Shared, Some(false)),
+            (Style::Shared, Some(true)),
+            (Style::Direct, None),
+        ] {
+            let mut gemm = Gemm::with_variant(&gpu, variant).unwrap();
+            gemm.force_large = large;
             let shapes = [
                 (1, 1, 1),
                 (1, 67, 130),
@@ -377,6 +411,7 @@ mod tests {
                 (9, 96, 64),
                 (65, 130, 66),
                 (130, 2, 6),
+                (257, 300, 35),
                 (9001, 67, 259),
             ];
             for (i, &(m, n, k)) in shapes.iter().enumerate() {

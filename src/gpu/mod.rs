@@ -71,7 +71,7 @@ pub const SHADERS: &[Shader] = &[
     Shader {
         file: "gemm.wgsl",
         source: gemm::SOURCE,
-        entry_points: &["gemm_tiled", "gemm_direct"],
+        entry_points: &["gemm_tiled", "gemm_large", "gemm_direct"],
     },
     Shader {
         file: "norm.wgsl",
