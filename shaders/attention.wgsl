@@ -2,7 +2,9 @@
 // decoder: P = 3 queries over 3 keys), fused: scores, optional causal mask, softmax and the
 // weighted sum of values in one pass.
 //
-// One invocation per (candidate b, head h, query i). Operand rows live anywhere in their
+// Two kernels: `attention` has one invocation per (candidate b, head h, query i), with no
+// workgroup memory (for CPU adapters); `attention_shared` (below) one workgroup per (b, h).
+// Operand rows live anywhere in their
 // buffers: token t of candidate b is row `b·rows + t` of its operand, starting at
 // `row·stride + off`; `rows = 0` makes every candidate read candidate 0's rows (a context
 // shared by all candidates, SPEC §7). Head h uses columns `h·head_dim .. (h+1)·head_dim` of
@@ -91,5 +93,84 @@ fn attention(
             acc += scores[j] * v[row_start(p.v, b, j, h) + d];
         }
         o[oi + d] = acc;
+    }
+}
+
+// ---- attention_shared (for GPUs): one workgroup per (candidate b, head h) ----
+//
+// The head's keys and values are staged once in workgroup memory (keys padded to a row of
+// head_dim + 1 floats, so that invocations reading different keys at one depth hit different
+// banks), then the scores of every (query, key) pair, the softmax of every query row and the
+// weighted sums of every (query, depth) output are shared out over the 64 invocations, with a
+// barrier between the steps. The per-query kernel above re-reads each key and value row once
+// per query from global memory; here each is read once per head. The host takes this kernel
+// where keys·(head_dim + 1) ≤ 1536 and queries·keys ≤ 1024 (16 KiB of workgroup memory).
+
+const SHARED_KV: u32 = 1536u;
+const SHARED_SCORES: u32 = 1024u;
+var<workgroup> ks: array<f32, SHARED_KV>;
+var<workgroup> vs: array<f32, SHARED_KV>;
+var<workgroup> ss: array<f32, SHARED_SCORES>;
+
+@compute @workgroup_size(64)
+fn attention_shared(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let pair = wg.y * p.grid_x + wg.x;
+    if pair >= p.batch * p.heads {
+        return;
+    }
+    let h = pair % p.heads;
+    let b = pair / p.heads;
+    let hd = p.head_dim;
+    let kld = hd + 1u;
+    for (var e = lid; e < p.keys * hd; e += WG) {
+        let j = e / hd;
+        let d = e % hd;
+        ks[j * kld + d] = k[row_start(p.k, b, j, h) + d];
+        vs[e] = v[row_start(p.v, b, j, h) + d];
+    }
+    workgroupBarrier();
+    for (var e = lid; e < p.queries * p.keys; e += WG) {
+        let i = e / p.keys;
+        let j = e % p.keys;
+        let qi = row_start(p.q, b, i, h);
+        var s = 0.0;
+        for (var d = 0u; d < hd; d++) {
+            s += q[qi + d] * ks[j * kld + d];
+        }
+        ss[e] = s * p.scale;
+    }
+    workgroupBarrier();
+    for (var i = lid; i < p.queries; i += WG) {
+        var nk = p.keys;
+        if p.causal != 0u {
+            nk = min(i + 1u, p.keys);
+        }
+        let row = i * p.keys;
+        var top = -3.4028234663852886e38;
+        for (var j = 0u; j < nk; j++) {
+            top = max(top, ss[row + j]);
+        }
+        var total = 0.0;
+        for (var j = 0u; j < nk; j++) {
+            let e = exp(ss[row + j] - top);
+            ss[row + j] = e;
+            total += e;
+        }
+        for (var j = 0u; j < p.keys; j++) {
+            ss[row + j] = select(0.0, ss[row + j] / total, j < nk);
+        }
+    }
+    workgroupBarrier();
+    for (var e = lid; e < p.queries * hd; e += WG) {
+        let i = e / hd;
+        let d = e % hd;
+        var acc = 0.0;
+        for (var j = 0u; j < p.keys; j++) {
+            acc += ss[i * p.keys + j] * vs[j * hd + d];
+        }
+        o[row_start(p.o, b, i, h) + d] = acc;
     }
 }

@@ -1,5 +1,7 @@
-//! Short-sequence multi-head attention on the GPU (`shaders/attention.wgsl`): one invocation per
-//! (candidate, head, query), scores, optional causal mask, softmax and weighted values fused.
+//! Short-sequence multi-head attention on the GPU (`shaders/attention.wgsl`): scores, optional
+//! causal mask, softmax and weighted values fused; in the shared style one workgroup per
+//! (candidate, head) with its keys and values in workgroup memory, in the direct style (and
+//! for shapes past that kernel's workgroup memory) one invocation per (candidate, head, query).
 //! Operands are located like the CPU path's `Rows` (`cpu/ops.rs`), so keys and values can come
 //! from a context shared by all candidates (`rows_per_candidate = 0`).
 
@@ -21,7 +23,7 @@ pub struct AttnShape {
 }
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, groups_for, u32_of, values};
+use crate::gpu::kernel::{Access, Kernel, Recorder, Style, grid, groups_for, u32_of, values};
 use crate::gpu::rows::RowLayout;
 
 /// The WGSL source.
@@ -83,25 +85,45 @@ struct Params {
     o: Operand,
 }
 
-/// The attention pipeline.
+/// `attention_shared` holds this many key (padded to head_dim + 1) and value floats...
+const SHARED_KV: usize = 1536;
+/// ... and this many scores (`SHARED_KV`, `SHARED_SCORES` in the shader).
+const SHARED_SCORES: usize = 1024;
+
+/// The attention pipelines.
 #[derive(Debug)]
 pub struct Attention {
+    /// `attention`: one invocation per (candidate, head, query).
     kernel: Kernel,
+    /// `attention_shared`: one workgroup per (candidate, head), in the shared style.
+    shared: Option<Kernel>,
 }
 
 impl Attention {
     /// Compiles the kernel.
     pub fn new(gpu: &Gpu) -> Result<Attention> {
+        Attention::with_variant(gpu, gpu.style())
+    }
+
+    /// The kernels of a chosen style.
+    pub fn with_variant(gpu: &Gpu, style: Style) -> Result<Attention> {
         use Access::{Read, ReadWrite};
-        Ok(Attention {
-            kernel: Kernel::new(
+        let compile = |entry| {
+            Kernel::new(
                 gpu,
                 "attention.wgsl",
                 SOURCE,
-                "attention",
+                entry,
                 &[Read, Read, Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
-            )?,
+            )
+        };
+        Ok(Attention {
+            kernel: compile("attention")?,
+            shared: match style {
+                Style::Shared => Some(compile("attention_shared")?),
+                Style::Direct => None,
+            },
         })
     }
 
@@ -143,8 +165,15 @@ impl Attention {
                 _pad: 0,
             })
         };
-        let groups = groups_for("attention", batch * s.heads * s.queries)?;
         let hd = s.d_model / s.heads;
+        let fits_shared = s.keys * (hd + 1) <= SHARED_KV && s.queries * s.keys <= SHARED_SCORES;
+        let (kernel, groups) = match &self.shared {
+            Some(shared) if fits_shared => (shared, grid(u32_of("attention", batch * s.heads)?)),
+            _ => (
+                &self.kernel,
+                groups_for("attention", batch * s.heads * s.queries)?,
+            ),
+        };
         let params = Params {
             batch: batch as u32,
             queries: s.queries as u32,
@@ -160,7 +189,7 @@ impl Attention {
             o: op(&at.out)?,
         };
         rec.dispatch(
-            &self.kernel,
+            kernel,
             bytemuck::bytes_of(&params),
             &[ops.q, ops.k, ops.v, ops.out],
             groups,
@@ -223,8 +252,15 @@ mod tests {
         let Some(gpu) = gpu_or_skip("attention_matches_cpu_including_shared_context") else {
             return;
         };
-        let attn = Attention::new(&gpu).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(13);
+        for style in [Style::Shared, Style::Direct] {
+            let attn = Attention::with_variant(&gpu, style).unwrap();
+            check_attention(&gpu, &attn, style, &mut rng);
+        }
+    }
+
+    /// [`attention_matches_cpu_including_shared_context`] for one style's kernels.
+    fn check_attention(gpu: &Gpu, attn: &Attention, style: Style, rng: &mut ChaCha8Rng) {
         // (queries, keys, d_model, heads, causal, batch, shared keys/values)
         let cases = [
             (9, 9, 64, 4, false, 1, false),
@@ -234,6 +270,8 @@ mod tests {
             (3, 3, 64, 4, true, 7, true),
             (5, 5, 512, 8, true, 3, false),
             (1, 1, 4, 1, false, 2, true),
+            // Past the shared kernel's workgroup memory: the per-query kernel in either style.
+            (40, 40, 256, 2, true, 2, false),
         ];
         for &(nq, nk, d, heads, causal, batch, shared) in &cases {
             let shape = AttnShape {
@@ -252,8 +290,8 @@ mod tests {
             // Queries in their own buffer (row stride d + 2, offset 1); keys and values side by
             // side in one buffer with stride 2d + 1 (as the cross-attention's K/V).
             let kv_cands = if shared { 1 } else { batch };
-            let q = random(&mut rng, batch * nq * (d + 2) + 1);
-            let kv = random(&mut rng, kv_cands * nk * (2 * d + 1));
+            let q = random(rng, batch * nq * (d + 2) + 1);
+            let kv = random(rng, kv_cands * nk * (2 * d + 1));
             let per_kv = if shared { 0 } else { nk };
             let rows = |data, stride, offset, per| Rows::candidate_major(data, stride, offset, per);
             let mut want = vec![0f32; batch * nq * d];
@@ -293,7 +331,7 @@ mod tests {
                 let err = (*g as f64 - *w as f64).abs();
                 assert!(
                     err <= tol,
-                    "{shape:?} batch {batch} shared {shared}: [{i}] gpu {g} cpu {w} err {err:e}"
+                    "{style:?} {shape:?} batch {batch} shared {shared}: [{i}] gpu {g} cpu {w} err {err:e}"
                 );
             }
         }

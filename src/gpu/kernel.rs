@@ -485,7 +485,7 @@ pub(crate) fn grid(count: u32) -> [u32; 3] {
 pub fn class_of(entry: &str) -> &'static str {
     match entry {
         "gemm_tiled" | "gemm_large" | "gemm_direct" => "gemm",
-        "attention" => "attention",
+        "attention" | "attention_shared" => "attention",
         "norm" | "norm_rows" => "norm",
         "copy_rows" => "copy",
         "cut_patches" => "patch",

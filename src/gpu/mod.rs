@@ -81,7 +81,7 @@ pub const SHADERS: &[Shader] = &[
     Shader {
         file: "attention.wgsl",
         source: attention::SOURCE,
-        entry_points: &["attention"],
+        entry_points: &["attention", "attention_shared"],
     },
     Shader {
         file: "embed.wgsl",
