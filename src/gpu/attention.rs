@@ -308,7 +308,7 @@ mod tests {
             let kvb = gpu.upload("kv", &kv).unwrap();
             let ob = gpu.upload("out", &vec![f32::NAN; batch * nq * d]).unwrap();
             let place = RowLayout::grouped;
-            run(&gpu, |rec| {
+            run(gpu, |rec| {
                 let ops = AttnOperands {
                     q: &qb,
                     k: &kvb,
