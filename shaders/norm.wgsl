@@ -1,8 +1,9 @@
 // Row normalisations of SPEC §2: LayerNorm (mean and biased variance, eps 1e-5, weight and
 // bias) and RMSNorm (mean of squares, eps = f32 epsilon, weight only).
 //
-// `norm`: one workgroup per row; its invocations stride over the row's `width` values and
-// combine their partial sums with a tree reduction in workgroup memory (for GPUs).
+// `norm`: one workgroup per row; its invocations read the row once into registers (16 values
+// each at most) and combine their partial sums through workgroup memory, two barriers per sum
+// (for GPUs).
 // `norm_rows`: one invocation per row, summing sequentially without barriers (for CPU adapters
 // such as lavapipe, where a barrier costs more than the row's arithmetic).
 // Rows are read from `x` at `x_off + row·ldx` and written to `y` at `y_off + row·ldy`, so a
@@ -34,19 +35,21 @@ struct Params {
 const WG: u32 = 64u;
 const MODE_RMS: u32 = 1u;
 
+// Values of a row one invocation of `norm` holds: rows up to WG·PER_LANE = 1024 wide (the host
+// takes `norm_rows` past that).
+const PER_LANE: u32 = 16u;
+
 var<workgroup> partial: array<f32, WG>;
 
-// Sum of `v` over the workgroup (every invocation gets the total).
+// Sum of `v` over the workgroup (every invocation gets the total): each invocation adds the 64
+// partials itself (the same address for all: a broadcast read), so two barriers suffice.
 fn workgroup_sum(v: f32, lid: u32) -> f32 {
     partial[lid] = v;
     workgroupBarrier();
-    for (var s = WG / 2u; s > 0u; s >>= 1u) {
-        if lid < s {
-            partial[lid] += partial[lid + s];
-        }
-        workgroupBarrier();
+    var total = 0.0;
+    for (var i = 0u; i < WG; i++) {
+        total += partial[i];
     }
-    let total = partial[0];
     workgroupBarrier();
     return total;
 }
@@ -63,35 +66,37 @@ fn norm(
     let src = p.x_off + row * p.ldx;
     let dst = p.y_off + row * p.ldy;
     let n = f32(p.width);
-    if p.mode == MODE_RMS {
-        var sq = 0.0;
-        for (var i = lid; i < p.width; i += WG) {
-            let v = x[src + i];
-            sq += v * v;
-        }
-        let inv = 1.0 / sqrt(workgroup_sum(sq, lid) / n + p.eps);
-        for (var i = lid; i < p.width; i += WG) {
-            y[dst + i] = x[src + i] * inv * gamma[i];
-        }
-        return;
-    }
+    // The row is read once, into registers: values lid, lid + 64, ... of it.
+    var vals: array<f32, PER_LANE>;
     var sum = 0.0;
-    for (var i = lid; i < p.width; i += WG) {
-        sum += x[src + i];
+    for (var r = 0u; r < PER_LANE; r++) {
+        let i = lid + r * WG;
+        if i < p.width {
+            vals[r] = x[src + i];
+            sum += vals[r];
+        }
     }
-    let mean = workgroup_sum(sum, lid) / n;
+    var mean = 0.0;
+    if p.mode != MODE_RMS {
+        mean = workgroup_sum(sum, lid) / n;
+    }
     var dev = 0.0;
-    for (var i = lid; i < p.width; i += WG) {
-        let d = x[src + i] - mean;
-        dev += d * d;
+    for (var r = 0u; r < PER_LANE; r++) {
+        if lid + r * WG < p.width {
+            let d = vals[r] - mean;
+            dev += d * d;
+        }
     }
     let inv = 1.0 / sqrt(workgroup_sum(dev, lid) / n + p.eps);
-    for (var i = lid; i < p.width; i += WG) {
-        var v = (x[src + i] - mean) * inv * gamma[i];
-        if p.has_bias != 0u {
-            v += beta[i];
+    for (var r = 0u; r < PER_LANE; r++) {
+        let i = lid + r * WG;
+        if i < p.width {
+            var v = (vals[r] - mean) * inv * gamma[i];
+            if p.has_bias != 0u {
+                v += beta[i];
+            }
+            y[dst + i] = v;
         }
-        y[dst + i] = v;
     }
 }
 

@@ -78,10 +78,17 @@ struct Params {
     _pad: [u32; 2],
 }
 
-/// The normalisation pipeline.
+/// Widest row the shared style's `norm` holds in registers (`WG·PER_LANE` in the shader);
+/// wider rows take `norm_rows`.
+const SHARED_MAX_WIDTH: usize = 1024;
+
+/// The normalisation pipelines.
 #[derive(Debug)]
 pub struct Norm {
+    /// The style's kernel.
     kernel: Kernel,
+    /// `norm_rows` beside the shared style's `norm`, for rows past [`SHARED_MAX_WIDTH`].
+    wide: Option<Kernel>,
     variant: Style,
 }
 
@@ -94,15 +101,22 @@ impl Norm {
     /// A chosen variant.
     pub fn with_variant(gpu: &Gpu, variant: Style) -> Result<Norm> {
         use Access::{Read, ReadWrite};
-        Ok(Norm {
-            kernel: Kernel::new(
+        let compile = |entry| {
+            Kernel::new(
                 gpu,
                 "norm.wgsl",
                 SOURCE,
-                entry(variant),
+                entry,
                 &[Read, Read, Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
-            )?,
+            )
+        };
+        Ok(Norm {
+            kernel: compile(entry(variant))?,
+            wide: match variant {
+                Style::Shared => Some(compile(entry(Style::Direct))?),
+                Style::Direct => None,
+            },
             variant,
         })
     }
@@ -133,9 +147,12 @@ impl Norm {
             )));
         }
         let rows = u32_of("norm", s.rows)?;
-        let groups = match self.variant {
-            Style::Shared => grid(rows),
-            Style::Direct => grid(rows.div_ceil(WG)),
+        let (kernel, groups) = match (self.variant, &self.wide) {
+            (Style::Shared, Some(wide)) if s.width > SHARED_MAX_WIDTH => {
+                (wide, grid(rows.div_ceil(WG)))
+            }
+            (Style::Shared, _) => (&self.kernel, grid(rows)),
+            (Style::Direct, _) => (&self.kernel, grid(rows.div_ceil(WG))),
         };
         let params = Params {
             rows,
@@ -158,7 +175,7 @@ impl Norm {
         };
         let dummy = rec.gpu().dummy().clone();
         rec.dispatch(
-            &self.kernel,
+            kernel,
             bytemuck::bytes_of(&params),
             &[ops.x, ops.weight, ops.bias.unwrap_or(&dummy), ops.y],
             groups,
@@ -213,13 +230,16 @@ mod tests {
         };
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         // 70 000 rows: more workgroups than one grid dimension holds (65 535) in the shared
-        // style, so its grid folds onto two dimensions.
+        // style, so its grid folds onto two dimensions. 1100 wide: past what the shared style's
+        // `norm` holds in registers.
         let shapes = [
             (1, 1),
             (7, 33),
             (9001, 64),
             (30, 512),
             (5, 130),
+            (3, 1024),
+            (3, 1100),
             (70_000, 5),
         ];
         let variants = [Style::Shared, Style::Direct];
