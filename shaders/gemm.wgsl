@@ -112,6 +112,19 @@ fn w_at(col: u32, kv: u32) -> vec4<f32> {
     return w[p.w_off + min(col, p.n - 1u) * p.ldw + kv];
 }
 
+// Depths 4·kv.. of X row `row` and of W row `col` for a tiled kernel's staging: zero past k.
+struct Stage {
+    x: vec4<f32>,
+    w: vec4<f32>,
+}
+
+fn stage_at(row: u32, col: u32, kv: u32) -> Stage {
+    if kv >= (p.k + 3u) / 4u {
+        return Stage(vec4<f32>(0.0), vec4<f32>(0.0));
+    }
+    return Stage(mask_k(x_at(row, kv), kv), mask_k(w_at(col, kv), kv));
+}
+
 // ---- The tiled kernels (for GPUs): 16×16 invocations over a square output tile ----
 //
 // Each stage stages a depth slice of the tile's X rows and W rows in workgroup memory k-major
@@ -129,11 +142,11 @@ const T64_KV: u32 = 4u; // vec4s of depth per stage
 var<workgroup> xs: array<array<vec4<f32>, 16>, 32>; // [buffer·16 + depth][row / 4]
 var<workgroup> ws: array<array<vec4<f32>, 16>, 32>;
 
-// Stages vec4 `v` of depths 4·kv.. of tile row `row` at depth slot `d0` of buffer rows.
-fn stage64(d0: u32, row: u32, xv: vec4<f32>, wv: vec4<f32>) {
+// Stores a staged pair of vec4s (depths 4·kv.. of tile row `row`) at depth slots d0.. .
+fn stage64(d0: u32, row: u32, st: Stage) {
     for (var j = 0u; j < 4u; j++) {
-        xs[d0 + j][row / 4u][row % 4u] = xv[j];
-        ws[d0 + j][row / 4u][row % 4u] = wv[j];
+        xs[d0 + j][row / 4u][row % 4u] = st.x[j];
+        ws[d0 + j][row / 4u][row % 4u] = st.w[j];
     }
 }
 
@@ -150,26 +163,15 @@ fn gemm_tiled(
     // This invocation stages tile row li % 64, depth vec4 li / 64 of each stage.
     let srow = li % 64u;
     let skv = li / 64u;
-    var xv = vec4<f32>(0.0);
-    var wv = vec4<f32>(0.0);
-    if skv < kvecs {
-        xv = mask_k(x_at(row0 + srow, skv), skv);
-        wv = mask_k(w_at(col0 + srow, skv), skv);
-    }
-    stage64(4u * skv, srow, xv, wv);
+    var st = stage_at(row0 + srow, col0 + srow, skv);
+    stage64(4u * skv, srow, st);
     workgroupBarrier();
     var acc: array<vec4<f32>, 4>;
     for (var t = 0u; t < stages; t++) {
         let cur = (t % 2u) * 16u;
         let next = t + 1u < stages;
         if next {
-            let kv = (t + 1u) * T64_KV + skv;
-            xv = vec4<f32>(0.0);
-            wv = vec4<f32>(0.0);
-            if kv < kvecs {
-                xv = mask_k(x_at(row0 + srow, kv), kv);
-                wv = mask_k(w_at(col0 + srow, kv), kv);
-            }
+            st = stage_at(row0 + srow, col0 + srow, (t + 1u) * T64_KV + skv);
         }
         for (var d = 0u; d < 16u; d++) {
             let a = xs[cur + d][lid.y];
@@ -179,7 +181,7 @@ fn gemm_tiled(
             }
         }
         if next {
-            stage64(16u - cur + 4u * skv, srow, xv, wv);
+            stage64(16u - cur + 4u * skv, srow, st);
         }
         workgroupBarrier();
     }
@@ -197,10 +199,10 @@ fn gemm_tiled(
 var<workgroup> xl: array<array<vec4<f32>, 32>, 16>; // [buffer·8 + depth][row / 4]
 var<workgroup> wl: array<array<vec4<f32>, 32>, 16>;
 
-fn stage128(d0: u32, row: u32, xv: vec4<f32>, wv: vec4<f32>) {
+fn stage128(d0: u32, row: u32, st: Stage) {
     for (var j = 0u; j < 4u; j++) {
-        xl[d0 + j][row / 4u][row % 4u] = xv[j];
-        wl[d0 + j][row / 4u][row % 4u] = wv[j];
+        xl[d0 + j][row / 4u][row % 4u] = st.x[j];
+        wl[d0 + j][row / 4u][row % 4u] = st.w[j];
     }
 }
 
@@ -217,26 +219,15 @@ fn gemm_large(
     // This invocation stages tile row li % 128, depth vec4 li / 128 of each stage.
     let srow = li % 128u;
     let skv = li / 128u;
-    var xv = vec4<f32>(0.0);
-    var wv = vec4<f32>(0.0);
-    if skv < kvecs {
-        xv = mask_k(x_at(row0 + srow, skv), skv);
-        wv = mask_k(w_at(col0 + srow, skv), skv);
-    }
-    stage128(4u * skv, srow, xv, wv);
+    var st = stage_at(row0 + srow, col0 + srow, skv);
+    stage128(4u * skv, srow, st);
     workgroupBarrier();
     var acc: array<vec4<f32>, 16>; // [2·row + half]
     for (var t = 0u; t < stages; t++) {
         let cur = (t % 2u) * 8u;
         let next = t + 1u < stages;
         if next {
-            let kv = (t + 1u) * 2u + skv;
-            xv = vec4<f32>(0.0);
-            wv = vec4<f32>(0.0);
-            if kv < kvecs {
-                xv = mask_k(x_at(row0 + srow, kv), kv);
-                wv = mask_k(w_at(col0 + srow, kv), kv);
-            }
+            st = stage_at(row0 + srow, col0 + srow, (t + 1u) * 2u + skv);
         }
         for (var d = 0u; d < 8u; d++) {
             let a0 = xl[cur + d][lid.y];
@@ -251,7 +242,7 @@ fn gemm_large(
             }
         }
         if next {
-            stage128(8u - cur + 4u * skv, srow, xv, wv);
+            stage128(8u - cur + 4u * skv, srow, st);
         }
         workgroupBarrier();
     }

@@ -132,25 +132,12 @@ fn the_gpu_style_is_reported_and_a_bad_one_refused() {
     }
     assert!(stderr.contains("shared kernels"), "{stderr}");
     // One GEMM alone, several per submission.
-    let out = bin()
-        .args([
-            "bench",
-            "--backend",
-            "gpu",
-            "--gemm",
-            "64,40,24",
-            "--per-submit",
-            "3",
-        ])
-        .args(["--iters", "2", "--json"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let stdout = run_ok(
+        bin()
+            .args(["bench", "--backend", "gpu", "--gemm", "64,40,24"])
+            .args(["--per-submit", "3", "--iters", "2", "--json"]),
     );
-    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
     assert_eq!(
         (json["m"].as_u64(), json["n"].as_u64(), json["k"].as_u64()),
         (Some(64), Some(40), Some(24))

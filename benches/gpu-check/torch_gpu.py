@@ -15,35 +15,20 @@ import os
 import statistics
 import subprocess
 import sys
-import time
 
 import torch
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
-sys.path.insert(0, os.path.join(ROOT, "weights"))
-from vertiformer_torch import load_reference  # noqa: E402
-
-
-def inputs(cfg: dict, batch: int, device, seed: int = 0):
-    g = torch.Generator().manual_seed(seed)
-    t, p, s = cfg["history_len"], cfg["pred_len"], cfg["patch_size"]
-    r = lambda *shape: (torch.rand(*shape, generator=g) * 2 - 1).to(device)  # noqa: E731
-    return r(batch, t, s, s), r(batch, t, 2), r(batch, t, 6), r(batch, p, 2)
+sys.path.insert(0, os.path.join(ROOT, "benches", "reference"))
+# The CPU side-by-side's helpers: the trainer's model, seeded inputs, timing, a cycle's work.
+from run import cycle_work, inputs, load_reference  # noqa: E402
+from run import median_ms as median_ms_sync  # noqa: E402
 
 
 def median_ms(f, iters: int, warmup: int, device) -> float:
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    for _ in range(warmup):
-        f()
-    sync()
-    times = []
-    for _ in range(iters):
-        t0 = time.perf_counter()
-        f()
-        sync()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+    return median_ms_sync(f, iters, warmup, sync)
 
 
 def ours(bin_path: str, weights: str, batch: int, iters: int, shared: bool = False) -> float:
@@ -94,7 +79,7 @@ def main():
                 iters, warm = (50, 5) if batch == 1 else (10, 3)
                 what = f"batch {batch}"
                 record(size, what, "ours", ours(a.bin, path, batch, iters))
-                x = inputs(cfg, batch, device)
+                x = inputs(cfg, batch, device=device)
                 with torch.inference_mode():
                     record(size, what, "torch f32",
                            median_ms(lambda: model(*x), iters, warm, device))
@@ -115,15 +100,10 @@ def main():
             dec = ours(a.bin, path, k, 5, shared=True)
             fwd = ours(a.bin, path, k, 5)
             record(size, "cycle model work", "ours", dec + (chunks - 1) * fwd)
-            x1, xk = inputs(cfg, 1, device), inputs(cfg, k, device)
+            x1, xk = inputs(cfg, 1, device=device), inputs(cfg, k, device=device)
             with torch.inference_mode():
                 def cycle():
-                    mem = model.patch_encoder(model.encoder(*x1[:3]))
-                    qa = model.action_query(xk[3])
-                    qp = model.input_mask_poses.expand(k, -1, -1)
-                    model.decode(mem.expand(k, -1, -1), qa, qp)
-                    for _ in range(chunks - 1):
-                        model(*xk)
+                    cycle_work(model, x1, xk, k, chunks)
                 record(size, "cycle model work", "torch f32", median_ms(cycle, 3, 1, device))
                 with torch.autocast(device.type, dtype=torch.bfloat16):
                     record(size, "cycle model work", "torch bf16",

@@ -40,22 +40,37 @@ def cpu_name() -> str:
     return platform.processor() or "unknown CPU"
 
 
-def inputs(cfg: dict, batch: int, seed: int = 0):
+def inputs(cfg: dict, batch: int, seed: int = 0, device="cpu"):
+    """Seeded FKD inputs in [-1, 1): patches, actions, poses, future actions."""
     g = torch.Generator().manual_seed(seed)
     t, p, s = cfg["history_len"], cfg["pred_len"], cfg["patch_size"]
-    r = lambda *shape: torch.rand(*shape, generator=g) * 2 - 1  # noqa: E731
+    r = lambda *shape: (torch.rand(*shape, generator=g) * 2 - 1).to(device)  # noqa: E731
     return r(batch, t, s, s), r(batch, t, 2), r(batch, t, 6), r(batch, p, 2)
 
 
-def median_ms(f, iters: int, warmup: int) -> float:
+def median_ms(f, iters: int, warmup: int, sync=lambda: None) -> float:
+    """Median milliseconds of `f` after `warmup` calls; `sync` waits for the device."""
     for _ in range(warmup):
         f()
+    sync()
     times = []
     for _ in range(iters):
         t0 = time.perf_counter()
         f()
+        sync()
         times.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(times)
+
+
+def cycle_work(model, x1, xk, k: int, chunks: int):
+    """The model work of one planning cycle: a decode of K candidates against the context of
+    one history (`x1`), then N/P - 1 forwards at K (`xk`)."""
+    mem = model.patch_encoder(model.encoder(*x1[:3]))
+    qa = model.action_query(xk[3])
+    qp = model.input_mask_poses.expand(k, -1, -1)
+    model.decode(mem.expand(k, -1, -1), qa, qp)
+    for _ in range(chunks - 1):
+        model(*xk)
 
 
 def ours(bin_path: str, weights: str, batch: int, iters: int, shared: bool = False,
@@ -163,12 +178,7 @@ def main():
             x1, xk = inputs(cfg, 1), inputs(cfg, k)
             with torch.inference_mode():
                 def cycle():
-                    mem = model.patch_encoder(model.encoder(*x1[:3]))
-                    qa = model.action_query(xk[3])
-                    qp = model.input_mask_poses.expand(k, -1, -1)
-                    model.decode(mem.expand(k, -1, -1), qa, qp)
-                    for _ in range(chunks - 1):
-                        model(*xk)
+                    cycle_work(model, x1, xk, k, chunks)
                 record(size, "cycle model work", "torch f32", median_ms(cycle, 2, 1))
                 with torch.autocast("cpu", dtype=torch.bfloat16):
                     record(size, "cycle model work", "torch bf16", median_ms(cycle, 2, 1))

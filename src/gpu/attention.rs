@@ -23,7 +23,7 @@ pub struct AttnShape {
 }
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, Style, grid, groups_for, u32_of, values};
+use crate::gpu::kernel::{Kernel, Recorder, Style, grid, groups_for, u32_of, values};
 use crate::gpu::rows::RowLayout;
 
 /// The WGSL source.
@@ -107,17 +107,8 @@ impl Attention {
 
     /// The kernels of a chosen style.
     pub fn with_variant(gpu: &Gpu, style: Style) -> Result<Attention> {
-        use Access::{Read, ReadWrite};
-        let compile = |entry| {
-            Kernel::new(
-                gpu,
-                "attention.wgsl",
-                SOURCE,
-                entry,
-                &[Read, Read, Read, ReadWrite],
-                std::mem::size_of::<Params>() as u64,
-            )
-        };
+        let compile =
+            |entry| Kernel::three_in_one_out::<Params>(gpu, "attention.wgsl", SOURCE, entry);
         Ok(Attention {
             kernel: compile("attention")?,
             shared: match style {

@@ -238,9 +238,25 @@ impl GpuModel {
 
     /// Encode and decode in one submission per slice (the context is per candidate).
     pub fn forward(&self, h: &History<'_>, f: &Futures<'_>) -> Result<Prediction> {
+        let mut pred = empty_prediction(h.batch, self.dims.p);
+        self.each_forward_slice(h, f, |rec, scratch, s| {
+            let mut encoder = self.encoder();
+            rec.finish(&mut encoder);
+            self.read_prediction(encoder, scratch, s, &mut pred)
+        })?;
+        Ok(pred)
+    }
+
+    /// Validates the inputs, then for each slice uploads its inputs, records its encode and
+    /// decode into a recorder and hands that to `submit` (which finishes, submits and reads).
+    fn each_forward_slice(
+        &self,
+        h: &History<'_>,
+        f: &Futures<'_>,
+        mut submit: impl FnMut(Recorder<'_>, &Scratch, Slice) -> Result<()>,
+    ) -> Result<()> {
         h.validate(&self.weights.config)?;
         f.validate(&self.weights.config, h.batch)?;
-        let mut pred = empty_prediction(h.batch, self.dims.p);
         let mut st = self.lock()?;
         for s in self.slices(h.batch) {
             self.upload_history(&st.scratch, h, s);
@@ -253,11 +269,9 @@ impl GpuModel {
             let mut rec = Recorder::new(&self.gpu, cache, uniforms);
             self.record_encode(&mut rec, scratch, s.len)?;
             self.record_decode(&mut rec, scratch, f, s.len, false)?;
-            let mut encoder = self.encoder();
-            rec.finish(&mut encoder);
-            self.read_prediction(encoder, scratch, s, &mut pred)?;
+            submit(rec, scratch, s)?;
         }
-        Ok(pred)
+        Ok(())
     }
 
     /// [`GpuModel::forward`] with every dispatch timed on the device (each in a compute pass of
@@ -265,25 +279,12 @@ impl GpuModel {
     /// count and, where the adapter has timestamp queries, the device time by kernel class
     /// ([`crate::gpu::kernel_class`]), summed over the slices.
     pub fn profile_forward(&self, h: &History<'_>, f: &Futures<'_>) -> Result<ForwardProfile> {
-        h.validate(&self.weights.config)?;
-        f.validate(&self.weights.config, h.batch)?;
         let mut pred = empty_prediction(h.batch, self.dims.p);
         let mut profile = ForwardProfile {
             dispatches: 0,
             by_class: self.gpu.has_timestamps().then(Vec::new),
         };
-        let mut st = self.lock()?;
-        for s in self.slices(h.batch) {
-            self.upload_history(&st.scratch, h, s);
-            self.upload_futures(&st.scratch, f, s);
-            let State {
-                scratch,
-                uniforms,
-                cache,
-            } = &mut *st;
-            let mut rec = Recorder::new(&self.gpu, cache, uniforms);
-            self.record_encode(&mut rec, scratch, s.len)?;
-            self.record_decode(&mut rec, scratch, f, s.len, false)?;
+        self.each_forward_slice(h, f, |rec, scratch, s| {
             profile.dispatches += rec.dispatches();
             let mut encoder = self.encoder();
             let timed = rec.finish_each_timed(&mut encoder)?;
@@ -297,7 +298,8 @@ impl GpuModel {
                     }
                 }
             }
-        }
+            Ok(())
+        })?;
         Ok(profile)
     }
 

@@ -7,7 +7,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, Style, u32_of, values};
+use crate::gpu::kernel::{Kernel, Recorder, Style, u32_of, values};
 use crate::model::ops::Epilogue;
 
 /// The WGSL source.
@@ -130,17 +130,7 @@ impl Gemm {
 
     /// A chosen variant.
     pub fn with_variant(gpu: &Gpu, variant: Style) -> Result<Gemm> {
-        use Access::{Read, ReadWrite};
-        let compile = |entry| {
-            Kernel::new(
-                gpu,
-                "gemm.wgsl",
-                SOURCE,
-                entry,
-                &[Read, Read, Read, ReadWrite],
-                std::mem::size_of::<Params>() as u64,
-            )
-        };
+        let compile = |entry| Kernel::three_in_one_out::<Params>(gpu, "gemm.wgsl", SOURCE, entry);
         let (kernel, large) = match variant {
             Style::Shared => (compile("gemm_tiled")?, Some(compile("gemm_large")?)),
             Style::Direct => (compile("gemm_direct")?, None),

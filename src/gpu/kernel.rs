@@ -63,6 +63,19 @@ pub(crate) struct Kernel {
 }
 
 impl Kernel {
+    /// Compiles entry point `entry` of a shader whose kernels bind three storage buffers to
+    /// read and a fourth to write (GEMM, norm, attention), with parameters of type `P`.
+    pub fn three_in_one_out<P>(
+        gpu: &Gpu,
+        file: &'static str,
+        source: &str,
+        entry: &'static str,
+    ) -> Result<Kernel> {
+        use Access::{Read, ReadWrite};
+        let access = [Read, Read, Read, ReadWrite];
+        Kernel::new(gpu, file, source, entry, &access, size_of::<P>() as u64)
+    }
+
     /// Compiles entry point `entry` of `shaders/{file}` (WGSL `source`) under the name
     /// `entry`; the storage bindings are 1, 2, ... in the order of `access`. A shader or
     /// pipeline wgpu refuses is an error naming the file and the entry point.

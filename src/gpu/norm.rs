@@ -6,7 +6,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, Style, WG, grid, u32_of, values};
+use crate::gpu::kernel::{Kernel, Recorder, Style, WG, grid, u32_of, values};
 use crate::model::ops::{LN_EPS, RMS_EPS};
 
 /// The WGSL source.
@@ -100,17 +100,7 @@ impl Norm {
 
     /// A chosen variant.
     pub fn with_variant(gpu: &Gpu, variant: Style) -> Result<Norm> {
-        use Access::{Read, ReadWrite};
-        let compile = |entry| {
-            Kernel::new(
-                gpu,
-                "norm.wgsl",
-                SOURCE,
-                entry,
-                &[Read, Read, Read, ReadWrite],
-                std::mem::size_of::<Params>() as u64,
-            )
-        };
+        let compile = |entry| Kernel::three_in_one_out::<Params>(gpu, "norm.wgsl", SOURCE, entry);
         Ok(Norm {
             kernel: compile(entry(variant))?,
             wide: match variant {
