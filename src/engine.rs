@@ -197,14 +197,16 @@ impl Engine {
         backend: Backend,
         precision: Precision,
     ) -> Result<Engine> {
-        if precision == Precision::F32 {
-            return Engine::new(weights, backend);
+        match precision {
+            Precision::F32 => return Engine::new(weights, backend),
+            Precision::F16 => return Engine::f16(weights, backend),
+            Precision::Bf16 => {}
         }
         let note = match backend {
             Backend::Gpu => {
                 return Err(Error::input(
                     "--precision",
-                    format!("{precision} runs on the CPU backend only; the GPU path is f32"),
+                    format!("{precision} runs on the CPU backend only; the GPU runs f32 or f16"),
                 ));
             }
             Backend::Auto => Some(format!("{precision} runs on the CPU backend")),
@@ -216,6 +218,32 @@ impl Engine {
             model,
             note,
         })
+    }
+
+    /// f16 weights: a GPU precision (`auto` then means the GPU, whatever the adapter).
+    fn f16(weights: Arc<Weights>, backend: Backend) -> Result<Engine> {
+        if backend == Backend::Cpu {
+            return Err(Error::input(
+                "--precision",
+                "f16 runs on the GPU backend (--backend gpu); the CPU runs f32 or bf16",
+            ));
+        }
+        #[cfg(feature = "gpu")]
+        {
+            let gpu = Arc::new(Gpu::new()?);
+            let model =
+                GpuModel::with_precision(weights.clone(), gpu, DEFAULT_MAX_BATCH, Precision::F16)?;
+            Ok(Engine {
+                weights,
+                model: Model::Gpu(Box::new(model)),
+                note: (backend == Backend::Auto).then(|| "f16 runs on the GPU backend".into()),
+            })
+        }
+        #[cfg(not(feature = "gpu"))]
+        {
+            let _ = weights;
+            Err(without_gpu_feature("f16 (a GPU precision)"))
+        }
     }
 
     /// The GPU model when this engine runs on the GPU (for the resident planning cycle,
@@ -293,7 +321,7 @@ impl Engine {
         match &self.model {
             Model::Cpu(m) => m.precision(),
             #[cfg(feature = "gpu")]
-            Model::Gpu(_) => Precision::F32,
+            Model::Gpu(m) => m.precision(),
         }
     }
 

@@ -399,3 +399,38 @@ fn collect_names_a_missing_file_as_missing_not_as_a_test_world() {
     );
     assert!(e.contains("world13"), "{e}");
 }
+
+#[test]
+fn a_precision_the_backend_lacks_is_refused_naming_the_flag() {
+    // f16 is a GPU precision and bf16 a CPU one: each asked of the other backend is an error
+    // naming --precision, not a silently different model.
+    let stderr = fails(bin().args([
+        "bench",
+        "--backend",
+        "cpu",
+        "--precision",
+        "f16",
+        "--batch",
+        "2",
+    ]));
+    assert!(
+        stderr.contains("--precision") && stderr.contains("GPU"),
+        "{stderr}"
+    );
+    #[cfg(feature = "gpu")]
+    {
+        let stderr = fails(bin().args([
+            "bench",
+            "--backend",
+            "gpu",
+            "--precision",
+            "bf16",
+            "--batch",
+            "2",
+        ]));
+        assert!(
+            stderr.contains("--precision") && stderr.contains("CPU"),
+            "{stderr}"
+        );
+    }
+}

@@ -144,6 +144,24 @@ fn the_gpu_style_is_reported_and_a_bad_one_refused() {
     );
     assert_eq!(json["per_submit"], 3);
     assert!(json["gflop_per_s"].as_f64().unwrap() > 0.0, "{json}");
+    // f16 weights where the adapter has shader-f16 (CI's lavapipe has).
+    let info = run_ok(bin().args(["info", "--backend", "gpu"]));
+    if info.contains("shader_f16") {
+        let stdout = run_ok(bin().args([
+            "bench",
+            "--backend",
+            "gpu",
+            "--precision",
+            "f16",
+            "--batch",
+            "2",
+            "--iters",
+            "1",
+            "--json",
+        ]));
+        let json: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        assert_eq!(json["precision"], "f16", "{json}");
+    }
     let out = bench("tiled");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());

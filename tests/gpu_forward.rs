@@ -20,7 +20,7 @@ use common::{assert_close, fixture, small_weights, wide};
 use vertiformer::cpu::CpuModel;
 use vertiformer::gpu::{AdapterClass, Gpu, GpuModel, GpuOptions, Style, test_support};
 use vertiformer::model::{History, InputSet, Prediction, Preset, TensorFile, random};
-use vertiformer::{Backend, Engine, Named, Task};
+use vertiformer::{Backend, Engine, Named, Precision, Task};
 
 const REL: f64 = 1e-5;
 
@@ -382,4 +382,65 @@ fn a_profiled_forward_counts_and_times_every_dispatch() {
         (None, false) => {}
         other => panic!("timestamps {timestamps} but {other:?}"),
     }
+}
+
+#[test]
+fn f16_weights_stay_within_1e_2_of_the_goldens_in_both_styles() {
+    // f16 keeps 11 significant bits (relative rounding 2^-12 on average, 2^-11 at most) of each
+    // weight, with activations and sums in f32: the bound for f16 against the float64
+    // goldens is 1e-2 relative L2. Rounding errors of independent weights add in quadrature
+    // across a product's k terms, so the expected error is near 1e-3; a wrong conversion
+    // (weights misread, a value off by one index) gives errors of order 1.
+    for style in [Style::Shared, Style::Direct] {
+        let name = format!("f16_weights_stay_within_1e_2_of_the_goldens ({style})");
+        let Some(gpu) = common::gpu_with_or_skip(&name, &common::in_style(style)) else {
+            return;
+        };
+        if !gpu.has_f16() {
+            // CI's lavapipe has shader-f16; an adapter without it refuses the precision.
+            let err = GpuModel::with_precision(small_weights(), Arc::new(gpu), 8, Precision::F16)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("--precision") && err.contains("shader-f16"),
+                "{err}"
+            );
+            return;
+        }
+        let w = small_weights();
+        let model = GpuModel::with_precision(w.clone(), Arc::new(gpu), 8, Precision::F16).unwrap();
+        assert_eq!(model.precision(), Precision::F16);
+        let g = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+        let inputs = InputSet::take(&g).unwrap();
+        let h = inputs.history();
+        for &task in Task::ALL {
+            let f = inputs.futures(task).unwrap();
+            let t = task.name();
+            let pred = model.forward(&h, &f).unwrap();
+            for (out, got) in [("pred_poses", &pred.poses), ("pred_actions", &pred.actions)] {
+                let want = g.f64(&format!("{t}.{out}")).unwrap().1;
+                let (rel, _) = common::errors(got, &want);
+                assert_close(
+                    &format!("f16 {style} {t} {out}"),
+                    got,
+                    &want,
+                    1e-2,
+                    f64::INFINITY,
+                );
+                // Not the f32 path in disguise: f16 weights do move the outputs.
+                assert!(rel > 1e-6, "f16 {t} {out}: {rel:e} is f32-close");
+            }
+        }
+    }
+}
+
+#[test]
+fn bf16_is_refused_on_the_gpu_naming_the_flag() {
+    let Some(gpu) = gpu_or_skip("bf16_is_refused_on_the_gpu_naming_the_flag") else {
+        return;
+    };
+    let err = GpuModel::with_precision(small_weights(), gpu, 8, Precision::Bf16)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("--precision") && err.contains("CPU"), "{err}");
 }

@@ -223,10 +223,12 @@ impl Gpu {
         let info = chosen.get_info();
         let limits = chosen.limits();
         let adapter_features = chosen.features();
-        // Timestamp queries split a profiled cycle inside its one submission; optional.
-        let mut features = chosen.features() & wgpu::Features::TIMESTAMP_QUERY;
+        // Timestamp queries split a profiled cycle inside its one submission; f16 storage and
+        // arithmetic serve the f16 weights. Both optional.
+        let mut features =
+            chosen.features() & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16);
         if opts.without_timestamps {
-            features = wgpu::Features::empty();
+            features.remove(wgpu::Features::TIMESTAMP_QUERY);
         }
         let (device, queue) = pollster::block_on(chosen.request_device(&wgpu::DeviceDescriptor {
             label: Some("vertiformer"),
@@ -318,6 +320,11 @@ impl Gpu {
             format!("adapter features: {}", features.join(", ")),
         ]
         .join("\n")
+    }
+
+    /// Whether the device runs f16 shaders (`wgpu::Features::SHADER_F16`): f16 weights.
+    pub fn has_f16(&self) -> bool {
+        self.device.features().contains(wgpu::Features::SHADER_F16)
     }
 
     /// The style the kernels run in: [`GpuOptions::style`], else the class's.
@@ -471,6 +478,24 @@ impl Gpu {
             .get_mapped_range_mut(..)
             .map_err(|e| backend_error(format!("filling buffer `{label}`: {e}")))?
             .copy_from_slice(bytemuck::cast_slice(data));
+        buffer.unmap();
+        Ok(buffer)
+    }
+
+    /// A storage buffer holding `data` rounded to f16 (nearest, ties to even), two bytes a
+    /// value, padded with zeros to a multiple of 4 values.
+    pub fn upload_f16(&self, label: &str, data: &[f32]) -> Result<wgpu::Buffer> {
+        let mut halves: Vec<u16> = data
+            .iter()
+            .map(|&v| half::f16::from_f32(v).to_bits())
+            .collect();
+        halves.resize(halves.len().max(1).div_ceil(4) * 4, 0);
+        let bytes: &[u8] = bytemuck::cast_slice(&halves);
+        let buffer = self.buffer(label, Some(bytes.len() as u64), storage_usage(), true)?;
+        buffer
+            .get_mapped_range_mut(..)
+            .map_err(|e| backend_error(format!("filling buffer `{label}`: {e}")))?
+            .copy_from_slice(bytes);
         buffer.unmap();
         Ok(buffer)
     }

@@ -24,6 +24,7 @@ use crate::gpu::scratch::{
     ACTION_DIM, ACTION_LD, Dims, OutputLayout, POSE_LD, Scratch, WindowLayout,
 };
 use crate::gpu::weights::GWeights;
+use crate::model::Precision;
 use crate::model::io::{Futures, History, Prediction};
 use crate::model::weights::Weights;
 use crate::world::POSE_DIM;
@@ -83,6 +84,8 @@ pub struct GpuModel {
     /// The configuration's sizes and row strides.
     pub(super) dims: Dims,
     max_batch: usize,
+    /// f32, or f16 weights.
+    precision: Precision,
     state: Mutex<State>,
 }
 
@@ -97,6 +100,37 @@ impl GpuModel {
     /// Uploads the weights and allocates activations for `max_batch` candidates per
     /// submission, after checking the device's limits.
     pub fn new(w: Arc<Weights>, gpu: Arc<Gpu>, max_batch: usize) -> Result<GpuModel> {
+        GpuModel::with_precision(w, gpu, max_batch, Precision::F32)
+    }
+
+    /// [`GpuModel::new`] in `precision`: f32, or f16 weights (stored in half precision, read
+    /// into f32 arithmetic) where the adapter has `shader-f16`; bf16 is an error naming
+    /// `--precision` (a CPU precision).
+    pub fn with_precision(
+        w: Arc<Weights>,
+        gpu: Arc<Gpu>,
+        max_batch: usize,
+        precision: Precision,
+    ) -> Result<GpuModel> {
+        let half = match precision {
+            Precision::F32 => false,
+            Precision::F16 if gpu.has_f16() => true,
+            Precision::F16 => {
+                return Err(Error::input(
+                    "--precision",
+                    format!(
+                        "f16 needs an adapter with shader-f16; {} has none (use --precision f32)",
+                        gpu.describe()
+                    ),
+                ));
+            }
+            Precision::Bf16 => {
+                return Err(Error::input(
+                    "--precision",
+                    "bf16 runs on the CPU backend only; the GPU runs f32 or f16",
+                ));
+            }
+        };
         if max_batch == 0 {
             return Err(Error::input("max_batch", "must be at least 1"));
         }
@@ -113,18 +147,19 @@ impl GpuModel {
             max_workgroups_per_dimension: (max_batch * dims.n).div_ceil(32) as u32,
         })?;
         let k = Kernels {
-            gemm: Gemm::new(&gpu)?,
+            gemm: Gemm::with_weights(&gpu, gpu.style(), half)?,
             norm: Norm::new(&gpu)?,
             attn: Attention::new(&gpu)?,
             embed: Embed::new(&gpu)?,
         };
-        let g = GWeights::new(&gpu, &w)?;
+        let g = GWeights::new(&gpu, &w, half)?;
         let state = State {
             scratch: Scratch::new(&gpu, &dims, w.decoder_layers.len(), max_batch)?,
             uniforms: Uniforms::new(&gpu, MAX_DISPATCHES)?,
             cache: BindCache::default(),
         };
         Ok(GpuModel {
+            precision,
             weights: w,
             gpu,
             kernels: k,
@@ -143,6 +178,11 @@ impl GpuModel {
     /// The device.
     pub fn gpu(&self) -> &Arc<Gpu> {
         &self.gpu
+    }
+
+    /// The precision of the weights ([`GpuModel::with_precision`]).
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// Candidates per submission (larger batches run in slices of this size).

@@ -13,6 +13,31 @@ use crate::model::ops::Epilogue;
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/gemm.wgsl");
 
+/// The f16-weight form of [`SOURCE`]: `W` bound as `array<vec4<f16>>` and widened to f32 in
+/// `w_at`, its one reader (so every kernel computes in f32 on f16 weights); the f16 extension
+/// enabled. Made by replacing those two lines, each of which must occur exactly once.
+pub fn source_f16() -> String {
+    const BINDING: &str = "var<storage, read> w: array<vec4<f32>>;";
+    const READ: &str = "return w[p.w_off + min(col, p.n - 1u) * p.ldw + kv];";
+    assert_eq!(
+        SOURCE.matches(BINDING).count(),
+        1,
+        "gemm.wgsl: the W binding"
+    );
+    assert_eq!(
+        SOURCE.matches(READ).count(),
+        1,
+        "gemm.wgsl: the one W read, in w_at"
+    );
+    let body = SOURCE
+        .replace(BINDING, "var<storage, read> w: array<vec4<f16>>;")
+        .replace(
+            READ,
+            "return vec4<f32>(w[p.w_off + min(col, p.n - 1u) * p.ldw + kv]);",
+        );
+    format!("enable f16;\n{body}")
+}
+
 /// Products whose grid of 128×128 tiles has at least this many workgroups take the large tile
 /// (`gemm_large`); smaller ones the 64×64 tile, four times as many workgroups. Two resident
 /// workgroups of 256 invocations on each of an H100's 132 multiprocessors need 264: below that
@@ -117,6 +142,8 @@ pub struct Gemm {
     /// `gemm_large` (shared style only).
     large: Option<Kernel>,
     variant: Style,
+    /// `W` in f16 ([`source_f16`]).
+    half: bool,
     /// Tests: take the large (`true`) or the small tile whatever the grid.
     #[cfg(test)]
     force_large: Option<bool>,
@@ -130,7 +157,18 @@ impl Gemm {
 
     /// A chosen variant.
     pub fn with_variant(gpu: &Gpu, variant: Style) -> Result<Gemm> {
-        let compile = |entry| Kernel::three_in_one_out::<Params>(gpu, "gemm.wgsl", SOURCE, entry);
+        Gemm::with_weights(gpu, variant, false)
+    }
+
+    /// A chosen variant over f32 or, where `half`, f16 weights (an adapter with
+    /// `shader-f16`).
+    pub fn with_weights(gpu: &Gpu, variant: Style, half: bool) -> Result<Gemm> {
+        let source = if half {
+            source_f16()
+        } else {
+            SOURCE.to_string()
+        };
+        let compile = |entry| Kernel::three_in_one_out::<Params>(gpu, "gemm.wgsl", &source, entry);
         let (kernel, large) = match variant {
             Style::Shared => (compile("gemm_tiled")?, Some(compile("gemm_large")?)),
             Style::Direct => (compile("gemm_direct")?, None),
@@ -139,6 +177,7 @@ impl Gemm {
             kernel,
             large,
             variant,
+            half,
             #[cfg(test)]
             force_large: None,
         })
@@ -187,8 +226,14 @@ impl Gemm {
         if len(ops.x) < s.x_off + (s.m - 1) * s.ldx + k4 {
             return bad(format!("X holds {} values, too few for {s:?}", len(ops.x)));
         }
-        if len(ops.w) < s.w_off + (s.n - 1) * s.ldw + k4 {
-            return bad(format!("W holds {} values, too few for {s:?}", len(ops.w)));
+        // f16 weights hold two values a word.
+        let w_len = if self.half {
+            2 * len(ops.w)
+        } else {
+            len(ops.w)
+        };
+        if w_len < s.w_off + (s.n - 1) * s.ldw + k4 {
+            return bad(format!("W holds {w_len} values, too few for {s:?}"));
         }
         if len(ops.y) < s.y_off + (s.m - 1) * s.ldy + s.n {
             return bad(format!("Y holds {} values, too few for {s:?}", len(ops.y)));
@@ -377,6 +422,81 @@ mod tests {
             }
         }
         println!("{tag}: worst error {worst:.3} of tolerance");
+    }
+
+    #[test]
+    fn the_f16_weight_source_validates() {
+        let src = source_f16();
+        let module = naga::front::wgsl::parse_str(&src)
+            .unwrap_or_else(|e| panic!("{}", e.emit_to_string_with_path(&src, "gemm (f16)")));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::SHADER_FLOAT16,
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{}", e.emit_to_string_with_path(&src, "gemm (f16)")));
+    }
+
+    #[test]
+    fn f16_weights_give_the_f32_product_of_the_rounded_weights() {
+        // The kernels widen each f16 weight to f32 and compute as before: against the CPU
+        // product over the same weights rounded to f16, the f32 tolerance holds.
+        let Some(gpu) = gpu_or_skip("f16_weights_give_the_f32_product_of_the_rounded_weights")
+        else {
+            return;
+        };
+        if !gpu.has_f16() {
+            return;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        for (variant, large) in [
+            (Style::Shared, false),
+            (Style::Shared, true),
+            (Style::Direct, false),
+        ] {
+            let mut gemm = Gemm::with_weights(&gpu, variant, true).unwrap();
+            gemm.force_large = Some(large);
+            for (m, n, k) in [(7, 33, 17), (257, 300, 35), (130, 2, 6)] {
+                let x = random(&mut rng, m * k);
+                let w: Vec<f32> = random(&mut rng, n * k)
+                    .into_iter()
+                    .map(|v| half::f16::from_f32(v).to_f32())
+                    .collect();
+                let b = random(&mut rng, n);
+                let mut want = vec![0f32; m * n];
+                let xm = Mat {
+                    data: &x,
+                    rows: m,
+                    stride: k,
+                };
+                gemm_nt(xm, k, &w, n, Some(&b), &mut want, n, Epilogue::Gelu);
+                let (ld, pad) = (pad4(k), |v: &[f32], r| strided(v, r, k, pad4(k), 0));
+                let xb = gpu.upload("x", &pad(&x, m)).unwrap();
+                let wb = gpu.upload_f16("w", &pad(&w, n)).unwrap();
+                let bb = gpu.upload("b", &b).unwrap();
+                let yb = gpu.upload("y", &vec![f32::NAN; m * n]).unwrap();
+                let mut shape = GemmShape::packed(m, n, k, n, 0, Epilogue::Gelu);
+                shape.ldx = ld;
+                run(&gpu, |rec| {
+                    let ops = GemmOperands {
+                        x: &xb,
+                        w: &wb,
+                        bias: Some(&bb),
+                        y: &yb,
+                    };
+                    gemm.record(rec, ops, &shape).unwrap();
+                });
+                let got = gpu.read(&yb, m * n).unwrap();
+                for (i, (g, c)) in got.iter().zip(&want).enumerate() {
+                    let tol = 1e-6 * (k as f64).sqrt() * (k as f64).max(1.0);
+                    let err = (*g as f64 - *c as f64).abs();
+                    assert!(
+                        err <= tol,
+                        "{variant:?} large {large} {m}×{n}×{k} [{i}]: gpu {g} cpu {c} err {err:e}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

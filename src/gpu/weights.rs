@@ -19,7 +19,8 @@ pub(super) struct GLinear {
 }
 
 impl GLinear {
-    pub(super) fn new(gpu: &Gpu, name: &str, l: &weights::Linear) -> Result<GLinear> {
+    /// Uploads `l`, its weight in f16 (rounded to nearest) where `half`.
+    pub(super) fn new(gpu: &Gpu, name: &str, l: &weights::Linear, half: bool) -> Result<GLinear> {
         let ld = pad4(l.in_features);
         let mut padded = vec![0f32; l.out_features * ld];
         for (dst, src) in padded
@@ -28,8 +29,13 @@ impl GLinear {
         {
             dst[..l.in_features].copy_from_slice(src);
         }
+        let w = if half {
+            gpu.upload_f16(name, &padded)?
+        } else {
+            gpu.upload(name, &padded)?
+        };
         Ok(GLinear {
-            w: gpu.upload(name, &padded)?,
+            w,
             b: l.bias.as_ref().map(|b| gpu.upload(name, b)).transpose()?,
             out: l.out_features,
             inp: l.in_features,
@@ -63,10 +69,10 @@ pub(super) struct GAttn {
 }
 
 impl GAttn {
-    pub(super) fn new(gpu: &Gpu, name: &str, a: &weights::Attention) -> Result<GAttn> {
+    pub(super) fn new(gpu: &Gpu, name: &str, a: &weights::Attention, half: bool) -> Result<GAttn> {
         Ok(GAttn {
-            in_proj: GLinear::new(gpu, name, &a.in_proj)?,
-            out_proj: GLinear::new(gpu, name, &a.out_proj)?,
+            in_proj: GLinear::new(gpu, name, &a.in_proj, half)?,
+            out_proj: GLinear::new(gpu, name, &a.out_proj, half)?,
         })
     }
 }
@@ -124,9 +130,10 @@ pub(super) struct GWeights {
 }
 
 impl GWeights {
-    pub(super) fn new(gpu: &Gpu, w: &Weights) -> Result<GWeights> {
+    /// Uploads `w`, the Linear weights in f16 where `half`.
+    pub(super) fn new(gpu: &Gpu, w: &Weights, half: bool) -> Result<GWeights> {
         let e = &w.encoder;
-        let lin = |name: &str, l| GLinear::new(gpu, name, l);
+        let lin = |name: &str, l| GLinear::new(gpu, name, l, half);
         let norm = |name: &str, n| GNorm::new(gpu, name, n);
         Ok(GWeights {
             ctx_pre: gpu.upload("ctx_pre", &context_input(w))?,
@@ -142,7 +149,7 @@ impl GWeights {
                 .iter()
                 .map(|l| {
                     Ok(GEncLayer {
-                        attn: GAttn::new(gpu, "encoder.self_attn", &l.self_attn)?,
+                        attn: GAttn::new(gpu, "encoder.self_attn", &l.self_attn, half)?,
                         l1: lin("encoder.linear1", &l.linear1)?,
                         l2: lin("encoder.linear2", &l.linear2)?,
                         n1: norm("encoder.norm1", &l.norm1)?,
@@ -166,8 +173,8 @@ impl GWeights {
                 .iter()
                 .map(|l| {
                     Ok(GDecLayer {
-                        self_attn: GAttn::new(gpu, "decoder.self_attn", &l.self_attn)?,
-                        cross_attn: GAttn::new(gpu, "decoder.multihead_attn", &l.cross_attn)?,
+                        self_attn: GAttn::new(gpu, "decoder.self_attn", &l.self_attn, half)?,
+                        cross_attn: GAttn::new(gpu, "decoder.multihead_attn", &l.cross_attn, half)?,
                         l1: lin("decoder.linear1", &l.linear1)?,
                         l2: lin("decoder.linear2", &l.linear2)?,
                         n1: norm("decoder.norm1", &l.norm1)?,

@@ -39,7 +39,8 @@ pub struct BenchArgs {
     /// Attention heads override.
     #[arg(long, allow_hyphen_values = true)]
     heads: Option<usize>,
-    /// Arithmetic of the products: `f32`, or `bf16` (CPU backend, a CPU with AVX512-BF16).
+    /// Arithmetic of the products: `f32`; `bf16` (CPU backend, a CPU with AVX512-BF16); `f16`
+    /// weights (GPU backend, an adapter with shader-f16).
     #[arg(long, value_parser = args::named::<Precision>(), default_value_t = Precision::F32)]
     precision: Precision,
     /// Random seed of the inputs.

@@ -46,7 +46,8 @@ enum Command {
         /// Attention heads (overrides the checkpoint's metadata; default 8 without metadata).
         #[arg(long, allow_hyphen_values = true)]
         heads: Option<usize>,
-        /// Arithmetic of the products: `f32`, or `bf16` (CPU backend, a CPU with AVX512-BF16).
+        /// Arithmetic of the products: `f32`; `bf16` (CPU backend, a CPU with AVX512-BF16);
+        /// `f16` weights (GPU backend, an adapter with shader-f16).
         #[arg(long, value_parser = args::named::<Precision>(), default_value_t = Precision::F32)]
         precision: Precision,
     },

@@ -150,7 +150,8 @@ pub struct PlanArgs {
     /// Backend.
     #[arg(long, value_parser = args::named::<Backend>(), default_value_t = Backend::Auto)]
     backend: Backend,
-    /// Arithmetic of the products: `f32`, or `bf16` (CPU backend, a CPU with AVX512-BF16).
+    /// Arithmetic of the products: `f32`; `bf16` (CPU backend, a CPU with AVX512-BF16); `f16`
+    /// weights (GPU backend, an adapter with shader-f16).
     #[arg(long, value_parser = args::named::<Precision>(), default_value_t = Precision::F32)]
     precision: Precision,
     /// Where FKD's MPPI cycle runs: `resident` (the whole cycle on the GPU in one submission),

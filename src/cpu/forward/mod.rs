@@ -83,6 +83,12 @@ impl CpuModel {
     /// Prepares the model in `precision`; bf16 packs the large products' weights in bf16,
     /// and needs a CPU with AVX512-BF16 (an error naming `--precision` elsewhere).
     pub fn with_precision(w: Arc<Weights>, precision: Precision) -> Result<Self> {
+        if precision == Precision::F16 {
+            return Err(Error::input(
+                "--precision",
+                "f16 runs on the GPU backend (--backend gpu); the CPU runs f32 or bf16",
+            ));
+        }
         let mut m = CpuModel::new(w);
         if precision == Precision::Bf16 {
             // The keys are addresses inside `m.w`, which the model holds (and never moves:
