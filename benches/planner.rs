@@ -16,7 +16,9 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use vertiformer::gpu::Gpu;
 use vertiformer::model::{Preset, random};
 use vertiformer::planner::resident::GpuPlanner;
-use vertiformer::planner::{CycleTiming, EngineRollout, MppiParams, Planner, Problem};
+use vertiformer::planner::{
+    CycleTiming, EngineRollout, KERNEL_CLASSES, MppiParams, Planner, Problem,
+};
 use vertiformer::world::terrain::RockTestbed;
 use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
 use vertiformer::{Backend, Engine};
@@ -40,6 +42,23 @@ fn breakdown(name: &str, t: &CycleTiming, mean_ms: f64) {
         t.sample_ms + t.update_ms,
         100.0 * (t.total_ms - r.encode_ms - r.decode_ms) / t.total_ms
     );
+    if t.dispatches > 0 {
+        let by: Vec<String> = KERNEL_CLASSES
+            .iter()
+            .zip(t.gpu_kernels)
+            .filter(|(_, ms)| *ms > 0.0)
+            .map(|(c, ms)| format!("{c} {ms:.2}"))
+            .collect();
+        println!(
+            "planner {name}: {} dispatches; device ms by kernel class: {}",
+            t.dispatches,
+            if by.is_empty() {
+                "not timed".into()
+            } else {
+                by.join(", ")
+            }
+        );
+    }
 }
 
 fn cycle(c: &mut Criterion) {

@@ -476,6 +476,28 @@ fn profiled_cycle(
         r.other_ms
     );
     assert_eq!(b.timing.source, want);
+    // The dispatches are counted whether profiled or not, and are the same ones.
+    assert!(a.timing.dispatches > 10, "{:?}", a.timing);
+    assert_eq!(a.timing.dispatches, b.timing.dispatches);
+    let by_class: f64 = b.timing.gpu_kernels.iter().sum();
+    if want == TimingSource::DeviceTimestamps {
+        // Every dispatch timed once: summed by kernel class it is what the device steps sum to
+        // (`sample_ms` is the host's uploads).
+        let steps = r.total_ms() + b.timing.cost_ms + b.timing.update_ms;
+        assert!(
+            (by_class - steps).abs() <= 1e-6 * steps.max(1.0),
+            "by class {by_class} ms, by step {steps} ms"
+        );
+        assert!(
+            b.timing.gpu_kernels[0] > 0.0,
+            "no GEMM time: {:?}",
+            b.timing
+        );
+        let other = vertiformer::planner::KERNEL_CLASSES.len() - 1;
+        assert_eq!(b.timing.gpu_kernels[other], 0.0, "a kernel without a class");
+    } else {
+        assert_eq!(by_class, 0.0);
+    }
     Ok(())
 }
 

@@ -300,7 +300,7 @@ pub struct Recorder<'a> {
     segments: Vec<usize>,
 }
 
-/// Timestamps written around the segments of one submission ([`Recorder::finish_timed`]),
+/// Timestamps written around the segments of one submission ([`Recorder::finish_each_timed`]),
 /// read after the submission has completed.
 #[derive(Debug)]
 pub struct Timestamps {
@@ -339,11 +339,6 @@ impl<'a> Recorder<'a> {
         }
     }
 
-    /// Starts a timed segment at the next dispatch ([`Recorder::finish_timed`]).
-    pub fn segment(&mut self) {
-        self.segments.push(self.dispatches.len());
-    }
-
     /// The device.
     pub fn gpu(&self) -> &Gpu {
         self.gpu
@@ -354,7 +349,7 @@ impl<'a> Recorder<'a> {
         self.dispatches.len()
     }
 
-    /// Like [`Recorder::finish_timed`] with every dispatch a segment of its own: the device
+    /// Like [`Recorder::finish`] with every dispatch in a compute pass of its own, timed: the device
     /// time of each, beside its kernel's entry point (in dispatch order). `None` without
     /// timestamp queries.
     pub fn finish_each_timed(
@@ -422,12 +417,12 @@ impl<'a> Recorder<'a> {
         }
     }
 
-    /// Like [`Recorder::finish`], but each segment ([`Recorder::segment`]; dispatches before
-    /// the first belong to none) in a compute pass of its own with timestamps at its start and
+    /// Like [`Recorder::finish`], but each segment (from `segments`; dispatches before the
+    /// first belong to none) in a compute pass of its own with timestamps at its start and
     /// end, all in `encoder`, so one submission is timed part by part. `None` when the device
-    /// has no timestamp queries ([`Gpu::has_timestamps`]): the dispatches are then recorded as
-    /// by [`Recorder::finish`].
-    pub fn finish_timed(self, encoder: &mut wgpu::CommandEncoder) -> Result<Option<Timestamps>> {
+    /// has no timestamp queries ([`Gpu::has_timestamps`]) or nothing was recorded: the
+    /// dispatches are then recorded as by [`Recorder::finish`].
+    fn finish_timed(self, encoder: &mut wgpu::CommandEncoder) -> Result<Option<Timestamps>> {
         if !self.gpu.has_timestamps() || self.segments.is_empty() {
             self.finish(encoder);
             return Ok(None);

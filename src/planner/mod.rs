@@ -28,7 +28,8 @@ pub use engine_rollout::{DirectStep, EngineRollout, Normaliser};
 pub use global::{GlobalPath, Traversability, TraversabilityGrid};
 pub use kinematic::Kinematic;
 pub use mppi::{
-    CycleTiming, Executor, HostLoop, Job, Mppi, MppiParams, Plan, Planner, Rolled, TimingSource,
+    CycleTiming, Executor, HostLoop, Job, KERNEL_CLASSES, Mppi, MppiParams, Plan, Planner, Rolled,
+    TimingSource,
 };
 pub use problem::Problem;
 pub use pursuit::{PurePursuit, PursuitParams};

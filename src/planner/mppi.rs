@@ -239,6 +239,18 @@ pub fn importance_weights(costs: &[f32], lambda: f32, w: &mut Vec<f32>) -> Resul
     Ok(best)
 }
 
+/// The kernel classes of a GPU profile, in [`CycleTiming::gpu_kernels`] order (the names
+/// `gpu::kernel_class` gives).
+pub const KERNEL_CLASSES: [&str; 7] = [
+    "gemm",
+    "attention",
+    "norm",
+    "copy",
+    "patch",
+    "mppi",
+    "other",
+];
+
 /// Where one cycle's time went (milliseconds).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct CycleTiming {
@@ -254,6 +266,11 @@ pub struct CycleTiming {
     pub total_ms: f64,
     /// How the phases were measured.
     pub source: TimingSource,
+    /// GPU-resident cycles: dispatches in the cycle (0 elsewhere).
+    pub dispatches: usize,
+    /// GPU-resident cycles profiled with timestamp queries: device milliseconds by kernel
+    /// class, in [`KERNEL_CLASSES`] order (zeros elsewhere).
+    pub gpu_kernels: [f64; 7],
 }
 
 /// How a [`CycleTiming`]'s phases were measured.

@@ -275,6 +275,9 @@ struct Breakdown {
     other_ms: f64,
     cost_ms: f64,
     update_ms: f64,
+    /// The GPU-resident cycle's dispatch count.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    dispatches: Option<usize>,
 }
 
 impl Breakdown {
@@ -287,6 +290,7 @@ impl Breakdown {
             other_ms: t.rollout.other_ms,
             cost_ms: t.cost_ms,
             update_ms: t.update_ms,
+            dispatches: (t.dispatches > 0).then_some(t.dispatches),
         }
     }
 }

@@ -9,7 +9,7 @@ use crate::error::Result;
 use crate::gpu::context::Gpu;
 use crate::gpu::kernel::{BindCache, Recorder, Uniforms};
 use crate::gpu::scratch::{Scratch, WindowLayout};
-use crate::planner::mppi::ms_since;
+use crate::planner::mppi::{KERNEL_CLASSES, ms_since};
 use crate::planner::{CycleTiming, TimingSource};
 
 /// Where a recorded step's time goes in profiling mode.
@@ -108,13 +108,16 @@ impl Chain<'_> {
         self.copy_window(&mut enc);
         let mut stamps = None;
         if profile && self.gpu.has_timestamps() {
-            // Every step in the one submission, timed on the device.
+            // Every dispatch in the one submission timed on the device: summed by step and by
+            // kernel class.
             let mut rec = Recorder::new(self.gpu, cache, uniforms);
+            let mut firsts = Vec::with_capacity(steps.len());
             for (_, step) in steps {
-                rec.segment();
+                firsts.push(rec.dispatches());
                 step(&mut rec)?;
             }
-            stamps = rec.finish_timed(&mut enc)?;
+            timing.dispatches = rec.dispatches();
+            stamps = rec.finish_each_timed(&mut enc)?.map(|s| (s, firsts));
             timing.source = TimingSource::DeviceTimestamps;
         } else if profile {
             self.gpu.submit("the cycle's window copy", enc)?;
@@ -122,6 +125,7 @@ impl Chain<'_> {
                 let t = Instant::now();
                 let mut rec = Recorder::new(self.gpu, cache, uniforms);
                 step(&mut rec)?;
+                timing.dispatches += rec.dispatches();
                 rec.submit_and_wait()?;
                 *phase.slot(&mut timing) += ms_since(t);
             }
@@ -132,6 +136,7 @@ impl Chain<'_> {
             for (_, step) in steps {
                 step(&mut rec)?;
             }
+            timing.dispatches = rec.dispatches();
             rec.finish(&mut enc);
         }
         let t_read = Instant::now();
@@ -139,9 +144,16 @@ impl Chain<'_> {
         self.gpu.submit("the MPPI cycle", enc)?;
         let values = self.gpu.map_read(&self.bufs.staging, len)?;
         match stamps {
-            Some(stamps) => {
-                for ((phase, _), ms) in steps.iter().zip(stamps.read_ms(self.gpu)?) {
-                    *phase.slot(&mut timing) += ms;
+            Some(((stamps, names), firsts)) => {
+                let ms = stamps.read_ms(self.gpu)?;
+                for (i, ((phase, _), &first)) in steps.iter().zip(&firsts).enumerate() {
+                    let end = firsts.get(i + 1).copied().unwrap_or(ms.len());
+                    *phase.slot(&mut timing) += ms[first..end].iter().sum::<f64>();
+                }
+                for (name, t) in names.iter().zip(&ms) {
+                    let class = crate::gpu::kernel_class(name);
+                    let at = KERNEL_CLASSES.iter().position(|c| *c == class);
+                    timing.gpu_kernels[at.unwrap_or(KERNEL_CLASSES.len() - 1)] += t;
                 }
             }
             None => timing.rollout.other_ms += ms_since(if profile { t_read } else { t0 }),
