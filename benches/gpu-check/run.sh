@@ -75,6 +75,10 @@ step() {
 
 command -v nvidia-smi >/dev/null && step nvidia-smi 20 nvidia-smi
 step adapter 30 "$bin" info --backend gpu
+if [[ $rehearse != --rehearse ]] && grep -q ', Cpu)' "$work/adapter.out"; then
+    echo "run.sh: WARNING: the adapter is a software one; is the GPU's Vulkan driver missing?" |
+        tee "$work/warning.txt" >&2
+fi
 step init-paper 60 "$bin" init --preset paper --seed 1 --output "$paper"
 i=0
 for s in $gemms; do
@@ -122,6 +126,8 @@ res = {"seconds": took, "steps": steps,
        "torch": lines("torch")}
 json.dump(res, open(os.path.join(dest, "results.json"), "w"), indent=1)
 print(f"\n== GPU check, {took} s; results in {dest}/results.json")
+if os.path.exists(os.path.join(work, "warning.txt")):
+    print(open(os.path.join(work, "warning.txt")).read().strip())
 report = (res["adapter"] or "(no adapter report)").split("\nconfiguration")[0]
 print(report.strip())
 print("\n| step | exit | s |\n|---|---|---|")
