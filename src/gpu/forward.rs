@@ -60,8 +60,8 @@ pub struct GpuContext {
     encoded: wgpu::Buffer,
     /// `[B, P, D]` decoder memory.
     memory: wgpu::Buffer,
-    /// Per decoder layer, `[B·P, 2D]`: the cross-attention keys and values of the memory.
-    cross_kv: Vec<wgpu::Buffer>,
+    /// `[B·P, L·2D]`: every decoder layer's cross-attention keys and values of the memory.
+    cross_kv: wgpu::Buffer,
 }
 
 impl GpuContext {
@@ -143,7 +143,7 @@ impl GpuModel {
             )));
         }
         gpu.check(&Needs {
-            max_binding_bytes: Scratch::largest_binding(&dims, max_batch),
+            max_binding_bytes: Scratch::largest_binding(&dims, w.decoder_layers.len(), max_batch),
             max_workgroups_per_dimension: (max_batch * dims.n).div_ceil(32) as u32,
         })?;
         let k = Kernels {
@@ -185,6 +185,11 @@ impl GpuModel {
         self.precision
     }
 
+    /// Decoder layers.
+    fn layers(&self) -> usize {
+        self.weights.decoder_layers.len()
+    }
+
     /// Candidates per submission (larger batches run in slices of this size).
     pub fn max_batch(&self) -> usize {
         self.max_batch
@@ -213,9 +218,9 @@ impl GpuModel {
             batch: h.batch,
             encoded: self.gpu.zeroed("context.encoded", rows_c * dm.d)?,
             memory: self.gpu.zeroed("context.memory", rows_c * dm.d)?,
-            cross_kv: (0..self.weights.decoder_layers.len())
-                .map(|_| self.gpu.zeroed("context.cross_kv", rows_c * 2 * dm.d))
-                .collect::<Result<_>>()?,
+            cross_kv: self
+                .gpu
+                .zeroed("context.cross_kv", rows_c * 2 * dm.d * self.layers())?,
         };
         let mut st = self.lock()?;
         for s in self.slices(h.batch) {
@@ -234,9 +239,8 @@ impl GpuModel {
             let (at, len) = (row * s.start as u64, row * s.len as u64);
             encoder.copy_buffer_to_buffer(&scratch.encoded, 0, &ctx.encoded, at, len);
             encoder.copy_buffer_to_buffer(&scratch.memory, 0, &ctx.memory, at, len);
-            for (src, dst) in scratch.cross_kv.iter().zip(&ctx.cross_kv) {
-                encoder.copy_buffer_to_buffer(src, 0, dst, 2 * at, 2 * len);
-            }
+            let kv = 2 * self.layers() as u64;
+            encoder.copy_buffer_to_buffer(&scratch.cross_kv, 0, &ctx.cross_kv, kv * at, kv * len);
             self.gpu.submit("the encode", encoder)?;
         }
         Ok(ctx)
@@ -259,15 +263,13 @@ impl GpuModel {
             let mut encoder = self.encoder();
             // This slice's cross-attention keys and values into the scratch (all of them for a
             // shared context).
-            let row = (4 * dm.p * 2 * dm.d) as u64;
+            let row = (4 * dm.p * 2 * dm.d * self.layers()) as u64;
             let (at, len) = if shared {
                 (0, row)
             } else {
                 (row * s.start as u64, row * s.len as u64)
             };
-            for (src, dst) in ctx.cross_kv.iter().zip(&scratch.cross_kv) {
-                encoder.copy_buffer_to_buffer(src, at, dst, 0, len);
-            }
+            encoder.copy_buffer_to_buffer(&ctx.cross_kv, at, &scratch.cross_kv, 0, len);
             let mut rec = Recorder::new(&self.gpu, cache, uniforms);
             self.record_decode(&mut rec, scratch, f, s.len, shared)?;
             rec.finish(&mut encoder);

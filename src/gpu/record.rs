@@ -347,10 +347,9 @@ impl GpuModel {
         self.linear(rec, &sc.h, d, crows, pd, &sc.encoded, d, 0, st)?;
         let pe = &g.patch_encoder;
         self.linear(rec, &sc.encoded, d, crows, pe, &sc.memory, d, 0, st)?;
-        for (l, kv) in g.dec_layers.iter().zip(&sc.cross_kv) {
-            self.projection(rec, &sc.memory, crows, &l.cross_attn, 1, kv)?;
-        }
-        Ok(())
+        // Every decoder layer's keys and values of the memory in one product.
+        let kv = &g.cross_kv;
+        self.linear(rec, &sc.memory, d, crows, kv, &sc.cross_kv, kv.out, 0, st)
     }
 
     /// The decoder for `b` candidates (SPEC §4) against the scratch's cross-attention keys and
@@ -425,7 +424,8 @@ impl GpuModel {
         };
         let ctx_rows = if shared { 0 } else { p };
         let (ln, acc) = (NormKind::Layer, Epilogue::Accumulate);
-        for (l, kv) in g.dec_layers.iter().zip(&sc.cross_kv) {
+        let kv_ld = g.cross_kv.out;
+        for (li, l) in g.dec_layers.iter().enumerate() {
             self.norm(rec, ln, &sc.xd, contiguous, rows, &l.n1, &sc.h, contiguous)?;
             let (qkv, op) = (&l.self_attn.in_proj, &l.self_attn.out_proj);
             self.linear(rec, &sc.h, d, rows, qkv, &sc.qkv, 3 * d, 0, st)?;
@@ -435,11 +435,12 @@ impl GpuModel {
             self.linear(rec, &sc.att, d, rows, op, &sc.xd, d, 0, acc)?;
 
             self.norm(rec, ln, &sc.xd, contiguous, rows, &l.n2, &sc.h, contiguous)?;
-            self.projection(rec, &sc.h, rows, &l.cross_attn, 0, &sc.q)?;
-            let cross_kv = (kv, place(2 * d, 0, ctx_rows), place(2 * d, d, ctx_rows));
+            self.linear(rec, &sc.h, d, rows, &l.cross_q, &sc.q, d, 0, st)?;
+            let k = place(kv_ld, li * 2 * d, ctx_rows);
+            let v = place(kv_ld, li * 2 * d + d, ctx_rows);
+            let cross_kv = (&sc.cross_kv, k, v);
             self.attention(rec, causal, b, (&sc.q, place(d, 0, p)), cross_kv, &sc.att)?;
-            let op = &l.cross_attn.out_proj;
-            self.linear(rec, &sc.att, d, rows, op, &sc.xd, d, 0, acc)?;
+            self.linear(rec, &sc.att, d, rows, &l.cross_out, &sc.xd, d, 0, acc)?;
 
             self.feed_forward(rec, sc, &sc.xd, rows, (&l.l1, &l.l2), &l.n3)?;
         }

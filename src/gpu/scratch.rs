@@ -53,8 +53,9 @@ pub(crate) struct Scratch {
     pub(super) encoded: wgpu::Buffer,
     /// `[B·P]` decoder memory.
     pub(super) memory: wgpu::Buffer,
-    /// Per decoder layer, `[B·P, 2D]`: the cross-attention keys and values of the memory.
-    pub(super) cross_kv: Vec<wgpu::Buffer>,
+    /// `[B·P, L·2D]`: every decoder layer's cross-attention keys and values of the memory,
+    /// layer `l` in columns `l·2D..(l + 1)·2D` (keys, then values).
+    pub(super) cross_kv: wgpu::Buffer,
     /// `[B·P]` a query scratch: an embedded future half before its norm, and the decoder's
     /// output after its post-norm.
     pub(super) qtmp: wgpu::Buffer,
@@ -214,9 +215,7 @@ impl Scratch {
             q: z("q", rows_c * d)?,
             encoded: z("encoded", rows_c * d)?,
             memory: z("memory", rows_c * d)?,
-            cross_kv: (0..layers)
-                .map(|_| z("cross_kv", rows_c * 2 * d))
-                .collect::<Result<_>>()?,
+            cross_kv: z("cross_kv", rows_c * 2 * d * layers)?,
             qtmp: z("qtmp", rows_c * d)?,
             qcat: z("qcat", rows_c * d)?,
             xd: z("xd", rows_c * d)?,
@@ -225,11 +224,12 @@ impl Scratch {
         })
     }
 
-    /// Bytes of the largest buffer a kernel binds.
-    pub(super) fn largest_binding(dm: &Dims, b: usize) -> u64 {
+    /// Bytes of the largest buffer a kernel binds, for `layers` decoder layers.
+    pub(super) fn largest_binding(dm: &Dims, layers: usize, b: usize) -> u64 {
         let rows_e = b * dm.n;
         let widest = (3 * dm.d).max(dm.ld_ff);
-        4 * (rows_e * widest).max(b * dm.t * dm.ld_patch) as u64
+        let cross_kv = b * dm.p * 2 * dm.d * layers;
+        4 * (rows_e * widest).max(b * dm.t * dm.ld_patch).max(cross_kv) as u64
     }
 }
 

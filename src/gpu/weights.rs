@@ -91,7 +91,10 @@ pub(super) struct GEncLayer {
 #[derive(Debug)]
 pub(super) struct GDecLayer {
     pub(super) self_attn: GAttn,
-    pub(super) cross_attn: GAttn,
+    /// The cross-attention's query projection (rows `[0, D)` of its input projection); its
+    /// keys and values are every layer's at once, [`GWeights::cross_kv`].
+    pub(super) cross_q: GLinear,
+    pub(super) cross_out: GLinear,
     pub(super) l1: GLinear,
     pub(super) l2: GLinear,
     pub(super) n1: GNorm,
@@ -125,6 +128,9 @@ pub(super) struct GWeights {
     pub(super) mask_actions: wgpu::Buffer,
     pub(super) mask_poses: wgpu::Buffer,
     pub(super) dec_layers: Vec<GDecLayer>,
+    /// Every decoder layer's cross-attention key and value projections as one product over
+    /// the context: `[L·2D, D]`, layer `l`'s keys at rows `l·2D..`, its values `D` further.
+    pub(super) cross_kv: GLinear,
     pub(super) pose_decoder: GLinear,
     pub(super) action_decoder: GLinear,
 }
@@ -174,7 +180,13 @@ impl GWeights {
                 .map(|l| {
                     Ok(GDecLayer {
                         self_attn: GAttn::new(gpu, "decoder.self_attn", &l.self_attn, half)?,
-                        cross_attn: GAttn::new(gpu, "decoder.multihead_attn", &l.cross_attn, half)?,
+                        cross_q: GLinear::new(
+                            gpu,
+                            "decoder.multihead_attn",
+                            &rows_of(&l.cross_attn.in_proj, 0..1),
+                            half,
+                        )?,
+                        cross_out: lin("decoder.multihead_attn", &l.cross_attn.out_proj)?,
                         l1: lin("decoder.linear1", &l.linear1)?,
                         l2: lin("decoder.linear2", &l.linear2)?,
                         n1: norm("decoder.norm1", &l.norm1)?,
@@ -183,8 +195,44 @@ impl GWeights {
                     })
                 })
                 .collect::<Result<_>>()?,
+            cross_kv: lin("decoder.cross_kv", &cross_kv(w))?,
             pose_decoder: lin("pose_decoder", &w.pose_decoder)?,
             action_decoder: lin("action_decoder", &w.action_decoder)?,
         })
+    }
+}
+
+/// Blocks `blocks` (of `in_features` rows each) of `l`'s rows: an attention's input projection
+/// is three such blocks, queries, keys, values.
+fn rows_of(l: &weights::Linear, blocks: std::ops::Range<usize>) -> weights::Linear {
+    let d = l.in_features;
+    let rows = blocks.start * d..blocks.end * d;
+    weights::Linear {
+        weight: l.weight[rows.start * d..rows.end * d].to_vec(),
+        bias: l.bias.as_ref().map(|b| b[rows.clone()].to_vec()),
+        out_features: rows.len(),
+        in_features: d,
+    }
+}
+
+/// Every decoder layer's cross-attention key and value rows, layer after layer (bias-free
+/// layers get a zero bias where another has one).
+fn cross_kv(w: &Weights) -> weights::Linear {
+    let kv: Vec<weights::Linear> = w
+        .decoder_layers
+        .iter()
+        .map(|l| rows_of(&l.cross_attn.in_proj, 1..3))
+        .collect();
+    let d = w.config.d_model;
+    let any_bias = kv.iter().any(|l| l.bias.is_some());
+    weights::Linear {
+        weight: kv.iter().flat_map(|l| l.weight.iter().copied()).collect(),
+        bias: any_bias.then(|| {
+            kv.iter()
+                .flat_map(|l| l.bias.clone().unwrap_or_else(|| vec![0.0; 2 * d]))
+                .collect()
+        }),
+        out_features: kv.len() * 2 * d,
+        in_features: d,
     }
 }
