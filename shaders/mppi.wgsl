@@ -538,19 +538,31 @@ struct UpdateParams {
 @group(0) @binding(2) var<storage, read> weights_in: array<f32>;
 @group(0) @binding(3) var<storage, read_write> nominal_out: array<f32>;
 
+// One workgroup per output value (step, control): its 64 invocations sum strided shares of
+// the K weighted controls, then the first adds the 64 partials in order.
+var<workgroup> update_part: array<f32, 64>;
+
 @compute @workgroup_size(64)
 fn update(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let id = flat_id(wg, lid, pu.grid_x);
+    let id = wg.y * pu.grid_x + wg.x;
     if id >= pu.n * 2u {
         return;
     }
     let i = id % 2u;
     var acc = 0.0;
-    for (var k = 0u; k < pu.k; k++) {
+    for (var k = lid; k < pu.k; k += 64u) {
         let w = weights_in[k];
         if w != 0.0 {
             acc += w * candidates[(k * pu.n) * 2u + id];
         }
     }
-    nominal_out[pu.out_off + id] = clamp(acc, pu.u_min[i], pu.u_max[i]);
+    update_part[lid] = acc;
+    workgroupBarrier();
+    if lid == 0u {
+        var total = 0.0;
+        for (var j = 0u; j < 64u; j++) {
+            total += update_part[j];
+        }
+        nominal_out[pu.out_off + id] = clamp(total, pu.u_min[i], pu.u_max[i]);
+    }
 }

@@ -14,7 +14,7 @@ mod tests;
 
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
-use crate::gpu::kernel::{Access, Kernel, Recorder, groups_for, values};
+use crate::gpu::kernel::{Access, Kernel, Recorder, grid, groups_for, values};
 use crate::planner::CostWeights;
 use crate::planner::resident::layout::{CycleDims, STATE_VALUES, SUMMARY_HEADER, WindowPart};
 use crate::world::{DeltaFrame, POSE_DIM, Pose};
@@ -494,7 +494,8 @@ impl MppiKernels {
                 (out, s.out_off + 2 * d.n),
             ],
         )?;
-        let g = groups_for("update", 2 * d.n)?;
+        // One workgroup per output value.
+        let g = grid(u32_of(2 * d.n)?);
         let p = UpdateParams {
             k: u32_of(d.k)?,
             n: u32_of(d.n)?,
