@@ -90,25 +90,30 @@ pub(crate) fn product(factors: &[usize]) -> u64 {
         .fold(1u64, |acc, &f| acc.saturating_mul(f as u64))
 }
 
-/// An estimate of the bytes one forward of `batch` candidates holds at its peak on the CPU
-/// backend: the inputs (`T` patches of `S×S`, actions, poses, futures), the encoder's working
-/// set over `P + T` tokens (activations, Q/K/V, attention output, feed-forward), the context and
-/// the decoder's working set over `P` tokens, and the outputs, all f32. The GPU backend plans
-/// buffers of about the same size.
+/// Candidates whose activations are in flight at once, at most: the GPU's default maximum
+/// batch per submission (`engine::DEFAULT_MAX_BATCH`); the CPU path's candidate blocks hold
+/// fewer.
+const IN_FLIGHT: usize = 1024;
+
+/// An estimate of the bytes one forward of `batch` candidates holds at its peak: for every
+/// candidate the inputs (`T` patches of `S×S`, actions, poses, futures), the context (encoder
+/// output, decoder memory and every decoder layer's cross-attention keys and values) and the
+/// outputs; and the activations of the candidates in flight (at most [`IN_FLIGHT`]: the
+/// encoder's over `P + T` tokens — activations, Q/K/V, attention output, feed-forward — and
+/// the decoder's over `P`), all f32. Both backends hold about that: the CPU path runs its
+/// activations in candidate blocks, the GPU path in slices of its maximum batch. (Bundled
+/// model, batch 20 000, AMD EPYC (avx2 avx512_bf16 avx512f): 314 MB peak resident for `bench`,
+/// 18 MB of it at batch 1; this estimate 365 MB; the former one, every candidate's
+/// activations at once, 1.18 GB.)
 pub fn forward_bytes(cfg: &ModelConfig, batch: usize) -> u64 {
-    let (d, ff) = (cfg.d_model, cfg.dim_feedforward);
+    let (d, ff, l) = (cfg.d_model, cfg.dim_feedforward, cfg.decoder_layers);
     let (t, p, s) = (cfg.history_len, cfg.pred_len, cfg.patch_size);
     let per_token = 6 * d + ff;
-    let floats = [
-        t * s * s + 8 * t + 8 * p,
-        (p + t) * per_token,
-        2 * p * d,
-        p * per_token,
-        8 * p,
-    ]
-    .iter()
-    .fold(0usize, |acc, &x| acc.saturating_add(x));
-    product(&[batch, floats, 4])
+    let held = [t * s * s + 8 * t + 8 * p, 2 * p * d, 2 * l * p * d, 8 * p]
+        .iter()
+        .fold(0usize, |acc, &x| acc.saturating_add(x));
+    let working = ((p + t) * per_token).saturating_add(p * per_token);
+    product(&[batch, held, 4]).saturating_add(product(&[batch.min(IN_FLIGHT), working, 4]))
 }
 
 #[cfg(test)]
@@ -143,7 +148,15 @@ mod tests {
         let cfg = crate::model::Preset::Paper.config();
         let one = forward_bytes(&cfg, 1);
         assert!(one > 100_000 && one < 10_000_000, "{one}");
+        // Up to the candidates in flight, linear in the batch ...
         assert_eq!(forward_bytes(&cfg, 1000), 1000 * one);
+        // ... then only the per-candidate part grows: the working set is capped.
+        let (a, b) = (
+            forward_bytes(&cfg, 2 * IN_FLIGHT),
+            forward_bytes(&cfg, 4 * IN_FLIGHT),
+        );
+        let held = b - a; // 2·IN_FLIGHT candidates' held bytes
+        assert!(held > 0 && held < (2 * IN_FLIGHT) as u64 * one, "{held}");
         assert_eq!(forward_bytes(&cfg, usize::MAX), u64::MAX);
     }
 }
