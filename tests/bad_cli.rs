@@ -403,34 +403,16 @@ fn collect_names_a_missing_file_as_missing_not_as_a_test_world() {
 #[test]
 fn a_precision_the_backend_lacks_is_refused_naming_the_flag() {
     // f16 is a GPU precision and bf16 a CPU one: each asked of the other backend is an error
-    // naming --precision, not a silently different model.
-    let stderr = fails(bin().args([
-        "bench",
-        "--backend",
-        "cpu",
-        "--precision",
-        "f16",
-        "--batch",
-        "2",
-    ]));
-    assert!(
-        stderr.contains("--precision") && stderr.contains("GPU"),
-        "{stderr}"
-    );
-    #[cfg(feature = "gpu")]
-    {
-        let stderr = fails(bin().args([
-            "bench",
-            "--backend",
-            "gpu",
-            "--precision",
-            "bf16",
-            "--batch",
-            "2",
-        ]));
+    // naming --precision and the backend it needs, not a silently different model.
+    let refused = |backend: &str, precision: &str, needs: &str| {
+        let args = ["bench", "--backend", backend, "--precision", precision];
+        let stderr = fails(bin().args(args).args(["--batch", "2"]));
         assert!(
-            stderr.contains("--precision") && stderr.contains("CPU"),
+            stderr.contains("--precision") && stderr.contains(needs),
             "{stderr}"
         );
-    }
+    };
+    refused("cpu", "f16", "GPU");
+    #[cfg(feature = "gpu")]
+    refused("gpu", "bf16", "CPU");
 }
