@@ -53,13 +53,18 @@ enum Model {
 impl Model {
     /// The GPU model for [`Backend::Gpu`]: on the adapter [`Gpu::new`] picks, software ones
     /// included.
-    fn gpu(weights: &Arc<Weights>, max_batch: usize) -> Result<Model> {
-        Model::on(weights, Arc::new(Gpu::new()?), max_batch)
+    fn gpu(weights: &Arc<Weights>, max_batch: usize, precision: Precision) -> Result<Model> {
+        Model::on(weights, Arc::new(Gpu::new()?), max_batch, precision)
     }
 
-    /// The GPU model on an opened device.
-    fn on(weights: &Arc<Weights>, gpu: Arc<Gpu>, max_batch: usize) -> Result<Model> {
-        let model = GpuModel::new(weights.clone(), gpu, max_batch)?;
+    /// The GPU model on an opened device, in `precision` ([`GpuModel::with_precision`]).
+    fn on(
+        weights: &Arc<Weights>,
+        gpu: Arc<Gpu>,
+        max_batch: usize,
+        precision: Precision,
+    ) -> Result<Model> {
+        let model = GpuModel::with_precision(weights.clone(), gpu, max_batch, precision)?;
         Ok(Model::Gpu(Box::new(model)))
     }
 
@@ -83,14 +88,14 @@ impl Model {
                 gpu.describe()
             ));
         }
-        Model::on(weights, Arc::new(gpu), max_batch).map_err(|e| e.to_string())
+        Model::on(weights, Arc::new(gpu), max_batch, Precision::F32).map_err(|e| e.to_string())
     }
 }
 
 #[cfg(not(feature = "gpu"))]
 impl Model {
     /// [`Backend::Gpu`] in a build without the GPU backend: an error naming the feature.
-    fn gpu(_: &Arc<Weights>, _: usize) -> Result<Model> {
+    fn gpu(_: &Arc<Weights>, _: usize, _: Precision) -> Result<Model> {
         Err(without_gpu_feature("the GPU backend"))
     }
 
@@ -139,7 +144,7 @@ impl Engine {
         match backend {
             Backend::Cpu => Ok(Engine::cpu(weights, None)),
             Backend::Gpu => Ok(Engine {
-                model: Model::gpu(&weights, max_batch)?,
+                model: Model::gpu(&weights, max_batch, Precision::F32)?,
                 weights,
                 note: None,
             }),
@@ -176,7 +181,7 @@ impl Engine {
     #[cfg(feature = "gpu")]
     pub fn on_gpu(weights: Arc<Weights>, gpu: Arc<Gpu>, max_batch: usize) -> Result<Engine> {
         Ok(Engine {
-            model: Model::on(&weights, gpu, max_batch)?,
+            model: Model::on(&weights, gpu, max_batch, Precision::F32)?,
             weights,
             note: None,
         })
@@ -191,7 +196,8 @@ impl Engine {
     }
 
     /// An engine whose products run in `precision`. bf16 is a CPU precision: it needs the CPU
-    /// backend (`auto` then means the CPU) and a CPU with AVX512-BF16; the GPU path is f32.
+    /// backend (`auto` then means the CPU) and a CPU with AVX512-BF16; f16 weights are a GPU
+    /// precision (`auto` then means the GPU) and need an adapter with `shader-f16`.
     pub fn with_precision(
         weights: Arc<Weights>,
         backend: Backend,
@@ -228,22 +234,11 @@ impl Engine {
                 "f16 runs on the GPU backend (--backend gpu); the CPU runs f32 or bf16",
             ));
         }
-        #[cfg(feature = "gpu")]
-        {
-            let gpu = Arc::new(Gpu::new()?);
-            let model =
-                GpuModel::with_precision(weights.clone(), gpu, DEFAULT_MAX_BATCH, Precision::F16)?;
-            Ok(Engine {
-                weights,
-                model: Model::Gpu(Box::new(model)),
-                note: (backend == Backend::Auto).then(|| "f16 runs on the GPU backend".into()),
-            })
-        }
-        #[cfg(not(feature = "gpu"))]
-        {
-            let _ = weights;
-            Err(without_gpu_feature("f16 (a GPU precision)"))
-        }
+        Ok(Engine {
+            model: Model::gpu(&weights, DEFAULT_MAX_BATCH, Precision::F16)?,
+            weights,
+            note: (backend == Backend::Auto).then(|| "f16 runs on the GPU backend".into()),
+        })
     }
 
     /// The GPU model when this engine runs on the GPU (for the resident planning cycle,

@@ -162,10 +162,9 @@ pub struct Gpu {
     limits: wgpu::Limits,
     dummy: wgpu::Buffer,
     health: Arc<Health>,
-    timestamps: bool,
     class: wgpu::DeviceType,
     style: Style,
-    /// Everything the adapter offers (the device asks for timestamp queries alone).
+    /// Everything the adapter offers (the device asks for timestamp queries and f16 alone).
     adapter_features: wgpu::Features,
 }
 
@@ -256,17 +255,15 @@ impl Gpu {
             usage: wgpu::BufferUsages::STORAGE,
             mapped_at_creation: false,
         });
+        let class = opts.class.unwrap_or(info.device_type);
         let gpu = Gpu {
             device,
             queue,
             limits,
             dummy,
             health,
-            timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
-            class: opts.class.unwrap_or(info.device_type),
-            style: opts
-                .style
-                .unwrap_or_else(|| Style::for_class(opts.class.unwrap_or(info.device_type))),
+            class,
+            style: opts.style.unwrap_or_else(|| Style::for_class(class)),
             info,
             adapter_features,
         };
@@ -316,7 +313,7 @@ impl Gpu {
                 l.max_compute_invocations_per_workgroup,
                 l.max_compute_workgroups_per_dimension
             ),
-            format!("timestamps used: {}", self.timestamps),
+            format!("timestamps used: {}", self.has_timestamps()),
             format!("adapter features: {}", features.join(", ")),
         ]
         .join("\n")
@@ -473,11 +470,16 @@ impl Gpu {
     pub fn upload(&self, label: &str, data: &[f32]) -> Result<wgpu::Buffer> {
         // wgpu refuses zero-sized bindings: keep at least one element.
         let data = if data.is_empty() { &[0.0][..] } else { data };
-        let buffer = self.buffer(label, f32_bytes(data.len()), storage_usage(), true)?;
+        self.upload_bytes(label, bytemuck::cast_slice(data))
+    }
+
+    /// A storage buffer created mapped and filled with `bytes` (a multiple of 4, at least 4).
+    fn upload_bytes(&self, label: &str, bytes: &[u8]) -> Result<wgpu::Buffer> {
+        let buffer = self.buffer(label, Some(bytes.len() as u64), storage_usage(), true)?;
         buffer
             .get_mapped_range_mut(..)
             .map_err(|e| backend_error(format!("filling buffer `{label}`: {e}")))?
-            .copy_from_slice(bytemuck::cast_slice(data));
+            .copy_from_slice(bytes);
         buffer.unmap();
         Ok(buffer)
     }
@@ -490,14 +492,7 @@ impl Gpu {
             .map(|&v| half::f16::from_f32(v).to_bits())
             .collect();
         halves.resize(halves.len().max(1).div_ceil(4) * 4, 0);
-        let bytes: &[u8] = bytemuck::cast_slice(&halves);
-        let buffer = self.buffer(label, Some(bytes.len() as u64), storage_usage(), true)?;
-        buffer
-            .get_mapped_range_mut(..)
-            .map_err(|e| backend_error(format!("filling buffer `{label}`: {e}")))?
-            .copy_from_slice(bytes);
-        buffer.unmap();
-        Ok(buffer)
+        self.upload_bytes(label, bytemuck::cast_slice(&halves))
     }
 
     /// A zeroed storage buffer of `len` f32 values (at least one).
@@ -527,7 +522,9 @@ impl Gpu {
     /// Whether the device writes timestamp queries (`wgpu::Features::TIMESTAMP_QUERY`), which
     /// the recorder uses to time the parts of one submission (a profiled planning cycle).
     pub fn has_timestamps(&self) -> bool {
-        self.timestamps
+        self.device
+            .features()
+            .contains(wgpu::Features::TIMESTAMP_QUERY)
     }
 
     /// A query set of `count` timestamps with a buffer to resolve them into and a readback
