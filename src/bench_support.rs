@@ -41,22 +41,34 @@ pub struct GemmBench<'a> {
 
 #[cfg(feature = "gpu")]
 impl<'a> GemmBench<'a> {
-    /// Uploads the operands of an `(m, n, k)` product drawn from `seed`, with the kernel
-    /// variant that suits the adapter.
-    pub fn new(gpu: &'a Gpu, (m, n, k): (usize, usize, usize), seed: u64) -> Result<Self> {
+    /// Uploads the operands of an `(m, n, k)` product drawn from `seed` (the weights in f16
+    /// where `half`: an adapter with `shader-f16`), with the kernel variant that suits the
+    /// adapter.
+    pub fn new(
+        gpu: &'a Gpu,
+        (m, n, k): (usize, usize, usize),
+        seed: u64,
+        half: bool,
+    ) -> Result<Self> {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut random =
             |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
+        let x = gpu.upload("x", &random(m * pad4(k)))?;
+        let w = random(n * pad4(k));
         let buffers = [
-            gpu.upload("x", &random(m * pad4(k)))?,
-            gpu.upload("w", &random(n * pad4(k)))?,
+            x,
+            if half {
+                gpu.upload_f16("w", &w)?
+            } else {
+                gpu.upload("w", &w)?
+            },
             gpu.upload("b", &random(n))?,
             gpu.zeroed("y", m * n)?,
         ];
         Ok(GemmBench {
             gpu,
-            kernel: Gemm::new(gpu)?,
+            kernel: Gemm::with_weights(gpu, gpu.style(), half)?,
             buffers,
             shape: GemmShape::packed(m, n, k, n, 0, Epilogue::Store),
             cache: BindCache::default(),
@@ -67,9 +79,15 @@ impl<'a> GemmBench<'a> {
     /// The most products [`GemmBench::run`] records into one submission.
     pub const MAX_PER_SUBMIT: usize = 64;
 
-    /// The kernel variant in use (`Shared` or `Direct`).
+    /// The kernel variant in use (`Shared` or `Direct`, `Shared, cooperative` where the
+    /// products run on cooperative matrices).
     pub fn variant(&self) -> String {
-        format!("{:?}", self.kernel.variant())
+        let coop = if self.kernel.cooperative() {
+            ", cooperative"
+        } else {
+            ""
+        };
+        format!("{:?}{coop}", self.kernel.variant())
     }
 
     /// `per_submit` products (at most [`GemmBench::MAX_PER_SUBMIT`]) in one submission, as a

@@ -407,29 +407,58 @@ fn f16_weights_stay_within_1e_2_of_the_goldens_in_both_styles() {
             );
             return;
         }
-        let w = small_weights();
-        let model = GpuModel::with_precision(w.clone(), Arc::new(gpu), 8, Precision::F16).unwrap();
-        assert_eq!(model.precision(), Precision::F16);
-        let g = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
-        let inputs = InputSet::take(&g).unwrap();
-        let h = inputs.history();
-        for &task in Task::ALL {
-            let f = inputs.futures(task).unwrap();
-            let t = task.name();
-            let pred = model.forward(&h, &f).unwrap();
-            for (out, got) in [("pred_poses", &pred.poses), ("pred_actions", &pred.actions)] {
-                let want = g.f64(&format!("{t}.{out}")).unwrap().1;
-                let (rel, _) = common::errors(got, &want);
-                assert_close(
-                    &format!("f16 {style} {t} {out}"),
-                    got,
-                    &want,
-                    1e-2,
-                    f64::INFINITY,
-                );
-                // Not the f32 path in disguise: f16 weights do move the outputs.
-                assert!(rel > 1e-6, "f16 {t} {out}: {rel:e} is f32-close");
-            }
+        f16_goldens(gpu, &format!("f16 {style}"));
+    }
+}
+
+#[test]
+fn cooperative_matrix_f16_stays_within_1e_2_of_the_goldens() {
+    // The cooperative-matrix GEMM also rounds the activations to f16 at the products' inputs
+    // (another 2^-12 relative on average per value, in quadrature with the weights'), so the
+    // same 1e-2 bound holds with room. Runs on an adapter with cooperative matrices (the GPU
+    // check); elsewhere asking for them must be refused naming the variable.
+    let opts = vertiformer::gpu::GpuOptions {
+        cooperative_matrix: true,
+        ..common::in_style(Style::Shared)
+    };
+    match Gpu::open(&opts) {
+        Ok(gpu) => {
+            assert!(gpu.has_coop());
+            f16_goldens(gpu, "f16 on cooperative matrices");
+        }
+        Err(e) => {
+            let e = e.to_string();
+            assert!(e.contains(vertiformer::gpu::COOP_ENV), "{e}");
+            println!("the adapter has no cooperative matrices: {e}");
+        }
+    }
+}
+
+/// The small fixture's f16 forward on `gpu` within 1e-2 relative L2 of the float64 goldens for
+/// every task, and measurably not the f32 path.
+fn f16_goldens(gpu: Gpu, what: &str) {
+    let w = small_weights();
+    let model = GpuModel::with_precision(w.clone(), Arc::new(gpu), 8, Precision::F16).unwrap();
+    assert_eq!(model.precision(), Precision::F16);
+    let g = TensorFile::read(&fixture("official_small_golden.safetensors")).unwrap();
+    let inputs = InputSet::take(&g).unwrap();
+    let h = inputs.history();
+    for &task in Task::ALL {
+        let f = inputs.futures(task).unwrap();
+        let t = task.name();
+        let pred = model.forward(&h, &f).unwrap();
+        for (out, got) in [("pred_poses", &pred.poses), ("pred_actions", &pred.actions)] {
+            let want = g.f64(&format!("{t}.{out}")).unwrap().1;
+            let (rel, _) = common::errors(got, &want);
+            assert_close(
+                &format!("{what} {t} {out}"),
+                got,
+                &want,
+                1e-2,
+                f64::INFINITY,
+            );
+            // Not the f32 path in disguise: f16 weights do move the outputs.
+            assert!(rel > 1e-6, "{what} {t} {out}: {rel:e} is f32-close");
         }
     }
 }

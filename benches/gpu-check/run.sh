@@ -3,7 +3,8 @@
 # .gpu-check/ (the release binary, the GPU test executables, the Vulkan loader), each step under
 # its own timeout and none aborting the rest, in at most 8 minutes on an H100: the adapter
 # report, GEMMs at (9000, 512, 512 | 1536), (9000, 1536, 512) and (3000, 512, 512) with 20 per
-# submission, batch-1 and batch-1000 forwards with the per-kernel breakdown, the GPU parity
+# submission, batch-1 and batch-1000 forwards with the per-kernel breakdown, the same GEMMs, the
+# paper-size forward and cycle in f16 on cooperative matrices where the adapter has them, the GPU parity
 # tests (the paper size in both kernel styles, the resident cycle), 20 resident planning cycles
 # at paper size and with the bundled model, and the trainer's PyTorch model on the same GPU side
 # by side (torch_gpu.py). Ends with a table. OUTPUT_DIR receives three files (a GPU machine
@@ -92,6 +93,17 @@ for size in bundled paper; do
         step "forward-$size-$b" 90 "$bin" bench "${w[@]}" --backend gpu --batch "$b" --json
     done
 done
+# f16 weights and activations on cooperative matrices (tensor cores), where the adapter has
+# them: the GEMMs, the paper-size forward and, further down, the paper-size cycle. The parity
+# step below includes its golden test (cooperative_matrix_f16_stays_within_1e_2_of_the_goldens).
+i=0
+for s in $gemms; do
+    VERTIFORMER_GPU_COOP=1 step "gemm-coop-$i" 40 "$bin" bench --backend gpu --gemm "$s" \
+        --precision f16 --per-submit "$per_submit" --iters 10 --json
+    i=$((i + 1))
+done
+[[ -n $paper_batch ]] && VERTIFORMER_GPU_COOP=1 step "forward-coop-paper-$batch" 90 "$bin" bench \
+    --weights "$paper" --backend gpu --batch "$batch" --precision f16 --json
 step parity-forward 120 "$bundle/bin/gpu_forward" --test-threads 1
 step parity-planner 120 "$bundle/bin/gpu_planner" --test-threads 1
 scale=0.15,0.05,0.03,0.05,0.05,0.25
@@ -99,6 +111,9 @@ step cycles-bundled 90 "$bin" plan --backend gpu --cycles "$cycles" --samples "$
     --out "$work/plan-bundled.png"
 [[ -n $paper_batch ]] && step cycles-paper 120 "$bin" plan --weights "$paper" --pose-scale "$scale" \
     --backend gpu --cycles "$cycles" --samples "$samples" --json --out "$work/plan-paper.png"
+[[ -n $paper_batch ]] && VERTIFORMER_GPU_COOP=1 step cycles-paper-coop 120 "$bin" plan \
+    --weights "$paper" --pose-scale "$scale" --backend gpu --precision f16 --cycles "$cycles" \
+    --samples "$samples" --json --out "$work/plan-paper-coop.png"
 if python3 -c 'import torch' 2>/dev/null; then
     extra=(); [[ -z $paper_batch ]] && extra=(--skip-paper-batch --rounds 1)
     step torch 240 python3 benches/gpu-check/torch_gpu.py --bin "$bin" --paper "$paper" \
@@ -133,13 +148,13 @@ print(report.strip())
 print("\n| step | exit | s |\n|---|---|---|")
 for s in steps:
     print(f"| {s['step']} | {s['exit']} | {s['seconds']} |")
-print("\n| GEMM M,N,K | per submit | ms per product | GFLOP/s |\n|---|---|---|---|")
+print("\n| GEMM M,N,K | kernel | weights | per submit | ms per product | GFLOP/s |\n|---|---|---|---|---|---|")
 for g in res["gemm"]:
-    print(f"| {g['m']},{g['n']},{g['k']} | {g['per_submit']} | {g['median_ms']:.3f} | {g['gflop_per_s']:.0f} |")
-print("\n| forward | batch | median ms | GFLOP/s | dispatches | device ms by kernel class |\n|---|---|---|---|---|---|")
+    print(f"| {g['m']},{g['n']},{g['k']} | {g.get('gemm_kernel')} | {g.get('precision')} | {g['per_submit']} | {g['median_ms']:.3f} | {g['gflop_per_s']:.0f} |")
+print("\n| forward | precision | batch | median ms | GFLOP/s | dispatches | device ms by kernel class |\n|---|---|---|---|---|---|---|")
 for f in res["forward"]:
     by = ", ".join(f"{k} {v:.2f}" for k, v in (f.get("breakdown") or {}).items())
-    print(f"| {f['gflop_per_forward']:.2f} GFLOP | {f['batch']} | {f['median_ms']:.3f} | {f['gflop_per_s']:.0f} | {f.get('dispatches')} | {by} |")
+    print(f"| {f['gflop_per_forward']:.2f} GFLOP | {f['precision']} | {f['batch']} | {f['median_ms']:.3f} | {f['gflop_per_s']:.0f} | {f.get('dispatches')} | {by} |")
 for name, cyc in res["cycles"].items():
     ms = sorted(c["mppi_ms"] for c in cyc[1:]) or [float("nan")]
     print(f"\n{name}: {len(cyc)} cycles, median MPPI cycle {ms[len(ms) // 2]:.2f} ms after the first ({1e3 / ms[len(ms) // 2]:.1f} Hz)")

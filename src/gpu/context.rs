@@ -16,6 +16,7 @@
 use std::sync::{Arc, Mutex, PoisonError, mpsc};
 
 use crate::error::{Error, Result};
+use crate::gpu::coop::COOP_ENV;
 pub use crate::gpu::kernel::Style;
 
 /// Environment variable naming the adapter to use: a case-insensitive substring of its name
@@ -40,11 +41,15 @@ pub struct GpuOptions {
     /// Leave timestamp queries off where the adapter has them: profiled runs then take the
     /// path of an adapter without them.
     pub without_timestamps: bool,
+    /// Open the device with cooperative matrices for the f16 GEMM ([`crate::gpu::coop`]); an
+    /// adapter without what that kernel needs is an error.
+    pub cooperative_matrix: bool,
 }
 
 impl GpuOptions {
-    /// The options the environment sets: the adapter ([`ADAPTER_ENV`]) and the style
-    /// ([`STYLE_ENV`]; a value other than `shared` or `direct` is an error naming the variable).
+    /// The options the environment sets: the adapter ([`ADAPTER_ENV`]), the style
+    /// ([`STYLE_ENV`]; a value other than `shared` or `direct` is an error naming the variable)
+    /// and the cooperative-matrix GEMM ([`COOP_ENV`]: `1` or `0`).
     pub fn from_env() -> Result<GpuOptions> {
         let var = |name: &str| std::env::var(name).ok().filter(|s| !s.is_empty());
         let style = match var(STYLE_ENV) {
@@ -54,9 +59,14 @@ impl GpuOptions {
             ),
             None => None,
         };
+        let cooperative_matrix = match var(COOP_ENV) {
+            Some(v) => crate::gpu::coop::parse(&v).map_err(|e| Error::input(COOP_ENV, e))?,
+            None => false,
+        };
         Ok(GpuOptions {
             adapter: var(ADAPTER_ENV),
             style,
+            cooperative_matrix,
             ..GpuOptions::default()
         })
     }
@@ -166,6 +176,8 @@ pub struct Gpu {
     style: Style,
     /// Everything the adapter offers (the device asks for timestamp queries and f16 alone).
     adapter_features: wgpu::Features,
+    /// The adapter's cooperative-matrix configurations, in words (for [`Gpu::report`]).
+    coop_configs: String,
 }
 
 impl Gpu {
@@ -222,6 +234,7 @@ impl Gpu {
         let info = chosen.get_info();
         let limits = chosen.limits();
         let adapter_features = chosen.features();
+        let coop_configs = crate::gpu::coop::configurations(chosen);
         // Timestamp queries split a profiled cycle inside its one submission; f16 storage and
         // arithmetic serve the f16 weights. Both optional.
         let mut features =
@@ -229,11 +242,29 @@ impl Gpu {
         if opts.without_timestamps {
             features.remove(wgpu::Features::TIMESTAMP_QUERY);
         }
+        let experimental = if opts.cooperative_matrix {
+            if let Some(why) = crate::gpu::coop::unsupported(chosen) {
+                return Err(Error::input(
+                    COOP_ENV,
+                    format!(
+                        "adapter `{}` cannot run the cooperative-matrix GEMM: {why}",
+                        info.name
+                    ),
+                ));
+            }
+            features |= crate::gpu::coop::FEATURES;
+            // SAFETY: wgpu's experimental cooperative matrices are asked for only here, on
+            // the caller's request, for the one kernel that uses them (`gemm_coop`), whose
+            // needs `coop::unsupported` has just checked.
+            unsafe { wgpu::ExperimentalFeatures::enabled() }
+        } else {
+            wgpu::ExperimentalFeatures::disabled()
+        };
         let (device, queue) = pollster::block_on(chosen.request_device(&wgpu::DeviceDescriptor {
             label: Some("vertiformer"),
             required_features: features,
             required_limits: limits.clone(),
-            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            experimental_features: experimental,
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         }))
@@ -266,6 +297,7 @@ impl Gpu {
             style: opts.style.unwrap_or_else(|| Style::for_class(class)),
             info,
             adapter_features,
+            coop_configs,
         };
         gpu.alive()?;
         Ok(gpu)
@@ -280,8 +312,13 @@ impl Gpu {
         } else {
             format!(" taken for {:?}", self.class)
         };
+        let coop = if self.has_coop() {
+            " (cooperative matrices for f16)"
+        } else {
+            ""
+        };
         format!(
-            "{} ({:?}, {:?}{taken}), {} kernels",
+            "{} ({:?}, {:?}{taken}), {} kernels{coop}",
             self.info.name, self.info.backend, self.info.device_type, self.style
         )
     }
@@ -314,6 +351,11 @@ impl Gpu {
                 l.max_compute_workgroups_per_dimension
             ),
             format!("timestamps used: {}", self.has_timestamps()),
+            format!(
+                "cooperative matrices: {}; used: {}",
+                self.coop_configs,
+                self.has_coop()
+            ),
             format!("adapter features: {}", features.join(", ")),
         ]
         .join("\n")
@@ -322,6 +364,14 @@ impl Gpu {
     /// Whether the device runs f16 shaders (`wgpu::Features::SHADER_F16`): f16 weights.
     pub fn has_f16(&self) -> bool {
         self.device.features().contains(wgpu::Features::SHADER_F16)
+    }
+
+    /// Whether the device was opened for the cooperative-matrix GEMM
+    /// ([`GpuOptions::cooperative_matrix`]), which f16 weights then run on.
+    pub fn has_coop(&self) -> bool {
+        self.device
+            .features()
+            .contains(wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX)
     }
 
     /// The style the kernels run in: [`GpuOptions::style`], else the class's.

@@ -38,6 +38,18 @@ pub fn source_f16() -> String {
     format!("enable f16;\n{body}")
 }
 
+/// The cooperative-matrix kernel (`shaders/gemm_coop.wgsl`), appended to [`source_f16`].
+pub const COOP_SOURCE: &str = include_str!("../../shaders/gemm_coop.wgsl");
+
+/// [`source_f16`] with `gemm_coop` appended and the cooperative-matrix extension enabled: f16
+/// weights and f16-rounded activations multiplied on cooperative matrices, f32 accumulation.
+pub fn source_coop() -> String {
+    format!(
+        "enable wgpu_cooperative_matrix;\n{}\n{COOP_SOURCE}",
+        source_f16()
+    )
+}
+
 /// Products whose grid of 128×128 tiles has at least this many workgroups take the large tile
 /// (`gemm_large`); smaller ones the 64×64 tile, four times as many workgroups. Two resident
 /// workgroups of 256 invocations on each of an H100's 132 multiprocessors need 264: below that
@@ -141,6 +153,9 @@ pub struct Gemm {
     kernel: Kernel,
     /// `gemm_large` (shared style only).
     large: Option<Kernel>,
+    /// `gemm_coop`, which takes every product where the device was opened for it (f16
+    /// weights, shared style, [`Gpu::has_coop`]).
+    coop: Option<Kernel>,
     variant: Style,
     /// `W` in f16 ([`source_f16`]).
     half: bool,
@@ -150,12 +165,14 @@ pub struct Gemm {
 }
 
 impl Gemm {
-    /// In the device's style ([`Gpu::style`]).
+    /// In the device's style ([`Gpu::style`]) over f32 weights (tests).
+    #[cfg(test)]
     pub fn new(gpu: &Gpu) -> Result<Gemm> {
         Gemm::with_variant(gpu, gpu.style())
     }
 
-    /// A chosen variant.
+    /// A chosen variant over f32 weights (tests).
+    #[cfg(test)]
     pub fn with_variant(gpu: &Gpu, variant: Style) -> Result<Gemm> {
         Gemm::with_weights(gpu, variant, false)
     }
@@ -173,9 +190,21 @@ impl Gemm {
             Style::Shared => (compile("gemm_tiled")?, Some(compile("gemm_large")?)),
             Style::Direct => (compile("gemm_direct")?, None),
         };
+        let coop = if half && variant == Style::Shared && gpu.has_coop() {
+            let src = source_coop();
+            Some(Kernel::three_in_one_out::<Params>(
+                gpu,
+                "gemm_coop.wgsl",
+                &src,
+                "gemm_coop",
+            )?)
+        } else {
+            None
+        };
         Ok(Gemm {
             kernel,
             large,
+            coop,
             variant,
             half,
             #[cfg(test)]
@@ -183,17 +212,25 @@ impl Gemm {
         })
     }
 
-    /// The kernel and output tile side of a product of `m × n` outputs.
-    fn pick(&self, m: u32, n: u32) -> (&Kernel, u32) {
+    /// The kernel and output tile (rows, columns) of a product of `m × n` outputs.
+    fn pick(&self, m: u32, n: u32) -> (&Kernel, [u32; 2]) {
+        if let Some(coop) = &self.coop {
+            return (coop, [64, 128]);
+        }
         #[cfg(test)]
         let wants_large = self.force_large.unwrap_or_else(|| large_tile(m, n));
         #[cfg(not(test))]
         let wants_large = large_tile(m, n);
         match &self.large {
-            Some(large) if wants_large => (large, 128),
-            Some(_) => (&self.kernel, 64),
-            None => (&self.kernel, 32),
+            Some(large) if wants_large => (large, [128; 2]),
+            Some(_) => (&self.kernel, [64; 2]),
+            None => (&self.kernel, [32; 2]),
         }
+    }
+
+    /// Whether products run on cooperative matrices (`gemm_coop`).
+    pub fn cooperative(&self) -> bool {
+        self.coop.is_some()
     }
 
     /// The variant in use.
@@ -265,8 +302,8 @@ impl Gemm {
             },
             has_bias: ops.bias.is_some().into(),
         };
-        let (kernel, tile) = self.pick(params.m, params.n);
-        let groups = [params.n.div_ceil(tile), params.m.div_ceil(tile), 1];
+        let (kernel, [rows, cols]) = self.pick(params.m, params.n);
+        let groups = [params.n.div_ceil(cols), params.m.div_ceil(rows), 1];
         let dummy = rec.gpu().dummy().clone();
         rec.dispatch(
             kernel,
@@ -424,6 +461,37 @@ mod tests {
         println!("{tag}: worst error {worst:.3} of tolerance");
     }
 
+    /// The cooperative-matrix source parses, validates and translates to SPIR-V (no adapter
+    /// here runs it: `benches/gpu-check` tests it on a GPU that has the feature).
+    #[test]
+    fn the_cooperative_matrix_source_validates_and_translates() {
+        let src = source_coop();
+        fn show<T>(e: String) -> T {
+            panic!("gemm (cooperative matrix): {e}")
+        }
+        let module = naga::front::wgsl::parse_str(&src)
+            .unwrap_or_else(|e| show(e.emit_to_string_with_path(&src, "gemm_coop")));
+        let caps = naga::valid::Capabilities::SHADER_FLOAT16
+            | naga::valid::Capabilities::COOPERATIVE_MATRIX
+            | naga::valid::Capabilities::SUBGROUP;
+        let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), caps)
+            .subgroup_stages(naga::valid::ShaderStages::COMPUTE)
+            .subgroup_operations(naga::valid::SubgroupOperationSet::all())
+            .validate(&module)
+            .unwrap_or_else(|e| show(e.emit_to_string_with_path(&src, "gemm_coop")));
+        let options = naga::back::spv::Options {
+            lang_version: (1, 6),
+            ..Default::default()
+        };
+        let pipeline = naga::back::spv::PipelineOptions {
+            shader_stage: naga::ShaderStage::Compute,
+            entry_point: "gemm_coop".into(),
+        };
+        let words = naga::back::spv::write_vec(&module, &info, &options, Some(&pipeline))
+            .unwrap_or_else(|e| show(e.to_string()));
+        assert!(words.len() > 100, "SPIR-V of {} words", words.len());
+    }
+
     #[test]
     fn the_f16_weight_source_validates() {
         let src = source_f16();
@@ -494,6 +562,88 @@ mod tests {
                         err <= tol,
                         "{variant:?} large {large} {m}×{n}×{k} [{i}]: gpu {g} cpu {c} err {err:e}"
                     );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_cooperative_matrix_gemm_gives_the_f32_product_of_the_rounded_operands() {
+        // gemm_coop rounds X to f16 as it stages it and multiplies f16 by f16 into f32
+        // accumulators: each product of two f16 values is exact in f32, so against the CPU
+        // product over X and W rounded to f16 only the summation order differs and the f32
+        // tolerance holds. Runs where the adapter has cooperative matrices (the GPU check);
+        // elsewhere asking for them must fail naming the variable.
+        let opts = crate::gpu::GpuOptions {
+            cooperative_matrix: true,
+            style: Some(Style::Shared),
+            ..Default::default()
+        };
+        let gpu = match Gpu::open(&opts) {
+            Ok(gpu) => gpu,
+            Err(e) => {
+                let e = e.to_string();
+                assert!(e.contains(crate::gpu::COOP_ENV), "{e}");
+                println!("the adapter has no cooperative matrices: {e}");
+                return;
+            }
+        };
+        let gemm = Gemm::with_weights(&gpu, Style::Shared, true).unwrap();
+        assert!(gemm.cooperative());
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let round = |v: Vec<f32>| -> Vec<f32> {
+            v.into_iter()
+                .map(|v| half::f16::from_f32(v).to_f32())
+                .collect()
+        };
+        let epilogues = [Epilogue::Store, Epilogue::Gelu, Epilogue::Accumulate];
+        for (m, n, k) in [(3, 8, 6), (65, 129, 33), (200, 300, 512), (1, 2, 1)] {
+            for epilogue in epilogues {
+                let x = round(random(&mut rng, m * k));
+                let w = round(random(&mut rng, n * k));
+                let b = random(&mut rng, n);
+                let (ldy, y_off) = (n + 3, 2);
+                let y0 = random(&mut rng, y_off + m * ldy);
+                let mut want: Vec<f32> = (0..m)
+                    .flat_map(|r| y0[y_off + r * ldy..][..n].to_vec())
+                    .collect();
+                let xm = Mat {
+                    data: &x,
+                    rows: m,
+                    stride: k,
+                };
+                gemm_nt(xm, k, &w, n, Some(&b), &mut want, n, epilogue);
+                let pad = |v: &[f32], r| strided(v, r, k, pad4(k), 0);
+                let xb = gpu.upload("x", &pad(&x, m)).unwrap();
+                let wb = gpu.upload_f16("w", &pad(&w, n)).unwrap();
+                let bb = gpu.upload("b", &b).unwrap();
+                let yb = gpu.upload("y", &y0).unwrap();
+                let shape = GemmShape::packed(m, n, k, ldy, y_off, epilogue);
+                run(&gpu, |rec| {
+                    let ops = GemmOperands {
+                        x: &xb,
+                        w: &wb,
+                        bias: Some(&bb),
+                        y: &yb,
+                    };
+                    gemm.record(rec, ops, &shape).unwrap();
+                });
+                let got = gpu.read(&yb, y_off + m * ldy).unwrap();
+                let tol = 1e-6 * (k as f64).sqrt() * (k as f64).max(1.0);
+                for r in 0..m {
+                    for c in 0..ldy {
+                        let (g, i) = (got[y_off + r * ldy + c], y_off + r * ldy + c);
+                        if c >= n {
+                            assert_eq!(g, y0[i], "{m}×{n}×{k} ({r},{c}): gap written");
+                            continue;
+                        }
+                        let want = want[r * n + c];
+                        let err = (g as f64 - want as f64).abs();
+                        assert!(
+                            err <= tol * (1.0 + want.abs() as f64),
+                            "{epilogue:?} {m}×{n}×{k} ({r},{c}): gpu {g} cpu {want} err {err:e}"
+                        );
+                    }
                 }
             }
         }

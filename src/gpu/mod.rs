@@ -18,6 +18,7 @@
 
 pub(crate) mod attention;
 pub mod context;
+pub mod coop;
 pub(crate) mod embed;
 pub mod forward;
 pub(crate) mod gemm;
@@ -35,6 +36,7 @@ pub(crate) mod testing;
 mod weights;
 
 pub use context::{ADAPTER_ENV, Gpu, GpuOptions, Needs, STYLE_ENV, Style};
+pub use coop::COOP_ENV;
 pub use forward::{ForwardProfile, GpuContext, GpuModel};
 pub use kernel::class_of as kernel_class;
 /// An adapter's class as wgpu reports it (discrete, integrated, virtual, CPU, other), for

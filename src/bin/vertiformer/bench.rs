@@ -221,7 +221,17 @@ fn gemm(a: &BenchArgs, (m, n, k): (usize, usize, usize)) -> Result<()> {
             4 * (m * k + n * k + m * n) as u64,
         )?;
         let gpu = vertiformer::gpu::Gpu::new()?;
-        let mut bench = GemmBench::new(&gpu, (m, n, k), a.seed)?;
+        let half = match a.precision {
+            vertiformer::Precision::F32 => false,
+            vertiformer::Precision::F16 => true,
+            vertiformer::Precision::Bf16 => {
+                return Err(vertiformer::Error::input(
+                    "--precision",
+                    "the GPU GEMM runs f32 or f16 weights",
+                ));
+            }
+        };
+        let mut bench = GemmBench::new(&gpu, (m, n, k), a.seed, half)?;
         for _ in 0..a.warmup {
             bench.run(a.per_submit)?;
         }
@@ -241,6 +251,8 @@ fn gemm(a: &BenchArgs, (m, n, k): (usize, usize, usize)) -> Result<()> {
                 "what": "gemm",
                 "adapter": gpu.describe(),
                 "gpu_style": gpu.style().name(),
+                "gemm_kernel": bench.variant(),
+                "precision": a.precision.name(),
                 "m": m, "n": n, "k": k,
                 "per_submit": a.per_submit,
                 "iters": times.len(),
@@ -250,9 +262,11 @@ fn gemm(a: &BenchArgs, (m, n, k): (usize, usize, usize)) -> Result<()> {
             println!("{obj}");
         } else {
             println!(
-                "gemm {m}×{n}×{k} on {}: median {median:.3} ms per product ({} per submission, \
-                 {} submissions), {gflops:.1} GFLOP/s",
+                "gemm {m}×{n}×{k} on {} ({} kernel, {} weights): median {median:.3} ms per \
+                 product ({} per submission, {} submissions), {gflops:.1} GFLOP/s",
                 gpu.describe(),
+                bench.variant(),
+                a.precision.name(),
                 a.per_submit,
                 times.len()
             );
