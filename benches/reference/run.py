@@ -153,7 +153,9 @@ def main():
             cfg = model.cfg
             for batch in (1, 1000):
                 sess = sessions[size, batch]
-                iters, warm = (50, 5) if batch == 1 else (5, 2)
+                # Batch 1 takes milliseconds: 200 of them span a few seconds, so that a burst
+                # of the VM's noise (single forwards here range over 5x) moves the median less.
+                iters, warm = (200, 10) if batch == 1 else (5, 2)
                 what = f"batch {batch}"
                 for pr in precisions:
                     record(size, what, label[pr],
