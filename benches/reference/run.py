@@ -48,6 +48,15 @@ def inputs(cfg: dict, batch: int, seed: int = 0, device="cpu"):
     return r(batch, t, s, s), r(batch, t, 2), r(batch, t, 6), r(batch, p, 2)
 
 
+def cpu_times() -> tuple:
+    """(steal, total) jiffies of all CPUs from /proc/stat, or None off Linux."""
+    try:
+        fields = [int(v) for v in open("/proc/stat").readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return fields[7], sum(fields)
+
+
 def median_ms(f, iters: int, warmup: int, sync=lambda: None) -> float:
     """Median milliseconds of `f` after `warmup` calls; `sync` waits for the device."""
     for _ in range(warmup):
@@ -144,6 +153,7 @@ def main():
     label = {"f32": "ours", "bf16": "ours bf16"}
 
     rows = {}  # (size, what) -> engine -> [ms per round]
+    before = cpu_times()
     def record(size, what, engine, ms):
         rows.setdefault((size, what), {}).setdefault(engine, []).append(ms)
 
@@ -186,6 +196,12 @@ def main():
                     record(size, "cycle model work", "torch bf16", median_ms(cycle, 2, 1))
 
     print(f"CPU: {cpu_name()}, {a.threads} threads; ours: {kernels}")
+    after = cpu_times()
+    if before and after and after[1] > before[1]:
+        # A virtual machine's hypervisor running other guests on these cores: every engine's
+        # times are then noisier than the interleaving can cancel.
+        steal = (after[0] - before[0]) / (after[1] - before[1])
+        print(f"steal time during the run: {100 * steal:.1f} % of the CPUs' time")
     print(f"torch {torch.__version__}, onnxruntime "
           f"{__import__('onnxruntime').__version__}; {a.rounds} interleaved rounds, medians\n")
     engines = ["ours", "ours bf16", "torch f32", "torch bf16", "onnxruntime"]
