@@ -164,6 +164,74 @@ fn a_step_of_one_wheel_radius_is_climbed_and_two_stall() {
     assert!(high.pose.x < 1.5 - 0.17, "{high:?}");
 }
 
+/// Drives `params` at `speed` for `steps` model steps from x = 0.9 m over `m`; the final state
+/// and the largest |roll| on the way.
+fn drive_over(
+    params: VehicleParams,
+    m: Arc<ElevationMap>,
+    speed: f32,
+    steps: usize,
+) -> (SimState, f32) {
+    let mut sim = Simulator::new(m, params, [0.9, 0.5, 0.0]).unwrap();
+    let states = drive(&mut sim, [speed, 0.0], steps);
+    let roll = states.iter().map(|s| s.pose.roll.abs()).fold(0.0, f32::max);
+    (*states.last().unwrap(), roll)
+}
+
+/// A rounded rock `height` high and 0.2 m in radius centred at (1.7, `y`): a raised cosine.
+fn rock(height: f32, y: f32) -> Arc<ElevationMap> {
+    map(4.5, 1.0, 0.01, move |px, py| {
+        let d = (px - 1.7).hypot(py - y) / 0.2;
+        if d < 1.0 {
+            height * (0.5 + 0.5 * (std::f32::consts::PI * d).cos())
+        } else {
+            0.0
+        }
+    })
+}
+
+#[test]
+fn the_climber_climbs_a_wheel_diameter_and_crosses_rocks_under_one_side() {
+    let climber = VehicleParams::climber;
+    let r = climber().wheel_radius;
+    let rear = climber().wheelbase / 2.0;
+    let step = |h: f32| map(4.5, 1.0, 0.01, move |x, _| if x >= 1.5 { h } else { 0.0 });
+    // At 0.5 m/s for 14 steps (4.7 s): a step of one wheel diameter is climbed, the rear
+    // wheels over it and the chassis raised by it ...
+    let (up, _) = drive_over(climber(), step(2.0 * r), 0.5, 14);
+    eprintln!(
+        "climber, step {} m: x {:.3}, z {:.3}",
+        2.0 * r,
+        up.pose.x,
+        up.pose.z
+    );
+    assert!(
+        up.pose.x > 1.5 + rear + r && up.pose.z > 2.0 * r + 0.1,
+        "{up:?}"
+    );
+    // ... where the default crawler stalls against it ...
+    let (stalled, _) = drive_over(VehicleParams::default(), step(2.0 * r), 0.5, 14);
+    assert!(stalled.pose.x < 1.5, "{stalled:?}");
+    // ... and 0.15 m stops the climber with its rear wheels below.
+    let (high, _) = drive_over(climber(), step(0.15), 0.5, 14);
+    eprintln!("climber, step 0.15 m: x {:.3}", high.pose.x);
+    assert!(high.pose.x < 1.5 + rear, "{high:?}");
+    // Rounded rocks of 0.10 and 0.15 m under the left wheels (0.19 m left of the centre line)
+    // are crossed upright, the chassis rolling over them.
+    for h in [0.10, 0.15] {
+        let (past, roll) = drive_over(climber(), rock(h, 0.5 + climber().track / 2.0), 0.5, 14);
+        eprintln!(
+            "climber, rock {h} m under the left wheels: x {:.3}, max roll {roll:.3}",
+            past.pose.x
+        );
+        assert!(past.pose.x > 1.7 + 0.2 + rear + r, "{h}: {past:?}");
+        assert!((0.1..0.6).contains(&roll), "{h}: max roll {roll}");
+    }
+    // A 0.10 m rock between the wheels meets the chassis floor: high-centred.
+    let (centred, _) = drive_over(climber(), rock(0.10, 0.5), 0.5, 14);
+    assert!(centred.pose.x < 1.7 + 0.2, "{centred:?}");
+}
+
 /// The vehicle parked (braked) across a side slope of `degrees` rising towards +y, after 2/3 s.
 fn on_side_slope(degrees: f32, friction: f32) -> (SimState, SimState, Option<Event>) {
     let t = degrees.to_radians().tan();

@@ -45,7 +45,7 @@ use crate::world::pose::Pose;
 use crate::world::terrain::map::ElevationMap;
 
 pub use events::{Event, EventMonitor, EventRules};
-pub use vehicle::{Ackermann, VehicleParams, WHEEL_NAMES};
+pub use vehicle::{Ackermann, Vehicle, VehicleParams, WHEEL_NAMES};
 
 /// Physics time step (s).
 pub const DT: f32 = 1.0 / 120.0;

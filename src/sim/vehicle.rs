@@ -11,6 +11,7 @@
 use std::f32::consts::FRAC_PI_2;
 
 use crate::error::{Error, Result};
+use crate::named::Named;
 use crate::world::clearance::Body;
 
 /// Wheel order of every per-wheel array: front left, front right, rear left, rear right.
@@ -105,6 +106,25 @@ impl Default for VehicleParams {
 }
 
 impl VehicleParams {
+    /// A crawler that climbs ([`Vehicle::Climber`]): the default with grippier tyres
+    /// (friction 1.2), 2.5× the drive torque (1.5 N·m a wheel), a chassis 0.42 m long that
+    /// ends inside the front wheels' reach (the default 0.50 m box reaches 2 cm past them and
+    /// meets a step's face first) and mounted 2 cm higher (`mount_drop` 0.08 m). At 0.5 m/s it
+    /// climbs a step of one wheel diameter (0.12 m), stalls at 0.15 m with its front wheels
+    /// up, and crosses rounded rocks of 0.10–0.15 m under one side; a rock of 0.10 m between
+    /// its wheels high-centres it (tests/sim.rs). Not yet the default: the bundled model was
+    /// trained on the default crawler's data.
+    pub fn climber() -> VehicleParams {
+        let d = VehicleParams::default();
+        VehicleParams {
+            chassis_size: [0.42, d.chassis_size[1], d.chassis_size[2]],
+            mount_drop: 0.08,
+            motor_torque: 1.5,
+            friction: 1.2,
+            ..d
+        }
+    }
+
     /// Checks every field: finite and positive, a steering angle below π/2 whose tightest
     /// turn keeps the inner wheels on the near side of the turn's centre
     /// (`wheelbase / tan(max_steer) > track / 2`). Errors name the field (`params.<field>`).
@@ -220,6 +240,38 @@ impl VehicleParams {
     }
 }
 
+/// A vehicle by name (the CLI's `--vehicle`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Vehicle {
+    /// [`VehicleParams::default`]: climbs one wheel radius.
+    #[default]
+    Crawler,
+    /// [`VehicleParams::climber`]: climbs one wheel diameter.
+    Climber,
+}
+
+impl Named for Vehicle {
+    const WHAT: &'static str = "vehicle";
+    const ALL: &'static [Vehicle] = &[Vehicle::Crawler, Vehicle::Climber];
+    fn name(self) -> &'static str {
+        match self {
+            Vehicle::Crawler => "crawler",
+            Vehicle::Climber => "climber",
+        }
+    }
+}
+crate::named!(Vehicle);
+
+impl Vehicle {
+    /// Its parameters.
+    pub fn params(self) -> VehicleParams {
+        match self {
+            Vehicle::Crawler => VehicleParams::default(),
+            Vehicle::Climber => VehicleParams::climber(),
+        }
+    }
+}
+
 /// Per-wheel steering angles and spin targets for one bicycle-model steering angle and speed:
 /// every wheel rolls about the one centre of the turn, on the rear axle's line.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -285,6 +337,23 @@ mod tests {
             (p.max_wheel_steer() - 0.58).abs() < 0.01,
             "{}",
             p.max_wheel_steer()
+        );
+    }
+
+    #[test]
+    fn vehicles_by_name() {
+        assert_eq!("climber".parse::<Vehicle>(), Ok(Vehicle::Climber));
+        assert_eq!(Vehicle::default().params(), VehicleParams::default());
+        let c = Vehicle::Climber.params();
+        c.validate().unwrap();
+        // Its chassis ends inside the front wheels' reach.
+        assert!(c.chassis_size[0] / 2.0 < c.wheelbase / 2.0 + c.wheel_radius);
+        assert!(
+            "truck"
+                .parse::<Vehicle>()
+                .unwrap_err()
+                .to_string()
+                .contains("climber")
         );
     }
 
