@@ -245,6 +245,10 @@ pub struct CollectReport {
     pub large_roll_share: f32,
     /// Share of steps with |pitch| > 0.3 rad.
     pub large_pitch_share: f32,
+    /// Share of steps with |roll| or |pitch| > 0.3 rad (issue 20 asks for at least 5 %).
+    pub large_attitude_share: f32,
+    /// Share of episodes that end `stuck` (issue 20 asks for under 30 %).
+    pub stuck_share: f32,
     /// Share of steps reversing (commanded v < 0).
     pub reverse_share: f32,
     /// Largest |roll| (rad).
@@ -269,10 +273,12 @@ impl CollectReport {
             }
         }
         let (mut stall, mut roll, mut pitch, mut rev, mut roll_max) = (0, 0, 0, 0, 0f32);
+        let mut attitude = 0;
         for e in &set.episodes {
             for (k, p) in e.poses.iter().enumerate() {
                 roll += usize::from(p.roll.abs() > 0.3);
                 pitch += usize::from(p.pitch.abs() > 0.3);
+                attitude += usize::from(p.roll.abs() > 0.3 || p.pitch.abs() > 0.3);
                 roll_max = roll_max.max(p.roll.abs());
                 let u = e.actions[k];
                 rev += usize::from(u[0] < 0.0);
@@ -291,6 +297,13 @@ impl CollectReport {
             stall_share: share(stall),
             large_roll_share: share(roll),
             large_pitch_share: share(pitch),
+            large_attitude_share: share(attitude),
+            stuck_share: set
+                .episodes
+                .iter()
+                .filter(|e| e.info.event == Event::Stuck)
+                .count() as f32
+                / set.episodes.len().max(1) as f32,
             reverse_share: share(rev),
             roll_max,
         }

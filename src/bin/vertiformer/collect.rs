@@ -7,8 +7,9 @@ use std::time::Instant;
 use clap::{ArgAction, Args};
 use indicatif::{ProgressBar, ProgressStyle};
 use vertiformer::collect::{CollectOptions, CollectReport, TerrainSource, collect};
+use vertiformer::sim::Vehicle;
 use vertiformer::world::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
-use vertiformer::{Error, Result};
+use vertiformer::{Error, Named, Result};
 
 use crate::args;
 
@@ -39,6 +40,10 @@ pub struct CollectArgs {
     /// Patch side S (the model's patch_size).
     #[arg(long, default_value_t = 16, allow_hyphen_values = true)]
     patch_size: usize,
+    /// The simulated vehicle: `crawler` (climbs one wheel radius) or `climber` (one wheel
+    /// diameter).
+    #[arg(long, value_parser = args::named::<Vehicle>(), default_value_t = Vehicle::Crawler)]
+    vehicle: Vehicle,
     /// Output folder (created; refused if it already holds a dataset).
     #[arg(long)]
     out: PathBuf,
@@ -84,6 +89,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
         seconds: a.minutes * 60.0,
         seed: a.seed,
         patch_size: a.patch_size,
+        vehicle: a.vehicle.params(),
         ..CollectOptions::default()
     };
     let bar = ProgressBar::new((opts.seconds).ceil() as u64);
@@ -104,6 +110,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
         "terrain": a.terrain.join(","),
         "patch_size": a.patch_size,
         "allow_test_worlds": a.allow_test_worlds,
+        "vehicle": a.vehicle.name(),
         "version": env!("CARGO_PKG_VERSION"),
     });
     let files = set.write(&a.out, &[("vertiformer.collect", meta.to_string())])?;
@@ -116,12 +123,15 @@ pub fn run(a: &CollectArgs) -> Result<()> {
     let pretty = serde_json::to_vec_pretty(&json).expect("serialisable");
     vertiformer::files::write_atomic(&a.out.join("report.json"), &pretty)?;
     eprintln!(
-        "{} episodes, {:.1} simulated min in {wall:.1} s ({:.0}× real time) → {} ({} files)",
+        "{} episodes, {:.1} simulated min in {wall:.1} s ({:.0}× real time) → {} ({} files); \
+         {:.1} % of steps with |roll| or |pitch| > 0.3 rad, {:.1} % of episodes stuck",
         report.episodes,
         report.simulated_s / 60.0,
         report.simulated_s / wall.max(1e-3),
         a.out.display(),
-        files.len()
+        files.len(),
+        100.0 * report.large_attitude_share,
+        100.0 * report.stuck_share
     );
     println!("{}", serde_json::to_string(&json).expect("serialisable"));
     Ok(())
