@@ -23,7 +23,7 @@ use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
 use crate::world::terrain::training_maps::TRAINING_MAPS;
 use crate::world::terrain::verti_bench::{self, BUILTIN_WORLDS};
 use crate::world::terrain::{
-    ElevationMap, Fill, MapOptions, RockTestbed, TerrainOptions, TerrainSpec, load_map,
+    ElevationMap, Fill, MapOptions, RockTestbed, SlopeField, TerrainOptions, TerrainSpec, load_map,
 };
 use crate::world::{PatchSpec, Pose, cut_patch};
 
@@ -43,6 +43,9 @@ pub enum TerrainSource {
     /// A new rock testbed per episode (`rocks`): seed, size (4 to 6 m by 2.5 to 4 m), rock
     /// count and rock heights (tallest 0.06 to 0.3 m) drawn.
     RandomRocks,
+    /// A new slope field per episode (`slopes`, [`SlopeField`]): seed, size (4 to 6 m by 3 to
+    /// 5 m) and the grade range's top (15° to 35°) drawn.
+    RandomSlopes,
     /// Verti-Bench training maps (`maps:DIR`, the `.bmp` files of a folder): per episode one
     /// map, an extent of 4 to 8 m across and 0.1 to 0.8 m of height between gray 0 and 255.
     Maps(Vec<PathBuf>),
@@ -53,6 +56,7 @@ pub enum TerrainSource {
 
 impl TerrainSource {
     /// Parses one `--terrain` entry: `rocks` (a fresh testbed per episode), `rocks:SEED`,
+    /// `slopes` (a fresh slope field per episode),
     /// `maps` (the compiled-in training maps), `maps:DIR` or a heightmap file, or with
     /// `test_worlds` a Verti-Bench world (built-in or `worldN.json`).
     ///
@@ -66,6 +70,9 @@ impl TerrainSource {
         }
         if entry == "maps" {
             return Ok(TerrainSource::BuiltinMaps);
+        }
+        if entry == "slopes" {
+            return Ok(TerrainSource::RandomSlopes);
         }
         if let Some(dir) = entry.strip_prefix("maps:") {
             let files = maps_in(Path::new(dir))?;
@@ -119,6 +126,17 @@ impl TerrainSource {
                     ..RockTestbed::default()
                 };
                 (format!("rocks:{seed}"), Arc::new(bed.generate()?))
+            }
+            TerrainSource::RandomSlopes => {
+                let seed = (1u64 << 40) + rng.random_range(0..1u64 << 40);
+                let field = SlopeField {
+                    length: rng.random_range(4.0..6.0),
+                    width: rng.random_range(3.0..5.0),
+                    grade: [5.0, rng.random_range(15.0..35.0)],
+                    seed,
+                    ..SlopeField::default()
+                };
+                (format!("slopes:{seed}"), Arc::new(field.generate()?))
             }
             TerrainSource::Maps(files) => {
                 let file = &files[rng.random_range(0..files.len())];
@@ -581,6 +599,38 @@ mod tests {
             assert!(e.patches.iter().all(|p| (-1.0..=1.0).contains(p)));
         }
         assert_ne!(a, collect(&tiny(4), &|_| {}).unwrap());
+    }
+
+    #[test]
+    fn slope_fields_tip_the_climber_and_the_report_counts_it() {
+        // Issue 20's data target: at least 5 % of steps with |roll| or |pitch| > 0.3 rad. On
+        // rock testbeds alone the default crawler gives about 2 %; slope fields of up to 15-35°
+        // tilt most steps (about half of them past 0.3 rad in 30 simulated minutes).
+        let opts = CollectOptions {
+            sources: vec![TerrainSource::RandomSlopes],
+            seconds: 120.0,
+            vehicle: VehicleParams::climber(),
+            ..tiny(5)
+        };
+        let set = collect(&opts, &|_| {}).unwrap();
+        assert!(
+            set.episodes
+                .iter()
+                .all(|e| e.info.terrain.starts_with("slopes:"))
+        );
+        let r = CollectReport::of(&set);
+        assert!(r.large_attitude_share > 0.05, "{r:?}");
+        assert!(
+            r.large_attitude_share >= r.large_roll_share.max(r.large_pitch_share)
+                && r.large_attitude_share <= r.large_roll_share + r.large_pitch_share,
+            "{r:?}"
+        );
+        let stuck = set
+            .episodes
+            .iter()
+            .filter(|e| e.info.event == Event::Stuck)
+            .count();
+        assert_eq!(r.stuck_share, stuck as f32 / set.episodes.len() as f32);
     }
 
     #[test]

@@ -21,7 +21,8 @@ const DEFAULT_TERRAINS: &str = "maps,rocks";
 #[derive(Args)]
 pub struct CollectArgs {
     /// Terrains, comma-separated or repeated; each episode picks one: `rocks` (a fresh seeded
-    /// testbed per episode), `rocks:SEED`, `maps` (the 64 Verti-Bench training maps compiled
+    /// testbed per episode), `rocks:SEED`, `slopes` (a fresh seeded slope field per episode:
+    /// ramps and cross-slopes with swells, ridges and ledges), `maps` (the 64 Verti-Bench training maps compiled
     /// in), `maps:DIR` (a folder of Verti-Bench training BMPs), a heightmap file. Verti-Bench
     /// test worlds are refused (see --allow-test-worlds). Default: the compiled-in training maps
     /// and rocks.
