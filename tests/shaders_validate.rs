@@ -51,8 +51,10 @@ fn every_shader_file_is_compiled_by_the_crate() {
         let name = entry.unwrap().file_name().into_string().unwrap();
         if name.ends_with(".wgsl") {
             assert!(
-                all().any(|s| s.file == name),
-                "shaders/{name} is in neither gpu::SHADERS nor planner::resident::SHADERS"
+                all().any(|s| s.file == name)
+                    || vertiformer::gpu::APPENDED.iter().any(|(f, _)| *f == name),
+                "shaders/{name} is in none of gpu::SHADERS, gpu::APPENDED and \
+                 planner::resident::SHADERS"
             );
         }
     }
@@ -62,10 +64,12 @@ fn every_shader_file_is_compiled_by_the_crate() {
 fn every_entry_point_has_a_kernel_class() {
     // Per-kernel timings sum by class; an entry point the classes do not know would be
     // counted as `other`.
-    for shader in all() {
-        for entry in shader.entry_points {
+    let appended = vertiformer::gpu::APPENDED.iter().copied();
+    let files = all().map(|s| (s.file, s.entry_points)).chain(appended);
+    for (file, entry_points) in files {
+        for entry in entry_points {
             let class = vertiformer::gpu::kernel_class(entry);
-            assert_ne!(class, "other", "{}: entry point {entry}", shader.file);
+            assert_ne!(class, "other", "{file}: entry point {entry}");
         }
     }
 }

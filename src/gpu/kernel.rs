@@ -492,7 +492,7 @@ pub(crate) fn grid(count: u32) -> [u32; 3] {
 /// does not know (a test checks that every shader's entry points are known).
 pub fn class_of(entry: &str) -> &'static str {
     match entry {
-        "gemm_tiled" | "gemm_large" | "gemm_direct" => "gemm",
+        "gemm_tiled" | "gemm_large" | "gemm_direct" | "gemm_coop" => "gemm",
         "attention" | "attention_shared" => "attention",
         "norm" | "norm_rows" => "norm",
         "copy_rows" => "copy",

@@ -67,6 +67,11 @@ impl Shader {
     }
 }
 
+/// WGSL files that are not shaders on their own but are appended to one, with the entry
+/// points they add: `gemm_coop.wgsl` to the f16 form of `gemm.wgsl` (validated and translated
+/// to SPIR-V in `gpu::gemm`'s tests, with the capabilities it needs).
+pub const APPENDED: &[(&str, &[&str])] = &[("gemm_coop.wgsl", &["gemm_coop"])];
+
 /// The model's shaders (validated without a device by `tests/shaders_validate.rs`, with the
 /// planner's own, `crate::planner::resident::SHADERS`).
 pub const SHADERS: &[Shader] = &[
