@@ -505,6 +505,32 @@ mod tests {
         .unwrap_or_else(|e| panic!("{}", e.emit_to_string_with_path(&src, "gemm (f16)")));
     }
 
+    /// `gemm` over f16 weights on the device: `[x, w, bias]` (rows of `k`, padded to 4 here),
+    /// `Y` starting as `y0`; returns `Y` after the product of `shape`.
+    fn f16_product(
+        gpu: &Gpu,
+        gemm: &Gemm,
+        [x, w, b]: [&[f32]; 3],
+        y0: &[f32],
+        shape: &GemmShape,
+    ) -> Vec<f32> {
+        let pad = |v: &[f32], rows| strided(v, rows, shape.k, shape.ldx, 0);
+        let xb = gpu.upload("x", &pad(x, shape.m)).unwrap();
+        let wb = gpu.upload_f16("w", &pad(w, shape.n)).unwrap();
+        let bb = gpu.upload("b", b).unwrap();
+        let yb = gpu.upload("y", y0).unwrap();
+        run(gpu, |rec| {
+            let ops = GemmOperands {
+                x: &xb,
+                w: &wb,
+                bias: Some(&bb),
+                y: &yb,
+            };
+            gemm.record(rec, ops, shape).unwrap();
+        });
+        gpu.read(&yb, y0.len()).unwrap()
+    }
+
     #[test]
     fn f16_weights_give_the_f32_product_of_the_rounded_weights() {
         // The kernels widen each f16 weight to f32 and compute as before: against the CPU
@@ -538,23 +564,8 @@ mod tests {
                     stride: k,
                 };
                 gemm_nt(xm, k, &w, n, Some(&b), &mut want, n, Epilogue::Gelu);
-                let (ld, pad) = (pad4(k), |v: &[f32], r| strided(v, r, k, pad4(k), 0));
-                let xb = gpu.upload("x", &pad(&x, m)).unwrap();
-                let wb = gpu.upload_f16("w", &pad(&w, n)).unwrap();
-                let bb = gpu.upload("b", &b).unwrap();
-                let yb = gpu.upload("y", &vec![f32::NAN; m * n]).unwrap();
-                let mut shape = GemmShape::packed(m, n, k, n, 0, Epilogue::Gelu);
-                shape.ldx = ld;
-                run(&gpu, |rec| {
-                    let ops = GemmOperands {
-                        x: &xb,
-                        w: &wb,
-                        bias: Some(&bb),
-                        y: &yb,
-                    };
-                    gemm.record(rec, ops, &shape).unwrap();
-                });
-                let got = gpu.read(&yb, m * n).unwrap();
+                let shape = GemmShape::packed(m, n, k, n, 0, Epilogue::Gelu);
+                let got = f16_product(&gpu, &gemm, [&x, &w, &b], &vec![f32::NAN; m * n], &shape);
                 for (i, (g, c)) in got.iter().zip(&want).enumerate() {
                     let tol = 1e-6 * (k as f64).sqrt() * (k as f64).max(1.0);
                     let err = (*g as f64 - *c as f64).abs();
@@ -613,22 +624,8 @@ mod tests {
                     stride: k,
                 };
                 gemm_nt(xm, k, &w, n, Some(&b), &mut want, n, epilogue);
-                let pad = |v: &[f32], r| strided(v, r, k, pad4(k), 0);
-                let xb = gpu.upload("x", &pad(&x, m)).unwrap();
-                let wb = gpu.upload_f16("w", &pad(&w, n)).unwrap();
-                let bb = gpu.upload("b", &b).unwrap();
-                let yb = gpu.upload("y", &y0).unwrap();
                 let shape = GemmShape::packed(m, n, k, ldy, y_off, epilogue);
-                run(&gpu, |rec| {
-                    let ops = GemmOperands {
-                        x: &xb,
-                        w: &wb,
-                        bias: Some(&bb),
-                        y: &yb,
-                    };
-                    gemm.record(rec, ops, &shape).unwrap();
-                });
-                let got = gpu.read(&yb, y_off + m * ldy).unwrap();
+                let got = f16_product(&gpu, &gemm, [&x, &w, &b], &y0, &shape);
                 let tol = 1e-6 * (k as f64).sqrt() * (k as f64).max(1.0);
                 for r in 0..m {
                     for c in 0..ldy {
