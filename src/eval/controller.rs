@@ -6,9 +6,10 @@ use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::named::Named;
 use crate::planner::{
-    Cost, Driver, DriverConfig, EngineRollout, Kinematic, Mode, MppiParams, Planner, Problem,
-    PurePursuit, PursuitParams, RobotState, Traversability,
+    Cost, CostWeights, Driver, DriverConfig, EngineRollout, Kinematic, Mode, MppiParams, Planner,
+    Problem, PurePursuit, PursuitParams, RobotState, Traversability,
 };
+use crate::sim::VehicleParams;
 use crate::world::{DeltaFrame, ElevationMap, PatchSpec};
 
 /// Which controller (serialised by its [`name`](ControllerKind::name)).
@@ -72,6 +73,19 @@ pub struct ControllerSettings {
     pub pursuit: PursuitParams,
     /// The pose-delta scale when the checkpoint has no statistics (the untrained bundled one).
     pub pose_scale: Option<[f32; 6]>,
+    /// The simulated vehicle, whose chassis the MPPI controllers' clearance term checks.
+    pub vehicle: VehicleParams,
+}
+
+impl ControllerSettings {
+    /// The MPPI controllers' cost: the built-in terms with the clearance body of
+    /// [`ControllerSettings::vehicle`].
+    pub(crate) fn cost(&self) -> Cost {
+        Cost::Builtin(CostWeights {
+            body: self.vehicle.body(),
+            ..CostWeights::default()
+        })
+    }
 }
 
 /// A controller of one trial, with what it plans with.
@@ -113,6 +127,7 @@ impl Controller {
                 };
                 let problem = Problem {
                     params: s.mppi,
+                    cost: s.cost(),
                     ..Problem::new(map.clone(), goal)
                 };
                 let config = DriverConfig {
@@ -127,7 +142,7 @@ impl Controller {
                     map: map.clone(),
                     goal,
                     params: s.mppi,
-                    cost: Cost::default(),
+                    cost: s.cost(),
                 },
             )?)),
             ControllerKind::Pursuit => {

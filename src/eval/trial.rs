@@ -8,7 +8,7 @@ use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::eval::closed_loop::ClosedLoop;
 use crate::eval::controller::{Controller, ControllerKind, ControllerSettings};
-use crate::sim::{Event, EventRules, Simulator, VehicleParams};
+use crate::sim::{Event, EventRules, Simulator};
 use crate::world::{ElevationMap, PatchSpec, Pose};
 
 /// History steps and patch side of the baselines' state (the paper's `T` and `S`); the model
@@ -84,7 +84,7 @@ pub fn run_trial(
     let yaw = (goal[1] - start[1]).atan2(goal[0] - start[0]);
     let sim = Simulator::new(
         map.clone(),
-        VehicleParams::default(),
+        settings.vehicle.clone(),
         [start[0], start[1], yaw],
     )?;
     let mut controller = Controller::new(kind, engine, map, start, goal, settings)?;
@@ -235,6 +235,8 @@ fn mean_sd(v: &[f32]) -> (f32, f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::planner::Cost;
+    use crate::sim::VehicleParams;
 
     fn result(controller: ControllerKind, success: bool, time: f32, roll: f32) -> TrialResult {
         TrialResult {
@@ -275,6 +277,10 @@ mod tests {
 
     /// Pure pursuit from (−0.8, −0.6) on a flat 3 m map under `rules`.
     fn pursuit_on_flat(rules: &EventRules) -> Result<TrialResult> {
+        pursuit_on_flat_with(rules, &ControllerSettings::default())
+    }
+
+    fn pursuit_on_flat_with(rules: &EventRules, s: &ControllerSettings) -> Result<TrialResult> {
         let map = Arc::new(ElevationMap::flat(0.05, [-1.5, -1.5], 60, 60, 0.0).unwrap());
         let trial = Trial {
             terrain: "flat",
@@ -284,7 +290,30 @@ mod tests {
             kind: ControllerKind::Pursuit,
             rules,
         };
-        run_trial(&trial, None, &ControllerSettings::default())
+        run_trial(&trial, None, s)
+    }
+
+    #[test]
+    fn the_trial_drives_the_settings_vehicle_and_costs_its_chassis() {
+        let rules = EventRules {
+            time_limit: 20.0,
+            ..EventRules::new([0.8, 0.6])
+        };
+        let climber = ControllerSettings {
+            vehicle: VehicleParams::climber(),
+            ..ControllerSettings::default()
+        };
+        let (a, b) = (
+            pursuit_on_flat(&rules).unwrap(),
+            pursuit_on_flat_with(&rules, &climber).unwrap(),
+        );
+        // The climber's chassis is mounted 2 cm higher: on flat ground it rides 2 cm higher.
+        let rise = b.driven[0].z - a.driven[0].z;
+        assert!((rise - 0.02).abs() < 0.005, "{rise}");
+        match climber.cost() {
+            Cost::Builtin(w) => assert_eq!(w.body, VehicleParams::climber().body()),
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]

@@ -10,7 +10,7 @@ use vertiformer::eval::{
 };
 use vertiformer::planner::MppiParams;
 use vertiformer::render::{Scene, render, save_png};
-use vertiformer::sim::EventRules;
+use vertiformer::sim::{EventRules, Vehicle};
 use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
 };
@@ -69,6 +69,10 @@ pub struct EvalArgs {
     /// The global planner's limits (ikd, bc, pursuit).
     #[command(flatten)]
     limits: args::GlobalLimits,
+    /// The simulated vehicle: `crawler` or `climber` (also the chassis the MPPI controllers'
+    /// clearance term checks).
+    #[arg(long, value_parser = args::named::<Vehicle>(), default_value_t = Vehicle::Crawler)]
+    vehicle: Vehicle,
     /// Simulated time limit per trial (s).
     #[arg(long, default_value_t = 60.0, value_parser = args::positive)]
     time_limit: f32,
@@ -165,6 +169,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             ..a.tuning.apply(MppiParams::default())
         },
         traversability: a.limits.traversability(),
+        vehicle: a.vehicle.params(),
         ..ControllerSettings::default()
     };
     let mut jobs = Vec::new();

@@ -8,10 +8,11 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use vertiformer::eval::ClosedLoop;
 use vertiformer::planner::{
-    Driver, DriverConfig, EngineRollout, Mode, MppiParams, Problem, Residency, RobotState, Step,
+    Cost, CostWeights, Driver, DriverConfig, EngineRollout, Mode, MppiParams, Problem, Residency,
+    RobotState, Step,
 };
 use vertiformer::render::{Scene, picture_size, render, save_png};
-use vertiformer::sim::{Event, EventRules, Simulator, VehicleParams};
+use vertiformer::sim::{Event, EventRules, Simulator, Vehicle};
 use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, DEFAULT_WORLD, PAIR_MARGIN, Terrain, TerrainOptions,
     TerrainSpec,
@@ -169,6 +170,10 @@ pub struct PlanArgs {
     /// model's own first predicted pose, no simulator).
     #[arg(long, value_enum, default_value = "sim")]
     dynamics: DynamicsArg,
+    /// The simulated vehicle (`--dynamics sim`): `crawler` or `climber`; its chassis is also
+    /// the one the clearance cost checks.
+    #[arg(long, value_parser = args::named::<Vehicle>(), default_value_t = Vehicle::Crawler)]
+    vehicle: Vehicle,
     /// Planning cycles (stops early at an event; at most 3600).
     #[arg(long, default_value_t = 180, value_parser = cycles, allow_hyphen_values = true)]
     cycles: usize,
@@ -390,7 +395,7 @@ fn dynamics(
 ) -> Result<Dynamics> {
     Ok(match args.dynamics {
         DynamicsArg::Sim => {
-            let sim = Simulator::new(map.clone(), VehicleParams::default(), start)
+            let sim = Simulator::new(map.clone(), args.vehicle.params(), start)
                 .map_err(|e| Error::input(start_arg, format!("the simulated crawler: {e}")))?;
             let rules = EventRules {
                 goal_tolerance: args.goal_tolerance,
@@ -502,6 +507,10 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             keep_trajectories: true,
             ..args.tuning.apply(MppiParams::default())
         },
+        cost: Cost::Builtin(CostWeights {
+            body: args.vehicle.params().body(),
+            ..CostWeights::default()
+        }),
         ..Problem::new(map.clone(), goal)
     };
     let config = DriverConfig {
