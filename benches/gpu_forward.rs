@@ -86,7 +86,7 @@ fn gemm(c: &mut Criterion, gpu: &Gpu) {
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(5));
     for n in [512usize, 1536] {
-        let mut kernel = GemmBench::new(gpu, (M, n, K), 3, false).unwrap();
+        let mut kernel = GemmBench::new(gpu, (M, n, K), 3, vertiformer::Precision::F32).unwrap();
         let variant = kernel.variant();
         let mut once = || kernel.run(1).unwrap();
         let flop = 2 * (M * n * K) as u64;

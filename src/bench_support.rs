@@ -41,15 +41,16 @@ pub struct GemmBench<'a> {
 
 #[cfg(feature = "gpu")]
 impl<'a> GemmBench<'a> {
-    /// Uploads the operands of an `(m, n, k)` product drawn from `seed` (the weights in f16
-    /// where `half`: an adapter with `shader-f16`), with the kernel variant that suits the
-    /// adapter.
+    /// Uploads the operands of an `(m, n, k)` product drawn from `seed`, the weights in
+    /// `precision` ([`Gpu::half_weights`]: f32, or f16 on an adapter with `shader-f16`), with
+    /// the kernel variant that suits the adapter.
     pub fn new(
         gpu: &'a Gpu,
         (m, n, k): (usize, usize, usize),
         seed: u64,
-        half: bool,
+        precision: crate::model::Precision,
     ) -> Result<Self> {
+        let half = gpu.half_weights(precision)?;
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut random =

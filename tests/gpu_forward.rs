@@ -417,20 +417,9 @@ fn cooperative_matrix_f16_stays_within_1e_2_of_the_goldens() {
     // (another 2^-12 relative on average per value, in quadrature with the weights'), so the
     // same 1e-2 bound holds with room. Runs on an adapter with cooperative matrices (the GPU
     // check); elsewhere asking for them must be refused naming the variable.
-    let opts = vertiformer::gpu::GpuOptions {
-        cooperative_matrix: true,
-        ..common::in_style(Style::Shared)
-    };
-    match Gpu::open(&opts) {
-        Ok(gpu) => {
-            assert!(gpu.has_coop());
-            f16_goldens(gpu, "f16 on cooperative matrices");
-        }
-        Err(e) => {
-            let e = e.to_string();
-            assert!(e.contains(vertiformer::gpu::COOP_ENV), "{e}");
-            println!("the adapter has no cooperative matrices: {e}");
-        }
+    let name = "cooperative_matrix_f16_stays_within_1e_2_of_the_goldens";
+    if let Some(gpu) = vertiformer::gpu::test_support::coop_gpu_or_refused(name) {
+        f16_goldens(gpu, "f16 on cooperative matrices");
     }
 }
 

@@ -278,6 +278,7 @@ impl CollectReport {
     pub fn of(set: &Dataset) -> CollectReport {
         let steps = set.steps();
         let mut events = Vec::new();
+        let mut stuck = 0;
         for ev in [
             Event::Timeout,
             Event::Stuck,
@@ -286,6 +287,9 @@ impl CollectReport {
             Event::Goal,
         ] {
             let n = set.episodes.iter().filter(|e| e.info.event == ev).count();
+            if ev == Event::Stuck {
+                stuck = n;
+            }
             if n > 0 {
                 events.push((ev.name(), n));
             }
@@ -316,12 +320,7 @@ impl CollectReport {
             large_roll_share: share(roll),
             large_pitch_share: share(pitch),
             large_attitude_share: share(attitude),
-            stuck_share: set
-                .episodes
-                .iter()
-                .filter(|e| e.info.event == Event::Stuck)
-                .count() as f32
-                / set.episodes.len().max(1) as f32,
+            stuck_share: stuck as f32 / set.episodes.len().max(1) as f32,
             reverse_share: share(rev),
             roll_max,
         }

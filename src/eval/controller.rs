@@ -6,8 +6,8 @@ use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::named::Named;
 use crate::planner::{
-    Cost, CostWeights, Driver, DriverConfig, EngineRollout, Kinematic, Mode, MppiParams, Planner,
-    Problem, PurePursuit, PursuitParams, RobotState, Traversability,
+    Cost, Driver, DriverConfig, EngineRollout, Kinematic, Mode, MppiParams, Planner, Problem,
+    PurePursuit, PursuitParams, RobotState, Traversability,
 };
 use crate::sim::VehicleParams;
 use crate::world::{DeltaFrame, ElevationMap, PatchSpec};
@@ -77,17 +77,6 @@ pub struct ControllerSettings {
     pub vehicle: VehicleParams,
 }
 
-impl ControllerSettings {
-    /// The MPPI controllers' cost: the built-in terms with the clearance body of
-    /// [`ControllerSettings::vehicle`].
-    pub(crate) fn cost(&self) -> Cost {
-        Cost::Builtin(CostWeights {
-            body: self.vehicle.body(),
-            ..CostWeights::default()
-        })
-    }
-}
-
 /// A controller of one trial, with what it plans with.
 #[derive(Debug)]
 pub enum Controller {
@@ -127,7 +116,7 @@ impl Controller {
                 };
                 let problem = Problem {
                     params: s.mppi,
-                    cost: s.cost(),
+                    cost: Cost::for_body(s.vehicle.body()),
                     ..Problem::new(map.clone(), goal)
                 };
                 let config = DriverConfig {
@@ -142,7 +131,7 @@ impl Controller {
                     map: map.clone(),
                     goal,
                     params: s.mppi,
-                    cost: s.cost(),
+                    cost: Cost::for_body(s.vehicle.body()),
                 },
             )?)),
             ControllerKind::Pursuit => {

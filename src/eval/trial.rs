@@ -235,7 +235,6 @@ fn mean_sd(v: &[f32]) -> (f32, f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::Cost;
     use crate::sim::VehicleParams;
 
     fn result(controller: ControllerKind, success: bool, time: f32, roll: f32) -> TrialResult {
@@ -294,7 +293,7 @@ mod tests {
     }
 
     #[test]
-    fn the_trial_drives_the_settings_vehicle_and_costs_its_chassis() {
+    fn the_trial_drives_the_settings_vehicle() {
         let rules = EventRules {
             time_limit: 20.0,
             ..EventRules::new([0.8, 0.6])
@@ -310,10 +309,6 @@ mod tests {
         // The climber's chassis is mounted 2 cm higher: on flat ground it rides 2 cm higher.
         let rise = b.driven[0].z - a.driven[0].z;
         assert!((rise - 0.02).abs() < 0.005, "{rise}");
-        match climber.cost() {
-            Cost::Builtin(w) => assert_eq!(w.body, VehicleParams::climber().body()),
-            other => panic!("{other:?}"),
-        }
     }
 
     #[test]

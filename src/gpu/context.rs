@@ -18,6 +18,7 @@ use std::sync::{Arc, Mutex, PoisonError, mpsc};
 use crate::error::{Error, Result};
 use crate::gpu::coop::COOP_ENV;
 pub use crate::gpu::kernel::Style;
+use crate::model::Precision;
 
 /// Environment variable naming the adapter to use: a case-insensitive substring of its name
 /// (for example `llvmpipe` or `nvidia`).
@@ -364,6 +365,27 @@ impl Gpu {
     /// Whether the device runs f16 shaders (`wgpu::Features::SHADER_F16`): f16 weights.
     pub fn has_f16(&self) -> bool {
         self.device.features().contains(wgpu::Features::SHADER_F16)
+    }
+
+    /// Whether `precision` keeps the weights in f16 on this device: `false` for f32, `true` for
+    /// f16 where the device has `shader-f16`; f16 without it and bf16 (a CPU precision) are
+    /// errors naming `--precision`.
+    pub fn half_weights(&self, precision: Precision) -> Result<bool> {
+        match precision {
+            Precision::F32 => Ok(false),
+            Precision::F16 if self.has_f16() => Ok(true),
+            Precision::F16 => Err(Error::input(
+                "--precision",
+                format!(
+                    "f16 needs an adapter with shader-f16; {} has none (use --precision f32)",
+                    self.describe()
+                ),
+            )),
+            Precision::Bf16 => Err(Error::input(
+                "--precision",
+                "bf16 runs on the CPU backend only; the GPU runs f32 or f16",
+            )),
+        }
     }
 
     /// Whether the device was opened for the cooperative-matrix GEMM

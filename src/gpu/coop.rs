@@ -17,7 +17,7 @@ const SUBGROUP: u32 = 32;
 /// each, and a 16×16 f32 patch per subgroup.
 pub(crate) const WORKGROUP_BYTES: u32 = 2 * 2 * (64 + 128) * 40 + 8 * 256 * 4;
 
-/// The device features the kernel needs beside `shader-f16`.
+/// The device features the kernel needs (`shader-f16` among them).
 pub(crate) const FEATURES: wgpu::Features = wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX
     .union(wgpu::Features::SUBGROUP)
     .union(wgpu::Features::SHADER_F16);

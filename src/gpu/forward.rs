@@ -112,25 +112,7 @@ impl GpuModel {
         max_batch: usize,
         precision: Precision,
     ) -> Result<GpuModel> {
-        let half = match precision {
-            Precision::F32 => false,
-            Precision::F16 if gpu.has_f16() => true,
-            Precision::F16 => {
-                return Err(Error::input(
-                    "--precision",
-                    format!(
-                        "f16 needs an adapter with shader-f16; {} has none (use --precision f32)",
-                        gpu.describe()
-                    ),
-                ));
-            }
-            Precision::Bf16 => {
-                return Err(Error::input(
-                    "--precision",
-                    "bf16 runs on the CPU backend only; the GPU runs f32 or f16",
-                ));
-            }
-        };
+        let half = gpu.half_weights(precision)?;
         if max_batch == 0 {
             return Err(Error::input("max_batch", "must be at least 1"));
         }

@@ -585,19 +585,9 @@ mod tests {
         // product over X and W rounded to f16 only the summation order differs and the f32
         // tolerance holds. Runs where the adapter has cooperative matrices (the GPU check);
         // elsewhere asking for them must fail naming the variable.
-        let opts = crate::gpu::GpuOptions {
-            cooperative_matrix: true,
-            style: Some(Style::Shared),
-            ..Default::default()
-        };
-        let gpu = match Gpu::open(&opts) {
-            Ok(gpu) => gpu,
-            Err(e) => {
-                let e = e.to_string();
-                assert!(e.contains(crate::gpu::COOP_ENV), "{e}");
-                println!("the adapter has no cooperative matrices: {e}");
-                return;
-            }
+        let name = "the_cooperative_matrix_gemm_gives_the_f32_product_of_the_rounded_operands";
+        let Some(gpu) = crate::gpu::test_support::coop_gpu_or_refused(name) else {
+            return;
         };
         let gemm = Gemm::with_weights(&gpu, Style::Shared, true).unwrap();
         assert!(gemm.cooperative());

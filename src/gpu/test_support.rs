@@ -33,6 +33,33 @@ pub fn gpu_with_or_skip(name: &str, opts: &GpuOptions) -> Option<Gpu> {
     }
 }
 
+/// The device of the environment opened for the cooperative-matrix GEMM in the shared style,
+/// or `None` where the adapter cannot run it: then the refusal must name
+/// [`crate::gpu::COOP_ENV`] (checked here), and the test named `name` says it had nothing to
+/// run.
+pub fn coop_gpu_or_refused(name: &str) -> Option<Gpu> {
+    let opts = GpuOptions {
+        cooperative_matrix: true,
+        style: Some(crate::gpu::Style::Shared),
+        ..GpuOptions::from_env().expect("the GPU variables of the environment")
+    };
+    match Gpu::open(&opts) {
+        Ok(gpu) => {
+            assert!(
+                gpu.has_coop(),
+                "{name}: opened without cooperative matrices"
+            );
+            Some(gpu)
+        }
+        Err(e) => {
+            let e = e.to_string();
+            assert!(e.contains(crate::gpu::COOP_ENV), "{name}: {e}");
+            println!("{name}: the adapter has no cooperative matrices: {e}");
+            None
+        }
+    }
+}
+
 /// A context's `[B, P, D]` decoder memory, read back.
 pub fn read_memory(model: &GpuModel, ctx: &GpuContext) -> Result<Vec<f32>> {
     model.read_memory(ctx)

@@ -164,6 +164,14 @@ impl std::fmt::Debug for Cost {
 }
 
 impl Cost {
+    /// The built-in terms with the clearance term checking `body` (a vehicle's chassis).
+    pub fn for_body(body: Body) -> Cost {
+        Cost::Builtin(CostWeights {
+            body,
+            ..CostWeights::default()
+        })
+    }
+
     /// Costs of `k` candidates of `n` steps each (`poses` and `controls` are `[k, n]`) into
     /// `out[..k]`.
     pub fn evaluate(
@@ -198,6 +206,24 @@ mod tests {
             roll: 0.0,
             pitch: 0.0,
             yaw: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_cost_for_a_body_checks_that_body_and_keeps_the_other_terms() {
+        let body = Body {
+            length: 0.42,
+            ..Body::default()
+        };
+        match Cost::for_body(body) {
+            Cost::Builtin(w) => assert_eq!(
+                w,
+                CostWeights {
+                    body,
+                    ..CostWeights::default()
+                }
+            ),
+            other => panic!("{other:?}"),
         }
     }
 

@@ -221,17 +221,7 @@ fn gemm(a: &BenchArgs, (m, n, k): (usize, usize, usize)) -> Result<()> {
             4 * (m * k + n * k + m * n) as u64,
         )?;
         let gpu = vertiformer::gpu::Gpu::new()?;
-        let half = match a.precision {
-            vertiformer::Precision::F32 => false,
-            vertiformer::Precision::F16 => true,
-            vertiformer::Precision::Bf16 => {
-                return Err(vertiformer::Error::input(
-                    "--precision",
-                    "the GPU GEMM runs f32 or f16 weights",
-                ));
-            }
-        };
-        let mut bench = GemmBench::new(&gpu, (m, n, k), a.seed, half)?;
+        let mut bench = GemmBench::new(&gpu, (m, n, k), a.seed, a.precision)?;
         for _ in 0..a.warmup {
             bench.run(a.per_submit)?;
         }

@@ -8,8 +8,8 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use vertiformer::eval::ClosedLoop;
 use vertiformer::planner::{
-    Cost, CostWeights, Driver, DriverConfig, EngineRollout, Mode, MppiParams, Problem, Residency,
-    RobotState, Step,
+    Cost, Driver, DriverConfig, EngineRollout, Mode, MppiParams, Problem, Residency, RobotState,
+    Step,
 };
 use vertiformer::render::{Scene, picture_size, render, save_png};
 use vertiformer::sim::{Event, EventRules, Simulator, Vehicle};
@@ -507,10 +507,7 @@ pub fn run(args: &PlanArgs) -> Result<()> {
             keep_trajectories: true,
             ..args.tuning.apply(MppiParams::default())
         },
-        cost: Cost::Builtin(CostWeights {
-            body: args.vehicle.params().body(),
-            ..CostWeights::default()
-        }),
+        cost: Cost::for_body(args.vehicle.params().body()),
         ..Problem::new(map.clone(), goal)
     };
     let config = DriverConfig {
