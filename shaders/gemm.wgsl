@@ -9,6 +9,16 @@
 // Epilogues: 0 store, 1 exact-erf GELU, 2 accumulate into Y (residual connection); the bias
 // (optional) is added before the epilogue.
 //
+// A norm folded in (the tiled kernels only; `norm` 1 LayerNorm, 2 RMSNorm): Y =
+// epilogue(norm(X)·Wᵀ + b) in one dispatch, the norm's scale folded into W and its shift into
+// the bias on the host (`src/gpu/weights.rs`): with W' = W·diag(γ), c2 = b + W·β and
+// c1 = W'·1 (at `c1_off` of the bias buffer), LayerNorm's product is
+// rstd·((X − s)·W'ᵀ − (μ − s)·c1) + c2 and RMSNorm's rstd·(X·W'ᵀ) + c2. The row statistics
+// come from the X values the workgroup stages anyway (each stager sums its share; the shares
+// meet in workgroup memory after the depth loop), so the fold reads nothing twice. `s`, the
+// row's first value, is taken off every staged LayerNorm input: with it neither the variance
+// (E[(x − s)²] − (μ − s)²) nor the product carries the row's mean through a cancellation.
+//
 // Three kernels share this file: `gemm_large` (128×128 tiles, 8×8 outputs per invocation) and
 // `gemm_tiled` (64×64, 4×4) stage tiles through workgroup memory (for GPUs: the large tile where
 // its grid fills the device, the small one where it would not); `gemm_direct` reads global
@@ -27,6 +37,10 @@ struct Params {
     b_off: u32,
     epilogue: u32,
     has_bias: u32,
+    norm: u32,
+    eps: f32,
+    c1_off: u32,
+    _pad: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -37,6 +51,8 @@ struct Params {
 
 const EPILOGUE_GELU: u32 = 1u;
 const EPILOGUE_ACCUMULATE: u32 = 2u;
+const NORM_LAYER: u32 = 1u;
+const NORM_RMS: u32 = 2u;
 
 // erf(a) for a = |v| < 3.92: a degree-7 polynomial in t = a − ERF_CENTRE[i] on the interval
 // [i/2, (i + 1)/2) that holds a (the last ends at 3.92); ERF_COEF[8k + i] is the coefficient of
@@ -112,17 +128,71 @@ fn w_at(col: u32, kv: u32) -> vec4<f32> {
     return w[p.w_off + min(col, p.n - 1u) * p.ldw + kv];
 }
 
-// Depths 4·kv.. of X row `row` and of W row `col` for a tiled kernel's staging: zero past k.
+// Depths 4·kv.. of X row `row` (less `shift`) and of W row `col` for a tiled kernel's
+// staging: zero past k.
 struct Stage {
     x: vec4<f32>,
     w: vec4<f32>,
 }
 
-fn stage_at(row: u32, col: u32, kv: u32) -> Stage {
+fn stage_at(row: u32, col: u32, kv: u32, shift: f32) -> Stage {
     if kv >= (p.k + 3u) / 4u {
         return Stage(vec4<f32>(0.0), vec4<f32>(0.0));
     }
-    return Stage(mask_k(x_at(row, kv), kv), mask_k(w_at(col, kv), kv));
+    return Stage(mask_k(x_at(row, kv) - vec4<f32>(shift), kv), mask_k(w_at(col, kv), kv));
+}
+
+// ---- A folded norm's row statistics (see the top of the file) ----
+
+// What a LayerNorm input row is staged less of: its first value (0 for the other modes).
+fn shift_of(row: u32) -> f32 {
+    if p.norm == NORM_LAYER {
+        return x_at(row, 0u).x;
+    }
+    return 0.0;
+}
+
+// Sum and sum of squares of four staged values.
+fn moments(v: vec4<f32>) -> vec2<f32> {
+    return vec2<f32>(dot(v, vec4<f32>(1.0)), dot(v, v));
+}
+
+// Each stager's moments of its share of a tile row, at [share·rows + row]; then per tile row
+// (mean of the shifted values, 1/sqrt(var + eps)), or (0, 1/sqrt(mean square + eps)).
+var<workgroup> norm_parts: array<vec2<f32>, 512>;
+var<workgroup> norm_rows: array<vec2<f32>, 128>;
+
+// Merges the `shares` moments of each of the tile's `rows` rows into `norm_rows`. Called by
+// every invocation (the barriers) after it stored its moments, only where `p.norm` is set.
+fn settle_norm(li: u32, rows: u32, shares: u32) {
+    workgroupBarrier();
+    if li < rows {
+        var m = vec2<f32>(0.0);
+        for (var j = 0u; j < shares; j++) {
+            m += norm_parts[j * rows + li];
+        }
+        let n = f32(p.k);
+        let mean = m.x / n;
+        if p.norm == NORM_RMS {
+            norm_rows[li] = vec2<f32>(0.0, 1.0 / sqrt(m.y / n + p.eps));
+        } else {
+            let var_ = max(m.y / n - mean * mean, 0.0);
+            norm_rows[li] = vec2<f32>(mean, 1.0 / sqrt(var_ + p.eps));
+        }
+    }
+    workgroupBarrier();
+}
+
+// The product of tile row `r` and column `col` with the folded norm applied (as is without).
+fn normed(acc: f32, r: u32, col: u32) -> f32 {
+    if p.norm == 0u {
+        return acc;
+    }
+    let s = norm_rows[r];
+    if p.norm == NORM_RMS {
+        return s.y * acc;
+    }
+    return s.y * (acc - s.x * bias[p.c1_off + min(col, p.n - 1u)]);
 }
 
 // ---- The tiled kernels (for GPUs): 16×16 invocations over a square output tile ----
@@ -163,7 +233,9 @@ fn gemm_tiled(
     // This invocation stages tile row li % 64, depth vec4 li / 64 of each stage.
     let srow = li % 64u;
     let skv = li / 64u;
-    var st = stage_at(row0 + srow, col0 + srow, skv);
+    let shift = shift_of(row0 + srow);
+    var st = stage_at(row0 + srow, col0 + srow, skv, shift);
+    var mom = moments(st.x);
     stage64(4u * skv, srow, st);
     workgroupBarrier();
     var acc: array<vec4<f32>, 4>;
@@ -171,7 +243,8 @@ fn gemm_tiled(
         let cur = (t % 2u) * 16u;
         let next = t + 1u < stages;
         if next {
-            st = stage_at(row0 + srow, col0 + srow, (t + 1u) * T64_KV + skv);
+            st = stage_at(row0 + srow, col0 + srow, (t + 1u) * T64_KV + skv, shift);
+            mom += moments(st.x);
         }
         for (var d = 0u; d < 16u; d++) {
             let a = xs[cur + d][lid.y];
@@ -185,9 +258,15 @@ fn gemm_tiled(
         }
         workgroupBarrier();
     }
+    if p.norm != 0u {
+        norm_parts[li] = mom;
+        settle_norm(li, 64u, 4u);
+    }
     for (var i = 0u; i < 4u; i++) {
+        let r = 4u * lid.y + i;
         for (var c = 0u; c < 4u; c++) {
-            store(row0 + 4u * lid.y + i, col0 + 4u * lid.x + c, acc[i][c]);
+            let col = col0 + 4u * lid.x + c;
+            store(row0 + r, col, normed(acc[i][c], r, col));
         }
     }
 }
@@ -219,7 +298,9 @@ fn gemm_large(
     // This invocation stages tile row li % 128, depth vec4 li / 128 of each stage.
     let srow = li % 128u;
     let skv = li / 128u;
-    var st = stage_at(row0 + srow, col0 + srow, skv);
+    let shift = shift_of(row0 + srow);
+    var st = stage_at(row0 + srow, col0 + srow, skv, shift);
+    var mom = moments(st.x);
     stage128(4u * skv, srow, st);
     workgroupBarrier();
     var acc: array<vec4<f32>, 16>; // [2·row + half]
@@ -227,7 +308,8 @@ fn gemm_large(
         let cur = (t % 2u) * 8u;
         let next = t + 1u < stages;
         if next {
-            st = stage_at(row0 + srow, col0 + srow, (t + 1u) * 2u + skv);
+            st = stage_at(row0 + srow, col0 + srow, (t + 1u) * 2u + skv, shift);
+            mom += moments(st.x);
         }
         for (var d = 0u; d < 8u; d++) {
             let a0 = xl[cur + d][lid.y];
@@ -246,11 +328,16 @@ fn gemm_large(
         }
         workgroupBarrier();
     }
+    if p.norm != 0u {
+        norm_parts[li] = mom;
+        settle_norm(li, 128u, 2u);
+    }
     for (var i = 0u; i < 8u; i++) {
-        let row = row0 + 4u * lid.y + (i % 4u) + 64u * (i / 4u);
+        let r = 4u * lid.y + (i % 4u) + 64u * (i / 4u);
         for (var h = 0u; h < 2u; h++) {
             for (var c = 0u; c < 4u; c++) {
-                store(row, col0 + 4u * lid.x + 64u * h + c, acc[2u * i + h][c]);
+                let col = col0 + 4u * lid.x + 64u * h + c;
+                store(row0 + r, col, normed(acc[2u * i + h][c], r, col));
             }
         }
     }

@@ -87,8 +87,9 @@ struct IntegrateParams {
     chunk: u32,
     body: u32,
     grid_x: u32,
-    _pad0: u32,
-    _pad1: u32,
+    // Values from one prediction's row to the next in `predicted`.
+    predicted_ld: u32,
+    _pad: u32,
     // pose_diff_max: components 0-3, then 4-5.
     scale_a: vec4<f32>,
     scale_b: vec4<f32>,
@@ -98,7 +99,7 @@ struct IntegrateParams {
 }
 
 @group(0) @binding(0) var<uniform> pi: IntegrateParams;
-// The decoder's output: [K·P, 6] pose deltas (model units) first.
+// The decoder's output: K·P rows of `predicted_ld` values, the pose deltas (model units) first.
 @group(0) @binding(1) var<storage, read> predicted: array<f32>;
 // Per candidate 8 values: the current pose (6), dead (1 or 0), unused.
 @group(0) @binding(2) var<storage, read_write> state: array<f32>;
@@ -148,7 +149,8 @@ fn integrate(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
         dead = state[k * 8u + 6u] != 0.0;
     }
     for (var j = 0u; j < pi.p; j++) {
-        let row = (k * pi.p + j) * 6u;
+        let row = (k * pi.p + j) * pi.predicted_ld;
+        let cut = (k * pi.p + j) * 6u;
         var d: array<f32, 6>;
         for (var i = 0u; i < 6u; i++) {
             d[i] = predicted[row + i] * scale(i);
@@ -174,7 +176,7 @@ fn integrate(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
         for (var i = 0u; i < 6u; i++) {
             pose[i] = select(next[i], nan(), dead);
             trajectories[at + i] = pose[i];
-            cut_at[row + i] = select(pose[i], start(i), dead);
+            cut_at[cut + i] = select(pose[i], start(i), dead);
         }
     }
     for (var i = 0u; i < 6u; i++) {

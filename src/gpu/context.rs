@@ -442,7 +442,8 @@ impl Gpu {
             )));
         }
         const INVOCATIONS: u32 = 256;
-        const WORKGROUP_BYTES: u32 = 8 << 10;
+        // The tiled GEMMs: two stages of both operands (16 KiB) and a folded norm's moments.
+        const WORKGROUP_BYTES: u32 = (16 << 10) + crate::gpu::gemm::NORM_WORKGROUP_BYTES;
         if l.max_compute_invocations_per_workgroup < INVOCATIONS
             || l.max_compute_workgroup_size_x < 16
             || l.max_compute_workgroup_size_y < 16

@@ -14,8 +14,10 @@ pub const COOP_ENV: &str = "VERTIFORMER_GPU_COOP";
 const SUBGROUP: u32 = 32;
 
 /// Workgroup memory the kernel declares: two stages of 64 X rows and 128 W rows of 40 f16
-/// each, and a 16×16 f32 patch per subgroup.
-pub(crate) const WORKGROUP_BYTES: u32 = 2 * 2 * (64 + 128) * 40 + 8 * 256 * 4;
+/// each, a 16×16 f32 patch per subgroup, and the folded norm's 512 moments and 128 row
+/// statistics (two f32 each, declared in gemm.wgsl).
+pub(crate) const WORKGROUP_BYTES: u32 =
+    2 * 2 * (64 + 128) * 40 + 8 * 256 * 4 + crate::gpu::gemm::NORM_WORKGROUP_BYTES;
 
 /// The device features the kernel needs (`shader-f16` among them).
 pub(crate) const FEATURES: wgpu::Features = wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX
@@ -115,8 +117,11 @@ mod tests {
             .iter()
             .map(|decl| declared(src, decl))
             .sum();
+        let norm = crate::gpu::gemm::SOURCE;
+        let vec2s = declared(norm, "norm_parts: array<vec2<f32>, ")
+            + declared(norm, "norm_rows: array<vec2<f32>, ");
         assert_eq!(
-            2 * f16s + 4 * declared(src, "coop_out: array<f32, "),
+            2 * f16s + 4 * declared(src, "coop_out: array<f32, ") + 8 * vec2s,
             WORKGROUP_BYTES
         );
     }

@@ -134,7 +134,7 @@ impl GpuModel {
             attn: Attention::new(&gpu)?,
             embed: Embed::new(&gpu)?,
         };
-        let g = GWeights::new(&gpu, &w, half)?;
+        let g = GWeights::new(&gpu, &w, half, k.gemm.folds_norms())?;
         let state = State {
             scratch: Scratch::new(&gpu, &dims, w.decoder_layers.len(), max_batch)?,
             uniforms: Uniforms::new(&gpu, MAX_DISPATCHES)?,
@@ -432,10 +432,14 @@ impl GpuModel {
         let values = self.gpu.map_read(&sc.staging, out.len())?;
         let r0 = s.start * self.dims.p;
         let (poses, actions) = (out.poses(), out.actions());
-        let (pw, aw) = (poses.stride, actions.stride);
-        pred.poses[pw * r0..pw * (r0 + rows)].copy_from_slice(&values[poses.offset..][..pw * rows]);
-        pred.actions[aw * r0..aw * (r0 + rows)]
-            .copy_from_slice(&values[actions.offset..][..aw * rows]);
+        let rows_out = values.chunks_exact(poses.stride).take(rows);
+        let dst = pred.poses[POSE_DIM * r0..]
+            .chunks_exact_mut(POSE_DIM)
+            .zip(pred.actions[ACTION_DIM * r0..].chunks_exact_mut(ACTION_DIM));
+        for (row, (pose, action)) in rows_out.zip(dst) {
+            pose.copy_from_slice(&row[poses.offset..][..POSE_DIM]);
+            action.copy_from_slice(&row[actions.offset..][..ACTION_DIM]);
+        }
         Ok(())
     }
 }

@@ -1,14 +1,16 @@
 //! The GPU matrix product `Y = epilogue(X·Wᵀ + b)` (`shaders/gemm.wgsl`): PyTorch's `[out, in]`
 //! weight layout, strided rows and column offsets, fused bias, exact GELU and residual
-//! accumulation. Workgroup-memory tiles for GPUs (128×128 where the grid fills the device,
-//! 64×64 where it would not), barrier-free 32×32 tiles for CPU adapters.
+//! accumulation, and (the tiled kernels) a LayerNorm or RMSNorm of `X` folded in.
+//! Workgroup-memory tiles for GPUs (128×128 where the grid fills the device, 64×64 where it
+//! would not), barrier-free 32×32 tiles for CPU adapters.
 
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::Result;
 use crate::gpu::context::{Gpu, backend_error};
 use crate::gpu::kernel::{Kernel, Recorder, Style, u32_of, values};
-use crate::model::ops::Epilogue;
+use crate::gpu::norm::NormKind;
+use crate::model::ops::{Epilogue, LN_EPS, RMS_EPS};
 
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/gemm.wgsl");
@@ -61,6 +63,22 @@ fn large_tile(m: u32, n: u32) -> bool {
     m.div_ceil(128) * n.div_ceil(128) >= LARGE_MIN_WORKGROUPS
 }
 
+/// Workgroup memory of a folded norm's statistics in the tiled kernels: gemm.wgsl's
+/// `norm_parts` (512) and `norm_rows` (128), two f32 each.
+pub(crate) const NORM_WORKGROUP_BYTES: u32 = (512 + 128) * 8;
+
+/// A norm of `X`'s rows (of exactly `k` values) folded into the product: `W` holds the Linear
+/// layer's weight times the norm's scale, the bias `b + W·β` (the Linear's bias plus its
+/// weight times the norm's shift); for LayerNorm the row sums of the scaled weight follow at
+/// `c1_off` of the bias buffer (`gpu/weights.rs` prepares all three). Tiled kernels only.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FoldedNorm {
+    /// Which norm.
+    pub kind: NormKind,
+    /// Offset of the first row sum used (LayerNorm), in the bias buffer.
+    pub c1_off: usize,
+}
+
 /// One product's shape and operand layout. Strides and offsets of `X` and `W` are in f32
 /// values and must be multiples of 4 (the kernel reads them as vec4; pad the rows).
 #[derive(Debug, Clone, Copy)]
@@ -87,6 +105,8 @@ pub struct GemmShape {
     pub b_off: usize,
     /// What happens to `X·Wᵀ + b`.
     pub epilogue: Epilogue,
+    /// A norm of `X` folded in, if any.
+    pub norm: Option<FoldedNorm>,
 }
 
 impl GemmShape {
@@ -106,6 +126,7 @@ impl GemmShape {
             y_off,
             b_off: 0,
             epilogue: e,
+            norm: None,
         }
     }
 }
@@ -143,6 +164,10 @@ struct Params {
     b_off: u32,
     epilogue: u32,
     has_bias: u32,
+    norm: u32,
+    eps: f32,
+    c1_off: u32,
+    _pad: u32,
 }
 
 /// The GEMM pipelines of a style: the shared style's 64×64 (`gemm_tiled`) and 128×128
@@ -228,6 +253,18 @@ impl Gemm {
         }
     }
 
+    /// Tests: take the large (`true`) or the small tile whatever the grid.
+    #[cfg(test)]
+    pub(crate) fn force_large(&mut self, large: bool) {
+        self.force_large = Some(large);
+    }
+
+    /// Whether products can take a norm folded in ([`FoldedNorm`]): the shared style's tiled
+    /// kernels. The direct style runs the norm on its own.
+    pub fn folds_norms(&self) -> bool {
+        self.variant == Style::Shared
+    }
+
     /// Whether products run on cooperative matrices (`gemm_coop`).
     pub fn cooperative(&self) -> bool {
         self.coop.is_some()
@@ -283,6 +320,19 @@ impl Gemm {
                 len(b)
             ));
         }
+        if let Some(f) = s.norm {
+            if !self.folds_norms() {
+                return bad(format!("a folded norm needs the tiled kernels, in {s:?}"));
+            }
+            let sums = ops.bias.map_or(0, len);
+            if f.kind == NormKind::Layer && sums < f.c1_off + s.n {
+                return bad(format!(
+                    "a folded LayerNorm needs {} bias values (its row sums), the buffer holds \
+                     {sums}, in {s:?}",
+                    f.c1_off + s.n
+                ));
+            }
+        }
         let u = |v: usize| u32_of("gemm", v);
         let params = Params {
             m: u(s.m)?,
@@ -301,6 +351,18 @@ impl Gemm {
                 Epilogue::Accumulate => 2,
             },
             has_bias: ops.bias.is_some().into(),
+            norm: match s.norm.map(|f| f.kind) {
+                None => 0,
+                Some(NormKind::Layer) => 1,
+                Some(NormKind::Rms) => 2,
+            },
+            eps: match s.norm.map(|f| f.kind) {
+                Some(NormKind::Layer) => LN_EPS,
+                Some(NormKind::Rms) => RMS_EPS,
+                None => 0.0,
+            },
+            c1_off: u(s.norm.map_or(0, |f| f.c1_off))?,
+            _pad: 0,
         };
         let (kernel, [rows, cols]) = self.pick(params.m, params.n);
         let groups = [params.n.div_ceil(cols), params.m.div_ceil(rows), 1];
@@ -346,7 +408,11 @@ mod tests {
                 y_off,
                 b_off,
                 epilogue,
-                has_bias
+                has_bias,
+                norm,
+                eps,
+                c1_off,
+                _pad
             }
         );
     }
@@ -409,6 +475,7 @@ mod tests {
             y_off: c.y_off,
             b_off: 0,
             epilogue: c.epilogue,
+            norm: None,
         };
         run(gpu, |rec| {
             let ops = GemmOperands {

@@ -1,17 +1,19 @@
 //! Recording of the GPU forward's dispatches, layer by layer: the encoder (SPEC §3) and the
 //! decoder (SPEC §4) of [`GpuModel`], each as a sequence of GEMM, norm, attention and row-copy
 //! kernels into one [`Recorder`], over the weights and scratch buffers already on the device.
+//! A norm whose output only a Linear layer reads is folded into that product where the GEMM
+//! can ([`GNormLinear`]); elsewhere it runs on its own into the scratch's `h`.
 
 use crate::error::Result;
 use crate::gpu::attention::{AttnOperands, AttnPlaces, AttnShape};
 use crate::gpu::embed::{CopyOperands, CopyShape};
 use crate::gpu::forward::GpuModel;
-use crate::gpu::gemm::{GemmOperands, GemmShape, pad4};
+use crate::gpu::gemm::{FoldedNorm, GemmOperands, GemmShape, pad4};
 use crate::gpu::kernel::Recorder;
 use crate::gpu::norm::{NormKind, NormOperands, NormShape};
 use crate::gpu::rows::RowLayout;
 use crate::gpu::scratch::{Dims, OutputLayout, Scratch};
-use crate::gpu::weights::{GAttn, GEncLayer, GLinear, GNorm};
+use crate::gpu::weights::{GEncLayer, GLinear, GNorm, GNormLinear};
 use crate::model::io::Futures;
 use crate::model::ops::Epilogue;
 
@@ -42,6 +44,7 @@ impl GpuModel {
             y_off,
             b_off: 0,
             epilogue,
+            norm: None,
         };
         let ops = GemmOperands {
             x,
@@ -52,36 +55,58 @@ impl GpuModel {
         self.kernels.gemm.record(rec, ops, &shape)
     }
 
-    /// Rows `[0, D)` (queries, `part = 0`) or `[D, 3D)` (keys and values, `part = 1`) of an
-    /// attention's input projection over `m` contiguous rows of width `D`.
-    fn projection(
+    /// `y[:, y_off..] = epilogue(norm(x)·Wᵀ + b)` over `m` contiguous rows of `x` (width `D`),
+    /// for the output rows `blocks` of `nl`'s weight in blocks of `D` (an attention's input
+    /// projection is three: queries, keys, values; `None`: all of them). One product where the
+    /// norm is folded, else the norm into `sc.h` and the product over it.
+    #[allow(clippy::too_many_arguments)]
+    fn normed(
         &self,
         rec: &mut Recorder<'_>,
+        sc: &Scratch,
         x: &wgpu::Buffer,
         m: usize,
-        a: &GAttn,
-        part: usize,
-        y: &wgpu::Buffer,
+        nl: &GNormLinear,
+        blocks: Option<std::ops::Range<usize>>,
+        (y, ldy, y_off): (&wgpu::Buffer, usize, usize),
+        epilogue: Epilogue,
     ) -> Result<()> {
         let d = self.dims.d;
-        let (n, first) = if part == 0 { (d, 0) } else { (2 * d, d) };
+        let l = &nl.lin;
+        let (first, n) = match blocks {
+            Some(b) => (b.start * d, b.len() * d),
+            None => (0, l.out),
+        };
+        let x = match &nl.norm {
+            Some(norm) => {
+                let c = (d, 0);
+                self.norm(rec, nl.kind, x, c, m, norm, &sc.h, c)?;
+                &sc.h
+            }
+            None => x,
+        };
+        let ldw = pad4(l.inp);
         let shape = GemmShape {
             m,
             n,
-            k: d,
+            k: l.inp,
             ldx: d,
             x_off: 0,
-            ldw: d,
-            w_off: first * d,
-            ldy: n,
-            y_off: 0,
+            ldw,
+            w_off: first * ldw,
+            ldy,
+            y_off,
             b_off: first,
-            epilogue: Epilogue::Store,
+            epilogue,
+            norm: nl.norm.is_none().then_some(FoldedNorm {
+                kind: nl.kind,
+                c1_off: l.out + first,
+            }),
         };
         let ops = GemmOperands {
             x,
-            w: &a.in_proj.w,
-            bias: a.in_proj.b.as_ref(),
+            w: &l.w,
+            bias: l.b.as_ref(),
             y,
         };
         self.kernels.gemm.record(rec, ops, &shape)
@@ -145,19 +170,17 @@ impl GpuModel {
     }
 
     /// `x += linear2(GELU(linear1(LN(x))))` over `rows` contiguous rows of width `D`.
-    #[allow(clippy::too_many_arguments)]
     fn feed_forward(
         &self,
         rec: &mut Recorder<'_>,
         sc: &Scratch,
         x: &wgpu::Buffer,
         rows: usize,
-        (l1, l2): (&GLinear, &GLinear),
-        norm: &GNorm,
+        (l1, l2): (&GNormLinear, &GLinear),
     ) -> Result<()> {
         let (d, ld_ff) = (self.dims.d, self.dims.ld_ff);
-        self.norm(rec, NormKind::Layer, x, (d, 0), rows, norm, &sc.h, (d, 0))?;
-        self.linear(rec, &sc.h, d, rows, l1, &sc.ff, ld_ff, 0, Epilogue::Gelu)?;
+        let ff = (&sc.ff, ld_ff, 0);
+        self.normed(rec, sc, x, rows, l1, None, ff, Epilogue::Gelu)?;
         self.linear(rec, &sc.ff, ld_ff, rows, l2, x, d, 0, Epilogue::Accumulate)
     }
 
@@ -204,7 +227,7 @@ impl GpuModel {
         };
         self.copy(rec, &sc.x, None, &sc.xc, gather)?;
         if let Some(l) = last {
-            self.last_encoder_layer(rec, sc, b, l, gather)?;
+            self.last_encoder_layer(rec, sc, b, l)?;
         }
         self.encoder_output(rec, sc, b)
     }
@@ -224,12 +247,8 @@ impl GpuModel {
         for (x, ldx, w, offset) in embed {
             self.linear(rec, x, ldx, rows_t, w, &sc.emb, d, offset, st)?;
         }
-        let contiguous = (d, 0);
-        let rms = NormKind::Rms;
-        let (emb, emb_n, pre) = (&sc.emb, &sc.emb_n, &g.enc_pre_norm);
-        self.norm(rec, rms, emb, contiguous, rows_t, pre, emb_n, contiguous)?;
         let pe = &g.enc_patch_encoder;
-        self.linear(rec, &sc.emb_n, d, rows_t, pe, &sc.tok, d, 0, st)?;
+        self.normed(rec, sc, &sc.emb, rows_t, pe, None, (&sc.tok, d, 0), st)?;
         let history = CopyShape {
             rows: rows_t,
             width: d,
@@ -248,10 +267,8 @@ impl GpuModel {
             add: None,
         };
         self.copy(rec, &g.ctx_pre, None, &sc.x_pre, context)?;
-        let mid = &g.enc_mid_norm;
-        self.norm(
-            rec, rms, &sc.x_pre, contiguous, rows, mid, &sc.x, contiguous,
-        )
+        let (mid, c) = (&g.enc_mid_norm, (d, 0));
+        self.norm(rec, NormKind::Rms, &sc.x_pre, c, rows, mid, &sc.x, c)
     }
 
     /// Self-attention over all `N` tokens of the `b` candidates.
@@ -266,18 +283,6 @@ impl GpuModel {
         }
     }
 
-    /// `h = LN1(x)` over the first `rows` rows: an encoder layer's attention input.
-    fn first_layer_norm(
-        &self,
-        rec: &mut Recorder<'_>,
-        sc: &Scratch,
-        rows: usize,
-        l: &GEncLayer,
-    ) -> Result<()> {
-        let c = (self.dims.d, 0);
-        self.norm(rec, NormKind::Layer, &sc.x, c, rows, &l.n1, &sc.h, c)
-    }
-
     /// One encoder layer (all but the last) over every token of `x`, in place.
     fn encoder_layer(
         &self,
@@ -288,42 +293,40 @@ impl GpuModel {
     ) -> Result<()> {
         let Dims { d, n, .. } = self.dims;
         let rows = b * n;
-        self.first_layer_norm(rec, sc, rows, l)?;
-        let (qkv, op) = (&l.attn.in_proj, &l.attn.out_proj);
-        self.linear(rec, &sc.h, d, rows, qkv, &sc.qkv, 3 * d, 0, Epilogue::Store)?;
+        let qkv = (&sc.qkv, 3 * d, 0);
+        self.normed(rec, sc, &sc.x, rows, &l.qkv, None, qkv, Epilogue::Store)?;
         let r = |offset| place(3 * d, offset, n);
         let kv = (&sc.qkv, r(d), r(2 * d));
         self.attention(rec, self.full_attention(), b, (&sc.qkv, r(0)), kv, &sc.att)?;
         let acc = Epilogue::Accumulate;
-        self.linear(rec, &sc.att, d, rows, op, &sc.x, d, 0, acc)?;
-        self.feed_forward(rec, sc, &sc.x, rows, (&l.l1, &l.l2), &l.n2)
+        self.linear(rec, &sc.att, d, rows, &l.out_proj, &sc.x, d, 0, acc)?;
+        self.feed_forward(rec, sc, &sc.x, rows, (&l.l1, &l.l2))
     }
 
-    /// The last encoder layer: keys and values over all tokens; queries, residual and
-    /// feed-forward for the `P` context tokens only (their rows in `xc`, gathered by `gather`).
+    /// The last encoder layer: keys and values over all tokens of `x`; queries, residual and
+    /// feed-forward for the `P` context tokens only (their rows gathered into `xc`).
     fn last_encoder_layer(
         &self,
         rec: &mut Recorder<'_>,
         sc: &Scratch,
         b: usize,
         l: &GEncLayer,
-        gather: CopyShape,
     ) -> Result<()> {
         let Dims { d, p, n, .. } = self.dims;
-        let (rows, crows) = (b * n, b * p);
-        self.first_layer_norm(rec, sc, rows, l)?;
-        self.projection(rec, &sc.h, rows, &l.attn, 1, &sc.qkv)?;
-        self.copy(rec, &sc.h, None, &sc.hq, gather)?;
-        self.projection(rec, &sc.hq, crows, &l.attn, 0, &sc.q)?;
+        let (rows, crows, st) = (b * n, b * p, Epilogue::Store);
+        let kv_out = (&sc.qkv, 2 * d, 0);
+        self.normed(rec, sc, &sc.x, rows, &l.qkv, Some(1..3), kv_out, st)?;
+        let q_out = (&sc.q, d, 0);
+        self.normed(rec, sc, &sc.xc, crows, &l.qkv, Some(0..1), q_out, st)?;
         let shape = AttnShape {
             queries: p,
             ..self.full_attention()
         };
         let kv = (&sc.qkv, place(2 * d, 0, n), place(2 * d, d, n));
         self.attention(rec, shape, b, (&sc.q, place(d, 0, p)), kv, &sc.att)?;
-        let (op, acc) = (&l.attn.out_proj, Epilogue::Accumulate);
-        self.linear(rec, &sc.att, d, crows, op, &sc.xc, d, 0, acc)?;
-        self.feed_forward(rec, sc, &sc.xc, crows, (&l.l1, &l.l2), &l.n2)
+        let acc = Epilogue::Accumulate;
+        self.linear(rec, &sc.att, d, crows, &l.out_proj, &sc.xc, d, 0, acc)?;
+        self.feed_forward(rec, sc, &sc.xc, crows, (&l.l1, &l.l2))
     }
 
     /// The context rows `xc` → post_norm, patch_decoder (`encoded`), patch_encoder (`memory`)
@@ -331,20 +334,9 @@ impl GpuModel {
     fn encoder_output(&self, rec: &mut Recorder<'_>, sc: &Scratch, b: usize) -> Result<()> {
         let g = &self.device_weights;
         let Dims { d, p, .. } = self.dims;
-        let (crows, contiguous, st) = (b * p, (d, 0), Epilogue::Store);
-        let post = &g.enc_post_norm;
-        self.norm(
-            rec,
-            NormKind::Rms,
-            &sc.xc,
-            contiguous,
-            crows,
-            post,
-            &sc.h,
-            contiguous,
-        )?;
+        let (crows, st) = (b * p, Epilogue::Store);
         let pd = &g.enc_patch_decoder;
-        self.linear(rec, &sc.h, d, crows, pd, &sc.encoded, d, 0, st)?;
+        self.normed(rec, sc, &sc.xc, crows, pd, None, (&sc.encoded, d, 0), st)?;
         let pe = &g.patch_encoder;
         self.linear(rec, &sc.encoded, d, crows, pe, &sc.memory, d, 0, st)?;
         // Every decoder layer's keys and values of the memory in one product.
@@ -366,7 +358,6 @@ impl GpuModel {
         let Dims { d, p, .. } = self.dims;
         let rows = b * p;
         let st = Epilogue::Store;
-        let contiguous = (d, 0);
 
         // Query halves [actions | poses]: pre_norm(encoder(future)) or the mask token.
         let halves = [
@@ -423,59 +414,31 @@ impl GpuModel {
             causal: true,
         };
         let ctx_rows = if shared { 0 } else { p };
-        let (ln, acc) = (NormKind::Layer, Epilogue::Accumulate);
+        let acc = Epilogue::Accumulate;
         let kv_ld = g.cross_kv.out;
         for (li, l) in g.dec_layers.iter().enumerate() {
-            self.norm(rec, ln, &sc.xd, contiguous, rows, &l.n1, &sc.h, contiguous)?;
-            let (qkv, op) = (&l.self_attn.in_proj, &l.self_attn.out_proj);
-            self.linear(rec, &sc.h, d, rows, qkv, &sc.qkv, 3 * d, 0, st)?;
+            let qkv = (&sc.qkv, 3 * d, 0);
+            self.normed(rec, sc, &sc.xd, rows, &l.qkv, None, qkv, st)?;
             let r = |offset| place(3 * d, offset, p);
             let self_kv = (&sc.qkv, r(d), r(2 * d));
             self.attention(rec, causal, b, (&sc.qkv, r(0)), self_kv, &sc.att)?;
-            self.linear(rec, &sc.att, d, rows, op, &sc.xd, d, 0, acc)?;
+            self.linear(rec, &sc.att, d, rows, &l.out_proj, &sc.xd, d, 0, acc)?;
 
-            self.norm(rec, ln, &sc.xd, contiguous, rows, &l.n2, &sc.h, contiguous)?;
-            self.linear(rec, &sc.h, d, rows, &l.cross_q, &sc.q, d, 0, st)?;
+            self.normed(rec, sc, &sc.xd, rows, &l.cross_q, None, (&sc.q, d, 0), st)?;
             let k = place(kv_ld, li * 2 * d, ctx_rows);
             let v = place(kv_ld, li * 2 * d + d, ctx_rows);
             let cross_kv = (&sc.cross_kv, k, v);
             self.attention(rec, causal, b, (&sc.q, place(d, 0, p)), cross_kv, &sc.att)?;
             self.linear(rec, &sc.att, d, rows, &l.cross_out, &sc.xd, d, 0, acc)?;
 
-            self.feed_forward(rec, sc, &sc.xd, rows, (&l.l1, &l.l2), &l.n3)?;
+            self.feed_forward(rec, sc, &sc.xd, rows, (&l.l1, &l.l2))?;
         }
-        let rms = NormKind::Rms;
-        self.norm(
-            rec,
-            rms,
-            &sc.xd,
-            contiguous,
-            rows,
-            &g.mid_norm,
-            &sc.h,
-            contiguous,
-        )?;
-        self.linear(rec, &sc.h, d, rows, &g.patch_decoder, &sc.att, d, 0, st)?;
-        self.norm(
-            rec,
-            rms,
-            &sc.att,
-            contiguous,
-            rows,
-            &g.post_norm,
-            &sc.qtmp,
-            contiguous,
-        )?;
-        // Poses then actions in one output buffer, so one copy reads both back.
-        let (pd, ad) = (&g.pose_decoder, &g.action_decoder);
+        let pd = &g.patch_decoder;
+        self.normed(rec, sc, &sc.xd, rows, pd, None, (&sc.att, d, 0), st)?;
+        // Poses then actions in each row of the output, one product.
         let out = OutputLayout { rows };
-        let (po, ao) = (out.poses(), out.actions());
-        self.linear(
-            rec, &sc.qtmp, d, rows, pd, &sc.out, po.stride, po.offset, st,
-        )?;
-        self.linear(
-            rec, &sc.qtmp, d, rows, ad, &sc.out, ao.stride, ao.offset, st,
-        )
+        let heads = (&sc.out, out.poses().stride, 0);
+        self.normed(rec, sc, &sc.att, rows, &g.heads, None, heads, st)
     }
 }
 

@@ -25,15 +25,14 @@ pub(crate) struct Scratch {
     pub(super) future_poses: wgpu::Buffer,
     /// `[B·T]` patch embeddings.
     pub(super) emb: wgpu::Buffer,
-    /// `[B·T]` normalised patch embeddings.
-    pub(super) emb_n: wgpu::Buffer,
     /// `[B·T]` history tokens.
     pub(super) tok: wgpu::Buffer,
     /// `[B·N]` encoder input before its norm.
     pub(super) x_pre: wgpu::Buffer,
     /// `[B·N]` encoder residual stream.
     pub(super) x: wgpu::Buffer,
-    /// `[B·N]` a normalised stream (any layer's norm output).
+    /// `[B·N]` a normalised stream (a norm's output where it is not folded into the product
+    /// that reads it).
     pub(super) h: wgpu::Buffer,
     /// `[B·N, 3D]` self-attention queries, keys and values.
     pub(super) qkv: wgpu::Buffer,
@@ -44,8 +43,6 @@ pub(crate) struct Scratch {
     /// `[B·P]` the encoder's residual stream of the context rows alone (the last layer runs
     /// only them).
     pub(super) xc: wgpu::Buffer,
-    /// `[B·P]` the normalised context rows: the last encoder layer's queries.
-    pub(super) hq: wgpu::Buffer,
     /// `[B·P]` the last encoder layer's projected queries, and the decoder's cross-attention
     /// queries.
     pub(super) q: wgpu::Buffer,
@@ -128,29 +125,33 @@ impl WindowLayout {
     }
 }
 
-/// The decoder's output for `rows = B·P` predictions ([`Scratch::out`]): the `[B·P, 6]` pose
-/// deltas, then the `[B·P, 2]` actions, in one buffer so one copy reads both back. The decoder
-/// writes it; the forward's readback and the resident cycle's integrate and slide read it.
+/// The decoder's output for `rows = B·P` predictions ([`Scratch::out`]): a row of
+/// [`OUTPUT_LD`] values per prediction, the 6 pose deltas then the 2 actions (the output
+/// heads are one product), in one buffer so one copy reads both back. The decoder writes it;
+/// the forward's readback and the resident cycle's integrate and slide read it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct OutputLayout {
     /// Predictions `B·P`.
     pub(crate) rows: usize,
 }
 
+/// Values per prediction in [`OutputLayout`]: the pose deltas, then the actions.
+pub(crate) const OUTPUT_LD: usize = POSE_DIM + ACTION_DIM;
+
 impl OutputLayout {
-    /// The pose rows: packed from the start.
+    /// The pose deltas: the first values of each row.
     pub(crate) fn poses(&self) -> RowLayout {
-        RowLayout::packed(POSE_DIM)
+        RowLayout::new(OUTPUT_LD, 0)
     }
 
-    /// The action rows: packed after the poses.
+    /// The actions: after the pose deltas in each row.
     pub(crate) fn actions(&self) -> RowLayout {
-        RowLayout::new(ACTION_DIM, POSE_DIM * self.rows)
+        RowLayout::new(OUTPUT_LD, POSE_DIM)
     }
 
     /// Values of the whole output.
     pub(crate) fn len(&self) -> usize {
-        (POSE_DIM + ACTION_DIM) * self.rows
+        OUTPUT_LD * self.rows
     }
 }
 
@@ -202,7 +203,6 @@ impl Scratch {
             future_actions: z("future_actions", rows_c * ACTION_LD)?,
             future_poses: z("future_poses", rows_c * POSE_LD)?,
             emb: z("emb", rows_t * d)?,
-            emb_n: z("emb_n", rows_t * d)?,
             tok: z("tok", rows_t * d)?,
             x_pre: z("x_pre", rows_e * d)?,
             x: z("x", rows_e * d)?,
@@ -211,7 +211,6 @@ impl Scratch {
             att: z("att", rows_e * d)?,
             ff: z("ff", rows_e * dm.ld_ff)?,
             xc: z("xc", rows_c * d)?,
-            hq: z("hq", rows_c * d)?,
             q: z("q", rows_c * d)?,
             encoded: z("encoded", rows_c * d)?,
             memory: z("memory", rows_c * d)?,

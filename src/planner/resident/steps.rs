@@ -125,6 +125,11 @@ impl Resident {
             scale: norm.pose_scale,
             frame: self.rollout.frame(),
             start: job.state.pose,
+            predicted_ld: OutputLayout {
+                rows: self.dims.k * self.dims.p,
+            }
+            .poses()
+            .stride,
         };
         steps.push((
             Phase::Other,

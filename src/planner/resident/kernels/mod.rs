@@ -71,6 +71,8 @@ pub struct IntegrateShape {
     pub frame: DeltaFrame,
     /// The robot's pose, where every candidate starts.
     pub start: Pose,
+    /// Values from one prediction's deltas to the next in `predicted` (at least 6).
+    pub predicted_ld: usize,
 }
 
 /// The buffers of [`MppiKernels::integrate`].
@@ -282,7 +284,8 @@ impl MppiKernels {
         )
     }
 
-    /// Chunk `s.chunk`'s predicted deltas (`[K·P, 6]` at the start of `predicted`, model units,
+    /// Chunk `s.chunk`'s predicted deltas (`K·P` rows of `s.predicted_ld` values from the start
+    /// of `predicted`, the first 6 of each used; model units,
     /// times `scale`) integrated from each candidate's pose (`start` for chunk 0) into the
     /// `[K, N, 6]` trajectories, the per-candidate `state` (pose and dead flag) and the `[K·P,
     /// 6]` poses the next patches are cut at.
@@ -299,10 +302,16 @@ impl MppiKernels {
             trajectories,
             cut_at,
         } = ops;
+        if s.predicted_ld < POSE_DIM {
+            return Err(crate::gpu::context::backend_error(format!(
+                "integrate: prediction rows of {} values, shorter than a pose's {POSE_DIM}",
+                s.predicted_ld
+            )));
+        }
         check(
             "integrate",
             &[
-                (predicted, POSE_DIM * d.k * d.p),
+                (predicted, s.predicted_ld * (d.k * d.p - 1) + POSE_DIM),
                 (state, STATE_VALUES * d.k),
                 (trajectories, POSE_DIM * d.k * d.n),
                 (cut_at, POSE_DIM * d.k * d.p),
@@ -316,7 +325,8 @@ impl MppiKernels {
             chunk: u32_of(s.chunk)?,
             body: (s.frame == DeltaFrame::Body).into(),
             grid_x: g[0],
-            _pad: [0; 2],
+            predicted_ld: u32_of(s.predicted_ld)?,
+            _pad: 0,
             scale: pad8(s.scale),
             start: pad8(s.start.to_array()),
         };

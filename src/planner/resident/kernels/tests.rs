@@ -124,7 +124,9 @@ fn integrate_matches_integrate_chunk_with_dead_candidates() {
         let mut out = vec![Pose::default(); d.k * d.n];
         let mut cut = vec![Pose::default(); d.k * d.p];
         let kn = kernels(&gpu);
-        let pb = gpu.zeroed("predicted", 6 * d.k * d.p).unwrap();
+        // Rows of the decoder's output width, NaN between the deltas: the stride is honoured.
+        let ld = crate::gpu::scratch::OUTPUT_LD;
+        let pb = gpu.zeroed("predicted", ld * d.k * d.p).unwrap();
         let sb = gpu.upload("state", &nans(STATE_VALUES * d.k)).unwrap();
         let tb = gpu.upload("trajectories", &nans(6 * d.k * d.n)).unwrap();
         let cb = gpu.upload("cut at", &nans(6 * d.k * d.p)).unwrap();
@@ -140,13 +142,18 @@ fn integrate_matches_integrate_chunk_with_dead_candidates() {
                 (&mut out[..], &mut cut[..]),
             );
             integrate_chunk(&norm, frame, at, pred, cpu.0, cpu.1);
-            gpu.queue.write_buffer(&pb, 0, bytemuck::cast_slice(pred));
+            let rows: Vec<f32> = pred
+                .chunks_exact(6)
+                .flat_map(|r| r.iter().copied().chain([f32::NAN; 2]))
+                .collect();
+            gpu.queue.write_buffer(&pb, 0, bytemuck::cast_slice(&rows));
             run(&gpu, |rec| {
                 let shape = IntegrateShape {
                     chunk: c,
                     scale: norm.pose_scale,
                     frame,
                     start,
+                    predicted_ld: ld,
                 };
                 let ops = IntegrateOperands {
                     predicted: &pb,
