@@ -13,7 +13,6 @@
 // - `slide`: a candidate's history window slid by P in place (or from the shared batch-1 window
 //   with candidate stride 0), the new actions or deltas appended, a dead candidate's deltas
 //   zeroed; one invocation per candidate column, slots in ascending order, so in place is safe;
-// - `normalise`: the freshly cut patches (p − mean) / std;
 // - `cost`: the built-in cost of each candidate (`CostWeights::cost`);
 // - `weights`: importance weights over K in one workgroup: min (ties to the lower index),
 //   exp(−(S − min)/λ), sum, normalise; λ = 0 is one-hot on the best; non-finite costs weigh 0;
@@ -248,42 +247,6 @@ fn slide(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) 
             window[base + s * ps.ld] = 0.0;
         }
     }
-}
-
-// ---------------------------------------------------------------------------------------------
-// normalise
-
-struct NormaliseParams {
-    k: u32,
-    // Values per patch S², slots T, first and number of normalised slots, row stride.
-    values: u32,
-    t: u32,
-    first: u32,
-    slots: u32,
-    ld: u32,
-    grid_x: u32,
-    _pad: u32,
-    mean: f32,
-    deviation: f32,
-    _pad1: f32,
-    _pad2: f32,
-}
-
-@group(0) @binding(0) var<uniform> pn: NormaliseParams;
-@group(0) @binding(1) var<storage, read_write> patches: array<f32>;
-
-@compute @workgroup_size(64)
-fn normalise(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let id = flat_id(wg, lid, pn.grid_x);
-    let per = pn.slots * pn.values;
-    if id >= pn.k * per {
-        return;
-    }
-    let k = id / per;
-    let s = pn.first + (id % per) / pn.values;
-    let col = id % pn.values;
-    let at = (k * pn.t + s) * pn.ld + col;
-    patches[at] = (patches[at] - pn.mean) / pn.deviation;
 }
 
 // ---------------------------------------------------------------------------------------------

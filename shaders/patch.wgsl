@@ -3,9 +3,11 @@
 // x = px + a·cos(yaw) − b·sin(yaw), y = py + a·sin(yaw) + b·cos(yaw) with a = hl − (i + 0.5)·sl,
 // b = hw − (j + 0.5)·sw, stored as clamp(h − z, −clip, clip) / clip.
 //
-// Layouts: pose b is read as six values from `pose_off + b·pose_stride` (x, y, z, roll, pitch,
-// yaw), its patch written as S·S values from `out_off + b·out_stride`, so patches can go straight
-// into slot t of a [B, T, ld] history. The heights are row-major with unknown cells uploaded as
+// Layouts: `steps` poses per group; pose j of group b is read as six values from `pose_off +
+// b·pose_stride + j·pose_row` (x, y, z, roll, pitch, yaw), its patch written as S·S values from
+// `out_off + b·out_stride + j·out_row`, so the patches of several steps can go straight into
+// consecutive slots of a [B, T, ld] history; in the model's units `(v − mean)/deviation` (mean
+// 0 and deviation 1 leave them as cut). The heights are row-major with unknown cells uploaded as
 // UNKNOWN_SENTINEL (no NaN on the device). An unknown or off-map corner reads the fill: the
 // robot's z when `fill_robot` is 1, else `fill`.
 //
@@ -40,9 +42,14 @@ struct Params {
     // `clearance` only: the wheels' contact points ±half_wheelbase along, ±half_track across.
     half_wheelbase: f32,
     half_track: f32,
+    // `cut_patches` only: poses per group, the row strides within a group, the model's units.
+    steps: u32,
+    pose_row: u32,
+    out_row: u32,
+    mean: f32,
+    deviation: f32,
     _pad0: u32,
     _pad1: u32,
-    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -95,14 +102,15 @@ fn cut_patches(
 ) {
     let id = (wg.y * p.grid_x + wg.x) * WG + lid;
     let per = p.size * p.size;
-    if id >= p.count * per {
+    if id >= p.count * p.steps * per {
         return;
     }
-    let b = id / per;
+    let b = id / (per * p.steps);
+    let step = (id / per) % p.steps;
     let k = id % per;
     let i = k / p.size;
     let j = k % p.size;
-    let at = p.pose_off + b * p.pose_stride;
+    let at = p.pose_off + b * p.pose_stride + step * p.pose_row;
     let px = poses[at];
     let py = poses[at + 1u];
     let pz = poses[at + 2u];
@@ -113,7 +121,8 @@ fn cut_patches(
     let y = py + a * sc.x + l * sc.y;
     let fill = select(p.fill, pz, p.fill_robot != 0u);
     let h = height_at(x, y, fill);
-    out[p.out_off + b * p.out_stride + k] = clamp(h - pz, -p.clip, p.clip) / p.clip;
+    let v = clamp(h - pz, -p.clip, p.clip) / p.clip;
+    out[p.out_off + b * p.out_stride + step * p.out_row + k] = (v - p.mean) / p.deviation;
 }
 
 const ALONG: u32 = 7u;

@@ -43,7 +43,9 @@ impl RowLayout {
     }
 
     /// Slot `t` of a `[B, slots, row]` buffer (each of `B` candidates holds `slots` rows of
-    /// `row` values): row `b` is candidate `b`'s row `t`.
+    /// `row` values): row `b` is candidate `b`'s row `t` (tests; the planner cuts several
+    /// slots at once through [`RowLayout::grouped`] rows).
+    #[cfg(test)]
     pub const fn slot(t: usize, slots: usize, row: usize) -> RowLayout {
         RowLayout::new(slots * row, t * row)
     }

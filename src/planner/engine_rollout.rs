@@ -91,7 +91,7 @@ impl Normaliser {
         std::array::from_fn(|i| d[i] * self.pose_scale[i])
     }
 
-    /// A patch value in model units (the resident `normalise` kernel's twin).
+    /// A patch value in model units (the twin of the resident patch cut's `model_units`).
     pub(crate) fn patch(&self, p: f32) -> f32 {
         (p - self.patch_mean) / self.patch_std
     }

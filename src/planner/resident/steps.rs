@@ -6,8 +6,7 @@
 use super::chain::{Phase, Step};
 use super::kernels::{
     CostOperands, CostShape, FuturesOperands, FuturesShape, IntegrateOperands, IntegrateShape,
-    NormaliseShape, SlideFrom, SlideOperands, UpdateOperands, UpdateShape, WeightsOperands,
-    WeightsShape,
+    SlideFrom, SlideOperands, UpdateOperands, UpdateShape, WeightsOperands, WeightsShape,
 };
 use super::layout::{Incoming, WindowPart};
 use super::patch::{ClearanceShape, PatchOperands, PatchShape};
@@ -175,38 +174,33 @@ impl Resident {
             }),
         ));
         let norm = self.rollout.normaliser();
-        let spec = *self.rollout.spec();
         let [pp, _, _] = self.layout.parts();
-        let normalise = NormaliseShape {
-            values: spec.values(),
-            ld: pp.stride,
-            mean: norm.patch_mean,
-            deviation: norm.patch_std,
-        };
         let (keep, fresh) = (d.keep(), d.fresh());
+        // Steps P − fresh.. of the chunk into slots keep.. of the window, in model units.
+        let shape = PatchShape {
+            batch: d.k,
+            spec: *self.rollout.spec(),
+            // Candidate b's steps in the `[K·P, 6]` poses to cut at.
+            poses: RowLayout {
+                first: d.p - fresh,
+                ..RowLayout::grouped(POSE_DIM, 0, d.p)
+            },
+            out: RowLayout {
+                first: keep,
+                ..RowLayout::grouped(pp.stride, 0, d.t)
+            },
+            steps: fresh,
+            model_units: Some((norm.patch_mean, norm.patch_std)),
+        };
         steps.push((
             Phase::Patches,
             Box::new(move |rec| {
-                // Step j of the chunk goes to slot keep + j − (P − fresh) of the window.
-                (d.p - fresh..d.p).try_for_each(|j| {
-                    let shape = PatchShape {
-                        batch: d.k,
-                        spec,
-                        // Candidate b's step j in the `[K·P, 6]` poses to cut at.
-                        poses: RowLayout {
-                            first: j,
-                            ..RowLayout::grouped(POSE_DIM, 0, d.p)
-                        },
-                        out: RowLayout::slot(keep + j - (d.p - fresh), d.t, pp.stride),
-                    };
-                    let ops = PatchOperands {
-                        map: &self.gpu_map,
-                        poses: &b.cut_at,
-                        out: &sc.patches,
-                    };
-                    self.patches.record(rec, ops, &shape)
-                })?;
-                kn.normalise(rec, d, &normalise, &sc.patches)
+                let ops = PatchOperands {
+                    map: &self.gpu_map,
+                    poses: &b.cut_at,
+                    out: &sc.patches,
+                };
+                self.patches.record(rec, ops, &shape)
             }),
         ));
         steps.push((

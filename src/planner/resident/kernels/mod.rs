@@ -18,10 +18,7 @@ use crate::gpu::kernel::{Access, Kernel, Recorder, grid, groups_for, values};
 use crate::planner::CostWeights;
 use crate::planner::resident::layout::{CycleDims, STATE_VALUES, SUMMARY_HEADER, WindowPart};
 use crate::world::{DeltaFrame, POSE_DIM, Pose};
-use params::{
-    CostParams, FutureParams, IntegrateParams, NormaliseParams, SlideParams, UpdateParams,
-    WeightParams,
-};
+use params::{CostParams, FutureParams, IntegrateParams, SlideParams, UpdateParams, WeightParams};
 
 /// The WGSL source: `shaders/sincos.wgsl` (the portable rotation) then `shaders/mppi.wgsl`.
 pub const SOURCE: &str = concat!(
@@ -30,15 +27,7 @@ pub const SOURCE: &str = concat!(
 );
 
 /// Entry points of the shader.
-pub const ENTRY_POINTS: &[&str] = &[
-    "futures",
-    "integrate",
-    "slide",
-    "normalise",
-    "cost",
-    "weights",
-    "update",
-];
+pub const ENTRY_POINTS: &[&str] = &["futures", "integrate", "slide", "cost", "weights", "update"];
 
 /// Chunk `chunk`'s controls normalised with the action statistics.
 #[derive(Debug, Clone, Copy)]
@@ -104,19 +93,6 @@ pub struct SlideOperands<'a> {
     pub shared: &'a wgpu::Buffer,
     /// `[K, STATE_VALUES]` each candidate's pose and dead flag.
     pub state: &'a wgpu::Buffer,
-}
-
-/// The patches a normalisation touches and the statistics it uses.
-#[derive(Debug, Clone, Copy)]
-pub struct NormaliseShape {
-    /// Values normalised per row (`S²`).
-    pub values: usize,
-    /// Row stride of the `[K, T, ld]` patch window.
-    pub ld: usize,
-    /// The patches' mean.
-    pub mean: f32,
-    /// The patches' standard deviation.
-    pub deviation: f32,
 }
 
 /// The built-in cost's problem and where its costs go.
@@ -190,7 +166,6 @@ pub struct MppiKernels {
     futures: Kernel,
     integrate: Kernel,
     slide: Kernel,
-    normalise: Kernel,
     cost: Kernel,
     weights: Kernel,
     update: Kernel,
@@ -236,7 +211,6 @@ impl MppiKernels {
                 &[Read, Read, Read, ReadWrite],
                 size_of::<SlideParams>(),
             )?,
-            normalise: k("normalise", &[ReadWrite], size_of::<NormaliseParams>())?,
             cost: k("cost", &[Read, ReadWrite, Read], size_of::<CostParams>())?,
             weights: k(
                 "weights",
@@ -383,33 +357,6 @@ impl MppiKernels {
         };
         let buffers = [shared, incoming, state, part.window];
         rec.dispatch(&self.slide, bytemuck::bytes_of(&p), &buffers, g)
-    }
-
-    /// `(p − mean) / std` over the `s.values` first values of the fresh slots of every
-    /// candidate's `[T, ld]` patch window.
-    pub fn normalise(
-        &self,
-        rec: &mut Recorder<'_>,
-        d: CycleDims,
-        s: &NormaliseShape,
-        patches: &wgpu::Buffer,
-    ) -> Result<()> {
-        check("normalise", &[(patches, d.k * d.t * s.ld)])?;
-        let g = groups_for("normalise", d.k * d.fresh() * s.values)?;
-        let p = NormaliseParams {
-            k: u32_of(d.k)?,
-            values: u32_of(s.values)?,
-            t: u32_of(d.t)?,
-            first: u32_of(d.keep())?,
-            slots: u32_of(d.fresh())?,
-            ld: u32_of(s.ld)?,
-            grid_x: g[0],
-            _pad: 0,
-            mean: s.mean,
-            deviation: s.deviation,
-            _pad1: [0.0; 2],
-        };
-        rec.dispatch(&self.normalise, bytemuck::bytes_of(&p), &[patches], g)
     }
 
     /// The built-in cost of every candidate's `[N, 6]` trajectory into

@@ -57,23 +57,6 @@ pub(super) struct SlideParams {
     pub(super) _pad: [u32; 3],
 }
 
-/// The `normalise` kernel's uniform.
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
-pub(super) struct NormaliseParams {
-    pub(super) k: u32,
-    pub(super) values: u32,
-    pub(super) t: u32,
-    pub(super) first: u32,
-    pub(super) slots: u32,
-    pub(super) ld: u32,
-    pub(super) grid_x: u32,
-    pub(super) _pad: u32,
-    pub(super) mean: f32,
-    pub(super) deviation: f32,
-    pub(super) _pad1: [f32; 2],
-}
-
 /// The `cost` kernel's uniform.
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -183,28 +166,6 @@ mod tests {
                 _pad0: _pad[0],
                 _pad1: _pad[1],
                 _pad2: _pad[2],
-            }
-        );
-    }
-
-    /// `NormaliseParams` matches the WGSL `NormaliseParams`.
-    #[test]
-    fn normalise_params_match_the_wgsl_layout() {
-        assert_wgsl_layout!(
-            SOURCE,
-            NormaliseParams {
-                k,
-                values,
-                t,
-                first,
-                slots,
-                ld,
-                grid_x,
-                _pad,
-                mean,
-                deviation,
-                _pad1: _pad1[0],
-                _pad2: _pad1[1],
             }
         );
     }

@@ -1,6 +1,6 @@
 //! Each MPPI kernel, recorded alone on small seeded inputs, against its CPU twin (the function
 //! the host loop runs: `Normaliser::action`, `integrate_chunk`, `slide_windows`,
-//! `Normaliser::patch`, `Cost::evaluate`, `importance_weights` and `effective_samples`,
+//! `Cost::evaluate`, `importance_weights` and `effective_samples`,
 //! `weighted_update`). Outputs are poisoned with NaN first, so a value a kernel fails to
 //! write, or writes where it should not, fails the comparison.
 //!
@@ -341,41 +341,6 @@ fn slide_matches_slide_windows_from_shared_and_in_place() {
                 assert_ulps(&what, &got, w, 0);
             }
         }
-    }
-}
-
-#[test]
-fn normalise_matches_the_normalised_patches() {
-    let Some(gpu) = gpu_or_skip("normalise_matches_the_normalised_patches") else {
-        return;
-    };
-    let norm = normaliser();
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
-    for (t, p) in [(4, 3), (2, 3)] {
-        let d = CycleDims { k: 23, n: p, t, p };
-        let (values, ld) = (9, 12);
-        let window = random(&mut rng, d.k * t * ld);
-        let b = gpu.upload("patches", &window).unwrap();
-        run(&gpu, |rec| {
-            let shape = NormaliseShape {
-                values,
-                ld,
-                mean: norm.patch_mean,
-                deviation: norm.patch_std,
-            };
-            kernels(&gpu).normalise(rec, d, &shape, &b).unwrap()
-        });
-        // Only the fresh slots' values change; the kept slots and the padding do not.
-        let mut want = window.clone();
-        for (i, v) in want.iter_mut().enumerate() {
-            let (slot, col) = ((i / ld) % t, i % ld);
-            if slot >= d.keep() && col < values {
-                *v = norm.patch(*v);
-            }
-        }
-        let got = gpu.read(&b, want.len()).unwrap();
-        // A subtraction and a division: the division may be off by 2.5 ulp in WGSL.
-        assert_ulps(&format!("normalise T={t} P={p}"), &got, &want, 3);
     }
 }
 

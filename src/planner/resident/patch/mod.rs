@@ -58,20 +58,28 @@ pub struct PatchShape {
     pub batch: usize,
     /// Patch size, extent and clip.
     pub spec: PatchSpec,
-    /// Where pose `b` (group `b`'s row 0) is in the pose buffer (groups at least 6 apart).
+    /// Where pose `j` of group `b` (its row `j`) is in the pose buffer (rows at least 6 apart).
     pub poses: RowLayout,
-    /// Where patch `b` (`S²` values) is in the output buffer (groups at least `S²` apart).
+    /// Where patch `j` of group `b` (`S²` values, its row `j`) is in the output buffer (rows
+    /// at least `S²` apart).
     pub out: RowLayout,
+    /// Poses (and patches) per group: rows `0..steps` of each (at least 1).
+    pub steps: usize,
+    /// `(mean, std)`: the patches written in the model's units, `(p − mean)/std` (SPEC §6, the
+    /// twin of the rollout's `Normaliser::patch`); `None`: as cut, in `[-1, 1]`.
+    pub model_units: Option<(f32, f32)>,
 }
 
 impl PatchShape {
-    /// `batch` poses packed as `[B, 6]`, patches packed as `[B, S, S]`.
+    /// `batch` poses packed as `[B, 6]`, patches packed as `[B, S, S]`, as cut.
     pub fn packed(batch: usize, spec: PatchSpec) -> PatchShape {
         PatchShape {
             batch,
             spec,
             poses: RowLayout::packed(POSE_DIM),
             out: RowLayout::packed(spec.values()),
+            steps: 1,
+            model_units: None,
         }
     }
 }
@@ -113,7 +121,12 @@ struct Params {
     grid_x: u32,
     half_wheelbase: f32,
     half_track: f32,
-    _pad: [u32; 3],
+    steps: u32,
+    pose_row: u32,
+    out_row: u32,
+    mean: f32,
+    deviation: f32,
+    _pad: [u32; 2],
 }
 
 /// The patch-cutting pipeline, and the chassis-clearance one over the same map.
@@ -123,25 +136,26 @@ pub struct Patches {
     clearance: Kernel,
 }
 
-/// The uniform of a dispatch of `kernel` over `batch ≥ 1` poses laid out as `poses`, writing
-/// `width` values per pose laid out as `out`, and its workgroups for `invocations`
-/// invocations, after checking the layout against the buffers and the device: the map's grid
-/// and fill, the layout and `grid_x` set, the kernel's own fields zero.
+/// The uniform of a dispatch of `kernel` over `batch ≥ 1` groups of `steps ≥ 1` poses laid out
+/// as `poses`, writing `width` values per pose laid out as `out`, and its workgroups for
+/// `invocations` invocations, after checking the layout against the buffers and the device:
+/// the map's grid and fill, the layout and `grid_x` set, the kernel's own fields zero.
 fn checked_params(
     rec: &Recorder<'_>,
     ops: PatchOperands<'_>,
     kernel: &str,
-    (batch, width, poses, out): (usize, usize, RowLayout, RowLayout),
+    (batch, steps, width, poses, out): (usize, usize, usize, RowLayout, RowLayout),
     invocations: usize,
 ) -> Result<(Params, [u32; 3])> {
     let (pose_at, out_at) = (poses.groups(), out.groups());
-    if pose_at.stride < POSE_DIM || out_at.stride < width {
+    let rows_ok = steps == 1 || (poses.stride >= POSE_DIM && out.stride >= width);
+    if steps == 0 || pose_at.stride < POSE_DIM || out_at.stride < width || !rows_ok {
         return Err(backend_error(format!(
-            "{kernel}: strides below a pose (6) or an output row ({width}): poses {poses:?}, \
-             out {out:?}"
+            "{kernel}: {steps} steps per group, or strides below a pose (6) or an output row \
+             ({width}): poses {poses:?}, out {out:?}"
         )));
     }
-    let last = (batch - 1, 0);
+    let last = (batch - 1, steps - 1);
     if values(ops.poses) < poses.end(last, POSE_DIM) || values(ops.out) < out.end(last, width) {
         return Err(backend_error(format!(
             "{kernel}: {batch} poses at {poses:?} into {out:?} do not fit the buffers (poses \
@@ -176,6 +190,10 @@ fn checked_params(
         fill_robot: m.fill.is_none().into(),
         fill: m.fill.unwrap_or(0.0),
         grid_x: groups[0],
+        steps: u32_of(kernel, steps)?,
+        pose_row: u32_of(kernel, poses.stride)?,
+        out_row: u32_of(kernel, out.stride)?,
+        deviation: 1.0,
         ..Params::zeroed()
     };
     Ok((params, groups))
@@ -227,8 +245,18 @@ impl Patches {
             return Ok(());
         }
         let n = s.spec.values();
-        let layout = (s.batch, n, s.poses, s.out);
-        let (mut params, groups) = checked_params(rec, ops, "cut_patches", layout, s.batch * n)?;
+        let layout = (s.batch, s.steps, n, s.poses, s.out);
+        let invocations = s.batch.saturating_mul(s.steps).saturating_mul(n);
+        let (mut params, groups) = checked_params(rec, ops, "cut_patches", layout, invocations)?;
+        if let Some((mean, std)) = s.model_units {
+            if !(mean.is_finite() && std.is_finite() && std > 0.0) {
+                return Err(Error::input(
+                    "patch statistics",
+                    format!("mean {mean} and std {std}: both finite, the std positive"),
+                ));
+            }
+            (params.mean, params.deviation) = (mean, std);
+        }
         let (half_length, step_length) = half_and_step(s.spec.length, s.spec.size);
         let (half_width, step_width) = half_and_step(s.spec.width, s.spec.size);
         params.size = u32_of("cut_patches", s.spec.size)?;
@@ -263,7 +291,7 @@ impl Patches {
         if batch == 0 {
             return Ok(());
         }
-        let layout = (batch, 1, poses, out);
+        let layout = (batch, 1, 1, poses, out);
         let (mut params, groups) = checked_params(rec, ops, "clearance", layout, batch)?;
         let g = Grid::of(body);
         (params.half_length, params.step_length) = (g.half_length, g.step_length);

@@ -24,7 +24,7 @@
 
 use super::*;
 use crate::gpu::layout::assert_wgsl_layout;
-use crate::gpu::testing::{assert_close, gpu_or_skip};
+use crate::gpu::testing::{assert_close, assert_ulps, gpu_or_skip};
 use crate::world::clearance::protrusion;
 use crate::world::cut_patches;
 use crate::world::{ElevationMap, Fill};
@@ -59,9 +59,13 @@ fn params_match_the_wgsl_layout() {
             grid_x,
             half_wheelbase,
             half_track,
+            steps,
+            pose_row,
+            out_row,
+            mean,
+            deviation,
             _pad0: _pad[0],
             _pad1: _pad[1],
-            _pad2: _pad[2],
         }
     );
 }
@@ -339,6 +343,7 @@ fn strided_poses_and_a_history_slot() {
         spec,
         poses: RowLayout::new(8, 3),
         out: RowLayout::slot(t, slots, ld),
+        ..PatchShape::packed(b, spec)
     };
     let ops = PatchOperands {
         map: &gmap,
@@ -358,6 +363,70 @@ fn strided_poses_and_a_history_slot() {
     assert_close("history slot", &slot, &want64, 1e-6, 1e-5);
     // Everything outside slot t's patches is as it was.
     assert_eq!(got, history, "values outside slot {t} changed");
+}
+
+#[test]
+fn several_steps_per_candidate_go_to_consecutive_slots_in_model_units() {
+    // The resident cycle's cut: steps 1 and 2 of each candidate's three poses into slots 2
+    // and 3 of its five, in the model's units, in one dispatch. Against the same kernel's
+    // one-step cuts as cut, normalised on the host: a subtraction and a division (WGSL's
+    // division may be 2.5 ulp off), the rest bit for bit; the other slots untouched.
+    let name = "several_steps_per_candidate_go_to_consecutive_slots_in_model_units";
+    let Some(gpu) = gpu_or_skip(name) else {
+        return;
+    };
+    let kernel = Patches::new(&gpu).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let map = rough_map(&mut rng, Fill::RobotHeight);
+    let gmap = GpuMap::new(&gpu, &map).unwrap();
+    let poses: Vec<Pose> = poses(&mut rng).into_iter().take(3 * 11).collect();
+    let spec = PatchSpec::new(7);
+    let (n, ld, slots, (mean, std)) = (spec.values(), 52, 5, (-0.23f32, 0.056f32));
+    let b = poses.len() / 3;
+    let pose_buf = gpu.upload("poses", bytemuck::cast_slice(&poses)).unwrap();
+    let history: Vec<f32> = (0..b * slots * ld).map(|i| i as f32).collect();
+    let out = gpu.upload("history", &history).unwrap();
+    let shape = PatchShape {
+        poses: RowLayout {
+            first: 1,
+            ..RowLayout::grouped(POSE_DIM, 0, 3)
+        },
+        out: RowLayout {
+            first: 2,
+            ..RowLayout::grouped(ld, 0, slots)
+        },
+        steps: 2,
+        model_units: Some((mean, std)),
+        ..PatchShape::packed(b, spec)
+    };
+    let ops = PatchOperands {
+        map: &gmap,
+        poses: &pose_buf,
+        out: &out,
+    };
+    run_cut(&gpu, &kernel, ops, &shape);
+    let got = gpu.read(&out, history.len()).unwrap();
+    let raw = kernel.cut(&gpu, &gmap, &poses, &spec).unwrap();
+    let mut want = history.clone();
+    for k in 0..b {
+        for step in 1..3 {
+            let from = &raw[(3 * k + step) * n..][..n];
+            let at = (k * slots + 1 + step) * ld;
+            for (w, v) in want[at..at + n].iter_mut().zip(from) {
+                *w = (v - mean) / std;
+            }
+        }
+    }
+    assert_ulps("two steps in model units", &got, &want, 3);
+    let bad = PatchShape {
+        model_units: Some((0.0, 0.0)),
+        ..shape
+    };
+    let mut cache = BindCache::default();
+    let mut uniforms = Uniforms::new(&gpu, 1).unwrap();
+    let mut rec = Recorder::new(&gpu, &mut cache, &mut uniforms);
+    let e = kernel.record(&mut rec, ops, &bad).unwrap_err();
+    assert!(e.to_string().contains("std"), "{e}");
 }
 
 #[test]
@@ -395,6 +464,9 @@ fn bad_cuts_are_refused() {
             spec: PatchSpec { clip: -1.0, ..spec },
             ..fits
         },
+        PatchShape { steps: 0, ..fits },
+        // Two steps of four poses each need eight.
+        PatchShape { steps: 2, ..fits },
     ];
     for shape in &refused {
         assert!(kernel.record(&mut rec, ops, shape).is_err(), "{shape:?}");
