@@ -342,6 +342,9 @@ var<workgroup> red_index: array<u32, WG_REDUCE>;
 var<workgroup> red_count: array<u32, WG_REDUCE>;
 var<workgroup> red_sum: array<f32, WG_REDUCE>;
 var<workgroup> median_cost: f32;
+// The sampled costs, staged once: each rank count reads them from workgroup memory (every lane
+// the same value at a time, a broadcast) instead of K times from global memory.
+var<workgroup> sample_cost: array<f32, SPREAD_SAMPLE>;
 
 // Whether candidate (cb, ib) beats (ca, ia): a lower cost, or the same at a lower index.
 fn better(ca: f32, ia: u32, cb: f32, ib: u32) -> bool {
@@ -413,7 +416,9 @@ fn weights(@builtin(local_invocation_index) lid: u32) {
     let n_s = min(pw.k, SPREAD_SAMPLE);
     var in_sample = 0u;
     for (var k = lid; k < n_s; k += WG_REDUCE) {
-        in_sample += select(0u, 1u, finite(summary[pw.costs_off + k]));
+        let c = summary[pw.costs_off + k];
+        sample_cost[k] = c;
+        in_sample += select(0u, 1u, finite(c));
     }
     red_count[lid] = in_sample;
     for (var half = WG_REDUCE / 2u; half > 0u; half /= 2u) {
@@ -429,11 +434,11 @@ fn weights(@builtin(local_invocation_index) lid: u32) {
     workgroupBarrier();
     let m = (max(sampled, 1u) - 1u) / 2u;
     for (var k = lid; k < n_s; k += WG_REDUCE) {
-        let c = summary[pw.costs_off + k];
+        let c = sample_cost[k];
         if finite(c) {
             var rank = 0u;
             for (var j = 0u; j < n_s; j += 1u) {
-                let cj = summary[pw.costs_off + j];
+                let cj = sample_cost[j];
                 rank += select(0u, 1u, finite(cj) && (cj < c || (cj == c && j < k)));
             }
             if rank == m {
