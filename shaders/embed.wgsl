@@ -1,14 +1,13 @@
-// The input-embedding glue around the GEMMs: moving rows between buffers with a row mapping,
-// optionally adding a per-position table. One kernel serves every case of the forward:
+// The input-embedding glue around the GEMMs: moving rows between buffers with a row mapping.
+// One kernel serves every case of the forward:
 //
-// - the encoder sequence: history tokens plus their positional encoding, and the context
-//   tokens broadcast to every candidate (`src.group = 0`);
+// - the encoder sequence: the context tokens broadcast to every candidate (`src.group = 0`);
 // - mask-token substitution for a missing future (the mask rows broadcast into a column slice);
 // - gathering the context rows of every candidate's sequence.
 //
 // Row r (of `rows`) is split into a group g = r / per and a position i = r % per. It reads
 // source row `g·src.group + src.first + i` and writes destination row
-// `g·dst.group + dst.first + i`; with `has_add`, row `add_first + i` of `add` is added.
+// `g·dst.group + dst.first + i`.
 // Within a row, `width` values from column `off`; row starts are `stride` apart.
 // One invocation per value, on a 2D grid of workgroups `grid_x` wide.
 
@@ -23,19 +22,14 @@ struct Params {
     rows: u32,
     width: u32,
     per: u32,
-    has_add: u32,
-    add_stride: u32,
-    add_first: u32,
     grid_x: u32,
-    _pad: u32,
     src: Rows,
     dst: Rows,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
-@group(0) @binding(2) var<storage, read> add: array<f32>;
-@group(0) @binding(3) var<storage, read_write> dst: array<f32>;
+@group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 
 const WG: u32 = 64u;
 
@@ -56,9 +50,5 @@ fn copy_rows(
     let c = id % p.width;
     let g = r / p.per;
     let i = r % p.per;
-    var val = src[at(p.src, g, i, c)];
-    if p.has_add != 0u {
-        val += add[(p.add_first + i) * p.add_stride + c];
-    }
-    dst[at(p.dst, g, i, c)] = val;
+    dst[at(p.dst, g, i, c)] = src[at(p.src, g, i, c)];
 }

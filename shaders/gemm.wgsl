@@ -9,6 +9,11 @@
 // Epilogues: 0 store, 1 exact-erf GELU, 2 accumulate into Y (residual connection); the bias
 // (optional) is added before the epilogue.
 //
+// Output rows through a map (`y_per` ≠ 0): product row r, in group g = r / y_per at position
+// i = r % y_per, is written to row g·y_group + y_first + i of Y and takes bias row i (rows
+// `bias_ld` apart: a per-position table such as a positional encoding folded into the bias),
+// so that a product lands straight in its rows of a larger sequence without a copy.
+//
 // A norm folded in (the tiled kernels only; `norm` 1 LayerNorm, 2 RMSNorm): Y =
 // epilogue(norm(X)·Wᵀ + b) in one dispatch, the norm's scale folded into W and its shift into
 // the bias on the host (`src/gpu/weights.rs`): with W' = W·diag(γ), c2 = b + W·β and
@@ -40,6 +45,10 @@ struct Params {
     norm: u32,
     eps: f32,
     c1_off: u32,
+    y_per: u32,
+    y_group: u32,
+    y_first: u32,
+    bias_ld: u32,
     _pad: u32,
 }
 
@@ -98,11 +107,17 @@ fn store(row: u32, col: u32, acc: f32) {
     if row >= p.m || col >= p.n {
         return;
     }
+    var out_row = row;
+    var bias_row = 0u;
+    if p.y_per != 0u {
+        bias_row = row % p.y_per;
+        out_row = (row / p.y_per) * p.y_group + p.y_first + bias_row;
+    }
     var v = acc;
     if p.has_bias != 0u {
-        v += bias[p.b_off + col];
+        v += bias[p.b_off + bias_row * p.bias_ld + col];
     }
-    let i = p.y_off + row * p.ldy + col;
+    let i = p.y_off + out_row * p.ldy + col;
     if p.epilogue == EPILOGUE_GELU {
         y[i] = gelu(v);
     } else if p.epilogue == EPILOGUE_ACCUMULATE {

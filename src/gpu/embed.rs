@@ -1,7 +1,8 @@
 //! The input-embedding glue on the GPU (`shaders/embed.wgsl`): one row-moving kernel that
-//! assembles the encoder sequence (history tokens plus positional encoding, context tokens
-//! broadcast to every candidate), substitutes mask tokens for missing futures, and gathers the
-//! context rows of each candidate.
+//! broadcasts the context tokens into every candidate's encoder sequence, substitutes mask
+//! tokens for missing futures, and gathers the context rows of each candidate. (The history
+//! tokens need no copy: their product writes them into the sequence through a row map, the
+//! positional encoding in its bias; `gpu/gemm.rs`.)
 
 use bytemuck::{Pod, Zeroable};
 
@@ -27,9 +28,6 @@ pub struct CopyShape {
     pub src: RowLayout,
     /// Destination rows.
     pub dst: RowLayout,
-    /// With an added table: `(stride, first)`: position `i` adds the `width` values at
-    /// `(first + i)·stride`.
-    pub add: Option<(usize, usize)>,
 }
 
 /// The buffers of one copy.
@@ -37,9 +35,7 @@ pub struct CopyShape {
 pub struct CopyOperands<'a> {
     /// Source.
     pub src: &'a wgpu::Buffer,
-    /// Added per-position table, if [`CopyShape::add`] is set.
-    pub add: Option<&'a wgpu::Buffer>,
-    /// Destination (a different buffer from the others).
+    /// Destination (a different buffer from the source).
     pub dst: &'a wgpu::Buffer,
 }
 
@@ -58,11 +54,7 @@ struct Params {
     rows: u32,
     width: u32,
     per: u32,
-    has_add: u32,
-    add_stride: u32,
-    add_first: u32,
     grid_x: u32,
-    _pad: u32,
     src: Rows,
     dst: Rows,
 }
@@ -83,7 +75,7 @@ impl Embed {
                 "embed.wgsl",
                 SOURCE,
                 "copy_rows",
-                &[Read, Read, ReadWrite],
+                &[Read, ReadWrite],
                 std::mem::size_of::<Params>() as u64,
             )?,
         })
@@ -99,19 +91,11 @@ impl Embed {
         if s.rows == 0 || s.width == 0 {
             return Ok(());
         }
-        if s.per == 0 || s.add.is_some() != ops.add.is_some() {
+        if s.per == 0 {
             return Err(backend_error(format!("copy_rows: inconsistent {s:?}")));
         }
         let last = ((s.rows - 1) / s.per, (s.rows - 1) % s.per);
-        let add_ok = match (s.add, ops.add) {
-            (Some((stride, first)), Some(b)) => {
-                values(b) >= (first + s.per.min(s.rows) - 1) * stride + s.width
-            }
-            _ => true,
-        };
-        if values(ops.src) < s.src.end(last, s.width)
-            || values(ops.dst) < s.dst.end(last, s.width)
-            || !add_ok
+        if values(ops.src) < s.src.end(last, s.width) || values(ops.dst) < s.dst.end(last, s.width)
         {
             return Err(backend_error(format!(
                 "copy_rows: a buffer is too small for {s:?}"
@@ -126,24 +110,18 @@ impl Embed {
                 first: u32_of("copy_rows", m.first)?,
             })
         };
-        let (add_stride, add_first) = s.add.unwrap_or((0, 0));
         let params = Params {
             rows: s.rows as u32,
             width: s.width as u32,
             per: s.per as u32,
-            has_add: s.add.is_some().into(),
-            add_stride: add_stride as u32,
-            add_first: add_first as u32,
             grid_x: wg[0],
-            _pad: 0,
             src: map(&s.src)?,
             dst: map(&s.dst)?,
         };
-        let dummy = rec.gpu().dummy().clone();
         rec.dispatch(
             &self.kernel,
             bytemuck::bytes_of(&params),
-            &[ops.src, ops.add.unwrap_or(&dummy), ops.dst],
+            &[ops.src, ops.dst],
             wg,
         )
     }
@@ -152,7 +130,7 @@ impl Embed {
 #[cfg(test)]
 mod tests {
     //! The uniform layouts against the WGSL, and the row copies checked value by value (they are
-    //! exact: copies and one f32 add, the CPU twin's `tokens + positions`).
+    //! exact copies).
 
     use super::*;
     use crate::gpu::layout::assert_wgsl_layout;
@@ -183,11 +161,7 @@ mod tests {
                 rows,
                 width,
                 per,
-                has_add,
-                add_stride,
-                add_first,
                 grid_x,
-                _pad,
                 src,
                 dst
             }
@@ -204,12 +178,10 @@ mod tests {
         let (batch, p, t, d) = (7, 3, 6, 20);
         let n = p + t;
         let tok = random(&mut rng, batch * t * d);
-        let pe = random(&mut rng, n * d);
         let ctx = random(&mut rng, p * d);
         let mask = random(&mut rng, p * d / 2);
-        let (tb, peb, cb, mb) = (
+        let (tb, cb, mb) = (
             gpu.upload("tok", &tok).unwrap(),
-            gpu.upload("pe", &pe).unwrap(),
             gpu.upload("ctx", &ctx).unwrap(),
             gpu.upload("mask", &mask).unwrap(),
         );
@@ -227,18 +199,16 @@ mod tests {
             first,
         };
         run(&gpu, |rec| {
-            // History tokens plus positions P.., then the context tokens broadcast.
+            // History tokens into rows P.. of each sequence, then the context tokens broadcast.
             let history = CopyShape {
                 rows: batch * t,
                 width: d,
                 per: t,
                 src: map(d, 0, t, 0),
                 dst: map(d, 0, n, p),
-                add: Some((d, p)),
             };
             let ops = CopyOperands {
                 src: &tb,
-                add: Some(&peb),
                 dst: &seq,
             };
             embed.record(rec, ops, &history).unwrap();
@@ -248,11 +218,9 @@ mod tests {
                 per: p,
                 src: map(d, 0, 0, 0),
                 dst: map(d, 0, n, 0),
-                add: None,
             };
             let ops = CopyOperands {
                 src: &cb,
-                add: None,
                 dst: &seq,
             };
             embed.record(rec, ops, &context).unwrap();
@@ -263,11 +231,9 @@ mod tests {
                 per: p,
                 src: map(d / 2, 0, 0, 0),
                 dst: map(d, d / 2, p, 0),
-                add: None,
             };
             let ops = CopyOperands {
                 src: &mb,
-                add: None,
                 dst: &masked,
             };
             embed.record(rec, ops, &mask_shape).unwrap();
@@ -280,11 +246,9 @@ mod tests {
                 per: p,
                 src: map(d, 0, n, 0),
                 dst: map(d, 0, p, 0),
-                add: None,
             };
             let ops = CopyOperands {
                 src: &seq,
-                add: None,
                 dst: &gathered,
             };
             embed.record(rec, ops, &gather).unwrap();
@@ -296,7 +260,7 @@ mod tests {
                     let want = if i < p {
                         ctx[i * d + c]
                     } else {
-                        tok[(b * t + i - p) * d + c] + pe[i * d + c]
+                        tok[(b * t + i - p) * d + c]
                     };
                     assert_eq!(got_seq[(b * n + i) * d + c], want, "seq ({b}, {i}, {c})");
                 }

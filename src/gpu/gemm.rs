@@ -79,6 +79,29 @@ pub struct FoldedNorm {
     pub c1_off: usize,
 }
 
+/// Where a product's rows go ([`GemmShape::rows`]): product row `r`, at position
+/// `i = r % per` of group `r / per`, goes to output row `(r / per)·group + first + i` and
+/// takes bias row `i`, bias rows `bias_ld` values apart (0: one bias row for all; a table of
+/// `per` rows folds a per-position addend, such as a positional encoding, into the bias).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RowMap {
+    /// Product rows per group (at least 1).
+    pub per: usize,
+    /// Output rows per group (at least `first + per`).
+    pub group: usize,
+    /// The group's first output row.
+    pub first: usize,
+    /// Distance between bias rows.
+    pub bias_ld: usize,
+}
+
+impl RowMap {
+    /// The output row of product row `r`.
+    fn output_row(&self, r: usize) -> usize {
+        (r / self.per) * self.group + self.first + r % self.per
+    }
+}
+
 /// One product's shape and operand layout. Strides and offsets of `X` and `W` are in f32
 /// values and must be multiples of 4 (the kernel reads them as vec4; pad the rows).
 #[derive(Debug, Clone, Copy)]
@@ -107,6 +130,8 @@ pub struct GemmShape {
     pub epilogue: Epilogue,
     /// A norm of `X` folded in, if any.
     pub norm: Option<FoldedNorm>,
+    /// Where the product's rows go in `Y` (`None`: row `r` to row `r`).
+    pub rows: Option<RowMap>,
 }
 
 impl GemmShape {
@@ -127,6 +152,7 @@ impl GemmShape {
             b_off: 0,
             epilogue: e,
             norm: None,
+            rows: None,
         }
     }
 }
@@ -167,6 +193,10 @@ struct Params {
     norm: u32,
     eps: f32,
     c1_off: u32,
+    y_per: u32,
+    y_group: u32,
+    y_first: u32,
+    bias_ld: u32,
     _pad: u32,
 }
 
@@ -309,11 +339,20 @@ impl Gemm {
         if w_len < s.w_off + (s.n - 1) * s.ldw + k4 {
             return bad(format!("W holds {w_len} values, too few for {s:?}"));
         }
-        if len(ops.y) < s.y_off + (s.m - 1) * s.ldy + s.n {
+        let (last_row, bias_rows) = match s.rows {
+            Some(r) if r.per == 0 || r.group < r.first + r.per => {
+                return bad(format!(
+                    "a row map with groups too short for their rows, in {s:?}"
+                ));
+            }
+            Some(r) => (r.output_row(s.m - 1), (r.per.min(s.m) - 1) * r.bias_ld),
+            None => (s.m - 1, 0),
+        };
+        if len(ops.y) < s.y_off + last_row * s.ldy + s.n {
             return bad(format!("Y holds {} values, too few for {s:?}", len(ops.y)));
         }
         if let Some(b) = ops.bias
-            && len(b) < s.b_off + s.n
+            && len(b) < s.b_off + bias_rows + s.n
         {
             return bad(format!(
                 "the bias holds {} values, too few for {s:?}",
@@ -362,6 +401,10 @@ impl Gemm {
                 None => 0.0,
             },
             c1_off: u(s.norm.map_or(0, |f| f.c1_off))?,
+            y_per: u(s.rows.map_or(0, |r| r.per))?,
+            y_group: u(s.rows.map_or(0, |r| r.group))?,
+            y_first: u(s.rows.map_or(0, |r| r.first))?,
+            bias_ld: u(s.rows.map_or(0, |r| r.bias_ld))?,
             _pad: 0,
         };
         let (kernel, [rows, cols]) = self.pick(params.m, params.n);
@@ -412,6 +455,10 @@ mod tests {
                 norm,
                 eps,
                 c1_off,
+                y_per,
+                y_group,
+                y_first,
+                bias_ld,
                 _pad
             }
         );
@@ -476,6 +523,7 @@ mod tests {
             b_off: 0,
             epilogue: c.epilogue,
             norm: None,
+            rows: None,
         };
         run(gpu, |rec| {
             let ops = GemmOperands {
@@ -745,6 +793,71 @@ mod tests {
                     };
                     check_gemm(&gpu, &gemm, &case, &mut rng);
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn a_row_map_places_rows_and_takes_per_position_bias_rows() {
+        // Product row r (group r / 3, position r % 3) into row (r / 3)·5 + 1 + r % 3 of Y with
+        // bias row r % 3: against the CPU product of each row with its bias row, placed by
+        // hand; the rows between the groups stay as they were (NaN). Both styles.
+        let name = "a_row_map_places_rows_and_takes_per_position_bias_rows";
+        let Some(gpu) = gpu_or_skip(name) else {
+            return;
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(29);
+        let (m, n, k) = (14, 37, 21);
+        let map = RowMap {
+            per: 3,
+            group: 5,
+            first: 1,
+            bias_ld: n + 2,
+        };
+        let x = random(&mut rng, m * k);
+        let w = random(&mut rng, n * k);
+        let table = random(&mut rng, 3 * map.bias_ld);
+        let out_rows = map.output_row(m - 1) + 1;
+        let y0 = vec![f32::NAN; out_rows * n];
+        let mut want = y0.clone();
+        for r in 0..m {
+            let bias = &table[(r % 3) * map.bias_ld..][..n];
+            let row = &mut want[map.output_row(r) * n..][..n];
+            let xm = Mat {
+                data: &x[r * k..][..k],
+                rows: 1,
+                stride: k,
+            };
+            gemm_nt(xm, k, &w, n, Some(bias), row, n, Epilogue::Store);
+        }
+        for variant in [Style::Shared, Style::Direct] {
+            let gemm = Gemm::with_variant(&gpu, variant).unwrap();
+            let xb = gpu.upload("x", &strided(&x, m, k, pad4(k), 0)).unwrap();
+            let wb = gpu.upload("w", &strided(&w, n, k, pad4(k), 0)).unwrap();
+            let bb = gpu.upload("b", &table).unwrap();
+            let yb = gpu.upload("y", &y0).unwrap();
+            let shape = GemmShape {
+                rows: Some(map),
+                ..GemmShape::packed(m, n, k, n, 0, Epilogue::Store)
+            };
+            run(&gpu, |rec| {
+                let ops = GemmOperands {
+                    x: &xb,
+                    w: &wb,
+                    bias: Some(&bb),
+                    y: &yb,
+                };
+                gemm.record(rec, ops, &shape).unwrap();
+            });
+            let got = gpu.read(&yb, y0.len()).unwrap();
+            for (i, (g, c)) in got.iter().zip(&want).enumerate() {
+                if c.is_nan() {
+                    assert!(g.is_nan(), "{variant:?}: row {} written", i / n);
+                    continue;
+                }
+                let tol = 1e-6 * (k as f64).sqrt() * (k as f64 + 1.0);
+                let err = (*g as f64 - *c as f64).abs();
+                assert!(err <= tol, "{variant:?} [{i}]: gpu {g} cpu {c} err {err:e}");
             }
         }
     }

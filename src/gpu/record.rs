@@ -8,7 +8,7 @@ use crate::error::Result;
 use crate::gpu::attention::{AttnOperands, AttnPlaces, AttnShape};
 use crate::gpu::embed::{CopyOperands, CopyShape};
 use crate::gpu::forward::GpuModel;
-use crate::gpu::gemm::{FoldedNorm, GemmOperands, GemmShape, pad4};
+use crate::gpu::gemm::{FoldedNorm, GemmOperands, GemmShape, RowMap, pad4};
 use crate::gpu::kernel::Recorder;
 use crate::gpu::norm::{NormKind, NormOperands, NormShape};
 use crate::gpu::rows::RowLayout;
@@ -45,6 +45,7 @@ impl GpuModel {
             b_off: 0,
             epilogue,
             norm: None,
+            rows: None,
         };
         let ops = GemmOperands {
             x,
@@ -68,7 +69,24 @@ impl GpuModel {
         m: usize,
         nl: &GNormLinear,
         blocks: Option<std::ops::Range<usize>>,
+        y: (&wgpu::Buffer, usize, usize),
+        epilogue: Epilogue,
+    ) -> Result<()> {
+        self.normed_into(rec, sc, (x, m), nl, blocks, y, None, epilogue)
+    }
+
+    /// [`GpuModel::normed`] with the product's rows written through `rows` (each group's
+    /// bias row taken from `nl`'s per-position bias table).
+    #[allow(clippy::too_many_arguments)]
+    fn normed_into(
+        &self,
+        rec: &mut Recorder<'_>,
+        sc: &Scratch,
+        (x, m): (&wgpu::Buffer, usize),
+        nl: &GNormLinear,
+        blocks: Option<std::ops::Range<usize>>,
         (y, ldy, y_off): (&wgpu::Buffer, usize, usize),
+        rows: Option<RowMap>,
         epilogue: Epilogue,
     ) -> Result<()> {
         let d = self.dims.d;
@@ -100,8 +118,9 @@ impl GpuModel {
             epilogue,
             norm: nl.norm.is_none().then_some(FoldedNorm {
                 kind: nl.kind,
-                c1_off: l.out + first,
+                c1_off: nl.bias_rows * l.out + first,
             }),
+            rows,
         };
         let ops = GemmOperands {
             x,
@@ -189,13 +208,12 @@ impl GpuModel {
         &self,
         rec: &mut Recorder<'_>,
         src: &wgpu::Buffer,
-        add: Option<&wgpu::Buffer>,
         dst: &wgpu::Buffer,
         shape: CopyShape,
     ) -> Result<()> {
         self.kernels
             .embed
-            .record(rec, CopyOperands { src, add, dst }, &shape)
+            .record(rec, CopyOperands { src, dst }, &shape)
     }
 
     /// The encoder for `b` candidates (SPEC §3): scratch inputs → `encoded`, `memory` and the
@@ -223,9 +241,8 @@ impl GpuModel {
             per: p,
             src: rows_of(d, 0, n, 0),
             dst: rows_of(d, 0, p, 0),
-            add: None,
         };
-        self.copy(rec, &sc.x, None, &sc.xc, gather)?;
+        self.copy(rec, &sc.x, &sc.xc, gather)?;
         if let Some(l) = last {
             self.last_encoder_layer(rec, sc, b, l)?;
         }
@@ -247,26 +264,33 @@ impl GpuModel {
         for (x, ldx, w, offset) in embed {
             self.linear(rec, x, ldx, rows_t, w, &sc.emb, d, offset, st)?;
         }
-        let pe = &g.enc_patch_encoder;
-        self.normed(rec, sc, &sc.emb, rows_t, pe, None, (&sc.tok, d, 0), st)?;
-        let history = CopyShape {
-            rows: rows_t,
-            width: d,
+        // The history tokens straight into their rows of each candidate's sequence, the
+        // positional encoding in the bias.
+        let history = RowMap {
             per: t,
-            src: rows_of(d, 0, t, 0),
-            dst: rows_of(d, 0, n, p),
-            add: Some((d, p)),
+            group: n,
+            first: p,
+            bias_ld: d,
         };
-        self.copy(rec, &sc.tok, Some(&g.pos), &sc.x_pre, history)?;
+        let (pe, x_pre) = (&g.enc_patch_encoder, (&sc.x_pre, d, 0));
+        self.normed_into(
+            rec,
+            sc,
+            (&sc.emb, rows_t),
+            pe,
+            None,
+            x_pre,
+            Some(history),
+            st,
+        )?;
         let context = CopyShape {
             rows: crows,
             width: d,
             per: p,
             src: rows_of(d, 0, 0, 0),
             dst: rows_of(d, 0, n, 0),
-            add: None,
         };
-        self.copy(rec, &g.ctx_pre, None, &sc.x_pre, context)?;
+        self.copy(rec, &g.ctx_pre, &sc.x_pre, context)?;
         let (mid, c) = (&g.enc_mid_norm, (d, 0));
         self.norm(rec, NormKind::Rms, &sc.x_pre, c, rows, mid, &sc.x, c)
     }
@@ -399,9 +423,8 @@ impl GpuModel {
                     per: p,
                     src: rows_of(d / 2, 0, 0, 0),
                     dst: rows_of(d, col, p, 0),
-                    add: None,
                 };
-                self.copy(rec, mask, None, &sc.qcat, substitute)?;
+                self.copy(rec, mask, &sc.qcat, substitute)?;
             }
         }
         self.linear(rec, &sc.qcat, d, rows, &g.patch_encoder, &sc.xd, d, 0, st)?;

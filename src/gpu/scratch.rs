@@ -25,8 +25,6 @@ pub(crate) struct Scratch {
     pub(super) future_poses: wgpu::Buffer,
     /// `[B·T]` patch embeddings.
     pub(super) emb: wgpu::Buffer,
-    /// `[B·T]` history tokens.
-    pub(super) tok: wgpu::Buffer,
     /// `[B·N]` encoder input before its norm.
     pub(super) x_pre: wgpu::Buffer,
     /// `[B·N]` encoder residual stream.
@@ -203,7 +201,6 @@ impl Scratch {
             future_actions: z("future_actions", rows_c * ACTION_LD)?,
             future_poses: z("future_poses", rows_c * POSE_LD)?,
             emb: z("emb", rows_t * d)?,
-            tok: z("tok", rows_t * d)?,
             x_pre: z("x_pre", rows_e * d)?,
             x: z("x", rows_e * d)?,
             h: z("h", rows_e * d)?,

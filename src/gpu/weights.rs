@@ -74,6 +74,9 @@ pub(super) struct GNormLinear {
     /// The norm on its own; `None` where it is folded into `lin`.
     pub(super) norm: Option<GNorm>,
     pub(super) kind: NormKind,
+    /// Rows of the bias: 1, or one per position where a per-position table is folded in
+    /// ([`crate::gpu::gemm::RowMap`]); the row sums follow them.
+    pub(super) bias_rows: usize,
 }
 
 impl GNormLinear {
@@ -86,14 +89,56 @@ impl GNormLinear {
         half: bool,
         fold: bool,
     ) -> Result<GNormLinear> {
+        GNormLinear::with_positions(gpu, name, (n, kind), l, None, (half, fold))
+    }
+
+    /// [`GNormLinear::new`] with a per-position table (`[rows, out]`, row after row) added
+    /// to the bias: the layer's bias becomes one row per position.
+    fn with_positions(
+        gpu: &Gpu,
+        name: &str,
+        (n, kind): (&weights::Norm, NormKind),
+        l: &weights::Linear,
+        positions: Option<&[f32]>,
+        (half, fold): (bool, bool),
+    ) -> Result<GNormLinear> {
+        let (k, out) = (l.in_features, l.out_features);
+        let table = positions.unwrap_or(&[]);
+        let bias_rows = if positions.is_some() {
+            if out == 0 || !table.len().is_multiple_of(out) {
+                return Err(Error::config(
+                    name,
+                    format!(
+                        "a positional table of {} values for {out} outputs",
+                        table.len()
+                    ),
+                ));
+            }
+            table.len() / out
+        } else {
+            1
+        };
+        // Bias row `t`: the layer's bias (plus the folded shift) plus row `t` of the table.
+        let rows_of_bias = |base: &[f32]| -> Vec<f32> {
+            if table.is_empty() {
+                return base.to_vec();
+            }
+            table
+                .chunks(out)
+                .flat_map(|row| row.iter().zip(base).map(|(t, b)| b + t))
+                .collect()
+        };
         if !fold {
+            let bias = (l.bias.is_some() || positions.is_some())
+                .then(|| rows_of_bias(&l.bias.clone().unwrap_or_else(|| vec![0.0; out])));
+            let l = weights::Linear { bias, ..l.clone() };
             return Ok(GNormLinear {
-                lin: GLinear::new(gpu, name, l, half)?,
+                lin: GLinear::new(gpu, name, &l, half)?,
                 norm: Some(GNorm::new(gpu, name, n)?),
                 kind,
+                bias_rows,
             });
         }
-        let (k, out) = (l.in_features, l.out_features);
         if n.weight.len() != k || n.bias.as_ref().is_some_and(|b| b.len() != k) {
             let width = n.weight.len();
             return Err(Error::config(
@@ -113,7 +158,7 @@ impl GNormLinear {
             .chunks(k.max(1))
             .flat_map(|row| row.iter().zip(&n.weight).map(|(w, g)| w * g))
             .collect();
-        let mut bias: Vec<f32> = (0..out)
+        let shifted: Vec<f32> = (0..out)
             .map(|o| {
                 let row = &l.weight[o * k..][..k];
                 let shift = n.bias.as_ref().map_or(0.0, |b| {
@@ -122,6 +167,7 @@ impl GNormLinear {
                 (l.bias.as_ref().map_or(0.0, |b| b[o] as f64) + shift) as f32
             })
             .collect();
+        let mut bias = rows_of_bias(&shifted);
         if kind == NormKind::Layer {
             // The row sums of the weight the kernel multiplies by: rounded as uploaded.
             bias.extend(
@@ -140,6 +186,7 @@ impl GNormLinear {
             lin: GLinear::new(gpu, name, &folded, half)?,
             norm: None,
             kind,
+            bias_rows,
         })
     }
 }
@@ -176,7 +223,6 @@ pub(super) struct GWeights {
     /// `[P, D]`: `patch_encoder(pre_norm(ctx_token)) + pe[0..P]`, the context tokens' input to
     /// `mid_norm` (candidate-independent, [`context_input`] on the host once).
     pub(super) ctx_pre: wgpu::Buffer,
-    pub(super) pos: wgpu::Buffer,
     pub(super) img: GLinear,
     pub(super) enc_action: GLinear,
     pub(super) enc_pose: GLinear,
@@ -214,14 +260,16 @@ impl GWeights {
             |name: &str, n, l: &weights::Linear| GNormLinear::new(gpu, name, n, l, half, fold);
         Ok(GWeights {
             ctx_pre: gpu.upload("ctx_pre", &context_input(w))?,
-            pos: gpu.upload("encoder.pos", &e.pos)?,
             img: lin("encoder.img_encoder", &e.img_encoder)?,
             enc_action: lin("encoder.action_encoder", &e.action_encoder)?,
             enc_pose: lin("encoder.pose_encoder", &e.pose_encoder)?,
-            enc_patch_encoder: normed(
+            enc_patch_encoder: GNormLinear::with_positions(
+                gpu,
                 "encoder.patch_encoder",
                 (&e.pre_norm, rms),
                 &e.patch_encoder,
+                Some(history_positions(w)),
+                (half, fold),
             )?,
             enc_mid_norm: GNorm::new(gpu, "encoder.mid_norm", &e.mid_norm)?,
             enc_layers: e
@@ -270,6 +318,13 @@ impl GWeights {
             heads: normed("output heads", (&w.post_norm, rms), &heads(w))?,
         })
     }
+}
+
+/// The positional encoding of the history tokens: rows `P..P + T` of `encoder.pos` (the
+/// context tokens take the first `P`).
+fn history_positions(w: &Weights) -> &[f32] {
+    let (d, p, t) = (w.config.d_model, w.config.pred_len, w.config.history_len);
+    &w.encoder.pos[p * d..(p + t) * d]
 }
 
 /// Blocks `blocks` (of `in_features` rows each) of `l`'s rows: an attention's input projection
