@@ -26,6 +26,11 @@ struct Params {
     causal: u32,
     scale: f32,
     grid_x: u32,
+    // Lanes per query row in `attention_subgroup`'s softmax (unused by the others).
+    segment: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
     q: Operand,
     k: Operand,
     v: Operand,
@@ -105,6 +110,8 @@ fn attention(
 // barrier between the steps. The per-query kernel above re-reads each key and value row once
 // per query from global memory; here each is read once per head. The host takes this kernel
 // where keys·(head_dim + 1) ≤ 1536 and queries·keys ≤ 1024 (16 KiB of workgroup memory).
+// `attention_subgroup` (shaders/attention_subgroup.wgsl, where the adapter has subgroups) is
+// the same but for the softmax, which it shares over a segment of lanes per query row.
 
 const SHARED_KV: u32 = 1536u;
 const SHARED_SCORES: u32 = 1024u;
@@ -112,15 +119,21 @@ var<workgroup> ks: array<f32, SHARED_KV>;
 var<workgroup> vs: array<f32, SHARED_KV>;
 var<workgroup> ss: array<f32, SHARED_SCORES>;
 
-@compute @workgroup_size(64)
-fn attention_shared(
-    @builtin(workgroup_id) wg: vec3<u32>,
-    @builtin(local_invocation_index) lid: u32,
-) {
-    let pair = wg.y * p.grid_x + wg.x;
-    if pair >= p.batch * p.heads {
-        return;
+// The (candidate, head) of a workgroup; `batch · heads` or past for a spare workgroup.
+fn pair_of(wg: vec3<u32>) -> u32 {
+    return wg.y * p.grid_x + wg.x;
+}
+
+// Keys query `i` sees.
+fn keys_of(i: u32) -> u32 {
+    if p.causal != 0u {
+        return min(i + 1u, p.keys);
     }
+    return p.keys;
+}
+
+// Stages the keys and values of `pair`, then scores every (query, key) pair into `ss`.
+fn stage_and_score(pair: u32, lid: u32) {
     let h = pair % p.heads;
     let b = pair / p.heads;
     let hd = p.head_dim;
@@ -143,11 +156,37 @@ fn attention_shared(
         ss[e] = s * p.scale;
     }
     workgroupBarrier();
-    for (var i = lid; i < p.queries; i += WG) {
-        var nk = p.keys;
-        if p.causal != 0u {
-            nk = min(i + 1u, p.keys);
+}
+
+// After the softmax: every (query, depth) output of `pair` as the weighted sum of values.
+fn weigh_values(pair: u32, lid: u32) {
+    let h = pair % p.heads;
+    let b = pair / p.heads;
+    let hd = p.head_dim;
+    for (var e = lid; e < p.queries * hd; e += WG) {
+        let i = e / hd;
+        let d = e % hd;
+        var acc = 0.0;
+        for (var j = 0u; j < p.keys; j++) {
+            acc += ss[i * p.keys + j] * vs[j * hd + d];
         }
+        o[row_start(p.o, b, i, h) + d] = acc;
+    }
+}
+
+@compute @workgroup_size(64)
+fn attention_shared(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let pair = pair_of(wg);
+    if pair >= p.batch * p.heads {
+        return;
+    }
+    stage_and_score(pair, lid);
+    // One invocation per query row.
+    for (var i = lid; i < p.queries; i += WG) {
+        let nk = keys_of(i);
         let row = i * p.keys;
         var top = -3.4028234663852886e38;
         for (var j = 0u; j < nk; j++) {
@@ -164,13 +203,5 @@ fn attention_shared(
         }
     }
     workgroupBarrier();
-    for (var e = lid; e < p.queries * hd; e += WG) {
-        let i = e / hd;
-        let d = e % hd;
-        var acc = 0.0;
-        for (var j = 0u; j < p.keys; j++) {
-            acc += ss[i * p.keys + j] * vs[j * hd + d];
-        }
-        o[row_start(p.o, b, i, h) + d] = acc;
-    }
+    weigh_values(pair, lid);
 }

@@ -14,7 +14,7 @@
 // `bias_ld` apart: a per-position table such as a positional encoding folded into the bias),
 // so that a product lands straight in its rows of a larger sequence without a copy.
 //
-// A norm folded in (the tiled kernels only; `norm` 1 LayerNorm, 2 RMSNorm): Y =
+// A norm folded in (all kernels but `gemm_direct`; `norm` 1 LayerNorm, 2 RMSNorm): Y =
 // epilogue(norm(X)·Wᵀ + b) in one dispatch, the norm's scale folded into W and its shift into
 // the bias on the host (`src/gpu/weights.rs`): with W' = W·diag(γ), c2 = b + W·β and
 // c1 = W'·1 (at `c1_off` of the bias buffer), LayerNorm's product is
@@ -24,10 +24,12 @@
 // row's first value, is taken off every staged LayerNorm input: with it neither the variance
 // (E[(x − s)²] − (μ − s)²) nor the product carries the row's mean through a cancellation.
 //
-// Three kernels share this file: `gemm_large` (128×128 tiles, 8×8 outputs per invocation) and
+// Five kernels share this file: `gemm_large` (128×128 tiles, 8×8 outputs per invocation) and
 // `gemm_tiled` (64×64, 4×4) stage tiles through workgroup memory (for GPUs: the large tile where
-// its grid fills the device, the small one where it would not); `gemm_direct` reads global
-// memory without barriers (for CPU adapters such as lavapipe, where barriers are expensive).
+// its grid fills the device, the small one where it would not); `gemm_few_rows` (m ≤ 64) and
+// `gemm_few_cols` (n ≤ 8) split the depth across invocations instead (for GPUs, products too
+// narrow to tile); `gemm_direct` reads global memory without barriers (for CPU adapters such as
+// lavapipe, where barriers are expensive). All but `gemm_direct` can take a folded norm.
 
 struct Params {
     m: u32,
@@ -356,6 +358,104 @@ fn gemm_large(
             }
         }
     }
+}
+
+// ---- The narrow kernels (for GPUs): products with few rows or few columns ----
+//
+// A batch-1 encode (m ≤ 64) or the output heads (n ≤ 8) would leave a tiled kernel's workgroups
+// mostly idle and its depth loop latency-bound. Here 256 invocations are 32 lanes × 8 depth
+// slices: each lane owns one line of one operand (a row of X in `gemm_few_cols`, a column of W
+// in `gemm_few_rows`) and meets 8 lines of the other held in registers; slice s reads depth
+// vec4s s, s + 8, .. so the 8 slices of a lane read 128 consecutive bytes. The slices' sums meet
+// in workgroup memory, one output per invocation. No barrier in the depth loop.
+const NARROW_SLICES: u32 = 8u;
+const NARROW_LANES: u32 = 32u;
+var<workgroup> narrow_part: array<array<f32, 8>, 256>; // [lane·8 + slice][register line]
+
+// `lanes_are_rows`: the tile is 32 rows × 8 columns (lanes over X's rows), else 8 rows × 32
+// columns (lanes over W's rows).
+fn narrow(wg: vec3<u32>, li: u32, lanes_are_rows: bool) {
+    let lane = li / NARROW_SLICES;
+    let slice = li % NARROW_SLICES;
+    var row0 = wg.y * 8u;
+    var col0 = wg.x * NARROW_LANES;
+    if lanes_are_rows {
+        row0 = wg.y * NARROW_LANES;
+        col0 = wg.x * 8u;
+    }
+    // LayerNorm's shift of each X row this invocation reads (see the top of the file).
+    var shifts: array<f32, 8>;
+    if lanes_are_rows {
+        shifts[0] = shift_of(row0 + lane);
+    } else {
+        for (var j = 0u; j < 8u; j++) {
+            shifts[j] = shift_of(row0 + j);
+        }
+    }
+    var acc: array<f32, 8>;
+    var mom: array<vec2<f32>, 8>; // moments of the X rows read: [0] the lane's, or [j]
+    let kvecs = (p.k + 3u) / 4u;
+    for (var kv = slice; kv < kvecs; kv += NARROW_SLICES) {
+        if lanes_are_rows {
+            let a = mask_k(x_at(row0 + lane, kv) - vec4<f32>(shifts[0]), kv);
+            mom[0] += moments(a);
+            for (var j = 0u; j < 8u; j++) {
+                acc[j] += dot(a, mask_k(w_at(col0 + j, kv), kv));
+            }
+        } else {
+            let b = mask_k(w_at(col0 + lane, kv), kv);
+            for (var j = 0u; j < 8u; j++) {
+                let a = mask_k(x_at(row0 + j, kv) - vec4<f32>(shifts[j]), kv);
+                mom[j] += moments(a);
+                acc[j] += dot(a, b);
+            }
+        }
+    }
+    for (var j = 0u; j < 8u; j++) {
+        narrow_part[li][j] = acc[j];
+    }
+    if p.norm != 0u {
+        if lanes_are_rows {
+            norm_parts[slice * NARROW_LANES + lane] = mom[0];
+        } else if lane == 0u {
+            for (var j = 0u; j < 8u; j++) {
+                norm_parts[slice * 8u + j] = mom[j];
+            }
+        }
+        settle_norm(li, select(8u, NARROW_LANES, lanes_are_rows), NARROW_SLICES);
+    } else {
+        workgroupBarrier();
+    }
+    // Output (lane ol, register line oj), summed over the slices.
+    let ol = li / 8u;
+    let oj = li % 8u;
+    var v = 0.0;
+    for (var t = 0u; t < NARROW_SLICES; t++) {
+        v += narrow_part[ol * NARROW_SLICES + t][oj];
+    }
+    if lanes_are_rows {
+        store(row0 + ol, col0 + oj, normed(v, ol, col0 + oj));
+    } else {
+        store(row0 + oj, col0 + ol, normed(v, oj, col0 + ol));
+    }
+}
+
+// n ≤ 8 (the output heads): 32 rows × 8 columns per workgroup.
+@compute @workgroup_size(256)
+fn gemm_few_cols(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    narrow(wg, li, true);
+}
+
+// m ≤ 64 (a batch-1 encode): 8 rows × 32 columns per workgroup.
+@compute @workgroup_size(256)
+fn gemm_few_rows(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    narrow(wg, li, false);
 }
 
 // ---- gemm_direct: 8×8 invocations, a 32×32 output tile, operands straight from memory ----

@@ -1,6 +1,7 @@
 //! Short-sequence multi-head attention on the GPU (`shaders/attention.wgsl`): scores, optional
 //! causal mask, softmax and weighted values fused; in the shared style one workgroup per
-//! (candidate, head) with its keys and values in workgroup memory, in the direct style (and
+//! (candidate, head) with its keys and values in workgroup memory (the softmax over subgroup
+//! shuffles where the device has subgroups, `attention_subgroup`), in the direct style (and
 //! for shapes past that kernel's workgroup memory) one invocation per (candidate, head, query).
 //! Operands are located like the CPU path's `Rows` (`cpu/ops.rs`), so keys and values can come
 //! from a context shared by all candidates (`rows_per_candidate = 0`).
@@ -28,6 +29,15 @@ use crate::gpu::rows::RowLayout;
 
 /// The WGSL source.
 pub const SOURCE: &str = include_str!("../../shaders/attention.wgsl");
+
+/// `attention_subgroup` (`shaders/attention_subgroup.wgsl`), appended to [`SOURCE`].
+pub const SUBGROUP_SOURCE: &str = include_str!("../../shaders/attention_subgroup.wgsl");
+
+/// [`SOURCE`] with `attention_subgroup` appended (naga takes subgroup operations without an
+/// `enable` where the device has `wgpu::Features::SUBGROUP`).
+pub fn source_subgroup() -> String {
+    format!("{SOURCE}\n{SUBGROUP_SOURCE}")
+}
 
 /// Longest key sequence the kernel holds scores for (`MAX_KEYS` in the shader).
 pub const MAX_KEYS: usize = 64;
@@ -79,6 +89,10 @@ struct Params {
     causal: u32,
     scale: f32,
     grid_x: u32,
+    segment: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
     q: Operand,
     k: Operand,
     v: Operand,
@@ -97,6 +111,9 @@ pub struct Attention {
     kernel: Kernel,
     /// `attention_shared`: one workgroup per (candidate, head), in the shared style.
     shared: Option<Kernel>,
+    /// `attention_subgroup` and the adapter's smallest subgroup, in the shared style where
+    /// the device has subgroups ([`Gpu::subgroup_lanes`]).
+    subgroup: Option<(Kernel, u32)>,
 }
 
 impl Attention {
@@ -109,13 +126,41 @@ impl Attention {
     pub fn with_variant(gpu: &Gpu, style: Style) -> Result<Attention> {
         let compile =
             |entry| Kernel::three_in_one_out::<Params>(gpu, "attention.wgsl", SOURCE, entry);
+        let subgroup = match (style, gpu.subgroup_lanes()) {
+            (Style::Shared, Some(lanes)) if lanes >= 2 => {
+                let src = source_subgroup();
+                let k = Kernel::three_in_one_out::<Params>(
+                    gpu,
+                    "attention_subgroup.wgsl",
+                    &src,
+                    "attention_subgroup",
+                )?;
+                Some((k, lanes))
+            }
+            _ => None,
+        };
         Ok(Attention {
             kernel: compile("attention")?,
             shared: match style {
                 Style::Shared => Some(compile("attention_shared")?),
                 Style::Direct => None,
             },
+            subgroup,
         })
+    }
+
+    /// Tests: the shared style's serial softmax (`attention_shared`) though the device has
+    /// subgroups.
+    #[cfg(test)]
+    fn without_subgroups(mut self) -> Attention {
+        self.subgroup = None;
+        self
+    }
+
+    /// Whether the softmax runs on subgroups (`attention_subgroup`).
+    #[cfg(test)]
+    fn uses_subgroups(&self) -> bool {
+        self.subgroup.is_some()
     }
 
     /// Records attention for `batch` candidates after checking the shape and buffer sizes.
@@ -158,11 +203,22 @@ impl Attention {
         };
         let hd = s.d_model / s.heads;
         let fits_shared = s.keys * (hd + 1) <= SHARED_KV && s.queries * s.keys <= SHARED_SCORES;
-        let (kernel, groups) = match &self.shared {
-            Some(shared) if fits_shared => (shared, grid(u32_of("attention", batch * s.heads)?)),
+        // The subgroup softmax's segment: the keys' power of two, at most the smallest
+        // subgroup (and 32: the workgroup keeps two rows a pass).
+        let segment = |lanes: u32| (s.keys as u32).next_power_of_two().min(lanes).min(32);
+        let (kernel, groups, segment) = match (&self.subgroup, &self.shared) {
+            (Some((sub, lanes)), _) if fits_shared => (
+                sub,
+                grid(u32_of("attention", batch * s.heads)?),
+                segment(*lanes),
+            ),
+            (_, Some(shared)) if fits_shared => {
+                (shared, grid(u32_of("attention", batch * s.heads)?), 1)
+            }
             _ => (
                 &self.kernel,
                 groups_for("attention", batch * s.heads * s.queries)?,
+                1,
             ),
         };
         let params = Params {
@@ -174,6 +230,10 @@ impl Attention {
             causal: s.causal.into(),
             scale: 1.0 / (hd as f32).sqrt(),
             grid_x: groups[0],
+            segment,
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
             q: op(&at.q)?,
             k: op(&at.k)?,
             v: op(&at.v)?,
@@ -230,6 +290,10 @@ mod tests {
                 causal,
                 scale,
                 grid_x,
+                segment,
+                _pad0,
+                _pad1,
+                _pad2,
                 q,
                 k,
                 v,
@@ -239,14 +303,58 @@ mod tests {
     }
 
     #[test]
+    fn the_subgroup_source_validates() {
+        let src = source_subgroup();
+        let module = naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| {
+            panic!(
+                "{}",
+                e.emit_to_string_with_path(&src, "attention (subgroup)")
+            )
+        });
+        let mut v = naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::SUBGROUP,
+        );
+        v.subgroup_stages(naga::valid::ShaderStages::COMPUTE)
+            .subgroup_operations(naga::valid::SubgroupOperationSet::all());
+        v.validate(&module).unwrap_or_else(|e| {
+            panic!(
+                "{}",
+                e.emit_to_string_with_path(&src, "attention (subgroup)")
+            )
+        });
+        assert!(
+            module
+                .entry_points
+                .iter()
+                .any(|e| e.name == "attention_subgroup")
+        );
+    }
+
+    #[test]
     fn attention_matches_cpu_including_shared_context() {
         let Some(gpu) = gpu_or_skip("attention_matches_cpu_including_shared_context") else {
             return;
         };
         let mut rng = ChaCha8Rng::seed_from_u64(13);
+        // lavapipe has subgroups: CI runs the subgroup softmax, not only its fallback.
+        if std::env::var_os("CI").is_some() {
+            assert!(
+                gpu.subgroup_lanes().is_some(),
+                "{}: no subgroups",
+                gpu.describe()
+            );
+        }
         for style in [Style::Shared, Style::Direct] {
             let attn = Attention::with_variant(&gpu, style).unwrap();
-            check_attention(&gpu, &attn, style, &mut rng);
+            assert_eq!(
+                attn.uses_subgroups(),
+                style == Style::Shared && gpu.subgroup_lanes().is_some()
+            );
+            if attn.uses_subgroups() {
+                check_attention(&gpu, &attn, style, &mut rng);
+            }
+            check_attention(&gpu, &attn.without_subgroups(), style, &mut rng);
         }
     }
 
@@ -261,6 +369,9 @@ mod tests {
             (3, 3, 64, 4, true, 7, true),
             (5, 5, 512, 8, true, 3, false),
             (1, 1, 4, 1, false, 2, true),
+            // Several keys a lane and several rows a pass in the subgroup softmax.
+            (17, 17, 32, 2, true, 3, false),
+            (33, 20, 64, 2, false, 2, false),
             // Past the shared kernel's workgroup memory: the per-query kernel in either style.
             (40, 40, 256, 2, true, 2, false),
         ];

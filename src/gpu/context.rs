@@ -175,7 +175,8 @@ pub struct Gpu {
     health: Arc<Health>,
     class: wgpu::DeviceType,
     style: Style,
-    /// Everything the adapter offers (the device asks for timestamp queries and f16 alone).
+    /// Everything the adapter offers (the device asks for timestamp queries, f16 and subgroups
+    /// alone).
     adapter_features: wgpu::Features,
     /// The adapter's cooperative-matrix configurations, in words (for [`Gpu::report`]).
     coop_configs: String,
@@ -237,9 +238,11 @@ impl Gpu {
         let adapter_features = chosen.features();
         let coop_configs = crate::gpu::coop::configurations(chosen);
         // Timestamp queries split a profiled cycle inside its one submission; f16 storage and
-        // arithmetic serve the f16 weights. Both optional.
-        let mut features =
-            chosen.features() & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16);
+        // arithmetic serve the f16 weights; subgroups the attention's softmax. All optional.
+        let mut features = chosen.features()
+            & (wgpu::Features::TIMESTAMP_QUERY
+                | wgpu::Features::SHADER_F16
+                | wgpu::Features::SUBGROUP);
         if opts.without_timestamps {
             features.remove(wgpu::Features::TIMESTAMP_QUERY);
         }
@@ -353,6 +356,14 @@ impl Gpu {
             ),
             format!("timestamps used: {}", self.has_timestamps()),
             format!(
+                "subgroups for the attention softmax: {}",
+                match self.subgroup_lanes() {
+                    Some(lanes) if self.style() == Style::Shared => format!("{lanes} lanes"),
+                    Some(_) => "not in the direct style".to_string(),
+                    None => "none".to_string(),
+                }
+            ),
+            format!(
                 "cooperative matrices: {}; used: {}",
                 self.coop_configs,
                 self.has_coop()
@@ -360,6 +371,13 @@ impl Gpu {
             format!("adapter features: {}", features.join(", ")),
         ]
         .join("\n")
+    }
+
+    /// The adapter's smallest subgroup, where the device runs subgroup operations
+    /// (`wgpu::Features::SUBGROUP`): the attention's softmax segments fit in it.
+    pub fn subgroup_lanes(&self) -> Option<u32> {
+        let has = self.device.features().contains(wgpu::Features::SUBGROUP);
+        (has && self.info.subgroup_min_size > 0).then_some(self.info.subgroup_min_size)
     }
 
     /// Whether the device runs f16 shaders (`wgpu::Features::SHADER_F16`): f16 weights.

@@ -1,8 +1,9 @@
 //! The GPU matrix product `Y = epilogue(X·Wᵀ + b)` (`shaders/gemm.wgsl`): PyTorch's `[out, in]`
 //! weight layout, strided rows and column offsets, fused bias, exact GELU and residual
-//! accumulation, and (the tiled kernels) a LayerNorm or RMSNorm of `X` folded in.
+//! accumulation, and (the shared style's kernels) a LayerNorm or RMSNorm of `X` folded in.
 //! Workgroup-memory tiles for GPUs (128×128 where the grid fills the device, 64×64 where it
-//! would not), barrier-free 32×32 tiles for CPU adapters.
+//! would not, the depth split over invocations for products of at most 64 rows or 8 columns),
+//! barrier-free 32×32 tiles for CPU adapters.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -58,19 +59,61 @@ pub fn source_coop() -> String {
 /// the large tile would leave part of the device idle.
 const LARGE_MIN_WORKGROUPS: u32 = 256;
 
-/// Which tiled kernel a product of `m × n` outputs takes in the shared style.
-fn large_tile(m: u32, n: u32) -> bool {
-    m.div_ceil(128) * n.div_ceil(128) >= LARGE_MIN_WORKGROUPS
+/// Products with at most this many output columns take `gemm_few_cols` (the output heads).
+const FEW_COLS: u32 = 8;
+
+/// Products with at most this many rows take `gemm_few_rows` (a batch-1 encode).
+const FEW_ROWS: u32 = 64;
+
+/// The shared style's kernels, by the output tile each computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Tile {
+    /// `gemm_large`: 128 × 128.
+    Large,
+    /// `gemm_tiled`: 64 × 64.
+    Small,
+    /// `gemm_few_rows`: 8 rows × 32 columns, the depth split over invocations.
+    FewRows,
+    /// `gemm_few_cols`: 32 rows × 8 columns, the depth split over invocations.
+    FewCols,
 }
 
-/// Workgroup memory of a folded norm's statistics in the tiled kernels: gemm.wgsl's
+impl Tile {
+    /// Every shared-style tile, in declaration order (`tile as usize` indexes it).
+    pub(crate) const ALL: [Tile; 4] = [Tile::Large, Tile::Small, Tile::FewRows, Tile::FewCols];
+
+    /// The tile a product of `m × n` outputs takes.
+    fn of(m: u32, n: u32) -> Tile {
+        if n <= FEW_COLS {
+            Tile::FewCols
+        } else if m <= FEW_ROWS {
+            Tile::FewRows
+        } else if m.div_ceil(128) * n.div_ceil(128) >= LARGE_MIN_WORKGROUPS {
+            Tile::Large
+        } else {
+            Tile::Small
+        }
+    }
+
+    /// Output rows and columns per workgroup.
+    fn size(self) -> [u32; 2] {
+        match self {
+            Tile::Large => [128, 128],
+            Tile::Small => [64, 64],
+            Tile::FewRows => [8, 32],
+            Tile::FewCols => [32, 8],
+        }
+    }
+}
+
+/// Workgroup memory of a folded norm's statistics in the shared style's kernels: gemm.wgsl's
 /// `norm_parts` (512) and `norm_rows` (128), two f32 each.
 pub(crate) const NORM_WORKGROUP_BYTES: u32 = (512 + 128) * 8;
 
 /// A norm of `X`'s rows (of exactly `k` values) folded into the product: `W` holds the Linear
 /// layer's weight times the norm's scale, the bias `b + W·β` (the Linear's bias plus its
 /// weight times the norm's shift); for LayerNorm the row sums of the scaled weight follow at
-/// `c1_off` of the bias buffer (`gpu/weights.rs` prepares all three). Tiled kernels only.
+/// `c1_off` of the bias buffer (`gpu/weights.rs` prepares all three). Shared style only.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FoldedNorm {
     /// Which norm.
@@ -200,23 +243,21 @@ struct Params {
     _pad: u32,
 }
 
-/// The GEMM pipelines of a style: the shared style's 64×64 (`gemm_tiled`) and 128×128
-/// (`gemm_large`) tiled kernels, or the direct style's `gemm_direct` (32×32 tiles).
+/// The GEMM pipelines of a style: the shared style's kernels by [`Tile`], or the direct
+/// style's `gemm_direct` (32×32 tiles).
 #[derive(Debug)]
 pub struct Gemm {
-    /// `gemm_tiled` or `gemm_direct`.
-    kernel: Kernel,
-    /// `gemm_large` (shared style only).
-    large: Option<Kernel>,
+    /// `gemm_direct`, or the shared style's kernels in the order of [`Tile::ALL`].
+    kernels: Vec<Kernel>,
     /// `gemm_coop`, which takes every product where the device was opened for it (f16
     /// weights, shared style, [`Gpu::has_coop`]).
     coop: Option<Kernel>,
     variant: Style,
     /// `W` in f16 ([`source_f16`]).
     half: bool,
-    /// Tests: take the large (`true`) or the small tile whatever the grid.
+    /// Tests: take this tile whatever the shape.
     #[cfg(test)]
-    force_large: Option<bool>,
+    force: Option<Tile>,
 }
 
 impl Gemm {
@@ -241,9 +282,12 @@ impl Gemm {
             SOURCE.to_string()
         };
         let compile = |entry| Kernel::three_in_one_out::<Params>(gpu, "gemm.wgsl", &source, entry);
-        let (kernel, large) = match variant {
-            Style::Shared => (compile("gemm_tiled")?, Some(compile("gemm_large")?)),
-            Style::Direct => (compile("gemm_direct")?, None),
+        let kernels = match variant {
+            Style::Shared => Tile::ALL
+                .into_iter()
+                .map(|t| compile(Gemm::entry(t)))
+                .collect::<Result<Vec<_>>>()?,
+            Style::Direct => vec![compile("gemm_direct")?],
         };
         let coop = if half && variant == Style::Shared && gpu.has_coop() {
             let src = source_coop();
@@ -257,39 +301,51 @@ impl Gemm {
             None
         };
         Ok(Gemm {
-            kernel,
-            large,
+            kernels,
             coop,
             variant,
             half,
             #[cfg(test)]
-            force_large: None,
+            force: None,
         })
     }
 
-    /// The kernel and output tile (rows, columns) of a product of `m × n` outputs.
+    /// The entry point of a shared-style tile.
+    fn entry(tile: Tile) -> &'static str {
+        match tile {
+            Tile::Large => "gemm_large",
+            Tile::Small => "gemm_tiled",
+            Tile::FewRows => "gemm_few_rows",
+            Tile::FewCols => "gemm_few_cols",
+        }
+    }
+
+    /// The kernel and output tile (rows, columns) of a product of `m × n` outputs. Narrow
+    /// products take their narrow kernel even where the cooperative-matrix one exists: its
+    /// 64 × 128 tiles would sit nearly empty.
     fn pick(&self, m: u32, n: u32) -> (&Kernel, [u32; 2]) {
-        if let Some(coop) = &self.coop {
-            return (coop, [64, 128]);
+        if self.variant == Style::Direct {
+            return (&self.kernels[0], [32; 2]);
         }
         #[cfg(test)]
-        let wants_large = self.force_large.unwrap_or_else(|| large_tile(m, n));
+        let tile = self.force.unwrap_or_else(|| Tile::of(m, n));
         #[cfg(not(test))]
-        let wants_large = large_tile(m, n);
-        match &self.large {
-            Some(large) if wants_large => (large, [128; 2]),
-            Some(_) => (&self.kernel, [64; 2]),
-            None => (&self.kernel, [32; 2]),
+        let tile = Tile::of(m, n);
+        if let Some(coop) = &self.coop
+            && matches!(tile, Tile::Large | Tile::Small)
+        {
+            return (coop, [64, 128]);
         }
+        (&self.kernels[tile as usize], tile.size())
     }
 
-    /// Tests: take the large (`true`) or the small tile whatever the grid.
+    /// Tests: take `tile` whatever the shape (shared style).
     #[cfg(test)]
-    pub(crate) fn force_large(&mut self, large: bool) {
-        self.force_large = Some(large);
+    pub(crate) fn force_tile(&mut self, tile: Tile) {
+        self.force = Some(tile);
     }
 
-    /// Whether products can take a norm folded in ([`FoldedNorm`]): the shared style's tiled
+    /// Whether products can take a norm folded in ([`FoldedNorm`]): the shared style's
     /// kernels. The direct style runs the norm on its own.
     pub fn folds_norms(&self) -> bool {
         self.variant == Style::Shared
@@ -361,7 +417,9 @@ impl Gemm {
         }
         if let Some(f) = s.norm {
             if !self.folds_norms() {
-                return bad(format!("a folded norm needs the tiled kernels, in {s:?}"));
+                return bad(format!(
+                    "a folded norm needs the shared style's kernels, in {s:?}"
+                ));
             }
             let sums = ops.bias.map_or(0, len);
             if f.kind == NormKind::Layer && sums < f.c1_off + s.n {
@@ -537,9 +595,9 @@ mod tests {
         let got = gpu.read(&yb, y0.len()).unwrap();
 
         let tag = format!(
-            "{:?} (large tile {:?}) m={m} n={n} k={k} {:?} bias={}",
+            "{:?} (tile {:?}) m={m} n={n} k={k} {:?} bias={}",
             gemm.variant(),
-            gemm.force_large,
+            gemm.force,
             c.epilogue,
             c.bias
         );
@@ -658,13 +716,10 @@ mod tests {
             return;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(17);
-        for (variant, large) in [
-            (Style::Shared, false),
-            (Style::Shared, true),
-            (Style::Direct, false),
-        ] {
+        let forced = Tile::ALL.map(|t| (Style::Shared, Some(t)));
+        for (variant, tile) in forced.into_iter().chain([(Style::Direct, None)]) {
             let mut gemm = Gemm::with_weights(&gpu, variant, true).unwrap();
-            gemm.force_large = Some(large);
+            gemm.force = tile;
             for (m, n, k) in [(7, 33, 17), (257, 300, 35), (130, 2, 6)] {
                 let x = random(&mut rng, m * k);
                 let w: Vec<f32> = random(&mut rng, n * k)
@@ -686,7 +741,7 @@ mod tests {
                     let err = (*g as f64 - *c as f64).abs();
                     assert!(
                         err <= tol,
-                        "{variant:?} large {large} {m}×{n}×{k} [{i}]: gpu {g} cpu {c} err {err:e}"
+                        "{variant:?} {tile:?} {m}×{n}×{k} [{i}]: gpu {g} cpu {c} err {err:e}"
                     );
                 }
             }
@@ -757,14 +812,12 @@ mod tests {
             return;
         };
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        // The shared style twice: forced to its small and to its large tile.
-        for (variant, large) in [
-            (Style::Shared, Some(false)),
-            (Style::Shared, Some(true)),
-            (Style::Direct, None),
-        ] {
+        // The shared style forced to each of its tiles, then as it picks, then the direct one.
+        let forced = Tile::ALL.map(|t| (Style::Shared, Some(t)));
+        let rest = [(Style::Shared, None), (Style::Direct, None)];
+        for (variant, tile) in forced.into_iter().chain(rest) {
             let mut gemm = Gemm::with_variant(&gpu, variant).unwrap();
-            gemm.force_large = large;
+            gemm.force = tile;
             let shapes = [
                 (1, 1, 1),
                 (1, 67, 130),
@@ -777,6 +830,11 @@ mod tests {
                 (9001, 67, 259),
             ];
             for (i, &(m, n, k)) in shapes.iter().enumerate() {
+                // A narrow kernel forced onto 9001 rows only repeats its smaller cases, slowly
+                // on a CPU adapter.
+                if matches!(tile, Some(Tile::FewRows | Tile::FewCols)) && m > 1000 {
+                    continue;
+                }
                 for (j, epilogue) in [Epilogue::Store, Epilogue::Gelu, Epilogue::Accumulate]
                     .into_iter()
                     .enumerate()

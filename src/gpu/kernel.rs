@@ -492,13 +492,13 @@ pub(crate) fn grid(count: u32) -> [u32; 3] {
 /// does not know (a test checks that every shader's entry points are known).
 pub fn class_of(entry: &str) -> &'static str {
     match entry {
-        "gemm_tiled" | "gemm_large" | "gemm_direct" | "gemm_coop" => "gemm",
-        "attention" | "attention_shared" => "attention",
+        "gemm_tiled" | "gemm_large" | "gemm_few_rows" | "gemm_few_cols" | "gemm_direct"
+        | "gemm_coop" => "gemm",
+        "attention" | "attention_shared" | "attention_subgroup" => "attention",
         "norm" | "norm_rows" => "norm",
         "copy_rows" => "copy",
         "cut_patches" => "patch",
-        "futures" | "integrate" | "slide" | "normalise" | "cost" | "clearance" | "weights"
-        | "update" => "mppi",
+        "futures" | "integrate" | "slide" | "cost" | "clearance" | "weights" | "update" => "mppi",
         _ => "other",
     }
 }

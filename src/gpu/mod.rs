@@ -68,9 +68,12 @@ impl Shader {
 }
 
 /// WGSL files that are not shaders on their own but are appended to one, with the entry
-/// points they add: `gemm_coop.wgsl` to the f16 form of `gemm.wgsl` (validated and translated
-/// to SPIR-V in `gpu::gemm`'s tests, with the capabilities it needs).
-pub const APPENDED: &[(&str, &[&str])] = &[("gemm_coop.wgsl", &["gemm_coop"])];
+/// points they add: `gemm_coop.wgsl` to the f16 form of `gemm.wgsl`, `attention_subgroup.wgsl`
+/// to `attention.wgsl` (each validated in its module's tests with the capabilities it needs).
+pub const APPENDED: &[(&str, &[&str])] = &[
+    ("gemm_coop.wgsl", &["gemm_coop"]),
+    ("attention_subgroup.wgsl", &["attention_subgroup"]),
+];
 
 /// The model's shaders (validated without a device by `tests/shaders_validate.rs`, with the
 /// planner's own, `crate::planner::resident::SHADERS`).
@@ -78,7 +81,13 @@ pub const SHADERS: &[Shader] = &[
     Shader {
         file: "gemm.wgsl",
         source: gemm::SOURCE,
-        entry_points: &["gemm_tiled", "gemm_large", "gemm_direct"],
+        entry_points: &[
+            "gemm_tiled",
+            "gemm_large",
+            "gemm_few_rows",
+            "gemm_few_cols",
+            "gemm_direct",
+        ],
     },
     Shader {
         file: "norm.wgsl",

@@ -385,7 +385,7 @@ mod tests {
     use super::*;
     use crate::cpu::gemm::{Mat, gemm_nt};
     use crate::cpu::ops::{layer_norm, rms_norm};
-    use crate::gpu::gemm::{FoldedNorm, Gemm, GemmOperands, GemmShape};
+    use crate::gpu::gemm::{FoldedNorm, Gemm, GemmOperands, GemmShape, Tile};
     use crate::gpu::kernel::Style;
     use crate::gpu::testing::{gpu_or_skip, random, run, strided};
     use crate::model::ops::Epilogue;
@@ -414,9 +414,9 @@ mod tests {
             return;
         };
         let mut rng = ChaCha8Rng::seed_from_u64(31);
-        for large in [false, true] {
+        for tile in Tile::ALL {
             let mut gemm = Gemm::with_weights(&gpu, Style::Shared, false).unwrap();
-            gemm.force_large(large);
+            gemm.force_tile(tile);
             for (m, n, k) in [(7, 33, 17), (130, 67, 130), (300, 129, 64)] {
                 for (kind, epilogue) in [
                     (NormKind::Layer, Epilogue::Store),
@@ -472,7 +472,7 @@ mod tests {
                         gemm.record(rec, ops, &shape).unwrap();
                     });
                     let got = gpu.read(&yb, m * n).unwrap();
-                    let tag = format!("large {large} {kind:?} {epilogue:?} {m}×{n}×{k}");
+                    let tag = format!("{tile:?} {kind:?} {epilogue:?} {m}×{n}×{k}");
                     let mut worst = 0f64;
                     for r in 0..m {
                         let row = &x[r * k..][..k];
