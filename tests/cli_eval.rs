@@ -245,9 +245,10 @@ fn bad_arguments_are_clear_errors() {
     }
 }
 
-/// A world whose start lies inside a rock face: a 0.5 m ridge between the crawler's axles.
+/// A world whose start lies inside a rock face: a 0.5 m ridge between the crawler's axles. The
+/// sweep runs and its table lists the pair with the reason.
 #[test]
-fn a_start_inside_a_rock_face_is_a_clear_error() {
+fn a_start_inside_a_rock_face_is_listed_with_its_reason() {
     let dir = TempDir::new("cli_eval-rock-face");
     // 129 × 129 cells of 1 m at full scale (4.03 m at 1/32): ground at gray 0, a ridge of
     // gray 255 (0.5 m scaled) across columns 23 to 25, around the start at x = −40 m (column
@@ -275,10 +276,74 @@ fn a_start_inside_a_rock_face_is_a_clear_error() {
         ])
         .output()
         .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(
-        stderr.contains("start") && stderr.contains("inside a rock face"),
-        "{stderr}"
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
     );
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("| pursuit | 0/0 |"), "{stdout}");
+    assert!(
+        stdout.contains("could not start")
+            && stdout.contains("start: (-1.25, 0) is inside a rock face"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn a_pair_that_cannot_start_is_listed_left_out_of_the_rates_and_the_sweep_goes_on() {
+    // At 1/10, world44's first start lies inside a rock face.
+    let dir = TempDir::new("cli_eval-invalid");
+    let out = bin()
+        .args(["eval", "--terrain", "world44", "--scale", "0.1"])
+        .args([
+            "--controllers",
+            "pursuit",
+            "--trials",
+            "2",
+            "--time-limit",
+            "3",
+        ])
+        .args(["--json", "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3, "two trials and the summary: {stdout}");
+    assert_eq!(lines[0]["event"], "invalid_start", "{}", lines[0]);
+    let why = lines[0]["reason"].as_str().unwrap();
+    assert!(why.contains("rock face"), "{why}");
+    assert_ne!(lines[1]["event"], "invalid_start", "{}", lines[1]);
+    assert!(lines[1].get("reason").is_none(), "{}", lines[1]);
+    let row = &lines[2]["summary"][0];
+    assert_eq!(
+        (&row["trials"], &row["invalid"]),
+        (&1.into(), &1.into()),
+        "{row}"
+    );
+    let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
+    assert!(md.contains("- world44 pair 0: start:"), "{md}");
+
+    // --merge takes the line back.
+    let file = dir.join("shard.jsonl");
+    std::fs::write(&file, stdout.as_bytes()).unwrap();
+    let merged = bin()
+        .args(["eval", "--json", "--merge"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        merged.status.success(),
+        "{}",
+        String::from_utf8_lossy(&merged.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&merged.stdout).unwrap();
+    assert_eq!(v["summary"][0]["invalid"], 1, "{v}");
 }

@@ -8,7 +8,7 @@ use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::eval::closed_loop::ClosedLoop;
 use crate::eval::controller::{Controller, ControllerKind, ControllerSettings};
-use crate::sim::{Event, EventRules, Simulator};
+use crate::sim::{Event, EventRules, SimOptions, Simulator};
 use crate::world::{ElevationMap, PatchSpec, Pose};
 
 /// History steps and patch side of the baselines' state (the paper's `T` and `S`); the model
@@ -40,6 +40,9 @@ pub struct TrialResult {
     pub pitch_max: f32,
     /// Model steps driven.
     pub steps: usize,
+    /// Why the trial could not start ([`Event::InvalidStart`] only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
     /// The simulated poses, start first (for pictures; not serialised, empty when read back).
     #[serde(skip)]
     pub driven: Vec<Pose>,
@@ -65,6 +68,10 @@ pub struct Trial<'a> {
 /// Drives `trial.kind` from `trial.start` to the goal of `trial.rules` in the simulator until
 /// an event of the rules ([`ClosedLoop`]): each step the controller plans from the simulated
 /// state and its command runs for one model step. The model controllers need `engine`.
+///
+/// A start/goal pair the vehicle cannot use ([`pair_fault`]) gives an [`Event::InvalidStart`]
+/// result with the reason instead of an error, the same for every controller, so a sweep goes
+/// on and its pairs stay paired.
 pub fn run_trial(
     trial: &Trial<'_>,
     engine: Option<&Arc<Engine>>,
@@ -82,6 +89,32 @@ pub fn run_trial(
         .goal
         .ok_or_else(|| Error::input("rules.goal", "a trial drives to a goal: none given"))?;
     let yaw = (goal[1] - start[1]).atan2(goal[0] - start[0]);
+    let result = |event: Event, time: f32, driven: Vec<Pose>, reason: Option<String>| {
+        let steps = driven.len().saturating_sub(1);
+        let after = driven.get(1..).unwrap_or(&[]);
+        let mean = |f: fn(&Pose) -> f32| {
+            after.iter().map(|p| f(p).abs()).sum::<f32>() / steps.max(1) as f32
+        };
+        let max = |f: fn(&Pose) -> f32| after.iter().map(|p| f(p).abs()).fold(0.0, f32::max);
+        TrialResult {
+            terrain: terrain.to_string(),
+            pair,
+            controller: kind,
+            event,
+            success: event == Event::Goal,
+            time,
+            roll_mean: mean(|p| p.roll),
+            pitch_mean: mean(|p| p.pitch),
+            roll_max: max(|p| p.roll),
+            pitch_max: max(|p| p.pitch),
+            steps,
+            reason,
+            driven,
+        }
+    };
+    if let Some(why) = pair_fault(map, start, goal, settings)? {
+        return Ok(result(Event::InvalidStart, 0.0, Vec::new(), Some(why)));
+    }
     let sim = Simulator::new(
         map.clone(),
         settings.vehicle.clone(),
@@ -100,25 +133,43 @@ pub fn run_trial(
         }
     };
     let time = run.time();
-    let driven = run.into_driven();
-    let steps = driven.len() - 1;
-    let after = &driven[1..];
-    let mean = |f: fn(&Pose) -> f32| after.iter().map(|p| f(p).abs()).sum::<f32>() / steps as f32;
-    let max = |f: fn(&Pose) -> f32| after.iter().map(|p| f(p).abs()).fold(0.0, f32::max);
-    Ok(TrialResult {
-        terrain: terrain.to_string(),
-        pair,
-        controller: kind,
-        event,
-        success: event == Event::Goal,
-        time,
-        roll_mean: mean(|p| p.roll),
-        pitch_mean: mean(|p| p.pitch),
-        roll_max: max(|p| p.roll),
-        pitch_max: max(|p| p.pitch),
-        steps,
-        driven,
-    })
+    Ok(result(event, time, run.into_driven(), None))
+}
+
+/// Why the vehicle of `settings` cannot drive from `start` to `goal` on `map`, if it cannot:
+/// it cannot stand at the start or at the goal facing along the pair (off the map, too steep,
+/// inside a rock face: [`Simulator::with_options`]'s checks), or the global planner under
+/// `settings.traversability` finds either on an untraversable cell or no path between them.
+/// What it checks does not depend on the controller. Any other failure is an error.
+pub fn pair_fault(
+    map: &Arc<ElevationMap>,
+    start: [f32; 2],
+    goal: [f32; 2],
+    settings: &ControllerSettings,
+) -> Result<Option<String>> {
+    let yaw = (goal[1] - start[1]).atan2(goal[0] - start[0]);
+    // Placement only: no settling.
+    let options = SimOptions {
+        settle_time: 0.0,
+        ..SimOptions::default()
+    };
+    for (what, [x, y]) in [("start", start), ("goal", goal)] {
+        match Simulator::with_options(map.clone(), settings.vehicle.clone(), [x, y, yaw], options) {
+            Ok(_) => {}
+            Err(Error::Input { name, reason }) if name == "start" => {
+                return Ok(Some(format!("{what}: {reason}")));
+            }
+            Err(e @ Error::OffMap { .. }) => return Ok(Some(format!("{what}: {e}"))),
+            Err(e) => return Err(e),
+        }
+    }
+    match settings.traversability.grid(map)?.astar(start, goal) {
+        Ok(_) => Ok(None),
+        Err(
+            e @ (Error::Untraversable { .. } | Error::Unreachable { .. } | Error::OffMap { .. }),
+        ) => Ok(Some(e.to_string())),
+        Err(e) => Err(e),
+    }
 }
 
 /// The longest trial a result may report (s): a day of simulated driving, far past any time
@@ -153,6 +204,18 @@ impl TrialResult {
         if self.roll_mean > self.roll_max || self.pitch_mean > self.pitch_max {
             return Err("a mean |roll| or |pitch| exceeds its max".into());
         }
+        if (self.event == Event::InvalidStart) != self.reason.is_some() {
+            return Err(format!(
+                "field `reason` {} with event `{}`: a trial that could not start says why, no \
+                 other does",
+                if self.reason.is_some() {
+                    "given"
+                } else {
+                    "missing"
+                },
+                self.event.name()
+            ));
+        }
         if self.success != (self.event == Event::Goal) {
             return Err(format!(
                 "field `success` = {} with event `{}`: a trial succeeds exactly when it reaches the goal",
@@ -169,8 +232,10 @@ impl TrialResult {
 pub struct Summary {
     /// The controller.
     pub controller: String,
-    /// Trials run.
+    /// Trials run (those that could not start left out).
     pub trials: usize,
+    /// Trials that could not start ([`Event::InvalidStart`]), not counted in the rates.
+    pub invalid: usize,
     /// Trials that reached the goal.
     pub success: usize,
     /// Mean traversal time of the successful trials (s; `None` without one).
@@ -187,7 +252,8 @@ pub struct Summary {
     pub pitch_sd: f32,
 }
 
-/// The per-controller rows of `results`, in the order the controllers first appear.
+/// The per-controller rows of `results`, in the order the controllers first appear; trials
+/// that could not start are counted apart and left out of every rate and mean.
 pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
     let mut kinds: Vec<ControllerKind> = Vec::new();
     for r in results {
@@ -198,7 +264,9 @@ pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
     kinds
         .into_iter()
         .map(|kind| {
-            let rows: Vec<&TrialResult> = results.iter().filter(|r| r.controller == kind).collect();
+            let mine = results.iter().filter(|r| r.controller == kind);
+            let (invalid, rows): (Vec<&TrialResult>, Vec<&TrialResult>) =
+                mine.partition(|r| r.event == Event::InvalidStart);
             let times: Vec<f32> = rows.iter().filter(|r| r.success).map(|r| r.time).collect();
             let (roll_mean, roll_sd) =
                 mean_sd(&rows.iter().map(|r| r.roll_mean).collect::<Vec<_>>());
@@ -208,6 +276,7 @@ pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
             Summary {
                 controller: kind.to_string(),
                 trials: rows.len(),
+                invalid: invalid.len(),
                 success: times.len(),
                 time_mean: (!times.is_empty()).then_some(tm),
                 time_sd: (!times.is_empty()).then_some(ts),
@@ -250,6 +319,7 @@ mod tests {
             roll_max: roll,
             pitch_max: 0.1,
             steps: 3,
+            reason: None,
             driven: Vec::new(),
         }
     }
@@ -322,6 +392,68 @@ mod tests {
         assert!(r.success && r.time > 2.0 && r.time < 10.0, "{r:?}");
         assert!(r.roll_max < 0.05 && r.pitch_max < 0.05, "{r:?}");
         assert_eq!(r.driven.len(), r.steps + 1);
+    }
+
+    #[test]
+    fn a_pair_that_cannot_start_is_a_trial_of_its_own_for_every_controller() {
+        // A 0.3 m pillar, 0.2 m square, around (-0.8, -0.6) on a flat 3 m map.
+        let mut heights = vec![0.0; 60 * 60];
+        for r in 16..20 {
+            for c in 12..16 {
+                heights[r * 60 + c] = 0.3;
+            }
+        }
+        let map = ElevationMap::new(0.05, [-1.5, -1.5], 60, 60, heights, Default::default());
+        let map = Arc::new(map.unwrap());
+        let settings = ControllerSettings {
+            mppi: crate::planner::MppiParams {
+                samples: 16,
+                ..crate::planner::MppiParams::default()
+            },
+            ..ControllerSettings::default()
+        };
+        let run = |start: [f32; 2], goal: [f32; 2], kind| {
+            let rules = EventRules {
+                time_limit: 5.0,
+                ..EventRules::new(goal)
+            };
+            let trial = Trial {
+                terrain: "pillar",
+                pair: 0,
+                map: &map,
+                start,
+                kind,
+                rules: &rules,
+            };
+            run_trial(&trial, None, &settings).unwrap()
+        };
+        let mut results = Vec::new();
+        for kind in [ControllerKind::Pursuit, ControllerKind::MppiKinematic] {
+            for (start, goal, end) in [
+                ([-0.8, -0.6], [0.8, 0.6], "start"),
+                ([0.8, 0.6], [-0.8, -0.6], "goal"),
+            ] {
+                let r = run(start, goal, kind);
+                assert_eq!(r.event, Event::InvalidStart, "{kind:?} {end}: {r:?}");
+                let why = r.reason.clone().unwrap();
+                assert!(why.starts_with(end), "{kind:?}: {why}");
+                assert_eq!((r.success, r.steps, r.time), (false, 0, 0.0));
+                r.check().unwrap();
+                results.push(r);
+            }
+            // Clear of the pillar, the same controller drives.
+            let r = run([0.8, -0.6], [0.8, 0.6], kind);
+            assert!(r.reason.is_none() && r.steps > 0, "{kind:?}: {r:?}");
+            results.push(r);
+        }
+        let rows = summarise(&results);
+        for row in &rows {
+            assert_eq!((row.trials, row.invalid), (1, 2), "{row:?}");
+        }
+        // A result read back must say why it could not start, and only then.
+        let mut bad = results[0].clone();
+        bad.reason = None;
+        assert!(bad.check().unwrap_err().contains("reason"));
     }
 
     #[test]

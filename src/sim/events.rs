@@ -1,5 +1,6 @@
-//! How a simulated run ends: [`Event`] (goal, rollover, stuck, off the map, timeout) and the
-//! [`EventMonitor`] that checks the rules ([`EventRules`]) after every model step.
+//! How a simulated run ends: [`Event`] (goal, rollover, stuck, off the map, timeout; or that it
+//! could not start) and the [`EventMonitor`] that checks the rules ([`EventRules`]) after every
+//! model step.
 
 use std::collections::VecDeque;
 
@@ -24,10 +25,15 @@ pub enum Event {
     OffMap,
     /// The time limit passed.
     Timeout,
+    /// The run could not start: its start or goal is unusable on this terrain (inside a rock
+    /// face, too steep to stand on, on an untraversable cell, or with no traversable path
+    /// between them). Never raised by the [`EventMonitor`]: `eval` records it for such a
+    /// start/goal pair and leaves the trial out of its rates.
+    InvalidStart,
 }
 
 impl Event {
-    /// `goal`, `rollover`, `stuck`, `off_map` or `timeout`.
+    /// `goal`, `rollover`, `stuck`, `off_map`, `timeout` or `invalid_start`.
     pub fn name(self) -> &'static str {
         match self {
             Event::Goal => "goal",
@@ -35,6 +41,7 @@ impl Event {
             Event::Stuck => "stuck",
             Event::OffMap => "off_map",
             Event::Timeout => "timeout",
+            Event::InvalidStart => "invalid_start",
         }
     }
 }

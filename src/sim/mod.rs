@@ -56,7 +56,7 @@ pub const PHYSICS_STEPS_PER_STEP: u32 = 40;
 pub const SOLVER_ITERATIONS: usize = 4;
 
 /// How [`Simulator::with_options`] places the vehicle.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimOptions {
     /// Simulated seconds the vehicle settles on its suspension, braked, before time 0
     /// (default 0.5 s).

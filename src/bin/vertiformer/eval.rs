@@ -232,6 +232,14 @@ pub fn run(a: &EvalArgs) -> Result<()> {
 fn show(a: &EvalArgs, r: &TrialResult, map: &ElevationMap, goal: [f32; 2]) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string(r).expect("serialisable"));
+    } else if let Some(why) = &r.reason {
+        eprintln!(
+            "{:<10} pair {:2} {:<15} {}: {why}",
+            r.terrain,
+            r.pair,
+            r.controller.name(),
+            r.event.name()
+        );
     } else {
         eprintln!(
             "{:<10} pair {:2} {:<15} {:<9} {:5.1} s, |roll| {:.3}, |pitch| {:.3}",
@@ -247,7 +255,10 @@ fn show(a: &EvalArgs, r: &TrialResult, map: &ElevationMap, goal: [f32; 2]) -> Re
     let Some(dir) = &a.out else {
         return Ok(());
     };
-    let start = r.driven[0];
+    // A trial that could not start has nothing to draw.
+    let Some(&start) = r.driven.first() else {
+        return Ok(());
+    };
     let scene = Scene {
         map,
         candidates: None,
@@ -288,7 +299,7 @@ fn once(option: &str, values: &[String]) -> Result<()> {
 /// and `summary.json` into `--out`.
 fn report(a: &EvalArgs, results: &[TrialResult]) -> Result<()> {
     let summary = summarise(results);
-    let table = markdown(&summary);
+    let table = markdown(&summary, results);
     if a.json {
         println!("{}", serde_json::json!({ "summary": summary }));
     } else {
@@ -352,7 +363,7 @@ fn merged(files: &[PathBuf]) -> Result<Vec<TrialResult>> {
 }
 
 /// The paper's table as markdown.
-fn markdown(rows: &[vertiformer::eval::Summary]) -> String {
+fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> String {
     let mut s = String::from(
         "| controller | success | time (s) | roll (rad) | pitch (rad) |\n|---|---|---|---|---|\n",
     );
@@ -361,10 +372,35 @@ fn markdown(rows: &[vertiformer::eval::Summary]) -> String {
             (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
             _ => "–".into(),
         };
+        // No trial ran: no angles to average.
+        let angle = |m: f32, sd: f32| match r.trials {
+            0 => "–".to_string(),
+            _ => format!("{m:.3} ± {sd:.3}"),
+        };
         s += &format!(
-            "| {} | {}/{} | {time} | {:.3} ± {:.3} | {:.3} ± {:.3} |\n",
-            r.controller, r.success, r.trials, r.roll_mean, r.roll_sd, r.pitch_mean, r.pitch_sd
+            "| {} | {}/{} | {time} | {} | {} |\n",
+            r.controller,
+            r.success,
+            r.trials,
+            angle(r.roll_mean, r.roll_sd),
+            angle(r.pitch_mean, r.pitch_sd)
         );
+    }
+    // Each pair that could not start once (every controller has the same reason).
+    let mut left_out: Vec<(&str, usize, &str)> = results
+        .iter()
+        .filter_map(|r| Some((r.terrain.as_str(), r.pair, r.reason.as_deref()?)))
+        .collect();
+    left_out.sort();
+    left_out.dedup();
+    if !left_out.is_empty() {
+        s += &format!(
+            "\nLeft out of the rates, {} start/goal pair(s) that could not start:\n",
+            left_out.len()
+        );
+        for (terrain, pair, why) in left_out {
+            s += &format!("- {terrain} pair {pair}: {why}\n");
+        }
     }
     s
 }
