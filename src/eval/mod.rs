@@ -9,9 +9,11 @@
 pub mod accuracy;
 pub mod closed_loop;
 pub mod controller;
+pub mod summary;
 pub mod trial;
 
 pub use accuracy::{Accuracy, Predictor, accuracy};
 pub use closed_loop::ClosedLoop;
 pub use controller::{Controller, ControllerKind, ControllerSettings};
-pub use trial::{Summary, Trial, TrialResult, run_trial, summarise};
+pub use summary::{Summary, summarise};
+pub use trial::{Trial, TrialResult, pair_fault, run_trial};

@@ -1,4 +1,4 @@
-//! One closed-loop trial in the simulator and the per-controller summary of many.
+//! One closed-loop trial in the simulator, and why a start/goal pair cannot be driven.
 
 use std::sync::Arc;
 
@@ -227,122 +227,11 @@ impl TrialResult {
     }
 }
 
-/// One controller's row of the table.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Summary {
-    /// The controller.
-    pub controller: String,
-    /// Trials run (those that could not start left out).
-    pub trials: usize,
-    /// Trials that could not start ([`Event::InvalidStart`]), not counted in the rates.
-    pub invalid: usize,
-    /// Trials that reached the goal.
-    pub success: usize,
-    /// Mean traversal time of the successful trials (s; `None` without one).
-    pub time_mean: Option<f32>,
-    /// Its sample standard deviation.
-    pub time_sd: Option<f32>,
-    /// Mean over the trials of each trial's mean |roll| (rad).
-    pub roll_mean: f32,
-    /// Its standard deviation.
-    pub roll_sd: f32,
-    /// Mean over the trials of each trial's mean |pitch| (rad).
-    pub pitch_mean: f32,
-    /// Its standard deviation.
-    pub pitch_sd: f32,
-}
-
-/// The per-controller rows of `results`, in the order the controllers first appear; trials
-/// that could not start are counted apart and left out of every rate and mean.
-pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
-    let mut kinds: Vec<ControllerKind> = Vec::new();
-    for r in results {
-        if !kinds.contains(&r.controller) {
-            kinds.push(r.controller);
-        }
-    }
-    kinds
-        .into_iter()
-        .map(|kind| {
-            let mine = results.iter().filter(|r| r.controller == kind);
-            let (invalid, rows): (Vec<&TrialResult>, Vec<&TrialResult>) =
-                mine.partition(|r| r.event == Event::InvalidStart);
-            let times: Vec<f32> = rows.iter().filter(|r| r.success).map(|r| r.time).collect();
-            let (roll_mean, roll_sd) =
-                mean_sd(&rows.iter().map(|r| r.roll_mean).collect::<Vec<_>>());
-            let (pitch_mean, pitch_sd) =
-                mean_sd(&rows.iter().map(|r| r.pitch_mean).collect::<Vec<_>>());
-            let (tm, ts) = mean_sd(&times);
-            Summary {
-                controller: kind.to_string(),
-                trials: rows.len(),
-                invalid: invalid.len(),
-                success: times.len(),
-                time_mean: (!times.is_empty()).then_some(tm),
-                time_sd: (!times.is_empty()).then_some(ts),
-                roll_mean,
-                roll_sd,
-                pitch_mean,
-                pitch_sd,
-            }
-        })
-        .collect()
-}
-
-/// Mean and sample standard deviation (0 for fewer than two values; NaN mean for none).
-fn mean_sd(v: &[f32]) -> (f32, f32) {
-    let n = v.len() as f32;
-    let mean = v.iter().sum::<f32>() / n;
-    let sd = if v.len() < 2 {
-        0.0
-    } else {
-        (v.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / (n - 1.0)).sqrt()
-    };
-    (mean, sd)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::eval::summary::summarise;
     use crate::sim::VehicleParams;
-
-    fn result(controller: ControllerKind, success: bool, time: f32, roll: f32) -> TrialResult {
-        TrialResult {
-            terrain: "t".into(),
-            pair: 0,
-            controller,
-            event: if success { Event::Goal } else { Event::Stuck },
-            success,
-            time,
-            roll_mean: roll,
-            pitch_mean: 0.1,
-            roll_max: roll,
-            pitch_max: 0.1,
-            steps: 3,
-            reason: None,
-            driven: Vec::new(),
-        }
-    }
-
-    #[test]
-    fn the_summary_counts_successes_and_times_only_successful_trials() {
-        let rows = [
-            result(ControllerKind::Fkd, true, 10.0, 0.1),
-            result(ControllerKind::Pursuit, false, 60.0, 0.5),
-            result(ControllerKind::Fkd, true, 12.0, 0.3),
-            result(ControllerKind::Fkd, false, 60.0, 0.2),
-        ];
-        let s = summarise(&rows);
-        assert_eq!(s.len(), 2);
-        assert_eq!(
-            (s[0].controller.as_str(), s[0].trials, s[0].success),
-            ("fkd", 3, 2)
-        );
-        assert_eq!(s[0].time_mean, Some(11.0));
-        assert!((s[0].time_sd.unwrap() - 2f32.sqrt()).abs() < 1e-6);
-        assert!((s[0].roll_mean - 0.2).abs() < 1e-6);
-        assert_eq!((s[1].success, s[1].time_mean), (0, None));
-    }
 
     /// Pure pursuit from (−0.8, −0.6) on a flat 3 m map under `rules`.
     fn pursuit_on_flat(rules: &EventRules) -> Result<TrialResult> {

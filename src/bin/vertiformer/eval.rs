@@ -365,7 +365,9 @@ fn merged(files: &[PathBuf]) -> Result<Vec<TrialResult>> {
 /// The paper's table as markdown.
 fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> String {
     let mut s = String::from(
-        "| controller | success | time (s) | roll (rad) | pitch (rad) |\n|---|---|---|---|---|\n",
+        "| controller | success | 95 % CI | p vs fkd | rollover | stuck | off map | timeout \
+         | time (s) | roll (rad) | pitch (rad) | max roll | max pitch |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let time = match (r.time_mean, r.time_sd) {
@@ -377,13 +379,29 @@ fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> Str
             0 => "–".to_string(),
             _ => format!("{m:.3} ± {sd:.3}"),
         };
+        let ci = r.success_ci.map_or("–".into(), |[lo, hi]| {
+            format!("{:.0}–{:.0} %", 100.0 * lo, 100.0 * hi)
+        });
+        let p = r
+            .mcnemar_p
+            .map_or("–".into(), |p| format!("{p:.3} ({} pairs)", r.paired));
+        let max = |v: f32| match r.trials {
+            0 => "–".to_string(),
+            _ => format!("{v:.3}"),
+        };
         s += &format!(
-            "| {} | {}/{} | {time} | {} | {} |\n",
+            "| {} | {}/{} | {ci} | {p} | {} | {} | {} | {} | {time} | {} | {} | {} | {} |\n",
             r.controller,
             r.success,
             r.trials,
+            r.rollover,
+            r.stuck,
+            r.off_map,
+            r.timeout,
             angle(r.roll_mean, r.roll_sd),
-            angle(r.pitch_mean, r.pitch_sd)
+            angle(r.pitch_mean, r.pitch_sd),
+            max(r.roll_max),
+            max(r.pitch_max),
         );
     }
     // Each pair that could not start once (every controller has the same reason).
