@@ -125,6 +125,31 @@ fn chunked_batched_rollout_equals_the_per_candidate_oracle() -> Result<()> {
 }
 
 #[test]
+fn the_attitude_ablation_keeps_the_starting_attitude_and_nothing_else_changes() -> Result<()> {
+    let engine = engine(Backend::Cpu)?;
+    let map = rough_map();
+    let full = || EngineRollout::new(engine.clone(), PatchSpec::new(16), DeltaFrame::Body);
+    let (mut with, mut without) = (full()?, full()?.without_predicted_attitude());
+    let mut state = with.state_at_rest(&map, Pose::planar(1.0, 1.0, 0.0, 0.3))?;
+    (state.pose.roll, state.pose.pitch) = (0.05, -0.08);
+    let (k, n) = (5, 9);
+    let controls = random_controls(9, k, n);
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    with.rollout(&map, &state, &controls, k, n, &mut a)?;
+    without.rollout(&map, &state, &controls, k, n, &mut b)?;
+    // The model predicts some attitude change; the ablation drops exactly that.
+    assert!(a.iter().any(|p| p.roll != 0.05 || p.pitch != -0.08));
+    for (p, q) in a.iter().zip(&b) {
+        assert_eq!((q.roll, q.pitch), (0.05, -0.08), "{q:?}");
+        assert_eq!([p.x, p.y, p.z, p.yaw], [q.x, q.y, q.z, q.yaw]);
+    }
+    let scale = without.prediction_scale();
+    assert_eq!((scale[3], scale[4]), (0.0, 0.0));
+    assert_eq!(with.prediction_scale(), with.normaliser().pose_scale);
+    Ok(())
+}
+
+#[test]
 fn mppi_on_vertiformer_is_deterministic_and_finite() -> Result<()> {
     let engine = engine(Backend::Cpu)?;
     let map = Arc::new(rough_map());

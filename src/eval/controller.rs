@@ -18,12 +18,18 @@ use crate::world::{DeltaFrame, ElevationMap, PatchSpec};
 pub enum ControllerKind {
     /// MPPI over VertiFormer (forward kinodynamics).
     Fkd,
+    /// The same with the model's predicted roll and pitch changes dropped (each candidate
+    /// keeps its starting attitude): the ablation of what the predicted attitude is worth.
+    FkdNoAttitude,
     /// Inverse kinodynamics along the global A* path.
     Ikd,
     /// Behaviour cloning from the history alone (along the A* path's goal).
     Bc,
-    /// The same MPPI over the analytic unicycle model (no learned model).
+    /// The same MPPI over the analytic unicycle model (no learned model), level.
     MppiKinematic,
+    /// The same MPPI over the unicycle with the roll and pitch of the wheels' plane read from
+    /// the map under each pose (the geometry-only baseline: no learned model).
+    MppiGeometric,
     /// Pure pursuit along the A* path at a constant speed (no learned model).
     Pursuit,
 }
@@ -33,28 +39,35 @@ impl ControllerKind {
     pub fn uses_model(self) -> bool {
         matches!(
             self,
-            ControllerKind::Fkd | ControllerKind::Ikd | ControllerKind::Bc
+            ControllerKind::Fkd
+                | ControllerKind::FkdNoAttitude
+                | ControllerKind::Ikd
+                | ControllerKind::Bc
         )
     }
 }
 
 impl Named for ControllerKind {
     const WHAT: &'static str = "controllers";
-    /// All five, in the table's order.
+    /// All seven, in the table's order.
     const ALL: &'static [ControllerKind] = &[
         ControllerKind::Fkd,
+        ControllerKind::FkdNoAttitude,
         ControllerKind::Ikd,
         ControllerKind::Bc,
         ControllerKind::MppiKinematic,
+        ControllerKind::MppiGeometric,
         ControllerKind::Pursuit,
     ];
-    /// `fkd`, `ikd`, `bc`, `mppi-kinematic` or `pursuit`.
+    /// `fkd`, `fkd-no-attitude`, `ikd`, `bc`, `mppi-kinematic`, `mppi-geometric` or `pursuit`.
     fn name(self) -> &'static str {
         match self {
             ControllerKind::Fkd => "fkd",
+            ControllerKind::FkdNoAttitude => "fkd-no-attitude",
             ControllerKind::Ikd => "ikd",
             ControllerKind::Bc => "bc",
             ControllerKind::MppiKinematic => "mppi-kinematic",
+            ControllerKind::MppiGeometric => "mppi-geometric",
             ControllerKind::Pursuit => "pursuit",
         }
     }
@@ -100,7 +113,10 @@ impl Controller {
         s: &ControllerSettings,
     ) -> Result<Controller> {
         Ok(match kind {
-            ControllerKind::Fkd | ControllerKind::Ikd | ControllerKind::Bc => {
+            ControllerKind::Fkd
+            | ControllerKind::FkdNoAttitude
+            | ControllerKind::Ikd
+            | ControllerKind::Bc => {
                 let engine = engine.ok_or_else(|| {
                     Error::input("controllers", format!("`{}` needs a model", kind.name()))
                 })?;
@@ -109,8 +125,11 @@ impl Controller {
                 if let Some(scale) = s.pose_scale {
                     rollout = rollout.with_pose_scale(scale);
                 }
+                if kind == ControllerKind::FkdNoAttitude {
+                    rollout = rollout.without_predicted_attitude();
+                }
                 let mode = match kind {
-                    ControllerKind::Fkd => Mode::Fkd,
+                    ControllerKind::Fkd | ControllerKind::FkdNoAttitude => Mode::Fkd,
                     ControllerKind::Ikd => Mode::Ikd,
                     _ => Mode::Bc,
                 };
@@ -125,15 +144,22 @@ impl Controller {
                 };
                 Controller::Model(Box::new(Driver::new(rollout, problem, &config)?))
             }
-            ControllerKind::MppiKinematic => Controller::Kinematic(Box::new(Planner::new(
-                Kinematic::default(),
-                Problem {
-                    map: map.clone(),
-                    goal,
-                    params: s.mppi,
-                    cost: Cost::for_body(s.vehicle.body()),
-                },
-            )?)),
+            ControllerKind::MppiKinematic | ControllerKind::MppiGeometric => {
+                let model = Kinematic {
+                    terrain_attitude: (kind == ControllerKind::MppiGeometric)
+                        .then(|| s.vehicle.body()),
+                    ..Kinematic::default()
+                };
+                Controller::Kinematic(Box::new(Planner::new(
+                    model,
+                    Problem {
+                        map: map.clone(),
+                        goal,
+                        params: s.mppi,
+                        cost: Cost::for_body(s.vehicle.body()),
+                    },
+                )?))
+            }
             ControllerKind::Pursuit => {
                 let path = s.traversability.grid(map)?.plan(start, goal)?;
                 Controller::Pursuit(PurePursuit::new(path, s.pursuit)?)

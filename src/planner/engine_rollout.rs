@@ -136,6 +136,9 @@ pub struct EngineRollout {
     spec: PatchSpec,
     frame: DeltaFrame,
     norm: Normaliser,
+    /// Whether the predicted roll and pitch changes move the integrated poses (`false`: the
+    /// attitude ablation, [`EngineRollout::without_predicted_attitude`]).
+    predicted_attitude: bool,
     /// Two `[K]`-candidate windows the chunks slide between, kept across cycles (6 MB each at
     /// K = 1000: allocating and faulting them in every chunk cost more than the slide).
     spares: [Windows; 2],
@@ -158,8 +161,30 @@ impl EngineRollout {
             spec,
             frame,
             norm,
+            predicted_attitude: true,
             spares: Default::default(),
         })
+    }
+
+    /// The same rollout with the model's predicted roll and pitch changes dropped when its
+    /// deltas are integrated: every candidate keeps the attitude it starts from, so the cost's
+    /// roll and pitch terms see the current attitude carried forward (the ablation that shows
+    /// what the predicted attitude is worth; the model's inputs are unchanged).
+    pub fn without_predicted_attitude(mut self) -> Self {
+        self.predicted_attitude = false;
+        self
+    }
+
+    /// What turns a predicted delta into metres and radians: the normaliser's pose scale, with
+    /// roll and pitch zeroed where [`EngineRollout::without_predicted_attitude`] dropped them
+    /// (the CPU integration and the resident `integrate` kernel both take it).
+    pub fn prediction_scale(&self) -> [f32; 6] {
+        let mut scale = self.norm.pose_scale;
+        if !self.predicted_attitude {
+            scale[3] = 0.0;
+            scale[4] = 0.0;
+        }
+        scale
     }
 
     /// The same rollout with other normalisation statistics than the checkpoint's.
@@ -304,8 +329,12 @@ impl RolloutModel for EngineRollout {
                 chunk: c,
                 start: state.pose,
             };
+            let predicted = Normaliser {
+                pose_scale: self.prediction_scale(),
+                ..self.norm
+            };
             integrate_chunk(
-                &self.norm,
+                &predicted,
                 self.frame,
                 at,
                 &pred.poses,

@@ -3,7 +3,8 @@
 //! protrusion exceeds the chassis' ground clearance high-centres the vehicle (or drives its
 //! nose into a rock face); the planner's cost (its clearance weight in `CostWeights`) charges
 //! for it. `shaders/clearance.wgsl` is the GPU twin, with the same operations in the same
-//! order (rotation by [`sincos`], bilinear lookups, then the plane).
+//! order (rotation by [`sincos`], bilinear lookups, then the plane). And the attitude of that
+//! plane ([`wheel_plane_attitude`]): the roll and pitch the terrain alone gives a pose.
 
 use crate::world::angle::sincos;
 use crate::world::pose::Pose;
@@ -79,6 +80,23 @@ pub fn protrusion(map: &ElevationMap, pose: &Pose, body: &Body) -> f32 {
     highest
 }
 
+/// The roll and pitch (rad, REP 103: roll positive with the left side up, pitch positive nose
+/// down) of the plane the four wheels of `body` stand on at `pose`'s position and heading, from
+/// the terrain heights under the wheel centres ([`ElevationMap::height_at`]): the attitude the
+/// terrain alone gives, as the simulator levels a vehicle at its start (`sim`'s placement uses
+/// the same formula over its wheels' resting heights).
+pub fn wheel_plane_attitude(map: &ElevationMap, pose: &Pose, body: &Body) -> (f32, f32) {
+    let (s, c) = sincos(pose.yaw);
+    let (a, b) = (0.5 * body.wheelbase, 0.5 * body.track);
+    let height =
+        |u: f32, v: f32| map.height_at(pose.x + u * c - v * s, pose.y + u * s + v * c, pose.z);
+    let (fl, fr, rl, rr) = (height(a, b), height(a, -b), height(-a, b), height(-a, -b));
+    let slope_x = ((fl + fr) - (rl + rr)) / (2.0 * body.wheelbase);
+    let slope_y = ((fl + rl) - (fr + rr)) / (2.0 * body.track);
+    let pitch = -slope_x.atan();
+    ((slope_y * pitch.cos()).atan(), pitch)
+}
+
 /// The sample grid of a body: what the CPU and the GPU kernel both start from.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Grid {
@@ -127,6 +145,33 @@ mod tests {
             .map(|(x, y)| h(x, y))
             .collect();
         ElevationMap::new(res, [-2.0, -2.0], n, n, heights, Fill::Min).unwrap()
+    }
+
+    #[test]
+    fn the_wheels_plane_attitude_turns_the_body_up_axis_to_the_planes_normal() {
+        // On h = αx + βy the body's up axis, R(roll, pitch, yaw)·ẑ with R = Rz·Ry·Rx, must be
+        // the plane's unit normal (−α, −β, 1)/|·| whatever the heading.
+        let (alpha, beta) = (0.3, -0.2);
+        let m = map(|x, y| alpha * x + beta * y);
+        let n = (alpha * alpha + beta * beta + 1.0f32).sqrt();
+        let normal = [-alpha / n, -beta / n, 1.0 / n];
+        for yaw in [0.0f32, 0.7, 2.0, -2.5] {
+            let (roll, pitch) = wheel_plane_attitude(&m, &pose(0.3, -0.2, yaw), &Body::default());
+            let (sr, cr) = roll.sin_cos();
+            let (sp, cp) = pitch.sin_cos();
+            let (sy, cy) = yaw.sin_cos();
+            let up = [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr];
+            for (u, w) in up.iter().zip(normal) {
+                assert!(
+                    (u - w).abs() < 1e-4,
+                    "yaw {yaw}: up {up:?}, normal {normal:?}"
+                );
+            }
+        }
+        // Climbing straight up a slope is nose up: pitch negative.
+        let (_, pitch) =
+            wheel_plane_attitude(&map(|x, _| 0.2 * x), &pose(0.0, 0.0, 0.0), &Body::default());
+        assert!((pitch + 0.2f32.atan()).abs() < 1e-5, "{pitch}");
     }
 
     #[test]

@@ -18,7 +18,7 @@ pub const MODEL_STEP: f32 = 1.0 / 3.0;
 pub const MODEL_HZ: f32 = 3.0;
 
 pub use angle::{sincos, wrap_angle};
-pub use clearance::{Body, protrusion};
+pub use clearance::{Body, protrusion, wheel_plane_attitude};
 pub use patch::{PatchSpec, cut_patch, cut_patches};
 pub use pose::{DeltaFrame, POSE_DIM, Pose};
 pub use terrain::{ElevationMap, Fill};

@@ -36,7 +36,8 @@ pub struct EvalArgs {
     /// Tallest rock of the `rocks:SEED` testbeds (m).
     #[arg(long, default_value_t = DEFAULT_ROCK_HEIGHT, value_parser = args::rock_height)]
     rock_height: f32,
-    /// Controllers, comma-separated or repeated: fkd, ikd, bc, mppi-kinematic, pursuit.
+    /// Controllers, comma-separated or repeated: fkd, fkd-no-attitude, ikd, bc, mppi-kinematic,
+    /// mppi-geometric, pursuit.
     #[arg(
         long,
         default_value = "fkd,ikd,bc,mppi-kinematic,pursuit",

@@ -82,7 +82,8 @@ enum Command {
     /// With no arguments: the bundled weights on a built-in Verti-Bench world.
     Plan(plan::PlanArgs),
     /// Closed-loop trials in the simulator: success, traversal time, roll and pitch per
-    /// controller (fkd, ikd, bc, mppi-kinematic, pursuit), the paper's table.
+    /// controller (fkd, ikd, bc, mppi-kinematic, pursuit; the ablation fkd-no-attitude and the
+    /// geometry-only mppi-geometric), the table.
     Eval(eval::EvalArgs),
     /// Training data from the simulator: episodes of a demonstration policy on rock testbeds
     /// and Verti-Bench training maps, as safetensors shards with their statistics.

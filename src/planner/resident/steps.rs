@@ -121,7 +121,7 @@ impl Resident {
         ));
         let integrate = IntegrateShape {
             chunk: c,
-            scale: norm.pose_scale,
+            scale: self.rollout.prediction_scale(),
             frame: self.rollout.frame(),
             start: job.state.pose,
             predicted_ld: OutputLayout {
