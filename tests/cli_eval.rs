@@ -347,3 +347,39 @@ fn a_pair_that_cannot_start_is_listed_left_out_of_the_rates_and_the_sweep_goes_o
     let v: serde_json::Value = serde_json::from_slice(&merged.stdout).unwrap();
     assert_eq!(v["summary"][0]["invalid"], 1, "{v}");
 }
+
+#[test]
+fn the_benchmark_families_load_by_name_with_ten_pairs() {
+    let out = bin()
+        .args([
+            "eval",
+            "--terrain",
+            "cross-slope:20:1,flat",
+            "--controllers",
+            "pursuit",
+        ])
+        .args(["--trials", "10", "--time-limit", "1", "--json"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let of = |id: &str| lines.iter().filter(|v| v["terrain"] == id).count();
+    assert_eq!((of("cross-slope:20:1"), of("flat:0")), (10, 10), "{stdout}");
+    let bad = bin()
+        .args(["eval", "--terrain", "ramp:90", "--controllers", "pursuit"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && stderr.contains("ramp:90"),
+        "{stderr}"
+    );
+}

@@ -1,7 +1,8 @@
 //! The per-controller table of a sweep's trials: success with its Wilson 95 % interval, the
 //! exact McNemar p-value of each controller's paired outcomes against fkd's, the events that
 //! ended the runs, traversal time, mean and max |roll| and |pitch|. Trials that could not start
-//! ([`Event::InvalidStart`]) are counted apart and left out of everything else.
+//! ([`Event::InvalidStart`]) are counted apart and left out of everything else; trials whose
+//! controller found no path ([`Event::NoPath`]) are failures that never moved.
 
 use std::collections::HashMap;
 
@@ -41,6 +42,9 @@ pub struct Summary {
     pub off_map: usize,
     /// Trials ending at the time limit.
     pub timeout: usize,
+    /// Trials whose controller found no path to follow ([`Event::NoPath`]): failures that
+    /// never moved, left out of the time and attitude means.
+    pub no_path: usize,
     /// Mean traversal time of the successful trials (s; `None` without one).
     pub time_mean: Option<f32>,
     /// Its sample standard deviation.
@@ -85,10 +89,12 @@ pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
             let (invalid, rows): (Vec<&TrialResult>, Vec<&TrialResult>) =
                 mine.partition(|r| r.event == Event::InvalidStart);
             let times: Vec<f32> = rows.iter().filter(|r| r.success).map(|r| r.time).collect();
+            let driven: Vec<&&TrialResult> =
+                rows.iter().filter(|r| r.event != Event::NoPath).collect();
             let (roll_mean, roll_sd) =
-                mean_sd(&rows.iter().map(|r| r.roll_mean).collect::<Vec<_>>());
+                mean_sd(&driven.iter().map(|r| r.roll_mean).collect::<Vec<_>>());
             let (pitch_mean, pitch_sd) =
-                mean_sd(&rows.iter().map(|r| r.pitch_mean).collect::<Vec<_>>());
+                mean_sd(&driven.iter().map(|r| r.pitch_mean).collect::<Vec<_>>());
             let (tm, ts) = mean_sd(&times);
             let count = |e: Event| rows.iter().filter(|r| r.event == e).count();
             let (mcnemar_p, paired) = match &reference {
@@ -119,6 +125,7 @@ pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
                 stuck: count(Event::Stuck),
                 off_map: count(Event::OffMap),
                 timeout: count(Event::Timeout),
+                no_path: count(Event::NoPath),
                 time_mean: (!times.is_empty()).then_some(tm),
                 time_sd: (!times.is_empty()).then_some(ts),
                 roll_mean,

@@ -40,7 +40,7 @@ pub struct TrialResult {
     pub pitch_max: f32,
     /// Model steps driven.
     pub steps: usize,
-    /// Why the trial could not start ([`Event::InvalidStart`] only).
+    /// Why the trial could not start or plan ([`Event::InvalidStart`], [`Event::NoPath`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
     /// The simulated poses, start first (for pictures; not serialised, empty when read back).
@@ -71,7 +71,8 @@ pub struct Trial<'a> {
 ///
 /// A start/goal pair the vehicle cannot use ([`pair_fault`]) gives an [`Event::InvalidStart`]
 /// result with the reason instead of an error, the same for every controller, so a sweep goes
-/// on and its pairs stay paired.
+/// on and its pairs stay paired; a controller whose global planner finds no path gives an
+/// [`Event::NoPath`] result (a failure of that controller) with the reason.
 pub fn run_trial(
     trial: &Trial<'_>,
     engine: Option<&Arc<Engine>>,
@@ -120,7 +121,13 @@ pub fn run_trial(
         settings.vehicle.clone(),
         [start[0], start[1], yaw],
     )?;
-    let mut controller = Controller::new(kind, engine, map, start, goal, settings)?;
+    let mut controller = match Controller::new(kind, engine, map, start, goal, settings) {
+        Ok(c) => c,
+        Err(e @ Error::Unreachable { .. }) => {
+            return Ok(result(Event::NoPath, 0.0, Vec::new(), Some(e.to_string())));
+        }
+        Err(e) => return Err(e),
+    };
     let (t, s) = match (kind.uses_model(), engine) {
         (true, Some(e)) => (e.config().history_len, e.config().patch_size),
         _ => BASELINE_WINDOW,
@@ -139,8 +146,9 @@ pub fn run_trial(
 /// Why the vehicle of `settings` cannot drive from `start` to `goal` on `map`, if it cannot:
 /// it cannot stand at the start or at the goal facing along the pair (off the map, too steep,
 /// inside a rock face: [`Simulator::with_options`]'s checks), or the global planner under
-/// `settings.traversability` finds either on an untraversable cell or no path between them.
-/// What it checks does not depend on the controller. Any other failure is an error.
+/// `settings.traversability` finds either on an untraversable cell. What it checks does not
+/// depend on the controller (that no path joins them fails only the controllers that follow
+/// one: [`Event::NoPath`]). Any other failure is an error.
 pub fn pair_fault(
     map: &Arc<ElevationMap>,
     start: [f32; 2],
@@ -164,10 +172,8 @@ pub fn pair_fault(
         }
     }
     match settings.traversability.grid(map)?.astar(start, goal) {
-        Ok(_) => Ok(None),
-        Err(
-            e @ (Error::Untraversable { .. } | Error::Unreachable { .. } | Error::OffMap { .. }),
-        ) => Ok(Some(e.to_string())),
+        Ok(_) | Err(Error::Unreachable { .. }) => Ok(None),
+        Err(e @ (Error::Untraversable { .. } | Error::OffMap { .. })) => Ok(Some(e.to_string())),
         Err(e) => Err(e),
     }
 }
@@ -204,10 +210,11 @@ impl TrialResult {
         if self.roll_mean > self.roll_max || self.pitch_mean > self.pitch_max {
             return Err("a mean |roll| or |pitch| exceeds its max".into());
         }
-        if (self.event == Event::InvalidStart) != self.reason.is_some() {
+        let says_why = matches!(self.event, Event::InvalidStart | Event::NoPath);
+        if says_why != self.reason.is_some() {
             return Err(format!(
-                "field `reason` {} with event `{}`: a trial that could not start says why, no \
-                 other does",
+                "field `reason` {} with event `{}`: a trial that could not start or plan says \
+                 why, no other does",
                 if self.reason.is_some() {
                     "given"
                 } else {
@@ -343,6 +350,63 @@ mod tests {
         let mut bad = results[0].clone();
         bad.reason = None;
         assert!(bad.check().unwrap_err().contains("reason"));
+    }
+
+    #[test]
+    fn a_controller_with_no_path_to_follow_fails_with_the_reason_and_the_others_drive() {
+        // A 0.5 m wall across the whole map at x = 0 cuts the goal off from the start.
+        let (n, res) = (60, 0.05);
+        let heights = (0..n * n)
+            .map(|i| {
+                if (29..31).contains(&(i % n)) {
+                    0.5
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let map = ElevationMap::new(res, [-1.5, -1.5], n, n, heights, Default::default());
+        let map = Arc::new(map.unwrap());
+        let rules = EventRules {
+            time_limit: 2.0,
+            ..EventRules::new([0.8, 0.0])
+        };
+        let settings = ControllerSettings {
+            mppi: crate::planner::MppiParams {
+                samples: 16,
+                ..crate::planner::MppiParams::default()
+            },
+            ..ControllerSettings::default()
+        };
+        let run = |kind| {
+            let trial = Trial {
+                terrain: "wall",
+                pair: 0,
+                map: &map,
+                start: [-0.8, 0.0],
+                kind,
+                rules: &rules,
+            };
+            run_trial(&trial, None, &settings).unwrap()
+        };
+        let pursuit = run(ControllerKind::Pursuit);
+        assert_eq!(pursuit.event, Event::NoPath, "{pursuit:?}");
+        assert!(
+            pursuit
+                .reason
+                .as_deref()
+                .unwrap()
+                .contains("cannot be reached")
+        );
+        assert!(!pursuit.success && pursuit.steps == 0);
+        pursuit.check().unwrap();
+        let mppi = run(ControllerKind::MppiKinematic);
+        assert!(mppi.reason.is_none() && mppi.steps > 0, "{mppi:?}");
+        let rows = summarise(&[pursuit, mppi]);
+        assert_eq!(
+            (rows[0].trials, rows[0].no_path, rows[0].invalid),
+            (1, 1, 0)
+        );
     }
 
     #[test]

@@ -30,10 +30,14 @@ pub enum Event {
     /// between them). Never raised by the [`EventMonitor`]: `eval` records it for such a
     /// start/goal pair and leaves the trial out of its rates.
     InvalidStart,
+    /// The controller could not plan a first move: its global planner (IKD, BC, pure pursuit)
+    /// found no path over traversable cells from the start to the goal. Never raised by the
+    /// [`EventMonitor`]: `eval` records it as a failed trial of that controller.
+    NoPath,
 }
 
 impl Event {
-    /// `goal`, `rollover`, `stuck`, `off_map`, `timeout` or `invalid_start`.
+    /// `goal`, `rollover`, `stuck`, `off_map`, `timeout`, `invalid_start` or `no_path`.
     pub fn name(self) -> &'static str {
         match self {
             Event::Goal => "goal",
@@ -42,6 +46,7 @@ impl Event {
             Event::OffMap => "off_map",
             Event::Timeout => "timeout",
             Event::InvalidStart => "invalid_start",
+            Event::NoPath => "no_path",
         }
     }
 }

@@ -10,7 +10,7 @@ use vertiformer::eval::{
 };
 use vertiformer::planner::MppiParams;
 use vertiformer::render::{Scene, render, save_png};
-use vertiformer::sim::{EventRules, Vehicle};
+use vertiformer::sim::{Event, EventRules, Vehicle};
 use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
 };
@@ -27,7 +27,8 @@ const DEFAULT_TERRAINS: &str = "world7,world13,world44,world66,rocks:1,rocks:2,r
 #[derive(Args)]
 pub struct EvalArgs {
     /// Terrains, comma-separated or repeated: built-in world names, `worldN.json` paths,
-    /// `rocks:SEED`.
+    /// `rocks:SEED`, the benchmark's families `cross-slope:DEG[:SEED]`, `ramp:DEG[:SEED]`,
+    /// `tip:DEG[:SEED]` and `flat[:SEED]` (ten start/goal pairs each).
     #[arg(long, default_value = DEFAULT_TERRAINS, value_delimiter = ',', action = ArgAction::Append)]
     terrain: Vec<String>,
     /// Verti-Bench scale factor.
@@ -367,18 +368,19 @@ fn merged(files: &[PathBuf]) -> Result<Vec<TrialResult>> {
 fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> String {
     let mut s = String::from(
         "| controller | success | 95 % CI | p vs fkd | rollover | stuck | off map | timeout \
-         | time (s) | roll (rad) | pitch (rad) | max roll | max pitch |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+         | no path | time (s) | roll (rad) | pitch (rad) | max roll | max pitch |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let time = match (r.time_mean, r.time_sd) {
             (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
             _ => "–".into(),
         };
-        // No trial ran: no angles to average.
-        let angle = |m: f32, sd: f32| match r.trials {
-            0 => "–".to_string(),
-            _ => format!("{m:.3} ± {sd:.3}"),
+        // No trial drove: no angles to average.
+        let drove = r.trials > r.no_path;
+        let angle = |m: f32, sd: f32| match drove {
+            false => "–".to_string(),
+            true => format!("{m:.3} ± {sd:.3}"),
         };
         let ci = r.success_ci.map_or("–".into(), |[lo, hi]| {
             format!("{:.0}–{:.0} %", 100.0 * lo, 100.0 * hi)
@@ -386,12 +388,12 @@ fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> Str
         let p = r
             .mcnemar_p
             .map_or("–".into(), |p| format!("{p:.3} ({} pairs)", r.paired));
-        let max = |v: f32| match r.trials {
-            0 => "–".to_string(),
-            _ => format!("{v:.3}"),
+        let max = |v: f32| match drove {
+            false => "–".to_string(),
+            true => format!("{v:.3}"),
         };
         s += &format!(
-            "| {} | {}/{} | {ci} | {p} | {} | {} | {} | {} | {time} | {} | {} | {} | {} |\n",
+            "| {} | {}/{} | {ci} | {p} | {} | {} | {} | {} | {} | {time} | {} | {} | {} | {} |\n",
             r.controller,
             r.success,
             r.trials,
@@ -399,6 +401,7 @@ fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> Str
             r.stuck,
             r.off_map,
             r.timeout,
+            r.no_path,
             angle(r.roll_mean, r.roll_sd),
             angle(r.pitch_mean, r.pitch_sd),
             max(r.roll_max),
@@ -408,6 +411,7 @@ fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> Str
     // Each pair that could not start once (every controller has the same reason).
     let mut left_out: Vec<(&str, usize, &str)> = results
         .iter()
+        .filter(|r| r.event == Event::InvalidStart)
         .filter_map(|r| Some((r.terrain.as_str(), r.pair, r.reason.as_deref()?)))
         .collect();
     left_out.sort();

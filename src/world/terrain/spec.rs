@@ -5,7 +5,9 @@
 use std::path::PathBuf;
 
 use crate::error::{Error, Result};
-use crate::world::terrain::{ElevationMap, MapOptions, RockTestbed, World, load_map};
+use crate::world::terrain::{
+    ElevationMap, Family, FamilyTerrain, MapOptions, RockTestbed, World, load_map,
+};
 
 /// How far inside the map `plan` and `eval` move a terrain's own start and goal (m):
 /// Verti-Bench's lie 0.14 m from the edge at scale 1/32, where the simulated crawler's wheels
@@ -13,7 +15,7 @@ use crate::world::terrain::{ElevationMap, MapOptions, RockTestbed, World, load_m
 pub const PAIR_MARGIN: f32 = 0.35;
 
 /// One terrain of a `--terrain` argument.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum TerrainSpec {
     /// A generated rock testbed (`rocks` takes the caller's default seed).
     Rocks(Option<u64>),
@@ -23,6 +25,9 @@ pub enum TerrainSpec {
     World(PathBuf),
     /// A heightmap file (`.npy`, `.safetensors`, `.png`, `.bmp`) without start/goal pairs.
     Heightmap(PathBuf),
+    /// A benchmark family (`cross-slope:30`, `ramp:25:SEED`, `tip:38`, `flat`; without a seed
+    /// the caller's default).
+    Family(Family, Option<u64>),
 }
 
 /// How to scale and read what a spec names.
@@ -60,9 +65,40 @@ pub struct Terrain {
 }
 
 impl TerrainSpec {
-    /// Parses one entry: `rocks`, `rocks:SEED`, a path ending in `.json`, an existing file, or
+    /// Parses one entry: `rocks`, `rocks:SEED`, a family (`NAME[:DEG][:SEED]`,
+    /// [`mod@crate::world::terrain::families`]), a path ending in `.json`, an existing file, or
     /// the name of a built-in world.
     pub fn parse(s: &str) -> Result<TerrainSpec> {
+        let mut parts = s.split(':');
+        let name = parts.next().unwrap_or_default();
+        let rest: Vec<&str> = parts.collect();
+        // `flat[:SEED]` takes no angle; the others `NAME:DEG[:SEED]`.
+        let (angle, seed) = match (name, rest.as_slice()) {
+            ("flat", [seed]) => (None, Some(*seed)),
+            (_, [angle, seed]) => (Some(*angle), Some(*seed)),
+            (_, [angle]) => (Some(*angle), None),
+            (_, []) => (None, None),
+            _ => (None, None),
+        };
+        if let Some(family) = Family::parse(name, angle) {
+            if rest.len() > 2 {
+                return Err(Error::input(
+                    "terrain",
+                    format!("`{s}`: use {name}:DEG[:SEED]"),
+                ));
+            }
+            let seed = match seed.map(str::parse::<u64>) {
+                Some(Ok(v)) => Some(v),
+                Some(Err(_)) => {
+                    return Err(Error::input(
+                        "terrain",
+                        format!("`{}` in `{s}` is not a seed", seed.unwrap_or_default()),
+                    ));
+                }
+                None => None,
+            };
+            return Ok(TerrainSpec::Family(family?, seed));
+        }
         if let Some(rest) = s.strip_prefix("rocks") {
             return match rest.strip_prefix(':') {
                 Some(seed) => seed
@@ -113,6 +149,20 @@ impl TerrainSpec {
                     id: format!("rocks:{seed}"),
                     map: bed.generate()?,
                     pairs: vec![([s[0], s[1]], [g[0], g[1]])],
+                    files: Vec::new(),
+                }
+            }
+            TerrainSpec::Family(family, seed) => {
+                let t = FamilyTerrain {
+                    family: *family,
+                    seed: seed.unwrap_or(o.seed),
+                };
+                let (map, pairs) = t.generate()?;
+                Terrain {
+                    name: t.describe(),
+                    id: format!("{}:{}", family.id(), t.seed),
+                    map,
+                    pairs,
                     files: Vec::new(),
                 }
             }
@@ -191,6 +241,22 @@ mod tests {
             TerrainSpec::parse("world7").unwrap(),
             TerrainSpec::Builtin("world7".into())
         );
+        assert_eq!(
+            TerrainSpec::parse("cross-slope:30").unwrap(),
+            TerrainSpec::Family(Family::CrossSlope(30.0), None)
+        );
+        assert_eq!(
+            TerrainSpec::parse("tip:38:4").unwrap(),
+            TerrainSpec::Family(Family::Tip(38.0), Some(4))
+        );
+        assert_eq!(
+            TerrainSpec::parse("flat:2").unwrap(),
+            TerrainSpec::Family(Family::Flat, Some(2))
+        );
+        for bad in ["ramp", "ramp:x", "ramp:20:y", "ramp:20:1:2", "flat:1:2"] {
+            let e = TerrainSpec::parse(bad).unwrap_err().to_string();
+            assert!(e.contains("terrain"), "{bad}: {e}");
+        }
     }
 
     #[test]
