@@ -12,6 +12,10 @@
 //!   ramp is `0.6 / tan(DEG)` long, starting at `x = −1.2`.
 //! - `tip:DEG` (family C): a cross-slope of DEG (near the rollover angle) with a one-sided
 //!   ledge of 0.08 m under the uphill wheels along the middle metre of the traverse.
+//! - `slope-turn:DEG` (family D): a 25° slope rising to +y over the whole map and a 0.4 m wall
+//!   up it along `y = 0` from the left edge to `x = 0`; the start lies below the wall, the goal
+//!   above it at DEG degrees (90 to 180) round the wall's end, so the vehicle turns by about DEG
+//!   on the slope to get there. Its pairs are on the slope, not on landings.
 //! - `flat` (family F): level ground, the control.
 //!
 //! A seed (`cross-slope:30:7`) draws low swells (up to 0.01 m, 1.5–3 m long) over the whole map and the
@@ -50,6 +54,8 @@ const DROP: (f32, f32) = (-0.45, 0.25);
 const LEDGE: (f32, [f32; 2], f32) = (0.08, [0.1, 0.5], 0.5);
 /// The ramp's plateau height (m) and where the ramp starts (x, m).
 const RAMP: (f32, f32) = (0.6, -1.2);
+/// The turn family's slope (degrees), its wall's height (m) and half thickness (m).
+const TURN: (f32, f32, f32) = (25.0, 0.4, 0.05);
 
 /// Start/goal pairs, `(x, y)` each (m).
 pub type Pairs = Vec<([f32; 2], [f32; 2])>;
@@ -63,6 +69,8 @@ pub enum Family {
     Ramp(f32),
     /// C: a cross-slope with a one-sided ledge under the uphill wheels.
     Tip(f32),
+    /// D: a turn of this many degrees round a wall's end on a 25° slope.
+    SlopeTurn(f32),
     /// F: level ground.
     Flat,
 }
@@ -84,6 +92,7 @@ impl Family {
             "cross-slope" => Family::CrossSlope,
             "ramp" => Family::Ramp,
             "tip" => Family::Tip,
+            "slope-turn" => Family::SlopeTurn,
             "flat" => {
                 return Some(match angle {
                     None => Ok(Family::Flat),
@@ -102,10 +111,13 @@ impl Family {
             )));
         };
         Some(match a.parse::<f32>() {
-            Ok(deg) if deg.is_finite() && deg > 0.0 && deg < 60.0 => Ok(make(deg)),
+            Ok(deg) if deg.is_finite() && deg > 0.0 && deg <= max_angle(name) => Ok(make(deg)),
             _ => Err(Error::input(
                 "terrain",
-                format!("`{a}` in `{name}:{a}` is not an angle in (0, 60) degrees"),
+                format!(
+                    "`{a}` in `{name}:{a}` is not an angle in (0, {}] degrees",
+                    max_angle(name)
+                ),
             )),
         })
     }
@@ -116,6 +128,7 @@ impl Family {
             Family::CrossSlope(a) => format!("cross-slope:{a}"),
             Family::Ramp(a) => format!("ramp:{a}"),
             Family::Tip(a) => format!("tip:{a}"),
+            Family::SlopeTurn(a) => format!("slope-turn:{a}"),
             Family::Flat => "flat".into(),
         }
     }
@@ -141,9 +154,31 @@ impl Family {
                 let t = (x - from) / run;
                 top * smooth_ramp(t, 0.1 / run)
             }
+            Family::SlopeTurn(_) => {
+                let (grade, wall, half) = TURN;
+                let along = smoothstep(-x / 0.05);
+                let across = smoothstep((half - y.abs()) / 0.03);
+                grade.to_radians().tan() * y + wall * along * across
+            }
             Family::Flat => 0.0,
         }
     }
+
+    /// The family's start and goal before the seed's jitter.
+    fn pair(&self) -> ([f32; 2], [f32; 2]) {
+        match *self {
+            Family::SlopeTurn(deg) => {
+                let a = deg.to_radians();
+                ([-1.5, -0.6], [0.3 + a.cos(), 0.4 + a.sin()])
+            }
+            _ => ([-LANDING, 0.0], [LANDING, 0.0]),
+        }
+    }
+}
+
+/// The largest angle a family takes (degrees): a turn up to half a turn, a slope below 60°.
+fn max_angle(name: &str) -> f32 {
+    if name == "slope-turn" { 180.0 } else { 59.9 }
 }
 
 /// 1 over the test section, 0 on the landings, a smooth step between.
@@ -208,11 +243,12 @@ impl FamilyTerrain {
         let low = heights.iter().copied().fold(f32::INFINITY, f32::min);
         heights.iter_mut().for_each(|h| *h -= low);
         let map = ElevationMap::new(RESOLUTION, [-hx, -hy], rows, cols, heights, Fill::Min)?;
+        let (start, goal) = self.family.pair();
         let pairs = (0..PAIRS)
             .map(|_| {
                 let y = rng.random_range(-PAIR_SPREAD..=PAIR_SPREAD);
                 let dy = rng.random_range(-0.05f32..=0.05);
-                ([-LANDING, y], [LANDING, y + dy])
+                ([start[0], start[1] + y], [goal[0], goal[1] + y + dy])
             })
             .collect();
         Ok((map, pairs))
@@ -224,6 +260,7 @@ impl FamilyTerrain {
             Family::CrossSlope(a) => format!("cross-slope traverse at {a}° with a drop downhill"),
             Family::Ramp(a) => format!("direct ramp of {a}° to a 0.6 m plateau"),
             Family::Tip(a) => format!("cross-slope at {a}° with a ledge under the uphill wheels"),
+            Family::SlopeTurn(a) => format!("a {a}° turn round a wall's end on a 25° slope"),
             Family::Flat => "level ground".into(),
         };
         format!("{what}, seed {}", self.seed)
@@ -315,6 +352,29 @@ mod tests {
         let diff = |x, y| h(&tip, x, y) - h(&cross, x, y) - offset;
         assert!((diff(0.0, 0.3) - hl).abs() < 0.01, "{}", diff(0.0, 0.3));
         assert!(diff(0.0, -0.1).abs() < 0.01 && diff(1.0, 0.3).abs() < 0.01);
+    }
+
+    #[test]
+    fn the_turn_family_walls_the_goal_off_round_a_bend_on_its_slope() {
+        for deg in [90.0f32, 135.0, 180.0] {
+            let t = FamilyTerrain {
+                family: Family::SlopeTurn(deg),
+                seed: 1,
+            };
+            let (map, pairs) = t.generate().unwrap();
+            let h = |x, y| map.height_at(x, y, 0.0);
+            let grade = TURN.0.to_radians().tan();
+            // The wall stands 0.4 m over the slope left of x = 0 and not right of it.
+            assert!((h(-1.0, 0.0) - h(-1.0, -0.2) - 0.2 * grade - TURN.1).abs() < 0.03);
+            assert!((h(0.5, 0.0) - h(0.5, -0.2) - 0.2 * grade).abs() < 0.03);
+            for (s, g) in &pairs {
+                // Start below the wall, goal above it, about DEG round its end from the start.
+                assert!(s[1] < -0.3 && g[1] > 0.15, "{deg}: {s:?} {g:?}");
+                let bearing = (g[1] - 0.4).atan2(g[0] - 0.3).to_degrees();
+                let off = (bearing - deg + 540.0).rem_euclid(360.0) - 180.0;
+                assert!(off.abs() < 20.0, "{deg}: {bearing}");
+            }
+        }
     }
 
     #[test]
