@@ -388,6 +388,18 @@ fn collect_names_a_missing_file_as_missing_not_as_a_test_world() {
             .arg(d.join("data")),
     );
     assert!(e.contains("--allow-test-worlds"), "{e}");
+    // So are the benchmark's families and a world at another scale.
+    for terrain in ["cross-slope:30:1", "world7@1/16"] {
+        let e = fails(
+            bin()
+                .args(["collect", "--terrain", terrain, "--minutes", "0.1", "--out"])
+                .arg(d.join("data")),
+        );
+        assert!(
+            e.contains("--allow-test-worlds") && e.contains(terrain),
+            "{e}"
+        );
+    }
     let renamed = d.join("renamed.bmp");
     std::fs::copy(common::repo("terrain/verti_bench/13.bmp"), &renamed).unwrap();
     let e = fails(

@@ -84,7 +84,7 @@ impl TerrainSource {
             return Ok(TerrainSource::Maps(files));
         }
         let spec = TerrainSpec::parse(entry)?;
-        match &spec {
+        match spec.base() {
             TerrainSpec::Heightmap(path) if !test_worlds => refuse_test_world(entry, path)?,
             TerrainSpec::Builtin(name) if !verti_bench::is_builtin(name) => {
                 return Err(Error::input(
@@ -98,6 +98,12 @@ impl TerrainSource {
             }
             TerrainSpec::Builtin(_) | TerrainSpec::World(_) if !test_worlds => {
                 return Err(test_world_refused(entry, "it is a Verti-Bench test world"));
+            }
+            TerrainSpec::Family(..) if !test_worlds => {
+                return Err(test_world_refused(
+                    entry,
+                    "it is a terrain of the benchmark",
+                ));
             }
             _ => {}
         }

@@ -28,6 +28,9 @@ pub enum TerrainSpec {
     /// A benchmark family (`cross-slope:30`, `ramp:25:SEED`, `tip:38`, `flat`; without a seed
     /// the caller's default).
     Family(Family, Option<u64>),
+    /// A Verti-Bench world (built in or a `worldN.json`) at its own scale instead of the
+    /// caller's: `world44@0.1`, `world7@1/16`.
+    Scaled(Box<TerrainSpec>, f32),
 }
 
 /// How to scale and read what a spec names.
@@ -69,6 +72,34 @@ impl TerrainSpec {
     /// [`mod@crate::world::terrain::families`]), a path ending in `.json`, an existing file, or
     /// the name of a built-in world.
     pub fn parse(s: &str) -> Result<TerrainSpec> {
+        if let Some((world, scale)) = s.rsplit_once('@') {
+            let bad = || {
+                Error::input(
+                    "terrain",
+                    format!(
+                        "`{scale}` in `{s}` is not a scale (a number or a fraction: 0.1, 1/16)"
+                    ),
+                )
+            };
+            let value = match scale.split_once('/') {
+                Some((n, d)) => {
+                    n.parse::<f32>().map_err(|_| bad())? / d.parse::<f32>().map_err(|_| bad())?
+                }
+                None => scale.parse::<f32>().map_err(|_| bad())?,
+            };
+            if !(value.is_finite() && value > 0.0) {
+                return Err(bad());
+            }
+            return match TerrainSpec::parse(world)? {
+                w @ (TerrainSpec::Builtin(_) | TerrainSpec::World(_)) => {
+                    Ok(TerrainSpec::Scaled(Box::new(w), value))
+                }
+                _ => Err(Error::input(
+                    "terrain",
+                    format!("`{s}`: only a Verti-Bench world takes a scale (`world7@1/16`)"),
+                )),
+            };
+        }
         let mut parts = s.split(':');
         let name = parts.next().unwrap_or_default();
         let rest: Vec<&str> = parts.collect();
@@ -121,8 +152,24 @@ impl TerrainSpec {
         Ok(TerrainSpec::Builtin(s.to_string()))
     }
 
+    /// What a [`TerrainSpec::Scaled`] scales, or the spec itself.
+    pub fn base(&self) -> &TerrainSpec {
+        match self {
+            TerrainSpec::Scaled(inner, _) => inner,
+            other => other,
+        }
+    }
+
     /// Loads the terrain.
     pub fn load(&self, o: &TerrainOptions) -> Result<Terrain> {
+        if let TerrainSpec::Scaled(inner, scale) = self {
+            let mut t = inner.load(&TerrainOptions {
+                scale: *scale,
+                ..*o
+            })?;
+            t.id = format!("{}@{scale}", t.id);
+            return Ok(t);
+        }
         let world = |w: World, files: Vec<PathBuf>| Terrain {
             name: format!(
                 "Verti-Bench {} ({}, scale {})",
@@ -167,6 +214,14 @@ impl TerrainSpec {
                 }
             }
             TerrainSpec::Builtin(name) => world(World::builtin(name, o.scale)?, Vec::new()),
+            TerrainSpec::Scaled(inner, scale) => {
+                let mut t = inner.load(&TerrainOptions {
+                    scale: *scale,
+                    ..*o
+                })?;
+                t.id = format!("{}@{scale}", t.id);
+                t
+            }
             TerrainSpec::World(path) => {
                 let files = vec![World::heightmap_path(path)?, path.clone()];
                 world(World::load(path, o.scale)?, files)
@@ -253,7 +308,34 @@ mod tests {
             TerrainSpec::parse("flat:2").unwrap(),
             TerrainSpec::Family(Family::Flat, Some(2))
         );
-        for bad in ["ramp", "ramp:x", "ramp:20:y", "ramp:20:1:2", "flat:1:2"] {
+        assert_eq!(
+            TerrainSpec::parse("world44@1/16").unwrap(),
+            TerrainSpec::Scaled(Box::new(TerrainSpec::Builtin("world44".into())), 0.0625)
+        );
+        let o = TerrainOptions {
+            scale: crate::world::terrain::DEFAULT_SCALE,
+            resolution: 0.02,
+            seed: 0,
+            rock_height: DEFAULT_ROCK_HEIGHT,
+        };
+        let (small, big) = (
+            TerrainSpec::parse("world7").unwrap().load(&o).unwrap(),
+            TerrainSpec::parse("world7@0.1").unwrap().load(&o).unwrap(),
+        );
+        assert_eq!(big.id, "world7@0.1");
+        let extent = |t: &Terrain| t.map.bounds()[2] - t.map.bounds()[0];
+        assert!((extent(&big) / extent(&small) - 3.2).abs() < 0.05);
+        for bad in [
+            "ramp",
+            "ramp:x",
+            "ramp:20:y",
+            "ramp:20:1:2",
+            "flat:1:2",
+            "world7@x",
+            "world7@0",
+            "world7@1/0",
+            "rocks:1@0.1",
+        ] {
             let e = TerrainSpec::parse(bad).unwrap_err().to_string();
             assert!(e.contains("terrain"), "{bad}: {e}");
         }
