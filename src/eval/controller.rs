@@ -1,4 +1,5 @@
-//! The controllers a trial can drive with, behind one `control(state)` call.
+//! The controllers a trial can drive with, behind one `decide(state)` call: the command and
+//! the poses the controller expects from it.
 
 use std::sync::Arc;
 
@@ -10,7 +11,7 @@ use crate::planner::{
     PurePursuit, PursuitParams, RobotState, Traversability,
 };
 use crate::sim::VehicleParams;
-use crate::world::{DeltaFrame, ElevationMap, PatchSpec};
+use crate::world::{DeltaFrame, ElevationMap, MODEL_HZ, PatchSpec, Pose};
 
 /// Which controller (serialised by its [`name`](ControllerKind::name)).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -90,6 +91,15 @@ pub struct ControllerSettings {
     pub vehicle: VehicleParams,
 }
 
+/// What a controller decided at one step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// The command to execute now.
+    pub control: [f32; 2],
+    /// The poses it expects at the next steps (empty where it predicts none).
+    pub expected: Vec<Pose>,
+}
+
 /// A controller of one trial, with what it plans with.
 #[derive(Debug)]
 pub enum Controller {
@@ -167,12 +177,30 @@ impl Controller {
         })
     }
 
-    /// The command for the next step from `state`.
-    pub fn control(&mut self, state: &RobotState) -> Result<[f32; 2]> {
-        match self {
-            Controller::Model(d) => Ok(d.step(state)?.control),
-            Controller::Kinematic(p) => Ok(p.plan(state)?.control),
-            Controller::Pursuit(p) => p.control(&state.pose),
-        }
+    /// The command for the next step from `state`, and the poses the controller expects from
+    /// it: the model's (FKD, IKD, BC: `Driver`'s expected poses) or the unicycle's over the
+    /// first second of its new nominal sequence; none for pure pursuit.
+    pub fn decide(&mut self, state: &RobotState) -> Result<Decision> {
+        Ok(match self {
+            Controller::Model(d) => {
+                let step = d.step(state)?;
+                Decision {
+                    control: step.control,
+                    expected: step.expected,
+                }
+            }
+            Controller::Kinematic(p) => {
+                let plan = p.plan(state)?;
+                let second = plan.nominal.len().min(MODEL_HZ as usize);
+                Decision {
+                    control: plan.control,
+                    expected: p.predict(state, &plan.nominal[..second])?,
+                }
+            }
+            Controller::Pursuit(p) => Decision {
+                control: p.control(&state.pose)?,
+                expected: Vec::new(),
+            },
+        })
     }
 }

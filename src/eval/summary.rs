@@ -1,6 +1,7 @@
 //! The per-controller table of a sweep's trials: success with its Wilson 95 % interval, the
 //! exact McNemar p-value of each controller's paired outcomes against fkd's, the events that
-//! ended the runs, traversal time, mean and max |roll| and |pitch|. Trials that could not start
+//! ended the runs, traversal time, mean and max |roll| and |pitch|, the one-second prediction
+//! error of the plans it executed. Trials that could not start
 //! ([`Event::InvalidStart`]) are counted apart and left out of everything else; trials whose
 //! controller found no path ([`Event::NoPath`]) are failures that never moved.
 
@@ -61,6 +62,9 @@ pub struct Summary {
     pub roll_max: f32,
     /// The largest |pitch| of any trial (rad).
     pub pitch_max: f32,
+    /// The mean over the trials of each one's one-second prediction error, lateral (m), roll
+    /// and pitch (rad) (`None` for a controller that predicts nothing).
+    pub prediction_error: Option<[f32; 3]>,
 }
 
 /// The per-controller rows of `results`, in the order the controllers first appear; trials
@@ -113,6 +117,15 @@ pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
                 _ => (None, 0),
             };
             let max = |f: fn(&TrialResult) -> f32| rows.iter().map(|r| f(r)).fold(0.0, f32::max);
+            let errors: Vec<[f32; 3]> = rows
+                .iter()
+                .filter_map(|r| r.prediction_error.map(|e| [e.y, e.roll, e.pitch]))
+                .collect();
+            let prediction_error = (!errors.is_empty()).then(|| {
+                std::array::from_fn(|i| {
+                    errors.iter().map(|e| e[i]).sum::<f32>() / errors.len() as f32
+                })
+            });
             Summary {
                 controller: kind.to_string(),
                 trials: rows.len(),
@@ -134,6 +147,7 @@ pub fn summarise(results: &[TrialResult]) -> Vec<Summary> {
                 pitch_sd,
                 roll_max: max(|r| r.roll_max),
                 pitch_max: max(|r| r.pitch_max),
+                prediction_error,
             }
         })
         .collect()
@@ -199,6 +213,7 @@ mod tests {
             roll_max: roll,
             pitch_max: 0.1,
             steps: 3,
+            prediction_error: None,
             reason: None,
             driven: Vec::new(),
         }

@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::eval::closed_loop::ClosedLoop;
 use crate::eval::controller::{Controller, ControllerKind, ControllerSettings};
 use crate::sim::{Event, EventRules, SimOptions, Simulator};
-use crate::world::{ElevationMap, PatchSpec, Pose};
+use crate::world::{ElevationMap, MODEL_HZ, PatchSpec, Pose, wrap_angle};
 
 /// History steps and patch side of the baselines' state (the paper's `T` and `S`); the model
 /// controllers take their checkpoint's.
@@ -40,12 +40,65 @@ pub struct TrialResult {
     pub pitch_max: f32,
     /// Model steps driven.
     pub steps: usize,
+    /// How far, a second ahead, the poses the controller expected at each step were from the
+    /// driven ones (`None` for a controller that predicts none, or a run under a second).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prediction_error: Option<PredictionError>,
     /// Why the trial could not start or plan ([`Event::InvalidStart`], [`Event::NoPath`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
     /// The simulated poses, start first (for pictures; not serialised, empty when read back).
     #[serde(skip)]
     pub driven: Vec<Pose>,
+}
+
+/// The mean absolute error of a controller's one-second predictions over a run: at each step
+/// the pose it expected `ahead` steps on against the pose driven there, lateral in the frame of
+/// the pose it predicted from.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PredictionError {
+    /// Lateral (body `y`, m).
+    pub y: f32,
+    /// Roll (rad).
+    pub roll: f32,
+    /// Pitch (rad).
+    pub pitch: f32,
+    /// Steps averaged.
+    pub steps: usize,
+}
+
+impl PredictionError {
+    /// From each step's expected pose `ahead` steps on (`None` where the controller gave
+    /// none) and the driven poses, start first; `None` without a step to compare.
+    pub fn of(expected: &[Option<Pose>], driven: &[Pose], ahead: usize) -> Option<Self> {
+        let mut sum = [0.0f64; 3];
+        let mut n = 0;
+        for (t, want) in expected.iter().enumerate() {
+            let (Some(want), Some(got), Some(from)) = (want, driven.get(t + ahead), driven.get(t))
+            else {
+                continue;
+            };
+            let (s, c) = from.yaw.sin_cos();
+            let lateral = -s * (want.x - got.x) + c * (want.y - got.y);
+            for (acc, e) in sum.iter_mut().zip([
+                lateral,
+                wrap_angle(want.roll - got.roll),
+                wrap_angle(want.pitch - got.pitch),
+            ]) {
+                *acc += f64::from(e.abs());
+            }
+            n += 1;
+        }
+        (n > 0).then(|| {
+            let mean = |v: f64| (v / n as f64) as f32;
+            PredictionError {
+                y: mean(sum[0]),
+                roll: mean(sum[1]),
+                pitch: mean(sum[2]),
+                steps: n,
+            }
+        })
+    }
 }
 
 /// One trial: which controller drives from where to the goal of `rules` on which map.
@@ -109,6 +162,7 @@ pub fn run_trial(
             roll_max: max(|p| p.roll),
             pitch_max: max(|p| p.pitch),
             steps,
+            prediction_error: None,
             reason,
             driven,
         }
@@ -133,14 +187,20 @@ pub fn run_trial(
         _ => BASELINE_WINDOW,
     };
     let mut run = ClosedLoop::new(sim, rules.clone(), t, PatchSpec::new(s))?;
+    // The pose each step expects a second ahead.
+    let ahead = MODEL_HZ as usize;
+    let mut expected: Vec<Option<Pose>> = Vec::new();
     let event = loop {
-        let control = controller.control(run.state())?;
-        if let Some(e) = run.step(control)? {
+        let decision = controller.decide(run.state())?;
+        expected.push(decision.expected.get(ahead - 1).copied());
+        if let Some(e) = run.step(decision.control)? {
             break e;
         }
     };
     let time = run.time();
-    Ok(result(event, time, run.into_driven(), None))
+    let mut r = result(event, time, run.into_driven(), None);
+    r.prediction_error = PredictionError::of(&expected, &r.driven, ahead);
+    Ok(r)
 }
 
 /// Why the vehicle of `settings` cannot drive from `start` to `goal` on `map`, if it cannot:
@@ -209,6 +269,16 @@ impl TrialResult {
         }
         if self.roll_mean > self.roll_max || self.pitch_mean > self.pitch_max {
             return Err("a mean |roll| or |pitch| exceeds its max".into());
+        }
+        if let Some(e) = &self.prediction_error
+            && !([e.y, e.roll, e.pitch]
+                .iter()
+                .all(|v| v.is_finite() && *v >= 0.0)
+                && e.steps > 0)
+        {
+            return Err(format!(
+                "field `prediction_error` = {e:?} is not a mean of absolute errors"
+            ));
         }
         let says_why = matches!(self.event, Event::InvalidStart | Event::NoPath);
         if says_why != self.reason.is_some() {
@@ -407,6 +477,40 @@ mod tests {
             (rows[0].trials, rows[0].no_path, rows[0].invalid),
             (1, 1, 0)
         );
+    }
+
+    #[test]
+    fn the_one_second_prediction_error_compares_each_expectation_with_the_pose_driven_there() {
+        // Driving along +y (yaw π/2): a prediction 0.1 m to the right of where the robot got
+        // is a lateral error of 0.1 m; roll and pitch errors wrap.
+        let at = |t: f32| Pose {
+            x: 0.0,
+            y: t,
+            z: 0.0,
+            roll: 0.0,
+            pitch: 3.1,
+            yaw: std::f32::consts::FRAC_PI_2,
+        };
+        let driven: Vec<Pose> = (0..6).map(|t| at(t as f32)).collect();
+        let expect = |t: usize| Pose {
+            x: 0.1,
+            roll: 0.2,
+            pitch: -3.1,
+            ..at(t as f32 + 3.0)
+        };
+        let expected = vec![Some(expect(0)), None, Some(expect(2)), Some(expect(3))];
+        let e = PredictionError::of(&expected, &driven, 3).unwrap();
+        // Steps 0 and 2 have a pose 3 on; step 1 predicted nothing; step 3 ran out of poses.
+        assert_eq!(e.steps, 2);
+        assert!(
+            (e.y - 0.1).abs() < 1e-6 && (e.roll - 0.2).abs() < 1e-6,
+            "{e:?}"
+        );
+        assert!(
+            (e.pitch - (2.0 * std::f32::consts::PI - 6.2)).abs() < 1e-5,
+            "{e:?}"
+        );
+        assert_eq!(PredictionError::of(&[None], &driven, 3), None);
     }
 
     #[test]

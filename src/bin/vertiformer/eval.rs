@@ -369,8 +369,9 @@ fn merged(files: &[PathBuf]) -> Result<Vec<TrialResult>> {
 fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> String {
     let mut s = String::from(
         "| controller | success | 95 % CI | p vs fkd | rollover | stuck | off map | timeout \
-         | no path | time (s) | roll (rad) | pitch (rad) | max roll | max pitch |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+         | no path | time (s) | roll (rad) | pitch (rad) | max roll | max pitch \
+         | 1 s error y (m), roll, pitch |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let time = match (r.time_mean, r.time_sd) {
@@ -389,12 +390,15 @@ fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> Str
         let p = r
             .mcnemar_p
             .map_or("–".into(), |p| format!("{p:.3} ({} pairs)", r.paired));
+        let err = r.prediction_error.map_or("–".into(), |[y, roll, pitch]| {
+            format!("{y:.3}, {roll:.3}, {pitch:.3}")
+        });
         let max = |v: f32| match drove {
             false => "–".to_string(),
             true => format!("{v:.3}"),
         };
         s += &format!(
-            "| {} | {}/{} | {ci} | {p} | {} | {} | {} | {} | {} | {time} | {} | {} | {} | {} |\n",
+            "| {} | {}/{} | {ci} | {p} | {} | {} | {} | {} | {} | {time} | {} | {} | {} | {} | {err} |\n",
             r.controller,
             r.success,
             r.trials,
