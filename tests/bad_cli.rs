@@ -388,6 +388,13 @@ fn collect_names_a_missing_file_as_missing_not_as_a_test_world() {
             .arg(d.join("data")),
     );
     assert!(e.contains("--allow-test-worlds"), "{e}");
+    // A cruise range that is no range.
+    let e = fails(
+        bin()
+            .args(["collect", "--cruise", "1,0.5", "--minutes", "0.1", "--out"])
+            .arg(d.join("data")),
+    );
+    assert!(e.contains("--cruise") && e.contains("1..0.5"), "{e}");
     // So are the benchmark's families and a world at another scale.
     for terrain in ["cross-slope:30:1", "world7@1/16"] {
         let e = fails(

@@ -442,6 +442,9 @@ pub fn collect_bytes(opts: &CollectOptions, chunk: usize) -> u64 {
         .saturating_add(BASELINE_BYTES)
 }
 
+/// The fastest cruise speed a policy may be given (m/s: the vehicles' top speed).
+const MAX_CRUISE: f32 = 1.5;
+
 fn validate(opts: &CollectOptions) -> Result<()> {
     if opts.sources.is_empty() {
         return Err(Error::input("--terrain", "names no terrain"));
@@ -469,6 +472,13 @@ fn validate(opts: &CollectOptions) -> Result<()> {
                 "{} is more than {MAX_PATCH_SIZE} cells a side",
                 opts.patch_size
             ),
+        ));
+    }
+    let [lo, hi] = opts.policy.cruise;
+    if !(lo.is_finite() && hi.is_finite() && 0.0 < lo && lo <= hi && hi <= MAX_CRUISE) {
+        return Err(Error::input(
+            "--cruise",
+            format!("{lo}..{hi} m/s is not a range with 0 < MIN ≤ MAX ≤ {MAX_CRUISE}"),
         ));
     }
     let [lo, hi] = opts.episode_seconds;

@@ -15,7 +15,8 @@ use crate::world::angle::wrap_angle;
 /// The policy's knobs; the defaults are what `collect` drives with.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PolicyParams {
-    /// Range of the episode's cruise speed (m/s; default 0.3 to 1.0).
+    /// Range of the episode's cruise speed (m/s; default 0.5 to 1.0: from 0.3 a third more of
+    /// the climber's episodes on slopes ended stuck).
     pub cruise: [f32; 2],
     /// Heading gain: commanded turn rate per radian of heading error (1/s; default 1.5).
     pub heading_gain: f32,
@@ -50,7 +51,7 @@ pub struct PolicyParams {
 impl Default for PolicyParams {
     fn default() -> Self {
         PolicyParams {
-            cruise: [0.3, 1.0],
+            cruise: [0.5, 1.0],
             heading_gain: 1.5,
             max_angular: 1.5,
             max_curvature: 1.42,

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use clap::{ArgAction, Args};
 use indicatif::{ProgressBar, ProgressStyle};
-use vertiformer::collect::{CollectOptions, CollectReport, TerrainSource, collect};
+use vertiformer::collect::{CollectOptions, CollectReport, PolicyParams, TerrainSource, collect};
 use vertiformer::sim::Vehicle;
 use vertiformer::world::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
 use vertiformer::{Error, Named, Result};
@@ -45,6 +45,12 @@ pub struct CollectArgs {
     /// diameter).
     #[arg(long, value_parser = args::named::<Vehicle>(), default_value_t = Vehicle::Crawler)]
     vehicle: Vehicle,
+    /// Range of an episode's cruise speed, `MIN,MAX` (m/s, 0 < MIN ≤ MAX ≤ 1.5). The default
+    /// 0.5 to 1.0 keeps the climber moving up slopes and ledges: at 0.3 to 1.0 (what the
+    /// bundled model's data were collected at) 48 % of its episodes on `maps,rocks,slopes`
+    /// ended stuck, at 0.5 to 1.0 36 %.
+    #[arg(long, default_value = "0.5,1.0", value_parser = args::floats::<2>)]
+    cruise: [f32; 2],
     /// Output folder (created; refused if it already holds a dataset).
     #[arg(long)]
     out: PathBuf,
@@ -91,6 +97,10 @@ pub fn run(a: &CollectArgs) -> Result<()> {
         seed: a.seed,
         patch_size: a.patch_size,
         vehicle: a.vehicle.params(),
+        policy: PolicyParams {
+            cruise: a.cruise,
+            ..PolicyParams::default()
+        },
         ..CollectOptions::default()
     };
     let bar = ProgressBar::new((opts.seconds).ceil() as u64);
@@ -112,6 +122,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
         "patch_size": a.patch_size,
         "allow_test_worlds": a.allow_test_worlds,
         "vehicle": a.vehicle.name(),
+        "cruise": a.cruise,
         "version": env!("CARGO_PKG_VERSION"),
     });
     let files = set.write(&a.out, &[("vertiformer.collect", meta.to_string())])?;
