@@ -8,36 +8,40 @@ use std::path::PathBuf;
 
 use common::{TempDir, bin};
 
-/// The trials' JSON lines and the summary line of a run.
-fn run(extra: &[&str]) -> (Vec<serde_json::Value>, serde_json::Value) {
-    let out = bin()
-        .args([
-            "eval",
-            "--terrain",
-            "world7",
-            "--controllers",
-            "pursuit,mppi-kinematic",
-            "--trials",
-            "2",
-            "--samples",
-            "32",
-            "--time-limit",
-            "12",
-            "--json",
-        ])
-        .args(extra)
-        .output()
-        .unwrap();
+/// `vertiformer eval ARGS`, which must succeed: the JSON objects of its stdout, one a line.
+fn json_lines(args: &[&str]) -> Vec<serde_json::Value> {
+    let out = bin().arg("eval").args(args).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let mut lines: Vec<serde_json::Value> = stdout
+    stdout
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+        .collect()
+}
+
+/// The trials' JSON lines and the summary line of a run.
+fn run(extra: &[&str]) -> (Vec<serde_json::Value>, serde_json::Value) {
+    let mut args = vec![
+        "--terrain",
+        "world7",
+        "--controllers",
+        "pursuit,mppi-kinematic",
+    ];
+    args.extend([
+        "--trials",
+        "2",
+        "--samples",
+        "32",
+        "--time-limit",
+        "12",
+        "--json",
+    ]);
+    args.extend(extra);
+    let mut lines = json_lines(&args);
     let summary = lines.pop().unwrap();
     (lines, summary)
 }
@@ -293,30 +297,22 @@ fn a_start_inside_a_rock_face_is_listed_with_its_reason() {
 fn a_pair_that_cannot_start_is_listed_left_out_of_the_rates_and_the_sweep_goes_on() {
     // At 1/10, world44's first start lies inside a rock face.
     let dir = TempDir::new("cli_eval-invalid");
-    let out = bin()
-        .args(["eval", "--terrain", "world44", "--scale", "0.1"])
-        .args([
-            "--controllers",
-            "pursuit",
-            "--trials",
-            "2",
-            "--time-limit",
-            "3",
-        ])
-        .args(["--json", "--out", dir.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<serde_json::Value> = stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    assert_eq!(lines.len(), 3, "two trials and the summary: {stdout}");
+    let lines = json_lines(&[
+        "--terrain",
+        "world44",
+        "--scale",
+        "0.1",
+        "--controllers",
+        "pursuit",
+        "--trials",
+        "2",
+        "--time-limit",
+        "3",
+        "--json",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(lines.len(), 3, "two trials and the summary: {lines:?}");
     assert_eq!(lines[0]["event"], "invalid_start", "{}", lines[0]);
     let why = lines[0]["reason"].as_str().unwrap();
     assert!(why.contains("rock face"), "{why}");
@@ -331,48 +327,33 @@ fn a_pair_that_cannot_start_is_listed_left_out_of_the_rates_and_the_sweep_goes_o
     let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
     assert!(md.contains("- world44 pair 0: start:"), "{md}");
 
-    // --merge takes the line back.
+    // --merge takes the lines back.
     let file = dir.join("shard.jsonl");
-    std::fs::write(&file, stdout.as_bytes()).unwrap();
-    let merged = bin()
-        .args(["eval", "--json", "--merge"])
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert!(
-        merged.status.success(),
-        "{}",
-        String::from_utf8_lossy(&merged.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&merged.stdout).unwrap();
-    assert_eq!(v["summary"][0]["invalid"], 1, "{v}");
+    let text: Vec<String> = lines.iter().map(|v| v.to_string()).collect();
+    std::fs::write(&file, text.join("\n")).unwrap();
+    let merged = json_lines(&["--json", "--merge", file.to_str().unwrap()]);
+    assert_eq!(merged[0]["summary"][0]["invalid"], 1, "{merged:?}");
 }
 
 #[test]
 fn the_benchmark_families_load_by_name_with_ten_pairs() {
-    let out = bin()
-        .args([
-            "eval",
-            "--terrain",
-            "cross-slope:20:1,flat",
-            "--controllers",
-            "pursuit",
-        ])
-        .args(["--trials", "10", "--time-limit", "1", "--json"])
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<serde_json::Value> = stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = json_lines(&[
+        "--terrain",
+        "cross-slope:20:1,flat",
+        "--controllers",
+        "pursuit",
+        "--trials",
+        "10",
+        "--time-limit",
+        "1",
+        "--json",
+    ]);
     let of = |id: &str| lines.iter().filter(|v| v["terrain"] == id).count();
-    assert_eq!((of("cross-slope:20:1"), of("flat:0")), (10, 10), "{stdout}");
+    assert_eq!(
+        (of("cross-slope:20:1"), of("flat:0")),
+        (10, 10),
+        "{lines:?}"
+    );
     let bad = bin()
         .args(["eval", "--terrain", "ramp:90", "--controllers", "pursuit"])
         .output()
