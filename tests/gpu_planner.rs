@@ -224,6 +224,48 @@ fn resident_cycle_parity(gpu_rollout: EngineRollout) -> Result<()> {
 }
 
 #[test]
+fn the_attitude_ablation_holds_on_the_device() -> Result<()> {
+    // `fkd-no-attitude` through the resident cycle: the integrate kernel takes the rollout's
+    // prediction scale, so every kept pose keeps the start's roll and pitch exactly, and the
+    // rest of every trajectory is the full model's (patches ignore roll and pitch).
+    let Some(_gpu) = common::gpu_or_skip("the_attitude_ablation_holds_on_the_device") else {
+        return Ok(());
+    };
+    let p = MppiParams {
+        keep_trajectories: true,
+        ..params(16)
+    };
+    let plan = |rollout: EngineRollout| -> Result<(RobotState, Plan)> {
+        let (cpu, mut gpu) = planners_on(p, twin_cost(), rollout)?;
+        let state = start(cpu.map(), gpu.model())?;
+        let plan = gpu.plan(&state)?;
+        Ok((state, plan))
+    };
+    let (state, full) = plan(rollout(Backend::Gpu)?)?;
+    let (_, ablated) = plan(rollout(Backend::Gpu)?.without_predicted_attitude())?;
+    let (_, fp) = full.candidates.as_ref().unwrap();
+    let (_, ap) = ablated.candidates.as_ref().unwrap();
+    assert!(
+        fp.iter()
+            .any(|q| q.roll != state.pose.roll || q.pitch != state.pose.pitch)
+    );
+    for (f, a) in fp.iter().zip(ap) {
+        assert_eq!(
+            (a.roll, a.pitch),
+            (state.pose.roll, state.pose.pitch),
+            "{a:?}"
+        );
+        for (x, y) in [(f.x, a.x), (f.y, a.y), (f.z, a.z), (f.yaw, a.yaw)] {
+            assert!(
+                (x - y).abs() <= 1e-6 * x.abs().max(1.0),
+                "{f:?} against {a:?}"
+            );
+        }
+    }
+    Ok(())
+}
+
+#[test]
 fn the_clearance_term_runs_on_the_device() -> Result<()> {
     let Some(_gpu) = common::gpu_or_skip("the_clearance_term_runs_on_the_device") else {
         return Ok(());
