@@ -231,11 +231,18 @@ pub fn pair_fault(
             Err(e) => return Err(e),
         }
     }
-    match settings.traversability.grid(map)?.astar(start, goal) {
-        Ok(_) | Err(Error::Unreachable { .. }) => Ok(None),
-        Err(e @ (Error::Untraversable { .. } | Error::OffMap { .. })) => Ok(Some(e.to_string())),
-        Err(e) => Err(e),
+    // The two cells only: whether a path joins them is the path followers' question.
+    let grid = settings.traversability.grid(map)?;
+    for (what, p) in [("start", start), ("goal", goal)] {
+        match grid.endpoint(what, p) {
+            Ok(_) => {}
+            Err(e @ (Error::Untraversable { .. } | Error::OffMap { .. })) => {
+                return Ok(Some(e.to_string()));
+            }
+            Err(e) => return Err(e),
+        }
     }
+    Ok(None)
 }
 
 /// The longest trial a result may report (s): a day of simulated driving, far past any time

@@ -378,11 +378,13 @@ fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> Str
             (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
             _ => "–".into(),
         };
-        // No trial drove: no angles to average.
-        let drove = r.trials > r.no_path;
-        let angle = |m: f32, sd: f32| match drove {
-            false => "–".to_string(),
-            true => format!("{m:.3} ± {sd:.3}"),
+        // No trial drove: no angles to show.
+        let drove = |text: String| {
+            if r.trials > r.no_path {
+                text
+            } else {
+                "–".to_string()
+            }
         };
         let ci = r.success_ci.map_or("–".into(), |[lo, hi]| {
             format!("{:.0}–{:.0} %", 100.0 * lo, 100.0 * hi)
@@ -393,10 +395,6 @@ fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> Str
         let err = r.prediction_error.map_or("–".into(), |[y, roll, pitch]| {
             format!("{y:.3}, {roll:.3}, {pitch:.3}")
         });
-        let max = |v: f32| match drove {
-            false => "–".to_string(),
-            true => format!("{v:.3}"),
-        };
         s += &format!(
             "| {} | {}/{} | {ci} | {p} | {} | {} | {} | {} | {} | {time} | {} | {} | {} | {} | {err} |\n",
             r.controller,
@@ -407,10 +405,10 @@ fn markdown(rows: &[vertiformer::eval::Summary], results: &[TrialResult]) -> Str
             r.off_map,
             r.timeout,
             r.no_path,
-            angle(r.roll_mean, r.roll_sd),
-            angle(r.pitch_mean, r.pitch_sd),
-            max(r.roll_max),
-            max(r.pitch_max),
+            drove(format!("{:.3} ± {:.3}", r.roll_mean, r.roll_sd)),
+            drove(format!("{:.3} ± {:.3}", r.pitch_mean, r.pitch_sd)),
+            drove(format!("{:.3}", r.roll_max)),
+            drove(format!("{:.3}", r.pitch_max)),
         );
     }
     // Each pair that could not start once (every controller has the same reason).

@@ -103,7 +103,7 @@ impl TraversabilityGrid {
 
     /// The traversable cell holding `p`, or an error naming `what` (`start` or `goal`):
     /// [`Error::OffMap`] (the grid's extent, cell edges included) or [`Error::Untraversable`].
-    pub(super) fn endpoint(&self, what: &str, p: [f32; 2]) -> Result<(usize, usize)> {
+    pub fn endpoint(&self, what: &str, p: [f32; 2]) -> Result<(usize, usize)> {
         let [x, y] = p;
         let h = self.resolution / 2.0;
         let (x0, y0) = (self.origin[0] - h, self.origin[1] - h);

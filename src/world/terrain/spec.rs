@@ -2,7 +2,7 @@
 //! `worldN.json`, a heightmap file), loaded with their start/goal pairs: one parser for `plan`,
 //! `eval` and `collect`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
 use crate::world::terrain::{
@@ -67,12 +67,21 @@ pub struct Terrain {
     pub files: Vec<PathBuf>,
 }
 
+/// The seed `v` of the `--terrain` entry `entry`, or an error naming both.
+fn seed_of(v: &str, entry: &str) -> Result<u64> {
+    v.parse()
+        .map_err(|_| Error::input("terrain", format!("`{v}` in `{entry}` is not a seed")))
+}
+
 impl TerrainSpec {
     /// Parses one entry: `rocks`, `rocks:SEED`, a family (`NAME[:DEG][:SEED]`,
     /// [`mod@crate::world::terrain::families`]), a path ending in `.json`, an existing file, or
     /// the name of a built-in world.
     pub fn parse(s: &str) -> Result<TerrainSpec> {
-        if let Some((world, scale)) = s.rsplit_once('@') {
+        // `NAME@SCALE`, unless the whole entry names a file (a path may hold an `@`).
+        if let Some((world, scale)) = s.rsplit_once('@')
+            && !Path::new(s).exists()
+        {
             let bad = || {
                 Error::input(
                     "terrain",
@@ -108,7 +117,6 @@ impl TerrainSpec {
             ("flat", [seed]) => (None, Some(*seed)),
             (_, [angle, seed]) => (Some(*angle), Some(*seed)),
             (_, [angle]) => (Some(*angle), None),
-            (_, []) => (None, None),
             _ => (None, None),
         };
         if let Some(family) = Family::parse(name, angle) {
@@ -118,26 +126,12 @@ impl TerrainSpec {
                     format!("`{s}`: use {name}:DEG[:SEED]"),
                 ));
             }
-            let seed = match seed.map(str::parse::<u64>) {
-                Some(Ok(v)) => Some(v),
-                Some(Err(_)) => {
-                    return Err(Error::input(
-                        "terrain",
-                        format!("`{}` in `{s}` is not a seed", seed.unwrap_or_default()),
-                    ));
-                }
-                None => None,
-            };
+            let seed = seed.map(|v| seed_of(v, s)).transpose()?;
             return Ok(TerrainSpec::Family(family?, seed));
         }
         if let Some(rest) = s.strip_prefix("rocks") {
             return match rest.strip_prefix(':') {
-                Some(seed) => seed
-                    .parse()
-                    .map(|v| TerrainSpec::Rocks(Some(v)))
-                    .map_err(|_| {
-                        Error::input("terrain", format!("`{seed}` in `{s}` is not a seed"))
-                    }),
+                Some(seed) => Ok(TerrainSpec::Rocks(Some(seed_of(seed, s)?))),
                 None if rest.is_empty() => Ok(TerrainSpec::Rocks(None)),
                 None => Err(Error::input("terrain", format!("`{s}`: use rocks[:SEED]"))),
             };
@@ -312,6 +306,12 @@ mod tests {
             TerrainSpec::parse("world44@1/16").unwrap(),
             TerrainSpec::Scaled(Box::new(TerrainSpec::Builtin("world44".into())), 0.0625)
         );
+        // A file whose path holds an `@` is that file, not a scaled world.
+        let at = std::env::temp_dir().join(format!("vf-spec@{}.npy", std::process::id()));
+        std::fs::write(&at, b"").unwrap();
+        let parsed = TerrainSpec::parse(at.to_str().unwrap());
+        std::fs::remove_file(&at).unwrap();
+        assert_eq!(parsed.unwrap(), TerrainSpec::Heightmap(at));
         let o = TerrainOptions {
             scale: crate::world::terrain::DEFAULT_SCALE,
             resolution: 0.02,
