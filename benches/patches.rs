@@ -48,7 +48,7 @@ fn bench(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let map = map(&mut rng);
     let poses = poses(&mut rng);
-    let spec = PatchSpec::new(Preset::Paper.config().patch_size);
+    let spec = PatchSpec::reference(Preset::Paper.config().patch_size);
     let mut g = c.benchmark_group("patches");
     g.sample_size(20)
         .warm_up_time(Duration::from_secs(1))

@@ -20,7 +20,7 @@ use vertiformer::planner::{
     CycleTiming, EngineRollout, KERNEL_CLASSES, MppiParams, Planner, Problem,
 };
 use vertiformer::world::terrain::RockTestbed;
-use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
+use vertiformer::world::{DeltaFrame, Pose};
 use vertiformer::{Backend, Engine};
 
 fn quick() -> bool {
@@ -94,7 +94,7 @@ fn cycle(c: &mut Criterion) {
                 Backend::Gpu
             };
             let engine = Arc::new(Engine::with_max_batch(w.clone(), backend, 1000).unwrap());
-            let model = EngineRollout::new(engine, PatchSpec::new(16), DeltaFrame::Body).unwrap();
+            let model = EngineRollout::new(engine, DeltaFrame::Body).unwrap();
             let state = model.state_at_rest(&map, start).unwrap();
             let problem = Problem {
                 params,

@@ -17,7 +17,7 @@ use vertiformer::planner::{
     Cost, CostContext, CostWeights, EngineRollout, MppiParams, Planner, Problem, TrajectoryCost,
 };
 use vertiformer::world::terrain::RockTestbed;
-use vertiformer::world::{DeltaFrame, PatchSpec, Pose};
+use vertiformer::world::{DeltaFrame, Pose};
 use vertiformer::{Backend, Engine, LoadOptions, Result};
 
 /// The built-in terms plus `turn · |ω|` wherever the terrain under the robot is above `rock`.
@@ -59,7 +59,7 @@ fn main() -> Result<()> {
     let map = Arc::new(bed.generate()?);
     let (start, goal) = bed.start_goal();
 
-    let mut model = EngineRollout::new(engine.clone(), PatchSpec::new(16), DeltaFrame::Body)?;
+    let mut model = EngineRollout::new(engine.clone(), DeltaFrame::Body)?;
     if engine.weights().stats.pose_diff_max.is_none() {
         // No training statistics in the checkpoint: give the per-step delta scale of your
         // robot's data here (these are a 1/10-scale crawler's at 3 Hz).

@@ -1,7 +1,9 @@
 // Terrain patches for a batch of poses, the twin of `cut_patches` in src/world/patch.rs (see
 // its module doc for the convention): sample (i, j) of pose b is the bilinear height at
-// x = px + a·cos(yaw) − b·sin(yaw), y = py + a·sin(yaw) + b·cos(yaw) with a = hl − (i + 0.5)·sl,
-// b = hw − (j + 0.5)·sw, stored as clamp(h − z, −clip, clip) / clip.
+// x = px + a·cos(yaw) − b·sin(yaw), y = py + a·sin(yaw) + b·cos(yaw) with a = hl − (f + 0.5)·sl,
+// b = hw − (l + 0.5)·sw, stored as clamp(h − z, −clip, clip) / clip; the forward index f is the
+// row i and the lateral l the column j, or the other way round when `columns_forward` is 1 (the
+// host folds the offset along the heading into hl and the lateral direction into hw and sw).
 //
 // Layouts: `steps` poses per group; pose j of group b is read as six values from `pose_off +
 // b·pose_stride + j·pose_row` (x, y, z, roll, pitch, yaw), its patch written as S·S values from
@@ -48,7 +50,7 @@ struct Params {
     out_row: u32,
     mean: f32,
     deviation: f32,
-    _pad0: u32,
+    columns_forward: u32,
     _pad1: u32,
 }
 
@@ -115,8 +117,9 @@ fn cut_patches(
     let py = poses[at + 1u];
     let pz = poses[at + 2u];
     let sc = sincos(poses[at + 5u]);
-    let a = p.half_length - (f32(i) + 0.5) * p.step_length;
-    let l = p.half_width - (f32(j) + 0.5) * p.step_width;
+    let transposed = p.columns_forward != 0u;
+    let a = p.half_length - (f32(select(i, j, transposed)) + 0.5) * p.step_length;
+    let l = p.half_width - (f32(select(j, i, transposed)) + 0.5) * p.step_width;
     let x = px + a * sc.y - l * sc.x;
     let y = py + a * sc.x + l * sc.y;
     let fill = select(p.fill, pz, p.fill_robot != 0u);

@@ -8,10 +8,16 @@ mod common;
 use std::path::Path;
 
 use vertiformer::collect::Dataset;
+use vertiformer::world::PatchSpec;
 
 use common::{TempDir, bin, repo};
 
 fn collect(out: &Path, seed: &str) -> serde_json::Value {
+    collect_with(out, seed, &[])
+}
+
+/// One simulated minute into `out` with `extra` arguments.
+fn collect_with(out: &Path, seed: &str, extra: &[&str]) -> serde_json::Value {
     let maps = repo("terrain/verti_bench_maps");
     let run = bin()
         .args([
@@ -23,6 +29,7 @@ fn collect(out: &Path, seed: &str) -> serde_json::Value {
             "--patch-size",
             "16",
         ])
+        .args(extra)
         .args([
             "--terrain",
             &format!("maps:{},rocks,rocks:3", maps.display()),
@@ -48,7 +55,11 @@ fn a_minute_of_data_parses_and_repeats_with_its_seed() {
     let r = &report["report"];
     assert!(r["simulated_s"].as_f64().unwrap() >= 60.0, "{r}");
     let set = Dataset::load(&a).unwrap();
-    assert_eq!(set.patch_size, 16);
+    assert_eq!(
+        set.patch,
+        PatchSpec::look_ahead(16),
+        "collect's default geometry"
+    );
     assert_eq!(set.episodes.len() as u64, r["episodes"].as_u64().unwrap());
     for e in &set.episodes {
         assert_eq!(e.actions.len(), e.len());
@@ -87,10 +98,28 @@ fn a_minute_of_data_parses_and_repeats_with_its_seed() {
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a dataset"));
 
+    // The bundled model was trained on centred patches: accuracy refuses look-ahead ones,
+    // naming the geometry, and reads data cut as the model's were.
+    let refused = bin()
+        .args(["accuracy", "--json", "--data"])
+        .arg(&a)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && e.contains("vertiformer.patch") && e.contains("offset: 0.3"),
+        "{e}"
+    );
+    let centred = TempDir::new("cli_collect-centred");
+    collect_with(&centred, "5", &["--patch", "centred"]);
+    assert_eq!(
+        Dataset::load(&centred).unwrap().patch,
+        PatchSpec::centred(16)
+    );
     // accuracy reads it: one row per predictor with the fields the issue names.
     let acc = bin()
         .args(["accuracy", "--json", "--data"])
-        .arg(&a)
+        .arg(&centred)
         .output()
         .unwrap();
     assert!(

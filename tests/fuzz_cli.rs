@@ -68,7 +68,17 @@ impl Files {
         common::write_golden_inputs(&inputs);
         let data = dir.join("data");
         let made = Command::new(BIN)
-            .args(["collect", "--terrain", "rocks", "--minutes", "0.3", "--out"])
+            // Cut as the bundled model's patches were, so that `accuracy` reads them.
+            .args([
+                "collect",
+                "--terrain",
+                "rocks",
+                "--minutes",
+                "0.3",
+                "--patch",
+                "centred",
+            ])
+            .arg("--out")
             .arg(&data)
             .output()
             .unwrap();

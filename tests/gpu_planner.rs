@@ -28,7 +28,7 @@ use vertiformer::planner::resident::GpuPlanner;
 use vertiformer::planner::{
     Cost, CostContext, CostWeights, EngineRollout, MppiParams, Plan, Planner, Problem, RobotState,
 };
-use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec, Pose};
+use vertiformer::world::{DeltaFrame, ElevationMap, Fill, Pose};
 use vertiformer::{Backend, Engine, Error, Result};
 
 const GOAL: [f32; 2] = [2.5, 1.2];
@@ -56,17 +56,14 @@ fn rough_map() -> Arc<ElevationMap> {
 }
 
 fn rollout(backend: Backend) -> Result<EngineRollout> {
-    EngineRollout::new(engine(backend)?, PatchSpec::new(16), DeltaFrame::Body)
+    EngineRollout::new(engine(backend)?, DeltaFrame::Body)
 }
 
 /// The GPU rollout on a device opened for a test (`None` where there is none, as
 /// `gpu_or_skip`).
 fn rollout_on(test: &str, opts: &GpuOptions) -> Option<Result<EngineRollout>> {
     let gpu = common::gpu_with_or_skip(test, opts)?;
-    Some(
-        common::small_engine_on(gpu)
-            .and_then(|e| EngineRollout::new(e, PatchSpec::new(16), DeltaFrame::Body)),
-    )
+    Some(common::small_engine_on(gpu).and_then(|e| EngineRollout::new(e, DeltaFrame::Body)))
 }
 
 fn start(map: &ElevationMap, model: &EngineRollout) -> Result<RobotState> {
@@ -427,7 +424,7 @@ fn refuses_a_cpu_engine_and_too_many_samples() -> Result<()> {
     };
     let w = engine(Backend::Cpu)?.weights().clone();
     let small = Arc::new(Engine::with_max_batch(w, Backend::Gpu, 8)?);
-    let model = EngineRollout::new(small, PatchSpec::new(16), DeltaFrame::Body)?;
+    let model = EngineRollout::new(small, DeltaFrame::Body)?;
     let e = GpuPlanner::new(
         model,
         Problem {
@@ -591,14 +588,15 @@ fn dead_candidates_stay_dead_without_poisoning_the_others() -> Result<()> {
     else {
         return Ok(());
     };
-    // A forward-delta scale near f32's maximum (6e37 m per model unit): a candidate whose x or
-    // y (the rotation mixes them) overflows to infinity dies, the others live on far off the
-    // map, where the patches read the fill. With the fixture model and this seed 31 of the 64
-    // die over the 18 steps (3e37 kills none, 1e38 all). The cost reads only roll and pitch,
-    // so survivors keep finite costs and dead ones NaN.
+    // A forward-delta scale near f32's maximum (1.5e38 m per model unit): a candidate whose x
+    // or y (the rotation mixes them) overflows to infinity dies, the others live on far off the
+    // map, where the patches read the fill. With the fixture model (its patches the reference's
+    // crop, having no `vertiformer.patch`) and this seed 30 of the 64 die over the 18 steps
+    // (7e37 kills none, 2e38 50). The cost reads only roll and pitch, so survivors keep finite
+    // costs and dead ones NaN.
     let huge = |r: EngineRollout| {
         let mut n = *r.normaliser();
-        n.pose_scale[0] = 6e37;
+        n.pose_scale[0] = 1.5e38;
         r.with_normaliser(n)
     };
     let sideways = |_: &CostContext<'_>, poses: &[Pose], _: &[[f32; 2]]| -> f32 {

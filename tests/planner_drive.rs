@@ -7,7 +7,7 @@ mod common;
 use std::sync::Arc;
 
 use vertiformer::planner::{Driver, DriverConfig, EngineRollout, Mode, MppiParams, Problem};
-use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec, Pose};
+use vertiformer::world::{DeltaFrame, ElevationMap, Fill, Pose};
 use vertiformer::{Backend, Error, Result};
 
 /// A 3 m × 2 m map, flat but for a wall across x = 1.5 m with a gap at 1.0 < y < 1.9 m.
@@ -36,7 +36,7 @@ fn driver(
     map: &Arc<ElevationMap>,
 ) -> Result<(Driver, vertiformer::planner::RobotState)> {
     let engine = common::small_engine(Backend::Cpu)?;
-    let rollout = EngineRollout::new(engine, PatchSpec::new(16), DeltaFrame::Body)?;
+    let rollout = EngineRollout::new(engine, DeltaFrame::Body)?;
     let state = rollout.state_at_rest(map, Pose::planar(0.4, 0.4, 0.0, 0.0))?;
     let params = MppiParams {
         samples: 32,

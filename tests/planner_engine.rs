@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use vertiformer::planner::{
     Cost, EngineRollout, MppiParams, Planner, Problem, RobotState, RolloutModel,
 };
-use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec, Pose, cut_patch};
+use vertiformer::world::{DeltaFrame, ElevationMap, Fill, Pose, cut_patch};
 use vertiformer::{Backend, Engine, Futures, History, Result};
 
 use common::small_engine as engine;
@@ -57,7 +57,7 @@ fn oracle(
 ) -> Vec<Pose> {
     let cfg = *engine.config();
     let (t, p, s) = (cfg.history_len, cfg.pred_len, cfg.patch_size);
-    let spec = PatchSpec::new(s);
+    let spec = engine.weights().patch;
     let mut patches = start.history.patches.clone();
     let mut actions: Vec<f32> = start.history.actions.iter().flatten().copied().collect();
     let mut deltas: Vec<f32> = start.history.deltas.iter().flatten().copied().collect();
@@ -100,7 +100,7 @@ fn oracle(
 fn chunked_batched_rollout_equals_the_per_candidate_oracle() -> Result<()> {
     let engine = engine(Backend::Cpu)?;
     let map = rough_map();
-    let mut model = EngineRollout::new(engine.clone(), PatchSpec::new(16), DeltaFrame::Body)?;
+    let mut model = EngineRollout::new(engine.clone(), DeltaFrame::Body)?;
     let state = model.state_at_rest(&map, Pose::planar(1.0, 1.0, 0.0, 0.3))?;
     // Three chunks: the shared chunk 0, chunk 1 slid from the shared window, chunk 2 from
     // per-candidate windows. (Longer horizons only add chaos: the untrained model's chained
@@ -128,7 +128,7 @@ fn chunked_batched_rollout_equals_the_per_candidate_oracle() -> Result<()> {
 fn the_attitude_ablation_keeps_the_starting_attitude_and_nothing_else_changes() -> Result<()> {
     let engine = engine(Backend::Cpu)?;
     let map = rough_map();
-    let full = || EngineRollout::new(engine.clone(), PatchSpec::new(16), DeltaFrame::Body);
+    let full = || EngineRollout::new(engine.clone(), DeltaFrame::Body);
     let (mut with, mut without) = (full()?, full()?.without_predicted_attitude());
     let mut state = with.state_at_rest(&map, Pose::planar(1.0, 1.0, 0.0, 0.3))?;
     (state.pose.roll, state.pose.pitch) = (0.05, -0.08);
@@ -154,7 +154,7 @@ fn mppi_on_vertiformer_is_deterministic_and_finite() -> Result<()> {
     let engine = engine(Backend::Cpu)?;
     let map = Arc::new(rough_map());
     let run = || -> Result<_> {
-        let model = EngineRollout::new(engine.clone(), PatchSpec::new(16), DeltaFrame::Body)?;
+        let model = EngineRollout::new(engine.clone(), DeltaFrame::Body)?;
         let state = model.state_at_rest(&map, Pose::planar(0.5, 1.0, 0.0, 0.0))?;
         let params = MppiParams {
             samples: 64,
@@ -196,7 +196,7 @@ fn the_bf16_planner_commands_what_the_f32_planner_commands() -> Result<()> {
             Backend::Cpu,
             precision,
         )?);
-        let model = EngineRollout::new(engine, PatchSpec::new(16), DeltaFrame::Body)?;
+        let model = EngineRollout::new(engine, DeltaFrame::Body)?;
         let state = model.state_at_rest(&map, Pose::planar(0.5, 1.0, 0.0, 0.0))?;
         let params = MppiParams {
             samples: 256,
@@ -238,7 +238,7 @@ fn the_bf16_planner_commands_what_the_f32_planner_commands() -> Result<()> {
 fn ikd_and_bc_ask_the_model_for_actions() -> Result<()> {
     let engine = engine(Backend::Cpu)?;
     let map = rough_map();
-    let model = EngineRollout::new(engine.clone(), PatchSpec::new(16), DeltaFrame::Body)?;
+    let model = EngineRollout::new(engine.clone(), DeltaFrame::Body)?;
     let state = model.state_at_rest(&map, Pose::planar(1.0, 1.0, 0.0, 0.0))?;
     let desired: Vec<Pose> = (1..=3)
         .map(|i| Pose::planar(1.0 + 0.1 * i as f32, 1.0, 0.0, 0.0))
@@ -283,7 +283,7 @@ fn gpu_and_cpu_planners_agree() -> Result<()> {
     };
     let map = Arc::new(rough_map());
     let plan = |backend| -> Result<_> {
-        let model = EngineRollout::new(engine(backend)?, PatchSpec::new(16), DeltaFrame::Body)?;
+        let model = EngineRollout::new(engine(backend)?, DeltaFrame::Body)?;
         let state = model.state_at_rest(&map, Pose::planar(0.5, 1.0, 0.0, 0.0))?;
         let params = MppiParams {
             samples: 100,

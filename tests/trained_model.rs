@@ -70,7 +70,7 @@ fn the_bundled_model_beats_constant_velocity_on_held_out_driving() {
         sources: vec![TerrainSource::RandomRocks],
         seconds: 120.0,
         seed: 0x7e57,
-        patch_size: engine.config().patch_size,
+        patch: engine.weights().patch,
         ..CollectOptions::default()
     };
     let data = collect(&opts, &|_| {}).unwrap();

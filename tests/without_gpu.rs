@@ -8,7 +8,7 @@ mod common;
 use std::sync::Arc;
 
 use vertiformer::planner::{Cost, Cycle, EngineRollout, MppiParams, Problem, Residency};
-use vertiformer::world::{DeltaFrame, ElevationMap, Fill, PatchSpec};
+use vertiformer::world::{DeltaFrame, ElevationMap, Fill};
 use vertiformer::{Backend, Error, Result};
 
 use common::small_engine as engine;
@@ -44,8 +44,7 @@ fn the_resident_cycle_is_an_error_naming_the_feature() -> Result<()> {
         Fill::RobotHeight,
     )?);
     let cycle = |residency| {
-        let rollout =
-            EngineRollout::new(engine(Backend::Cpu)?, PatchSpec::new(16), DeltaFrame::Body)?;
+        let rollout = EngineRollout::new(engine(Backend::Cpu)?, DeltaFrame::Body)?;
         let params = MppiParams {
             samples: 16,
             ..MppiParams::default()

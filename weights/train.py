@@ -14,14 +14,20 @@ Data (`collect --out DIR`): safetensors shards `DIR/*.safetensors`, each holding
 [N, 2]` (the command applied from pose k to pose k + 1: linear m/s, angular rad/s) and
 `<episode>.patches [N, S, S]` (cut at pose k with the planner's PatchSpec, relative height clipped
 to ±0.5 m and divided by 0.5), with metadata `vertiformer.episodes` (a JSON list of objects with
-`name` and `terrain`), and `DIR/stats.json` (the `vertiformer.stats` object over the whole set).
+`name` and `terrain`) and `vertiformer.patch` (the patches' geometry, the same in every shard; the
+checkpoint carries it so that the planner cuts what the model saw), and `DIR/stats.json` (the
+`vertiformer.stats` object over the whole set).
 
 Training sample with newest history pose i (the planner's convention, src/planner/state.rs):
 history slot j = i−T+1..i holds (patch at pose j, action into pose j = actions[j−1], delta into
 pose j); the future actions are actions[i..i+P] (leaving poses i..i+P−1) and the future pose deltas
-those into poses i+1..i+P. Deltas are body-frame as `Pose::delta_to` (yaw wrapped). Each sample
+those into poses i+1..i+P. Deltas are body-frame as `Pose::delta_to` (yaw wrapped). With `--objective masked` (the default) each sample
 draws its task (FKD: future poses masked; IKD: future actions masked; BC: both), and the loss is
-the MSE of what was masked, in model units (SPEC §6), temporal mean then batch mean.
+the MSE of what was masked, in model units (SPEC §6), temporal mean then batch mean. With
+`--objective reference` (the official recipe, ../shared/TRAINING_NOTES.md) one coin per batch picks
+FKD or IKD for all its samples, both MSEs count in every batch, BC is never trained (zero-shot) and
+the dropout is the reference's 0.3 (0.4 on the positional encoding). The validation loss is the
+masked one in both, so the two variants' numbers compare.
 
 Sized queries (`--sized-queries`, the default): the decoder's future actions and poses pass a
 bias-free Linear and an RMSNorm, which in the usual range keep only their direction (a 2-vector
@@ -151,10 +157,16 @@ def deltas(poses: np.ndarray) -> np.ndarray:
     return out
 
 
+# What `collect` cut before shards carried `vertiformer.patch` (src/collect/dataset.rs).
+CENTRED_PATCH = json.dumps({"length": 0.8, "width": 0.32, "offset": 0.0, "clip": 0.5,
+                            "axes": "rows_forward"})
+
+
 def load_episodes(folder: str):
+    """The episodes, the statistics and the `vertiformer.patch` JSON of a `collect` folder."""
     from safetensors import safe_open
 
-    eps = []
+    eps, patch = [], None
     shards = sorted(f for f in os.listdir(folder) if f.endswith(".safetensors"))
     if not shards:
         raise SystemExit(f"{folder}: no .safetensors shards")
@@ -162,6 +174,11 @@ def load_episodes(folder: str):
         path = os.path.join(folder, shard)
         with safe_open(path, "np") as f:
             listed = json.loads(f.metadata().get("vertiformer.episodes", "[]"))
+            geometry = f.metadata().get("vertiformer.patch", CENTRED_PATCH)
+            if patch is not None and json.loads(geometry) != json.loads(patch):
+                raise SystemExit(f"{path}: vertiformer.patch {geometry} differs from the first "
+                                 f"shard's {patch}: patches of two geometries cannot train one model")
+            patch = geometry
             for e in listed:
                 name = e["name"]
                 eps.append({
@@ -173,7 +190,7 @@ def load_episodes(folder: str):
                 })
     with open(os.path.join(folder, "stats.json")) as fh:
         stats = json.load(fh)
-    return eps, stats
+    return eps, stats, patch
 
 
 def windows(eps, t: int, p: int, rest_starts: bool = False):
@@ -243,11 +260,23 @@ def task_masks(n: int, probs, gen: torch.Generator):
     return task != 0, task != 1  # mask_actions, mask_poses
 
 
-def loss_of(model, b, mask_a, mask_p):
+def reference_masks(n: int, gen: torch.Generator):
+    """The reference's objective: one coin per batch, FKD (poses masked) or IKD (actions
+    masked) for every sample of it; BC is never trained (zero-shot)."""
+    fkd = bool(torch.randint(0, 2, (1,), generator=gen).item() == 0)
+    full = torch.ones(n, dtype=torch.bool)
+    return (~full, full) if fkd else (full, ~full)  # mask_actions, mask_poses
+
+
+def loss_of(model, b, mask_a, mask_p, both_terms: bool = False):
+    """(loss, pose term, action term). Per-sample masking: only what was masked is a target,
+    each term the batch mean over the samples that had it. `both_terms` (the reference): both
+    MSEs over every sample, whatever was masked."""
     pred_p, pred_a = masked_forward(model, b, mask_a, mask_p)
     lp = ((pred_p - b["fp"]) ** 2).mean(dim=(1, 2))  # temporal (and component) mean
     la = ((pred_a - b["fa"]) ** 2).mean(dim=(1, 2))
-    # Only what was masked is a target; the batch mean over the samples that had it.
+    if both_terms:
+        return lp.mean() + la.mean(), lp.mean(), la.mean()
     term = lambda l, m: (l * m).sum() / m.sum().clamp(min=1)  # noqa: E731
     return term(lp, mask_p.float()) + term(la, mask_a.float()), term(lp, mask_p.float()), term(la, mask_a.float())
 
@@ -263,7 +292,7 @@ def batches(data: dict, size: int, gen: torch.Generator | None):
 def train(args) -> None:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
-    eps, stats = load_episodes(args.data)
+    eps, stats, patch = load_episodes(args.data)
     tr_eps, va_eps = split(eps, args.val_share, args.seed)
     cfg = {"d_model": args.d_model, "nhead": args.nhead, "dim_feedforward": args.ff,
            "encoder_layers": args.encoder_layers, "decoder_layers": args.decoder_layers,
@@ -275,6 +304,13 @@ def train(args) -> None:
     tr, va = to_t(windows(tr_eps, t, p, rest)), to_t(windows(va_eps, t, p, rest))
     print(f"{len(tr_eps)} training episodes ({tr['patches'].shape[0]} samples), "
           f"{len(va_eps)} validation episodes ({va['patches'].shape[0]} samples) on unseen terrain")
+    reference = args.objective == "reference"
+    if reference:  # the reference's dropout unless given
+        args.dropout = 0.3 if args.dropout is None else args.dropout
+        args.pos_dropout = 0.4 if args.pos_dropout is None else args.pos_dropout
+    else:
+        args.dropout = 0.1 if args.dropout is None else args.dropout
+        args.pos_dropout = 0.1 if args.pos_dropout is None else args.pos_dropout
     model = VertiFormer(cfg, dropout=args.dropout, pos_dropout=args.pos_dropout,
                         query_scale=QUERY_SCALE if args.sized_queries else 1.0)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, betas=(0.9, 0.95), eps=1e-6,
@@ -291,8 +327,12 @@ def train(args) -> None:
         t0 = time.time()
         model.train()
         for b in batches(tr, args.batch, gen):
-            ma, mp = task_masks(b["patches"].shape[0], args.task_probs, gen)
-            loss, _, _ = loss_of(model, b, ma, mp)
+            n = b["patches"].shape[0]
+            if reference:
+                ma, mp = reference_masks(n, gen)
+            else:
+                ma, mp = task_masks(n, args.task_probs, gen)
+            loss, _, _ = loss_of(model, b, ma, mp, both_terms=reference)
             opt.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -324,12 +364,15 @@ def train(args) -> None:
 
     state, out_stats = fold_query_scale(model, stats)
     meta = metadata(model, out_stats)
+    meta["vertiformer.patch"] = patch
     meta["vertiformer.training"] = json.dumps({
         "steps": step, "epochs_run": len(log["epoch_s"]), "wall_s": time.time() - start,
         "seed": args.seed, "data": os.path.basename(os.path.normpath(args.data)),
         "train_episodes": len(tr_eps),
         "val_episodes": len(va_eps), "val_terrains": sorted({e["terrain"] for e in va_eps}),
-        "task_probs": args.task_probs, "dropout": args.dropout, "lr": args.lr,
+        "objective": args.objective,
+        "task_probs": args.task_probs if not reference else None,
+        "dropout": args.dropout, "pos_dropout": args.pos_dropout, "lr": args.lr,
         "query_scale": model.query_scale,
     })
     save_file(state, args.out, metadata=meta)
@@ -363,8 +406,10 @@ def ridge(args) -> None:
     and deltas, future actions) to the future deltas, fitted on `--data` and scored on
     `--heldout` with `vertiformer accuracy`'s per-step error rate (Σ|error| / Σ|true| per axis
     and step, averaged over the steps)."""
-    eps, stats = load_episodes(args.data)
-    held, _ = load_episodes(args.heldout)
+    eps, stats, patch = load_episodes(args.data)
+    held, _, held_patch = load_episodes(args.heldout)
+    if json.loads(patch) != json.loads(held_patch):
+        raise SystemExit(f"--heldout: patches cut as {held_patch}, --data as {patch}")
     t, p = 6, 3
 
     def design(w):
@@ -419,10 +464,14 @@ def main() -> None:
     t.add_argument("--batch", type=int, default=512)
     t.add_argument("--lr", type=float, default=5e-4)
     t.add_argument("--weight-decay", type=float, default=0.08)
-    t.add_argument("--dropout", type=float, default=0.1)
-    t.add_argument("--pos-dropout", type=float, default=0.1)
+    t.add_argument("--objective", choices=["masked", "reference"], default="masked",
+                   help="masked: a task drawn per sample (--task-probs), the loss on what was "
+                        "masked; reference: the official recipe (one FKD/IKD coin per batch, both "
+                        "losses in every batch, BC zero-shot, dropout 0.3 / 0.4)")
+    t.add_argument("--dropout", type=float, default=None, help="default 0.1 (reference: 0.3)")
+    t.add_argument("--pos-dropout", type=float, default=None, help="default 0.1 (reference: 0.4)")
     t.add_argument("--task-probs", type=float, nargs=3, default=[0.5, 0.25, 0.25],
-                   metavar=("FKD", "IKD", "BC"))
+                   metavar=("FKD", "IKD", "BC"), help="per-sample task shares (--objective masked)")
     t.add_argument("--val-share", type=float, default=0.15, help="share of terrains held out")
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--max-minutes", type=float, default=45.0)

@@ -7,8 +7,10 @@
 //! (action `k` is the command applied from pose `k` to pose `k + 1`; the last is the one the
 //! policy chose at the final pose) and `<name>.patches [N, S, S]` (cut at pose `k` with the
 //! planner's [`PatchSpec`](crate::world::PatchSpec), in `[-1, 1]`), and the metadata
-//! [`EPISODES_KEY`] (a JSON list of [`EpisodeInfo`]) and `vertiformer.stats` (the statistics
-//! over the whole folder, also in `stats.json`).
+//! [`EPISODES_KEY`] (a JSON list of [`EpisodeInfo`]), `vertiformer.stats` (the statistics
+//! over the whole folder, also in `stats.json`) and `vertiformer.patch` (the patches' geometry,
+//! which the trainer copies into the checkpoint; a shard without it was written before the key
+//! existed, by a `collect` that always cut [`PatchSpec::centred`] patches).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -17,9 +19,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::model::config::{STATS_KEY, Stats};
+use crate::model::patch::PATCH_KEY;
 use crate::model::tensors::{self, TensorFile, TensorRef};
 use crate::sim::Event;
-use crate::world::{DeltaFrame, Pose};
+use crate::world::{DeltaFrame, PatchSpec, Pose};
 
 /// Metadata key of a shard's episode list.
 pub const EPISODES_KEY: &str = "vertiformer.episodes";
@@ -85,11 +88,11 @@ impl Episode {
     }
 }
 
-/// A set of episodes with a common patch size.
+/// A set of episodes with a common patch geometry.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dataset {
-    /// Patch side `S`.
-    pub patch_size: usize,
+    /// How every patch was cut (its `size` is the side `S`).
+    pub patch: PatchSpec,
     /// The episodes, in collection order.
     pub episodes: Vec<Episode>,
 }
@@ -208,7 +211,7 @@ impl Dataset {
                 p_sq += f64::from(p).powi(2);
             }
         }
-        let n_p = self.steps() * self.patch_size * self.patch_size;
+        let n_p = self.steps() * self.patch.values();
         if abs[0].is_empty() || n_p == 0 {
             return Err(Error::input(
                 "dataset",
@@ -238,7 +241,7 @@ impl Dataset {
     /// Every window of history `t` and horizon `p` of episode `e` (those with `t` poses of
     /// past and `p` of future inside the episode).
     pub fn windows(&self, e: &Episode, t: usize, p: usize) -> Vec<Window> {
-        let s2 = self.patch_size * self.patch_size;
+        let s2 = self.patch.values();
         let d = e.deltas();
         let n = e.len();
         (t..n.saturating_sub(p))
@@ -265,7 +268,7 @@ impl Dataset {
         std::fs::create_dir_all(dir).map_err(io)?;
         refuse_existing(dir)?;
         let stats = serde_json::to_string(&self.stats()?).expect("serialisable");
-        let s = self.patch_size;
+        let s = self.patch.size;
         let mut written = Vec::new();
         for (k, chunk) in self.episodes.chunks(EPISODES_PER_SHARD).enumerate() {
             // Poses and actions are small and flattened; the patches are borrowed, so the
@@ -283,6 +286,7 @@ impl Dataset {
                     serde_json::to_string(&infos).expect("serialisable"),
                 ),
                 (STATS_KEY.to_string(), stats.clone()),
+                (PATCH_KEY.to_string(), self.patch.to_metadata()),
             ]);
             for (key, value) in extra_metadata {
                 meta.insert(key.to_string(), value.clone());
@@ -300,7 +304,8 @@ impl Dataset {
 
     /// Reads every `*.safetensors` shard of `dir` (in name order). Errors name the file and the
     /// tensor or field at fault: a missing episode list, a listed episode without its tensors,
-    /// shapes that disagree, patch sizes that differ between episodes, non-finite values.
+    /// shapes that disagree, patch sizes or geometries that differ between episodes or shards,
+    /// non-finite values.
     pub fn load(dir: &Path) -> Result<Dataset> {
         let io = |source| Error::Io {
             path: dir.to_path_buf(),
@@ -319,13 +324,27 @@ impl Dataset {
                 "holds no .safetensors shard (what `vertiformer collect --out` writes)",
             ));
         }
-        let mut set = Dataset {
-            patch_size: 0,
-            episodes: Vec::new(),
-        };
+        let (mut size, mut geometry) = (0, None::<(String, String)>);
+        let mut episodes = Vec::new();
         for path in shards {
             let file = TensorFile::read(&path)?;
             let what = file.what().to_string();
+            let json = file.metadata().get(PATCH_KEY).cloned().unwrap_or_default();
+            match &geometry {
+                None => geometry = Some((what.clone(), json)),
+                Some((first, seen)) if *seen != json => {
+                    return Err(Error::input(
+                        &what,
+                        format!(
+                            "its `{PATCH_KEY}` ({}) differs from {first}'s ({}): patches of two \
+                             geometries cannot train one model",
+                            shown(&json),
+                            shown(seen)
+                        ),
+                    ));
+                }
+                Some(_) => {}
+            }
             let listed = file
                 .metadata()
                 .get(EPISODES_KEY)
@@ -333,12 +352,23 @@ impl Dataset {
             let infos: Vec<EpisodeInfo> = serde_json::from_str(listed)
                 .map_err(|e| Error::input(&what, format!("metadata `{EPISODES_KEY}`: {e}")))?;
             for info in infos {
-                let e = read_episode(&file, info, &mut set.patch_size)?;
-                set.episodes.push(e);
+                episodes.push(read_episode(&file, info, &mut size)?);
             }
         }
-        Ok(set)
+        let (first, json) = geometry.expect("at least one shard");
+        let patch = if json.is_empty() {
+            PatchSpec::centred(size)
+        } else {
+            PatchSpec::from_metadata(&json, size)
+                .map_err(|e| Error::input(&first, e.to_string()))?
+        };
+        Ok(Dataset { patch, episodes })
     }
+}
+
+/// A shard's `vertiformer.patch` as an error shows it.
+fn shown(json: &str) -> &str {
+    if json.is_empty() { "absent" } else { json }
 }
 
 /// One listed episode of `file`, checking its shapes against each other and `patch_size` (set
@@ -430,7 +460,10 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("vf-dataset-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let set = Dataset {
-            patch_size: 4,
+            patch: PatchSpec {
+                offset: 0.25,
+                ..PatchSpec::centred(4)
+            },
             episodes: (0..40)
                 .map(|k| episode(&format!("ep{k:05}"), 12, 4))
                 .collect(),
@@ -440,13 +473,31 @@ mod tests {
         assert_eq!(Dataset::load(&dir).unwrap(), set);
         let e = set.write(&dir, &[]).unwrap_err();
         assert!(e.to_string().contains("already holds a dataset"), "{e}");
+        // A shard of another geometry beside them is refused, naming both shards.
+        let other = dir.with_extension("other");
+        let _ = std::fs::remove_dir_all(&other);
+        let moved = Dataset {
+            patch: PatchSpec::centred(4),
+            ..set
+        };
+        moved.write(&other, &[]).unwrap();
+        let stray = dir.join("shard-00009.safetensors");
+        std::fs::copy(other.join("shard-00000.safetensors"), &stray).unwrap();
+        let e = Dataset::load(&dir).unwrap_err().to_string();
+        assert!(
+            e.contains("shard-00009")
+                && e.contains("shard-00000")
+                && e.contains("vertiformer.patch"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
+        std::fs::remove_dir_all(&other).unwrap();
     }
 
     #[test]
     fn windows_follow_the_planners_convention() {
         let set = Dataset {
-            patch_size: 2,
+            patch: PatchSpec::centred(2),
             episodes: vec![episode("a", 12, 2)],
         };
         let e = &set.episodes[0];
@@ -467,7 +518,7 @@ mod tests {
     #[test]
     fn stats_describe_the_data() {
         let set = Dataset {
-            patch_size: 2,
+            patch: PatchSpec::centred(2),
             episodes: vec![episode("a", 50, 2)],
         };
         let s = set.stats().unwrap();

@@ -230,8 +230,9 @@ pub struct CollectOptions {
     pub episode_seconds: [f32; 2],
     /// Seed of every draw.
     pub seed: u64,
-    /// Patch side `S` (default 16, the model's).
-    pub patch_size: usize,
+    /// How patches are cut (default [`PatchSpec::look_ahead`] at 16 cells a side, the
+    /// model's); the dataset and the checkpoint trained on it carry it.
+    pub patch: PatchSpec,
     /// The driving policy.
     pub policy: PolicyParams,
     /// The vehicle.
@@ -245,7 +246,7 @@ impl Default for CollectOptions {
             seconds: 600.0,
             episode_seconds: [20.0, 60.0],
             seed: 0,
-            patch_size: 16,
+            patch: PatchSpec::look_ahead(16),
             policy: PolicyParams::default(),
             vehicle: VehicleParams::default(),
         }
@@ -356,7 +357,7 @@ pub fn collect(opts: &CollectOptions, progress: &(dyn Fn(f32) + Sync)) -> Result
         "--minutes/--patch-size",
         &format!(
             "{} simulated s of {}×{} patches",
-            opts.seconds, opts.patch_size, opts.patch_size
+            opts.seconds, opts.patch.size, opts.patch.size
         ),
         collect_bytes(opts, chunk),
     )?;
@@ -391,7 +392,7 @@ pub fn collect(opts: &CollectOptions, progress: &(dyn Fn(f32) + Sync)) -> Result
         }
     }
     Ok(Dataset {
-        patch_size: opts.patch_size,
+        patch: opts.patch,
         episodes,
     })
 }
@@ -435,7 +436,7 @@ pub fn collect_bytes(opts: &CollectOptions, chunk: usize) -> u64 {
         .saturating_mul(step_count(longest))
         .min(kept);
     let steps = round.max(kept.saturating_add(shard));
-    let s2 = (opts.patch_size as u64).saturating_mul(opts.patch_size as u64);
+    let s2 = (opts.patch.size as u64).saturating_mul(opts.patch.size as u64);
     let step_bytes = s2.saturating_add(8).saturating_mul(4);
     steps
         .saturating_mul(step_bytes)
@@ -465,12 +466,12 @@ fn validate(opts: &CollectOptions) -> Result<()> {
             ),
         ));
     }
-    if opts.patch_size > MAX_PATCH_SIZE {
+    if opts.patch.size > MAX_PATCH_SIZE {
         return Err(Error::input(
             "--patch-size",
             format!(
                 "{} is more than {MAX_PATCH_SIZE} cells a side",
-                opts.patch_size
+                opts.patch.size
             ),
         ));
     }
@@ -488,7 +489,7 @@ fn validate(opts: &CollectOptions) -> Result<()> {
             format!("{lo} to {hi} s: need 1 ≤ lo ≤ hi"),
         ));
     }
-    PatchSpec::new(opts.patch_size).validate()?;
+    opts.patch.validate()?;
     opts.vehicle.validate()
 }
 
@@ -537,7 +538,7 @@ fn run_episode(opts: &CollectOptions, k: u64) -> Result<Option<Episode>> {
         ..EventRules::without_goal()
     };
     let mut monitor = EventMonitor::new(rules, &map)?;
-    let spec = PatchSpec::new(opts.patch_size);
+    let spec = opts.patch;
     // Room for the planned duration up front: growing by doubling would copy the patches
     // (both copies resident at once) and leave up to twice the room they need.
     let steps = (duration * crate::world::MODEL_HZ).ceil() as usize + 2;
@@ -591,7 +592,7 @@ mod tests {
             seconds: 30.0,
             episode_seconds: [5.0, 10.0],
             seed,
-            patch_size: 8,
+            patch: PatchSpec::look_ahead(8),
             ..CollectOptions::default()
         }
     }

@@ -157,7 +157,7 @@ impl Tally {
 
 /// The accuracy of each of `predictors` on every window of `data` (history `T` and horizon `P`
 /// of `engine`'s configuration, or 6 and 3 without one). [`Predictor::Model`] needs `engine`,
-/// whose patch size must be the data's.
+/// whose patches must be cut as the data's were (the same [`PatchSpec`]).
 pub fn accuracy(
     data: &Dataset,
     engine: Option<&Engine>,
@@ -165,14 +165,15 @@ pub fn accuracy(
 ) -> Result<Vec<Accuracy>> {
     let (t, p) = engine.map_or((6, 3), |e| (e.config().history_len, e.config().pred_len));
     if let Some(e) = engine
-        && e.config().patch_size != data.patch_size
+        && e.weights().patch != data.patch
     {
         return Err(Error::input(
             "--data",
             format!(
-                "patches of {0}×{0}, the model takes {1}×{1}",
-                data.patch_size,
-                e.config().patch_size
+                "patches cut as {:?}, the model was trained on {:?} (its vertiformer.patch): \
+                 its accuracy on them would not be its own",
+                data.patch,
+                e.weights().patch
             ),
         ));
     }
@@ -323,6 +324,7 @@ mod tests {
     use super::*;
     use crate::collect::{Episode, EpisodeInfo};
     use crate::sim::Event;
+    use crate::world::PatchSpec;
 
     /// A robot driving a circle at constant speed and turn rate.
     fn circle(n: usize) -> Dataset {
@@ -340,7 +342,7 @@ mod tests {
             poses.push(pose);
         }
         Dataset {
-            patch_size: 2,
+            patch: PatchSpec::centred(2),
             episodes: vec![Episode {
                 info: EpisodeInfo {
                     name: "c".into(),

@@ -11,7 +11,7 @@ use crate::planner::{
     PurePursuit, PursuitParams, RobotState, Traversability,
 };
 use crate::sim::VehicleParams;
-use crate::world::{DeltaFrame, ElevationMap, MODEL_HZ, PatchSpec, Pose};
+use crate::world::{DeltaFrame, ElevationMap, MODEL_HZ, Pose};
 
 /// Which controller (serialised by its [`name`](ControllerKind::name)).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -130,8 +130,7 @@ impl Controller {
                 let engine = engine.ok_or_else(|| {
                     Error::input("controllers", format!("`{}` needs a model", kind.name()))
                 })?;
-                let spec = PatchSpec::new(engine.config().patch_size);
-                let mut rollout = EngineRollout::new(engine.clone(), spec, DeltaFrame::Body)?;
+                let mut rollout = EngineRollout::new(engine.clone(), DeltaFrame::Body)?;
                 if let Some(scale) = s.pose_scale {
                     rollout = rollout.with_pose_scale(scale);
                 }

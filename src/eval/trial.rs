@@ -182,11 +182,11 @@ pub fn run_trial(
         }
         Err(e) => return Err(e),
     };
-    let (t, s) = match (kind.uses_model(), engine) {
-        (true, Some(e)) => (e.config().history_len, e.config().patch_size),
-        _ => BASELINE_WINDOW,
+    let (t, spec) = match (kind.uses_model(), engine) {
+        (true, Some(e)) => (e.config().history_len, e.weights().patch),
+        _ => (BASELINE_WINDOW.0, PatchSpec::reference(BASELINE_WINDOW.1)),
     };
-    let mut run = ClosedLoop::new(sim, rules.clone(), t, PatchSpec::new(s))?;
+    let mut run = ClosedLoop::new(sim, rules.clone(), t, spec)?;
     // The pose each step expects a second ahead.
     let ahead = MODEL_HZ as usize;
     let mut expected: Vec<Option<Pose>> = Vec::new();

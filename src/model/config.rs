@@ -407,10 +407,11 @@ impl Stats {
 }
 
 /// The `vertiformer.*` metadata keys a checkpoint may carry: the configuration, the
-/// statistics, how it was trained, and a note.
+/// statistics, the patch geometry, how it was trained, and a note.
 pub const CHECKPOINT_KEYS: &[&str] = &[
     CONFIG_KEY,
     STATS_KEY,
+    crate::model::patch::PATCH_KEY,
     "vertiformer.training",
     "vertiformer.note",
 ];
@@ -438,7 +439,11 @@ pub fn check_namespace<'a>(keys: impl IntoIterator<Item = &'a str>) -> Result<()
 
 /// Parses the metadata object `key` into `T`, refusing a field not in `fields` with an error
 /// naming it and the closest of `fields`.
-fn strict<T: serde::de::DeserializeOwned>(key: &str, json: &str, fields: &[&str]) -> Result<T> {
+pub(crate) fn strict<T: serde::de::DeserializeOwned>(
+    key: &str,
+    json: &str,
+    fields: &[&str],
+) -> Result<T> {
     let value: serde_json::Value = serde_json::from_str(json)
         .map_err(|e| Error::config(key, format!("not valid JSON: {e}")))?;
     let serde_json::Value::Object(map) = &value else {

@@ -5,6 +5,7 @@ pub mod config;
 mod header;
 pub mod io;
 pub mod ops;
+pub mod patch;
 pub mod precision;
 pub mod random;
 pub mod tensors;
@@ -12,6 +13,7 @@ pub mod weights;
 
 pub use config::{MacCount, ModelConfig, Preset, Stats};
 pub use io::{Futures, History, InputSet, Prediction, Task};
+pub use patch::{PatchAxes, PatchSpec};
 pub use precision::Precision;
 pub use tensors::{Tensor, TensorFile};
 pub use weights::{LoadOptions, LoadReport, Weights};

@@ -9,6 +9,7 @@ use crate::error::{Error, Result, SAFETENSORS};
 use crate::model::config::{
     CONFIG_KEY, ConfigMetadata, DEFAULT_HEADS, ModelConfig, PosEncoding, STATS_KEY, Stats,
 };
+use crate::model::patch::{PATCH_KEY, PatchSpec};
 use crate::model::tensors::TensorFile;
 
 /// Prefixes a real checkpoint may carry: `torch.compile` and `DataParallel`.
@@ -116,6 +117,8 @@ pub struct Weights {
     pub config: ModelConfig,
     /// Normalisation statistics from `vertiformer.stats` (identity when absent).
     pub stats: Stats,
+    /// The patch geometry from `vertiformer.patch` (the reference's crop when absent).
+    pub patch: PatchSpec,
     /// The encoder.
     pub encoder: EncoderWeights,
     /// Future-action projection `2 → D/2`, no bias.
@@ -399,6 +402,10 @@ impl Weights {
             None => Stats::default(),
         };
         let config = infer_config(&r, &meta, opts, &mut report)?;
+        let patch = match file.metadata().get(PATCH_KEY) {
+            Some(json) => PatchSpec::from_metadata(json, config.patch_size)?,
+            None => PatchSpec::reference(config.patch_size),
+        };
         let (d, f, p, t) = (
             config.d_model,
             config.dim_feedforward,
@@ -458,6 +465,7 @@ impl Weights {
         let weights = Weights {
             config,
             stats,
+            patch,
             encoder,
             action_encoder: r.linear("action_encoder", d / 2, 2, false)?,
             pose_encoder: r.linear("pose_encoder", d / 2, 6, false)?,

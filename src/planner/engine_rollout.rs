@@ -145,16 +145,10 @@ pub struct EngineRollout {
 }
 
 impl EngineRollout {
-    /// A rollout over `engine`, cutting patches by `spec` (its size must be the model's `S`),
-    /// integrating deltas in `frame`.
-    pub fn new(engine: Arc<Engine>, spec: PatchSpec, frame: DeltaFrame) -> Result<Self> {
-        let s = engine.config().patch_size;
-        if spec.size != s {
-            return Err(Error::input(
-                "patch size",
-                format!("{} samples a side, the model takes {s}", spec.size),
-            ));
-        }
+    /// A rollout over `engine`, cutting patches as its checkpoint says (`vertiformer.patch`,
+    /// [`Weights::patch`](crate::model::Weights::patch)), integrating deltas in `frame`.
+    pub fn new(engine: Arc<Engine>, frame: DeltaFrame) -> Result<Self> {
+        let spec = engine.weights().patch;
         let norm = Normaliser::new(&engine.weights().stats)?;
         Ok(EngineRollout {
             engine,

@@ -1,22 +1,19 @@
-//! Terrain patches: the `S×S` height samples under a robot that the model reads (SPEC §6–7), cut
-//! on the CPU here and on the GPU by `shaders/patch.wgsl` (`planner::resident::patch`) with the same
-//! f32 formula.
+//! Terrain patches: the `S×S` height samples around a robot that the model reads (SPEC §6–7),
+//! cut on the CPU here and on the GPU by `shaders/patch.wgsl` (`planner::resident::patch`) with
+//! the same f32 formula.
 //!
 //! # Convention
 //!
-//! A patch covers a rectangle centred on the robot and aligned with its heading: `length` metres
-//! along the heading (default 0.8 m) by `width` across (default 0.32 m). Roll and pitch are
-//! ignored (the rectangle is projected vertically). Sample `(i, j)` of an `S×S` patch, stored at
-//! `i·S + j`, lies at
-//!
-//! - forward offset `a = L/2 − (i + 0.5)·L/S`: row 0 is the front edge, row `S−1` the back;
-//! - lateral offset `b = W/2 − (j + 0.5)·W/S`: column 0 is the left edge (+y of the body),
-//!   column `S−1` the right;
-//! - world point `x = px + a·cos(yaw) − b·sin(yaw)`, `y = py + a·sin(yaw) + b·cos(yaw)`.
+//! A patch covers a rectangle aligned with the robot's heading whose size, placement along the
+//! heading and row/column layout a [`PatchSpec`] gives (the checkpoint's `vertiformer.patch`,
+//! `model::patch`). Roll and pitch are ignored (the rectangle is projected vertically). Sample
+//! `(i, j)` of an `S×S` patch, stored at `i·S + j`, lies at forward offset `a` and lateral offset
+//! `b` (+ to the left of the body) as [`PatchSpec::sample_offsets`] says, at the world point
+//! `x = px + a·cos(yaw) − b·sin(yaw)`, `y = py + a·sin(yaw) + b·cos(yaw)`.
 //!
 //! Its value is the bilinear height there ([`ElevationMap::height_at`], unknown and off-map
 //! corners taking the map's fill for the robot's `z`), relative to the robot:
-//! `clamp(h − z, −clip, clip) / clip` with `clip` = 0.5 m by default, so always in `[−1, 1]`.
+//! `clamp(h − z, −clip, clip) / clip` (`clip` 0.5 m in the reference), so always in `[−1, 1]`.
 //!
 //! `cos(yaw)` and `sin(yaw)` come from [`sincos`], a polynomial the WGSL kernel evaluates with
 //! the same operations, so the two backends do not depend on the accuracy of a GPU's own
@@ -25,144 +22,63 @@
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
+pub use crate::model::patch::{PatchAxes, PatchSpec};
 use crate::world::angle::sincos;
 use crate::world::{ElevationMap, Pose};
 
 /// Batches from this many poses on are cut in parallel.
 const PARALLEL_FROM: usize = 16;
 
-/// Size and extent of a patch.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PatchSpec {
-    /// Samples per side (`S`, the model's `patch_size`).
-    pub size: usize,
-    /// Extent along the heading, metres.
-    pub length: f32,
-    /// Extent across the heading, metres.
-    pub width: f32,
-    /// Height difference (m) that maps to ±1; larger ones are clipped.
-    pub clip: f32,
-}
-
-impl PatchSpec {
-    /// Default extent along the heading (m).
-    pub const LENGTH: f32 = 0.8;
-    /// Default extent across the heading (m).
-    pub const WIDTH: f32 = 0.32;
-    /// Default clip (m).
-    pub const CLIP: f32 = 0.5;
-
-    /// `size × size` samples with the default extent and clip.
-    pub fn new(size: usize) -> PatchSpec {
-        PatchSpec {
-            size,
-            length: Self::LENGTH,
-            width: Self::WIDTH,
-            clip: Self::CLIP,
-        }
-    }
-
-    /// Values per patch (`S²`).
-    pub fn values(&self) -> usize {
-        self.size * self.size
-    }
-
-    /// Checks that the size is at least 1 and the extents and clip positive and finite; the
-    /// error names the field.
-    pub fn validate(&self) -> Result<()> {
-        if self.size == 0 {
-            return Err(Error::input("patch.size", "must be at least 1"));
-        }
-        for (name, v) in [
-            ("patch.length", self.length),
-            ("patch.width", self.width),
-            ("patch.clip", self.clip),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(Error::input(
-                    name,
-                    format!("{v} is not positive and finite"),
-                ));
-            }
-        }
-        Ok(())
-    }
-
-    /// Forward offset (m) of row `i`: `L/2 − (i + 0.5)·L/S`.
-    pub fn forward_offset(&self, i: usize) -> f32 {
-        let (half, step) = half_and_step(self.length, self.size);
-        offset(half, step, i)
-    }
-
-    /// Lateral offset (m, + to the left) of column `j`: `W/2 − (j + 0.5)·W/S`.
-    pub fn lateral_offset(&self, j: usize) -> f32 {
-        let (half, step) = half_and_step(self.width, self.size);
-        offset(half, step, j)
-    }
-}
-
-/// `(extent/2, extent/S)`: the two numbers both backends build every offset from.
-pub(crate) fn half_and_step(extent: f32, size: usize) -> (f32, f32) {
-    (0.5 * extent, extent / size as f32)
-}
-
-/// `half − (k + 0.5)·step`, in the kernel's order of operations.
-fn offset(half: f32, step: f32, k: usize) -> f32 {
-    half - (k as f32 + 0.5) * step
-}
-
-/// The forward and lateral offsets of every row and column of a patch.
+/// The `(forward, lateral)` offsets of every sample of a patch, row-major.
 struct Offsets {
-    forward: Vec<f32>,
-    lateral: Vec<f32>,
+    samples: Vec<(f32, f32)>,
+    size: usize,
 }
 
 impl Offsets {
     fn of(spec: &PatchSpec) -> Offsets {
-        let axis = |extent| {
-            let (half, step) = half_and_step(extent, spec.size);
-            (0..spec.size).map(|k| offset(half, step, k)).collect()
-        };
+        let s = spec.size;
         Offsets {
-            forward: axis(spec.length),
-            lateral: axis(spec.width),
+            samples: (0..s * s)
+                .map(|k| spec.sample_offsets(k / s, k % s))
+                .collect(),
+            size: s,
         }
+    }
+
+    /// The four corner samples, where the sample points' extremes are.
+    fn corners(&self) -> [(f32, f32); 4] {
+        let s = self.size;
+        [0, s - 1, s * (s - 1), s * s - 1].map(|k| self.samples[k])
     }
 }
 
 /// Cuts one patch into `out` (`S²` values).
 fn cut_one(map: &ElevationMap, pose: &Pose, o: &Offsets, clip: f32, out: &mut [f32]) {
     let (s, c) = sincos(pose.yaw);
-    let size = o.lateral.len();
     let at = |a: f32, b: f32| (pose.x + a * c - b * s, pose.y + a * s + b * c);
     // The sample points are an affine image of the offsets, so their extremes are at the four
     // corner samples. When those lie inside the map by a margin far beyond rounding and no
     // cell is unknown, every sample's four cells exist and are known: the checks can go.
-    let (f0, f1) = (o.forward[0], o.forward[size - 1]);
-    let (l0, l1) = (o.lateral[0], o.lateral[size - 1]);
     let margin = 1e-3;
     let inside = !map.has_unknown()
-        && [(f0, l0), (f0, l1), (f1, l0), (f1, l1)]
-            .iter()
-            .all(|&(a, b)| {
-                let (x, y) = at(a, b);
-                let (fx, fy) = map.grid_coords(x, y);
-                fx >= margin
-                    && fy >= margin
-                    && fx < (map.cols() - 1) as f32 - margin
-                    && fy < (map.rows() - 1) as f32 - margin
-            });
-    for (row, &a) in out.chunks_exact_mut(size).zip(&o.forward) {
-        for (v, &b) in row.iter_mut().zip(&o.lateral) {
+        && o.corners().iter().all(|&(a, b)| {
             let (x, y) = at(a, b);
-            let h = if inside {
-                let (fx, fy) = map.grid_coords(x, y);
-                map.interior_height(fx, fy)
-            } else {
-                map.height_at(x, y, pose.z)
-            };
-            *v = (h - pose.z).clamp(-clip, clip) / clip;
-        }
+            let (fx, fy) = map.grid_coords(x, y);
+            fx >= margin
+                && fy >= margin
+                && fx < (map.cols() - 1) as f32 - margin
+                && fy < (map.rows() - 1) as f32 - margin
+        });
+    for (v, &(a, b)) in out.iter_mut().zip(&o.samples) {
+        let (x, y) = at(a, b);
+        let h = if inside {
+            let (fx, fy) = map.grid_coords(x, y);
+            map.interior_height(fx, fy)
+        } else {
+            map.height_at(x, y, pose.z)
+        };
+        *v = (h - pose.z).clamp(-clip, clip) / clip;
     }
 }
 
@@ -252,24 +168,12 @@ mod tests {
     }
 
     #[test]
-    fn offsets_follow_the_convention() {
-        let spec = PatchSpec::new(4);
-        // L/S = 0.2: rows at 0.3, 0.1, −0.1, −0.3; W/S = 0.08: columns at 0.12, 0.04, ...
-        for (i, want) in [0.3, 0.1, -0.1, -0.3].into_iter().enumerate() {
-            assert!((spec.forward_offset(i) - want).abs() < 1e-7);
-        }
-        for (j, want) in [0.12, 0.04, -0.04, -0.12].into_iter().enumerate() {
-            assert!((spec.lateral_offset(j) - want).abs() < 1e-7);
-        }
-    }
-
-    #[test]
     fn a_flat_map_gives_zeros_at_the_robots_height() {
         let map = ElevationMap::flat(0.05, [0.0, 0.0], 40, 60, 0.3).unwrap();
         let poses: Vec<Pose> = (0..40)
             .map(|k| Pose::planar(0.1 * k as f32, 0.05 * k as f32, 0.3, 0.4 * k as f32))
             .collect();
-        let spec = PatchSpec::new(16);
+        let spec = PatchSpec::centred(16);
         let mut out = vec![f32::NAN; poses.len() * spec.values()];
         cut_patches(&map, &poses, &spec, &mut out).unwrap();
         // Bilinear of equal corners is exact, and off the map the fill is the robot's height.
@@ -280,7 +184,7 @@ mod tests {
     fn a_plane_gives_the_analytic_values() {
         let (alpha, beta) = (0.3f32, -0.2f32);
         let map = plane(alpha, beta);
-        let spec = PatchSpec::new(16);
+        let spec = PatchSpec::centred(16);
         for (k, &yaw) in [0.0f32, 0.7, 2.5, -1.9, 7.0].iter().enumerate() {
             let pose = Pose::planar(0.4 * k as f32 - 1.0, 0.9 - 0.3 * k as f32, 0.1, yaw);
             let got = patch(&map, pose, &spec);
@@ -306,7 +210,7 @@ mod tests {
 
     #[test]
     fn rows_run_front_to_back_and_columns_left_to_right() {
-        let spec = PatchSpec::new(8);
+        let spec = PatchSpec::centred(8);
         let up_x = plane(0.2, 0.0);
         let up_y = plane(0.0, 0.2);
         let at = |yaw| Pose::planar(0.5, -0.5, 0.0, yaw);
@@ -332,7 +236,7 @@ mod tests {
         let map = ElevationMap::new(0.05, [-1.5, -1.5], 60, 60, heights, Fill::Min).unwrap();
         let spec = PatchSpec {
             width: 0.8,
-            ..PatchSpec::new(12)
+            ..PatchSpec::centred(12)
         };
         let p0 = patch(&map, Pose::planar(0.1, 0.2, 0.05, 0.0), &spec);
         let q = std::f32::consts::FRAC_PI_2;
@@ -350,7 +254,7 @@ mod tests {
     #[test]
     fn heights_beyond_the_clip_saturate() {
         let map = ElevationMap::flat(0.1, [0.0, 0.0], 10, 10, 0.0).unwrap();
-        let spec = PatchSpec::new(4);
+        let spec = PatchSpec::centred(4);
         let at = |z| patch(&map, Pose::planar(0.5, 0.5, z, 0.3), &spec);
         assert!(at(0.2).iter().all(|&v| (v + 0.4).abs() < 1e-7));
         assert!(at(3.0).iter().all(|&v| v == -1.0));
@@ -376,7 +280,7 @@ mod tests {
         let spec = PatchSpec {
             length: 0.2,
             width: 0.2,
-            ..PatchSpec::new(4)
+            ..PatchSpec::centred(4)
         };
         let poses = [
             Pose::planar(0.95, 0.95, 0.5, 0.2),
@@ -407,7 +311,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let heights = (0..30 * 40).map(|_| rng.random_range(0.0..0.4)).collect();
         let map = ElevationMap::new(0.1, [0.3, -0.2], 30, 40, heights, Fill::Min).unwrap();
-        let spec = PatchSpec::new(16);
+        let spec = PatchSpec::centred(16);
         for _ in 0..200 {
             let p = Pose::planar(
                 rng.random_range(-0.2..4.6),
@@ -419,7 +323,7 @@ mod tests {
             let (s, c) = sincos(p.yaw);
             for i in 0..16 {
                 for j in 0..16 {
-                    let (a, b) = (spec.forward_offset(i), spec.lateral_offset(j));
+                    let (a, b) = spec.sample_offsets(i, j);
                     let (x, y) = (p.x + a * c - b * s, p.y + a * s + b * c);
                     let h = map.height_at(x, y, p.z);
                     assert_eq!(got[i * 16 + j], (h - p.z).clamp(-0.5, 0.5) / 0.5, "{p:?}");
@@ -453,7 +357,7 @@ mod tests {
                 )
             })
             .collect();
-        let spec = PatchSpec::new(6);
+        let spec = PatchSpec::centred(6);
         let mut out = vec![f32::NAN; poses.len() * 36];
         cut_patches(&map, &poses, &spec, &mut out).unwrap();
         for (p, chunk) in poses.iter().zip(out.chunks(36)) {
@@ -466,7 +370,7 @@ mod tests {
             let got = patch(&map, *p, &spec);
             for i in 0..6 {
                 for j in 0..6 {
-                    let (a, b) = (spec.forward_offset(i), spec.lateral_offset(j));
+                    let (a, b) = spec.sample_offsets(i, j);
                     let (x, y) = (p.x + a * c - b * s, p.y + a * s + b * c);
                     let h = map.height_at(x, y, p.z);
                     assert_eq!(got[i * 6 + j], (h - p.z).clamp(-0.5, 0.5) / 0.5);
@@ -478,30 +382,10 @@ mod tests {
     #[test]
     fn bad_inputs_are_errors_naming_the_field() {
         let map = ElevationMap::flat(0.1, [0.0, 0.0], 10, 10, 0.0).unwrap();
-        let spec = PatchSpec::new(4);
+        let spec = PatchSpec::centred(4);
         let pose = Pose::default();
-        let bad = [
-            (PatchSpec::new(0), "patch.size"),
-            (
-                PatchSpec {
-                    length: f32::NAN,
-                    ..spec
-                },
-                "patch.length",
-            ),
-            (
-                PatchSpec {
-                    width: -1.0,
-                    ..spec
-                },
-                "patch.width",
-            ),
-            (PatchSpec { clip: 0.0, ..spec }, "patch.clip"),
-        ];
-        for (s, name) in bad {
-            let e = cut_patch(&map, &pose, &s).unwrap_err();
-            assert!(e.to_string().contains(name), "{e}");
-        }
+        let e = cut_patch(&map, &pose, &PatchSpec { clip: 0.0, ..spec }).unwrap_err();
+        assert!(e.to_string().contains("patch.clip"), "{e}");
         let e = cut_patches(&map, &[pose; 2], &spec, &mut [0.0; 31]).unwrap_err();
         assert!(e.to_string().contains("`out`"), "{e}");
         let mut poses = vec![pose; 5];
@@ -510,6 +394,65 @@ mod tests {
         assert!(
             matches!(&e, Error::NonFinite { name, index, .. } if name == "poses" && index == &[3, 5]),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn the_reference_crop_is_the_centred_one_moved_back_transposed_and_flipped() {
+        // Sample (i, j) of the reference crop (columns forward, row 0 on the right, 0.4 m
+        // behind) lies where sample (j, S−1−i) of the centred patch of a pose 0.4 m back lies.
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let heights = (0..60 * 60).map(|_| rng.random_range(-0.2..0.2)).collect();
+        let map = ElevationMap::new(0.05, [-1.5, -1.5], 60, 60, heights, Fill::Min).unwrap();
+        let (r, c) = (PatchSpec::reference(8), PatchSpec::centred(8));
+        for yaw in [0.0f32, 0.9, -2.4] {
+            let pose = Pose::planar(0.2, -0.1, 0.05, yaw);
+            let (s, co) = sincos(yaw);
+            let back = Pose::planar(pose.x - 0.4 * co, pose.y - 0.4 * s, 0.05, yaw);
+            let (got, want) = (patch(&map, pose, &r), patch(&map, back, &c));
+            for i in 0..8 {
+                for j in 0..8 {
+                    // Offsets equal to f32 rounding (≈ 1e-7 m) times slopes of at most 8 m/m.
+                    let (a, b) = (got[i * 8 + j], want[j * 8 + 7 - i]);
+                    assert!((a - b).abs() < 1e-5, "yaw {yaw} ({i}, {j}): {a} vs {b}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn an_offset_patch_reads_the_terrain_ahead() {
+        // A step up 0.5 m ahead of the robot: a patch from 0.3 m behind to 0.9 m ahead sees
+        // it in its front rows, the centred 0.8 m one does not.
+        let n = 100;
+        let heights = (0..n * n)
+            .map(|k| {
+                if (k % n) as f32 * 0.02 > 1.5 {
+                    0.1
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let map = ElevationMap::new(0.02, [0.0, 0.0], n, n, heights, Fill::Min).unwrap();
+        let pose = Pose::planar(1.0, 1.0, 0.0, 0.0);
+        let ahead = PatchSpec {
+            length: 1.2,
+            width: 0.5,
+            offset: 0.3,
+            ..PatchSpec::centred(12)
+        };
+        let p = patch(&map, pose, &ahead);
+        assert!(
+            p[..12].iter().all(|&v| (v - 0.2).abs() < 1e-6),
+            "{:?}",
+            &p[..12]
+        );
+        assert!(p[11 * 12..].iter().all(|&v| v == 0.0));
+        assert!(
+            patch(&map, pose, &PatchSpec::centred(12))
+                .iter()
+                .all(|&v| v == 0.0)
         );
     }
 }

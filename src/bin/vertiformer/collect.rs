@@ -8,6 +8,7 @@ use clap::{ArgAction, Args};
 use indicatif::{ProgressBar, ProgressStyle};
 use vertiformer::collect::{CollectOptions, CollectReport, PolicyParams, TerrainSource, collect};
 use vertiformer::sim::Vehicle;
+use vertiformer::world::PatchSpec;
 use vertiformer::world::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
 use vertiformer::{Error, Named, Result};
 
@@ -41,6 +42,13 @@ pub struct CollectArgs {
     /// Patch side S (the model's patch_size).
     #[arg(long, default_value_t = 16, allow_hyphen_values = true)]
     patch_size: usize,
+    /// Patch geometry: `look-ahead` (1.2 m × 0.5 m from 0.3 m behind to 0.9 m ahead: the wheels
+    /// and the next second), `centred` (0.8 m × 0.32 m on the pose, the first bundled model's),
+    /// `reference` (the official deployment's 0.8 m × 0.32 m crop behind the pose, columns
+    /// along the heading) or `LENGTH,WIDTH,OFFSET` (m, rows along the heading). The dataset
+    /// and a checkpoint trained on it carry it as `vertiformer.patch`.
+    #[arg(long, default_value = "look-ahead", value_parser = args::patch_geometry)]
+    patch: PatchSpec,
     /// The simulated vehicle: `crawler` (climbs one wheel radius) or `climber` (one wheel
     /// diameter).
     #[arg(long, value_parser = args::named::<Vehicle>(), default_value_t = Vehicle::Crawler)]
@@ -95,7 +103,10 @@ pub fn run(a: &CollectArgs) -> Result<()> {
         sources,
         seconds: a.minutes * 60.0,
         seed: a.seed,
-        patch_size: a.patch_size,
+        patch: PatchSpec {
+            size: a.patch_size,
+            ..a.patch
+        },
         vehicle: a.vehicle.params(),
         policy: PolicyParams {
             cruise: a.cruise,

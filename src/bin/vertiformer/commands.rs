@@ -164,6 +164,20 @@ pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backen
     println!("  history_len      {}", c.history_len);
     println!("  pred_len         {}", c.pred_len);
     println!("  patch_size       {}", c.patch_size);
+    let g = &w.patch;
+    println!(
+        "patch: {} m along the heading × {} m across, centre {:+} m ahead, {:?}, clip {} m{}",
+        g.length,
+        g.width,
+        g.offset,
+        g.axes,
+        g.clip,
+        if w.patch == vertiformer::world::PatchSpec::reference(c.patch_size) {
+            " (the reference's crop)"
+        } else {
+            ""
+        }
+    );
     println!("parameters used by the forward: {}", w.parameter_count());
     let m = c.macs_per_candidate();
     println!(

@@ -17,7 +17,7 @@ use vertiformer::world::terrain::{
     DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, DEFAULT_WORLD, PAIR_MARGIN, Terrain, TerrainOptions,
     TerrainSpec,
 };
-use vertiformer::world::{DeltaFrame, ElevationMap, MODEL_HZ, PatchSpec, Pose};
+use vertiformer::world::{DeltaFrame, ElevationMap, MODEL_HZ, Pose};
 use vertiformer::{Engine, Error, Named, Precision, Result};
 
 use crate::{args, commands};
@@ -373,8 +373,7 @@ fn ends(args: &PlanArgs, t: &Terrain) -> Result<([f32; 3], [f32; 2], &'static st
 /// The engine's rollout with the delta scale `--pose-scale` gives, else the checkpoint's (a
 /// note when it has none).
 fn rollout(args: &PlanArgs, engine: &Arc<Engine>) -> Result<EngineRollout> {
-    let spec = PatchSpec::new(engine.config().patch_size);
-    let rollout = EngineRollout::new(engine.clone(), spec, DeltaFrame::Body)?;
+    let rollout = EngineRollout::new(engine.clone(), DeltaFrame::Body)?;
     if let Some(s) = args.pose_scale {
         return Ok(rollout.with_pose_scale(s));
     }
@@ -403,13 +402,12 @@ fn dynamics(
                 time_limit: args.cycles as f32 / MODEL_HZ - 1e-3,
                 ..EventRules::new(goal)
             };
-            let cfg = rollout.engine().config();
-            let spec = PatchSpec::new(cfg.patch_size);
+            let engine = rollout.engine();
             Dynamics::Sim(Box::new(ClosedLoop::new(
                 sim,
                 rules,
-                cfg.history_len,
-                spec,
+                engine.config().history_len,
+                engine.weights().patch,
             )?))
         }
         DynamicsArg::Model => {

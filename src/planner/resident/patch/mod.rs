@@ -26,7 +26,7 @@ use crate::gpu::kernel::{
 };
 use crate::gpu::rows::RowLayout;
 use crate::world::clearance::{Body, Grid};
-use crate::world::patch::{PatchSpec, check_poses, half_and_step};
+use crate::world::patch::{PatchAxes, PatchSpec, check_poses};
 use crate::world::{POSE_DIM, Pose};
 use map::max_binding;
 
@@ -126,7 +126,8 @@ struct Params {
     out_row: u32,
     mean: f32,
     deviation: f32,
-    _pad: [u32; 2],
+    columns_forward: u32,
+    _pad: u32,
 }
 
 /// The patch-cutting pipeline, and the chassis-clearance one over the same map.
@@ -257,11 +258,11 @@ impl Patches {
             }
             (params.mean, params.deviation) = (mean, std);
         }
-        let (half_length, step_length) = half_and_step(s.spec.length, s.spec.size);
-        let (half_width, step_width) = half_and_step(s.spec.width, s.spec.size);
+        let (forward, lateral) = (s.spec.forward(), s.spec.lateral());
         params.size = u32_of("cut_patches", s.spec.size)?;
-        (params.half_length, params.step_length) = (half_length, step_length);
-        (params.half_width, params.step_width) = (half_width, step_width);
+        (params.half_length, params.step_length) = (forward.half, forward.step);
+        (params.half_width, params.step_width) = (lateral.half, lateral.step);
+        params.columns_forward = u32::from(s.spec.axes == PatchAxes::ColumnsForward);
         params.clip = s.spec.clip;
         let buffers = [&ops.map.heights, ops.poses, ops.out];
         rec.dispatch(&self.kernel, bytemuck::bytes_of(&params), &buffers, groups)

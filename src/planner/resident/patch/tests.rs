@@ -12,12 +12,14 @@
 //! (no vendor `sin`/`cos`), so they differ only where the GPU compiler fuses a multiply and an
 //! add (Vulkan allows it). Every sample that reads a map cell lies within `|x| < 2`, `|y| < 1.3`
 //! m here (ulp 1.2e-7 m), and fusing moves its coordinates by at most
-//! `δ = 2·1.2e-7 + 0.4·2.4e-7 + 3e-8 ≈ 3.7e-7` m (two multiply-adds per coordinate; `cos` and
-//! `sin` off by 2 ulp of 1 times offsets up to 0.4 m; the offset itself by 1 ulp of 0.4). The
-//! value then moves by at most `2·δ·g/clip` plus a few ulp of 1 from the last subtraction and
-//! division, with `g` the steepest height step between neighbouring cells per metre (the fill
-//! cliffs at unknown cells and edges included); the test measures `g` and asserts that this
-//! bound is under the 1e-5 max-abs tolerance. This assumes the adapter divides exactly, as
+//! `δ = 2·1.2e-7 + r·2.4e-7 + r·1.2e-7` m where the sample's offsets sum to at most `r` m (two
+//! multiply-adds per coordinate; `cos` and `sin` off by 2 ulp of 1 times the offsets; the offsets
+//! themselves by 1 ulp): 4.3e-7 m for the centred 0.8 × 0.32 m patch, 5.6e-7 m for the
+//! reference's crop behind the pose, 6.3e-7 m for the look-ahead one. The value then moves by at
+//! most `2·δ·g/clip` plus a few ulp of 1 from the last subtraction and division, with `g` the
+//! steepest height step between neighbouring cells per metre (the fill cliffs at unknown cells
+//! and edges included); the test measures `g` and takes this bound as the max-abs tolerance
+//! (asserting that it stays under 2e-5). This assumes the adapter divides exactly, as
 //! lavapipe does (WGSL allows 2.5 ulp, which would add about 2.5 ulp of the cell coordinate,
 //! 1e-5 cells, on others). Values are of order 0.3 and most samples agree to the last bit, so a
 //! relative L2 of 1e-6 (typical error 3e-7) is ample yet fails for any systematic mistake.
@@ -64,8 +66,8 @@ fn params_match_the_wgsl_layout() {
             out_row,
             mean,
             deviation,
-            _pad0: _pad[0],
-            _pad1: _pad[1],
+            columns_forward,
+            _pad1: _pad,
         }
     );
 }
@@ -75,8 +77,22 @@ const ROWS: usize = 25;
 const COLS: usize = 39;
 const ORIGIN: [f32; 2] = [-1.9, -1.2];
 
-/// How far a sample coordinate may move between the backends (m): the `δ` of the module doc.
-const DELTA: f32 = 3.7e-7;
+/// How far a sample coordinate may move between the backends (m) for samples whose offsets sum
+/// to at most `reach` metres ([`reach`]): the `δ` of the module doc.
+fn delta(reach: f32) -> f32 {
+    2.4e-7 + 3.6e-7 * reach
+}
+
+/// The largest `|a| + |b|` of any sample of `spec` (m): what multiplies the rounding of `cos`
+/// and `sin` in a sample's coordinates.
+fn reach(spec: &PatchSpec) -> f32 {
+    (0..spec.values())
+        .map(|k| {
+            let (a, b) = spec.sample_offsets(k / spec.size, k % spec.size);
+            a.abs() + b.abs()
+        })
+        .fold(0.0, f32::max)
+}
 
 /// A 3.8 m × 2.4 m testbed at 10 cm/cell: rocks (smooth bumps up to 0.3 m) over centimetre
 /// noise, about 5% unknown cells scattered and a 4×4 unknown block.
@@ -174,9 +190,18 @@ fn gpu_patches_match_the_cpu_on_a_rough_map() {
     let kernel = Patches::new(&gpu).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(42);
     let poses = poses(&mut rng);
-    let spec = PatchSpec::new(16);
-    let n = spec.values();
-    for fill in [Fill::RobotHeight, Fill::Min, Fill::Max, Fill::Value(0.1)] {
+    // The centred layout, the reference's crop (columns forward, behind the pose) and one
+    // reaching ahead, each under every fill.
+    let ahead = PatchSpec {
+        length: 1.2,
+        width: 0.5,
+        offset: 0.3,
+        ..PatchSpec::centred(12)
+    };
+    let specs = [PatchSpec::centred(16), PatchSpec::reference(16), ahead];
+    let fills = [Fill::RobotHeight, Fill::Min, Fill::Max, Fill::Value(0.1)];
+    for (spec, fill) in specs.iter().flat_map(|&s| fills.map(|f| (s, f))) {
+        let n = spec.values();
         let map = rough_map(&mut rng, fill);
         let (lo, hi) = map.height_range();
         // The fill cliffs are steepest for the extreme robot heights.
@@ -184,10 +209,15 @@ fn gpu_patches_match_the_cpu_on_a_rough_map() {
             .map(|z| steepest(&map, map.fill_value(z)))
             .into_iter()
             .fold(0.0, f32::max);
-        let bound = 2.0 * DELTA * g / spec.clip + 3.0 * f32::EPSILON;
-        println!("{fill:?}: steepest step {g:.2} m/m, error bound {bound:.2e}");
+        let bound = 2.0 * delta(reach(&spec)) * g / spec.clip + 3.0 * f32::EPSILON;
+        println!(
+            "{:?} {fill:?}: steepest step {g:.2} m/m, error bound {bound:.2e}",
+            spec.axes
+        );
+        // The bound is the max-abs tolerance; a map so steep that it passes 2e-5 would make
+        // the comparison too loose to catch a sample read one cell off.
         assert!(
-            bound < 1e-5,
+            bound < 2e-5,
             "{fill:?}: steepest {g} m/m bounds the error by {bound:e}"
         );
         let want = cpu(&map, &poses, &spec);
@@ -204,10 +234,11 @@ fn gpu_patches_match_the_cpu_on_a_rough_map() {
         run_cut(&gpu, &kernel, ops, &PatchShape::packed(poses.len(), spec));
         let got = gpu.read(&out, poses.len() * n).unwrap();
         let want64: Vec<f64> = want.iter().map(|&v| v as f64).collect();
-        assert_close(&format!("patches, {fill:?}"), &got, &want64, 1e-6, 1e-5);
+        let what = format!("patches, {:?}, {fill:?}", spec.axes);
+        assert_close(&what, &got, &want64, 1e-6, bound as f64);
         // The one-shot form runs the same dispatch.
         let once = kernel.cut(&gpu, &gmap, &poses, &spec).unwrap();
-        assert_eq!(once, got, "{fill:?}: one-shot cut");
+        assert_eq!(once, got, "{what}: one-shot cut");
     }
 }
 
@@ -231,7 +262,7 @@ fn gpu_clearance_matches_the_cpu_on_a_rough_map() {
             .map(|z| steepest(&map, map.fill_value(z)))
             .into_iter()
             .fold(0.0, f32::max);
-        let bound = 2.5 * DELTA * g + 4.0 * f32::EPSILON * hi.abs().max(lo.abs());
+        let bound = 2.5 * delta(0.4) * g + 4.0 * f32::EPSILON * hi.abs().max(lo.abs());
         assert!(
             bound < 1e-5,
             "{fill:?}: steepest {g} m/m bounds the error by {bound:e}"
@@ -321,7 +352,7 @@ fn strided_poses_and_a_history_slot() {
     // A patch size that is not a power of two, and a history row padded to a multiple of 4.
     let spec = PatchSpec {
         length: 0.6,
-        ..PatchSpec::new(9)
+        ..PatchSpec::centred(9)
     };
     let (n, ld, slots, t) = (spec.values(), 84, 5, 3);
     let b = poses.len();
@@ -380,7 +411,7 @@ fn several_steps_per_candidate_go_to_consecutive_slots_in_model_units() {
     let map = rough_map(&mut rng, Fill::RobotHeight);
     let gmap = GpuMap::new(&gpu, &map).unwrap();
     let poses: Vec<Pose> = poses(&mut rng).into_iter().take(3 * 11).collect();
-    let spec = PatchSpec::new(7);
+    let spec = PatchSpec::centred(7);
     let (n, ld, slots, (mean, std)) = (spec.values(), 52, 5, (-0.23f32, 0.056f32));
     let b = poses.len() / 3;
     let pose_buf = gpu.upload("poses", bytemuck::cast_slice(&poses)).unwrap();
@@ -437,7 +468,7 @@ fn bad_cuts_are_refused() {
     let kernel = Patches::new(&gpu).unwrap();
     let map = ElevationMap::flat(0.1, [0.0, 0.0], 10, 10, 0.0).unwrap();
     let gmap = GpuMap::new(&gpu, &map).unwrap();
-    let spec = PatchSpec::new(4);
+    let spec = PatchSpec::centred(4);
     let poses = gpu.zeroed("poses", 4 * 6).unwrap();
     let out = gpu.zeroed("out", 4 * 16).unwrap();
     let mut cache = BindCache::default();
