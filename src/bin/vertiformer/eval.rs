@@ -28,7 +28,8 @@ const DEFAULT_TERRAINS: &str = "world7,world13,world44,world66,rocks:1,rocks:2,r
 pub struct EvalArgs {
     /// Terrains, comma-separated or repeated: built-in world names, `worldN.json` paths,
     /// `rocks:SEED`, the benchmark's families `cross-slope:DEG[:SEED]`, `ramp:DEG[:SEED]`,
-    /// `tip:DEG[:SEED]`, `slope-turn:DEG[:SEED]` and `flat[:SEED]` (ten start/goal pairs each);
+    /// `tip:DEG[:SEED]`, `slope-turn:DEG[:SEED]`, `boulders:H[:SEED]` (H m tall at most) and
+    /// `flat[:SEED]` (ten start/goal pairs each);
     /// a world at its own scale: `world44@1/10`.
     #[arg(long, default_value = DEFAULT_TERRAINS, value_delimiter = ',', action = ArgAction::Append)]
     terrain: Vec<String>,

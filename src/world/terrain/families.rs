@@ -16,6 +16,10 @@
 //!   up it along `y = 0` from the left edge to `x = 0`; the start lies below the wall, the goal
 //!   above it at DEG degrees (90 to 180) round the wall's end, so the vehicle turns by about DEG
 //!   on the slope to get there. Its pairs are on the slope, not on landings.
+//! - `boulders:H` (family E): a field of rounded boulders up to H metres high (0.1 to 0.25 m in
+//!   the benchmark; at most 0.5) across the test section, their places, radii (0.1 to 0.2 m)
+//!   and heights (H/2 to H) drawn from the seed: rocks a climbing vehicle crosses under one side
+//!   and tips on, or high-centres on between its wheels.
 //! - `flat` (family F): level ground, the control.
 //!
 //! A seed (`cross-slope:30:7`) draws low swells (up to 0.01 m, 1.5–3 m long) over the whole map and the
@@ -56,6 +60,8 @@ const LEDGE: (f32, [f32; 2], f32) = (0.08, [0.1, 0.5], 0.5);
 const RAMP: (f32, f32) = (0.6, -1.2);
 /// The turn family's slope (degrees), its wall's height (m) and half thickness (m).
 const TURN: (f32, f32, f32) = (25.0, 0.4, 0.05);
+/// The boulder field: how many boulders, their radii (m), and the tallest a field may ask for.
+const BOULDERS: (usize, [f32; 2], f32) = (14, [0.1, 0.2], 0.5);
 
 /// Start/goal pairs, `(x, y)` each (m).
 pub type Pairs = Vec<([f32; 2], [f32; 2])>;
@@ -71,6 +77,8 @@ pub enum Family {
     Tip(f32),
     /// D: a turn of this many degrees round a wall's end on a 25° slope.
     SlopeTurn(f32),
+    /// E: a boulder field, the tallest boulders this many metres high.
+    Boulders(f32),
     /// F: level ground.
     Flat,
 }
@@ -85,9 +93,20 @@ pub struct FamilyTerrain {
 }
 
 impl Family {
-    /// `cross-slope:DEG`, `ramp:DEG`, `tip:DEG` or `flat`, without a seed; `None` for a name
-    /// of no family. A bad angle is an error naming `terrain`.
+    /// `cross-slope:DEG`, `ramp:DEG`, `tip:DEG`, `slope-turn:DEG`, `boulders:H` or `flat`,
+    /// without a seed; `None` for a name of no family. A bad angle or height is an error naming
+    /// `terrain`.
     pub fn parse(name: &str, angle: Option<&str>) -> Option<Result<Family>> {
+        if name == "boulders" {
+            let max = BOULDERS.2;
+            return Some(match angle.map(str::parse::<f32>) {
+                Some(Ok(h)) if h.is_finite() && h > 0.0 && h <= max => Ok(Family::Boulders(h)),
+                _ => Err(Error::input(
+                    "terrain",
+                    format!("`boulders` needs a height in (0, {max}] m: `boulders:H[:SEED]`"),
+                )),
+            });
+        }
         let make: fn(f32) -> Family = match name {
             "cross-slope" => Family::CrossSlope,
             "ramp" => Family::Ramp,
@@ -129,11 +148,13 @@ impl Family {
             Family::Ramp(a) => format!("ramp:{a}"),
             Family::Tip(a) => format!("tip:{a}"),
             Family::SlopeTurn(a) => format!("slope-turn:{a}"),
+            Family::Boulders(h) => format!("boulders:{h}"),
             Family::Flat => "flat".into(),
         }
     }
 
-    /// The height of the family's shape at `(x, y)` (before the swells).
+    /// The height of the family's shape at `(x, y)` (before the swells; the boulders are
+    /// added apart, [`Boulder::height`]).
     fn height(&self, x: f32, y: f32) -> f32 {
         let cross = |deg: f32| blend(x) * deg.to_radians().tan() * y;
         match *self {
@@ -160,7 +181,7 @@ impl Family {
                 let across = smoothstep((half - y.abs()) / 0.03);
                 grade.to_radians().tan() * y + wall * along * across
             }
-            Family::Flat => 0.0,
+            Family::Boulders(_) | Family::Flat => 0.0,
         }
     }
 
@@ -173,6 +194,45 @@ impl Family {
             }
             _ => ([-LANDING, 0.0], [LANDING, 0.0]),
         }
+    }
+}
+
+/// One rounded boulder: a dome `h·cos²(π/2·d/r)` within `r` of its centre.
+#[derive(Debug, Clone, Copy)]
+struct Boulder {
+    centre: [f32; 2],
+    radius: f32,
+    height: f32,
+}
+
+impl Boulder {
+    /// The boulders of a field up to `tallest` metres, drawn from `rng` inside the test
+    /// section (and clear of the map's long edges by their radius).
+    fn field(tallest: f32, rng: &mut ChaCha8Rng) -> Vec<Boulder> {
+        let (n, [r0, r1], _) = BOULDERS;
+        (0..n)
+            .map(|_| {
+                let radius = rng.random_range(r0..=r1);
+                Boulder {
+                    centre: [
+                        rng.random_range(-SECTION..=SECTION),
+                        rng.random_range(-(WIDTH / 2.0 - 0.3)..=WIDTH / 2.0 - 0.3),
+                    ],
+                    radius,
+                    height: rng.random_range(0.5 * tallest..=tallest),
+                }
+            })
+            .collect()
+    }
+
+    /// Its height at `(x, y)`.
+    fn height(&self, x: f32, y: f32) -> f32 {
+        let d = (x - self.centre[0]).hypot(y - self.centre[1]);
+        if d >= self.radius {
+            return 0.0;
+        }
+        let c = (0.5 * std::f32::consts::PI * d / self.radius).cos();
+        self.height * c * c
     }
 }
 
@@ -225,6 +285,10 @@ impl FamilyTerrain {
                 )
             })
             .collect();
+        let boulders = match self.family {
+            Family::Boulders(h) => Boulder::field(h, &mut rng),
+            _ => Vec::new(),
+        };
         let (hx, hy) = (LENGTH / 2.0, WIDTH / 2.0);
         let cols = (LENGTH / RESOLUTION).round() as usize + 1;
         let rows = (WIDTH / RESOLUTION).round() as usize + 1;
@@ -237,7 +301,9 @@ impl FamilyTerrain {
                     .iter()
                     .map(|&(d, k, phase, a)| a * (k * (d[0] * x + d[1] * y) + phase).cos())
                     .sum();
-                heights.push(self.family.height(x, y) + swell);
+                // Where boulders overlap the taller one stands.
+                let rock = boulders.iter().map(|b| b.height(x, y)).fold(0.0, f32::max);
+                heights.push(self.family.height(x, y) + rock + swell);
             }
         }
         let low = heights.iter().copied().fold(f32::INFINITY, f32::min);
@@ -261,6 +327,7 @@ impl FamilyTerrain {
             Family::Ramp(a) => format!("direct ramp of {a}° to a 0.6 m plateau"),
             Family::Tip(a) => format!("cross-slope at {a}° with a ledge under the uphill wheels"),
             Family::SlopeTurn(a) => format!("a {a}° turn round a wall's end on a 25° slope"),
+            Family::Boulders(h) => format!("a field of boulders up to {h} m"),
             Family::Flat => "level ground".into(),
         };
         format!("{what}, seed {}", self.seed)
@@ -378,18 +445,58 @@ mod tests {
     }
 
     #[test]
+    fn a_boulder_field_stands_on_the_section_up_to_its_height_and_leaves_the_landings_level() {
+        let (map, pairs) = FamilyTerrain {
+            family: Family::Boulders(0.2),
+            seed: 5,
+        }
+        .generate()
+        .unwrap();
+        let h = |x: f32, y: f32| map.height_at(x, y, 0.0);
+        // The swells add at most 3 × 0.01 m around a ground shifted to start at 0.
+        let ground = h(-2.5, 0.0);
+        let mut top = 0.0f32;
+        for i in 0..=150 {
+            for j in 0..=60 {
+                let (x, y) = (-1.5 + 0.02 * i as f32, -1.2 + 0.04 * j as f32);
+                top = top.max(h(x, y) - ground);
+            }
+        }
+        assert!((0.1..=0.2 + 0.06).contains(&top), "tallest boulder {top} m");
+        for (s, g) in &pairs {
+            for p in [s, g] {
+                assert!((h(p[0], p[1]) - ground).abs() < 0.06, "pair point {p:?}");
+            }
+        }
+        // Another seed puts them elsewhere.
+        let (other, _) = FamilyTerrain {
+            family: Family::Boulders(0.2),
+            seed: 6,
+        }
+        .generate()
+        .unwrap();
+        assert_ne!(other.heights(), map.heights());
+    }
+
+    #[test]
     fn names_parse_and_bad_angles_are_named() {
         assert_eq!(
             Family::parse("ramp", Some("25")).unwrap().unwrap(),
             Family::Ramp(25.0)
         );
         assert_eq!(Family::parse("flat", None).unwrap().unwrap(), Family::Flat);
+        assert_eq!(
+            Family::parse("boulders", Some("0.15")).unwrap().unwrap(),
+            Family::Boulders(0.15)
+        );
         assert!(Family::parse("rocks", None).is_none());
         for (name, angle) in [
             ("tip", None),
             ("tip", Some("x")),
             ("ramp", Some("70")),
             ("flat", Some("3")),
+            ("boulders", None),
+            ("boulders", Some("0.9")),
         ] {
             let e = Family::parse(name, angle).unwrap().unwrap_err().to_string();
             assert!(e.contains("terrain"), "{e}");

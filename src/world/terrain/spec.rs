@@ -25,7 +25,7 @@ pub enum TerrainSpec {
     World(PathBuf),
     /// A heightmap file (`.npy`, `.safetensors`, `.png`, `.bmp`) without start/goal pairs.
     Heightmap(PathBuf),
-    /// A benchmark family (`cross-slope:30`, `ramp:25:SEED`, `tip:38`, `flat`; without a seed
+    /// A benchmark family (`cross-slope:30`, `ramp:25:SEED`, `tip:38`, `boulders:0.2`, `flat`; without a seed
     /// the caller's default).
     Family(Family, Option<u64>),
     /// A Verti-Bench world (built in or a `worldN.json`) at its own scale instead of the
