@@ -99,6 +99,38 @@ impl CostWeights {
 pub trait TrajectoryCost: Send + Sync {
     /// The cost of one candidate.
     fn cost(&self, ctx: &CostContext<'_>, poses: &[Pose], controls: &[[f32; 2]]) -> f32;
+
+    /// The costs of all `out.len()` candidates of a cycle at once (`poses` and `controls` are
+    /// `[K, n]`, candidate-major) into `out`. The default calls [`TrajectoryCost::cost`] per
+    /// candidate, in parallel. A cost that is cheaper over the whole batch overrides it: one
+    /// call per cycle into another runtime (a Python or NumPy cost holds an interpreter lock
+    /// per call) instead of `K`.
+    fn costs(
+        &self,
+        ctx: &CostContext<'_>,
+        poses: &[Pose],
+        controls: &[[f32; 2]],
+        n: usize,
+        out: &mut [f32],
+    ) {
+        per_candidate(self, ctx, poses, controls, n, out);
+    }
+}
+
+/// `f`'s [`TrajectoryCost::cost`] of each of the `out.len()` candidates of `[K, n]` `poses` and
+/// `controls`, in parallel over candidates.
+fn per_candidate<C: TrajectoryCost + ?Sized>(
+    f: &C,
+    ctx: &CostContext<'_>,
+    poses: &[Pose],
+    controls: &[[f32; 2]],
+    n: usize,
+    out: &mut [f32],
+) {
+    out.par_iter_mut()
+        .zip(poses.par_chunks(n).zip(controls.par_chunks(n)))
+        .with_min_len(16)
+        .for_each(|(o, (p, u))| *o = f.cost(ctx, p, u));
 }
 
 impl TrajectoryCost for CostWeights {
@@ -182,14 +214,10 @@ impl Cost {
         n: usize,
         out: &mut [f32],
     ) {
-        let f: &dyn TrajectoryCost = match self {
-            Cost::Builtin(w) => w,
-            Cost::Custom(c) => c.as_ref(),
-        };
-        out.par_iter_mut()
-            .zip(poses.par_chunks(n).zip(controls.par_chunks(n)))
-            .with_min_len(16)
-            .for_each(|(o, (p, u))| *o = f.cost(ctx, p, u));
+        match self {
+            Cost::Builtin(w) => per_candidate(w, ctx, poses, controls, n, out),
+            Cost::Custom(c) => c.costs(ctx, poses, controls, n, out),
+        }
     }
 }
 
@@ -292,5 +320,60 @@ mod tests {
             let e = w.validate().unwrap_err().to_string();
             assert!(e.contains(field), "{e}");
         }
+    }
+
+    /// Counts its calls: `costs` once per evaluation with the whole batch, `cost` never.
+    #[derive(Default)]
+    struct Batched {
+        batches: std::sync::atomic::AtomicUsize,
+        singles: std::sync::atomic::AtomicUsize,
+    }
+
+    impl TrajectoryCost for Batched {
+        fn cost(&self, _: &CostContext<'_>, _: &[Pose], _: &[[f32; 2]]) -> f32 {
+            self.singles
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            0.0
+        }
+        fn costs(
+            &self,
+            _: &CostContext<'_>,
+            poses: &[Pose],
+            _: &[[f32; 2]],
+            n: usize,
+            out: &mut [f32],
+        ) {
+            self.batches
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            for (o, p) in out.iter_mut().zip(poses.chunks(n)) {
+                *o = p[n - 1].x;
+            }
+        }
+    }
+
+    #[test]
+    fn a_custom_cost_over_the_whole_batch_is_called_once_per_evaluation() {
+        let map = ElevationMap::flat(0.1, [0.0, 0.0], 10, 10, 0.0).unwrap();
+        let ctx = CostContext {
+            map: &map,
+            goal: [0.5, 0.5],
+            start: pose(0.0),
+        };
+        let (k, n) = (40, 3);
+        let poses: Vec<Pose> = (0..k * n).map(|i| pose(i as f32)).collect();
+        let counter = Arc::new(Batched::default());
+        let cost = Cost::Custom(counter.clone());
+        let mut out = vec![0.0; k];
+        cost.evaluate(&ctx, &poses, &vec![[0.0; 2]; k * n], n, &mut out);
+        let calls =
+            |c: &std::sync::atomic::AtomicUsize| c.load(std::sync::atomic::Ordering::Relaxed);
+        assert_eq!((calls(&counter.batches), calls(&counter.singles)), (1, 0));
+        assert_eq!(out[7], (7 * n + n - 1) as f32);
+        // A cost without its own `costs` keeps the per-candidate default.
+        let per = Cost::Custom(Arc::new(
+            |_: &CostContext<'_>, p: &[Pose], _: &[[f32; 2]]| p[0].x,
+        ));
+        per.evaluate(&ctx, &poses, &vec![[0.0; 2]; k * n], n, &mut out);
+        assert_eq!(out[7], (7 * n) as f32);
     }
 }

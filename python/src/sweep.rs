@@ -1,0 +1,354 @@
+//! `eval`, `merge` and `collect` as functions: the CLI's closed-loop sweep (the same trial
+//! list, shards and seeds as `vertiformer eval`), the merge of shards' trials into the whole
+//! sweep's table (`eval --merge`), and data collection (`vertiformer collect`), each returning
+//! what the CLI prints as JSON, as Python dicts and lists (episodes' arrays as NumPy).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+use vertiformer::collect::{CollectOptions, CollectReport, PolicyParams, TerrainSource, collect};
+use vertiformer::eval::{
+    ControllerKind, ControllerSettings, Trial, TrialResult, run_trial, summarise,
+};
+use vertiformer::planner::MppiParams;
+use vertiformer::sim::{EventRules, Vehicle};
+use vertiformer::world::terrain::{
+    DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, ElevationMap, PAIR_MARGIN, TerrainOptions, TerrainSpec,
+};
+use vertiformer::{Engine, Error, Named};
+
+use crate::arrays::{array, rows};
+use crate::engine::{PyEngine, parse};
+use crate::errors::{IntoPy, bad};
+use crate::params;
+
+/// `eval`'s default sweep: the shipped worlds and ten rock testbeds.
+const DEFAULT_TERRAINS: &str = "world7,world13,world44,world66,rocks:1,rocks:2,rocks:3,rocks:5,rocks:6,rocks:7,rocks:8,rocks:9,rocks:10,rocks:11";
+
+/// `eval`'s default controllers.
+const DEFAULT_CONTROLLERS: &str = "fkd,ikd,bc,mppi-kinematic,pursuit";
+
+/// A list argument: a comma-separated string or a list of strings (entries trimmed, each
+/// once); `None` is `default`.
+fn list(name: &str, v: Option<&Bound<'_, PyAny>>, default: &str) -> PyResult<Vec<String>> {
+    let Some(v) = v else {
+        return Ok(default.split(',').map(str::to_string).collect());
+    };
+    let items: Vec<String> = match v.extract::<String>() {
+        Ok(s) => s.split(',').map(|e| e.trim().to_string()).collect(),
+        Err(_) => v
+            .extract::<Vec<String>>()
+            .map_err(|_| {
+                bad(
+                    name,
+                    "expected a comma-separated string or a list of strings",
+                )
+            })?
+            .into_iter()
+            .map(|e| e.trim().to_string())
+            .collect(),
+    };
+    let mut seen = std::collections::HashSet::new();
+    if let Some(dup) = items.iter().find(|e| !seen.insert(e.as_str())) {
+        return Err(bad(
+            name,
+            format!("`{dup}` is listed twice: each is run once"),
+        ));
+    }
+    if items.is_empty() || items.iter().any(String::is_empty) {
+        return Err(bad(name, "holds an empty entry"));
+    }
+    Ok(items)
+}
+
+/// A JSON text as Python objects.
+fn from_json<'py>(py: Python<'py>, json: &str) -> PyResult<Bound<'py, PyAny>> {
+    py.import("json")?.call_method1("loads", (json,))
+}
+
+/// Python objects as JSON text.
+fn to_json(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<String> {
+    py.import("json")?.call_method1("dumps", (obj,))?.extract()
+}
+
+/// `{"trials": [...], "summary": [...]}` of `results`, as `eval --json` prints them.
+fn sweep_result<'py>(py: Python<'py>, results: &[TrialResult]) -> PyResult<Bound<'py, PyAny>> {
+    let json = serde_json::json!({ "trials": results, "summary": summarise(results) });
+    from_json(py, &json.to_string())
+}
+
+/// Runs closed-loop trials in the simulator as `vertiformer eval` does: for each terrain, its
+/// first `trials` start/goal pairs, each controller (`fkd`, `fkd-no-attitude`, `ikd`, `bc`,
+/// `mppi-kinematic`, `mppi-geometric`, `pursuit`); trial `j` of the list is seeded `seed + j`,
+/// and with `shard=(i, n)` only trials with `j mod n = i` run. `params` overrides MPPI's
+/// defaults (as `Planner` takes them; the seed is the trial's). The model controllers run
+/// `engine` (default: the bundled model on `auto`). Returns `{"trials": [...], "summary":
+/// [...]}` as `eval --json` prints them. The GIL is released while the trials run.
+#[pyfunction]
+#[pyo3(signature = (terrain = None, controllers = None, trials = 10, seed = 0, params = None, engine = None, vehicle = "crawler", time_limit = 60.0, scale = DEFAULT_SCALE, rock_height = DEFAULT_ROCK_HEIGHT, shard = None))]
+#[allow(clippy::too_many_arguments)]
+pub fn eval<'py>(
+    py: Python<'py>,
+    terrain: Option<&Bound<'py, PyAny>>,
+    controllers: Option<&Bound<'py, PyAny>>,
+    trials: usize,
+    seed: u64,
+    params: Option<&Bound<'py, PyDict>>,
+    engine: Option<&PyEngine>,
+    vehicle: &str,
+    time_limit: f32,
+    scale: f32,
+    rock_height: f32,
+    shard: Option<(usize, usize)>,
+) -> PyResult<Bound<'py, PyAny>> {
+    if trials == 0 {
+        return Err(bad("trials", "must be at least 1"));
+    }
+    if let Some((i, n)) = shard
+        && (n == 0 || i >= n)
+    {
+        return Err(bad("shard", format!("shard {i}/{n}: need 0 ≤ i < n")));
+    }
+    if !(time_limit.is_finite() && time_limit > 0.0) {
+        return Err(bad("time_limit", format!("{time_limit} s is not positive")));
+    }
+    let kinds = list("controllers", controllers, DEFAULT_CONTROLLERS)?
+        .iter()
+        .map(|s| parse::<ControllerKind>(s))
+        .collect::<PyResult<Vec<_>>>()?;
+    let specs = list("terrain", terrain, DEFAULT_TERRAINS)?;
+    let vehicle: Vehicle = parse(vehicle)?;
+    let engine: Option<Arc<Engine>> = match (engine, kinds.iter().any(|k| k.uses_model())) {
+        (Some(e), _) => Some(e.inner.clone()),
+        (None, true) => Some(crate::engine::bundled(py, "auto")?.inner),
+        (None, false) => None,
+    };
+    let settings = ControllerSettings {
+        mppi: params::mppi(params)?,
+        vehicle: vehicle.params(),
+        ..ControllerSettings::default()
+    };
+    let opts = TerrainOptions {
+        scale,
+        resolution: 0.02,
+        seed,
+        rock_height,
+    };
+    let results = py
+        .detach(|| {
+            sweep(
+                &specs,
+                &opts,
+                &kinds,
+                trials,
+                (seed, shard),
+                engine.as_ref(),
+                &settings,
+                time_limit,
+            )
+        })
+        .py()?;
+    sweep_result(py, &results)
+}
+
+/// The terrains of a sweep: identifier, map, start/goal pairs.
+type SweepTerrain = (String, Arc<ElevationMap>, Vec<([f32; 2], [f32; 2])>);
+
+/// The trials of `eval`, in the CLI's order and with its seeds.
+#[allow(clippy::too_many_arguments)]
+fn sweep(
+    specs: &[String],
+    opts: &TerrainOptions,
+    kinds: &[ControllerKind],
+    trials: usize,
+    (seed, shard): (u64, Option<(usize, usize)>),
+    engine: Option<&Arc<Engine>>,
+    settings: &ControllerSettings,
+    time_limit: f32,
+) -> vertiformer::Result<Vec<TrialResult>> {
+    let terrains = specs
+        .iter()
+        .map(|s| {
+            let t = TerrainSpec::parse(s)?.load(opts)?;
+            let pairs = t.pairs_inside(PAIR_MARGIN);
+            if pairs.is_empty() {
+                return Err(Error::input(
+                    "terrain",
+                    format!("{} has no start/goal pair", t.name),
+                ));
+            }
+            Ok((t.id, Arc::new(t.map), pairs))
+        })
+        .collect::<vertiformer::Result<Vec<SweepTerrain>>>()?;
+    let mut jobs = Vec::new();
+    for (ti, (_, _, pairs)) in terrains.iter().enumerate() {
+        for (pi, &pair) in pairs.iter().take(trials).enumerate() {
+            for &k in kinds {
+                jobs.push((ti, pi, pair, k));
+            }
+        }
+    }
+    let mut results = Vec::new();
+    for (j, &(ti, pi, pair, kind)) in jobs.iter().enumerate() {
+        if shard.is_some_and(|(i, n)| j % n != i) {
+            continue;
+        }
+        let (id, map, _) = &terrains[ti];
+        let s = ControllerSettings {
+            mppi: MppiParams {
+                seed: seed + j as u64,
+                ..settings.mppi
+            },
+            ..settings.clone()
+        };
+        let rules = EventRules {
+            goal: Some(pair.1),
+            time_limit,
+            ..EventRules::without_goal()
+        };
+        let trial = Trial {
+            terrain: id,
+            pair: pi,
+            map,
+            start: pair.0,
+            kind,
+            rules: &rules,
+        };
+        results.push(run_trial(&trial, engine, &s)?);
+    }
+    Ok(results)
+}
+
+/// Merges shards of a sweep as `vertiformer eval --merge` does: each part is what `eval`
+/// returned (a dict with `trials`) or a list of its trial dicts. A trial listed twice is an
+/// error. Returns `{"trials": [...], "summary": [...]}` of the whole sweep.
+#[pyfunction]
+pub fn merge<'py>(py: Python<'py>, parts: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let mut results: Vec<TrialResult> = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for (pi, part) in parts.try_iter()?.enumerate() {
+        let part = part?;
+        let trials = match part.cast::<PyDict>() {
+            Ok(d) => d
+                .get_item("trials")?
+                .ok_or_else(|| bad(&format!("parts[{pi}]"), "a dict without `trials`"))?,
+            Err(_) => part,
+        };
+        let trials = trials.cast::<PyList>().map_err(|_| {
+            bad(
+                &format!("parts[{pi}]"),
+                "expected an eval() result or a list of trials",
+            )
+        })?;
+        for (ti, t) in trials.iter().enumerate() {
+            let what = format!("parts[{pi}][{ti}]");
+            let r: TrialResult = serde_json::from_str(&to_json(py, &t)?)
+                .map_err(|e| bad(&what, format!("not a trial: {e}")))?;
+            r.check().map_err(|e| bad(&what, e))?;
+            if !seen.insert((r.terrain.clone(), r.pair, r.controller)) {
+                return Err(bad(
+                    &what,
+                    format!(
+                        "trial {} pair {} {} is listed twice",
+                        r.terrain,
+                        r.pair,
+                        r.controller.name()
+                    ),
+                ));
+            }
+            results.push(r);
+        }
+    }
+    if results.is_empty() {
+        return Err(bad("parts", "the parts hold no trial"));
+    }
+    sweep_result(py, &results)
+}
+
+/// Collects training data as `vertiformer collect` does: `minutes` of simulated driving of the
+/// demonstration policy on `terrain` (`maps`, `maps:DIR`, `rocks`, `rocks:SEED`, `slopes`, a
+/// heightmap file), seeded by `seed`. With `out`, writes the dataset there as the CLI does
+/// (safetensors shards and `stats.json`). Returns `{"report": {...}, "episodes": [...]}`, each
+/// episode a dict with `terrain`, `seed`, `event`, `poses [n, 6]`, `actions [n, 2]` and
+/// `patches [n, S, S]`. The GIL is released while it runs.
+#[pyfunction]
+#[pyo3(name = "collect", signature = (terrain = None, minutes = 1.0, seed = 0, patch_size = 16, vehicle = "crawler", cruise = (0.5, 1.0), allow_test_worlds = false, out = None))]
+#[allow(clippy::too_many_arguments)]
+pub fn collect_data<'py>(
+    py: Python<'py>,
+    terrain: Option<&Bound<'py, PyAny>>,
+    minutes: f32,
+    seed: u64,
+    patch_size: usize,
+    vehicle: &str,
+    cruise: (f32, f32),
+    allow_test_worlds: bool,
+    out: Option<PathBuf>,
+) -> PyResult<Bound<'py, PyAny>> {
+    if !(minutes.is_finite() && minutes > 0.0) {
+        return Err(bad("minutes", format!("{minutes} is not positive")));
+    }
+    let vehicle: Vehicle = parse(vehicle)?;
+    let terrain_opts = TerrainOptions {
+        scale: DEFAULT_SCALE,
+        resolution: 0.02,
+        seed,
+        rock_height: DEFAULT_ROCK_HEIGHT,
+    };
+    let sources = list("terrain", terrain, "maps,rocks")?
+        .iter()
+        .map(|s| TerrainSource::parse(s, &terrain_opts, allow_test_worlds))
+        .collect::<vertiformer::Result<Vec<_>>>()
+        .py()?;
+    if let Some(dir) = &out {
+        vertiformer::collect::dataset::refuse_existing(dir).py()?;
+        vertiformer::files::check_output_dir("out", dir, &["report.json", "stats.json"], &[])
+            .py()?;
+    }
+    let opts = CollectOptions {
+        sources,
+        seconds: minutes * 60.0,
+        seed,
+        patch_size,
+        vehicle: vehicle.params(),
+        policy: PolicyParams {
+            cruise: [cruise.0, cruise.1],
+            ..PolicyParams::default()
+        },
+        ..CollectOptions::default()
+    };
+    let set = py.detach(|| collect(&opts, &|_| {})).py()?;
+    if let Some(dir) = &out {
+        let meta = serde_json::json!({
+            "seed": seed,
+            "minutes": minutes,
+            "patch_size": patch_size,
+            "allow_test_worlds": allow_test_worlds,
+            "vehicle": vehicle.name(),
+            "cruise": [cruise.0, cruise.1],
+            "version": env!("CARGO_PKG_VERSION"),
+        });
+        py.detach(|| set.write(dir, &[("vertiformer.collect", meta.to_string())]))
+            .py()?;
+    }
+    let result = PyDict::new(py);
+    let report = serde_json::to_string(&CollectReport::of(&set)).map_err(|e| bad("report", e))?;
+    result.set_item("report", from_json(py, &report)?)?;
+    let episodes = PyList::empty(py);
+    let s = set.patch_size;
+    for e in &set.episodes {
+        let d = PyDict::new(py);
+        d.set_item("terrain", &e.info.terrain)?;
+        d.set_item("seed", e.info.seed)?;
+        d.set_item("event", e.info.event.name())?;
+        let poses: Vec<[f32; 6]> = e.poses.iter().map(|p| p.to_array()).collect();
+        d.set_item("poses", rows(py, &poses, &[poses.len(), 6])?)?;
+        d.set_item("actions", rows(py, &e.actions, &[e.actions.len(), 2])?)?;
+        d.set_item("patches", array(py, e.patches.clone(), &[e.len(), s, s])?)?;
+        episodes.append(d)?;
+    }
+    result.set_item("episodes", episodes)?;
+    Ok(result.into_any())
+}
