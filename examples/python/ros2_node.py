@@ -51,6 +51,8 @@ def grid_map_heights(msg: Any, layer: str = "elevation") -> Tuple[np.ndarray, fl
     nx, ny = dims["row_index"], dims["column_index"]
     # Column-major: element (r, c) of the grid_map matrix is data[c * nx + r].
     m = np.asarray(arr.data, dtype=np.float32).reshape(ny, nx).T
+    # grid_map's circular buffer: the matrix's first row and column as stored.
+    m = np.roll(m, (-getattr(msg, "outer_start_index", 0), -getattr(msg, "inner_start_index", 0)), axis=(0, 1))
     heights = np.ascontiguousarray(m[::-1, ::-1].T)
     cx, cy = info.pose.position.x, info.pose.position.y
     origin = (cx - info.length_x / 2 + res / 2, cy - info.length_y / 2 + res / 2)

@@ -363,8 +363,9 @@ mod tests {
         let poses: Vec<Pose> = (0..k * n).map(|i| pose(i as f32)).collect();
         let counter = Arc::new(Batched::default());
         let cost = Cost::Custom(counter.clone());
+        let controls = vec![[0.0; 2]; k * n];
         let mut out = vec![0.0; k];
-        cost.evaluate(&ctx, &poses, &vec![[0.0; 2]; k * n], n, &mut out);
+        cost.evaluate(&ctx, &poses, &controls, n, &mut out);
         let calls =
             |c: &std::sync::atomic::AtomicUsize| c.load(std::sync::atomic::Ordering::Relaxed);
         assert_eq!((calls(&counter.batches), calls(&counter.singles)), (1, 0));
@@ -373,7 +374,7 @@ mod tests {
         let per = Cost::Custom(Arc::new(
             |_: &CostContext<'_>, p: &[Pose], _: &[[f32; 2]]| p[0].x,
         ));
-        per.evaluate(&ctx, &poses, &vec![[0.0; 2]; k * n], n, &mut out);
+        per.evaluate(&ctx, &poses, &controls, n, &mut out);
         assert_eq!(out[7], (7 * n) as f32);
     }
 }
