@@ -74,9 +74,16 @@ fn to_json(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<String> {
 }
 
 /// `{"trials": [...], "summary": [...]}` of `results`, as `eval --json` prints them.
+/// Each part serialised as the CLI prints it, so that a value read back is the CLI's to the
+/// bit: the trials each as its line (an `f32` in its shortest form), the summary through a JSON
+/// value as `eval --json`'s last line (its `f32`s widened to `f64`).
 fn sweep_result<'py>(py: Python<'py>, results: &[TrialResult]) -> PyResult<Bound<'py, PyAny>> {
-    let json = serde_json::json!({ "trials": results, "summary": summarise(results) });
-    from_json(py, &json.to_string())
+    let trials = serde_json::to_string(results).map_err(|e| bad("eval", e))?;
+    let summary = serde_json::json!(summarise(results)).to_string();
+    from_json(
+        py,
+        &format!(r#"{{"trials": {trials}, "summary": {summary}}}"#),
+    )
 }
 
 /// Runs closed-loop trials in the simulator as `vertiformer eval` does: for each terrain, its
