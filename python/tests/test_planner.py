@@ -141,3 +141,22 @@ def test_the_resident_cycle_on_the_gpu_agrees_with_the_cpu_host_loop(bundled, wo
         assert np.all(np.abs(b.costs - a.costs) <= 1e-4 * scale), np.max(np.abs(b.costs - a.costs) / scale)
         assert b.best == a.best
         assert b.control == pytest.approx(a.control, abs=1e-4)
+
+
+def test_a_python_loop_of_plan_adds_under_two_percent_to_the_rust_cycle(bundled, world7) -> None:
+    # The bound, in process: each call timed around `plan` against the library's own
+    # clock inside the same call (`timing["total_ms"]`); the difference is the binding's work
+    # (argument checks, the GIL, the result's arrays), about 0.07 ms against a cycle of about
+    # 250 ms here (examples/python/bench.py measures it at K = 1000 beside the CLI).
+    start, goal = start_of(world7)
+    p = vf.Planner(bundled, world7, goal, params={"samples": 256})
+    s = p.state_at_rest(start)
+    p.plan(s)
+    wall, rust = [], []
+    for _ in range(5):
+        t = time.perf_counter()
+        r = p.plan(s)
+        wall.append((time.perf_counter() - t) * 1e3)
+        rust.append(r.timing["total_ms"])
+    over = sorted(w - x for w, x in zip(wall, rust))[2]
+    assert over < 0.02 * sorted(rust)[2], (over, rust)
