@@ -97,3 +97,34 @@ def test_forward_matches_the_cli_infer_byte_for_byte(tmp_path, bundled: vf.Engin
     poses, actions = bundled.forward(**inputs)
     assert poses.tobytes() == cli["pred_poses"].tobytes()
     assert actions.tobytes() == cli["pred_actions"].tobytes()
+
+
+def test_errors_carry_the_clis_messages(tmp_path, bundled: vf.Engine) -> None:
+    exe = cli_binary()
+    if exe is None:
+        if in_ci():
+            pytest.fail("no vertiformer binary (set VERTIFORMER_BIN)")
+        pytest.skip("no vertiformer binary: build it (cargo build --release) or set VERTIFORMER_BIN")
+    c = bundled.config
+    T, S = c["history_len"], c["patch_size"]
+    inputs = {
+        "patches": np.zeros((2, T, S, S), np.float32),
+        "actions": np.zeros((2, T, 2), np.float32),
+        "poses": np.zeros((2, T, 6), np.float32),
+    }
+    inputs["poses"][1, 3, 4] = np.nan
+    write_safetensors(tmp_path / "in.safetensors", inputs)
+    missing = tmp_path / "missing.safetensors"
+
+    def cli_error(*args: str) -> str:
+        r = subprocess.run([str(exe), "infer", "--inputs", str(tmp_path / "in.safetensors"), "--output",
+                            str(tmp_path / "out.safetensors"), "--backend", "cpu", *args], capture_output=True, text=True)
+        assert r.returncode == 1
+        return r.stderr.strip().splitlines()[-1]
+
+    with pytest.raises(ValueError) as nan:
+        bundled.forward(**inputs)
+    assert cli_error() == f"error: {nan.value}"
+    with pytest.raises(vf.VertiformerError) as gone:
+        vf.Engine.load(missing, backend="cpu")
+    assert cli_error("--weights", str(missing)) == f"error: {gone.value}"
