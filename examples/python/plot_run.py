@@ -49,7 +49,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         ax.plot(r["nominal_poses"][:, 0], r["nominal_poses"][:, 1], "c--", lw=2, label="predicted")
     ax.plot(*d[0, :2], "go", label="start")
     ax.plot(*r["goal"], "r*", ms=14, label="goal")
-    ax.set(xlabel="x (m)", ylabel="y (m)", title=str(r["event"]), aspect="equal")
+    ax.set(xlabel="x (m)", ylabel="y (m)", title=str(r["event"]), aspect="equal",
+           xlim=extent[:2], ylim=extent[2:])
     ax.legend(loc="upper right")
     out = a.out or a.run.rsplit(".", 1)[0] + ".png"
     fig.savefig(out, dpi=120, bbox_inches="tight")

@@ -19,7 +19,7 @@ use crate::errors::bad;
 pub struct Dim(pub &'static str, pub Option<usize>);
 
 /// The shape `dims` in words: `(B, T=6, S=16, S=16)`.
-pub fn describe(dims: &[Dim]) -> String {
+fn describe(dims: &[Dim]) -> String {
     let axes: Vec<String> = dims
         .iter()
         .map(|Dim(n, s)| match s {

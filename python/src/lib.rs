@@ -15,9 +15,11 @@
 //! | `cost` | a Python callable as the planner's batch cost |
 //! | `planner` | `Planner`, `Plan`, `Kinematic` |
 //! | `sim` | `Simulator` |
-//! | `sweep` | `eval`, `merge`, `collect` |
+//! | `sweep` | `eval`, `merge` |
+//! | `collect` | `collect` |
 
 mod arrays;
+mod collect;
 mod cost;
 mod engine;
 mod errors;
@@ -44,7 +46,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<sim::PySimulator>()?;
     m.add_function(wrap_pyfunction!(sweep::eval, m)?)?;
     m.add_function(wrap_pyfunction!(sweep::merge, m)?)?;
-    m.add_function(wrap_pyfunction!(sweep::collect_data, m)?)?;
+    m.add_function(wrap_pyfunction!(collect::collect_data, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("GPU_FEATURE", cfg!(feature = "gpu"))?;
     Ok(())

@@ -8,12 +8,12 @@ use numpy::PyArrayDyn;
 use pyo3::exceptions::{PyTypeError, PyUserWarning};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use vertiformer::Backend;
 use vertiformer::planner::{
     Cost, EngineRollout, Kinematic, MppiParams, Plan, Planner, Problem, Residency,
 };
 use vertiformer::sim::Vehicle;
 use vertiformer::world::{DeltaFrame, MODEL_STEP, PatchSpec};
+use vertiformer::{Backend, Named};
 
 use crate::arrays::{Dim, array, rows, slice, view};
 use crate::cost::PyCost;
@@ -375,7 +375,6 @@ impl PyPlanner {
     /// Where the cycle runs: `host` or `resident`.
     #[getter]
     fn residency(&self) -> &'static str {
-        use vertiformer::Named;
         each!(&self.inner, p => p.kind()).name()
     }
 

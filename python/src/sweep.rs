@@ -1,14 +1,11 @@
-//! `eval`, `merge` and `collect` as functions: the CLI's closed-loop sweep (the same trial
-//! list, shards and seeds as `vertiformer eval`), the merge of shards' trials into the whole
-//! sweep's table (`eval --merge`), and data collection (`vertiformer collect`), each returning
-//! what the CLI prints as JSON, as Python dicts and lists (episodes' arrays as NumPy).
+//! `eval` and `merge` as functions: the CLI's closed-loop sweep (the same trial list, shards and
+//! seeds as `vertiformer eval`) and the merge of shards' trials into the whole sweep's table
+//! (`eval --merge`), each returning what the CLI prints as JSON, as Python dicts and lists.
 
-use std::path::PathBuf;
 use std::sync::Arc;
 
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
-use vertiformer::collect::{CollectOptions, CollectReport, PolicyParams, TerrainSource, collect};
 use vertiformer::eval::{
     ControllerKind, ControllerSettings, Trial, TrialResult, run_trial, summarise,
 };
@@ -19,7 +16,6 @@ use vertiformer::world::terrain::{
 };
 use vertiformer::{Engine, Error, Named};
 
-use crate::arrays::{array, rows};
 use crate::engine::{PyEngine, parse};
 use crate::errors::{IntoPy, bad};
 use crate::params;
@@ -32,7 +28,7 @@ const DEFAULT_CONTROLLERS: &str = "fkd,ikd,bc,mppi-kinematic,pursuit";
 
 /// A list argument: a comma-separated string or a list of strings (entries trimmed, each
 /// once); `None` is `default`.
-fn list(name: &str, v: Option<&Bound<'_, PyAny>>, default: &str) -> PyResult<Vec<String>> {
+pub fn list(name: &str, v: Option<&Bound<'_, PyAny>>, default: &str) -> PyResult<Vec<String>> {
     let Some(v) = v else {
         return Ok(default.split(',').map(str::to_string).collect());
     };
@@ -64,7 +60,7 @@ fn list(name: &str, v: Option<&Bound<'_, PyAny>>, default: &str) -> PyResult<Vec
 }
 
 /// A JSON text as Python objects.
-fn from_json<'py>(py: Python<'py>, json: &str) -> PyResult<Bound<'py, PyAny>> {
+pub fn from_json<'py>(py: Python<'py>, json: &str) -> PyResult<Bound<'py, PyAny>> {
     py.import("json")?.call_method1("loads", (json,))
 }
 
@@ -272,90 +268,4 @@ pub fn merge<'py>(py: Python<'py>, parts: &Bound<'py, PyAny>) -> PyResult<Bound<
         return Err(bad("parts", "the parts hold no trial"));
     }
     sweep_result(py, &results)
-}
-
-/// Collects training data as `vertiformer collect` does: `minutes` of simulated driving of the
-/// demonstration policy on `terrain` (`maps`, `maps:DIR`, `rocks`, `rocks:SEED`, `slopes`, a
-/// heightmap file), seeded by `seed`. With `out`, writes the dataset there as the CLI does
-/// (safetensors shards and `stats.json`). Returns `{"report": {...}, "episodes": [...]}`, each
-/// episode a dict with `terrain`, `seed`, `event`, `poses [n, 6]`, `actions [n, 2]` and
-/// `patches [n, S, S]`. The GIL is released while it runs.
-#[pyfunction]
-#[pyo3(name = "collect", signature = (terrain = None, minutes = 1.0, seed = 0, patch_size = 16, vehicle = "crawler", cruise = (0.5, 1.0), allow_test_worlds = false, out = None))]
-#[allow(clippy::too_many_arguments)]
-pub fn collect_data<'py>(
-    py: Python<'py>,
-    terrain: Option<&Bound<'py, PyAny>>,
-    minutes: f32,
-    seed: u64,
-    patch_size: usize,
-    vehicle: &str,
-    cruise: (f32, f32),
-    allow_test_worlds: bool,
-    out: Option<PathBuf>,
-) -> PyResult<Bound<'py, PyAny>> {
-    if !(minutes.is_finite() && minutes > 0.0) {
-        return Err(bad("minutes", format!("{minutes} is not positive")));
-    }
-    let vehicle: Vehicle = parse(vehicle)?;
-    let terrain_opts = TerrainOptions {
-        scale: DEFAULT_SCALE,
-        resolution: 0.02,
-        seed,
-        rock_height: DEFAULT_ROCK_HEIGHT,
-    };
-    let sources = list("terrain", terrain, "maps,rocks")?
-        .iter()
-        .map(|s| TerrainSource::parse(s, &terrain_opts, allow_test_worlds))
-        .collect::<vertiformer::Result<Vec<_>>>()
-        .py()?;
-    if let Some(dir) = &out {
-        vertiformer::collect::dataset::refuse_existing(dir).py()?;
-        vertiformer::files::check_output_dir("out", dir, &["report.json", "stats.json"], &[])
-            .py()?;
-    }
-    let opts = CollectOptions {
-        sources,
-        seconds: minutes * 60.0,
-        seed,
-        patch_size,
-        vehicle: vehicle.params(),
-        policy: PolicyParams {
-            cruise: [cruise.0, cruise.1],
-            ..PolicyParams::default()
-        },
-        ..CollectOptions::default()
-    };
-    let set = py.detach(|| collect(&opts, &|_| {})).py()?;
-    if let Some(dir) = &out {
-        let meta = serde_json::json!({
-            "seed": seed,
-            "minutes": minutes,
-            "patch_size": patch_size,
-            "allow_test_worlds": allow_test_worlds,
-            "vehicle": vehicle.name(),
-            "cruise": [cruise.0, cruise.1],
-            "version": env!("CARGO_PKG_VERSION"),
-        });
-        py.detach(|| set.write(dir, &[("vertiformer.collect", meta.to_string())]))
-            .py()?;
-    }
-    let result = PyDict::new(py);
-    let report = serde_json::to_string(&CollectReport::of(&set)).map_err(|e| bad("report", e))?;
-    result.set_item("report", from_json(py, &report)?)?;
-    let episodes = PyList::empty(py);
-    let s = set.patch_size;
-    for e in &set.episodes {
-        let d = PyDict::new(py);
-        d.set_item("terrain", &e.info.terrain)?;
-        d.set_item("seed", e.info.seed)?;
-        d.set_item("event", e.info.event.name())?;
-        let poses: Vec<[f32; 6]> = e.poses.iter().map(|p| p.to_array()).collect();
-        d.set_item("poses", rows(py, &poses, &[poses.len(), 6])?)?;
-        d.set_item("actions", rows(py, &e.actions, &[e.actions.len(), 2])?)?;
-        d.set_item("patches", array(py, e.patches.clone(), &[e.len(), s, s])?)?;
-        episodes.append(d)?;
-    }
-    result.set_item("episodes", episodes)?;
-    Ok(result.into_any())
 }

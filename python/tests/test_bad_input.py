@@ -150,3 +150,28 @@ def test_a_simulator_refuses_a_non_finite_control(world7: vf.ElevationMap) -> No
         sim.step((np.nan, 0.0))
     with pytest.raises(ValueError, match="start"):
         vf.Simulator(world7, (50.0, 0.0, 0.0))
+
+
+def test_degenerate_sizes_are_errors_not_panics(world7: vf.ElevationMap) -> None:
+    with pytest.raises(ValueError):
+        vf.RobotState.at_rest(world7, (0.0, 0.0, 0.0), patch_size=0)
+    with pytest.raises(ValueError, match="history_len"):
+        vf.RobotState.at_rest(world7, (0.0, 0.0, 0.0), history_len=0)
+    with pytest.raises(ValueError):
+        vf.Simulator(world7, (1.6, 0.0, 3.1), patch_size=0)
+    k = vf.Kinematic()
+    with pytest.raises(ValueError, match="horizon"):
+        vf.Planner(k, world7, (0.0, 0.0), params={"horizon": 0})
+    with pytest.raises(ValueError, match="horizon"):
+        vf.Planner(k, world7, (0.0, 0.0), params={"horizon": 100000})
+    with pytest.raises(ValueError, match="samples"):
+        vf.Planner(k, world7, (0.0, 0.0), params={"samples": 10**12})
+    with pytest.raises(ValueError, match="controls"):
+        vf.Planner(k, world7, (0.0, 0.0)).predict(
+            vf.RobotState.at_rest(world7, (0.0, 0.0, 0.0)), np.zeros((0, 2), np.float32))
+    with pytest.raises(ValueError, match="dt"):
+        vf.Kinematic(dt=0.0)
+    with pytest.raises(ValueError, match="trials"):
+        vf.eval(terrain="flat", controllers="pursuit", trials=0)
+    with pytest.raises(ValueError, match="listed twice"):
+        vf.eval(terrain="flat,flat", controllers="pursuit")
