@@ -89,7 +89,7 @@ def run(
                   f"{math.hypot(x - goal[0], y - goal[1]):.2f} m to go")
     if not quiet:
         print(f"{event} after {sim.steps} cycles ({sim.time:.1f} s simulated)", file=sys.stderr)
-    if out is not None and plan is not None:
+    if out is not None and plan is not None and plan.rollouts is not None:
         np.savez_compressed(
             out, heights=m.heights, resolution=m.resolution, origin=np.array(m.origin),
             driven=sim.driven, goal=np.array(goal), rollouts=plan.rollouts, costs=plan.costs,
