@@ -8,7 +8,7 @@
    `--cli`, also `vertiformer plan --dynamics model` over the same K and horizon, its cycles'
    `mppi_ms` (another process: the robot moves, so the cycles differ a little).
 2. `Engine.forward` at batch 1 (FKD), each call timed, against `vertiformer bench --batch 1
-   --task fkd` (`--cli`): the median per call.
+   --task fkd` (`--cli`): the median per call, the best of `--rounds` alternating rounds.
 
     python examples/python/bench.py --samples 1000 --cycles 20 --cli target/release/vertiformer
 """
@@ -99,15 +99,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--cycles", type=int, default=20)
     ap.add_argument("--iters", type=int, default=2000, help="batch-1 forwards")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds of the forward comparison")
     ap.add_argument("--backend", default="cpu", choices=["cpu", "gpu", "auto"])
     ap.add_argument("--cli", help="the vertiformer binary, for the CLI's side")
     a = ap.parse_args(argv)
     engine = vf.Engine.bundled(backend=a.backend)
     plan = bench_plan(engine, a.samples, a.cycles)
-    fwd = bench_forward(engine, a.iters)
     if a.cli:
         plan.update(cli_plan(a.cli, a.samples, a.cycles, a.backend))
-        fwd.update(cli_forward(a.cli, a.iters, a.backend))
+    # Rounds alternate between the two sides, so that a neighbour's load lands on both; each
+    # side keeps its best round's median.
+    rounds = []
+    for _ in range(a.rounds):
+        r = bench_forward(engine, a.iters)
+        if a.cli:
+            r.update(cli_forward(a.cli, a.iters, a.backend))
+        rounds.append(r)
+    fwd = {"iters": a.iters, "rounds": a.rounds}
+    for key in rounds[0]:
+        if key != "iters":
+            fwd[key] = min(r[key] for r in rounds)
+    if a.cli:
         fwd["overhead_us_median"] = 1e3 * (fwd["python_median_ms"] - fwd["cli_median_ms"])
     print(json.dumps({"backend": engine.backend, "adapter": engine.adapter, "plan": plan, "forward": fwd}, indent=2))
     return 0
