@@ -68,10 +68,10 @@ def test_a_python_cost_is_called_once_per_cycle_with_the_whole_batch(bundled, wo
     assert r2.best_cost <= float(np.max(r2.costs))
 
 
-def test_the_gil_is_released_while_a_cycle_runs(bundled, world7) -> None:
-    start, goal = start_of(world7)
-    p = vf.Planner(bundled, world7, goal, params={"samples": 256})
-    s = p.state_at_rest(start)
+def ticks_during(work) -> tuple:
+    """How often a Python thread counted while `work()` ran, and how long it ran (s). A held GIL
+    would stop the thread for the whole call (a C call is never interrupted by the switch
+    interval); released, it counts on through it."""
     ticks = 0
     done = threading.Event()
 
@@ -85,15 +85,29 @@ def test_the_gil_is_released_while_a_cycle_runs(bundled, world7) -> None:
     time.sleep(0.05)
     before = ticks
     began = time.perf_counter()
-    p.plan(s)
+    work()
     elapsed = time.perf_counter() - began
     during = ticks - before
     done.set()
     t.join()
-    # A held GIL would stop the counting thread for the whole cycle (a C call is never
-    # interrupted by the switch interval); released, it counts on through it.
-    assert elapsed > 0.02, elapsed
-    assert during > 1000, (during, elapsed)
+    return during, elapsed
+
+
+def test_the_gil_is_released_while_a_cycle_a_forward_and_a_simulation_run(bundled, world7) -> None:
+    start, goal = start_of(world7)
+    p = vf.Planner(bundled, world7, goal, params={"samples": 256})
+    s = p.state_at_rest(start)
+    c = bundled.config
+    T, P, S = c["history_len"], c["pred_len"], c["patch_size"]
+    h = (np.zeros((512, T, S, S), np.float32), np.zeros((512, T, 2), np.float32), np.zeros((512, T, 6), np.float32))
+    fa = np.full((512, P, 2), 0.5, np.float32)
+    sim = vf.Simulator(world7, start, goal=goal)
+    for work in (lambda: p.plan(s), lambda: bundled.forward(*h, future_actions=fa), lambda: sim.step((0.5, 0.0))):
+        during, elapsed = ticks_during(work)
+        # Held, the count stays exactly 0 (the main thread holds the GIL from reading `before`
+        # to reading the count); released, a millisecond is thousands of counts.
+        assert elapsed > 0.001, elapsed
+        assert during > 100, (during, elapsed)
 
 
 def test_the_kinematic_planner_drives_the_simulator_to_a_goal_on_flat_ground() -> None:
