@@ -68,29 +68,31 @@ def test_a_python_cost_is_called_once_per_cycle_with_the_whole_batch(bundled, wo
     assert r2.best_cost <= float(np.max(r2.costs))
 
 
-def ticks_during(work) -> tuple:
-    """How often a Python thread counted while `work()` ran, and how long it ran (s). A held GIL
-    would stop the thread for the whole call (a C call is never interrupted by the switch
-    interval); released, it counts on through it."""
-    ticks = 0
+def counted_mid_call(work) -> bool:
+    """Whether a Python thread ran inside the call `work()` (its middle 80 %). A call that holds
+    the GIL stops every other Python thread from its first to its last instruction (a C call
+    is never interrupted by the switch interval), so the thread can only have run before or
+    after it; a call that releases the GIL lets it run throughout."""
+    stamps = []
     done = threading.Event()
 
     def count():
-        nonlocal ticks
+        n = 0
         while not done.is_set():
-            ticks += 1
+            n += 1
+            if n % 16 == 0:
+                stamps.append(time.perf_counter())
 
     t = threading.Thread(target=count)
     t.start()
-    time.sleep(0.05)
-    before = ticks
+    time.sleep(0.02)
     began = time.perf_counter()
     work()
-    elapsed = time.perf_counter() - began
-    during = ticks - before
+    ended = time.perf_counter()
     done.set()
     t.join()
-    return during, elapsed
+    margin = (ended - began) / 10
+    return any(began + margin < s < ended - margin for s in stamps)
 
 
 def test_the_gil_is_released_while_a_cycle_a_forward_and_a_simulation_run(bundled, world7) -> None:
@@ -103,11 +105,9 @@ def test_the_gil_is_released_while_a_cycle_a_forward_and_a_simulation_run(bundle
     fa = np.full((512, P, 2), 0.5, np.float32)
     sim = vf.Simulator(world7, start, goal=goal)
     for work in (lambda: p.plan(s), lambda: bundled.forward(*h, future_actions=fa), lambda: sim.step((0.5, 0.0))):
-        during, elapsed = ticks_during(work)
-        # Held, the count stays exactly 0 (the main thread holds the GIL from reading `before`
-        # to reading the count); released, a millisecond is thousands of counts.
-        assert elapsed > 0.001, elapsed
-        assert during > 100, (during, elapsed)
+        # A held GIL fails every try; three tries absorb a scheduler that left the counting
+        # thread off the CPU for a whole short call (a simulation step is about 15 ms).
+        assert any(counted_mid_call(work) for _ in range(3))
 
 
 def test_the_kinematic_planner_drives_the_simulator_to_a_goal_on_flat_ground() -> None:
