@@ -299,6 +299,8 @@ fn base(command: &str, f: &Files, case: usize) -> (Vec<String>, Vec<(&'static st
             vec![
                 ("--minutes", Kind::Float),
                 ("--patch-size", Kind::Count),
+                // Floats where a preset or LENGTH,WIDTH,OFFSET goes: `1,2`, `nan`, `x`, ...
+                ("--patch", Kind::Float),
                 ("--seed", Kind::Seed),
                 ("--terrain", Kind::Terrain),
                 ("--out", Kind::Output),

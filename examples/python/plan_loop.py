@@ -65,9 +65,9 @@ def run(
     m = vf.ElevationMap.terrain(terrain, seed=seed)
     (sx, sy), goal = m.pairs[0]
     yaw = math.atan2(goal[1] - sy, goal[0] - sx)
-    c = engine.config
+    # The simulator keeps the history window the model reads (its T, S and patch geometry).
     sim = vf.Simulator(m, (sx, sy, yaw), goal=goal, time_limit=cycles / 3.0 - 1e-3,
-                       history_len=c["history_len"], patch_size=c["patch_size"], goal_tolerance=0.15)
+                       engine=engine, goal_tolerance=0.15)
     planner = vf.Planner(
         engine, m, goal,
         params={"samples": samples, "seed": seed, "keep_trajectories": out is not None},

@@ -9,6 +9,7 @@ use pyo3::types::{PyDict, PyList};
 use vertiformer::Named;
 use vertiformer::collect::{CollectOptions, CollectReport, PolicyParams, TerrainSource, collect};
 use vertiformer::sim::Vehicle;
+use vertiformer::world::PatchSpec;
 use vertiformer::world::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
 
 use crate::arrays::{array, rows};
@@ -18,12 +19,13 @@ use crate::sweep::{from_json, list};
 
 /// Collects training data as `vertiformer collect` does: `minutes` of simulated driving of the
 /// demonstration policy on `terrain` (`maps`, `maps:DIR`, `rocks`, `rocks:SEED`, `slopes`, a
-/// heightmap file), seeded by `seed`. With `out`, writes the dataset there as the CLI does
+/// heightmap file), seeded by `seed`, the patches cut as `patch` says (`collect --patch`: a
+/// preset or `LENGTH,WIDTH,OFFSET`) at `patch_size` cells a side. With `out`, writes the dataset there as the CLI does
 /// (safetensors shards and `stats.json`). Returns `{"report": {...}, "episodes": [...]}`, each
 /// episode a dict with `terrain`, `seed`, `event`, `poses [n, 6]`, `actions [n, 2]` and
 /// `patches [n, S, S]`. The GIL is released while it runs.
 #[pyfunction]
-#[pyo3(name = "collect", signature = (terrain = None, minutes = 1.0, seed = 0, patch_size = 16, vehicle = "crawler", cruise = (0.5, 1.0), allow_test_worlds = false, out = None))]
+#[pyo3(name = "collect", signature = (terrain = None, minutes = 1.0, seed = 0, patch_size = 16, patch = "look-ahead", vehicle = "crawler", cruise = (0.5, 1.0), allow_test_worlds = false, out = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn collect_data<'py>(
     py: Python<'py>,
@@ -31,6 +33,7 @@ pub fn collect_data<'py>(
     minutes: f32,
     seed: u64,
     patch_size: usize,
+    patch: &str,
     vehicle: &str,
     cruise: (f32, f32),
     allow_test_worlds: bool,
@@ -60,7 +63,7 @@ pub fn collect_data<'py>(
         sources,
         seconds: minutes * 60.0,
         seed,
-        patch_size,
+        patch: PatchSpec::parse(patch, patch_size).py()?,
         vehicle: vehicle.params(),
         policy: PolicyParams {
             cruise: [cruise.0, cruise.1],
@@ -86,7 +89,7 @@ pub fn collect_data<'py>(
     let report = serde_json::to_string(&CollectReport::of(&set)).map_err(|e| bad("report", e))?;
     result.set_item("report", from_json(py, &report)?)?;
     let episodes = PyList::empty(py);
-    let s = set.patch_size;
+    let s = set.patch.size;
     for e in &set.episodes {
         let d = PyDict::new(py);
         d.set_item("terrain", &e.info.terrain)?;

@@ -12,7 +12,7 @@ use vertiformer::planner::{
     Cost, EngineRollout, Kinematic, MppiParams, Plan, Planner, Problem, Residency,
 };
 use vertiformer::sim::Vehicle;
-use vertiformer::world::{DeltaFrame, MODEL_STEP, PatchSpec};
+use vertiformer::world::{DeltaFrame, MODEL_STEP};
 use vertiformer::{Backend, Named};
 
 use crate::arrays::{Dim, array, rows, slice, view};
@@ -20,11 +20,8 @@ use crate::cost::PyCost;
 use crate::engine::{PyEngine, parse};
 use crate::errors::{IntoPy, bad};
 use crate::params;
-use crate::state::{PyState, at_rest, point_arg, pose_arg};
+use crate::state::{PyState, Window, at_rest, point_arg, pose_arg};
 use crate::terrain::PyMap;
-
-/// The history window of a planner without a model (the one `eval` gives its baselines).
-const BASELINE_WINDOW: (usize, usize) = (6, 16);
 
 /// The analytic unicycle (`v`, `ω` commands, glued to the terrain): level, or with
 /// `terrain_attitude` the roll and pitch of the plane under `vehicle`'s wheels (the
@@ -84,8 +81,8 @@ pub struct PyPlanner {
     inner: Inner,
     /// The Python cost, whose failures `plan` raises.
     custom: Option<Arc<PyCost>>,
-    /// The history window `(T, S)` the model reads.
-    window: (usize, usize),
+    /// The history window the model reads.
+    window: Window,
 }
 
 /// One cycle's result.
@@ -196,8 +193,7 @@ fn engine_planner(
     pose_scale: Option<[f32; 6]>,
 ) -> PyResult<Inner> {
     let e = engine.inner.clone();
-    let spec = PatchSpec::new(e.config().patch_size);
-    let mut rollout = EngineRollout::new(e.clone(), spec, DeltaFrame::Body).py()?;
+    let mut rollout = EngineRollout::new(e.clone(), DeltaFrame::Body).py()?;
     match pose_scale {
         Some(s) => rollout = rollout.with_pose_scale(s),
         None if e.weights().stats.pose_diff_max.is_none() => PyErr::warn(
@@ -275,8 +271,7 @@ impl PyPlanner {
             ..Problem::new(map.inner.clone(), point_arg("goal", goal, &map.inner)?)
         };
         let (inner, window) = if let Ok(e) = model.cast::<PyEngine>() {
-            let c = e.get().inner.config();
-            let window = (c.history_len, c.patch_size);
+            let window = Window::of(e.get());
             (
                 engine_planner(py, e.get(), problem, residency, pose_scale)?,
                 window,
@@ -289,7 +284,9 @@ impl PyPlanner {
                 ));
             }
             let p = Planner::new(k.get().inner, problem).py()?;
-            (Inner::Kinematic(Box::new(p)), BASELINE_WINDOW)
+            // The window `eval` gives its baselines (they read no patch).
+            let window = Window::from_args(None, None, None)?;
+            (Inner::Kinematic(Box::new(p)), window)
         } else {
             return Err(PyTypeError::new_err(format!(
                 "input `model`: expected an Engine or a Kinematic, got {}",
@@ -381,7 +378,7 @@ impl PyPlanner {
     /// The model's history window `(T, S)`.
     #[getter]
     fn window(&self) -> (usize, usize) {
-        self.window
+        (self.window.len, self.window.patch.size)
     }
 }
 

@@ -9,12 +9,12 @@ use numpy::PyArrayDyn;
 use pyo3::prelude::*;
 use vertiformer::eval::ClosedLoop;
 use vertiformer::sim::{EventRules, Simulator, Vehicle};
-use vertiformer::world::{ElevationMap, PatchSpec, Pose};
+use vertiformer::world::{ElevationMap, Pose};
 
 use crate::arrays::rows;
-use crate::engine::parse;
+use crate::engine::{PyEngine, parse};
 use crate::errors::{IntoPy, bad};
-use crate::state::{PyState, point_arg};
+use crate::state::{PyState, Window, point_arg};
 use crate::terrain::PyMap;
 
 /// What a run is rebuilt from.
@@ -23,7 +23,7 @@ struct Setup {
     vehicle: Vehicle,
     start: [f32; 3],
     rules: EventRules,
-    window: (usize, usize),
+    window: Window,
 }
 
 impl Setup {
@@ -31,13 +31,7 @@ impl Setup {
     fn build(&self) -> PyResult<ClosedLoop> {
         let sim = Simulator::new(self.map.clone(), self.vehicle.params(), self.start)
             .map_err(|e| bad("start", format!("the simulated crawler: {e}")))?;
-        ClosedLoop::new(
-            sim,
-            self.rules.clone(),
-            self.window.0,
-            PatchSpec::new(self.window.1),
-        )
-        .py()
+        ClosedLoop::new(sim, self.rules.clone(), self.window.len, self.window.patch).py()
     }
 }
 
@@ -55,10 +49,11 @@ pub struct PySimulator {
 impl PySimulator {
     /// The vehicle (`crawler` or `climber`) settled at `start` `(x, y, yaw)` on `map`. With a
     /// `goal` `(x, y)` the run ends `goal` within `goal_tolerance` metres; `time_limit`
-    /// simulated seconds end it `timeout`. The state keeps a history window of `history_len`
-    /// steps of `patch_size`² patches (the model's `T` and `S`: `engine.config`).
+    /// simulated seconds end it `timeout`. The state keeps the history window `engine`'s
+    /// checkpoint reads (its `T`, `S` and patch geometry), else `history_len` steps (default 6)
+    /// of `patch_size`² patches (default 16) cut centred on the pose, the bundled model's.
     #[new]
-    #[pyo3(signature = (map, start, goal = None, vehicle = "crawler", goal_tolerance = 0.2, time_limit = 60.0, history_len = 6, patch_size = 16))]
+    #[pyo3(signature = (map, start, goal = None, vehicle = "crawler", goal_tolerance = 0.2, time_limit = 60.0, history_len = None, patch_size = None, engine = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -68,8 +63,9 @@ impl PySimulator {
         vehicle: &str,
         goal_tolerance: f32,
         time_limit: f32,
-        history_len: usize,
-        patch_size: usize,
+        history_len: Option<usize>,
+        patch_size: Option<usize>,
+        engine: Option<PyRef<'_, PyEngine>>,
     ) -> PyResult<Self> {
         for (name, v) in [
             ("goal_tolerance", goal_tolerance),
@@ -79,9 +75,7 @@ impl PySimulator {
                 return Err(bad(name, format!("{v} is not positive")));
             }
         }
-        if history_len == 0 {
-            return Err(bad("history_len", "must be at least 1"));
-        }
+        let window = Window::from_args(history_len, patch_size, engine.as_deref())?;
         let goal = goal.map(|g| point_arg("goal", g, &map.inner)).transpose()?;
         let setup = Setup {
             map: map.inner.clone(),
@@ -93,7 +87,7 @@ impl PySimulator {
                 time_limit,
                 ..EventRules::without_goal()
             },
-            window: (history_len, patch_size),
+            window,
         };
         let run = py.detach(|| setup.build())?;
         Ok(PySimulator {
@@ -131,6 +125,7 @@ impl PySimulator {
     fn state(&self) -> PyState {
         PyState {
             inner: self.run.state().clone(),
+            patch: self.setup.window.patch,
         }
     }
 

@@ -8,8 +8,62 @@ use vertiformer::planner::{HistoryWindow, RobotState};
 use vertiformer::world::{DeltaFrame, ElevationMap, PatchSpec, Pose, cut_patch};
 
 use crate::arrays::{Dim, array, len, rows, slice, view};
+use crate::engine::PyEngine;
 use crate::errors::{IntoPy, bad};
 use crate::terrain::PyMap;
+
+/// The history window a model reads: `len` steps of patches cut as `patch` says.
+#[derive(Debug, Clone, Copy)]
+pub struct Window {
+    /// Steps `T`.
+    pub len: usize,
+    /// How each patch is cut (its `size` is `S`).
+    pub patch: PatchSpec,
+}
+
+impl Window {
+    /// The window `engine`'s checkpoint reads: its `T` and its patch geometry
+    /// (`vertiformer.patch`).
+    pub fn of(engine: &PyEngine) -> Window {
+        let e = &engine.inner;
+        Window {
+            len: e.config().history_len,
+            patch: e.weights().patch,
+        }
+    }
+
+    /// `history_len` and `patch_size` as given (each checked against `engine`'s where both
+    /// are given); without an engine the bundled model's window: 6 steps of 16 × 16 patches
+    /// cut centred on the pose ([`PatchSpec::centred`]).
+    pub fn from_args(
+        history_len: Option<usize>,
+        patch_size: Option<usize>,
+        engine: Option<&PyEngine>,
+    ) -> PyResult<Window> {
+        let w = match engine {
+            Some(e) => Window::of(e),
+            None => Window {
+                len: 6,
+                patch: PatchSpec::centred(16),
+            },
+        };
+        let given = |name: &str, v: Option<usize>, model: usize| match v {
+            Some(v) if engine.is_some() && v != model => Err(bad(
+                name,
+                format!("{v} contradicts the engine's {model} (leave it out to take the engine's)"),
+            )),
+            Some(0) => Err(bad(name, "must be at least 1")),
+            Some(v) => Ok(v),
+            None => Ok(model),
+        };
+        let len = given("history_len", history_len, w.len)?;
+        let size = given("patch_size", patch_size, w.patch.size)?;
+        Ok(Window {
+            len,
+            patch: PatchSpec { size, ..w.patch },
+        })
+    }
+}
 
 /// Argument `name` as a pose: six numbers `(x, y, z, roll, pitch, yaw)` (m, rad), or three
 /// `(x, y, yaw)` placed at rest on `map` (level, at the terrain's height).
@@ -46,17 +100,18 @@ pub fn pose_arg(name: &str, obj: &Bound<'_, PyAny>, map: &ElevationMap) -> PyRes
     Ok(pose)
 }
 
-/// The robot standing still at `pose` on `map` for a history of `t` steps of `s × s` patches.
-pub fn at_rest(map: &ElevationMap, pose: Pose, (t, s): (usize, usize)) -> PyResult<PyState> {
-    if t == 0 {
+/// The robot standing still at `pose` on `map` with a history window `w`.
+pub fn at_rest(map: &ElevationMap, pose: Pose, w: Window) -> PyResult<PyState> {
+    if w.len == 0 {
         return Err(bad("history_len", "must be at least 1"));
     }
-    let patch = cut_patch(map, &pose, &PatchSpec::new(s)).py()?;
+    let patch = cut_patch(map, &pose, &w.patch).py()?;
     Ok(PyState {
         inner: RobotState {
             pose,
-            history: HistoryWindow::at_rest(t, &patch),
+            history: HistoryWindow::at_rest(w.len, &patch),
         },
+        patch: w.patch,
     })
 }
 
@@ -77,18 +132,23 @@ pub fn point_arg(name: &str, p: (f32, f32), map: &ElevationMap) -> PyResult<[f32
 pub struct PyState {
     /// The library's state.
     pub inner: RobotState,
+    /// How its patches are cut (what `advanced` cuts the next one with).
+    pub patch: PatchSpec,
 }
 
 #[pymethods]
 impl PyState {
     /// A state from its parts: `pose` (6 numbers), `patches [T, S, S]`, `actions [T, 2]`,
-    /// `deltas [T, 6]` (float32).
+    /// `deltas [T, 6]` (float32), the patches cut as `engine`'s checkpoint cuts them (without
+    /// one: centred on the pose, as the bundled model's), which `advanced` goes on with.
     #[new]
+    #[pyo3(signature = (pose, patches, actions, deltas, engine = None))]
     fn new(
         pose: &Bound<'_, PyAny>,
         patches: &Bound<'_, PyAny>,
         actions: &Bound<'_, PyAny>,
         deltas: &Bound<'_, PyAny>,
+        engine: Option<PyRef<'_, PyEngine>>,
     ) -> PyResult<Self> {
         let p = view(
             "patches",
@@ -131,25 +191,28 @@ impl PyState {
             return Err(bad("pose", format!("{pose:?} is not finite")));
         }
         inner.history.validate().py()?;
-        Ok(PyState { inner })
+        let w = Window::from_args(Some(t), Some(s), engine.as_deref())?;
+        Ok(PyState {
+            inner,
+            patch: w.patch,
+        })
     }
 
     /// The robot standing still at `pose` (6 numbers, or `(x, y, yaw)` on the ground) for a
-    /// whole history of `history_len` steps of `patch_size`² patches (the model's `T` and `S`:
-    /// `engine.config`), the state a planner starts from when nothing earlier is known.
+    /// whole history window, the state a planner starts from when nothing earlier is known:
+    /// `engine`'s (its `T`, `S` and patch geometry), else `history_len` steps (default 6) of
+    /// `patch_size`² patches (default 16) cut centred on the pose, the bundled model's.
     #[staticmethod]
-    #[pyo3(signature = (map, pose, history_len = 6, patch_size = 16))]
+    #[pyo3(signature = (map, pose, history_len = None, patch_size = None, engine = None))]
     fn at_rest(
         map: &PyMap,
         pose: &Bound<'_, PyAny>,
-        history_len: usize,
-        patch_size: usize,
+        history_len: Option<usize>,
+        patch_size: Option<usize>,
+        engine: Option<PyRef<'_, PyEngine>>,
     ) -> PyResult<Self> {
-        at_rest(
-            &map.inner,
-            pose_arg("pose", pose, &map.inner)?,
-            (history_len, patch_size),
-        )
+        let w = Window::from_args(history_len, patch_size, engine.as_deref())?;
+        at_rest(&map.inner, pose_arg("pose", pose, &map.inner)?, w)
     }
 
     /// The state after `action` `(v, ω)` drove the robot to `pose` (6 numbers): the window
@@ -159,12 +222,12 @@ impl PyState {
         if !(action.0.is_finite() && action.1.is_finite()) {
             return Err(bad("action", format!("{action:?} is not finite")));
         }
-        let spec = PatchSpec::new(self.inner.history.patch_size);
-        let patch = cut_patch(&map.inner, &next, &spec).py()?;
+        let patch = cut_patch(&map.inner, &next, &self.patch).py()?;
         Ok(PyState {
             inner: self
                 .inner
                 .advanced(next, [action.0, action.1], &patch, DeltaFrame::Body),
+            patch: self.patch,
         })
     }
 

@@ -62,6 +62,37 @@ def test_a_state_slides_its_window_as_the_library_does() -> None:
         vf.RobotState(s1.pose, s1.patches, s1.actions, np.zeros((3, 6), np.float32))
 
 
+def test_states_cut_patches_as_the_engines_checkpoint_does(bundled) -> None:
+    # The trainer fixture has no `vertiformer.patch`: the reference's crop behind the pose,
+    # columns along the heading, 8 cells; the bundled model's are centred, 16 cells.
+    tiny = vf.Engine.load(FIXTURES / "trainer_tiny.safetensors", backend="cpu")
+    w = vf.ElevationMap.terrain("world7")
+    (s, g) = w.pairs[0]
+    pose = (s[0], s[1], math.atan2(g[1] - s[1], g[0] - s[0]))
+    for engine, size in [(tiny, 8), (bundled, 16)]:
+        state = vf.RobotState.at_rest(w, pose, engine=engine)
+        planned = vf.Planner(engine, w, g, params={"samples": 8}).state_at_rest(pose)
+        simulated = vf.Simulator(w, pose, engine=engine).state
+        assert state.patches.shape == (6, size, size)
+        assert state.patches.tobytes() == planned.patches.tobytes()
+        # The simulator's pose is its chassis' (higher than a pose at rest on the ground, and
+        # settled a little): its patches are the same terrain shifted by the height difference.
+        assert simulated.patches.shape == state.patches.shape
+        shape = lambda p: p - p.mean()  # noqa: E731
+        np.testing.assert_allclose(shape(simulated.patches), shape(state.patches), atol=0.05)
+    # A ramp rising along +x seen heading +x: the reference's crop lies behind the pose, so
+    # all of it is below the robot; the centred patch has its front half above.
+    m = vf.ElevationMap.from_array(ramp(), 0.02, origin=(-1.0, -0.5))
+    at = (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)  # on the ramp, 0.1 m up
+    assert (vf.RobotState.at_rest(m, at, engine=tiny).patches < 0).all()
+    centred = vf.RobotState.at_rest(m, at, engine=bundled).patches
+    assert (centred[:, :8] > 0).all() and (centred[:, 8:] < 0).all()
+    # Without an engine: the bundled model's window; sizes that contradict an engine's fail.
+    assert vf.RobotState.at_rest(m, at).patches.tobytes() == centred.tobytes()
+    with pytest.raises(ValueError, match="`patch_size`.*contradicts"):
+        vf.RobotState.at_rest(m, at, patch_size=16, engine=tiny)
+
+
 def test_a_simulated_run_replays_bit_for_bit_after_reset() -> None:
     w = vf.ElevationMap.terrain("world7")
     (s, g) = w.pairs[0]

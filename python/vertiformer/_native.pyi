@@ -156,12 +156,24 @@ class ElevationMap:
 class RobotState:
     """The pose and the last `T` steps (patches, actions, body-frame deltas), oldest first."""
 
-    def __new__(cls, pose: _PoseLike, patches: _F32, actions: _F32, deltas: _F32) -> RobotState: ...
+    def __new__(
+        cls,
+        pose: _PoseLike,
+        patches: _F32,
+        actions: _F32,
+        deltas: _F32,
+        engine: Optional[Engine] = None,
+    ) -> RobotState: ...
     @staticmethod
     def at_rest(
-        map: ElevationMap, pose: _PoseLike, history_len: int = 6, patch_size: int = 16
+        map: ElevationMap,
+        pose: _PoseLike,
+        history_len: Optional[int] = None,
+        patch_size: Optional[int] = None,
+        engine: Optional[Engine] = None,
     ) -> RobotState:
-        """Standing still at `pose` (6 numbers, or `(x, y, yaw)` on the ground)."""
+        """Standing still at `pose` (6 numbers, or `(x, y, yaw)` on the ground), with `engine`'s
+        history window (its T, S and patch geometry), else 6 steps of 16 x 16 centred patches."""
     def advanced(
         self, map: ElevationMap, pose: _PoseLike, action: Tuple[float, float]
     ) -> RobotState:
@@ -263,8 +275,9 @@ class Simulator:
         vehicle: str = "crawler",
         goal_tolerance: float = 0.2,
         time_limit: float = 60.0,
-        history_len: int = 6,
-        patch_size: int = 16,
+        history_len: Optional[int] = None,
+        patch_size: Optional[int] = None,
+        engine: Optional[Engine] = None,
     ) -> Simulator: ...
     def reset(self) -> RobotState: ...
     def step(self, control: Tuple[float, float]) -> Optional[str]:
@@ -310,6 +323,7 @@ def collect(
     minutes: float = 1.0,
     seed: int = 0,
     patch_size: int = 16,
+    patch: str = "look-ahead",
     vehicle: str = "crawler",
     cruise: Tuple[float, float] = ...,
     allow_test_worlds: bool = False,

@@ -17,6 +17,9 @@ use crate::model::config::strict;
 /// Metadata key of the patch geometry.
 pub const PATCH_KEY: &str = "vertiformer.patch";
 
+/// What [`PatchSpec::parse`] takes, for its errors.
+const PATCH_FORMS: &str = "not a preset (look-ahead, centred, reference) nor LENGTH,WIDTH,OFFSET";
+
 /// Which index runs along the heading.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -122,6 +125,38 @@ impl PatchSpec {
             offset: 0.3,
             ..Self::centred(size)
         }
+    }
+
+    /// A geometry by name at `size` cells a side: `look-ahead`, `centred`, `reference` (the
+    /// presets above) or `LENGTH,WIDTH,OFFSET` in metres (rows along the heading, the centre
+    /// `OFFSET` ahead of the pose); errors name `patch`.
+    pub fn parse(s: &str, size: usize) -> Result<PatchSpec> {
+        let spec = match s {
+            "look-ahead" => Self::look_ahead(size),
+            "centred" => Self::centred(size),
+            "reference" => Self::reference(size),
+            _ => {
+                let v: Vec<f32> = s
+                    .split(',')
+                    .map(|x| x.trim().parse::<f32>())
+                    .collect::<std::result::Result<_, _>>()
+                    .map_err(|_| Error::input("patch", format!("`{s}` is {PATCH_FORMS}")))?;
+                let [length, width, offset] = v[..] else {
+                    return Err(Error::input(
+                        "patch",
+                        format!("`{s}` holds {} numbers: {PATCH_FORMS}", v.len()),
+                    ));
+                };
+                PatchSpec {
+                    length,
+                    width,
+                    offset,
+                    ..Self::centred(size)
+                }
+            }
+        };
+        spec.validate()?;
+        Ok(spec)
     }
 
     /// Values per patch (`S²`).
@@ -294,6 +329,27 @@ mod tests {
         ] {
             let e = PatchSpec::from_metadata(json, 16).unwrap_err().to_string();
             assert!(e.contains(want), "{json}: {e}");
+        }
+    }
+
+    #[test]
+    fn names_and_triples_parse_and_bad_ones_are_named() {
+        assert_eq!(
+            PatchSpec::parse("centred", 8).unwrap(),
+            PatchSpec::centred(8)
+        );
+        assert_eq!(
+            PatchSpec::parse("1.2, 0.5, 0.3", 16).unwrap(),
+            PatchSpec::look_ahead(16)
+        );
+        for (bad, want) in [
+            ("ahead", "patch"),
+            ("1,2", "2 numbers"),
+            ("nan,1,0", "patch.length"),
+            ("1,1,20", "patch.offset"),
+        ] {
+            let e = PatchSpec::parse(bad, 16).unwrap_err().to_string();
+            assert!(e.contains(want), "{bad}: {e}");
         }
     }
 

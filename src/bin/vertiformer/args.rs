@@ -126,27 +126,10 @@ pub fn nonzero_floats<const N: usize>(s: &str) -> Result<[f32; N], String> {
     }
 }
 
-/// A patch geometry (`collect --patch`): `look-ahead`, `centred`, `reference` (the
-/// [`PatchSpec`] presets) or `LENGTH,WIDTH,OFFSET` in metres (rows along the heading, the centre
-/// `OFFSET` ahead of the pose); the size is set apart (`--patch-size`), 1 here.
+/// A patch geometry (`collect --patch`, [`PatchSpec::parse`]); the size is set apart
+/// (`--patch-size`), 1 here.
 pub fn patch_geometry(s: &str) -> Result<PatchSpec, String> {
-    let spec = match s {
-        "look-ahead" => PatchSpec::look_ahead(1),
-        "centred" => PatchSpec::centred(1),
-        "reference" => PatchSpec::reference(1),
-        _ => {
-            let [length, width, offset] = floats::<3>(s).map_err(|e| {
-                format!("{e} (a preset: look-ahead, centred, reference; or LENGTH,WIDTH,OFFSET)")
-            })?;
-            PatchSpec {
-                length,
-                width,
-                offset,
-                ..PatchSpec::centred(1)
-            }
-        }
-    };
-    spec.validate().map(|()| spec).map_err(|e| e.to_string())
+    PatchSpec::parse(s, 1).map_err(|e| e.to_string())
 }
 
 /// The parser of an option that names a value of a library enum (`--backend`, `--mode`, ...):
