@@ -56,6 +56,11 @@ struct FutureParams {
     _pad2: u32,
     mean: vec2<f32>,
     deviation: vec2<f32>,
+    // The weight of the command j steps back in a step's action (the checkpoint's sampling:
+    // (1, 0, 0, 0) for snapshots), and the executed commands 1-4 steps back (v, w pairs).
+    taps: vec4<f32>,
+    past_a: vec4<f32>,
+    past_b: vec4<f32>,
 }
 
 @group(0) @binding(0) var<uniform> pf: FutureParams;
@@ -72,7 +77,22 @@ fn futures(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_index
     let row = id / 2u;
     let k = row / pf.p;
     let j = row % pf.p;
-    let u = controls_in[(k * pf.n + pf.chunk * pf.p + j) * 2u + i];
+    let g = pf.chunk * pf.p + j;
+    var u = 0.0;
+    for (var t = 0u; t < 4u; t++) {
+        var c: f32;
+        if t <= g {
+            c = controls_in[(k * pf.n + g - t) * 2u + i];
+        } else {
+            let b = (t - g - 1u) * 2u + i;
+            if b < 4u {
+                c = pf.past_a[b];
+            } else {
+                c = pf.past_b[b - 4u];
+            }
+        }
+        u += pf.taps[t] * c;
+    }
     future[row * 4u + i] = (u - pf.mean[i]) / pf.deviation[i];
 }
 

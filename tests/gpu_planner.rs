@@ -221,6 +221,64 @@ fn resident_cycle_parity(gpu_rollout: EngineRollout) -> Result<()> {
 }
 
 #[test]
+fn an_averaging_checkpoint_blends_the_same_futures_on_the_device() -> Result<()> {
+    // A checkpoint whose steps average two steps of commands (`vertiformer.sampling`): both
+    // planners blend each planned command with the one before, the first with the executed
+    // command in the history, which must be non-zero for the test to see it.
+    let weights = Arc::new(vertiformer::model::Weights {
+        sampling: vertiformer::model::Sampling::REFERENCE,
+        ..(*common::small_weights()).clone()
+    });
+    let on = |backend| -> Result<EngineRollout> {
+        EngineRollout::new(
+            Arc::new(Engine::new(weights.clone(), backend)?),
+            DeltaFrame::Body,
+        )
+    };
+    let (cpu_rollout, gpu_rollout) = (on(Backend::Cpu)?, on(Backend::Gpu)?);
+    assert_eq!(cpu_rollout.taps(), &[0.5, 0.5]);
+    let map = rough_map();
+    let problem = |params| Problem {
+        map: map.clone(),
+        goal: GOAL,
+        params,
+        cost: twin_cost(),
+    };
+    let p = MppiParams {
+        keep_trajectories: true,
+        ..params(100)
+    };
+    let rest = start(&map, &cpu_rollout)?;
+    let moved = Pose {
+        x: rest.pose.x + 0.1,
+        ..rest.pose
+    };
+    let state = cpu_rollout.advance(&map, &rest, [0.8, -0.4], moved)?;
+    assert_eq!(state.history.commands[5], [0.8, -0.4]);
+    assert_eq!(
+        state.history.actions[5],
+        [0.4, -0.2],
+        "half the command, half the rest"
+    );
+    let (mut cpu, mut gpu) = (
+        Planner::new(cpu_rollout, problem(p))?,
+        GpuPlanner::new(gpu_rollout, problem(p))?,
+    );
+    let (c, g) = (cpu.plan(&state)?, gpu.plan(&state)?);
+    assert_agree("averaging checkpoint, K = 100", &g, &c);
+    // The blend changes the plan: the same candidates through the snapshot blend differ.
+    let snapshot = Planner::new(rollout(Backend::Cpu)?, problem(p))?.plan(&state)?;
+    let moved_by = c
+        .costs
+        .iter()
+        .zip(&snapshot.costs)
+        .map(|(a, b)| (a - b).abs() / b.abs().max(1e-6))
+        .fold(0f32, f32::max);
+    assert!(moved_by > 1e-3, "blending moved no cost ({moved_by:e})");
+    Ok(())
+}
+
+#[test]
 fn the_attitude_ablation_holds_on_the_device() -> Result<()> {
     // `fkd-no-attitude` through the resident cycle: the integrate kernel takes the rollout's
     // prediction scale, so every kept pose keeps the start's roll and pitch exactly, and the

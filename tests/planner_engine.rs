@@ -276,6 +276,45 @@ fn ikd_and_bc_ask_the_model_for_actions() -> Result<()> {
 }
 
 #[test]
+fn an_averaging_checkpoint_blends_commands_and_unblends_its_actions() -> Result<()> {
+    // `vertiformer.sampling` at 4 samples per step averaged over 8: a step's action is half
+    // its command and half the one before ([0.5, 0.5]).
+    let weights = Arc::new(vertiformer::model::Weights {
+        sampling: vertiformer::model::Sampling::REFERENCE,
+        ..(*common::small_weights()).clone()
+    });
+    let model = EngineRollout::new(
+        Arc::new(Engine::new(weights, Backend::Cpu)?),
+        DeltaFrame::Body,
+    )?;
+    assert!(!model.takes_commands());
+    let map = rough_map();
+    let rest = model.state_at_rest(&map, Pose::planar(1.0, 1.0, 0.0, 0.0))?;
+    let state = model.advance(&map, &rest, [0.6, 0.2], Pose::planar(1.1, 1.0, 0.0, 0.0))?;
+    // Sums of halves: within an ulp or two of the decimal values.
+    let near = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6;
+    assert!(near(state.history.actions[5], [0.3, 0.1]));
+    let plan = [[0.8, -0.2], [0.4, 0.6], [1.0, 0.0]];
+    let blended: Vec<[f32; 2]> = (0..3)
+        .map(|g| model.action_of(&state.history, &plan, g))
+        .collect();
+    for (b, want) in blended.iter().zip([[0.7, 0.0], [0.6, 0.2], [0.7, 0.3]]) {
+        assert!(near(*b, want), "{b:?} {want:?}");
+    }
+    // IKD and BC predict blended actions: the commands that blend to them are the plan.
+    let back = model.commands_of(&state.history, &blended, |u| u);
+    for (b, p) in back.iter().zip(&plan) {
+        assert!(near(*b, *p), "{b:?} {p:?}");
+    }
+    // Clamped one at a time, each next command is solved against the clamped one.
+    let clamp = |u: [f32; 2]| [u[0].clamp(-1.0, 0.7), u[1]];
+    let clamped = model.commands_of(&state.history, &blended, clamp);
+    assert!(near(clamped[0], [0.7, -0.2]), "{:?}", clamped[0]);
+    assert!((clamped[1][0] - 0.5).abs() < 1e-6, "{:?}", clamped[1]);
+    Ok(())
+}
+
+#[test]
 #[cfg(feature = "gpu")]
 fn gpu_and_cpu_planners_agree() -> Result<()> {
     let Some(_gpu) = common::gpu_or_skip("gpu_and_cpu_planners_agree") else {

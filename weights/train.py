@@ -9,19 +9,27 @@
 Runs in a virtual environment with `pip install -r weights/requirements.txt`, never in CI. The model
 is `weights/vertiformer_torch.py` (reference `state_dict` names, docs/SPEC.md §1–5).
 
-Data (`collect --out DIR`): safetensors shards `DIR/*.safetensors`, each holding episodes as
-`<episode>.poses [N, 6]` (absolute x, y, z, roll, pitch, yaw at 3 Hz, REP 103), `<episode>.actions
-[N, 2]` (the command applied from pose k to pose k + 1: linear m/s, angular rad/s) and
-`<episode>.patches [N, S, S]` (cut at pose k with the planner's PatchSpec, relative height clipped
-to ±0.5 m and divided by 0.5), with metadata `vertiformer.episodes` (a JSON list of objects with
-`name` and `terrain`) and `vertiformer.patch` (the patches' geometry, the same in every shard; the
-checkpoint carries it so that the planner cuts what the model saw), and `DIR/stats.json` (the
-`vertiformer.stats` object over the whole set).
+Data (`collect --out DIR`): safetensors shards `DIR/*.safetensors`, each holding episodes of N model
+steps logged at s samples per step (metadata `vertiformer.sampling` `{"stride": s, ...}`; absent: 1)
+as `<episode>.poses [s(N−1)+1, 6]` (absolute x, y, z, roll, pitch, yaw at every log sample, REP
+103), `<episode>.actions [s(N−1)+1, 2]` (the command applied from sample i to sample i + 1: linear
+m/s, angular rad/s) and `<episode>.patches [N, S, S]` (cut at step k, log sample s·k, with the
+planner's PatchSpec, relative height clipped to ±0.5 m and divided by 0.5), with metadata
+`vertiformer.episodes` (a JSON list of objects with `name` and `terrain`) and `vertiformer.patch`
+(the patches' geometry, the same in every shard; the checkpoint carries it so that the planner cuts
+what the model saw), and `DIR/stats.json` (the `vertiformer.stats` object over the whole set).
 
-Training sample with newest history pose i (the planner's convention, src/planner/state.rs):
-history slot j = i−T+1..i holds (patch at pose j, action into pose j = actions[j−1], delta into
-pose j); the future actions are actions[i..i+P] (leaving poses i..i+P−1) and the future pose deltas
-those into poses i+1..i+P. Deltas are body-frame as `Pose::delta_to` (yaw wrapped). With `--objective masked` (the default) each sample
+Steps (`--average a`, src/model/sampling.rs, docs/SPEC.md §6): the delta into step k is the mean of
+the a one-step deltas ending at log samples s·k, s·k − 1, …; the action leaving step k the mean of
+the commands at samples s·k + s − 1, s·k + s − 2, … (a = 1: snapshots; a = 8 at s = 4: the
+reference's 7-sample smoothing of its 10 Hz log, at our 1/3 s step). Before the log's start the
+robot is at rest. The checkpoint records `vertiformer.sampling` `{"stride": s, "average": a}` so
+that the planner builds its history the same way.
+
+Training sample with newest history step i (the planner's convention, src/planner/state.rs):
+history slot j = i−T+1..i holds (patch at step j, action into step j, delta into step j); the
+future actions are those leaving steps i..i+P−1 and the future pose deltas those into steps
+i+1..i+P. Deltas are body-frame as `Pose::delta_to` (yaw wrapped). With `--objective masked` (the default) each sample
 draws its task (FKD: future poses masked; IKD: future actions masked; BC: both), and the loss is
 the MSE of what was masked, in model units (SPEC §6), temporal mean then batch mean. With
 `--objective reference` (the official recipe, ../shared/TRAINING_NOTES.md) one coin per batch picks
@@ -145,15 +153,45 @@ def wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def deltas(poses: np.ndarray) -> np.ndarray:
-    """`[N-1, 6]` body-frame deltas from pose k to k + 1 (as `Pose::delta_to`)."""
-    d = poses[1:] - poses[:-1]
-    yaw = poses[:-1, 5]
-    c, s = np.cos(yaw), np.sin(yaw)
+def body_delta(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Body-frame deltas from poses `a` to poses `b` (`[..., 6]` each, as `Pose::delta_to`)."""
+    d = b - a
+    c, s = np.cos(a[..., 5]), np.sin(a[..., 5])
     out = d.copy()
-    out[:, 0] = c * d[:, 0] + s * d[:, 1]
-    out[:, 1] = -s * d[:, 0] + c * d[:, 1]
-    out[:, 5] = wrap(d[:, 5])
+    out[..., 0] = c * d[..., 0] + s * d[..., 1]
+    out[..., 1] = -s * d[..., 0] + c * d[..., 1]
+    out[..., 5] = wrap(d[..., 5])
+    return out
+
+
+def step_series(e, average: int):
+    """Episode `e`'s steps as src/model/sampling.rs averages them: `D[k]` the delta into step k
+    (zero at step 0) and `A[k + 1]` the action leaving step k (`A[0]`, into step 0: at rest)."""
+    s, poses, cmds = e["stride"], e["poses"], e["actions"]
+    m = len(poses)
+    n = (m - 1) // s + 1
+    back = np.arange(average)[None, :]
+    ends = s * np.arange(n)[:, None] - back
+    at = lambda i: poses[np.clip(i, 0, m - 1)]  # noqa: E731
+    d = body_delta(at(ends - s), at(ends)).mean(1)
+    last = s * np.arange(-1, n)[:, None] + s - 1 - back
+    u = np.where((last < 0)[..., None], 0.0, cmds[np.clip(last, 0, m - 1)])
+    return d, u.mean(1).astype(np.float32)
+
+
+def averaged_stats(eps, stats, average: int):
+    """`stats` with `pose_diff_max` and the action moments taken over the averaged steps (as
+    `Dataset::stats` takes them over snapshots: the 99.9th percentile of each |delta|)."""
+    if average == 1:
+        return stats
+    ds, us = zip(*(step_series(e, average) for e in eps))
+    d = np.abs(np.concatenate([x[1:] for x in ds]))
+    u = np.concatenate([x[1:] for x in us]).astype(np.float64)
+    out = dict(stats)
+    out["pose_diff_max"] = [max(float(np.quantile(d[:, c], 0.999, method="nearest")), 1e-4)
+                            for c in range(6)]
+    out["action_mean"] = u.mean(0).tolist()
+    out["action_std"] = np.maximum(u.std(0), 1e-4).tolist()
     return out
 
 
@@ -166,7 +204,7 @@ def load_episodes(folder: str):
     """The episodes, the statistics and the `vertiformer.patch` JSON of a `collect` folder."""
     from safetensors import safe_open
 
-    eps, patch = [], None
+    eps, patch, stride = [], None, None
     shards = sorted(f for f in os.listdir(folder) if f.endswith(".safetensors"))
     if not shards:
         raise SystemExit(f"{folder}: no .safetensors shards")
@@ -179,21 +217,27 @@ def load_episodes(folder: str):
                 raise SystemExit(f"{path}: vertiformer.patch {geometry} differs from the first "
                                  f"shard's {patch}: patches of two geometries cannot train one model")
             patch = geometry
+            s = json.loads(f.metadata().get("vertiformer.sampling", '{"stride": 1}'))["stride"]
+            if stride is not None and s != stride:
+                raise SystemExit(f"{path}: logged at {s} samples per step, the first shard at "
+                                 f"{stride}: one dataset holds one log rate")
+            stride = s
             for e in listed:
                 name = e["name"]
                 eps.append({
                     "name": f"{shard}/{name}",
                     "terrain": e.get("terrain", name),
+                    "stride": s,
                     "poses": f.get_tensor(f"{name}.poses").astype(np.float64),
                     "actions": f.get_tensor(f"{name}.actions").astype(np.float32),
                     "patches": f.get_tensor(f"{name}.patches").astype(np.float32),
                 })
     with open(os.path.join(folder, "stats.json")) as fh:
         stats = json.load(fh)
-    return eps, stats, patch
+    return eps, stats, patch, stride
 
 
-def windows(eps, t: int, p: int, rest_starts: bool = False):
+def windows(eps, t: int, p: int, rest_starts: bool = False, average: int = 1):
     """Every training sample of every episode: history, futures, targets (physical units).
 
     With `rest_starts`, also the `t` windows whose newest pose is one of the first `t` poses,
@@ -202,17 +246,17 @@ def windows(eps, t: int, p: int, rest_starts: bool = False):
     without them the model never sees a history at rest followed by driving off."""
     cols = {k: [] for k in ("patches", "actions", "poses", "fa", "fp")}
     for e in eps:
-        n = len(e["poses"])
-        d = deltas(e["poses"])  # d[k] = delta into pose k + 1
+        d, a = step_series(e, average)  # d[k] into step k, a[k + 1] leaving step k
+        n = len(d)
         first = 0 if rest_starts else t
         for i in range(first, n - p):
             hist = range(i - t + 1, i + 1)
             cols["patches"].append(e["patches"][[max(j, 0) for j in hist]])
             cols["actions"].append(np.stack([
-                e["actions"][j - 1] if j > 0 else np.zeros(2, np.float32) for j in hist]))
-            cols["poses"].append(np.stack([d[j - 1] if j > 0 else np.zeros(6) for j in hist]))
-            cols["fa"].append(e["actions"][i:i + p])
-            cols["fp"].append(d[i:i + p])
+                a[j] if j >= 0 else np.zeros(2, np.float32) for j in hist]))
+            cols["poses"].append(np.stack([d[j] if j >= 0 else np.zeros(6) for j in hist]))
+            cols["fa"].append(a[i + 1:i + 1 + p])
+            cols["fp"].append(d[i + 1:i + 1 + p])
     return {k: np.stack(v).astype(np.float32) for k, v in cols.items()}
 
 
@@ -292,7 +336,8 @@ def batches(data: dict, size: int, gen: torch.Generator | None):
 def train(args) -> None:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
-    eps, stats, patch = load_episodes(args.data)
+    eps, stats, patch, stride = load_episodes(args.data)
+    stats = averaged_stats(eps, stats, args.average)
     tr_eps, va_eps = split(eps, args.val_share, args.seed)
     cfg = {"d_model": args.d_model, "nhead": args.nhead, "dim_feedforward": args.ff,
            "encoder_layers": args.encoder_layers, "decoder_layers": args.decoder_layers,
@@ -301,7 +346,8 @@ def train(args) -> None:
     t, p = cfg["history_len"], cfg["pred_len"]
     to_t = lambda w: {k: torch.from_numpy(v) for k, v in normalise(w, stats).items()}  # noqa: E731
     rest = args.rest_starts
-    tr, va = to_t(windows(tr_eps, t, p, rest)), to_t(windows(va_eps, t, p, rest))
+    tr = to_t(windows(tr_eps, t, p, rest, args.average))
+    va = to_t(windows(va_eps, t, p, rest, args.average))
     print(f"{len(tr_eps)} training episodes ({tr['patches'].shape[0]} samples), "
           f"{len(va_eps)} validation episodes ({va['patches'].shape[0]} samples) on unseen terrain")
     reference = args.objective == "reference"
@@ -365,6 +411,7 @@ def train(args) -> None:
     state, out_stats = fold_query_scale(model, stats)
     meta = metadata(model, out_stats)
     meta["vertiformer.patch"] = patch
+    meta["vertiformer.sampling"] = json.dumps({"stride": stride, "average": args.average})
     meta["vertiformer.training"] = json.dumps({
         "steps": step, "epochs_run": len(log["epoch_s"]), "wall_s": time.time() - start,
         "seed": args.seed, "data": os.path.basename(os.path.normpath(args.data)),
@@ -406,10 +453,13 @@ def ridge(args) -> None:
     and deltas, future actions) to the future deltas, fitted on `--data` and scored on
     `--heldout` with `vertiformer accuracy`'s per-step error rate (Σ|error| / Σ|true| per axis
     and step, averaged over the steps)."""
-    eps, stats, patch = load_episodes(args.data)
-    held, _, held_patch = load_episodes(args.heldout)
+    eps, stats, patch, stride = load_episodes(args.data)
+    held, _, held_patch, held_stride = load_episodes(args.heldout)
     if json.loads(patch) != json.loads(held_patch):
         raise SystemExit(f"--heldout: patches cut as {held_patch}, --data as {patch}")
+    if args.average > 1 and held_stride != stride:
+        raise SystemExit(f"--heldout: logged at {held_stride} samples per step, --data at {stride}")
+    stats = averaged_stats(eps, stats, args.average)
     t, p = 6, 3
 
     def design(w):
@@ -418,9 +468,9 @@ def ridge(args) -> None:
                 w["fa"].reshape(n, -1), w["patches"].reshape(n, -1)]
         return np.concatenate(cols, 1).astype(np.float64), w["fp"].reshape(n, -1)
 
-    x, y = design(normalise(windows(eps, t, p), stats))
+    x, y = design(normalise(windows(eps, t, p, average=args.average), stats))
     coef = np.linalg.solve(x.T @ x + 1e-2 * np.eye(x.shape[1]), x.T @ y)
-    xh, yh = design(normalise(windows(held, t, p), stats))
+    xh, yh = design(normalise(windows(held, t, p, average=args.average), stats))
     pdm = np.asarray(stats["pose_diff_max"])
     pred, true = (xh @ coef).reshape(-1, p, 6) * pdm, yh.reshape(-1, p, 6) * pdm
     rate = (np.abs(pred - true).sum(0) / np.abs(true).sum(0)).mean(0)
@@ -483,6 +533,10 @@ def main() -> None:
     r = sub.add_parser("ridge")
     r.add_argument("--data", required=True)
     r.add_argument("--heldout", required=True)
+    for sub in (t, r):
+        sub.add_argument("--average", type=int, default=1,
+                         help="log samples each step's delta and action average over (1: snapshots; "
+                              "8 with collect's default 12 Hz log: the reference's smoothing)")
     args = ap.parse_args()
     commands = {"check-reference": check_reference, "export-parity": export_parity, "train": train,
                 "ridge": ridge}

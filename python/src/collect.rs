@@ -21,11 +21,13 @@ use crate::sweep::{from_json, list};
 /// demonstration policy on `terrain` (`maps`, `maps:DIR`, `rocks`, `rocks:SEED`, `slopes`, a
 /// heightmap file), seeded by `seed`, the patches cut as `patch` says (`collect --patch`: a
 /// preset or `LENGTH,WIDTH,OFFSET`) at `patch_size` cells a side. With `out`, writes the dataset there as the CLI does
-/// (safetensors shards and `stats.json`). Returns `{"report": {...}, "episodes": [...]}`, each
-/// episode a dict with `terrain`, `seed`, `event`, `poses [n, 6]`, `actions [n, 2]` and
+/// (safetensors shards and `stats.json`). Poses and commands are logged `log_stride` times per
+/// model step (`collect --log-stride`: default 4, 12 Hz), patches once per step. Returns
+/// `{"report": {...}, "episodes": [...]}`, each episode a dict with `terrain`, `seed`, `event`,
+/// `stride`, `poses [m, 6]` and `actions [m, 2]` (m = stride·(n − 1) + 1 log samples) and
 /// `patches [n, S, S]`. The GIL is released while it runs.
 #[pyfunction]
-#[pyo3(name = "collect", signature = (terrain = None, minutes = 1.0, seed = 0, patch_size = 16, patch = "look-ahead", vehicle = "crawler", cruise = (0.5, 1.0), allow_test_worlds = false, out = None))]
+#[pyo3(name = "collect", signature = (terrain = None, minutes = 1.0, seed = 0, patch_size = 16, patch = "look-ahead", vehicle = "crawler", cruise = (0.5, 1.0), allow_test_worlds = false, out = None, log_stride = 4))]
 #[allow(clippy::too_many_arguments)]
 pub fn collect_data<'py>(
     py: Python<'py>,
@@ -38,6 +40,7 @@ pub fn collect_data<'py>(
     cruise: (f32, f32),
     allow_test_worlds: bool,
     out: Option<PathBuf>,
+    log_stride: usize,
 ) -> PyResult<Bound<'py, PyAny>> {
     if !(minutes.is_finite() && minutes > 0.0) {
         return Err(bad("minutes", format!("{minutes} is not positive")));
@@ -69,6 +72,7 @@ pub fn collect_data<'py>(
             cruise: [cruise.0, cruise.1],
             ..PolicyParams::default()
         },
+        log_stride,
         ..CollectOptions::default()
     };
     let set = py.detach(|| collect(&opts, &|_| {})).py()?;
@@ -80,6 +84,7 @@ pub fn collect_data<'py>(
             "allow_test_worlds": allow_test_worlds,
             "vehicle": vehicle.name(),
             "cruise": [cruise.0, cruise.1],
+            "log_stride": log_stride,
             "version": env!("CARGO_PKG_VERSION"),
         });
         py.detach(|| set.write(dir, &[("vertiformer.collect", meta.to_string())]))
@@ -95,6 +100,7 @@ pub fn collect_data<'py>(
         d.set_item("terrain", &e.info.terrain)?;
         d.set_item("seed", e.info.seed)?;
         d.set_item("event", e.info.event.name())?;
+        d.set_item("stride", e.stride)?;
         let poses: Vec<[f32; 6]> = e.poses.iter().map(|p| p.to_array()).collect();
         d.set_item("poses", rows(py, &poses, &[poses.len(), 6])?)?;
         d.set_item("actions", rows(py, &e.actions, &[e.actions.len(), 2])?)?;

@@ -31,7 +31,8 @@ impl Setup {
     fn build(&self) -> PyResult<ClosedLoop> {
         let sim = Simulator::new(self.map.clone(), self.vehicle.params(), self.start)
             .map_err(|e| bad("start", format!("the simulated crawler: {e}")))?;
-        ClosedLoop::new(sim, self.rules.clone(), self.window.len, self.window.patch).py()
+        let w = &self.window;
+        ClosedLoop::new(sim, self.rules.clone(), w.len, w.patch, w.sampling).py()
     }
 }
 
@@ -126,6 +127,7 @@ impl PySimulator {
         PyState {
             inner: self.run.state().clone(),
             patch: self.setup.window.patch,
+            sampling: self.setup.window.sampling,
         }
     }
 

@@ -4,6 +4,7 @@
 
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
+use vertiformer::model::Sampling;
 use vertiformer::planner::{HistoryWindow, RobotState};
 use vertiformer::world::{DeltaFrame, ElevationMap, PatchSpec, Pose, cut_patch};
 
@@ -19,6 +20,8 @@ pub struct Window {
     pub len: usize,
     /// How each patch is cut (its `size` is `S`).
     pub patch: PatchSpec,
+    /// How its steps are taken from a log (`vertiformer.sampling`).
+    pub sampling: Sampling,
 }
 
 impl Window {
@@ -29,6 +32,7 @@ impl Window {
         Window {
             len: e.config().history_len,
             patch: e.weights().patch,
+            sampling: e.weights().sampling,
         }
     }
 
@@ -45,6 +49,7 @@ impl Window {
             None => Window {
                 len: 6,
                 patch: PatchSpec::centred(16),
+                sampling: Sampling::SNAPSHOT,
             },
         };
         let given = |name: &str, v: Option<usize>, model: usize| match v {
@@ -61,6 +66,7 @@ impl Window {
         Ok(Window {
             len,
             patch: PatchSpec { size, ..w.patch },
+            sampling: w.sampling,
         })
     }
 }
@@ -112,6 +118,7 @@ pub fn at_rest(map: &ElevationMap, pose: Pose, w: Window) -> PyResult<PyState> {
             history: HistoryWindow::at_rest(w.len, &patch),
         },
         patch: w.patch,
+        sampling: w.sampling,
     })
 }
 
@@ -134,6 +141,8 @@ pub struct PyState {
     pub inner: RobotState,
     /// How its patches are cut (what `advanced` cuts the next one with).
     pub patch: PatchSpec,
+    /// How its checkpoint takes steps from a log (`advanced` builds snapshot steps only).
+    pub sampling: Sampling,
 }
 
 #[pymethods]
@@ -182,6 +191,10 @@ impl PyState {
                 .chunks_exact(6)
                 .map(|c| std::array::from_fn(|i| c[i]))
                 .collect(),
+            commands: slice("actions", &a)?
+                .chunks_exact(2)
+                .map(|c| [c[0], c[1]])
+                .collect(),
         };
         let inner = RobotState {
             pose: Pose::from_array(pose),
@@ -195,6 +208,7 @@ impl PyState {
         Ok(PyState {
             inner,
             patch: w.patch,
+            sampling: w.sampling,
         })
     }
 
@@ -219,6 +233,18 @@ impl PyState {
     /// slides by one step, the patch cut at `pose` on `map`, the delta in the body frame.
     fn advanced(&self, map: &PyMap, pose: &Bound<'_, PyAny>, action: (f32, f32)) -> PyResult<Self> {
         let next = pose_arg("pose", pose, &map.inner)?;
+        if !self.sampling.is_snapshot() {
+            return Err(bad(
+                "engine",
+                format!(
+                    "its checkpoint averages each step over {} log samples \
+                     (vertiformer.sampling {}): one pose per step cannot build that history; \
+                     drive it through Simulator, which logs at its rate",
+                    self.sampling.average,
+                    self.sampling.to_metadata()
+                ),
+            ));
+        }
         if !(action.0.is_finite() && action.1.is_finite()) {
             return Err(bad("action", format!("{action:?} is not finite")));
         }
@@ -228,6 +254,7 @@ impl PyState {
                 .inner
                 .advanced(next, [action.0, action.1], &patch, DeltaFrame::Body),
             patch: self.patch,
+            sampling: self.sampling,
         })
     }
 

@@ -69,8 +69,13 @@ def test_collect_returns_episodes_as_arrays(tmp_path) -> None:
     r = vf.collect(terrain="rocks", minutes=0.25, seed=4, out=tmp_path / "data")
     assert r["report"]["episodes"] == len(r["episodes"]) >= 1
     e = r["episodes"][0]
-    n = e["poses"].shape[0]
-    assert e["poses"].shape == (n, 6) and e["actions"].shape == (n, 2) and e["patches"].shape == (n, 16, 16)
+    # Poses and commands at every log sample (4 per step by default), a patch per step.
+    n, s = e["patches"].shape[0], e["stride"]
+    m = s * (n - 1) + 1
+    assert s == 4 and e["poses"].shape == (m, 6) and e["actions"].shape == (m, 2)
+    assert e["patches"].shape == (n, 16, 16)
+    snap = vf.collect(terrain="rocks", minutes=0.25, seed=4, log_stride=1)["episodes"][0]
+    assert snap["poses"].tobytes() == e["poses"][::s].tobytes(), "the same steps, logged finer"
     assert np.isfinite(e["poses"]).all() and e["event"] in ("timeout", "stuck", "rollover", "off_map")
     assert (tmp_path / "data" / "stats.json").is_file()
     again = vf.collect(terrain="rocks", minutes=0.25, seed=4)

@@ -4,7 +4,9 @@ simulated run replays bit for bit after `reset`."""
 
 from __future__ import annotations
 
+import json
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -114,3 +116,29 @@ def test_a_run_ends_with_its_event() -> None:
     sim = vf.Simulator(flat, (0.0, 0.0, 0.0), time_limit=1.0)
     events = [sim.step((0.0, 0.0)) for _ in range(3)]
     assert events[:2] == [None, None] and events[2] == "timeout" and sim.event == "timeout"
+
+
+def test_an_averaging_checkpoint_builds_its_history_from_the_simulators_log(tmp_path) -> None:
+    # The trainer fixture stamped `vertiformer.sampling` (4 samples a step, 8 averaged): a state
+    # advanced one pose per step cannot build that history and says so; the simulator logs at
+    # the checkpoint's rate, and its newest action blends the command with the one before.
+    raw = (FIXTURES / "trainer_tiny.safetensors").read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8 : 8 + n])
+    header.setdefault("__metadata__", {})["vertiformer.sampling"] = '{"stride": 4, "average": 8}'
+    head = json.dumps(header).encode()
+    head += b" " * (-len(head) % 8)
+    path = tmp_path / "averaging.safetensors"
+    path.write_bytes(struct.pack("<Q", len(head)) + head + raw[8 + n :])
+    e = vf.Engine.load(path, backend="cpu")
+    w = vf.ElevationMap.terrain("world7")
+    (s, g) = w.pairs[0]
+    pose = (s[0], s[1], math.atan2(g[1] - s[1], g[0] - s[0]))
+    state = vf.RobotState.at_rest(w, pose, engine=e)
+    with pytest.raises(ValueError, match="averages each step over 8"):
+        state.advanced(w, (s[0] + 0.1, s[1], pose[2]), (0.3, 0.0))
+    sim = vf.Simulator(w, pose, goal=g, engine=e)
+    sim.step((0.6, 0.0))
+    sim.step((0.6, 0.0))
+    np.testing.assert_allclose(sim.state.actions[-2], [0.3, 0.0], atol=1e-6)
+    np.testing.assert_allclose(sim.state.actions[-1], [0.6, 0.0], atol=1e-6)

@@ -328,6 +328,7 @@ def collect(
     cruise: Tuple[float, float] = ...,
     allow_test_worlds: bool = False,
     out: Optional[_PathLike] = None,
+    log_stride: int = 4,
 ) -> Dict[str, Any]:
     """Training data as `vertiformer collect`: `{"report": {...}, "episodes": [...]}`
-    (default `cruise=(0.5, 1.0)` m/s)."""
+    (default `cruise=(0.5, 1.0)` m/s; poses and actions at `log_stride` samples per step)."""

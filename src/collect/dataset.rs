@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::model::config::{STATS_KEY, Stats};
 use crate::model::patch::PATCH_KEY;
+use crate::model::sampling::{SAMPLING_KEY, Sampling};
 use crate::model::tensors::{self, TensorFile, TensorRef};
 use crate::sim::Event;
 use crate::world::{DeltaFrame, PatchSpec, Pose};
@@ -50,23 +51,26 @@ pub struct EpisodeInfo {
     pub event: Event,
 }
 
-/// One episode: `N` poses, actions and patches.
+/// One episode of `N` model steps: a log of `stride·(N − 1) + 1` poses and commands (`stride`
+/// samples per 1/3 s step) and a patch at every step (log sample `stride·k`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Episode {
     /// Where and how.
     pub info: EpisodeInfo,
-    /// Absolute poses at 3 Hz.
+    /// Log samples per model step.
+    pub stride: usize,
+    /// Absolute poses at every log sample.
     pub poses: Vec<Pose>,
-    /// Action `k` leaves pose `k`.
+    /// Command `i` drives pose `i` to pose `i + 1`.
     pub actions: Vec<[f32; 2]>,
-    /// `N × S × S` patch values, pose-major.
+    /// `N × S × S` patch values, step-major.
     pub patches: Vec<f32>,
 }
 
 impl Episode {
-    /// Steps (poses).
+    /// Model steps.
     pub fn len(&self) -> usize {
-        self.poses.len()
+        self.poses.len().div_ceil(self.stride.max(1))
     }
 
     /// Whether it holds no pose.
@@ -74,21 +78,55 @@ impl Episode {
         self.poses.is_empty()
     }
 
-    /// Simulated seconds it spans (3 Hz steps between its poses).
+    /// Simulated seconds it spans (3 Hz steps).
     pub fn seconds(&self) -> f32 {
         self.len().saturating_sub(1) as f32 / crate::world::MODEL_HZ
     }
 
-    /// Body-frame pose deltas: `[k]` leads from pose `k` to pose `k + 1` (`N − 1` of them).
+    /// The pose at step `k`.
+    pub fn step_pose(&self, k: usize) -> &Pose {
+        &self.poses[k * self.stride]
+    }
+
+    /// Body-frame pose deltas between steps: `[k]` leads from step `k` to step `k + 1` (`N − 1`
+    /// of them).
     pub fn deltas(&self) -> Vec<[f32; 6]> {
-        self.poses
-            .windows(2)
-            .map(|w| w[0].delta_to(&w[1], DeltaFrame::Body))
+        (1..self.len())
+            .map(|k| {
+                self.step_pose(k - 1)
+                    .delta_to(self.step_pose(k), DeltaFrame::Body)
+            })
             .collect()
+    }
+
+    /// Each step's delta in and action out as `sampling` averages them (its stride must be
+    /// the log's unless it takes snapshots): `[k]` is the delta into step `k` (zero at step 0)
+    /// and the action leaving step `k`; `[-1]`'s action, into step 0, is the robot at rest.
+    fn averaged(&self, average: usize) -> (Vec<[f32; 6]>, Vec<[f32; 2]>) {
+        let sampling = Sampling {
+            stride: self.stride,
+            average,
+        };
+        let last = self.poses.len() as isize - 1;
+        let at = |i: isize| &self.poses[i.clamp(0, last) as usize];
+        let delta = |i: isize, j: isize| at(i).delta_to(at(j), DeltaFrame::Body);
+        let command = |i: isize| {
+            if i < 0 {
+                [0.0; 2]
+            } else {
+                self.actions[(i as usize).min(self.actions.len() - 1)]
+            }
+        };
+        let n = self.len();
+        let deltas = (0..n).map(|k| sampling.delta_into(k, delta)).collect();
+        let actions = (-1..n as isize)
+            .map(|k| sampling.action_leaving(k, command))
+            .collect();
+        (deltas, actions)
     }
 }
 
-/// A set of episodes with a common patch geometry.
+/// A set of episodes with a common patch geometry and log stride.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dataset {
     /// How every patch was cut (its `size` is the side `S`).
@@ -152,7 +190,11 @@ impl Flat {
         let (n, name) = (e.len(), &e.info.name);
         Flat {
             names: ["poses", "actions", "patches"].map(|t| format!("{name}.{t}")),
-            shapes: ([n, 6], [n, 2], [n, patch_size, patch_size]),
+            shapes: (
+                [e.poses.len(), 6],
+                [e.actions.len(), 2],
+                [n, patch_size, patch_size],
+            ),
             poses: e.poses.iter().flat_map(|p| p.to_array()).collect(),
             actions: e.actions.iter().flatten().copied().collect(),
         }
@@ -181,7 +223,16 @@ impl Flat {
 }
 
 impl Dataset {
-    /// Poses in all episodes.
+    /// The log its episodes hold: their stride, no averaging (what shards record under
+    /// [`SAMPLING_KEY`]).
+    pub fn log(&self) -> Sampling {
+        Sampling {
+            stride: self.episodes.first().map_or(1, |e| e.stride),
+            average: 1,
+        }
+    }
+
+    /// Model steps in all episodes.
     pub fn steps(&self) -> usize {
         self.episodes.iter().map(Episode::len).sum()
     }
@@ -238,24 +289,47 @@ impl Dataset {
         })
     }
 
-    /// Every window of history `t` and horizon `p` of episode `e` (those with `t` poses of
-    /// past and `p` of future inside the episode).
-    pub fn windows(&self, e: &Episode, t: usize, p: usize) -> Vec<Window> {
+    /// Every window of history `t` and horizon `p` of episode `e` (those with `t` steps of
+    /// past and `p` of future inside the episode), each step's delta and action averaged as
+    /// `sampling` says ([`Sampling`]). Errors when `sampling` averages a log of another
+    /// stride than the episode's.
+    pub fn windows(
+        &self,
+        e: &Episode,
+        t: usize,
+        p: usize,
+        sampling: Sampling,
+    ) -> Result<Vec<Window>> {
+        if !sampling.is_snapshot() && sampling.stride != e.stride {
+            return Err(Error::input(
+                "--data",
+                format!(
+                    "logged at {} samples per step; the model averages a log of {} ({} {}): \
+                     collect it with --log-stride {}",
+                    e.stride,
+                    sampling.stride,
+                    crate::model::sampling::SAMPLING_KEY,
+                    sampling.to_metadata(),
+                    sampling.stride
+                ),
+            ));
+        }
         let s2 = self.patch.values();
-        let d = e.deltas();
+        let (d, a) = e.averaged(sampling.average);
+        // `a[k + 1]` leaves step k; `d[k]` enters it.
         let n = e.len();
-        (t..n.saturating_sub(p))
+        Ok((t..n.saturating_sub(p))
             .map(|i| {
                 let hist = i + 1 - t..=i;
                 Window {
                     patches: e.patches[(i + 1 - t) * s2..(i + 1) * s2].to_vec(),
-                    actions: hist.clone().map(|j| e.actions[j - 1]).collect(),
-                    deltas: hist.map(|j| d[j - 1]).collect(),
-                    future_actions: e.actions[i..i + p].to_vec(),
-                    future_deltas: d[i..i + p].to_vec(),
+                    actions: hist.clone().map(|j| a[j]).collect(),
+                    deltas: hist.map(|j| d[j]).collect(),
+                    future_actions: a[i + 1..i + 1 + p].to_vec(),
+                    future_deltas: d[i + 1..i + 1 + p].to_vec(),
                 }
             })
-            .collect()
+            .collect())
     }
 
     /// Writes the set into `dir` (created if needed) as shards and `stats.json`; a folder that
@@ -287,6 +361,7 @@ impl Dataset {
                 ),
                 (STATS_KEY.to_string(), stats.clone()),
                 (PATCH_KEY.to_string(), self.patch.to_metadata()),
+                (SAMPLING_KEY.to_string(), self.log().to_metadata()),
             ]);
             for (key, value) in extra_metadata {
                 meta.insert(key.to_string(), value.clone());
@@ -325,6 +400,7 @@ impl Dataset {
             ));
         }
         let (mut size, mut geometry) = (0, None::<(String, String)>);
+        let mut strides = None::<(String, usize)>;
         let mut episodes = Vec::new();
         for path in shards {
             let file = TensorFile::read(&path)?;
@@ -345,6 +421,27 @@ impl Dataset {
                 }
                 Some(_) => {}
             }
+            let stride = match file.metadata().get(SAMPLING_KEY) {
+                None => 1,
+                Some(json) => {
+                    Sampling::from_metadata(json)
+                        .map_err(|e| Error::input(&what, e.to_string()))?
+                        .stride
+                }
+            };
+            match strides {
+                None => strides = Some((what.clone(), stride)),
+                Some((ref first, s)) if s != stride => {
+                    return Err(Error::input(
+                        &what,
+                        format!(
+                            "logged at {stride} samples per step, {first} at {s}: one dataset \
+                             holds one log rate"
+                        ),
+                    ));
+                }
+                Some(_) => {}
+            }
             let listed = file
                 .metadata()
                 .get(EPISODES_KEY)
@@ -352,7 +449,7 @@ impl Dataset {
             let infos: Vec<EpisodeInfo> = serde_json::from_str(listed)
                 .map_err(|e| Error::input(&what, format!("metadata `{EPISODES_KEY}`: {e}")))?;
             for info in infos {
-                episodes.push(read_episode(&file, info, &mut size)?);
+                episodes.push(read_episode(&file, info, stride, &mut size)?);
             }
         }
         let (first, json) = geometry.expect("at least one shard");
@@ -371,9 +468,14 @@ fn shown(json: &str) -> &str {
     if json.is_empty() { "absent" } else { json }
 }
 
-/// One listed episode of `file`, checking its shapes against each other and `patch_size` (set
-/// by the first episode read).
-fn read_episode(file: &TensorFile, info: EpisodeInfo, patch_size: &mut usize) -> Result<Episode> {
+/// One listed episode of `file` logged at `stride` samples per step, checking its shapes against
+/// each other and `patch_size` (set by the first episode read).
+fn read_episode(
+    file: &TensorFile,
+    info: EpisodeInfo,
+    stride: usize,
+    patch_size: &mut usize,
+) -> Result<Episode> {
     let what = file.what();
     let name = &info.name;
     let get = |suffix: &str| {
@@ -399,15 +501,20 @@ fn read_episode(file: &TensorFile, info: EpisodeInfo, patch_size: &mut usize) ->
             format!("tensor `{t}` has shape {shape:?}, expected {want}"),
         )
     };
-    if poses.shape != [n, 6] || n == 0 {
-        return Err(bad(&pn, &poses.shape, "[N ≥ 1, 6]".into()));
+    if poses.shape != [n, 6] || n == 0 || (n - 1) % stride != 0 {
+        return Err(bad(
+            &pn,
+            &poses.shape,
+            format!("[N, 6] with N = {stride}·(steps − 1) + 1 (its log's stride)"),
+        ));
     }
     if actions.shape != [n, 2] {
         return Err(bad(&an, &actions.shape, format!("[{n}, 2]")));
     }
+    let steps = (n - 1) / stride + 1;
     let s = match patches.shape.as_slice() {
-        &[m, s, s2] if m == n && s == s2 && s > 0 => s,
-        other => return Err(bad(&tn, other, format!("[{n}, S, S]"))),
+        &[m, s, s2] if m == steps && s == s2 && s > 0 => s,
+        other => return Err(bad(&tn, other, format!("[{steps}, S, S] (one per step)"))),
     };
     if *patch_size == 0 {
         *patch_size = s;
@@ -423,6 +530,7 @@ fn read_episode(file: &TensorFile, info: EpisodeInfo, patch_size: &mut usize) ->
     }
     Ok(Episode {
         info,
+        stride,
         poses: poses
             .data
             .chunks_exact(6)
@@ -447,6 +555,7 @@ mod tests {
                 relief: 0.2,
                 event: Event::Timeout,
             },
+            stride: 1,
             poses: (0..n)
                 .map(|k| Pose::planar(0.1 * k as f32, 0.0, 0.0, 0.05 * k as f32))
                 .collect(),
@@ -501,7 +610,7 @@ mod tests {
             episodes: vec![episode("a", 12, 2)],
         };
         let e = &set.episodes[0];
-        let w = set.windows(e, 6, 3);
+        let w = set.windows(e, 6, 3, Sampling::SNAPSHOT).unwrap();
         // Newest history pose i from 6 to 12 − 3 − 1 = 8.
         assert_eq!(w.len(), 3);
         let (first, d) = (&w[0], e.deltas());
@@ -513,6 +622,88 @@ mod tests {
         );
         assert_eq!(first.future_deltas[2], d[8], "delta into pose 9");
         assert_eq!(first.patches[..4], e.patches[4..8], "patch at pose 1 first");
+    }
+
+    /// `episode`'s steps logged at `stride` samples each: the poses between steps on the
+    /// line between them, each command held over its step.
+    fn logged(e: &Episode, stride: usize) -> Episode {
+        let n = e.poses.len();
+        let mut poses = Vec::new();
+        let mut actions = Vec::new();
+        for k in 0..n {
+            for i in 0..if k + 1 == n { 1 } else { stride } {
+                let (a, b) = (
+                    e.poses[k].to_array(),
+                    e.poses[(k + 1).min(n - 1)].to_array(),
+                );
+                let f = i as f32 / stride as f32;
+                poses.push(Pose::from_array(std::array::from_fn(|c| {
+                    a[c] + f * (b[c] - a[c])
+                })));
+                actions.push(e.actions[k]);
+            }
+        }
+        Episode {
+            stride,
+            poses,
+            actions,
+            ..e.clone()
+        }
+    }
+
+    #[test]
+    fn snapshots_of_a_finer_log_are_the_steps_and_averages_blend_neighbours() {
+        let coarse = episode("a", 14, 2);
+        let fine = logged(&coarse, 4);
+        assert_eq!(fine.len(), coarse.len());
+        let set = Dataset {
+            patch: PatchSpec::centred(2),
+            episodes: vec![],
+        };
+        let snap = |e| set.windows(e, 6, 3, Sampling::SNAPSHOT).unwrap();
+        let (a, b) = (snap(&coarse), snap(&fine));
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.actions, y.actions);
+            assert_eq!(x.future_actions, y.future_actions);
+            for (p, q) in x
+                .deltas
+                .iter()
+                .chain(&x.future_deltas)
+                .zip(y.deltas.iter().chain(&y.future_deltas))
+            {
+                for c in 0..6 {
+                    assert!((p[c] - q[c]).abs() < 1e-5, "{p:?} {q:?}");
+                }
+            }
+        }
+        // Averaged over two steps' samples: held commands blend as the taps say, and a delta
+        // is the mean of eight one-step deltas ending at the step.
+        let avg = set.windows(&fine, 6, 3, Sampling::REFERENCE).unwrap();
+        let w = &avg[0]; // newest history step 6
+        let taps = Sampling::REFERENCE.action_taps();
+        for (j, got) in w.future_actions.iter().enumerate() {
+            let k = 6 + j;
+            let want: Vec<f32> = (0..2)
+                .map(|c| taps[0] * coarse.actions[k][c] + taps[1] * coarse.actions[k - 1][c])
+                .collect();
+            assert!((got[0] - want[0]).abs() < 1e-6 && (got[1] - want[1]).abs() < 1e-6);
+        }
+        let at = |i: usize| &fine.poses[i];
+        let mean: Vec<f32> = (0..6)
+            .map(|c| {
+                (0..8)
+                    .map(|m| at(28 - m - 4).delta_to(at(28 - m), DeltaFrame::Body)[c])
+                    .sum::<f32>()
+                    / 8.0
+            })
+            .collect();
+        for (got, want) in w.future_deltas[0].iter().zip(&mean) {
+            assert!((got - want).abs() < 1e-6, "delta into step 7");
+        }
+        // A model averaging another log is refused, naming the flag that fixes it.
+        let e = set.windows(&coarse, 6, 3, Sampling::REFERENCE).unwrap_err();
+        assert!(e.to_string().contains("--log-stride 4"), "{e}");
     }
 
     #[test]

@@ -19,6 +19,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
+use crate::model::Sampling;
 use crate::sim::{Event, EventMonitor, EventRules, Simulator, VehicleParams};
 use crate::world::terrain::training_maps::TRAINING_MAPS;
 use crate::world::terrain::verti_bench::{self, BUILTIN_WORLDS};
@@ -237,6 +238,10 @@ pub struct CollectOptions {
     pub policy: PolicyParams,
     /// The vehicle.
     pub vehicle: VehicleParams,
+    /// Log samples per model step (default 4: a 12 Hz log, [`Sampling::REFERENCE`]'s): poses
+    /// and commands are logged at every sample, patches at every step, and the trainer
+    /// chooses how a step averages them ([`Sampling`]).
+    pub log_stride: usize,
 }
 
 impl Default for CollectOptions {
@@ -249,6 +254,7 @@ impl Default for CollectOptions {
             patch: PatchSpec::look_ahead(16),
             policy: PolicyParams::default(),
             vehicle: VehicleParams::default(),
+            log_stride: Sampling::REFERENCE.stride,
         }
     }
 }
@@ -304,18 +310,20 @@ impl CollectReport {
         let (mut stall, mut roll, mut pitch, mut rev, mut roll_max) = (0, 0, 0, 0, 0f32);
         let mut attitude = 0;
         for e in &set.episodes {
-            for (k, p) in e.poses.iter().enumerate() {
+            for k in 0..e.len() {
+                let (p, i) = (e.step_pose(k), k * e.stride);
                 roll += usize::from(p.roll.abs() > 0.3);
                 pitch += usize::from(p.pitch.abs() > 0.3);
                 attitude += usize::from(p.roll.abs() > 0.3 || p.pitch.abs() > 0.3);
-                roll_max = roll_max.max(p.roll.abs());
-                let u = e.actions[k];
+                let u = e.actions[i];
                 rev += usize::from(u[0] < 0.0);
-                if let Some(next) = e.poses.get(k + 1) {
+                if k + 1 < e.len() {
+                    let next = e.step_pose(k + 1);
                     let moved = (next.x - p.x).hypot(next.y - p.y);
                     stall += usize::from(u[0].abs() >= 0.2 && moved < 0.02);
                 }
             }
+            roll_max = e.poses.iter().fold(roll_max, |m, p| m.max(p.roll.abs()));
         }
         let share = |n: usize| n as f32 / steps.max(1) as f32;
         CollectReport {
@@ -437,7 +445,10 @@ pub fn collect_bytes(opts: &CollectOptions, chunk: usize) -> u64 {
         .min(kept);
     let steps = round.max(kept.saturating_add(shard));
     let s2 = (opts.patch.size as u64).saturating_mul(opts.patch.size as u64);
-    let step_bytes = s2.saturating_add(8).saturating_mul(4);
+    // A patch per step; a pose and a command per log sample.
+    let step_bytes = s2
+        .saturating_add(8u64.saturating_mul(opts.log_stride as u64))
+        .saturating_mul(4);
     steps
         .saturating_mul(step_bytes)
         .saturating_add(BASELINE_BYTES)
@@ -487,6 +498,17 @@ fn validate(opts: &CollectOptions) -> Result<()> {
         return Err(Error::input(
             "episode_seconds",
             format!("{lo} to {hi} s: need 1 ≤ lo ≤ hi"),
+        ));
+    }
+    let per_step = crate::sim::PHYSICS_STEPS_PER_STEP as usize;
+    if opts.log_stride == 0 || !per_step.is_multiple_of(opts.log_stride) {
+        return Err(Error::input(
+            "--log-stride",
+            format!(
+                "{} samples per model step do not divide its {per_step} physics steps \
+                 (1, 2, 4, 5, 8, 10, 20 or 40 do)",
+                opts.log_stride
+            ),
         ));
     }
     opts.patch.validate()?;
@@ -542,16 +564,22 @@ fn run_episode(opts: &CollectOptions, k: u64) -> Result<Option<Episode>> {
     // Room for the planned duration up front: growing by doubling would copy the patches
     // (both copies resident at once) and leave up to twice the room they need.
     let steps = (duration * crate::world::MODEL_HZ).ceil() as usize + 2;
-    let mut poses: Vec<Pose> = Vec::with_capacity(steps);
-    let mut actions = Vec::with_capacity(steps);
+    let stride = opts.log_stride;
+    let mut poses: Vec<Pose> = Vec::with_capacity(steps * stride);
+    let mut actions = Vec::with_capacity(steps * stride);
     let mut patches = Vec::with_capacity(steps * spec.values());
     let mut pose = sim.state().pose;
     let event = loop {
+        // The policy decides once per model step, as the planner does; the log samples the
+        // command and the pose `stride` times over it.
         let u = policy.action(&pose);
-        poses.push(pose);
-        actions.push(u);
         patches.extend(cut_patch(&map, &pose, &spec)?);
-        let state = sim.step(u)?;
+        let mut state = sim.state();
+        for _ in 0..stride {
+            poses.push(state.pose);
+            actions.push(u);
+            state = sim.tick(u, stride as u32)?;
+        }
         pose = state.pose;
         if !(x0 + EDGE_MARGIN..=x1 - EDGE_MARGIN).contains(&pose.x)
             || !(y0 + EDGE_MARGIN..=y1 - EDGE_MARGIN).contains(&pose.y)
@@ -577,6 +605,7 @@ fn run_episode(opts: &CollectOptions, k: u64) -> Result<Option<Episode>> {
             relief: hi_h - lo_h,
             event,
         },
+        stride,
         poses,
         actions,
         patches,
@@ -610,11 +639,29 @@ mod tests {
                 .all(|e| e.info.terrain.starts_with("rocks:"))
         );
         for e in &a.episodes {
-            assert_eq!(e.actions.len(), e.len());
+            assert_eq!(e.stride, 4);
+            assert_eq!(e.poses.len(), 4 * (e.len() - 1) + 1);
+            assert_eq!(e.actions.len(), e.poses.len());
             assert_eq!(e.patches.len(), e.len() * 64);
             assert!(e.patches.iter().all(|p| (-1.0..=1.0).contains(p)));
         }
         assert_ne!(a, collect(&tiny(4), &|_| {}).unwrap());
+        // Logging between steps does not change the driving: a snapshot log holds the same
+        // steps, bit for bit (the held command re-sent at each sample is the same target).
+        let snap = collect(
+            &CollectOptions {
+                log_stride: 1,
+                ..tiny(3)
+            },
+            &|_| {},
+        )
+        .unwrap();
+        assert_eq!(snap.episodes.len(), a.episodes.len());
+        for (s, e) in snap.episodes.iter().zip(&a.episodes) {
+            assert_eq!(s.len(), e.len());
+            assert!((0..e.len()).all(|k| s.step_pose(k) == e.step_pose(k)));
+            assert_eq!(s.patches, e.patches);
+        }
     }
 
     #[test]

@@ -13,7 +13,7 @@ use serde::Serialize;
 use crate::collect::{Dataset, Window};
 use crate::engine::Engine;
 use crate::error::{Error, Result};
-use crate::model::{Futures, History};
+use crate::model::{Futures, History, Sampling};
 use crate::planner::Normaliser;
 use crate::world::{DeltaFrame, MODEL_STEP, Pose};
 
@@ -156,8 +156,10 @@ impl Tally {
 }
 
 /// The accuracy of each of `predictors` on every window of `data` (history `T` and horizon `P`
-/// of `engine`'s configuration, or 6 and 3 without one). [`Predictor::Model`] needs `engine`,
-/// whose patches must be cut as the data's were (the same [`PatchSpec`]).
+/// of `engine`'s configuration, or 6 and 3 without one), every predictor on the same windows,
+/// each step averaged as `engine` was trained ([`Sampling`]; snapshots without one).
+/// [`Predictor::Model`] needs `engine`, whose patches must be cut as the data's were (the same
+/// [`PatchSpec`]).
 pub fn accuracy(
     data: &Dataset,
     engine: Option<&Engine>,
@@ -177,11 +179,11 @@ pub fn accuracy(
             ),
         ));
     }
-    let windows: Vec<Window> = data
-        .episodes
-        .iter()
-        .flat_map(|e| data.windows(e, t, p))
-        .collect();
+    let sampling = engine.map_or(Sampling::SNAPSHOT, |e| e.weights().sampling);
+    let mut windows: Vec<Window> = Vec::new();
+    for e in &data.episodes {
+        windows.extend(data.windows(e, t, p, sampling)?);
+    }
     if windows.is_empty() {
         return Err(Error::input(
             "--data",
@@ -352,6 +354,7 @@ mod tests {
                     relief: 0.0,
                     event: Event::Timeout,
                 },
+                stride: 1,
                 poses,
                 actions: vec![[v, w]; n],
                 patches: vec![0.0; n * 4],

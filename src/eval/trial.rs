@@ -8,6 +8,7 @@ use crate::engine::Engine;
 use crate::error::{Error, Result};
 use crate::eval::closed_loop::ClosedLoop;
 use crate::eval::controller::{Controller, ControllerKind, ControllerSettings};
+use crate::model::Sampling;
 use crate::sim::{Event, EventRules, SimOptions, Simulator};
 use crate::world::{ElevationMap, MODEL_HZ, PatchSpec, Pose, wrap_angle};
 
@@ -182,11 +183,19 @@ pub fn run_trial(
         }
         Err(e) => return Err(e),
     };
-    let (t, spec) = match (kind.uses_model(), engine) {
-        (true, Some(e)) => (e.config().history_len, e.weights().patch),
-        _ => (BASELINE_WINDOW.0, PatchSpec::reference(BASELINE_WINDOW.1)),
+    let (t, spec, sampling) = match (kind.uses_model(), engine) {
+        (true, Some(e)) => (
+            e.config().history_len,
+            e.weights().patch,
+            e.weights().sampling,
+        ),
+        _ => (
+            BASELINE_WINDOW.0,
+            PatchSpec::reference(BASELINE_WINDOW.1),
+            Sampling::SNAPSHOT,
+        ),
     };
-    let mut run = ClosedLoop::new(sim, rules.clone(), t, spec)?;
+    let mut run = ClosedLoop::new(sim, rules.clone(), t, spec, sampling)?;
     // The pose each step expects a second ahead.
     let ahead = MODEL_HZ as usize;
     let mut expected: Vec<Option<Pose>> = Vec::new();

@@ -412,6 +412,7 @@ pub const CHECKPOINT_KEYS: &[&str] = &[
     CONFIG_KEY,
     STATS_KEY,
     crate::model::patch::PATCH_KEY,
+    crate::model::sampling::SAMPLING_KEY,
     "vertiformer.training",
     "vertiformer.note",
 ];

@@ -8,6 +8,7 @@ pub mod ops;
 pub mod patch;
 pub mod precision;
 pub mod random;
+pub mod sampling;
 pub mod tensors;
 pub mod weights;
 
@@ -15,5 +16,6 @@ pub use config::{MacCount, ModelConfig, Preset, Stats};
 pub use io::{Futures, History, InputSet, Prediction, Task};
 pub use patch::{PatchAxes, PatchSpec};
 pub use precision::Precision;
+pub use sampling::Sampling;
 pub use tensors::{Tensor, TensorFile};
 pub use weights::{LoadOptions, LoadReport, Weights};

@@ -10,6 +10,7 @@ use crate::model::config::{
     CONFIG_KEY, ConfigMetadata, DEFAULT_HEADS, ModelConfig, PosEncoding, STATS_KEY, Stats,
 };
 use crate::model::patch::{PATCH_KEY, PatchSpec};
+use crate::model::sampling::{SAMPLING_KEY, Sampling};
 use crate::model::tensors::TensorFile;
 
 /// Prefixes a real checkpoint may carry: `torch.compile` and `DataParallel`.
@@ -119,6 +120,9 @@ pub struct Weights {
     pub stats: Stats,
     /// The patch geometry from `vertiformer.patch` (the reference's crop when absent).
     pub patch: PatchSpec,
+    /// How its steps were taken from the log, from `vertiformer.sampling` (snapshots when
+    /// absent).
+    pub sampling: Sampling,
     /// The encoder.
     pub encoder: EncoderWeights,
     /// Future-action projection `2 → D/2`, no bias.
@@ -406,6 +410,10 @@ impl Weights {
             Some(json) => PatchSpec::from_metadata(json, config.patch_size)?,
             None => PatchSpec::reference(config.patch_size),
         };
+        let sampling = match file.metadata().get(SAMPLING_KEY) {
+            Some(json) => Sampling::from_metadata(json)?,
+            None => Sampling::SNAPSHOT,
+        };
         let (d, f, p, t) = (
             config.d_model,
             config.dim_feedforward,
@@ -466,6 +474,7 @@ impl Weights {
             config,
             stats,
             patch,
+            sampling,
             encoder,
             action_encoder: r.linear("action_encoder", d / 2, 2, false)?,
             pose_encoder: r.linear("pose_encoder", d / 2, 6, false)?,

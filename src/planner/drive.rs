@@ -168,14 +168,17 @@ impl Driver {
                     .as_ref()
                     .expect("IKD drivers hold a global path");
                 let desired = path.poses_ahead(self.planner.map(), &state.pose, self.spacing, p)?;
-                let ikd = self.planner.model().ikd(state, &desired)?;
-                let actions: Vec<[f32; 2]> = ikd.actions.iter().map(|&u| params.clamp(u)).collect();
+                let model = self.planner.model();
+                let ikd = model.ikd(state, &desired)?;
+                let actions = model.commands_of(&state.history, &ikd.actions, |u| params.clamp(u));
                 let expected = self.planner.predict(state, &actions)?;
                 (actions[0], expected, None)
             }
             Mode::Bc => {
-                let bc = self.planner.model().bc(state)?;
-                (params.clamp(bc.actions[0]), bc.poses, None)
+                let model = self.planner.model();
+                let bc = model.bc(state)?;
+                let commands = model.commands_of(&state.history, &bc.actions, |u| params.clamp(u));
+                (commands[0], bc.poses, None)
             }
         };
         let best_cost = match &plan {

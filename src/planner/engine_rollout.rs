@@ -142,14 +142,35 @@ pub struct EngineRollout {
     /// Two `[K]`-candidate windows the chunks slide between, kept across cycles (6 MB each at
     /// K = 1000: allocating and faulting them in every chunk cost more than the slide).
     spares: [Windows; 2],
+    /// The weight of the command `j` steps back in the model's action leaving a step
+    /// ([`Sampling::action_taps`]: `[1]` for a snapshot checkpoint).
+    taps: Vec<f32>,
 }
 
 impl EngineRollout {
     /// A rollout over `engine`, cutting patches as its checkpoint says (`vertiformer.patch`,
     /// [`Weights::patch`](crate::model::Weights::patch)), integrating deltas in `frame`.
+    ///
+    /// A checkpoint that averages its steps over several log samples (`vertiformer.sampling`,
+    /// [`Sampling`]) is given, for each planned step, its commands blended with the ones before
+    /// as its training windows blend them ([`Sampling::action_taps`]); its history must come from
+    /// a [`TickLog`](crate::planner::TickLog) of the same sampling.
     pub fn new(engine: Arc<Engine>, frame: DeltaFrame) -> Result<Self> {
         let spec = engine.weights().patch;
         let norm = Normaliser::new(&engine.weights().stats)?;
+        let sampling = engine.weights().sampling;
+        let taps = sampling.action_taps();
+        let t = engine.config().history_len;
+        if taps.len() > t + 1 {
+            return Err(Error::config(
+                crate::model::sampling::SAMPLING_KEY,
+                format!(
+                    "{} averages over {} steps of commands, more than the {t} of history it keeps",
+                    sampling.to_metadata(),
+                    taps.len() - 1
+                ),
+            ));
+        }
         Ok(EngineRollout {
             engine,
             spec,
@@ -157,7 +178,52 @@ impl EngineRollout {
             norm,
             predicted_attitude: true,
             spares: Default::default(),
+            taps,
         })
+    }
+
+    /// The weight of the command `j` steps back in the model's action leaving a step.
+    pub fn taps(&self) -> &[f32] {
+        &self.taps
+    }
+
+    /// Whether the model is given each step's command as it is (a snapshot checkpoint).
+    pub fn takes_commands(&self) -> bool {
+        self.taps == [1.0]
+    }
+
+    /// The model's action (physical units) leaving planned step `g`, given the candidate's
+    /// planned commands (`plan[0]` leaves the newest pose) and the executed ones in `history`.
+    pub fn action_of(&self, history: &HistoryWindow, plan: &[[f32; 2]], g: usize) -> [f32; 2] {
+        let mut u = [0.0f32; 2];
+        for (j, w) in self.taps.iter().enumerate() {
+            let c = if j <= g {
+                plan[g - j]
+            } else {
+                history.commands[history.len + g - j]
+            };
+            u = [u[0] + w * c[0], u[1] + w * c[1]];
+        }
+        u
+    }
+
+    /// The commands whose blend is `actions` (what IKD and BC predict) after the executed
+    /// ones in `history`: the inverse of [`Self::action_of`], each clamped by `clamp` before
+    /// the next is solved for. A snapshot checkpoint's actions are its commands.
+    pub fn commands_of(
+        &self,
+        history: &HistoryWindow,
+        actions: &[[f32; 2]],
+        clamp: impl Fn([f32; 2]) -> [f32; 2],
+    ) -> Vec<[f32; 2]> {
+        let mut plan: Vec<[f32; 2]> = Vec::with_capacity(actions.len());
+        for (g, a) in actions.iter().enumerate() {
+            plan.push([0.0; 2]);
+            let rest = self.action_of(history, &plan, g);
+            let w = self.taps[0];
+            plan[g] = clamp([(a[0] - rest[0]) / w, (a[1] - rest[1]) / w]);
+        }
+        plan
     }
 
     /// The same rollout with the model's predicted roll and pitch changes dropped when its
@@ -244,7 +310,10 @@ impl EngineRollout {
         })
     }
 
-    /// The state after executing `action` and arriving at `next` (the patch cut there).
+    /// The state after executing `action` and arriving at `next` (the patch cut there). For a
+    /// checkpoint that averages its steps, `next` is taken as the model's own (averaged)
+    /// prediction, as `plan --dynamics model` closes the loop: a robot's real poses go through
+    /// a [`TickLog`](crate::planner::TickLog) instead.
     pub fn advance(
         &self,
         map: &ElevationMap,
@@ -254,7 +323,18 @@ impl EngineRollout {
     ) -> Result<RobotState> {
         let mut patch = vec![0.0; self.spec.size * self.spec.size];
         cut_patches(map, &[next], &self.spec, &mut patch)?;
-        Ok(state.advanced(next, action, &patch, self.frame))
+        let mut history = state.history.clone();
+        let blended = self.action_of(&state.history, &[action], 0);
+        history.push_step(
+            &patch,
+            blended,
+            state.pose.delta_to(&next, self.frame),
+            action,
+        );
+        Ok(RobotState {
+            pose: next,
+            history,
+        })
     }
 }
 
@@ -304,8 +384,11 @@ impl RolloutModel for EngineRollout {
         lap(&mut timing.encode_ms);
         for c in 0..horizon / p {
             for (kk, f) in futures.chunks_mut(p * 2).enumerate() {
+                let plan = &controls[kk * horizon..(kk + 1) * horizon];
                 for j in 0..p {
-                    let u = self.norm.action(controls[kk * horizon + c * p + j]);
+                    let u = self
+                        .norm
+                        .action(self.action_of(&state.history, plan, c * p + j));
                     f[j * 2..j * 2 + 2].copy_from_slice(&u);
                 }
             }

@@ -35,4 +35,4 @@ pub use problem::Problem;
 pub use pursuit::{PurePursuit, PursuitParams};
 pub use residency::Residency;
 pub use rollout::{RolloutModel, RolloutTiming};
-pub use state::{HistoryWindow, RobotState};
+pub use state::{HistoryWindow, RobotState, TickLog};

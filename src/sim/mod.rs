@@ -198,6 +198,22 @@ impl Simulator {
     /// `±max_steer`, speed to `±max_speed`), and those become per-wheel steering angles and
     /// spin targets ([`Ackermann`]), held for the step. A non-finite action is an error.
     pub fn step(&mut self, action: [f32; 2]) -> Result<SimState> {
+        self.tick(action, 1)
+    }
+
+    /// Applies `action` for one of `per_step` equal parts of a model step (a log sample at
+    /// `per_step × 3` Hz; [`Self::step`] is `per_step = 1`). `per_step` must divide
+    /// [`PHYSICS_STEPS_PER_STEP`] (1, 2, 4, 5, 8, 10, 20 or 40).
+    pub fn tick(&mut self, action: [f32; 2], per_step: u32) -> Result<SimState> {
+        if per_step == 0 || !PHYSICS_STEPS_PER_STEP.is_multiple_of(per_step) {
+            return Err(Error::input(
+                "log stride",
+                format!(
+                    "{per_step} samples per model step do not divide its \
+                     {PHYSICS_STEPS_PER_STEP} physics steps (1, 2, 4, 5, 8, 10, 20 or 40 do)"
+                ),
+            ));
+        }
         if let Some(v) = action.iter().find(|v| !v.is_finite()) {
             return Err(Error::input("action", format!("{action:?} holds {v}")));
         }
@@ -205,10 +221,11 @@ impl Simulator {
         let targets = Ackermann::new(&self.params, steer, speed);
         self.vehicle
             .command(&mut self.world.impulse_joints, &self.params, &targets);
-        for _ in 0..PHYSICS_STEPS_PER_STEP {
+        let physics = PHYSICS_STEPS_PER_STEP / per_step;
+        for _ in 0..physics {
             self.world.step();
         }
-        self.steps += u64::from(PHYSICS_STEPS_PER_STEP);
+        self.steps += u64::from(physics);
         Ok(self.state())
     }
 

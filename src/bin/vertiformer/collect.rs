@@ -59,6 +59,12 @@ pub struct CollectArgs {
     /// ended stuck, at 0.5 to 1.0 36 %.
     #[arg(long, default_value = "0.5,1.0", value_parser = args::floats::<2>)]
     cruise: [f32; 2],
+    /// Log samples per 1/3 s model step: poses and commands are logged at 3 × N Hz (default 4:
+    /// 12 Hz, which the trainer's `--average 8` smooths as the reference smooths its 10 Hz log;
+    /// 1: one snapshot per step, what datasets held before). N divides the simulator's 40
+    /// physics steps per model step.
+    #[arg(long, default_value_t = 4)]
+    log_stride: usize,
     /// Output folder (created; refused if it already holds a dataset).
     #[arg(long)]
     out: PathBuf,
@@ -112,6 +118,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
             cruise: a.cruise,
             ..PolicyParams::default()
         },
+        log_stride: a.log_stride,
         ..CollectOptions::default()
     };
     let bar = ProgressBar::new((opts.seconds).ceil() as u64);
@@ -134,6 +141,7 @@ pub fn run(a: &CollectArgs) -> Result<()> {
         "allow_test_worlds": a.allow_test_worlds,
         "vehicle": a.vehicle.name(),
         "cruise": a.cruise,
+        "log_stride": a.log_stride,
         "version": env!("CARGO_PKG_VERSION"),
     });
     let files = set.write(&a.out, &[("vertiformer.collect", meta.to_string())])?;

@@ -178,6 +178,18 @@ pub fn info(weights: Option<&Path>, heads: Option<usize>, backend: Option<Backen
             ""
         }
     );
+    let s = w.sampling;
+    if s.is_snapshot() {
+        println!("steps: one snapshot per 1/3 s step");
+    } else {
+        println!(
+            "steps: a log at {} samples per step ({} Hz), each step's delta and action the mean \
+             of {} samples (vertiformer.sampling)",
+            s.stride,
+            3 * s.stride,
+            s.average
+        );
+    }
     println!("parameters used by the forward: {}", w.parameter_count());
     let m = c.macs_per_candidate();
     println!(

@@ -408,6 +408,7 @@ fn dynamics(
                 rules,
                 engine.config().history_len,
                 engine.weights().patch,
+                engine.weights().sampling,
             )?))
         }
         DynamicsArg::Model => {

@@ -57,7 +57,7 @@ use crate::planner::problem::Problem;
 use crate::planner::{RobotState, RolloutModel};
 use crate::world::{POSE_DIM, Pose};
 use chain::Chain;
-use kernels::MppiKernels;
+use kernels::{MAX_TAPS, MppiKernels};
 use layout::{CycleDims, STATE_VALUES};
 use patch::{GpuMap, Patches};
 
@@ -138,6 +138,16 @@ impl Mppi<Resident> {
         let params = problem.params;
         params.validate(rollout.chunk())?;
         let model = gpu_model(&rollout)?;
+        if rollout.taps().len() > MAX_TAPS {
+            return Err(Error::config(
+                crate::model::sampling::SAMPLING_KEY,
+                format!(
+                    "blends {} steps of commands into each action; the resident cycle blends at \
+                     most {MAX_TAPS} (use --residency host)",
+                    rollout.taps().len()
+                ),
+            ));
+        }
         if params.samples > model.max_batch() {
             return Err(Error::input(
                 "samples",

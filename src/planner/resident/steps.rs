@@ -100,10 +100,19 @@ impl Resident {
     ) {
         let (d, b, kn) = (self.dims, &self.bufs, &self.kernels);
         let norm = self.rollout.normaliser();
+        let history = &job.state.history;
+        let taps = self.rollout.taps();
         let futures = FuturesShape {
             chunk: c,
             mean: norm.action_mean,
             deviation: norm.action_std,
+            taps: std::array::from_fn(|j| taps.get(j).copied().unwrap_or(0.0)),
+            past: std::array::from_fn(|j| {
+                history
+                    .len
+                    .checked_sub(j + 1)
+                    .map_or([0.0; 2], |i| history.commands[i])
+            }),
         };
         steps.push((
             Phase::Other,

@@ -29,7 +29,11 @@ pub const SOURCE: &str = concat!(
 /// Entry points of the shader.
 pub const ENTRY_POINTS: &[&str] = &["futures", "integrate", "slide", "cost", "weights", "update"];
 
-/// Chunk `chunk`'s controls normalised with the action statistics.
+/// The most steps of commands a step's action blends ([`FuturesShape::taps`]).
+pub const MAX_TAPS: usize = 4;
+
+/// Chunk `chunk`'s controls blended as the checkpoint's sampling blends commands
+/// ([`crate::model::Sampling::action_taps`]) and normalised with the action statistics.
 #[derive(Debug, Clone, Copy)]
 pub struct FuturesShape {
     /// The chunk.
@@ -38,6 +42,10 @@ pub struct FuturesShape {
     pub mean: [f32; 2],
     /// The actions' standard deviation.
     pub deviation: [f32; 2],
+    /// The weight of the command `j` steps back (`[1, 0, 0, 0]`: the controls as they are).
+    pub taps: [f32; MAX_TAPS],
+    /// The executed commands `j + 1` steps back, for the taps that reach before the plan.
+    pub past: [[f32; 2]; MAX_TAPS],
 }
 
 /// The buffers of [`MppiKernels::futures`].
@@ -249,6 +257,8 @@ impl MppiKernels {
             _pad: [0; 3],
             mean: s.mean,
             deviation: s.deviation,
+            taps: s.taps,
+            past: std::array::from_fn(|i| s.past[i / 2][i % 2]),
         };
         rec.dispatch(
             &self.futures,

@@ -19,6 +19,8 @@ pub(super) struct FutureParams {
     pub(super) _pad: [u32; 3],
     pub(super) mean: [f32; 2],
     pub(super) deviation: [f32; 2],
+    pub(super) taps: [f32; 4],
+    pub(super) past: [f32; 8],
 }
 
 /// The `integrate` kernel's uniform (pose vectors padded to 8 values).
@@ -118,6 +120,9 @@ mod tests {
                 _pad2: _pad[2],
                 mean,
                 deviation,
+                taps,
+                past_a: past[0],
+                past_b: past[4],
             }
         );
     }

@@ -60,12 +60,24 @@ fn futures_match_the_normalised_actions() {
     let controls = random(&mut rng, 2 * d.k * d.n);
     let cb = gpu.upload("controls", &controls).unwrap();
     let fb = gpu.upload("future", &nans(4 * d.k * d.p)).unwrap();
-    for chunk in 0..d.n / d.p {
+    let past = [[0.3, -0.2], [0.8, 0.1], [-0.4, 0.5], [0.6, 0.9]];
+    // Snapshots, the reference's two-step blend, and three steps reaching past the plan.
+    let blends = [
+        [1.0, 0.0, 0.0, 0.0],
+        [0.5, 0.5, 0.0, 0.0],
+        [0.4, 0.35, 0.25, 0.0],
+    ];
+    for (taps, chunk) in blends
+        .iter()
+        .flat_map(|t| (0..d.n / d.p).map(move |c| (*t, c)))
+    {
         run(&gpu, |rec| {
             let shape = FuturesShape {
                 chunk,
                 mean: norm.action_mean,
                 deviation: norm.action_std,
+                taps,
+                past,
             };
             let ops = FuturesOperands {
                 controls: &cb,
@@ -75,14 +87,38 @@ fn futures_match_the_normalised_actions() {
         });
         // The decoder's `[K·P, 4]` future rows: the actions in columns 0-1, 2-3 untouched.
         let mut want = nans(4 * d.k * d.p);
+        let mut scale = vec![0f64; want.len()];
         for (row, w) in want.chunks_mut(4).enumerate() {
             let (k, j) = (row / d.p, row % d.p);
-            let at = 2 * (k * d.n + chunk * d.p + j);
-            w[..2].copy_from_slice(&norm.action([controls[at], controls[at + 1]]));
+            let g = chunk * d.p + j;
+            let (mut u, mut size) = ([0f32; 2], [0f64; 2]);
+            for (t, tap) in taps.iter().enumerate() {
+                let c = if t <= g {
+                    let at = 2 * (k * d.n + g - t);
+                    [controls[at], controls[at + 1]]
+                } else {
+                    past[t - g - 1]
+                };
+                u = [u[0] + tap * c[0], u[1] + tap * c[1]];
+                size = [0, 1].map(|i| size[i] + f64::from((tap * c[i]).abs()));
+            }
+            w[..2].copy_from_slice(&norm.action(u));
+            for i in 0..2 {
+                scale[row * 4 + i] = size[i] / f64::from(norm.action_std[i]);
+            }
         }
         let got = gpu.read(&fb, want.len()).unwrap();
-        // A subtraction and a division: the division may be off by 2.5 ulp in WGSL.
-        assert_ulps(&format!("futures, chunk {chunk}"), &got, &want, 3);
+        // Four products summed (each step rounds by at most half an ulp of the running sum,
+        // which the sum of |terms| bounds; a fused multiply-add rounds less), then a
+        // subtraction and a division (up to 2.5 ulp in WGSL). The snapshot taps multiply by
+        // 1 and add 0: exact, and the bound is the plain 3 ulp.
+        let eps = f64::from(f32::EPSILON);
+        assert_within(
+            &format!("futures, taps {taps:?}, chunk {chunk}"),
+            &got,
+            &want,
+            |i| eps * (4.0 * scale[i] + 3.0 * f64::from(want[i].abs())),
+        );
     }
 }
 
