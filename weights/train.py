@@ -179,6 +179,17 @@ def step_series(e, average: int):
     return d, u.mean(1).astype(np.float32)
 
 
+def check_average(args, stride: int) -> None:
+    """Refuses to average a log of one sample per step (data collected before `--log-stride`):
+    `--average 8` would then average eight steps, not one step's samples."""
+    if args.average < 1:
+        raise SystemExit(f"--average {args.average}: at least 1")
+    if args.average > 1 and stride == 1:
+        raise SystemExit(f"{args.data}: logged one sample per step (no vertiformer.sampling): "
+                         f"--average {args.average} would average {args.average} steps; train "
+                         "with --average 1 or collect again (collect logs 4 samples a step)")
+
+
 def averaged_stats(eps, stats, average: int):
     """`stats` with `pose_diff_max` and the action moments taken over the averaged steps (as
     `Dataset::stats` takes them over snapshots: the 99.9th percentile of each |delta|)."""
@@ -312,17 +323,19 @@ def reference_masks(n: int, gen: torch.Generator):
     return (~full, full) if fkd else (full, ~full)  # mask_actions, mask_poses
 
 
-def loss_of(model, b, mask_a, mask_p, both_terms: bool = False):
+def loss_of(model, b, mask_a, mask_p, both_terms: bool = False, pose_weight: float = 1.0):
     """(loss, pose term, action term). Per-sample masking: only what was masked is a target,
     each term the batch mean over the samples that had it. `both_terms` (the reference): both
-    MSEs over every sample, whatever was masked."""
+    MSEs over every sample, whatever was masked. The loss weighs the pose term by
+    `pose_weight` (the returned terms are unweighted)."""
     pred_p, pred_a = masked_forward(model, b, mask_a, mask_p)
     lp = ((pred_p - b["fp"]) ** 2).mean(dim=(1, 2))  # temporal (and component) mean
     la = ((pred_a - b["fa"]) ** 2).mean(dim=(1, 2))
     if both_terms:
-        return lp.mean() + la.mean(), lp.mean(), la.mean()
+        return pose_weight * lp.mean() + la.mean(), lp.mean(), la.mean()
     term = lambda l, m: (l * m).sum() / m.sum().clamp(min=1)  # noqa: E731
-    return term(lp, mask_p.float()) + term(la, mask_a.float()), term(lp, mask_p.float()), term(la, mask_a.float())
+    tp, ta = term(lp, mask_p.float()), term(la, mask_a.float())
+    return pose_weight * tp + ta, tp, ta
 
 
 def batches(data: dict, size: int, gen: torch.Generator | None):
@@ -337,6 +350,7 @@ def train(args) -> None:
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
     eps, stats, patch, stride = load_episodes(args.data)
+    check_average(args, stride)
     stats = averaged_stats(eps, stats, args.average)
     tr_eps, va_eps = split(eps, args.val_share, args.seed)
     cfg = {"d_model": args.d_model, "nhead": args.nhead, "dim_feedforward": args.ff,
@@ -378,7 +392,7 @@ def train(args) -> None:
                 ma, mp = reference_masks(n, gen)
             else:
                 ma, mp = task_masks(n, args.task_probs, gen)
-            loss, _, _ = loss_of(model, b, ma, mp, both_terms=reference)
+            loss, _, _ = loss_of(model, b, ma, mp, both_terms=reference, pose_weight=args.pose_weight)
             opt.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -417,7 +431,7 @@ def train(args) -> None:
         "seed": args.seed, "data": os.path.basename(os.path.normpath(args.data)),
         "train_episodes": len(tr_eps),
         "val_episodes": len(va_eps), "val_terrains": sorted({e["terrain"] for e in va_eps}),
-        "objective": args.objective,
+        "objective": args.objective, "average": args.average, "pose_weight": args.pose_weight,
         "task_probs": args.task_probs if not reference else None,
         "dropout": args.dropout, "pos_dropout": args.pos_dropout, "lr": args.lr,
         "query_scale": model.query_scale,
@@ -457,6 +471,7 @@ def ridge(args) -> None:
     held, _, held_patch, held_stride = load_episodes(args.heldout)
     if json.loads(patch) != json.loads(held_patch):
         raise SystemExit(f"--heldout: patches cut as {held_patch}, --data as {patch}")
+    check_average(args, stride)
     if args.average > 1 and held_stride != stride:
         raise SystemExit(f"--heldout: logged at {held_stride} samples per step, --data at {stride}")
     stats = averaged_stats(eps, stats, args.average)
@@ -514,6 +529,11 @@ def main() -> None:
     t.add_argument("--batch", type=int, default=512)
     t.add_argument("--lr", type=float, default=5e-4)
     t.add_argument("--weight-decay", type=float, default=0.08)
+    t.add_argument("--pose-weight", type=float, default=10.0,
+                   help="weight of the pose MSE in the training loss (the validation loss stays "
+                        "unweighted): in model units the pose term is an order of magnitude "
+                        "below the action term; 10 (the default) gave the climber's model its "
+                        "roll and pitch skill, the bundled model was trained at 1")
     t.add_argument("--objective", choices=["masked", "reference"], default="masked",
                    help="masked: a task drawn per sample (--task-probs), the loss on what was "
                         "masked; reference: the official recipe (one FKD/IKD coin per batch, both "
@@ -534,9 +554,10 @@ def main() -> None:
     r.add_argument("--data", required=True)
     r.add_argument("--heldout", required=True)
     for sub in (t, r):
-        sub.add_argument("--average", type=int, default=1,
-                         help="log samples each step's delta and action average over (1: snapshots; "
-                              "8 with collect's default 12 Hz log: the reference's smoothing)")
+        sub.add_argument("--average", type=int, default=8,
+                         help="log samples each step's delta and action average over (default 8 "
+                              "with collect's 12 Hz log: the reference's smoothing, which drove "
+                              "better, weights/MODEL_CARD.md; 1: snapshots, the bundled model's)")
     args = ap.parse_args()
     commands = {"check-reference": check_reference, "export-parity": export_parity, "train": train,
                 "ridge": ridge}
