@@ -7,14 +7,12 @@ use std::sync::Arc;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use vertiformer::eval::{
-    ControllerKind, ControllerSettings, Trial, TrialResult, run_trial, summarise,
+    ControllerKind, ControllerSettings, SweepRun, TrialResult, jobs, load_terrains, run_jobs,
+    summarise,
 };
-use vertiformer::planner::MppiParams;
-use vertiformer::sim::{EventRules, Vehicle};
-use vertiformer::world::terrain::{
-    DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, ElevationMap, PAIR_MARGIN, TerrainOptions, TerrainSpec,
-};
-use vertiformer::{Engine, Error, Named};
+use vertiformer::sim::Vehicle;
+use vertiformer::world::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
+use vertiformer::{Engine, Named};
 
 use crate::engine::{PyEngine, parse};
 use crate::errors::{IntoPy, bad};
@@ -156,10 +154,7 @@ pub fn eval<'py>(
     sweep_result(py, &results)
 }
 
-/// The terrains of a sweep: identifier, map, start/goal pairs.
-type SweepTerrain = (String, Arc<ElevationMap>, Vec<([f32; 2], [f32; 2])>);
-
-/// The trials of `eval`, in the CLI's order and with its seeds.
+/// The trials of `eval`, in the CLI's order and with its seeds (`eval::sweep`).
 #[allow(clippy::too_many_arguments)]
 fn sweep(
     specs: &[String],
@@ -171,57 +166,16 @@ fn sweep(
     settings: &ControllerSettings,
     time_limit: f32,
 ) -> vertiformer::Result<Vec<TrialResult>> {
-    let terrains = specs
-        .iter()
-        .map(|s| {
-            let t = TerrainSpec::parse(s)?.load(opts)?;
-            let pairs = t.pairs_inside(PAIR_MARGIN);
-            if pairs.is_empty() {
-                return Err(Error::input(
-                    "terrain",
-                    format!("{} has no start/goal pair", t.name),
-                ));
-            }
-            Ok((t.id, Arc::new(t.map), pairs))
-        })
-        .collect::<vertiformer::Result<Vec<SweepTerrain>>>()?;
-    let mut jobs = Vec::new();
-    for (ti, (_, _, pairs)) in terrains.iter().enumerate() {
-        for (pi, &pair) in pairs.iter().take(trials).enumerate() {
-            for &k in kinds {
-                jobs.push((ti, pi, pair, k));
-            }
-        }
-    }
-    let mut results = Vec::new();
-    for (j, &(ti, pi, pair, kind)) in jobs.iter().enumerate() {
-        if shard.is_some_and(|(i, n)| j % n != i) {
-            continue;
-        }
-        let (id, map, _) = &terrains[ti];
-        let s = ControllerSettings {
-            mppi: MppiParams {
-                seed: seed + j as u64,
-                ..settings.mppi
-            },
-            ..settings.clone()
-        };
-        let rules = EventRules {
-            goal: Some(pair.1),
-            time_limit,
-            ..EventRules::without_goal()
-        };
-        let trial = Trial {
-            terrain: id,
-            pair: pi,
-            map,
-            start: pair.0,
-            kind,
-            rules: &rules,
-        };
-        results.push(run_trial(&trial, engine, &s)?);
-    }
-    Ok(results)
+    let terrains = load_terrains(specs, opts, "terrain")?;
+    let jobs = jobs(&terrains, trials, kinds);
+    let run = SweepRun {
+        engine,
+        settings,
+        seed,
+        time_limit,
+        shard,
+    };
+    run_jobs(&terrains, &jobs, &run, |_, _, _| Ok(()), |_| {})
 }
 
 /// Merges shards of a sweep as `vertiformer eval --merge` does: each part is what `eval`

@@ -6,14 +6,13 @@ use std::sync::Arc;
 
 use clap::{ArgAction, Args};
 use vertiformer::eval::{
-    ControllerKind, ControllerSettings, Trial, TrialResult, run_trial, summarise,
+    ControllerKind, ControllerSettings, SweepRun, SweepTerrain, TrialResult, jobs, load_terrains,
+    run_jobs, summarise,
 };
 use vertiformer::planner::MppiParams;
 use vertiformer::render::{Scene, render, save_png};
-use vertiformer::sim::{Event, EventRules, Vehicle};
-use vertiformer::world::terrain::{
-    DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, PAIR_MARGIN, TerrainOptions, TerrainSpec,
-};
+use vertiformer::sim::{Event, Vehicle};
+use vertiformer::world::terrain::{DEFAULT_ROCK_HEIGHT, DEFAULT_SCALE, TerrainOptions};
 use vertiformer::world::{ElevationMap, Pose};
 use vertiformer::{Error, Named, Precision, Result};
 
@@ -108,10 +107,6 @@ fn shard(s: &str) -> std::result::Result<(usize, usize), String> {
     Ok((i, n))
 }
 
-/// A loaded terrain of the sweep: its identifier, its map (shared by its trials) and its
-/// start/goal pairs.
-type SweepTerrain = (String, Arc<ElevationMap>, Vec<([f32; 2], [f32; 2])>);
-
 /// The `--terrain` list loaded, each with at least one start/goal pair.
 fn terrains(a: &EvalArgs) -> Result<Vec<SweepTerrain>> {
     let opts = TerrainOptions {
@@ -120,20 +115,7 @@ fn terrains(a: &EvalArgs) -> Result<Vec<SweepTerrain>> {
         seed: a.seed,
         rock_height: a.rock_height,
     };
-    a.terrain
-        .iter()
-        .map(|s| {
-            let t = TerrainSpec::parse(s.trim())?.load(&opts)?;
-            let pairs = t.pairs_inside(PAIR_MARGIN);
-            if pairs.is_empty() {
-                return Err(Error::input(
-                    "--terrain",
-                    format!("{} has no start/goal pair", t.name),
-                ));
-            }
-            Ok((t.id, Arc::new(t.map), pairs))
-        })
-        .collect()
+    load_terrains(&a.terrain, &opts, "--terrain")
 }
 
 /// Runs `vertiformer eval`.
@@ -176,59 +158,33 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         vehicle: a.vehicle.params(),
         ..ControllerSettings::default()
     };
-    let mut jobs = Vec::new();
-    for (ti, (_, _, pairs)) in terrains.iter().enumerate() {
-        for (pi, &pair) in pairs.iter().take(a.trials).enumerate() {
-            for &k in &kinds {
-                jobs.push((ti, pi, pair, k));
-            }
-        }
-    }
+    let jobs = jobs(&terrains, a.trials, &kinds);
     if let Some(dir) = &a.out {
         let pictures: Vec<String> = jobs
             .iter()
-            .map(|&(ti, pi, _, k)| picture_name(&terrains[ti].0, pi, k))
+            .map(|j| picture_name(&terrains[j.terrain].id, j.pair, j.kind))
             .collect();
         let mut files: Vec<&str> = SUMMARY_FILES.to_vec();
         files.extend(pictures.iter().map(String::as_str));
         vertiformer::files::check_output_dir("--out", dir, &files, &[])?;
     }
-    let rules = EventRules {
+    let run = SweepRun {
+        engine: engine.as_ref(),
+        settings: &settings,
+        seed: a.seed,
         time_limit: a.time_limit,
-        ..EventRules::without_goal()
+        shard: a.shard,
     };
-    let mut results: Vec<TrialResult> = Vec::new();
-    for (j, &(ti, pi, pair, kind)) in jobs.iter().enumerate() {
-        if let Some((i, n)) = a.shard
-            && j % n != i
-        {
-            continue;
-        }
-        let (id, map, _) = &terrains[ti];
-        let s = ControllerSettings {
-            mppi: MppiParams {
-                seed: a.seed + j as u64,
-                ..settings.mppi
-            },
-            ..settings.clone()
-        };
-        let trial_rules = EventRules {
-            goal: Some(pair.1),
-            ..rules.clone()
-        };
-        let trial = Trial {
-            terrain: id,
-            pair: pi,
-            map,
-            start: pair.0,
-            kind,
-            rules: &trial_rules,
-        };
-        let r = run_trial(&trial, engine.as_ref(), &s)
-            .inspect_err(|_| eprintln!("trial {id} pair {pi} {} failed:", kind.name()))?;
-        show(a, &r, map, pair.1)?;
-        results.push(r);
-    }
+    let results = run_jobs(
+        &terrains,
+        &jobs,
+        &run,
+        |r, t, goal| show(a, r, &t.map, goal),
+        |j| {
+            let id = &terrains[j.terrain].id;
+            eprintln!("trial {id} pair {} {} failed:", j.pair, j.kind.name());
+        },
+    )?;
     report(a, &results)
 }
 
