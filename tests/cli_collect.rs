@@ -62,7 +62,10 @@ fn a_minute_of_data_parses_and_repeats_with_its_seed() {
     );
     assert_eq!(set.episodes.len() as u64, r["episodes"].as_u64().unwrap());
     for e in &set.episodes {
-        assert_eq!(e.actions.len(), e.len());
+        // Poses and commands at 12 Hz, four samples per step (the default log stride).
+        assert_eq!(e.stride, 4);
+        assert_eq!(e.poses.len(), 4 * (e.len() - 1) + 1);
+        assert_eq!(e.actions.len(), e.poses.len());
         assert!(
             e.info.terrain.starts_with("maps:") || e.info.terrain.starts_with("rocks:"),
             "{:?}",

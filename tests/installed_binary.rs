@@ -8,9 +8,16 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
 
 use common::{BIN, TempDir};
+
+/// Held while a test writes its copy of the binary and while one starts a process: a child
+/// forked while another thread's copy is still open for writing holds that file open until it
+/// execs, and executing the copy then fails with "Text file busy" (ETXTBSY), which a loaded
+/// machine (CI's two cores) hits now and then.
+static FORK_LOCK: Mutex<()> = Mutex::new(());
 
 /// A copy of the binary in `<tmp>/bin/` and an empty working folder `<tmp>/work/`.
 struct Installed {
@@ -34,7 +41,10 @@ impl Installed {
         std::fs::create_dir(&bin).unwrap();
         std::fs::create_dir(&work).unwrap();
         let exe = bin.join("vertiformer");
-        std::fs::copy(BIN, &exe).unwrap();
+        {
+            let _forks = FORK_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+            std::fs::copy(BIN, &exe).unwrap();
+        }
         Installed {
             _dir: dir,
             exe,
@@ -46,14 +56,20 @@ impl Installed {
     /// and `PATH` set; asserts it succeeds and that its output names no path of the checkout.
     /// Returns its stdout.
     fn run(&self, args: &[&str]) -> String {
-        let out = Command::new(&self.exe)
-            .args(args)
-            .current_dir(&self.work)
-            .env_clear()
-            .env("HOME", &self.work)
-            .env("PATH", "/usr/bin:/bin")
-            .output()
-            .unwrap();
+        let child = {
+            let _forks = FORK_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+            Command::new(&self.exe)
+                .args(args)
+                .current_dir(&self.work)
+                .env_clear()
+                .env("HOME", &self.work)
+                .env("PATH", "/usr/bin:/bin")
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        };
+        let out = child.wait_with_output().unwrap();
         let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{args:?} failed:\n{stdout}\n{stderr}");
