@@ -287,7 +287,7 @@ fn an_averaging_checkpoint_blends_commands_and_unblends_its_actions() -> Result<
         Arc::new(Engine::new(weights, Backend::Cpu)?),
         DeltaFrame::Body,
     )?;
-    assert!(!model.takes_commands());
+    assert_eq!(model.taps(), &[0.5, 0.5]);
     let map = rough_map();
     let rest = model.state_at_rest(&map, Pose::planar(1.0, 1.0, 0.0, 0.0))?;
     let state = model.advance(&map, &rest, [0.6, 0.2], Pose::planar(1.1, 1.0, 0.0, 0.0))?;

@@ -406,21 +406,14 @@ impl Dataset {
             let file = TensorFile::read(&path)?;
             let what = file.what().to_string();
             let json = file.metadata().get(PATCH_KEY).cloned().unwrap_or_default();
-            match &geometry {
-                None => geometry = Some((what.clone(), json)),
-                Some((first, seen)) if *seen != json => {
-                    return Err(Error::input(
-                        &what,
-                        format!(
-                            "its `{PATCH_KEY}` ({}) differs from {first}'s ({}): patches of two \
-                             geometries cannot train one model",
-                            shown(&json),
-                            shown(seen)
-                        ),
-                    ));
-                }
-                Some(_) => {}
-            }
+            same_in_every_shard(&mut geometry, &what, json, |json, first, seen| {
+                format!(
+                    "its `{PATCH_KEY}` ({}) differs from {first}'s ({}): patches of two \
+                     geometries cannot train one model",
+                    shown(json),
+                    shown(seen)
+                )
+            })?;
             let stride = match file.metadata().get(SAMPLING_KEY) {
                 None => 1,
                 Some(json) => {
@@ -429,19 +422,12 @@ impl Dataset {
                         .stride
                 }
             };
-            match strides {
-                None => strides = Some((what.clone(), stride)),
-                Some((ref first, s)) if s != stride => {
-                    return Err(Error::input(
-                        &what,
-                        format!(
-                            "logged at {stride} samples per step, {first} at {s}: one dataset \
-                             holds one log rate"
-                        ),
-                    ));
-                }
-                Some(_) => {}
-            }
+            same_in_every_shard(&mut strides, &what, stride, |stride, first, s| {
+                format!(
+                    "logged at {stride} samples per step, {first} at {s}: one dataset holds one \
+                     log rate"
+                )
+            })?;
             let listed = file
                 .metadata()
                 .get(EPISODES_KEY)
@@ -461,6 +447,24 @@ impl Dataset {
         };
         Ok(Dataset { patch, episodes })
     }
+}
+
+/// Errors, naming shard `what`, when its `value` differs from the first shard's in `seen`
+/// (`differ(value, first shard, its value)` says how); the first shard sets it.
+fn same_in_every_shard<T: PartialEq>(
+    seen: &mut Option<(String, T)>,
+    what: &str,
+    value: T,
+    differ: impl FnOnce(&T, &str, &T) -> String,
+) -> Result<()> {
+    match seen {
+        None => *seen = Some((what.to_string(), value)),
+        Some((first, s)) if *s != value => {
+            return Err(Error::input(what, differ(&value, first, s)));
+        }
+        Some(_) => {}
+    }
+    Ok(())
 }
 
 /// A shard's `vertiformer.patch` as an error shows it.

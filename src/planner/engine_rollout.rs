@@ -187,11 +187,6 @@ impl EngineRollout {
         &self.taps
     }
 
-    /// Whether the model is given each step's command as it is (a snapshot checkpoint).
-    pub fn takes_commands(&self) -> bool {
-        self.taps == [1.0]
-    }
-
     /// The model's action (physical units) leaving planned step `g`, given the candidate's
     /// planned commands (`plan[0]` leaves the newest pose) and the executed ones in `history`.
     pub fn action_of(&self, history: &HistoryWindow, plan: &[[f32; 2]], g: usize) -> [f32; 2] {
